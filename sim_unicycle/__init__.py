@@ -1,0 +1,1 @@
+"""Unicycle simulator node (eq. (1) of the paper) for ipid_controller."""
