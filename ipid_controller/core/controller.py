@@ -1,0 +1,320 @@
+"""The controller step: the i-PID law (eq. 9) on the extended system, and two baselines.
+
+One object, ``Controller``, is what the ROS node, the offline closed loop and the bag re-run
+all call: ``step(t_now, measurement_or_None) -> StepOutput``. Everything it uses is time
+stamped: the measurement carries the time it was taken, the step the time it runs; the
+estimators, the v integrator and the reference clock use the real elapsed times.
+
+Per step:
+
+1. A new measurement (if any) is checked (finite, within ``limits.max_abs_position``, later
+   than the previous one) and fused by the estimator; a rejected one changes nothing.
+2. The state is estimated at ``t_apply = t_now + delay.command_s``, the time the command will
+   act: the observer extrapolates over the measurement age and the command latency with the
+   inputs already issued (the algebraic estimator uses its latest values as they are).
+3. ``e = Y''_ref - K2 (Y'_hat - Y'_ref) - K1 (Y_hat - Y_ref)`` at ``t_apply``, and
+   ``u = alpha^-1 (e - F_hat)`` (eq. 9) with ``u = [xi, omega]``; ``v`` is integrated from
+   ``xi`` over the real elapsed time. Limits on xi, v and omega; the estimators are fed the
+   input actually applied (anti-windup by construction).
+
+Laws: ``ipid`` (with ``controller.use_f: false`` it is classic feedback linearisation on the
+same estimates), ``kanayama`` (Kanayama et al. 1990 tracking law on the same estimates).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import Any, Mapping, NamedTuple, Optional
+
+import numpy as np
+
+from .alpha import alpha_matrix, AlphaMode
+from .errors import ConfigError
+from .f_estimator import AlgebraicFEstimator
+from .observer import AxisObserver, InputHistory
+from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, unflatten, validate
+from .references import Reference, reference_from_dict
+
+PRESETS: dict[str, dict[str, Any]] = {
+    'default': {},
+    'paper': {'gains.k1': 100.0, 'gains.k2': 20.0, 'estimator.type': 'algebraic',
+              'estimator.f_window_s': 3.0, 'alpha.mode': 'switching',
+              'heading.mode': 'velocity', 'delay.command_s': 0.0},
+    'feedback_linearization': {'controller.use_f': False, 'alpha.mode': 'linearizing'},
+    'kanayama': {'controller.law': 'kanayama'},
+}
+
+
+def wrap_angle(a: float) -> float:
+    """Angle in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class Measurement(NamedTuple):
+    """A position measurement taken at ``stamp`` (s)."""
+
+    stamp: float
+    x: float
+    y: float
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What one step decided, and the estimates behind it (all finite)."""
+
+    t: float
+    v: float
+    omega: float
+    xi: float
+    status: str  # 'ok', 'waiting' (no measurement yet), 'timeout', 'invalid_time'
+    t_ref: float = 0.0
+    ref_p: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    ref_dp: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    est_p: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    est_dp: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    theta_hat: float = 0.0
+    f_hat: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    alpha_index: int = 0
+    measurement_accepted: bool = False
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Validated controller parameters (see ``params.CONTROLLER_PARAMS``)."""
+
+    values: Mapping[str, Any]
+    reference: Reference
+
+    @classmethod
+    def from_params(cls, flat: Mapping[str, Any], preset: Optional[str] = None,
+                    ignore_unknown: tuple[str, ...] = ('use_sim_time', 'measurement', 'qos',
+                                                       'frame_id')
+                    ) -> 'ControllerConfig':
+        """Build from a flat ``{dotted.name: value}`` dict (a node's parameters)."""
+        flat = dict(flat)
+        if preset is not None:
+            if preset not in PRESETS:
+                raise ConfigError(f'controller preset {preset!r} unknown; allowed: '
+                                  f'{", ".join(PRESETS)}')
+            flat.update(PRESETS[preset])
+        ref_flat = {k: v for k, v in flat.items() if k.startswith('reference.')}
+        rest = {k: v for k, v in flat.items() if not k.startswith('reference.')}
+        values = validate(rest, CONTROLLER_PARAMS, ignore_unknown)
+        ref_values = validate(ref_flat, REFERENCE_PARAMS)
+        k1, k2 = values['gains.k1'], values['gains.k2']
+        if values['controller.law'] == 'ipid' and not (k1 > 0 and k2 > 0):
+            raise ConfigError(f'gains: s^2 + K2 s + K1 must be Hurwitz (K1 > 0 and K2 > 0), '
+                              f'got gains.k1={k1}, gains.k2={k2}')
+        reference = reference_from_dict(unflatten(ref_values)['reference'])
+        return cls(values=values, reference=reference)
+
+    def __getitem__(self, name: str) -> Any:
+        """Parameter value by dotted name."""
+        return self.values[name]
+
+
+class Controller:
+    """The streaming controller step (see module docstring)."""
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.config = config
+        c = config.values
+        self.law = c['controller.law']
+        self.use_f = bool(c['controller.use_f'])
+        self.k1, self.k2 = c['gains.k1'], c['gains.k2']
+        self.alpha_mode = AlphaMode(c['alpha.mode'])
+        self.estimator_type = c['estimator.type']
+        self.heading_mode = c['heading.mode']
+        self.ts = 1.0 / c['rate_hz']
+        self.reference = config.reference
+        self.observer = AxisObserver(meas_std=c['observer.meas_std'], q_f=c['observer.q_f'],
+                                     q_v=c['observer.q_v'],
+                                     gate_sigma=c['observer.gate_sigma'])
+        self.algebraic = None
+        if self.estimator_type == 'algebraic':
+            from .algebraic import AlgebraicEstimator
+            self.algebraic = AlgebraicEstimator(
+                ts=self.ts, window_s=c['estimator.window_s'],
+                f_window_s=c['estimator.f_window_s'], alpha=c['estimator.jacobi_alpha'],
+                beta=c['estimator.jacobi_beta'], n_trunc=c['estimator.n_trunc'])
+        self.inputs = InputHistory()   # applied alpha*u (for the observer)
+        self.commands = InputHistory()  # applied (v, omega) (for the heading)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the state before the first measurement."""
+        self.t_start: Optional[float] = None
+        self.t_prev: Optional[float] = None
+        self.last_stamp = -math.inf
+        self.last_meas: Optional[np.ndarray] = None
+        self.v = 0.0
+        self.theta = float(self.config['heading.initial'])
+        self.theta_t = -math.inf
+        self.f_hat = np.zeros(2)
+        self.timed_out = False
+        self.dropped = 0
+        self._restart_estimators()
+
+    def _restart_estimators(self) -> None:
+        self.observer.reset()
+        if self.algebraic is not None:
+            self.algebraic.reset()
+        self.inputs.reset()
+        self.commands.reset()
+        self.theta_t = -math.inf
+        self.v = 0.0
+
+    # ------------------------------------------------------------------ input
+    def _accept(self, m: Measurement, t_now: float) -> bool:
+        c = self.config.values
+        lim = c['limits.max_abs_position']
+        if not (math.isfinite(m.stamp) and math.isfinite(m.x) and math.isfinite(m.y)):
+            return False
+        if abs(m.x) > lim or abs(m.y) > lim:
+            return False
+        if m.stamp <= self.last_stamp or m.stamp > t_now + 1.0:
+            return False
+        return True
+
+    def _heading_update(self, stamp: float, dp: np.ndarray) -> None:
+        """Fused heading: integrate the applied omega up to ``stamp``, then correct."""
+        if self.theta_t == -math.inf:
+            self.theta_t = stamp
+            return
+        h = stamp - self.theta_t
+        for dur, vw in self.commands.segments(self.theta_t, stamp):
+            self.theta += dur * vw[1]
+        self.theta_t = stamp
+        speed = math.hypot(dp[0], dp[1])
+        if speed > self.config['heading.v_min']:
+            v_applied = self._applied(stamp)[0]
+            th_vel = math.atan2(dp[1], dp[0]) + (math.pi if v_applied < 0.0 else 0.0)
+            gain = min(1.0, self.config['heading.gain'] * h)
+            self.theta += gain * wrap_angle(th_vel - self.theta)
+        self.theta = wrap_angle(self.theta)
+
+    def _applied(self, t: float) -> np.ndarray:
+        for _dur, vw in self.commands.segments(t, t + 1e-12):
+            return vw
+        return np.zeros(2)
+
+    def _ingest(self, m: Measurement, t_now: float) -> bool:
+        if not self._accept(m, t_now):
+            self.dropped += 1
+            return False
+        y = np.array([m.x, m.y])
+        if self.timed_out:
+            self._restart_estimators()
+            self.timed_out = False
+        if self.algebraic is not None:
+            self.algebraic.update(m.stamp, y, self.inputs)
+            ok = True
+        else:
+            ok = self.observer.update(m.stamp, y, self.inputs)
+        if not ok:
+            self.dropped += 1
+            return False
+        self.last_stamp = m.stamp
+        self.last_meas = y
+        if self.t_start is None:
+            self.t_start = m.stamp
+        if self.heading_mode == 'fused':
+            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.z[1])
+            self._heading_update(m.stamp, dp)
+        return True
+
+    # ------------------------------------------------------------------ step
+    def _zero(self, t_now: float, status: str, accepted: bool = False) -> StepOutput:
+        self.v = 0.0
+        return StepOutput(t=t_now, v=0.0, omega=0.0, xi=0.0, status=status,
+                          theta_hat=self.theta, measurement_accepted=accepted)
+
+    def step(self, t_now: float, measurement: Optional[Measurement] = None) -> StepOutput:
+        """Fuse ``measurement`` (if any) and return the command to send at ``t_now``."""
+        if not math.isfinite(t_now) or (self.t_prev is not None and t_now < self.t_prev):
+            return StepOutput(t=t_now if math.isfinite(t_now) else 0.0, v=self.v * 0.0,
+                              omega=0.0, xi=0.0, status='invalid_time',
+                              theta_hat=self.theta)
+        accepted = self._ingest(measurement, t_now) if measurement is not None else False
+        dt = 0.0 if self.t_prev is None else min(t_now - self.t_prev, 0.2)
+        self.t_prev = t_now
+        if self.t_start is None:
+            return self._zero(t_now, 'waiting', accepted)
+        if t_now - self.last_stamp > self.config['timeouts.measurement_s']:
+            self.timed_out = True
+            return self._zero(t_now, 'timeout', accepted)
+        out = self._control(t_now, dt, accepted)
+        if not (math.isfinite(out.v) and math.isfinite(out.omega)):
+            self._restart_estimators()
+            return self._zero(t_now, 'reset', accepted)
+        return out
+
+    def _estimate(self, t_apply: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Position, velocity, F and heading estimated at ``t_apply``."""
+        if self.algebraic is not None:
+            p, dp, f = self.algebraic.p, self.algebraic.dp, self.algebraic.f
+        else:
+            z = self.observer.predict(t_apply, self.inputs)
+            p, dp, f = z[0], z[1], z[2]
+        if self.heading_mode == 'velocity':
+            theta = math.atan2(dp[1], dp[0])
+        else:
+            theta = self.theta
+            if self.theta_t > -math.inf:
+                for dur, vw in self.commands.segments(self.theta_t, t_apply):
+                    theta += dur * vw[1]
+        return p, dp, f, theta
+
+    def _control(self, t_now: float, dt: float, accepted: bool) -> StepOutput:
+        c = self.config.values
+        t_apply = t_now + c['delay.command_s']
+        t_ref = t_apply - self.t_start
+        p, dp, f, theta = self._estimate(t_apply)
+        rp, rdp, rddp = self.reference.evaluate(t_ref)
+        v_max, w_max, xi_max = c['limits.v_max'], c['limits.omega_max'], c['limits.xi_max']
+        v_old = self.v
+        if self.law == 'kanayama':
+            v_cmd, omega = self._kanayama(p, theta, rp, rdp, rddp)
+            v_new = min(max(v_cmd, -v_max), v_max)
+            if dt > 0:
+                v_new = min(max(v_new, v_old - xi_max * dt), v_old + xi_max * dt)
+            xi = (v_new - v_old) / dt if dt > 0 else 0.0
+            omega = min(max(omega, -w_max), w_max)
+            a, _a_inv, idx = alpha_matrix(AlphaMode.LINEARIZING, theta, v_new, c['alpha.v_min'])
+        else:
+            e = rddp - self.k2 * (dp - rdp) - self.k1 * (p - rp)
+            f_used = f if self.use_f else np.zeros(2)
+            a, a_inv, idx = alpha_matrix(self.alpha_mode, theta, v_old, c['alpha.v_min'])
+            xi, omega = a_inv @ (e - f_used)
+            xi = min(max(xi, -xi_max), xi_max)
+            omega = min(max(omega, -w_max), w_max)
+            v_new = min(max(v_old + xi * dt, -v_max), v_max)
+            xi = (v_new - v_old) / dt if dt > 0 else 0.0
+        if not (math.isfinite(v_new) and math.isfinite(omega)):
+            return StepOutput(t=t_now, v=math.nan, omega=math.nan, xi=0.0, status='reset')
+        self.v = v_new
+        b = a @ np.array([xi, omega])
+        self.inputs.push(t_apply, b)
+        self.commands.push(t_apply, np.array([v_new, omega]))
+        if self.algebraic is not None:
+            self.algebraic.record_input(b)
+        self.f_hat = np.asarray(f, dtype=float)
+        return StepOutput(t=t_now, v=float(v_new), omega=float(omega), xi=float(xi),
+                          status='ok', t_ref=t_ref, ref_p=rp, ref_dp=rdp, est_p=np.array(p),
+                          est_dp=np.array(dp), theta_hat=wrap_angle(theta), f_hat=self.f_hat,
+                          alpha_index=idx, measurement_accepted=accepted)
+
+    def _kanayama(self, p: np.ndarray, theta: float, rp: np.ndarray, rdp: np.ndarray,
+                  rddp: np.ndarray) -> tuple[float, float]:
+        c = self.config.values
+        v_r = math.hypot(rdp[0], rdp[1])
+        th_r = math.atan2(rdp[1], rdp[0]) if v_r > 1e-9 else theta
+        w_r = ((rdp[0] * rddp[1] - rdp[1] * rddp[0]) / (v_r * v_r)) if v_r > 1e-6 else 0.0
+        dx, dy = rp[0] - p[0], rp[1] - p[1]
+        ct, st = math.cos(theta), math.sin(theta)
+        ex, ey = ct * dx + st * dy, -st * dx + ct * dy
+        eth = wrap_angle(th_r - theta)
+        v = v_r * math.cos(eth) + c['kanayama.kx'] * ex
+        omega = w_r + v_r * (c['kanayama.ky'] * ey + c['kanayama.ktheta'] * math.sin(eth))
+        return v, omega

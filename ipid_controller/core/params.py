@@ -1,0 +1,231 @@
+"""The one place that defines every parameter: name, default, range, description.
+
+The ROS nodes declare their parameters from these tables (``ParameterDescriptor`` with the
+range and description), and the core validates a flat ``{dotted.name: value}`` dict against
+the same tables, so a default or a range is written once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Mapping, Optional, Sequence
+
+from .errors import ConfigError
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: ``kind`` is 'float', 'int', 'bool', 'str' or 'float_list'."""
+
+    name: str
+    default: Any
+    description: str
+    kind: str = 'float'
+    low: Optional[float] = None
+    high: Optional[float] = None
+    choices: Optional[Sequence[str]] = None
+    length: Optional[int] = None  # for float_list: required length (None: any, even count)
+
+
+def _f(name, default, desc, low=None, high=None):
+    return ParamSpec(name, float(default), desc, 'float', low, high)
+
+
+CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
+    _f('rate_hz', 100.0, 'Control rate (Hz) of the timer that steps the controller.', 1.0,
+       1000.0),
+    ParamSpec('controller.law', 'ipid', 'Control law: ipid (eq. 9 on the extended system) or '
+              'kanayama (tracking baseline).', 'str', choices=('ipid', 'kanayama')),
+    ParamSpec('controller.use_f', True, 'Use the estimate of F in eq. (9). false turns the '
+              'i-PID into classic feedback linearisation on the same estimates (baseline).',
+              'bool'),
+    _f('gains.k1', 25.0, 'K1 of eq. (9) (1/s^2); s^2 + K2 s + K1 must be Hurwitz.', 0.0, 1e6),
+    _f('gains.k2', 10.0, 'K2 of eq. (9) (1/s).', 0.0, 1e4),
+    _f('kanayama.kx', 3.0, 'Kanayama longitudinal gain (1/s).', 0.0, 1e3),
+    _f('kanayama.ky', 25.0, 'Kanayama lateral gain (1/m^2).', 0.0, 1e4),
+    _f('kanayama.ktheta', 8.0, 'Kanayama heading gain (1/m).', 0.0, 1e3),
+    ParamSpec('estimator.type', 'observer', 'State and F estimator: observer (Kalman filter on '
+              '[Y, dY, F] driven by the applied alpha*u, with delay prediction) or algebraic '
+              '(Jacobi differentiators and eq. (19), as in the paper).', 'str',
+              choices=('observer', 'algebraic')),
+    _f('estimator.window_s', 0.2, 'Window (s) of the algebraic differentiators of Y.', 0.02,
+       10.0),
+    _f('estimator.f_window_s', 3.0, 'Window T (s) of the algebraic estimate of F (eq. 19).',
+       0.04, 10.0),
+    _f('estimator.jacobi_alpha', 1.0, 'Jacobi kernel parameter alpha of the differentiators.',
+       0.0, 10.0),
+    _f('estimator.jacobi_beta', 1.0, 'Jacobi kernel parameter beta of the differentiators.',
+       0.0, 10.0),
+    ParamSpec('estimator.n_trunc', 0, 'Truncation order N of the differentiators (0: minimal, '
+              'delayed; 1: less delay, more noise).', 'int', 0, 3),
+    ParamSpec('observer.meas_std', [0.02, 0.02], 'Position noise std (m) on x and y assumed '
+              'by the observer.', 'float_list', 1e-6, 100.0, length=2),
+    _f('observer.q_f', 50.0, 'Random-walk intensity of F (m^2/s^5): observer bandwidth.',
+       1e-9, 1e9),
+    _f('observer.q_v', 0.0, 'Extra acceleration noise on dY (m^2/s^3).', 0.0, 1e6),
+    _f('observer.gate_sigma', 8.0, 'Reject measurements whose innovation exceeds this many '
+       'standard deviations.', 1.0, 1e3),
+    ParamSpec('heading.mode', 'fused', 'Heading estimate: velocity (atan2 of the estimated '
+              'velocity, as the paper) or fused (integrated commanded omega, corrected by the '
+              'velocity direction with the sign of v).', 'str',
+              choices=('velocity', 'fused')),
+    _f('heading.gain', 1.0, 'Correction rate (1/s) of the fused heading towards the velocity '
+       'direction.', 0.0, 100.0),
+    _f('heading.v_min', 0.1, 'Speed (m/s) below which the velocity direction is not trusted.',
+       0.0, 10.0),
+    _f('heading.initial', 0.0, 'Heading (rad) assumed at start.', -math.pi, math.pi),
+    ParamSpec('alpha.mode', 'linearizing', 'Choice of alpha (section III-B): switching (eq. '
+              '10), rotation or linearizing (G with the estimated heading and speed).', 'str',
+              choices=('switching', 'rotation', 'linearizing')),
+    _f('alpha.v_min', 0.1, 'Floor (m/s) on |v| in the linearizing alpha.', 1e-3, 10.0),
+    _f('limits.v_max', 3.0, 'Linear velocity limit (m/s).', 1e-3, 100.0),
+    _f('limits.omega_max', 10.0, 'Angular velocity limit (rad/s).', 1e-3, 1000.0),
+    _f('limits.xi_max', 20.0, 'Linear acceleration limit (m/s^2) on xi.', 1e-3, 1e4),
+    _f('limits.max_abs_position', 1e4, 'Measurements with |x| or |y| above this (m) are '
+       'dropped.', 1.0, 1e9),
+    _f('timeouts.measurement_s', 0.25, 'No valid measurement for this long (s): zero command '
+       'and estimator restart when data returns.', 0.01, 100.0),
+    _f('delay.command_s', 0.01, 'Latency (s) from command to effect, predicted over by the '
+       'observer (the measurement age is taken from the time stamps).', 0.0, 1.0),
+)
+
+REFERENCE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('reference.type', 'sinusoid', 'Reference type.', 'str',
+              choices=('sinusoid', 'point', 'circle', 'lemniscate', 'waypoints')),
+    _f('reference.x.offset', 0.0, 'Sinusoid: x offset (m).'),
+    _f('reference.x.amplitude', 1.0, 'Sinusoid: x amplitude (m).'),
+    _f('reference.x.frequency', 2.0, 'Sinusoid: x angular frequency (rad/s).'),
+    _f('reference.x.phase', 0.0, 'Sinusoid: x phase (rad).'),
+    _f('reference.y.offset', 0.0, 'Sinusoid: y offset (m).'),
+    _f('reference.y.amplitude', 1.0, 'Sinusoid: y amplitude (m).'),
+    _f('reference.y.frequency', 0.5, 'Sinusoid: y angular frequency (rad/s).'),
+    _f('reference.y.phase', 0.0, 'Sinusoid: y phase (rad).'),
+    ParamSpec('reference.point', [4.0, 1.0], 'Point: target [x, y] (m).', 'float_list',
+              length=2),
+    ParamSpec('reference.circle.center', [0.0, 0.0], 'Circle: centre [x, y] (m).',
+              'float_list', length=2),
+    _f('reference.circle.radius', 1.0, 'Circle: radius (m).', 1e-6),
+    _f('reference.circle.angular_speed', 0.5, 'Circle: angular speed (rad/s).'),
+    _f('reference.circle.phase', 0.0, 'Circle: phase (rad).'),
+    ParamSpec('reference.lemniscate.center', [0.0, 0.0], 'Figure eight: centre [x, y] (m).',
+              'float_list', length=2),
+    _f('reference.lemniscate.scale', 1.0, 'Figure eight: half width (m).', 1e-6),
+    _f('reference.lemniscate.frequency', 0.5, 'Figure eight: angular frequency (rad/s).', 1e-6),
+    ParamSpec('reference.waypoints.points', [0.0, 0.0, 1.0, 0.0, 1.0, 1.0],
+              'Waypoints: flat list [x0, y0, x1, y1, ...] (m).', 'float_list'),
+    _f('reference.waypoints.speed', 0.3, 'Waypoints: speed along the path (m/s).', 1e-6),
+)
+
+SIM_PARAMS: tuple[ParamSpec, ...] = (
+    _f('rate_hz', 100.0, 'Simulation and publishing rate (Hz).', 1.0, 2000.0),
+    ParamSpec('initial_pose', [0.0, 0.0, 0.0], 'Initial pose [x, y, theta] (m, m, rad).',
+              'float_list', length=3),
+    _f('noise.snr_db', 30.0, 'Signal-to-noise ratio (dB) of the position measurement '
+       '(awgn measured definition).', -50.0, 200.0),
+    ParamSpec('noise.signal_power', [0.0, 0.0], 'Mean square (m^2) of the x and y signals for '
+              'the SNR; [0.0, 0.0] measures it causally from the true position.', 'float_list',
+              length=2),
+    ParamSpec('noise.std', [-1.0, -1.0], 'Explicit noise std (m) on x and y; negative: use '
+              'the SNR.', 'float_list', length=2),
+    _f('noise.theta_std', 0.0, 'Noise std (rad) on the published heading.', 0.0, 10.0),
+    ParamSpec('noise.enabled', True, 'Add measurement noise.', 'bool'),
+    ParamSpec('noise.seed', 0, 'Seed of the noise generator.', 'int', 0, 2 ** 31 - 1),
+    _f('cmd_timeout_s', 0.5, 'A command older than this (s) means stop.', 0.0, 100.0),
+    _f('limits.v_max', 3.0, 'Linear velocity limit (m/s).', 1e-3, 100.0),
+    _f('limits.omega_max', 10.0, 'Angular velocity limit (rad/s).', 1e-3, 1000.0),
+    ParamSpec('publish_clock', False, 'Publish /clock from the simulation time.', 'bool'),
+    _f('time_scale', 1.0, 'Simulated seconds per wall-clock second when publish_clock is true.',
+       0.01, 100.0),
+)
+
+
+def spec_table(specs: Sequence[ParamSpec]) -> dict[str, ParamSpec]:
+    """Specs by name."""
+    return {s.name: s for s in specs}
+
+
+def check_value(spec: ParamSpec, value: Any) -> Any:
+    """Return ``value`` converted to the spec's type; raise ``ConfigError`` naming the key."""
+    n = spec.name
+    if spec.kind == 'bool':
+        if not isinstance(value, bool):
+            raise ConfigError(f'{n} must be true or false, got {value!r}')
+        return value
+    if spec.kind == 'str':
+        if not isinstance(value, str):
+            raise ConfigError(f'{n} must be a string, got {value!r}')
+        if spec.choices and value not in spec.choices:
+            raise ConfigError(f'{n} is {value!r}; allowed: {", ".join(spec.choices)}')
+        return value
+    if spec.kind == 'float_list':
+        if not isinstance(value, (list, tuple)) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ConfigError(f'{n} must be a list of numbers, got {value!r}')
+        vals = [float(v) for v in value]
+        if not all(math.isfinite(v) for v in vals):
+            raise ConfigError(f'{n} must be finite, got {value!r}')
+        if spec.length is not None and len(vals) != spec.length:
+            raise ConfigError(f'{n} must have {spec.length} numbers, got {len(vals)}')
+        for v in vals:
+            if (spec.low is not None and v < spec.low) or (spec.high is not None
+                                                             and v > spec.high):
+                raise ConfigError(f'{n} = {value!r}: each value must be within '
+                                  f'[{spec.low}, {spec.high}]')
+        return vals
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f'{n} must be a number, got {value!r}')
+    if spec.kind == 'int':
+        if isinstance(value, float) and not value.is_integer():
+            raise ConfigError(f'{n} must be an integer, got {value!r}')
+        value = int(value)
+    else:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f'{n} must be finite, got {value!r}')
+    if spec.low is not None and value < spec.low:
+        raise ConfigError(f'{n} = {value!r} is below the minimum {spec.low!r}')
+    if spec.high is not None and value > spec.high:
+        raise ConfigError(f'{n} = {value!r} is above the maximum {spec.high!r}')
+    return value
+
+
+def flatten(d: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested dict (as YAML gives) to ``{dotted.name: value}``."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        name = f'{prefix}.{k}' if prefix else str(k)
+        if isinstance(v, Mapping):
+            out.update(flatten(v, name))
+        else:
+            out[name] = v
+    return out
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """``{dotted.name: value}`` to a nested dict."""
+    out: dict[str, Any] = {}
+    for name, v in flat.items():
+        node = out
+        parts = name.split('.')
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = v
+    return out
+
+
+def validate(flat: Mapping[str, Any], specs: Sequence[ParamSpec],
+             ignore_unknown: Sequence[str] = ()) -> dict[str, Any]:
+    """Defaults overlaid with ``flat``, every value checked; unknown names are an error.
+
+    Names starting with one of ``ignore_unknown`` (e.g. ``'use_sim_time'``) pass through.
+    """
+    table = spec_table(specs)
+    out = {s.name: s.default for s in specs}
+    for name, value in flat.items():
+        if name in table:
+            out[name] = check_value(table[name], value)
+        elif not any(name == p or name.startswith(p + '.') for p in ignore_unknown):
+            close = [s for s in table if s.split('.')[0] == name.split('.')[0]]
+            hint = f'; known: {", ".join(close[:8])}' if close else ''
+            raise ConfigError(f'unknown parameter {name!r}{hint}')
+    return out
