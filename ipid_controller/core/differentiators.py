@@ -1,4 +1,5 @@
-"""Algebraic (Mboup-Join-Fliess) differentiators with Jacobi kernels, for streaming use.
+"""
+Algebraic (Mboup-Join-Fliess) differentiators with Jacobi kernels, for streaming use.
 
 Section III-C of the paper estimates derivatives of the measured output with the algebraic
 method of Fliess et al., and eq. (19) of III-D is such an estimator of the second derivative.
@@ -26,7 +27,8 @@ derivative at ``t - delay_s`` with ``delay_s = (1 - vartheta) / 2 * T`` for ever
 degree ``n + N + 1``, a shorter delay than with ``N = 0``, bought with a larger noise gain. In both
 cases the estimator, restricted to polynomials of degree ``<= n + N + 1`` (its exactness
 degree), is the functional ``x -> x^(n)(t - delay_s)``. The paper's eq. (19) is the case
-``n = 2``, ``alpha = beta = 2``, ``N = 0``: ``g''(tau) = 60 / T^3 (6 u^2 - 6 u + 1)``, ``u = tau/T``.
+``n = 2``, ``alpha = beta = 2``, ``N = 0``: ``g''(tau) = 60 / T^3 (6 u^2 - 6 u + 1)`` with
+``u = tau / T``.
 
 Discretization
 --------------
@@ -74,6 +76,7 @@ a doubled ring buffer gives a contiguous window view and the estimate is one dot
   filled by linear interpolation between the last and the new sample, and a stamp that is not
   later than the last accepted one, or that snaps to an already filled grid point, is ignored.
   Mix ``update`` and ``update_stamped`` on one object only across a ``reset()``.
+
 """
 from __future__ import annotations
 
@@ -98,7 +101,8 @@ PerOrder = Union[float, Sequence[float]]
 
 
 class DifferentiatorError(ValueError):
-    """A differentiator design parameter or a sample has a bad value.
+    """
+    A differentiator design parameter or a sample has a bad value.
 
     The message names the offending parameter and its value.
     """
@@ -117,7 +121,8 @@ def _binom(z: float, k: int) -> float:
 
 
 def jacobi_polynomial(degree: int, a: float, b: float, x: np.ndarray | float) -> np.ndarray:
-    """Evaluate the Jacobi polynomial ``P_degree^(a, b)`` at ``x``.
+    """
+    Evaluate the Jacobi polynomial ``P_degree^(a, b)`` at ``x``.
 
     Parameters
     ----------
@@ -132,6 +137,7 @@ def jacobi_polynomial(degree: int, a: float, b: float, x: np.ndarray | float) ->
     -------
     numpy.ndarray
         ``P_degree^(a, b)(x)`` with the shape of ``x``.
+
     """
     x = np.asarray(x, dtype=float)
     xm = 0.5 * (x - 1.0)
@@ -154,7 +160,8 @@ def _log_jacobi_norm(i: int, a: float, b: float) -> float:
 
 
 def gauss_jacobi(n_nodes: int, a: float, b: float) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Jacobi rule on ``[-1, 1]`` for the weight ``(1 - x)^a (1 + x)^b``.
+    """
+    Gauss-Jacobi rule on ``[-1, 1]`` for the weight ``(1 - x)^a (1 + x)^b``.
 
     Golub-Welsch: the nodes are the eigenvalues of the Jacobi matrix of the three-term
     recurrence, hence also the zeros of ``P_{n_nodes}^(a, b)``.
@@ -171,6 +178,7 @@ def gauss_jacobi(n_nodes: int, a: float, b: float) -> tuple[np.ndarray, np.ndarr
     -------
     nodes, weights : numpy.ndarray
         Nodes in increasing order and the matching positive weights.
+
     """
     k = np.arange(n_nodes, dtype=float)
     diag = np.empty(n_nodes)
@@ -234,7 +242,8 @@ def _check_positive(name: str, value: object) -> float:
 
 @dataclass(frozen=True)
 class JacobiDesign:
-    """Design of one algebraic differentiator with a Jacobi kernel (validated on creation).
+    """
+    Design of one algebraic differentiator with a Jacobi kernel (validated on creation).
 
     Parameters
     ----------
@@ -255,6 +264,7 @@ class JacobiDesign:
     ------
     DifferentiatorError
         If a parameter is out of range; the message names it.
+
     """
 
     order: int
@@ -301,12 +311,12 @@ class JacobiDesign:
 
     @property
     def n_intervals(self) -> int:
-        """Number of sample periods in the window, ``T / ts``."""
+        """Return the number of sample periods in the window, ``T / ts``."""
         return int(round(self.window_s / self.ts))
 
     @property
     def n_samples(self) -> int:
-        """Number of taps (samples in the window), ``T / ts + 1``."""
+        """Return the number of taps (samples in the window), ``T / ts + 1``."""
         return self.n_intervals + 1
 
     @property
@@ -316,7 +326,8 @@ class JacobiDesign:
 
     @cached_property
     def vartheta(self) -> float:
-        """Point of the Jacobi interval where the estimate is taken, ``1 - 2 delay_s / T``.
+        """
+        Point of the Jacobi interval where the estimate is taken, ``1 - 2 delay_s / T``.
 
         The largest zero of ``P_{N+1}^(alpha, beta)``; for ``N = 0`` its only zero
         ``(beta - alpha) / (alpha + beta + 2)``.
@@ -328,7 +339,8 @@ class JacobiDesign:
 
     @cached_property
     def delay_s(self) -> float:
-        """Estimation delay in seconds.
+        """
+        Estimation delay in seconds.
 
         For polynomial inputs up to :attr:`exactness_degree` the estimate equals the true
         derivative at ``t - delay_s``: ``(alpha + 1) / (alpha + beta + 2) * T`` for ``N = 0``,
@@ -345,7 +357,8 @@ class JacobiDesign:
 
     @cached_property
     def continuous_noise_gain(self) -> float:
-        """Noise gain of the continuous kernel, ``sqrt(ts * int_0^T g^(n)(tau)^2 dtau)``.
+        """
+        Noise gain of the continuous kernel, ``sqrt(ts * int_0^T g^(n)(tau)^2 dtau)``.
 
         ``inf`` when the integral diverges (``min(alpha, beta) <= n - 1/2``). The discrete
         :attr:`noise_gain` approaches it as ``ts / T -> 0``.
@@ -381,7 +394,8 @@ class JacobiDesign:
         return out
 
     def kernel(self, tau: np.ndarray | float, derivative: int | None = None) -> np.ndarray:
-        """Evaluate the continuous kernel ``g^(k)(tau)`` (AlgDiff's ``evalKernelDer``).
+        """
+        Evaluate the continuous kernel ``g^(k)(tau)`` (AlgDiff's ``evalKernelDer``).
 
         Parameters
         ----------
@@ -395,6 +409,7 @@ class JacobiDesign:
         -------
         numpy.ndarray
             Kernel values with the shape of ``tau``.
+
         """
         k = self.order if derivative is None else _check_int('derivative', derivative, 0)
         tau = np.asarray(tau, dtype=float)
@@ -416,7 +431,8 @@ class JacobiDesign:
         return scale * self._derivative_poly(theta, 0)
 
     def _cell_integrals(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``I0[c] = int_cell g`` and ``I1[c] = int_cell g * v`` for every cell ``c``.
+        """
+        Return ``I0[c] = int_cell g`` and ``I1[c] = int_cell g * v`` for every cell ``c``.
 
         ``v in [0, 1]`` is the position inside cell ``[c ts, (c + 1) ts]``. Interior cells use
         Gauss-Legendre; the first and last cells Gauss-Jacobi for ``tau^alpha``,
@@ -456,7 +472,8 @@ class JacobiDesign:
 
     @cached_property
     def quadrature_weights(self) -> np.ndarray:
-        """Product-integration weights before the moment correction (read-only).
+        """
+        Product-integration weights before the moment correction (read-only).
 
         The kernel applied exactly to the piecewise linear interpolant of the samples; equal to
         AlgDiff's ``discretize(order, 'analytic trapezoidal')`` with ``corr=False``.
@@ -482,7 +499,8 @@ class JacobiDesign:
         return w
 
     def moment_system(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``(A, b)`` of the exactness conditions ``A @ weights = b``.
+        """
+        Return ``(A, b)`` of the exactness conditions ``A @ weights = b``.
 
         Row ``m`` is the Legendre polynomial ``P_m(theta_j)``, ``theta_j = 1 - 2 j ts / T``,
         ``m = 0 .. exactness_degree``; ``b_m = (2 / T)^n P_m^(n)(1 - 2 delay_s / T)``, the exact
@@ -515,12 +533,14 @@ class JacobiDesign:
         return w
 
     def describe(self) -> dict[str, float | int]:
-        """Summary of the design: order, window_s, ts, alpha, beta, n_trunc and characteristics.
+        """
+        Summary of the design: order, window_s, ts, alpha, beta, n_trunc and characteristics.
 
         Returns
         -------
         dict
             Keys ``order, window_s, ts, alpha, beta, n_trunc, delay_s, noise_gain, n_samples``.
+
         """
         return {
             'order': self.order,
@@ -537,7 +557,8 @@ class JacobiDesign:
 
 def design_weights(order: int, window_s: float, ts: float, alpha: float = DEFAULT_ALPHA,
                    beta: float = DEFAULT_BETA, n_trunc: int = DEFAULT_N_TRUNC) -> np.ndarray:
-    """Return the taps of a Jacobi differentiator (``weights[0]`` for the newest sample).
+    """
+    Return the taps of a Jacobi differentiator (``weights[0]`` for the newest sample).
 
     Parameters
     ----------
@@ -548,6 +569,7 @@ def design_weights(order: int, window_s: float, ts: float, alpha: float = DEFAUL
     -------
     numpy.ndarray
         Read-only array of ``window_s / ts + 1`` taps.
+
     """
     return JacobiDesign(order, window_s, ts, alpha, beta, n_trunc).weights
 
@@ -555,7 +577,8 @@ def design_weights(order: int, window_s: float, ts: float, alpha: float = DEFAUL
 def design_summary(order: int, window_s: float, ts: float, alpha: float = DEFAULT_ALPHA,
                    beta: float = DEFAULT_BETA,
                    n_trunc: int = DEFAULT_N_TRUNC) -> dict[str, float | int]:
-    """Return :meth:`JacobiDesign.describe` of a design.
+    """
+    Return :meth:`JacobiDesign.describe` of a design.
 
     Parameters
     ----------
@@ -566,6 +589,7 @@ def design_summary(order: int, window_s: float, ts: float, alpha: float = DEFAUL
     -------
     dict
         Keys ``order, window_s, ts, alpha, beta, n_trunc, delay_s, noise_gain, n_samples``.
+
     """
     return JacobiDesign(order, window_s, ts, alpha, beta, n_trunc).describe()
 
@@ -575,7 +599,8 @@ def design_summary(order: int, window_s: float, ts: float, alpha: float = DEFAUL
 # --------------------------------------------------------------------------------------------
 
 class StampedResampler:
-    """Turn irregularly stamped samples into samples on a uniform grid of period ``ts``.
+    """
+    Turn irregularly stamped samples into samples on a uniform grid of period ``ts``.
 
     The grid is anchored at the first accepted stamp ``t0``: grid points ``t0 + i ts``. A new
     stamp is snapped to the nearest grid point ``k`` periods after the last filled one (so jitter
@@ -595,6 +620,7 @@ class StampedResampler:
         At most this many grid samples are returned per call (the newest ones); a consumer with
         a window of ``n`` samples loses nothing with ``max_fill = n``. The grid still advances by
         the full gap. ``None``: no limit.
+
     """
 
     def __init__(self, ts: float, max_fill: int | None = None) -> None:
@@ -620,7 +646,8 @@ class StampedResampler:
         return self._t0 + self._index * self._ts
 
     def update(self, t: float, sample: float | np.ndarray) -> np.ndarray:
-        """Accept a stamped sample and return the new grid samples, oldest first.
+        """
+        Accept a stamped sample and return the new grid samples, oldest first.
 
         Parameters
         ----------
@@ -633,6 +660,7 @@ class StampedResampler:
         -------
         numpy.ndarray
             Shape ``(k,) + shape(sample)``; ``k = 0`` when the sample is ignored.
+
         """
         x = np.array(sample, dtype=float)
         t = float(t)
@@ -700,7 +728,8 @@ class _RingWindow:
 
 
 class AlgebraicDifferentiator:
-    """Streaming estimate of one derivative of a scalar signal sampled with period ``ts``.
+    """
+    Streaming estimate of one derivative of a scalar signal sampled with period ``ts``.
 
     Parameters
     ----------
@@ -719,6 +748,7 @@ class AlgebraicDifferentiator:
     -----
     See the module docstring for the padding at start-up, the rejection of non-finite samples and
     the stamped interface. An estimate refers to time ``t - delay_s``.
+
     """
 
     def __init__(self, order: int, window_s: float, ts: float, alpha: float = DEFAULT_ALPHA,
@@ -739,12 +769,12 @@ class AlgebraicDifferentiator:
 
     @property
     def design(self) -> JacobiDesign:
-        """The validated design."""
+        """Return the validated design."""
         return self._design
 
     @property
     def order(self) -> int:
-        """Derivative order."""
+        """Return the derivative order."""
         return self._design.order
 
     @property
@@ -764,12 +794,12 @@ class AlgebraicDifferentiator:
 
     @property
     def n_samples(self) -> int:
-        """Number of taps."""
+        """Return the number of taps."""
         return self._design.n_samples
 
     @property
     def ready(self) -> bool:
-        """True once the window holds ``n_samples`` real samples (no padding left)."""
+        """Return True once the window holds ``n_samples`` real samples (no padding left)."""
         return self._window.count >= self._design.n_samples
 
     @property
@@ -791,7 +821,8 @@ class AlgebraicDifferentiator:
         return est
 
     def update(self, sample: float) -> float:
-        """Push the next uniformly spaced sample and return the estimate.
+        """
+        Push the next uniformly spaced sample and return the estimate.
 
         Parameters
         ----------
@@ -803,6 +834,7 @@ class AlgebraicDifferentiator:
         float
             Estimate of the derivative at ``t - delay_s`` (the previous estimate if ``sample`` was
             rejected; nan before the first accepted sample).
+
         """
         x = float(sample)
         if not math.isfinite(x):
@@ -811,7 +843,8 @@ class AlgebraicDifferentiator:
         return self._estimate()
 
     def update_stamped(self, t: float, sample: float) -> float:
-        """Push a stamped sample, resampled onto the grid (see :class:`StampedResampler`).
+        """
+        Push a stamped sample, resampled onto the grid (see :class:`StampedResampler`).
 
         Parameters
         ----------
@@ -824,6 +857,7 @@ class AlgebraicDifferentiator:
         -------
         float
             Estimate at ``grid_time - delay_s`` (the previous one if the sample was ignored).
+
         """
         values = self._resampler.update(t, float(sample))
         if values.shape[0] == 0:
@@ -843,7 +877,8 @@ def _per_order(name: str, value: PerOrder, n_orders: int) -> list:
 
 
 class DifferentiatorBank:
-    """Streaming estimates of several derivative orders of one signal from one ring buffer.
+    """
+    Streaming estimates of several derivative orders of one signal from one ring buffer.
 
     Parameters
     ----------
@@ -860,6 +895,7 @@ class DifferentiatorBank:
     n_channels : int, optional
         ``None``: scalar samples, :meth:`update` returns shape ``(len(orders),)``. An integer
         ``c``: samples of shape ``(c,)`` (e.g. ``x, y``), estimates of shape ``(len(orders), c)``.
+
     """
 
     def __init__(self, window_s: float, ts: float, orders: Sequence[int] = SUPPORTED_ORDERS,
@@ -899,12 +935,12 @@ class DifferentiatorBank:
 
     @property
     def designs(self) -> tuple[JacobiDesign, ...]:
-        """The validated design of every order, in the order of :attr:`orders`."""
+        """Return the validated design of every order, in the order of :attr:`orders`."""
         return self._designs
 
     @property
     def orders(self) -> tuple[int, ...]:
-        """Derivative orders, one per output row."""
+        """Return the derivative orders, one per output row."""
         return tuple(d.order for d in self._designs)
 
     @property
@@ -924,12 +960,12 @@ class DifferentiatorBank:
 
     @property
     def n_samples(self) -> int:
-        """Number of taps (shared)."""
+        """Return the number of taps (shared by all orders)."""
         return self._designs[0].n_samples
 
     @property
     def ready(self) -> bool:
-        """True once the window holds ``n_samples`` real samples (no padding left)."""
+        """Return True once the window holds ``n_samples`` real samples (no padding left)."""
         return self._window.count >= self.n_samples
 
     @property
@@ -961,7 +997,8 @@ class DifferentiatorBank:
         return x if np.isfinite(x).all() else None
 
     def update(self, sample: float | np.ndarray) -> np.ndarray:
-        """Push the next uniformly spaced sample and return the estimates of all orders.
+        """
+        Push the next uniformly spaced sample and return the estimates of all orders.
 
         Parameters
         ----------
@@ -973,6 +1010,7 @@ class DifferentiatorBank:
         numpy.ndarray
             Row ``i`` estimates derivative ``orders[i]`` at ``t - delays_s[i]``; the previous
             estimates if the sample was rejected (nan before the first accepted sample).
+
         """
         x = self._as_sample(sample)
         if x is None:
@@ -981,7 +1019,8 @@ class DifferentiatorBank:
         return self._estimate()
 
     def update_stamped(self, t: float, sample: float | np.ndarray) -> np.ndarray:
-        """Push a stamped sample, resampled onto the grid (see :class:`StampedResampler`).
+        """
+        Push a stamped sample, resampled onto the grid (see :class:`StampedResampler`).
 
         Parameters
         ----------
@@ -994,6 +1033,7 @@ class DifferentiatorBank:
         -------
         numpy.ndarray
             Estimates at ``grid_time - delays_s`` (the previous ones if the sample was ignored).
+
         """
         x = self._as_sample(sample)
         if x is None:
