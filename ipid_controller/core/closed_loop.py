@@ -173,3 +173,13 @@ def metrics(res: Mapping[str, np.ndarray], steady_from_s: float = 10.0) -> dict[
         'final_speed_mps': float(abs(res['applied_v'][-1])),
         'control_effort': effort,
     }
+
+
+def summarize(per_seed: list[dict[str, float]]) -> dict[str, Any]:
+    """``{'runs': per_seed, 'mean_<key>': ...}`` for every numeric key of the runs."""
+    out: dict[str, Any] = {'runs': per_seed}
+    if per_seed:
+        for k in per_seed[0]:
+            if k != 'seed' and isinstance(per_seed[0][k], (int, float)):
+                out[f'mean_{k}'] = float(np.mean([r[k] for r in per_seed]))
+    return out

@@ -141,6 +141,32 @@ class Controller:
         self.commands = InputHistory()  # applied (v, omega) (for the heading)
         self.reset()
 
+    _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial')
+
+    def reconfigure(self, config: ControllerConfig) -> bool:
+        """Switch to ``config`` between two steps; return True if the state was kept.
+
+        Gains, limits, alpha and heading modes, delays and the reference take effect at the
+        next step with the estimates kept. A change of an estimator setting (``estimator.*``,
+        ``observer.*``, ``rate_hz``, ``heading.initial``) rebuilds the controller, which then
+        restarts from its next measurement.
+        """
+        old = self.config.values
+        stateful = any(old[k] != config.values[k] for k in old
+                       if k.startswith(self._STATEFUL_PREFIXES))
+        if stateful:
+            self.__init__(config)
+            return False
+        c = config.values
+        self.config = config
+        self.law = c['controller.law']
+        self.use_f = bool(c['controller.use_f'])
+        self.k1, self.k2 = c['gains.k1'], c['gains.k2']
+        self.alpha_mode = AlphaMode(c['alpha.mode'])
+        self.heading_mode = c['heading.mode']
+        self.reference = config.reference
+        return True
+
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Back to the state before the first measurement."""
