@@ -215,3 +215,17 @@ def test_bad_scenario_yaml(tmp_path):
     p.write_text('ipid_controler:\n  ros__parameters: {}\n')
     with pytest.raises(ConfigError, match="unknown section 'ipid_controler'"):
         load_scenario(p)
+
+
+def test_paper_preset_uses_the_algebraic_chain():
+    c = make(preset='paper')
+    assert c.algebraic is not None and c.k1 == 100.0 and c.k2 == 20.0
+    assert c.algebraic.f_est.window_s == 3.0
+    # a robot at rest: the algebraic F estimate of a constant position is exactly zero
+    for k in range(400):
+        out = c.step(k * 0.01, Measurement(k * 0.01, 0.25, -0.5) if k < 5 else None)
+        if k == 4:
+            break
+    np.testing.assert_allclose(c.algebraic.f, 0.0, atol=1e-9)
+    np.testing.assert_allclose(c.algebraic.dp, 0.0, atol=1e-12)
+    assert out.alpha_index in (1, 2, 3, 4)

@@ -323,8 +323,6 @@ class Controller:
         b = a @ np.array([xi, omega])
         self.inputs.push(t_apply, b)
         self.commands.push(t_apply, np.array([v_new, omega]))
-        if self.algebraic is not None:
-            self.algebraic.record_input(b)
         self.f_hat = np.asarray(f, dtype=float)
         return StepOutput(t=t_now, v=float(v_new), omega=float(omega), xi=float(xi),
                           status='ok', t_ref=t_ref, ref_p=rp, ref_dp=rdp, est_p=np.array(p),

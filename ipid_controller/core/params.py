@@ -48,14 +48,14 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               '[Y, dY, F] driven by the applied alpha*u, with delay prediction) or algebraic '
               '(Jacobi differentiators and eq. (19), as in the paper).', 'str',
               choices=('observer', 'algebraic')),
-    _f('estimator.window_s', 0.2, 'Window (s) of the algebraic differentiators of Y.', 0.02,
+    _f('estimator.window_s', 0.2, 'Window (s) of the algebraic differentiator of dY.', 0.04,
        10.0),
     _f('estimator.f_window_s', 3.0, 'Window T (s) of the algebraic estimate of F (eq. 19).',
        0.04, 10.0),
-    _f('estimator.jacobi_alpha', 1.0, 'Jacobi kernel parameter alpha of the differentiators.',
-       0.0, 10.0),
-    _f('estimator.jacobi_beta', 1.0, 'Jacobi kernel parameter beta of the differentiators.',
-       0.0, 10.0),
+    _f('estimator.jacobi_alpha', 2.0, 'Jacobi parameter alpha (> 0) of the dY differentiator '
+       '(shapes the newest end of the window).', 0.01, 10.0),
+    _f('estimator.jacobi_beta', 2.0, 'Jacobi parameter beta (> 0) of the dY differentiator '
+       '(shapes the oldest end).', 0.01, 10.0),
     ParamSpec('estimator.n_trunc', 0, 'Truncation order N of the differentiators (0: minimal, '
               'delayed; 1: less delay, more noise).', 'int', 0, 3),
     ParamSpec('observer.meas_std', [0.02, 0.02], 'Position noise std (m) on x and y assumed '
