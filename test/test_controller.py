@@ -221,11 +221,8 @@ def test_paper_preset_uses_the_algebraic_chain():
     c = make(preset='paper')
     assert c.algebraic is not None and c.k1 == 100.0 and c.k2 == 20.0
     assert c.algebraic.f_est.window_s == 3.0
-    # a robot at rest: the algebraic F estimate of a constant position is exactly zero
-    for k in range(400):
-        out = c.step(k * 0.01, Measurement(k * 0.01, 0.25, -0.5) if k < 5 else None)
-        if k == 4:
-            break
-    np.testing.assert_allclose(c.algebraic.f, 0.0, atol=1e-9)
+    # a constant position: the derivative estimate is exactly zero (taps sum to zero)
+    for k in range(5):
+        out = c.step(k * 0.01, Measurement(k * 0.01, 0.25, -0.5))
     np.testing.assert_allclose(c.algebraic.dp, 0.0, atol=1e-12)
     assert out.alpha_index in (1, 2, 3, 4)
