@@ -1,0 +1,175 @@
+"""Replay a bag: republish its serialized messages with the recorded timing and QoS.
+
+Each topic gets a publisher with a QoS derived from the recorded offers
+(:func:`ipid_controller.bag.qos.offer_for_playback`); messages are published raw, at
+``t0_wall + (log_time - t0_bag) / rate``. With ``clock_hz`` the player also publishes
+``/clock`` from the bag time, so nodes with ``use_sim_time`` follow the replay.
+"""
+from __future__ import annotations
+
+import os
+import time
+from typing import Any, Callable, Iterable
+
+from rclpy.node import Node
+
+from ipid_controller.bag import qos
+from ipid_controller.bag.errors import BagError
+from ipid_controller.bag.reader import BagReader
+from ipid_controller.bag.rosqos import dict_to_profile, message_class
+
+
+class BagPlayer:
+    """Publish the messages of a bag on ``node``.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Node to create the publishers on (no spinning is needed).
+    path : str or Path
+        Bag directory or ``.mcap`` file.
+    rate : float
+        Playback speed factor (2.0 plays twice as fast); must be > 0.
+    topics : iterable of str, optional
+        Topics to play; all by default. Unknown topics raise :class:`BagError`.
+    start_offset_s : float
+        Skip this many seconds of bag time from its start.
+    clock_hz : float, optional
+        Publish ``/clock`` at this rate from the bag time (``/clock`` in the bag is not replayed
+        then).
+    loop : bool
+        Start again at the end until stopped.
+
+    Raises
+    ------
+    BagError
+        If the bag cannot be read, a topic is unknown, or a value is out of range.
+    """
+
+    def __init__(self, node: Node, path: str | os.PathLike[str], rate: float = 1.0,
+                 topics: Iterable[str] | None = None, start_offset_s: float = 0.0,
+                 clock_hz: float | None = None, loop: bool = False) -> None:
+        if not rate > 0.0 or rate == float('inf'):
+            msg = f'rate must be a positive number, not {rate}.'
+            raise BagError(msg)
+        if not start_offset_s >= 0.0:
+            msg = f'start offset must be >= 0 s, not {start_offset_s}.'
+            raise BagError(msg)
+        if clock_hz is not None and not clock_hz > 0.0:
+            msg = f'clock rate must be > 0 Hz, not {clock_hz}.'
+            raise BagError(msg)
+        self._reader = BagReader(path)
+        wanted = self._reader.check_topics(topics) if topics else list(self._reader.topics)
+        if clock_hz is not None:
+            wanted = [t for t in wanted if t != '/clock']
+        self._node = node
+        self.rate = rate
+        self.loop = loop
+        self.clock_hz = clock_hz
+        self.topics = wanted
+        self.start_ns = self._reader.start_ns + int(start_offset_s * 1e9)
+        self._publishers: dict[str, Any] = {}
+        for name in wanted:
+            info = self._reader.topics[name]
+            cls = message_class(info.type)
+            if cls is None:
+                self._reader.close()
+                msg = f'cannot play {name}: message package of {info.type} is not installed.'
+                raise BagError(msg)
+            profile = dict_to_profile(qos.offer_for_playback(info.offered_qos_profiles))
+            self._publishers[name] = node.create_publisher(cls, name, profile)
+        self._clock_pub = None
+        if clock_hz is not None:
+            from rosgraph_msgs.msg import Clock
+
+            self._clock_pub = node.create_publisher(Clock, '/clock', 10)
+        self.published = 0
+        self.stopped = False
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        """Wait until every publisher has a matched subscription; False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not self.stopped:
+            if all(p.get_subscription_count() > 0 for p in self._publishers.values()):
+                return True
+            time.sleep(0.02)
+        return False
+
+    def _publish_clock(self, bag_ns: int) -> None:
+        from rosgraph_msgs.msg import Clock
+
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(int(bag_ns), 10**9)
+        self._clock_pub.publish(msg)
+
+    def _wait_until(self, target: float, bag_at: Callable[[float], int]) -> None:
+        period = 1.0 / self.clock_hz if self.clock_hz else 0.05
+        while not self.stopped:
+            now = time.monotonic()
+            if self._clock_pub is not None:
+                self._publish_clock(bag_at(now))
+            remaining = target - now
+            if remaining <= 0:
+                return
+            time.sleep(min(remaining, period))
+
+    def play(self, progress: Callable[[int, int], None] | None = None,
+             should_stop: Callable[[], bool] | None = None) -> int:
+        """Play the bag (once, or until stopped with ``loop``); return messages published.
+
+        Parameters
+        ----------
+        progress : callable, optional
+            Called as ``progress(published, bag_time_ns)`` about every second.
+        should_stop : callable, optional
+            Polled between messages and while waiting; playback ends when it returns true.
+        """
+        def stopped() -> bool:
+            if should_stop is not None and should_stop():
+                self.stopped = True
+            return self.stopped
+
+        last_progress = time.monotonic()
+        while not stopped():
+            wall0 = time.monotonic()
+            bag0 = self.start_ns
+
+            def bag_at(now: float) -> int:
+                return bag0 + int((now - wall0) * self.rate * 1e9)
+
+            for message in self._reader.messages(self.topics, start_ns=self.start_ns):
+                target = wall0 + (message.log_time_ns - bag0) / 1e9 / self.rate
+                if self.clock_hz:
+                    self._wait_until(target, bag_at)
+                else:
+                    while not stopped():
+                        remaining = target - time.monotonic()
+                        if remaining <= 0:
+                            break
+                        time.sleep(min(remaining, 0.05))
+                if stopped():
+                    break
+                self._publishers[message.topic].publish(message.data)
+                self.published += 1
+                if progress is not None and time.monotonic() - last_progress >= 1.0:
+                    last_progress = time.monotonic()
+                    progress(self.published, message.log_time_ns)
+            if not self.loop:
+                break
+        return self.published
+
+    def stop(self) -> None:
+        """Ask a running :meth:`play` to return."""
+        self.stopped = True
+
+    def close(self) -> None:
+        """Destroy the publishers and close the bag."""
+        for publisher in self._publishers.values():
+            self._node.destroy_publisher(publisher)
+        if self._clock_pub is not None:
+            self._node.destroy_publisher(self._clock_pub)
+        self._publishers.clear()
+        self._reader.close()
+
+
+__all__ = ['BagPlayer']

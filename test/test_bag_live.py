@@ -1,0 +1,261 @@
+"""Live ROS 2 tests of ``ipid_bag record`` / ``recover`` / ``play`` in an isolated DDS domain."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from typing import Any, Callable
+
+os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(100, 200))
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+import pytest  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from ipid_controller.bag import typesupport  # noqa: E402
+from ipid_controller.bag.check import cross_check  # noqa: E402
+from ipid_controller.bag.reader import BagReader, decode  # noqa: E402
+from ipid_controller.bag.recorder import (BagRecorder, start_recorder_process,  # noqa: E402
+                                          stop_recorder_process)
+from ipid_controller.bag.recover import recover  # noqa: E402
+from ipid_controller.bag.rosqos import message_class  # noqa: E402
+from ipid_controller.bag.topics import DEFAULT_TOPICS  # noqa: E402
+from ipid_controller.bag.writer import BagWriter  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+ENV = dict(os.environ, PYTHONPATH=str(REPO))
+
+
+@pytest.fixture
+def node():
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    test_node = Node(f'bag_test_{os.getpid()}', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(test_node)  # test_node.executor now spins in this context
+    yield test_node
+    executor.shutdown()
+    test_node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float, what: str,
+             spin: Node | None = None) -> None:
+    """Poll ``condition`` (spinning ``spin`` if given) or fail naming ``what``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f'timed out after {timeout_s} s waiting for {what}')
+        if spin is not None:
+            spin.executor.spin_once(timeout_sec=0.01)
+        else:
+            time.sleep(0.01)
+
+
+def twist(i: int) -> Any:
+    from geometry_msgs.msg import Twist
+
+    msg = Twist()
+    msg.linear.x = float(i)
+    return msg
+
+
+def pose(i: int) -> Any:
+    from geometry_msgs.msg import Pose2D
+
+    msg = Pose2D()
+    msg.x = float(i)
+    return msg
+
+
+def publish_at(rate_hz: float, count: int, publish: Callable[[int], None],
+               stop_after: Callable[[int], bool] = lambda i: False) -> int:
+    """Publish ``count`` samples on a fixed wall-clock grid; return how many were sent."""
+    period = 1.0 / rate_hz
+    start = time.monotonic()
+    for i in range(count):
+        delay = start + i * period - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        publish(i)
+        if stop_after(i):
+            return i + 1
+    return count
+
+
+def test_type_hashes_match_ros_type_support(node: Node) -> None:
+    # The RMW reports the hash rosidl generated for the installed package; ours come from
+    # rosbags' typestore. They must agree or a rosbag2 player would refuse our topics.
+    for index, typename in enumerate(sorted(set(DEFAULT_TOPICS.values()))):
+        node.create_publisher(message_class(typename), f'/hash_probe_{index}', 1)
+    for index, typename in enumerate(sorted(set(DEFAULT_TOPICS.values()))):
+        topic = f'/hash_probe_{index}'
+        wait_for(lambda: node.get_publishers_info_by_topic(topic), 5.0, topic)
+        reported = str(node.get_publishers_info_by_topic(topic)[0].topic_type_hash)
+        assert reported == typesupport.type_hash(typename), typename
+
+
+def test_live_record_gets_every_message(node: Node, tmp_path: Path) -> None:
+    from geometry_msgs.msg import Pose2D, Twist
+
+    bag = tmp_path / 'live'
+    cmd_pub = node.create_publisher(Twist, 'cmd_vel', 10)
+    best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    pose_pub = node.create_publisher(Pose2D, 'pose', best_effort)
+    recorder = start_recorder_process(bag, env=ENV, stderr=subprocess.PIPE)
+    try:
+        wait_for(lambda: cmd_pub.get_subscription_count() and pose_pub.get_subscription_count(),
+                 15.0, 'the recorder to subscribe')
+
+        def send(i: int) -> None:
+            cmd_pub.publish(twist(i))
+            pose_pub.publish(pose(i))
+
+        publish_at(100.0, 200, send)
+        time.sleep(0.3)
+    finally:
+        code = stop_recorder_process(recorder)
+    stderr = recorder.stderr.read().decode()
+    assert code == 0, stderr
+    assert 'Traceback' not in stderr
+    assert cross_check(bag) == {'/cmd_vel': 200, '/pose': 200}
+    with BagReader(bag) as reader:
+        topics = reader.topics
+        values = {'/cmd_vel': [], '/pose': []}
+        for message in reader.messages():
+            decoded = decode(message)
+            values[message.topic].append(decoded.linear.x if message.topic == '/cmd_vel'
+                                         else decoded.x)
+    assert values['/cmd_vel'] == [float(i) for i in range(200)]
+    assert values['/pose'] == [float(i) for i in range(200)]
+    # The offered QoS of each publisher is what gets recorded (as rosbag2 does).
+    assert topics['/cmd_vel'].offered_qos_profiles[0]['reliability'] == 'reliable'
+    assert topics['/pose'].offered_qos_profiles[0]['reliability'] == 'best_effort'
+    assert topics['/cmd_vel'].type_description_hash == typesupport.type_hash(
+        'geometry_msgs/msg/Twist')
+
+
+def test_sigkill_then_recover_loses_at_most_one_second(node: Node, tmp_path: Path) -> None:
+    from geometry_msgs.msg import Twist
+
+    bag = tmp_path / 'killed'
+    pub = node.create_publisher(Twist, 'cmd_vel', 10)
+    recorder = start_recorder_process(bag, ['/cmd_vel'], env=ENV)
+    try:
+        wait_for(lambda: pub.get_subscription_count() > 0, 15.0, 'the recorder to subscribe')
+
+        def kill_at(i: int) -> bool:
+            if i == 149:
+                os.kill(recorder.pid, signal.SIGKILL)
+                return True
+            return False
+
+        sent = publish_at(100.0, 300, lambda i: pub.publish(twist(i)), kill_at)
+    finally:
+        recorder.kill()
+        recorder.wait()
+    assert sent == 150
+    assert not (bag / 'metadata.yaml').exists()
+    done = subprocess.run([sys.executable, '-m', 'ipid_controller.bag.cli', 'recover',
+                           str(bag)], capture_output=True, text=True, env=ENV, timeout=30)
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / 'killed_recovered'
+    counts = cross_check(out)
+    with BagReader(out) as reader:
+        kept = [decode(m).linear.x for m in reader.messages()]
+    assert kept == [float(i) for i in range(len(kept))], 'a prefix of what was published'
+    assert sent - len(kept) <= 100, f'lost {sent - len(kept)} messages (> 1 s at 100 Hz)'
+    assert counts == {'/cmd_vel': len(kept)}
+    assert f'/cmd_vel: {len(kept)}' in done.stdout
+
+
+def test_recorder_api_in_process(node: Node, tmp_path: Path) -> None:
+    from std_msgs.msg import Int32
+
+    late = node.create_publisher(Int32, '/ipid/alpha_index', 10)
+    other = node.create_publisher(Int32, '/not_recorded', 10)
+    recorder = BagRecorder(node, tmp_path / 'api', regex=r'^/ipid/')
+    recorder.start()
+    wait_for(lambda: late.get_subscription_count() > 0, 10.0, 'discovery', spin=node)
+    for i in range(20):
+        late.publish(Int32(data=i))
+        other.publish(Int32(data=i))
+        node.executor.spin_once(timeout_sec=0.01)
+    wait_for(lambda: recorder.message_count >= 20, 5.0, 'messages', spin=node)
+    assert recorder.stop() == {'/ipid/alpha_index': 20}
+    assert cross_check(tmp_path / 'api') == {'/ipid/alpha_index': 20}
+
+
+def _receive(node: Node, topic: str, cls: Any, arrivals: list, qos: Any = 100) -> Any:
+    return node.create_subscription(
+        cls, topic, lambda msg: arrivals.append((time.monotonic(), msg)), qos)
+
+
+def test_play_keeps_order_spacing_and_rate(node: Node, tmp_path: Path) -> None:
+    from geometry_msgs.msg import Twist
+    from rosgraph_msgs.msg import Clock
+
+    bag = tmp_path / 'replay'
+    t0 = 1_700_000_000 * 10**9
+    gaps_ms = [20 if i % 2 else 40 for i in range(40)]  # uneven on purpose: 1.2 s in all
+    with BagWriter(bag) as writer:
+        stamp = t0
+        for i, gap in enumerate(gaps_ms):
+            writer.write_msg('/cmd_vel', stamp, 'geometry_msgs/msg/Twist',
+                             {'linear': {'x': float(i)}})
+            writer.write_msg('/other', stamp, 'std_msgs/msg/Int32', {'data': i})
+            stamp += gap * 10**6
+    arrivals: list = []
+    clocks: list = []
+    _receive(node, '/cmd_vel', Twist, arrivals)
+    _receive(node, '/clock', Clock, clocks)
+    player = subprocess.Popen(
+        [sys.executable, '-m', 'ipid_controller.bag.cli', 'play', str(bag), '--rate', '2',
+         '--topics', '/cmd_vel', '--clock', '50', '--wait-for-subscribers', '10', '-q'],
+        env=ENV, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: player.poll() is not None, 20.0, 'the replay to end', spin=node)
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            node.executor.spin_once(timeout_sec=0.01)
+    finally:
+        if player.poll() is None:
+            player.kill()
+        player.wait(timeout=10)
+    assert player.returncode == 0, player.stderr.read()
+    assert [m.linear.x for _, m in arrivals] == [float(i) for i in range(40)]
+    times = [t for t, _ in arrivals]
+    span = times[-1] - times[0]
+    recorded_span = sum(gaps_ms[:-1]) / 1000.0
+    assert span == pytest.approx(recorded_span / 2.0, abs=0.08), 'rate 2 halves the time'
+    measured = [b - a for a, b in zip(times, times[1:])]
+    expected = [g / 2000.0 for g in gaps_ms[:-1]]
+    errors = [abs(m - e) for m, e in zip(measured, expected)]
+    assert statistics.median(errors) < 0.004, 'each gap kept (median error < 4 ms)'
+    # /clock follows bag time at twice wall speed, starting at the first message.
+    stamps = [c.clock.sec * 10**9 + c.clock.nanosec for _, c in clocks]
+    assert len(stamps) > 10 and stamps == sorted(stamps)
+    assert t0 <= stamps[0] and stamps[-1] <= t0 + int(1.3e9)
+
+
+def test_play_ctrl_c_stops_cleanly(tmp_path: Path) -> None:
+    bag = tmp_path / 'long'
+    with BagWriter(bag) as writer:
+        for i in range(100):
+            writer.write_msg('/cmd_vel', 10**18 + i * 10**8, 'geometry_msgs/msg/Twist', {})
+    player = subprocess.Popen([sys.executable, '-m', 'ipid_controller.bag.cli', 'play',
+                               str(bag), '--loop'], env=ENV, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    player.send_signal(signal.SIGINT)
+    player.wait(timeout=10)
+    stderr = player.stderr.read()
+    assert player.returncode == 0, stderr
+    assert 'Traceback' not in stderr and 'published' in stderr
