@@ -28,17 +28,28 @@ from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop
 from ipid_controller.core.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-CONTROLLERS = [('paper', 'paper (literal recipe)'), ('default', 'default (ours)'),
-               ('feedback_linearization', 'feedback linearisation'),
-               ('kanayama', 'Kanayama')]
+# (label, preset, overrides): the four of the issue, then ablations of the default
+CONTROLLERS = [
+    ('(a) paper (literal recipe)', 'paper', {}),
+    ('(b) default (ours)', 'default', {}),
+    ('(c) feedback linearisation', 'feedback_linearization', {}),
+    ('(d) Kanayama', 'kanayama', {}),
+    ('default, heading from velocity only', 'default', {'heading.mode': 'velocity'}),
+    ('default, switching alpha (eq. 10)', 'default', {'alpha.mode': 'switching'}),
+    ('default, algebraic estimators', 'default', {'estimator.type': 'algebraic'}),
+    ('default, no delay compensation', 'default', {'delay.command_s': 0.0}),
+]
 LATENCIES_MS = (0.0, 10.0, 20.0)
 TARGET_RMSE, TARGET_FINAL, TARGET_SPEED = 0.03, 0.03, 0.02
 
 
-def run_cell(scenario, preset: str, latency_ms: float, seeds: int) -> list[dict]:
+def run_cell(scenario, preset: str, overrides: dict, latency_ms: float,
+             seeds: int) -> list[dict]:
+    """Metrics of ``seeds`` runs of one scenario with one controller and latency."""
     ctrl = dict(scenario.controller)
     if preset != 'paper':
         ctrl['delay.command_s'] = latency_ms / 1000.0
+    ctrl.update(overrides)
     loop = LoopModel(cmd_latency_s=latency_ms / 1000.0)
     out = []
     for seed in range(1, seeds + 1):
@@ -49,6 +60,7 @@ def run_cell(scenario, preset: str, latency_ms: float, seeds: int) -> list[dict]
 
 
 def main(argv=None) -> int:
+    """Run every cell, print and write the table."""
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--seeds', type=int, default=20)
     p.add_argument('--out', default=str(ROOT / 'bench' / 'results'))
@@ -58,14 +70,14 @@ def main(argv=None) -> int:
     rows, raw = [], {}
     t0 = time.monotonic()
     n_cells = len(CONTROLLERS) * len(LATENCIES_MS)
-    for i, (preset, label) in enumerate(CONTROLLERS):
+    for i, (label, preset, over) in enumerate(CONTROLLERS):
         for j, lat in enumerate(LATENCIES_MS):
-            tr = run_cell(track, preset, lat, args.seeds)
-            st = run_cell(stab, preset, lat, args.seeds)
+            tr = run_cell(track, preset, over, lat, args.seeds)
+            st = run_cell(stab, preset, over, lat, args.seeds)
             rmse = np.array([m['rmse_m'] for m in tr])
             fin = np.array([m['final_error_m'] for m in st])
             spd = np.array([m['final_speed_mps'] for m in st])
-            raw[f'{preset}@{lat:g}ms'] = {'tracking': tr, 'stabilization': st}
+            raw[f'{label}@{lat:g}ms'] = {'tracking': tr, 'stabilization': st}
             ok_t = rmse.mean() <= TARGET_RMSE
             ok_s = fin.mean() <= TARGET_FINAL and spd.mean() < TARGET_SPEED
             rows.append((label, lat, rmse.mean(), rmse.max(), fin.mean(), spd.mean(),

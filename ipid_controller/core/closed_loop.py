@@ -58,7 +58,8 @@ def sim_from_params(flat: Mapping[str, Any], seed: Optional[int] = None
     """Model and noise from the simulator's flat parameters (``SIM_PARAMS``)."""
     p = validate(flat, SIM_PARAMS, ignore_unknown=('use_sim_time',))
     model = Unicycle(p['initial_pose'], v_max=p['limits.v_max'],
-                     omega_max=p['limits.omega_max'])
+                     omega_max=p['limits.omega_max'], v_scale=p['fault.v_scale'],
+                     omega_scale=p['fault.omega_scale'], omega_bias=p['fault.omega_bias'])
     noise = None
     if p['noise.enabled']:
         std = p['noise.std'] if min(p['noise.std']) >= 0 else None

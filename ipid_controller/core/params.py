@@ -133,6 +133,12 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
     _f('cmd_timeout_s', 0.5, 'A command older than this (s) means stop.', 0.0, 100.0),
     _f('limits.v_max', 3.0, 'Linear velocity limit (m/s).', 1e-3, 100.0),
     _f('limits.omega_max', 10.0, 'Angular velocity limit (rad/s).', 1e-3, 1000.0),
+    _f('fault.v_scale', 1.0, 'Actuator fault: the robot moves at v_scale times the commanded v.',
+       0.0, 10.0),
+    _f('fault.omega_scale', 1.0, 'Actuator fault: the robot turns at omega_scale times the '
+       'commanded omega.', 0.0, 10.0),
+    _f('fault.omega_bias', 0.0, 'Actuator fault: added to the commanded omega (rad/s).', -10.0,
+       10.0),
     ParamSpec('publish_clock', False, 'Publish /clock from the simulation time.', 'bool'),
     _f('time_scale', 1.0, 'Simulated seconds per wall-clock second when publish_clock is true.',
        0.01, 100.0),

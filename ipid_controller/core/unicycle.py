@@ -41,12 +41,17 @@ class Unicycle:
     """Unicycle with exact piecewise-constant command integration and velocity limits."""
 
     def __init__(self, x0: Sequence[float] = (0.0, 0.0, 0.0), t0: float = 0.0,
-                 v_max: float = math.inf, omega_max: float = math.inf) -> None:
+                 v_max: float = math.inf, omega_max: float = math.inf, v_scale: float = 1.0,
+                 omega_scale: float = 1.0, omega_bias: float = 0.0) -> None:
         if v_max <= 0 or omega_max <= 0:
             raise ConfigError(f'limits must be > 0, got v_max={v_max}, omega_max={omega_max}')
         self.x0 = np.asarray(x0, dtype=float).copy()
         self.v_max = float(v_max)
         self.omega_max = float(omega_max)
+        # actuator faults: the robot does v_scale * v and omega_scale * omega + omega_bias
+        self.v_scale = float(v_scale)
+        self.omega_scale = float(omega_scale)
+        self.omega_bias = float(omega_bias)
         self.reset(t0)
 
     def reset(self, t0: float = 0.0) -> None:
@@ -60,8 +65,10 @@ class Unicycle:
         """Apply ``(v, omega)`` from now on (clipped to the limits). Non-finite is ignored."""
         if not (math.isfinite(v) and math.isfinite(omega)):
             return False
-        self.v = min(max(float(v), -self.v_max), self.v_max)
-        self.omega = min(max(float(omega), -self.omega_max), self.omega_max)
+        v = min(max(float(v), -self.v_max), self.v_max)
+        omega = min(max(float(omega), -self.omega_max), self.omega_max)
+        self.v = self.v_scale * v
+        self.omega = self.omega_scale * omega + self.omega_bias
         return True
 
     def advance(self, t: float) -> np.ndarray:
