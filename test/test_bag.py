@@ -213,7 +213,7 @@ def _unfinished_bag(tmp_path: Path, flushes: int, per_flush: int, cut: int) -> P
                          {'linear': {'x': float(k)}})
         if (k + 1) % per_flush == 0:
             writer.flush()
-    writer._stream.flush()  # as a kill -9 would leave it: no summary, no metadata.yaml
+    # Abandoned as a kill -9 leaves it: flushed chunks, no summary, no metadata.yaml.
     path = bag / 'crash_0.mcap'
     data = path.read_bytes()
     path.write_bytes(data[:len(data) - cut])
@@ -253,6 +253,8 @@ def test_recover_cli_reports_counts(tmp_path: Path) -> None:
 
 
 def test_corrupt_chunk_is_an_error_and_recover_stops_there(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
     bag = _unfinished_bag(tmp_path, flushes=4, per_flush=20, cut=0)
     path = bag / 'crash_0.mcap'
     data = bytearray(path.read_bytes())
@@ -266,8 +268,8 @@ def test_corrupt_chunk_is_an_error_and_recover_stops_there(tmp_path: Path) -> No
     good = tmp_path / 'good'
     write_default_bag(good, per_topic=30)
     mcap_file = good / 'good_0.mcap'
-    with BagReader(good) as reader:
-        chunk = reader._summary.chunk_indexes[0]
+    with open(mcap_file, 'rb') as stream:
+        chunk = make_reader(stream).get_summary().chunk_indexes[0]
     data = bytearray(mcap_file.read_bytes())
     middle = chunk.chunk_start_offset + chunk.chunk_length // 2
     data[middle:middle + 8] = b'\xff' * 8

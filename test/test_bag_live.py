@@ -25,7 +25,6 @@ from ipid_controller.bag.check import cross_check  # noqa: E402
 from ipid_controller.bag.reader import BagReader, decode  # noqa: E402
 from ipid_controller.bag.recorder import (BagRecorder, start_recorder_process,  # noqa: E402
                                           stop_recorder_process)
-from ipid_controller.bag.recover import recover  # noqa: E402
 from ipid_controller.bag.rosqos import message_class  # noqa: E402
 from ipid_controller.bag.topics import DEFAULT_TOPICS  # noqa: E402
 from ipid_controller.bag.writer import BagWriter  # noqa: E402
@@ -259,3 +258,60 @@ def test_play_ctrl_c_stops_cleanly(tmp_path: Path) -> None:
     stderr = player.stderr.read()
     assert player.returncode == 0, stderr
     assert 'Traceback' not in stderr and 'published' in stderr
+
+
+def test_sigterm_closes_the_bag(node: Node, tmp_path: Path) -> None:
+    from geometry_msgs.msg import Twist
+
+    bag = tmp_path / 'term'
+    pub = node.create_publisher(Twist, '/ipid/anything', 10)
+    recorder = start_recorder_process(bag, regex='^/ipid/', env=ENV)
+    try:
+        wait_for(lambda: pub.get_subscription_count() > 0, 15.0, 'the recorder to subscribe')
+        publish_at(100.0, 10, lambda i: pub.publish(twist(i)))
+        time.sleep(0.3)
+        recorder.send_signal(signal.SIGTERM)
+        assert recorder.wait(timeout=10) == 0
+    finally:
+        recorder.kill()
+        recorder.wait()
+    assert cross_check(bag) == {'/ipid/anything': 10}
+
+
+def test_record_with_sim_time_follows_played_clock(tmp_path: Path) -> None:
+    # Regression: with use_sim_time the discovery timer must run on wall time, or nothing
+    # is subscribed before /clock starts and the first messages of a replay are lost.
+    source = tmp_path / 'source'
+    t0 = 1_600_000_000 * 10**9
+    with BagWriter(source) as writer:
+        for i in range(30):
+            writer.write_msg('/pose', t0 + i * 20_000_000, 'geometry_msgs/msg/Pose2D',
+                             {'x': float(i)})
+    bag = tmp_path / 'sim'
+    recorder = start_recorder_process(bag, ['/pose'], env=ENV, extra_args=['--use-sim-time'])
+    try:
+        time.sleep(0.5)
+        played = subprocess.run(
+            [sys.executable, '-m', 'ipid_controller.bag.cli', 'play', str(source), '--clock',
+             '--wait-for-subscribers', '10', '-q'], env=ENV, capture_output=True, text=True,
+            timeout=30)
+        assert played.returncode == 0, played.stderr
+        time.sleep(0.3)
+    finally:
+        assert stop_recorder_process(recorder) == 0
+    with BagReader(bag) as reader:
+        messages = list(reader.messages(['/pose']))
+    stamps = [m.log_time_ns for m in messages]
+    assert [decode(m).x for m in messages] == [float(i) for i in range(30)]
+    # Stamped with bag time (from /clock at 100 Hz: within a tick or two), not wall time.
+    assert all(abs(s - (t0 + i * 20_000_000)) < 30_000_000 for i, s in enumerate(stamps))
+
+
+def test_early_sigint_still_leaves_a_valid_bag(tmp_path: Path) -> None:
+    # The run command may stop the recorder right after starting it: exit 0, valid bag.
+    bag = tmp_path / 'parent' / 'early'
+    recorder = start_recorder_process(bag, env=ENV, stderr=subprocess.PIPE)
+    time.sleep(0.4)
+    code = stop_recorder_process(recorder)
+    assert code == 0, recorder.stderr.read().decode()
+    assert cross_check(bag) == {}

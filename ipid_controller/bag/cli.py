@@ -156,16 +156,31 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop_on_signals() -> Any:
+    """Turn SIGINT/SIGTERM into a flag from now on; return the flag's reader."""
+    import signal
+
+    stop = {'flag': False}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop['flag'] = True
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    return lambda: stop['flag']
+
+
 def _cmd_record(args: argparse.Namespace) -> int:
+    should_stop = _stop_on_signals()  # before the slow imports: an early Ctrl-C exits 0
     from ipid_controller.bag.recorder import run_recorder
 
     run_recorder(args.output, args.topics or None, args.regex, args.all_topics,
-                 args.duration, args.use_sim_time, args.quiet, restore_signals=False)
+                 args.duration, args.use_sim_time, args.quiet, should_stop=should_stop)
     return 0
 
 
 def _cmd_play(args: argparse.Namespace) -> int:
-    import signal
+    should_stop = _stop_on_signals()
     import time
 
     import rclpy
@@ -178,13 +193,6 @@ def _cmd_play(args: argparse.Namespace) -> int:
     with BagReader(args.bag) as reader:  # fail on a bad bag or topic before starting ROS
         if args.topics:
             reader.check_topics(args.topics)
-    stop = {'flag': False}
-
-    def on_signal(signum: int, frame: Any) -> None:
-        stop['flag'] = True
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
 
     def say(text: str) -> None:
         if not args.quiet:
@@ -201,12 +209,12 @@ def _cmd_play(args: argparse.Namespace) -> int:
                 args.wait_for_subscribers):
             say(f'not every topic had a subscriber after {args.wait_for_subscribers} s')
         deadline = time.monotonic() + args.delay
-        while time.monotonic() < deadline and not stop['flag']:
+        while time.monotonic() < deadline and not should_stop():
             time.sleep(0.01)
         say(f'playing {len(player.topics)} topics from {args.bag} at rate {args.rate}')
         count = player.play(
             progress=lambda n, t: say(f'{n} messages published, bag time {t / 1e9:.3f}'),
-            should_stop=lambda: stop['flag'])
+            should_stop=should_stop)
         say(f'done: {count} messages published')
     finally:
         if player is not None:
@@ -218,8 +226,10 @@ def _cmd_play(args: argparse.Namespace) -> int:
 
 
 def _ignore_late_signals() -> None:
-    """After a clean stop, a second Ctrl-C while the interpreter exits must not turn exit 0
-    into a KeyboardInterrupt."""
+    """Ignore SIGINT/SIGTERM after a clean stop.
+
+    A second Ctrl-C while the interpreter exits must not turn exit 0 into a KeyboardInterrupt.
+    """
     import signal
 
     for sig in (signal.SIGINT, signal.SIGTERM):

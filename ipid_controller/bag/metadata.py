@@ -26,7 +26,7 @@ class TopicInfo:
     """One topic of a bag: rosbag2's ``topic_metadata`` plus its message count."""
 
     name: str
-    type: str
+    type: str  # noqa: A003 - rosbag2's field name
     offered_qos_profiles: list[dict[str, Any]] = field(default_factory=list)
     type_description_hash: str = ''
     serialization_format: str = 'cdr'

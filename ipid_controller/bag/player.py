@@ -85,6 +85,7 @@ class BagPlayer:
             self._clock_pub = node.create_publisher(Clock, '/clock', 10)
         self.published = 0
         self.stopped = False
+        self._next_clock = 0.0
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
         """Wait until every publisher has a matched subscription; False on timeout."""
@@ -103,15 +104,18 @@ class BagPlayer:
         self._clock_pub.publish(msg)
 
     def _wait_until(self, target: float, bag_at: Callable[[float], int]) -> None:
+        """Sleep until the wall time ``target``, publishing /clock whenever it is due."""
         period = 1.0 / self.clock_hz if self.clock_hz else 0.05
         while not self.stopped:
             now = time.monotonic()
-            if self._clock_pub is not None:
+            if self._clock_pub is not None and now >= self._next_clock:
                 self._publish_clock(bag_at(now))
+                self._next_clock = max(self._next_clock + period, now)
             remaining = target - now
             if remaining <= 0:
                 return
-            time.sleep(min(remaining, period))
+            wake = min(target, self._next_clock) if self._clock_pub is not None else target
+            time.sleep(max(0.0, min(wake - now, 0.05)))
 
     def play(self, progress: Callable[[int, int], None] | None = None,
              should_stop: Callable[[], bool] | None = None) -> int:
@@ -133,6 +137,7 @@ class BagPlayer:
         while not stopped():
             wall0 = time.monotonic()
             bag0 = self.start_ns
+            self._next_clock = wall0
 
             def bag_at(now: float) -> int:
                 return bag0 + int((now - wall0) * self.rate * 1e9)
@@ -162,8 +167,24 @@ class BagPlayer:
         """Ask a running :meth:`play` to return."""
         self.stopped = True
 
+    def wait_for_acks(self, timeout_s: float = 2.0) -> bool:
+        """Wait until reliable subscribers acknowledged everything published (or timeout).
+
+        Without it the last messages can be lost when the process exits right after
+        publishing them.
+        """
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout_s
+        done = True
+        for publisher in self._publishers.values():
+            left = max(0.0, deadline - time.monotonic())
+            done = publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and done
+        return done
+
     def close(self) -> None:
-        """Destroy the publishers and close the bag."""
+        """Wait briefly for acknowledgements, destroy the publishers and close the bag."""
+        self.wait_for_acks()
         for publisher in self._publishers.values():
             self._node.destroy_publisher(publisher)
         if self._clock_pub is not None:

@@ -24,7 +24,7 @@ class BagMessage(NamedTuple):
     """One message of a bag, still serialized."""
 
     topic: str
-    type: str
+    type: str  # noqa: A003 - rosbag2's field name
     log_time_ns: int
     data: bytes
     publish_time_ns: int

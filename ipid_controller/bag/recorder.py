@@ -20,9 +20,10 @@ import sys
 import time
 from typing import Any, Callable, Iterable
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ipid_controller.bag import qos, typesupport
+from ipid_controller.bag import qos
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.rosqos import dict_to_profile, message_class, profile_to_dict
 from ipid_controller.bag.topics import DEFAULT_TOPICS, EXCLUDED_BY_DEFAULT, resolve_topic
@@ -101,8 +102,13 @@ class BagRecorder:
             return
         self.running = True
         self.discover()
-        self._timers.append(self._node.create_timer(self._poll_period_s, self.discover))
-        self._timers.append(self._node.create_timer(self._flush_period_s, self.flush))
+        # Wall-clock (steady) timers: with use_sim_time a ROS-time timer would not fire
+        # before /clock runs, and topics published before it would be missed.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timers.append(self._node.create_timer(self._poll_period_s, self.discover,
+                                                    clock=steady))
+        self._timers.append(self._node.create_timer(self._flush_period_s, self.flush,
+                                                    clock=steady))
 
     def discover(self) -> None:
         """Subscribe to wanted topics that have appeared, typed and QoS'd from the graph."""
@@ -192,13 +198,14 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
                  regex: str | None = None, all_topics: bool = False,
                  duration_s: float | None = None, use_sim_time: bool = False,
                  quiet: bool = False, progress_period_s: float = 3.0,
-                 node_name: str | None = None, restore_signals: bool = True,
-                 ) -> dict[str, int]:
+                 node_name: str | None = None,
+                 should_stop: Callable[[], bool] | None = None) -> dict[str, int]:
     """Record until SIGINT/SIGTERM or ``duration_s``, in this process; return the counts.
 
-    Initializes and shuts down rclpy itself (with its own signal handling), so it is meant
-    for a process of its own, e.g. ``ipid_bag record``. With ``restore_signals`` false, the
-    SIGINT/SIGTERM handlers are left ignoring signals once the bag is closed.
+    Initializes and shuts down rclpy itself, so it is meant for a process of its own, e.g.
+    ``ipid_bag record``. Without ``should_stop`` it handles SIGINT/SIGTERM itself (and restores
+    the previous handlers at the end); with it, it polls ``should_stop()`` and leaves signals
+    to the caller.
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -213,7 +220,12 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
     def on_signal(signum: int, frame: Any) -> None:
         stop['flag'] = True
 
-    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = {}
+    if should_stop is None:
+        old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+        def should_stop() -> bool:
+            return stop['flag']
 
     def say(text: str) -> None:
         if not quiet:
@@ -232,7 +244,7 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
         say(f'recording to {recorder.path}')
         started = time.monotonic()
         next_progress = started + progress_period_s
-        while not stop['flag'] and context.ok():
+        while not should_stop() and context.ok():
             executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
             if duration_s is not None and now - started >= duration_s:
@@ -250,7 +262,7 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
             node.destroy_node()
         rclpy.try_shutdown(context=context)
         for sig, handler in old.items():
-            signal.signal(sig, handler if restore_signals else signal.SIG_IGN)
+            signal.signal(sig, handler)
 
 
 def recorder_command(path: str | os.PathLike[str], topics: Iterable[str] | None = None,

@@ -61,7 +61,7 @@ class BagWriter:
             msg = f'{self.path} exists already, not overwriting.'
             raise BagError(msg)
         try:
-            self.path.mkdir()
+            self.path.mkdir(parents=True)
         except OSError as exc:
             msg = f'cannot create bag directory {self.path}: {exc.strerror}.'
             raise BagError(msg) from None
