@@ -1,0 +1,357 @@
+"""``ipid_controller``: the i-PID controller step as a ROS 2 node.
+
+A thin shell over ``ipid_controller.core.controller.Controller``: messages become a
+``Measurement``, a timer on the node clock calls ``step``, the ``StepOutput`` becomes messages.
+
+Topics (relative names, so namespaces and remapping work):
+
+- subscribes the measurement, kept as the latest one received:
+
+  - ``measurement.type: pose`` (default): ``pose`` (geometry_msgs/Pose2D). Pose2D has no
+    header: with ``measurement.pose_stamp: source`` (default) it is stamped with the DDS
+    source timestamp (the publisher's write time, i.e. the sample time of the simulator or
+    driver) when the node runs on the system clock, else (sim time, or ``receive``) with
+    its receive time on the node clock. The receive time carries the executor's scheduling
+    jitter into the estimates (about +15 % tracking RMSE on a loaded 2-core machine);
+  - ``measurement.type: odom``: ``odom`` (nav_msgs/Odometry), stamped with ``header.stamp``.
+
+  Non-finite or out-of-order measurements are dropped with a throttled warning.
+- publishes at ``rate_hz`` (default 100), each tick:
+
+  - ``cmd_vel`` (geometry_msgs/Twist): ``linear.x`` = v, ``angular.z`` = omega;
+  - ``ipid/u`` (geometry_msgs/Vector3Stamped): x = xi (m/s^2), y = omega (rad/s),
+    z = v (m/s); ``header.stamp`` is the step time ``t_now`` exactly as the controller used it
+    (every tick, also while waiting or timed out);
+  - ``ipid/measurement`` (geometry_msgs/PointStamped): the measurement passed to the step in
+    this tick (only when one was), ``header.stamp`` = its stamp, x, y = the position (m),
+    z = the step time it was passed at, as the core saw it (below), so a re-run from a
+    recording can repeat exactly the same ``step`` calls;
+  - while the controller is running (status ``ok``), stamped ``t_apply = t_now +
+    delay.command_s``, the time the command is computed for: ``reference`` (geometry_msgs/
+    PointStamped: the reference position), ``ipid/estimate`` (nav_msgs/Odometry: estimated
+    position, orientation from the estimated heading, ``twist.linear.x`` = v and
+    ``twist.angular.z`` = omega commanded), ``ipid/f_hat`` (geometry_msgs/Vector3Stamped:
+    x, y = the estimate of F, m/s^2) and ``ipid/alpha_index`` (std_msgs/Int32: the switching
+    index i(theta_hat) of eq. (10), 0 for the other alpha modes).
+
+Time: the core runs on seconds relative to an integer ``time_origin`` (the ``sec`` of the node
+clock at the first step): ``t = (sec - time_origin) + nanosec * 1e-9`` for every stamp, so
+``time_origin = ipid/u.header.stamp.sec - floor(ipid/measurement.point.z)`` of the same step.
+(Epoch times near 1.8e9 s would leave the core 0.2 us of float resolution.)
+
+Parameters: ``CONTROLLER_PARAMS`` and ``REFERENCE_PARAMS`` of ``ipid_controller.core.params``
+plus ``measurement.type`` and ``controller.preset`` (both read-only); ``ipid_controller
+--help`` lists them. A preset gives new defaults, which a parameter file or ``-p`` still
+overrides. A bad value at start-up exits with status 1 and one line naming the parameter; a
+bad dynamic update is rejected with the reason; a good one is applied between two steps.
+
+The reference clock starts at the first valid measurement; no valid measurement for
+``timeouts.measurement_s`` gives a zero Twist and an estimator restart when data returns.
+SIGINT/SIGTERM publish a final zero Twist before the node exits.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+from typing import Any, Optional, Sequence
+
+from geometry_msgs.msg import PointStamped, Pose2D, Twist, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
+from rclpy.time import Time
+from std_msgs.msg import Int32
+
+from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
+                                             PRESETS, StepOutput)
+from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.params import CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS
+from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
+                                        declare_specs, one_line_error, PARAMETER_ERRORS,
+                                        to_python, usage, wants_help)
+
+NODE_NAME = 'ipid_controller'
+
+NODE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('measurement.type', 'pose', 'Measurement: pose (geometry_msgs/Pose2D on pose, '
+              'stamped on receipt) or odom (nav_msgs/Odometry on odom, header stamp). '
+              'Read-only.', 'str', choices=('pose', 'odom')),
+    ParamSpec('measurement.pose_stamp', 'source', 'Stamp of a Pose2D (no header): source '
+              '(the DDS write time of the publisher, i.e. the sample time, when the node runs '
+              'on the system clock; else the receive time) or receive (the receive time). '
+              'Read-only.', 'str', choices=('source', 'receive')),
+    ParamSpec('controller.preset', '', 'Preset of controller settings used as defaults '
+              "('' none). Read-only.", 'str', choices=('',) + tuple(PRESETS)),
+)
+CORE_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_PARAMS + REFERENCE_PARAMS
+ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + CORE_PARAMS
+CORE_NAMES = tuple(s.name for s in CORE_PARAMS)
+
+
+class IpidControllerNode(Node):
+    """The controller node (see the module docstring).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to ``rclpy.node.Node`` (``parameter_overrides``, ``context``, ...).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        check_no_unknown(self, [s.name for s in ALL_PARAMS])
+        node_values = declare_specs(self, NODE_PARAMS,
+                                    read_only=[s.name for s in NODE_PARAMS])
+        self.preset = node_values['controller.preset']
+        self.measurement_type = node_values['measurement.type']
+        self.pose_stamp = node_values['measurement.pose_stamp']
+        declare_specs(self, CORE_PARAMS, defaults=PRESETS.get(self.preset, {}))
+        self.config = ControllerConfig.from_params(current_values(self, CORE_NAMES))
+        self.controller = Controller(self.config)
+
+        self._lock = threading.Lock()
+        self._latest: Optional[tuple[int, Any, float, float]] = None
+        self._fresh = False
+        self._pending: Optional[ControllerConfig] = None
+        self.time_origin: Optional[int] = None
+        self._t_prev_sec = 0
+        self._status = ''
+        self.n_dropped = 0
+        self.n_steps = 0
+
+        self.pub_cmd = self.create_publisher(Twist, 'cmd_vel', 10)
+        self.pub_u = self.create_publisher(Vector3Stamped, 'ipid/u', 10)
+        self.pub_meas = self.create_publisher(PointStamped, 'ipid/measurement', 10)
+        self.pub_ref = self.create_publisher(PointStamped, 'reference', 10)
+        self.pub_est = self.create_publisher(Odometry, 'ipid/estimate', 10)
+        self.pub_f = self.create_publisher(Vector3Stamped, 'ipid/f_hat', 10)
+        self.pub_alpha = self.create_publisher(Int32, 'ipid/alpha_index', 10)
+        if self.measurement_type == 'odom':
+            self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
+        else:
+            self.create_subscription(Pose2D, 'pose', self._on_pose, qos_profile_sensor_data)
+        self.timer = self.create_timer(1.0 / self.config['rate_hz'], self._tick)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.get_logger().info(
+            f'i-PID {self.config["controller.law"]} at {self.config["rate_hz"]:g} Hz, '
+            f'reference {self.get_parameter("reference.type").value}, measurement {self.measurement_type}'
+            + (f', preset {self.preset}' if self.preset else ''))
+
+    # ------------------------------------------------------------------ measurements
+    def _on_pose(self, msg: Pose2D, info: Any = None) -> None:
+        now = self.get_clock().now()
+        stamp = now
+        if self.pose_stamp == 'source' and info is not None and not self._ros_time_active():
+            src = info.get('source_timestamp') if isinstance(info, dict) else None
+            # the publisher's write time, on the same (system) clock: the sample time
+            if src and now.nanoseconds - 1_000_000_000 < src <= now.nanoseconds:
+                stamp = Time(nanoseconds=src, clock_type=now.clock_type)
+        self._offer(stamp.to_msg(), msg.x, msg.y)
+
+    def _ros_time_active(self) -> bool:
+        clock = self.get_clock()
+        return bool(getattr(clock, 'ros_time_is_active', False))
+
+    def _on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        self._offer(msg.header.stamp, p.x, p.y)
+
+    def _offer(self, stamp: Any, x: float, y: float) -> None:
+        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        with self._lock:
+            prev = self._latest[0] if self._latest is not None else None
+            if not (math.isfinite(x) and math.isfinite(y)):
+                reason = f'non-finite measurement ({x}, {y})'
+            elif prev is not None and ns <= prev:
+                reason = f'out-of-order measurement (stamp {ns * 1e-9:.6f} <= {prev * 1e-9:.6f})'
+            else:
+                self._latest = (ns, stamp, x, y)
+                self._fresh = True
+                return
+            self.n_dropped += 1
+        self.get_logger().warn(f'dropping {reason}; {self.n_dropped} dropped so far',
+                               throttle_duration_sec=2.0)
+
+    def core_time(self, stamp: Any) -> float:
+        """Time (s) of a stamp as the core sees it: relative to the integer ``time_origin``.
+
+        The core runs on times relative to a whole second near the start, as the offline loop
+        does (epoch times near 1.8e9 s leave only 0.2 us of float resolution).
+        """
+        return float(stamp.sec - self.time_origin) + stamp.nanosec * 1e-9
+
+    # ------------------------------------------------------------------ control
+    def _tick(self) -> None:
+        now = self.get_clock().now().to_msg()
+        if self.time_origin is None or (now.sec - self.time_origin) < self._t_prev_sec:
+            if self.time_origin is not None:
+                self.get_logger().warn('time jumped back: restarting the controller')
+                self.controller = Controller(self.config)
+                with self._lock:
+                    self._latest, self._fresh = None, False
+            self.time_origin = int(now.sec)
+            self._t_prev_sec = 0
+            self.get_logger().info(f'time origin {self.time_origin} s')
+        t_now = self.core_time(now)
+        self._t_prev_sec = now.sec - self.time_origin
+        with self._lock:
+            pending, self._pending = self._pending, None
+            taken = self._latest if self._fresh else None
+            self._fresh = False
+        if pending is not None:
+            self._swap(pending)
+        m = None
+        if taken is not None:
+            _ns, stamp, x, y = taken
+            m = Measurement(self.core_time(stamp), x, y)
+        out = self.controller.step(t_now, m)
+        self.n_steps += 1
+        self._publish(now, t_now, out, taken, m)
+        if out.status != self._status:
+            log = self.get_logger()
+            if out.status == 'timeout':
+                log.warn(f'no valid measurement for {self.config["timeouts.measurement_s"]:g}'
+                         ' s: zero command')
+            elif out.status == 'ok':
+                log.info('measurements received: controlling')
+            elif out.status == 'reset':
+                log.warn('non-finite command: estimators restarted')
+            self._status = out.status
+
+    def _swap(self, config: ControllerConfig) -> None:
+        old_rate = self.config['rate_hz']
+        kept = self.controller.reconfigure(config)
+        self.config = config
+        if config['rate_hz'] != old_rate:
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = self.create_timer(1.0 / config['rate_hz'], self._tick)
+        self.get_logger().info('parameters applied'
+                               + ('' if kept else ' (estimators restarted)'))
+
+    def _publish(self, now: Any, t_now: float, out: StepOutput, taken: Optional[tuple],
+                 m: Optional[Measurement]) -> None:
+        cmd = Twist()
+        cmd.linear.x = out.v
+        cmd.angular.z = out.omega
+        self.pub_cmd.publish(cmd)
+        u = Vector3Stamped()
+        u.header.stamp = now
+        u.vector.x, u.vector.y, u.vector.z = out.xi, out.omega, out.v
+        self.pub_u.publish(u)
+        if taken is not None and m is not None:
+            pm = PointStamped()
+            pm.header.stamp = taken[1]
+            pm.header.frame_id = 'odom'
+            pm.point.x, pm.point.y, pm.point.z = m.x, m.y, t_now
+            self.pub_meas.publish(pm)
+        if out.status != 'ok':
+            return
+        t_apply_ns = (Time.from_msg(now).nanoseconds
+                      + int(round(self.config['delay.command_s'] * 1e9)))
+        stamp = Time(nanoseconds=t_apply_ns).to_msg()
+        ref = PointStamped()
+        ref.header.stamp = stamp
+        ref.header.frame_id = 'odom'
+        ref.point.x, ref.point.y = float(out.ref_p[0]), float(out.ref_p[1])
+        self.pub_ref.publish(ref)
+        est = Odometry()
+        est.header.stamp = stamp
+        est.header.frame_id = 'odom'
+        est.child_frame_id = 'base_link'
+        est.pose.pose.position.x = float(out.est_p[0])
+        est.pose.pose.position.y = float(out.est_p[1])
+        est.pose.pose.orientation.z = math.sin(0.5 * out.theta_hat)
+        est.pose.pose.orientation.w = math.cos(0.5 * out.theta_hat)
+        est.twist.twist.linear.x = out.v
+        est.twist.twist.angular.z = out.omega
+        self.pub_est.publish(est)
+        f = Vector3Stamped()
+        f.header.stamp = stamp
+        f.vector.x, f.vector.y = float(out.f_hat[0]), float(out.f_hat[1])
+        self.pub_f.publish(f)
+        self.pub_alpha.publish(Int32(data=int(out.alpha_index)))
+
+    def publish_zero(self) -> None:
+        """Publish a zero Twist (used at shutdown)."""
+        self.pub_cmd.publish(Twist())
+
+    # ------------------------------------------------------------------ parameters
+    def _merged(self, params: Sequence[Any]) -> dict[str, Any]:
+        flat = current_values(self, CORE_NAMES)
+        for p in params:
+            if p.name in flat:
+                flat[p.name] = to_python(p.value)
+        return flat
+
+    def _validate_parameters(self, params: Sequence[Any]) -> SetParametersResult:
+        try:
+            ControllerConfig.from_params(self._merged(params))
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: Sequence[Any]) -> None:
+        if not any(p.name in CORE_NAMES for p in params):
+            return
+        config = ControllerConfig.from_params(self._merged([]))
+        with self._lock:
+            self._pending = config
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def main(args: Optional[Sequence[str]] = None) -> int:
+    """Run the controller node until SIGINT/SIGTERM; return the exit code."""
+    if wants_help(args):
+        print(usage('ipid_controller', __doc__.splitlines()[0], ALL_PARAMS,
+                    'topics: pose or odom (in); cmd_vel, reference, ipid/u, ipid/measurement, '
+                    'ipid/estimate, ipid/f_hat, ipid/alpha_index (out)'))
+        return 0
+    try:
+        check_args(args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
+        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
+        return 1
+    # Our own handlers: the context must still be valid to send the final zero Twist.
+    signal.signal(signal.SIGINT, _raise_interrupt)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    node = None
+    code = 0
+    try:
+        node = IpidControllerNode()
+        rclpy.spin(node)
+    except PARAMETER_ERRORS as exc:
+        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if node is not None:
+            try:
+                node.publish_zero()
+                time.sleep(0.05)
+                node.publish_zero()
+                time.sleep(0.05)
+            except Exception:  # noqa: B902 (context already gone: nothing to send)
+                pass
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,251 @@
+"""``sim_unicycle``: the unicycle of eq. (1) as a ROS 2 node, in the manner of turtlesim.
+
+Topics (relative names, so namespaces and remapping work):
+
+- subscribes ``cmd_vel`` (geometry_msgs/Twist): ``linear.x`` = v (m/s), ``angular.z`` = omega
+  (rad/s). The model is integrated exactly up to the arrival time of each command, which then
+  acts from that instant on. Non-finite commands are ignored (throttled warning); the command is
+  clipped to ``limits.*``; a command older than ``cmd_timeout_s`` stops the robot (0 disables).
+- publishes at ``rate_hz``: ``pose`` (geometry_msgs/Pose2D, the noisy measurement), ``odom``
+  (nav_msgs/Odometry, frame ``odom``, child ``base_link``, stamped with the sample time: the same
+  noisy pose with its covariance from the noise std, twist = the applied command) and
+  ``ground_truth`` (nav_msgs/Odometry: the true state, twist = the applied v and omega).
+- ``publish_clock: true``: the simulator owns time. It publishes ``/clock`` and advances the
+  simulated time by ``1 / rate_hz`` per wall tick of ``1 / (rate_hz * time_scale)`` s, so
+  ``time_scale > 1`` runs faster than real time (start the controller with
+  ``-p use_sim_time:=true``).
+- service ``reset`` (std_srvs/Trigger): back to the initial pose, at rest, noise restarted.
+
+Parameters: ``SIM_PARAMS`` of ``ipid_controller.core.params`` (``sim_unicycle --help`` lists
+them). ``initial_pose``, ``cmd_timeout_s`` and ``limits.*`` can change at run time
+(``initial_pose`` takes effect at the next reset); the others are read-only.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any, Optional, Sequence
+
+from geometry_msgs.msg import Pose2D, Twist
+from nav_msgs.msg import Odometry
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_srvs.srv import Trigger
+
+from ipid_controller.core.closed_loop import sim_from_params
+from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.params import SIM_PARAMS
+from ipid_controller.ros_params import (check_args, check_no_unknown, current_values, declare_specs,
+                                        one_line_error, PARAMETER_ERRORS, to_python, usage,
+                                        wants_help)
+
+NODE_NAME = 'sim_unicycle'
+DYNAMIC = ('initial_pose', 'cmd_timeout_s', 'limits.v_max', 'limits.omega_max')
+
+
+def _yaw_quaternion(theta: float) -> tuple[float, float]:
+    """(z, w) of the quaternion of a rotation by ``theta`` about z."""
+    return math.sin(0.5 * theta), math.cos(0.5 * theta)
+
+
+def _stamp(t_s: float) -> Any:
+    return Time(nanoseconds=int(round(t_s * 1e9))).to_msg()
+
+
+class SimUnicycle(Node):
+    """The simulator node (see the module docstring).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to ``rclpy.node.Node`` (``parameter_overrides``, ``context``, ...).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        names = [s.name for s in SIM_PARAMS]
+        check_no_unknown(self, names)
+        read_only = [n for n in names if n not in DYNAMIC]
+        self._params = declare_specs(self, SIM_PARAMS, read_only=read_only)
+        self.model, self.noise, p = sim_from_params(self._params)
+        self.cmd_timeout_s = p['cmd_timeout_s']
+        self.rate_hz = p['rate_hz']
+        self.own_clock = bool(p['publish_clock'])
+        self.time_scale = p['time_scale']
+        self.last_cmd_t: Optional[float] = None
+        self.n_cmd = 0
+        self.n_ignored = 0
+        self.n_stale_stops = 0
+
+        self.pub_pose = self.create_publisher(Pose2D, 'pose', 10)
+        self.pub_odom = self.create_publisher(Odometry, 'odom', 10)
+        self.pub_truth = self.create_publisher(Odometry, 'ground_truth', 10)
+        self.create_subscription(Twist, 'cmd_vel', self._on_cmd, 10)
+        self.create_service(Trigger, 'reset', self._on_reset)
+
+        if self.own_clock:
+            if self.get_parameter('use_sim_time').value:
+                self.get_logger().warn('publish_clock is true: the simulator owns time and '
+                                       'ignores use_sim_time')
+            self.pub_clock = self.create_publisher(ClockMsg, '/clock', 10)
+            self.sim_t = 0.0
+            self.model.reset(self.sim_t)
+            self.timer = self.create_timer(1.0 / (self.rate_hz * self.time_scale), self._tick,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            self.pub_clock = None
+            self.sim_t = self._clock_now()
+            self.model.reset(self.sim_t)
+            self.timer = self.create_timer(1.0 / self.rate_hz, self._tick)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.get_logger().info(
+            f'unicycle at {self.model.x0.tolist()}, {self.rate_hz:g} Hz, noise std '
+            f'{self._noise_std().round(4).tolist()} m'
+            + (f', publishing /clock x{self.time_scale:g}' if self.own_clock else ''))
+
+    # ------------------------------------------------------------------ time
+    def _clock_now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def now_s(self) -> float:
+        """Current simulation time (s)."""
+        return self.sim_t if self.own_clock else self._clock_now()
+
+    def _noise_std(self) -> np.ndarray:
+        return self.noise.std() if self.noise is not None else np.zeros(2)
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_cmd(self, msg: Twist) -> None:
+        v, omega = msg.linear.x, msg.angular.z
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            self.n_ignored += 1
+            self.get_logger().warn(f'ignoring non-finite cmd_vel (v={v}, omega={omega}); '
+                                   f'{self.n_ignored} so far', throttle_duration_sec=2.0)
+            return
+        t = self.now_s()
+        self.model.advance(t)
+        self.model.set_command(v, omega)
+        self.last_cmd_t = t
+        self.n_cmd += 1
+
+    def _tick(self) -> None:
+        if self.own_clock:
+            self.sim_t += 1.0 / self.rate_hz
+            msg = ClockMsg()
+            msg.clock = _stamp(self.sim_t)
+            self.pub_clock.publish(msg)
+        t = self.now_s()
+        if (self.cmd_timeout_s > 0.0 and self.last_cmd_t is not None
+                and t - self.last_cmd_t > self.cmd_timeout_s
+                and (self.model.v != 0.0 or self.model.omega != 0.0)):
+            self.model.advance(self.last_cmd_t + self.cmd_timeout_s)
+            self.model.set_command(0.0, 0.0)
+            self.n_stale_stops += 1
+            self.get_logger().warn(f'no cmd_vel for {self.cmd_timeout_s:g} s: stopping',
+                                   throttle_duration_sec=2.0)
+        state = self.model.advance(t).copy()
+        z = self.noise.sample(state) if self.noise is not None else state.copy()
+        self._publish(t, state, z)
+
+    def _publish(self, t: float, state: np.ndarray, z: np.ndarray) -> None:
+        pose = Pose2D()
+        pose.x, pose.y, pose.theta = float(z[0]), float(z[1]), float(z[2])
+        self.pub_pose.publish(pose)
+        stamp = _stamp(t)
+        std = self._noise_std()
+        theta_std = self.noise.theta_std if self.noise is not None else 0.0
+        cov = [0.0] * 36
+        cov[0], cov[7], cov[35] = float(std[0] ** 2), float(std[1] ** 2), theta_std ** 2
+        self.pub_odom.publish(self._odometry(stamp, z, cov))
+        self.pub_truth.publish(self._odometry(stamp, state, [0.0] * 36))
+
+    def _odometry(self, stamp: Any, pose: np.ndarray, cov: Sequence[float]) -> Odometry:
+        msg = Odometry()
+        msg.header.stamp = stamp
+        msg.header.frame_id = 'odom'
+        msg.child_frame_id = 'base_link'
+        msg.pose.pose.position.x = float(pose[0])
+        msg.pose.pose.position.y = float(pose[1])
+        qz, qw = _yaw_quaternion(float(pose[2]))
+        msg.pose.pose.orientation.z = qz
+        msg.pose.pose.orientation.w = qw
+        msg.pose.covariance = list(cov)
+        msg.twist.twist.linear.x = float(self.model.v)
+        msg.twist.twist.angular.z = float(self.model.omega)
+        return msg
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        t = self.now_s()
+        self.model.reset(t)
+        if self.noise is not None:
+            self.noise.reset()
+        self.last_cmd_t = None
+        response.success = True
+        response.message = f'reset to {self.model.x0.tolist()} at t={t:.3f} s'
+        self.get_logger().info(response.message)
+        return response
+
+    # ------------------------------------------------------------------ parameters
+    def _merged(self, params: Sequence[Any]) -> dict[str, Any]:
+        flat = current_values(self, [s.name for s in SIM_PARAMS])
+        for p in params:
+            if p.name in flat:
+                flat[p.name] = to_python(p.value)
+        return flat
+
+    def _validate_parameters(self, params: Sequence[Any]) -> SetParametersResult:
+        try:
+            sim_from_params(self._merged(params))
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: Sequence[Any]) -> None:
+        _model, _noise, p = sim_from_params(self._merged([]))
+        self.model.x0 = np.asarray(p['initial_pose'], dtype=float)
+        self.model.v_max = p['limits.v_max']
+        self.model.omega_max = p['limits.omega_max']
+        self.model.set_command(self.model.v, self.model.omega)  # re-clip
+        self.cmd_timeout_s = p['cmd_timeout_s']
+
+
+def main(args: Optional[Sequence[str]] = None) -> int:
+    """Run the simulator node until SIGINT/SIGTERM; return the exit code."""
+    if wants_help(args):
+        print(usage('sim_unicycle', __doc__.splitlines()[0], SIM_PARAMS,
+                    'topics: cmd_vel (in), pose, odom, ground_truth, /clock (out); '
+                    'service: reset'))
+        return 0
+    try:
+        check_args(args)
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
+        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
+        return 1
+    node = None
+    code = 0
+    try:
+        node = SimUnicycle()
+        rclpy.spin(node)
+    except PARAMETER_ERRORS as exc:
+        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
