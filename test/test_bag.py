@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from pathlib import Path
 import random
 import subprocess
 import sys
+import tempfile
 
+from hypothesis import given, settings, strategies as st
 import pytest
 import yaml
 
@@ -110,6 +113,26 @@ def test_round_trip_two_independent_readers(tmp_path: Path) -> None:
         assert reader.topics['/cmd_vel'].type_description_hash == TWIST_HASH
     for name in DEFAULT_TOPICS:
         assert got[name] == pytest.approx(sent[name], abs=0.0), name
+
+
+@settings(max_examples=25, deadline=None)
+@given(values=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1,
+                       max_size=20),
+       step_ns=st.integers(min_value=0, max_value=10**12))
+def test_round_trip_any_float_and_spacing(values: list[float], step_ns: int) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / 'prop'
+        with BagWriter(bag) as writer:
+            for i, value in enumerate(values):
+                writer.write_msg('/pose', T0 + i * step_ns, 'geometry_msgs/msg/Pose2D',
+                                 {'x': value, 'theta': -value})
+        with BagReader(bag) as reader:
+            got = [(m.log_time_ns, decode(m)) for m in reader.messages()]
+            assert reader.duration_ns == (len(values) - 1) * step_ns
+    assert [t for t, _ in got] == [T0 + i * step_ns for i in range(len(values))]
+    for value, (_, msg) in zip(values, got):
+        for field, expected in ((msg.x, value), (msg.theta, -value)):
+            assert field == expected or (math.isnan(field) and math.isnan(expected))
 
 
 def test_mcap_layout_matches_rosbag2(tmp_path: Path) -> None:

@@ -194,6 +194,24 @@ class BagRecorder:
         return self.counts
 
 
+def _make_executor(context: Any) -> Any:
+    """Return rclpy's C++ EventsExecutor if there is one, else the SingleThreadedExecutor.
+
+    The EventsExecutor costs about a third of the CPU per message (bench/bench_recorder.py).
+    ``IPID_BAG_EXECUTOR=single`` forces the Python executor.
+    """
+    from rclpy.executors import SingleThreadedExecutor
+
+    if os.environ.get('IPID_BAG_EXECUTOR', 'events') == 'events':
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
 def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
                  regex: str | None = None, all_topics: bool = False,
                  duration_s: float | None = None, use_sim_time: bool = False,
@@ -208,7 +226,6 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
     to the caller.
     """
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
@@ -238,7 +255,7 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
         node = Node(node_name or f'ipid_bag_recorder_{os.getpid()}', context=context,
                     parameter_overrides=[Parameter('use_sim_time', value=use_sim_time)])
         recorder = BagRecorder(node, path, topics, regex, all_topics, log=say)
-        executor = SingleThreadedExecutor(context=context)
+        executor = _make_executor(context)
         executor.add_node(node)
         recorder.start()
         say(f'recording to {recorder.path}')
