@@ -17,6 +17,7 @@ DEFAULT_TOPICS: MappingProxyType[str, str] = MappingProxyType({
     '/ipid/f_hat': 'geometry_msgs/msg/Vector3Stamped',
     '/ipid/alpha_index': 'std_msgs/msg/Int32',
     '/ipid/u': 'geometry_msgs/msg/Vector3Stamped',
+    '/ipid/measurement': 'geometry_msgs/msg/PointStamped',
     '/clock': 'rosgraph_msgs/msg/Clock',
 })
 
