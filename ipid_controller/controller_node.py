@@ -59,6 +59,13 @@ import time
 from typing import Any, Optional, Sequence
 
 from geometry_msgs.msg import PointStamped, Pose2D, Twist, Vector3Stamped
+from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
+                                             PRESETS, StepOutput)
+from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.params import CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS
+from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
+                                        declare_specs, one_line_error, PARAMETER_ERRORS,
+                                        to_python, usage, wants_help)
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -68,14 +75,6 @@ from rclpy.qos import qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from std_msgs.msg import Int32
-
-from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
-                                             PRESETS, StepOutput)
-from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.params import CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS
-from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
-                                        declare_specs, one_line_error, PARAMETER_ERRORS,
-                                        to_python, usage, wants_help)
 
 NODE_NAME = 'ipid_controller'
 
@@ -171,7 +170,8 @@ class IpidControllerNode(Node):
             if not (math.isfinite(x) and math.isfinite(y)):
                 reason = f'non-finite measurement ({x}, {y})'
             elif prev is not None and ns <= prev:
-                reason = f'out-of-order measurement (stamp {ns * 1e-9:.6f} <= {prev * 1e-9:.6f})'
+                reason = (f'out-of-order measurement (stamp {ns * 1e-9:.6f} <= '
+                          f'{prev * 1e-9:.6f})')
             else:
                 self._latest = (ns, stamp, x, y)
                 self._fresh = True

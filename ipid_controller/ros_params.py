@@ -15,15 +15,14 @@ import math
 import sys
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
+from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.params import check_value, ParamSpec
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterAlreadyDeclaredException, ParameterException,
                               ParameterImmutableException, ParameterNotDeclaredException)
 from rclpy.node import Node
-
-from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.params import check_value, ParamSpec
 
 _TYPES = {
     'float': ParameterType.PARAMETER_DOUBLE,

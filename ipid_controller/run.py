@@ -27,12 +27,11 @@ import sys
 import time
 from typing import Any, NoReturn, Optional, Sequence
 
-import numpy as np
-
 from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop, sim_from_params
 from ipid_controller.core.controller import ControllerConfig, PRESETS
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.scenario import load_scenario, Scenario
+import numpy as np
 
 PROG = 'ipid_run'
 DEFAULT_SCENARIO = 'paper_tracking.yaml'
@@ -106,8 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', default=None, metavar='DIR',
                    help='output directory (default: runs/<timestamp>)')
     p.add_argument('--seed', type=_int_in(0, 2 ** 31 - 1), default=None, metavar='N',
-                   help="noise seed of the simulator and the offline loop (default: the "
+                   help='noise seed of the simulator and the offline loop (default: the '
                         "scenario's ipid_offline.seed, else sim_unicycle noise.seed, else 0)")
+    p.add_argument('--offline-seeds', type=_int_in(1, 100), default=5, metavar='N',
+                   help='also run the offline loop for N seeds from SEED and report their '
+                        'mean as the offline prediction (default 5)')
     p.add_argument('--no-record', action='store_true', help='do not record a bag')
     p.add_argument('--domain-id', type=_int_in(0, 232), default=None, metavar='N',
                    help='ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else 0)')
@@ -240,7 +242,6 @@ def loop_model_from(live: dict[str, Any], rate_hz: float) -> LoopModel:
     on ``[0, stall_max_s]`` with the measured frequency and twice the mean excess.
     """
     lat = live['latency_s']
-    ts = 1.0 / rate_hz
     jit = live['jitter_s']['p50']
     n = max(live['samples']['u'] - 1, 1)
     stall_prob = min(live['stalls'] / n, 0.5)
@@ -260,6 +261,7 @@ def _make_monitor(use_sim_time: bool) -> Any:
     from nav_msgs.msg import Odometry
     from rclpy.node import Node
     from rclpy.parameter import Parameter
+    from rclpy.qos import qos_profile_sensor_data
 
     def s(stamp: Any) -> float:
         return stamp.sec + stamp.nanosec * 1e-9
@@ -272,9 +274,12 @@ def _make_monitor(use_sim_time: bool) -> Any:
                 Parameter('use_sim_time', Parameter.Type.BOOL, use_sim_time)])
             self.rec: dict[str, list] = {k: [] for k in ('gt', 'ref', 'u', 'meas', 'odom')}
             self.create_subscription(Odometry, 'ground_truth', self._gt, 100)
-            self.create_subscription(Odometry, 'odom', self._odom, 100)
+            # odom and ipid/u with the QoS the controller and the simulator use (best effort),
+            # so the latencies are what they see
+            self.create_subscription(Odometry, 'odom', self._odom, qos_profile_sensor_data)
             self.create_subscription(PointStamped, 'reference', self._ref, 100)
-            self.create_subscription(Vector3Stamped, 'ipid/u', self._u, 100)
+            self.create_subscription(Vector3Stamped, 'ipid/u', self._u,
+                                     qos_profile_sensor_data)
             self.create_subscription(PointStamped, 'ipid/measurement', self._meas, 100)
 
         def now_s(self) -> float:
@@ -481,7 +486,8 @@ def _fmt(x: Any) -> str:
     return f'{x:.4f}' if isinstance(x, float) else str(x)
 
 
-def report(live: dict[str, Any], offline: dict[str, Any], loop: LoopModel) -> str:
+def report(live: dict[str, Any], offline: dict[str, Any], loop: LoopModel,
+           offline_seeds: Optional[dict[str, Any]] = None) -> str:
     """The side-by-side table printed at the end of a run."""
     rows = ['                      live      offline']
     for k in ('rmse_m', 'max_error_m', 'final_error_m', 'final_speed_mps', 'control_effort'):
@@ -490,7 +496,7 @@ def report(live: dict[str, Any], offline: dict[str, Any], loop: LoopModel) -> st
     lat = live['latency_s']
     ms = 1e3
     rows += [
-        f'live/offline RMSE   {ratio:.3f}',
+        f'live/offline RMSE   {ratio:.3f} (same seed)',
         f'control rate        {live["rate_hz"]:.2f} Hz  (period jitter p50 '
         f'{live["jitter_s"]["p50"] * ms:.3f} ms, p99 {live["jitter_s"]["p99"] * ms:.3f} ms, '
         f'max period {live["period_s"]["max"] * ms:.1f} ms)',
@@ -502,6 +508,12 @@ def report(live: dict[str, Any], offline: dict[str, Any], loop: LoopModel) -> st
         f'{loop.cmd_latency_s * ms:.2f} ms, jitter {loop.jitter_s * ms:.3f} ms, stalls '
         f'{loop.stall_prob:.4f} x {loop.stall_max_s * ms:.1f} ms',
     ]
+    if offline_seeds is not None and len(offline_seeds['seeds']) > 1:
+        n = len(offline_seeds['seeds'])
+        mean = offline_seeds['mean_rmse_m']
+        rows.insert(7, f'offline rmse_m over {n} seeds: {mean:.4f} +- '
+                       f'{offline_seeds["std_rmse_m"]:.4f} '
+                       f'(live/mean {live["rmse_m"] / mean:.3f})')
     return '\n'.join(rows)
 
 
@@ -564,9 +576,17 @@ def _main(args: argparse.Namespace) -> int:
     live = run_live(scen_copy, out, duration, steady, seed, domain, not args.no_record,
                     config['rate_hz'], use_sim_time, args.quiet, stamp_is_sample)
     loop = loop_model_from(live, config['rate_hz'])
-    res = run_closed_loop(ctrl_flat, scenario.sim, duration_s=duration, seed=seed, loop=loop)
-    offline = metrics(res, steady_from_s=steady)
+    runs = []
+    for k in range(args.offline_seeds):
+        res = run_closed_loop(ctrl_flat, scenario.sim, duration_s=duration, seed=seed + k,
+                              loop=loop)
+        runs.append({'seed': seed + k, **metrics(res, steady_from_s=steady)})
+    offline = dict(runs[0])
+    offline.pop('seed')
     offline['rate_hz'] = float(config['rate_hz'])
+    rmses = np.array([r['rmse_m'] for r in runs])
+    offline_seeds = {'seeds': runs, 'mean_rmse_m': float(np.mean(rmses)),
+                     'std_rmse_m': float(np.std(rmses))}
     keys = ('rmse_m', 'max_error_m', 'final_error_m', 'final_speed_mps')
     per_seed = {'seed': seed, **{k: live[k] for k in keys},
                 'live': live, 'offline': offline}
@@ -577,7 +597,9 @@ def _main(args: argparse.Namespace) -> int:
         **{f'mean_{k}': live[k] for k in keys},
         'live': {k: live[k] for k in keys + ('control_effort',)},
         'offline': offline,
+        'offline_seeds': offline_seeds,
         'live_over_offline_rmse': ratio,
+        'live_over_offline_mean_rmse': live['rmse_m'] / offline_seeds['mean_rmse_m'],
         'rate_hz': live['rate_hz'],
         'jitter_p50_s': live['jitter_s']['p50'],
         'jitter_p99_s': live['jitter_s']['p99'],
@@ -586,7 +608,7 @@ def _main(args: argparse.Namespace) -> int:
         'domain_id': domain,
     }
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
-    print(report(live, offline, loop))
+    print(report(live, offline, loop, offline_seeds))
     print(f'{PROG}: wrote {out / "metrics.json"}')
     return 0
 

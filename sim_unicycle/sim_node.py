@@ -2,8 +2,8 @@
 
 Topics (relative names, so namespaces and remapping work):
 
-- subscribes ``cmd_vel`` (geometry_msgs/Twist): ``linear.x`` = v (m/s), ``angular.z`` = omega
-  (rad/s). The model is integrated exactly up to the arrival time of each command, which then
+- subscribes ``cmd_vel`` (geometry_msgs/Twist, best-effort QoS, which matches reliable and
+  best-effort publishers): ``linear.x`` = v (m/s), ``angular.z`` = omega (rad/s). The model is integrated exactly up to the arrival time of each command, which then
   acts from that instant on. Non-finite commands are ignored (throttled warning); the command is
   clipped to ``limits.*``; a command older than ``cmd_timeout_s`` stops the robot (0 disables).
 - publishes at ``rate_hz``: ``pose`` (geometry_msgs/Pose2D, the noisy measurement), ``odom``
@@ -27,6 +27,12 @@ import sys
 from typing import Any, Optional, Sequence
 
 from geometry_msgs.msg import Pose2D, Twist
+from ipid_controller.core.closed_loop import sim_from_params
+from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.params import SIM_PARAMS
+from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
+                                        declare_specs, one_line_error, PARAMETER_ERRORS,
+                                        to_python, usage, wants_help)
 from nav_msgs.msg import Odometry
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -34,16 +40,10 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
-
-from ipid_controller.core.closed_loop import sim_from_params
-from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.params import SIM_PARAMS
-from ipid_controller.ros_params import (check_args, check_no_unknown, current_values, declare_specs,
-                                        one_line_error, PARAMETER_ERRORS, to_python, usage,
-                                        wants_help)
 
 NODE_NAME = 'sim_unicycle'
 DYNAMIC = ('initial_pose', 'cmd_timeout_s', 'limits.v_max', 'limits.omega_max')
@@ -86,7 +86,9 @@ class SimUnicycle(Node):
         self.pub_pose = self.create_publisher(Pose2D, 'pose', 10)
         self.pub_odom = self.create_publisher(Odometry, 'odom', 10)
         self.pub_truth = self.create_publisher(Odometry, 'ground_truth', 10)
-        self.create_subscription(Twist, 'cmd_vel', self._on_cmd, 10)
+        # best effort: a lost command is superseded 10 ms later, whereas a reliable reader
+        # holds every later command until the lost one is resent (~0.2 s measured)
+        self.create_subscription(Twist, 'cmd_vel', self._on_cmd, qos_profile_sensor_data)
         self.create_service(Trigger, 'reset', self._on_reset)
 
         if self.own_clock:

@@ -1,0 +1,292 @@
+"""Integration tests of the nodes: the real executables over DDS in an isolated domain.
+
+Each test starts ``sim_unicycle``, ``ipid_controller`` or ``ipid_run`` as subprocesses with
+``ROS_DOMAIN_ID`` random in 100-230 (for this module) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=
+LOCALHOST``; the test's own node runs in a private ``Context`` on the same domain.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+import random
+import signal
+import subprocess
+import sys
+import time
+from typing import Any, Callable
+
+from geometry_msgs.msg import Pose2D, Twist, Vector3Stamped
+from ipid_controller.controller_node import IpidControllerNode
+import numpy as np
+import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / 'config' / 'paper_tracking.yaml'
+DOMAIN = random.SystemRandom().randint(100, 230)
+ENV = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+           PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in os.environ.get(
+               'PYTHONPATH', '').split(os.pathsep) if p]), PYTHONUNBUFFERED='1')
+PY = sys.executable
+SIM = [PY, '-m', 'sim_unicycle.sim_node']
+CTRL = [PY, '-m', 'ipid_controller.controller_node']
+RUN = [PY, '-m', 'ipid_controller.run']
+
+
+def _start(cmd: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, text=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+class Probe:
+    """The test's node: records cmd_vel and ipid/u with receive times, publishes poses."""
+
+    def __init__(self) -> None:
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context, domain_id=DOMAIN)
+        self.node = Node(f'probe_{os.getpid()}', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.cmd: list[tuple[float, float, float]] = []
+        self.u: list[tuple[float, float, float, float]] = []
+        self.node.create_subscription(Twist, 'cmd_vel', self._on_cmd, 100)
+        self.node.create_subscription(Vector3Stamped, 'ipid/u', self._on_u, 100)
+        self.pose_pub = self.node.create_publisher(Pose2D, 'pose', 10)
+        self.set_client = self.node.create_client(SetParameters,
+                                                  '/ipid_controller/set_parameters')
+
+    def _on_cmd(self, m: Twist) -> None:
+        self.cmd.append((time.monotonic(), m.linear.x, m.angular.z))
+
+    def _on_u(self, m: Vector3Stamped) -> None:
+        s = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        self.u.append((s, m.vector.x, m.vector.y, m.vector.z))
+
+    def spin(self, seconds: float, until: Callable[[], bool] = lambda: False) -> bool:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.005)
+            if until():
+                return True
+        return False
+
+    def set_parameter(self, name: str, value: float) -> Any:
+        assert self.set_client.wait_for_service(timeout_sec=10.0)
+        req = SetParameters.Request()
+        req.parameters = [ParameterMsg(name=name, value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=value))]
+        fut = self.set_client.call_async(req)
+        self.spin(10.0, fut.done)
+        assert fut.done(), f'no answer to set_parameters {name}'
+        return fut.result().results[0]
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.executor.shutdown()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def probe():
+    p = Probe()
+    yield p
+    p.close()
+
+
+# ---------------------------------------------------------------------- without DDS traffic
+@pytest.mark.parametrize('cmd', [SIM, CTRL, RUN], ids=['sim_unicycle', 'ipid_controller',
+                                                       'ipid_run'])
+def test_help(cmd):
+    res = subprocess.run(cmd + ['--help'], env=ENV, capture_output=True, text=True, timeout=30)
+    assert res.returncode == 0, res.stderr
+    assert 'usage' in res.stdout
+    if cmd is not RUN:
+        assert 'rate_hz' in res.stdout  # the parameters are listed
+
+
+BAD_FILES = [
+    ('ipid_controller', {'gains': {'k1': -5.0}}, 'gains.k1'),
+    ('ipid_controller', {'gains': {'k1': 5}}, 'gains.k1'),  # integer for a float
+    ('ipid_controller', {'gains': {'k1': 0.0}}, 'gains.k1'),  # not Hurwitz
+    ('ipid_controller', {'reference': {'type': 'spiral'}}, 'reference.type'),
+    ('ipid_controller', {'gains': {'kl': 1.0}}, 'gains.kl'),  # misspelt
+    ('ipid_controller', {'observer': {'meas_std': [0.02]}}, 'observer.meas_std'),
+    ('sim_unicycle', {'rate_hz': 0.5}, 'rate_hz'),
+    ('sim_unicycle', {'initial_pose': [0.0, 0.0]}, 'initial_pose'),
+]
+
+
+@pytest.mark.parametrize('node,params,name', BAD_FILES,
+                         ids=[f'{n}-{k}' for n, _p, k in BAD_FILES])
+def test_bad_parameter_file(tmp_path, node, params, name):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(yaml.safe_dump({node: {'ros__parameters': params}}))
+    cmd = SIM if node == 'sim_unicycle' else CTRL
+    res = subprocess.run(cmd + ['--ros-args', '--params-file', str(path)], env=ENV,
+                         capture_output=True, text=True, timeout=30)
+    lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+    assert res.returncode != 0
+    assert len(lines) == 1, lines
+    assert name in lines[0] and 'Traceback' not in lines[0]
+
+
+@pytest.mark.parametrize('content', ['gains: [1, 2', 'not a parameter file'])
+def test_malformed_parameter_file(tmp_path, content):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(content)
+    res = subprocess.run(CTRL + ['--ros-args', '--params-file', str(path)], env=ENV,
+                         capture_output=True, text=True, timeout=30)
+    lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+    assert res.returncode != 0 and len(lines) == 1 and str(path) in lines[0], lines
+
+
+def test_run_bad_input(tmp_path):
+    res = subprocess.run(RUN + [str(tmp_path / 'missing.yaml'), '--out', str(tmp_path)],
+                         env=ENV, capture_output=True, text=True, timeout=30)
+    lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+    assert res.returncode != 0 and len(lines) == 1 and 'missing.yaml' in lines[0], lines
+    res = subprocess.run(RUN + ['--duration', '-1'], env=ENV, capture_output=True, text=True,
+                         timeout=30)
+    assert res.returncode != 0 and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_descriptors_from_the_spec_tables():
+    """In-process, private context: ranges and descriptions come from CONTROLLER_PARAMS."""
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    try:
+        node = IpidControllerNode(context=context, parameter_overrides=[
+            Parameter('gains.k1', Parameter.Type.DOUBLE, 30.0)])
+        d = node.describe_parameter('gains.k1')
+        assert d.floating_point_range[0].from_value == 0.0
+        assert 'K1' in d.description
+        assert node.get_parameter('gains.k1').value == 30.0
+        assert node.describe_parameter('measurement.type').read_only
+        assert 'pose' in node.describe_parameter('measurement.type').additional_constraints
+        res = node.set_parameters([Parameter('gains.k2', Parameter.Type.DOUBLE, 0.0)])[0]
+        assert not res.successful and 'Hurwitz' in res.reason
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+# ---------------------------------------------------------------------- over DDS
+def test_live_tracking_matches_offline(tmp_path):
+    """12 s of the paper tracking scenario over DDS: steady-state RMSE (t >= 6 s).
+
+    Bounds: 0.04 m (issue 3) and 1.5 x the offline loop's mean over 5 seeds with the
+    measured latency and jitter (the offline per-seed spread is about +-25 %, and live runs
+    on a loaded 2-core machine measured 0.9-1.2 x; see bench/results/live.md).
+    """
+    doc = yaml.safe_load(SCENARIO.read_text())
+    doc['ipid_offline'] = {'ros__parameters': {'duration_s': 12.0, 'steady_from_s': 6.0}}
+    scen = tmp_path / 'tracking12.yaml'
+    scen.write_text(yaml.safe_dump(doc))
+    out = tmp_path / 'run'
+    res = subprocess.run(RUN + [str(scen), '--out', str(out), '--no-record', '--quiet',
+                                '--domain-id', str(DOMAIN), '--offline-seeds', '5'],
+                         env=ENV, capture_output=True, text=True, timeout=80)
+    assert res.returncode == 0, res.stdout + res.stderr
+    m = json.loads((out / 'metrics.json').read_text())
+    assert (out / 'tracking12.yaml').is_file()
+    live = m['seeds'][0]
+    for key in ('seed', 'rmse_m', 'final_error_m', 'final_speed_mps'):
+        assert key in live
+    assert m['rate_hz'] >= 90.0
+    assert live['rmse_m'] <= 0.04, res.stdout
+    assert live['rmse_m'] <= 1.5 * m['offline_seeds']['mean_rmse_m'], res.stdout
+    assert m['loop_model']['transport_s'] > 0.0 and m['loop_model']['cmd_latency_s'] > 0.0
+
+
+def test_rate_nan_timeout_gains_and_shutdown(probe):
+    sim = _start(SIM + ['--ros-args', '--params-file', str(SCENARIO)])
+    ctrl = _start(CTRL + ['--ros-args', '--params-file', str(SCENARIO)])
+    try:
+        moving = probe.spin(20.0, lambda: len([c for c in probe.cmd if c[1] != 0.0]) > 20)
+        assert moving, 'the controller never commanded the robot'
+
+        # rate: ipid/u stamps over ~3 s
+        n0 = len(probe.u)
+        probe.spin(3.0)
+        stamps = np.array([u[0] for u in probe.u[n0:]])
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        assert rate >= 90.0, rate
+
+        # NaN measurements are dropped: the commands stay finite and keep coming
+        k = len(probe.cmd)
+        for _ in range(20):
+            probe.pose_pub.publish(Pose2D(x=math.nan, y=math.nan, theta=0.0))
+            probe.spin(0.01)
+        probe.spin(0.5)
+        after = probe.cmd[k:]
+        assert len(after) > 40
+        assert all(math.isfinite(v) and math.isfinite(w) for _t, v, w in after)
+        assert any(v != 0.0 for _t, v, _w in after[-20:])
+
+        # timeout: the simulator freezes -> zero Twist within timeouts.measurement_s
+        # (0.25 s) + one period (0.01 s) + 0.1 s delivery slack; restart when data returns
+        k = len(probe.cmd)
+        os.kill(sim.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        probe.spin(0.8)
+        frozen = probe.cmd[k:]
+        zeros = [i for i, (_t, v, w) in enumerate(frozen) if v == 0.0 and w == 0.0]
+        assert zeros, 'no zero Twist after the measurements stopped'
+        first = zeros[0]
+        assert frozen[first][0] - t_stop <= 0.25 + 0.01 + 0.1
+        assert all(v == 0.0 and w == 0.0 for _t, v, w in frozen[first:])
+        os.kill(sim.pid, signal.SIGCONT)
+        k = len(probe.cmd)
+        assert probe.spin(3.0, lambda: any(c[1] != 0.0 for c in probe.cmd[k:])), \
+            'no restart after the measurements came back'
+        probe.spin(1.0)
+
+        # dynamic gain change: a valid gains.k1 is applied and changes the behaviour
+        n0 = len(probe.u)
+        probe.spin(1.0)
+        xi_before = np.array([u[1] for u in probe.u[n0:]])
+        res = probe.set_parameter('gains.k1', 1e5)
+        assert res.successful, res.reason
+        n0 = len(probe.u)
+        probe.spin(1.0)
+        xi_after = np.array([u[1] for u in probe.u[n0:]])
+        rms_before, rms_after = (float(np.sqrt(np.mean(x ** 2)))
+                                 for x in (xi_before, xi_after))
+        assert rms_after > 1.5 * rms_before, (rms_before, rms_after)
+        # invalid values are rejected with the reason
+        res = probe.set_parameter('gains.k1', -1.0)
+        assert not res.successful and 'gains.k1' in res.reason
+        res = probe.set_parameter('gains.k1', 0.0)
+        assert not res.successful and 'Hurwitz' in res.reason
+        assert probe.set_parameter('gains.k1', 25.0).successful
+
+        # SIGTERM: a final zero Twist, exit status 0
+        probe.spin(0.5)
+        ctrl.send_signal(signal.SIGTERM)
+        assert ctrl.wait(5.0) == 0
+        probe.spin(0.3)
+        assert probe.cmd[-1][1:] == (0.0, 0.0)
+    finally:
+        if sim.poll() is None:
+            os.kill(sim.pid, signal.SIGCONT)
+        _stop(ctrl)
+        _stop(sim)
