@@ -141,7 +141,8 @@ class IpidControllerNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(
             f'i-PID {self.config["controller.law"]} at {self.config["rate_hz"]:g} Hz, '
-            f'reference {self.get_parameter("reference.type").value}, measurement {self.measurement_type}'
+            f'reference {self.get_parameter("reference.type").value}, '
+            f'measurement {self.measurement_type}'
             + (f', preset {self.preset}' if self.preset else ''))
 
     # ------------------------------------------------------------------ measurements

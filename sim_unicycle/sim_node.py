@@ -3,8 +3,9 @@
 Topics (relative names, so namespaces and remapping work):
 
 - subscribes ``cmd_vel`` (geometry_msgs/Twist, best-effort QoS, which matches reliable and
-  best-effort publishers): ``linear.x`` = v (m/s), ``angular.z`` = omega (rad/s). The model is integrated exactly up to the arrival time of each command, which then
-  acts from that instant on. Non-finite commands are ignored (throttled warning); the command is
+  best-effort publishers): ``linear.x`` = v (m/s), ``angular.z`` = omega (rad/s). The model
+  is integrated exactly up to the arrival time of each command, which then acts from that
+  instant on. Non-finite commands are ignored (throttled warning); the command is
   clipped to ``limits.*``; a command older than ``cmd_timeout_s`` stops the robot (0 disables).
 - publishes at ``rate_hz``: ``pose`` (geometry_msgs/Pose2D, the noisy measurement), ``odom``
   (nav_msgs/Odometry, frame ``odom``, child ``base_link``, stamped with the sample time: the same
