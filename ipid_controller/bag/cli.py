@@ -1,4 +1,4 @@
-"""``ipid_bag``: record, play, inspect and recover rosbag2 MCAP bags without ros2cli.
+"""``ipid_bag``: record, play, inspect, recover, re-run and report rosbag2 MCAP bags.
 
 Every failure is one line on stderr (``ipid_bag VERB: error: ...``) and a non-zero exit code:
 1 for a bad bag or value, 2 for bad arguments, 3 for an unexpected internal error.
@@ -96,6 +96,48 @@ def build_parser() -> argparse.ArgumentParser:
     rcv.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
     rcv.add_argument('-o', '--output', metavar='OUT',
                      help='new bag directory (default: BAG_recovered next to BAG)')
+
+    rr = verbs.add_parser(
+        'rerun', help='run the controller core again on the recorded measurements',
+        description='Rebuild the step(t_now, measurement) calls of a recorded run from '
+                    '/ipid/u and /ipid/measurement and run the controller core on them. With '
+                    'the recorded parameters (default: the scenario file next to the bag, as '
+                    'ipid_run leaves it) the commands must reproduce the recorded /ipid/u; '
+                    'with other parameters (--params-file, --controller, -p) it writes a new '
+                    'bag with the recorded inputs and what the controller would have '
+                    'commanded. An offline re-run cannot change what the robot did: the '
+                    'measurements and the ground truth stay the recorded ones. The input is '
+                    'never modified.')
+    rr.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
+    rr.add_argument('--params-file', metavar='F',
+                    help='scenario or ipid_controller parameter file to use instead of the '
+                         'recorded parameters')
+    rr.add_argument('--controller', metavar='PRESET',
+                    help='controller preset applied over the parameters (e.g. paper)')
+    rr.add_argument('-p', '--param', action='append', default=[], metavar='NAME=VALUE',
+                    dest='params', help='override one parameter, VALUE as YAML '
+                                        '(e.g. -p gains.k1=50.0); repeatable')
+    rr.add_argument('-o', '--output', metavar='OUT',
+                    help='new bag to write (default with other parameters: BAG_rerun next '
+                         'to BAG); must not exist')
+    rr.add_argument('--tolerance', type=_nonnegative_float, default=1e-9, metavar='TOL',
+                    help='largest |difference| to the recorded commands accepted with the '
+                         'recorded parameters (default 1e-9)')
+
+    rp = verbs.add_parser(
+        'report', help='metrics and figures of a recorded run',
+        description='From the bag alone: metrics.json (the keys of ipid_offline: rmse_m, '
+                    'max_error_m, final_error_m, final_speed_mps, control_effort, plus the '
+                    'achieved rate, step period percentiles, ticks without measurement and '
+                    'dropped messages) and the paper-style PNG figures. Needs /ground_truth, '
+                    '/reference and /ipid/u. The input is never modified.')
+    rp.add_argument('bag', metavar='BAG', help='bag directory or .mcap file (live or re-run)')
+    rp.add_argument('-o', '--output', metavar='DIR',
+                    help='output directory (default: BAG_report next to BAG)')
+    rp.add_argument('--steady-from', type=_nonnegative_float, default=None, metavar='S',
+                    help='start of the steady-state RMSE window, s after the first reference '
+                         '(default 10, or half the run if shorter)')
+    rp.add_argument('--no-figures', action='store_true', help='write metrics.json only')
     return parser
 
 
@@ -153,6 +195,85 @@ def _cmd_recover(args: argparse.Namespace) -> int:
           f'into {result.output}')
     for topic, count in sorted(result.counts.items()):
         print(f'  {topic}: {count}')
+    return 0
+
+
+def _outside(bag: Any, out: Any) -> None:
+    """Refuse an output inside the input bag directory."""
+    root = bag.resolve() if bag.is_dir() else bag.resolve().parent
+    target = out.resolve()
+    if bag.is_dir() and (target == root or root in target.parents):
+        msg = f'{out} is inside the bag {bag}: the input is never modified.'
+        raise BagError(msg)
+
+
+def _cmd_rerun(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ipid_controller.bag import rerun
+    from ipid_controller.bag.reader import BagReader
+
+    bag = Path(args.bag)
+    changed = bool(args.params_file or args.controller or args.params)
+    out = None
+    if args.output or changed:
+        out = Path(args.output) if args.output else bag.with_name(bag.name + '_rerun')
+        if out.exists() or out.is_symlink():
+            msg = f'{out} exists already, not overwriting.'
+            raise BagError(msg)
+        _outside(bag, out)
+    with BagReader(bag) as reader:
+        steps = rerun.recorded_steps(reader)
+        if args.params_file:
+            flat, source = rerun.params_from_file(args.params_file), args.params_file
+        else:
+            flat, source = rerun.find_recorded_params(bag)
+        config, flat = rerun.build_config(flat, args.controller, args.params)
+        outputs = rerun.rerun_steps(steps, config)
+        diff = rerun.compare(steps, outputs)
+        print(f'ipid_bag rerun: {len(steps.ticks)} steps ({steps.n_measurements} with a '
+              f'measurement, {steps.inferred} recovered from other topics), time origin '
+              f'{steps.time_origin} s, parameters from {source}'
+              + (f' with {", ".join(filter(None, [args.controller] + args.params))}'
+                 if args.controller or args.params else ''))
+        first = next((k.recorded_u for k in steps.ticks if k.recorded_u is not None), None)
+        if first is not None and any(first):
+            print('ipid_bag rerun: note: the recording starts after the controller started '
+                  'commanding: the re-run starts from a fresh controller', file=sys.stderr)
+        what = ('re-run with the recorded parameters, compared with' if not changed else
+                'what the controller would have commanded on the recorded measurements '
+                '(the robot motion stays the recorded one), compared with')
+        print(f'ipid_bag rerun: {what} the recorded /ipid/u over {diff.compared} steps: max '
+              f'|difference| xi {diff.xi:.3g}, omega {diff.omega:.3g}, v {diff.v:.3g} '
+              f'(max {diff.max:.3g}' + (f' at t={diff.worst_t:.3f} s)' if diff.max > 0
+                                        else ')'))
+        if out is not None:
+            counts = rerun.write_rerun_bag(reader, steps, outputs, config, flat, out)
+            print(f'ipid_bag rerun: wrote {sum(counts.values())} messages on {len(counts)} '
+                  f'topics to {out}')
+    if not changed and not diff.max <= args.tolerance:
+        print(f'ipid_bag rerun: error: the recorded parameters do not reproduce the recorded '
+              f'commands (max |difference| {diff.max:.3g} > {args.tolerance:g})',
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from ipid_controller.bag.report import write_report
+
+    out, doc = write_report(args.bag, args.output, args.steady_from, not args.no_figures)
+    m = doc['runs'][0]
+    print(f'ipid_bag report: rmse {m["rmse_m"]:.4f} m (t >= {m["steady_from_s"]:g} s), max '
+          f'{m["max_error_m"]:.4f} m, final {m["final_error_m"]:.4f} m, effort '
+          f'{m["control_effort"]:.3f}, {m["rate_hz"]:.2f} Hz (period p50/p99 '
+          f'{m["period_p50_ms"]:.2f}/{m["period_p99_ms"]:.2f} ms), {m["ticks"]} ticks, '
+          f'{m["ticks_without_measurement"]} without measurement, {m["dropped_messages"]} '
+          'dropped measurements')
+    if doc.get('rerun_of'):
+        print(f'ipid_bag report: re-run bag of {doc["rerun_of"]}: the ground truth is the '
+              'recorded motion, not a response to the re-run commands')
+    print(f'ipid_bag report: wrote {out / "metrics.json"}')
     return 0
 
 
@@ -237,7 +358,7 @@ def _ignore_late_signals() -> None:
 
 
 _COMMANDS = {'record': _cmd_record, 'play': _cmd_play, 'info': _cmd_info,
-             'recover': _cmd_recover}
+             'recover': _cmd_recover, 'rerun': _cmd_rerun, 'report': _cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -261,7 +261,8 @@ def compare(steps: RecordedSteps, outputs: Sequence[StepOutput]) -> Difference:
 
 
 # ---------------------------------------------------------------------- parameters
-def _custom_data(bag: Path) -> dict[str, str]:
+def custom_data(bag: Path) -> dict[str, str]:
+    """The ``custom_data`` mapping of a bag directory's ``metadata.yaml`` (empty if none)."""
     import yaml
 
     meta = bag / 'metadata.yaml'
@@ -322,7 +323,7 @@ def find_recorded_params(bag: str | os.PathLike[str]) -> tuple[dict[str, Any], s
         If none or several candidate files are found.
     """
     bag = Path(bag)
-    data = _custom_data(bag) if bag.is_dir() else {}
+    data = custom_data(bag) if bag.is_dir() else {}
     if PARAMS_KEY in data:
         try:
             flat = json.loads(data[PARAMS_KEY])
@@ -479,6 +480,6 @@ def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[S
     return counts
 
 
-__all__ = ['build_config', 'compare', 'Difference', 'find_recorded_params', 'output_messages',
+__all__ = ['build_config', 'compare', 'custom_data', 'Difference', 'find_recorded_params', 'output_messages',
            'params_from_file', 'parse_override', 'recorded_steps', 'RecordedSteps',
            'rerun_steps', 'Tick', 'write_rerun_bag']
