@@ -1,0 +1,212 @@
+"""``ipid_bag rerun`` and ``ipid_bag report`` on a bag recorded from the real nodes.
+
+One module fixture records a live run the way ``ipid_run`` does: the recorder, the
+``ipid_controller`` node and ``sim_unicycle`` as subprocesses on ``config/paper_tracking.yaml``,
+in an isolated DDS domain, the scenario file copied next to the bag. The simulator starts only
+once the recorder has subscribed to the controller's topics, so the bag holds every step.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from ipid_controller.bag.check import cross_check
+from ipid_controller.bag.cli import main
+from ipid_controller.bag.reader import BagReader, read_decoded
+from ipid_controller.bag.rerun import (build_config, compare, find_recorded_params,
+                                       recorded_steps, rerun_steps)
+from ipid_controller.bag.writer import BagWriter
+from ipid_controller.plots import FIGURES
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / 'config' / 'paper_tracking.yaml'
+RUN_S = 4.0
+METRIC_KEYS = ('rmse_m', 'max_error_m', 'final_error_m', 'final_speed_mps', 'control_effort',
+               'rate_hz', 'period_p50_ms', 'period_p99_ms', 'ticks',
+               'ticks_without_measurement', 'dropped_messages')
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(random.SystemRandom().randint(100, 230)),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+    env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + [p for p in env.get(
+        'PYTHONPATH', '').split(os.pathsep) if p])
+    return env
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def digest(path: Path) -> str:
+    """SHA-256 over every file below ``path`` (names and bytes)."""
+    h = hashlib.sha256()
+    for p in sorted(path.rglob('*')) if path.is_dir() else [path]:
+        if p.is_file():
+            h.update(str(p.relative_to(path) if path.is_dir() else p.name).encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope='module')
+def live_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run = tmp_path_factory.mktemp('run')
+    scenario = run / SCENARIO.name
+    shutil.copyfile(SCENARIO, scenario)
+    env = _env()
+    py = sys.executable
+    log_path = run / 'recorder.log'
+    procs = []
+    with open(log_path, 'wb') as log:
+        try:
+            procs.append(subprocess.Popen(
+                [py, '-m', 'ipid_controller.bag.cli', 'record', '-o', str(run / 'bag')],
+                env=env, stdout=log, stderr=log))
+            procs.append(subprocess.Popen(
+                [py, '-m', 'ipid_controller.controller_node', '--ros-args', '--params-file',
+                 str(scenario)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            deadline = time.monotonic() + 20.0
+            while not all(f'subscribed to {t} ' in log_path.read_text()
+                          for t in ('/ipid/u', '/ipid/measurement', '/reference')):
+                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                    pytest.fail('the recorder did not subscribe to the controller topics: '
+                                + log_path.read_text()[-300:])
+                time.sleep(0.05)
+            procs.append(subprocess.Popen(
+                [py, '-m', 'sim_unicycle.sim_node', '--ros-args', '--params-file',
+                 str(scenario)], env=env, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL))
+            deadline = time.monotonic() + 20.0
+            while 'subscribed to /ground_truth ' not in log_path.read_text():
+                if time.monotonic() > deadline:
+                    pytest.fail('the recorder never saw /ground_truth')
+                time.sleep(0.05)
+            time.sleep(RUN_S)
+        finally:
+            for proc in procs[1:] + procs[:1]:  # controller, simulator, then the recorder
+                _stop(proc)
+    return run / 'bag'
+
+
+def test_rerun_with_recorded_parameters_reproduces_commands(live_bag: Path,
+                                                            capsys: pytest.CaptureFixture
+                                                            ) -> None:
+    before = digest(live_bag)
+    with BagReader(live_bag) as reader:
+        steps = recorded_steps(reader)
+    flat, source = find_recorded_params(live_bag)
+    assert Path(source).name == SCENARIO.name
+    config, _ = build_config(flat)
+    diff = compare(steps, rerun_steps(steps, config))
+    # about 100 steps/s over RUN_S s of control, and most steps take a fresh measurement
+    assert diff.compared > 200 and steps.n_measurements > 100
+    # the same float operations on the same inputs: exact in practice, 1e-9 is the contract
+    assert diff.max <= 1e-9, diff
+    assert main(['rerun', str(live_bag)]) == 0
+    out = capsys.readouterr().out
+    assert 'max |difference|' in out and 'parameters from' in out
+    assert not live_bag.with_name('bag_rerun').exists()  # nothing written with recorded params
+    assert digest(live_bag) == before
+
+
+def test_rerun_with_other_gains_writes_a_new_bag(live_bag: Path, tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture) -> None:
+    before = digest(live_bag)
+    out = tmp_path / 'k1_50'
+    assert main(['rerun', str(live_bag), '-p', 'gains.k1=50.0', '-o', str(out)]) == 0
+    assert 'would have commanded' in capsys.readouterr().out
+    counts = cross_check(out)  # rosbags and mcap_ros2 decode every message
+    with BagReader(live_bag) as reader:
+        recorded = {name: t.message_count for name, t in reader.topics.items()}
+    for name in ('/odom', '/pose', '/ground_truth', '/ipid/measurement', '/ipid/u'):
+        assert counts[name] == recorded[name], name
+    for name in ('/cmd_vel', '/reference', '/ipid/estimate', '/ipid/f_hat',
+                 '/ipid/alpha_index'):
+        assert counts[name] > 0, name
+
+    def commands(bag: Path) -> dict[int, tuple[float, float, float]]:
+        return {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec:
+                (m.vector.x, m.vector.y, m.vector.z)
+                for _, _, m in read_decoded(bag, ['/ipid/u'])}
+
+    old, new = commands(live_bag), commands(out)
+    assert set(old) == set(new)
+    gap = max(abs(a - b) for k in old for a, b in zip(old[k], new[k]))
+    assert gap > 1e-3  # halving K1 changes the commands well beyond float noise
+    # the new bag carries its parameters: re-running it reproduces its own commands
+    assert main(['rerun', str(out)]) == 0
+    assert digest(live_bag) == before
+
+
+@pytest.mark.parametrize('which', ['live', 'rerun'])
+def test_report_writes_metrics_and_figures(live_bag: Path, tmp_path: Path, which: str) -> None:
+    bag = live_bag
+    if which == 'rerun':
+        bag = tmp_path / 'paper'
+        assert main(['rerun', str(live_bag), '--controller', 'paper', '-o', str(bag)]) == 0
+    before = digest(bag)
+    out = tmp_path / 'report'
+    assert main(['report', str(bag), '-o', str(out)]) == 0
+    doc = json.loads((out / 'metrics.json').read_text())
+    run = doc['runs'][0]
+    for key in METRIC_KEYS:
+        assert key in run and f'mean_{key}' in doc, key
+    # 100 Hz nominal; a loaded 2-core machine still keeps the median period near 10 ms
+    assert 50.0 < run['rate_hz'] < 150.0 and 5.0 < run['period_p50_ms'] < 20.0
+    assert run['ticks'] > 200 and 0 <= run['ticks_without_measurement'] < run['ticks']
+    # the default controller tracks sin 2t, sin t/2 within decimetres after the transient
+    assert np.isfinite(run['rmse_m']) and run['rmse_m'] < 0.5
+    assert run['max_error_m'] >= run['rmse_m']
+    assert (doc['rerun_of'] is not None) == (which == 'rerun')
+    for stem in FIGURES:
+        assert (out / f'{stem}.png').stat().st_size > 1000, stem
+    assert digest(bag) == before
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'ipid_controller.bag.cli', *args],
+                          capture_output=True, text=True, timeout=60, env=_env())
+
+
+def test_bad_inputs_give_one_line(live_bag: Path, tmp_path: Path) -> None:
+    no_u = tmp_path / 'no_u'
+    with BagWriter(no_u) as writer:
+        writer.write_msg('/pose', 10**9, 'geometry_msgs/msg/Pose2D', {'x': 1.0})
+    existing = tmp_path / 'exists'
+    existing.mkdir()
+    before = {p: digest(p) for p in (live_bag, no_u, existing)}
+    cases = [
+        (('rerun', str(tmp_path / 'missing')), 'does not exist'),
+        (('report', str(tmp_path / 'missing')), 'does not exist'),
+        (('rerun', str(no_u)), '/ipid/u'),
+        (('report', str(no_u), '-o', str(tmp_path / 'r')), '/ground_truth'),
+        (('rerun', str(live_bag), '-p', 'gains.k1=50.0', '-o', str(existing)), 'exists'),
+        (('rerun', str(live_bag), '-p', 'gains.k1=-1.0', '-o', str(tmp_path / 'x')),
+         'gains'),
+        (('rerun', str(live_bag), '-p', 'no.such=1', '-o', str(tmp_path / 'y')), 'no.such'),
+    ]
+    for args, needle in cases:
+        done = _cli(*args)
+        assert done.returncode == 1, (args, done.stderr)
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], (args, done.stderr)
+        assert 'Traceback' not in done.stderr
+    assert not (tmp_path / 'x').exists() and not (tmp_path / 'y').exists()
+    assert {p: digest(p) for p in before} == before
