@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help='run length in s (default: the scenario duration_s, else 20)')
     p.add_argument('--controller', default=None, choices=sorted(PRESETS),
                    help='controller preset applied over the scenario settings '
-                   '(paper = the paper\'s literal recipe)')
+                   "(paper = the paper's literal recipe)")
     p.add_argument('--latency-ms', type=float, default=None,
                    help='command latency of the simulated loop in ms (also told to the '
                    'controller as delay.command_s unless the preset is paper)')

@@ -30,7 +30,6 @@ import numpy as np
 
 from .alpha import alpha_matrix, AlphaMode
 from .errors import ConfigError
-from .f_estimator import AlgebraicFEstimator
 from .observer import AxisObserver, InputHistory
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, unflatten, validate
 from .references import Reference, reference_from_dict

@@ -173,8 +173,8 @@ def check_value(spec: ParamSpec, value: Any) -> Any:
         if spec.length is not None and len(vals) != spec.length:
             raise ConfigError(f'{n} must have {spec.length} numbers, got {len(vals)}')
         for v in vals:
-            if (spec.low is not None and v < spec.low) or (spec.high is not None
-                                                             and v > spec.high):
+            too_low = spec.low is not None and v < spec.low
+            if too_low or (spec.high is not None and v > spec.high):
                 raise ConfigError(f'{n} = {value!r}: each value must be within '
                                   f'[{spec.low}, {spec.high}]')
         return vals
