@@ -480,6 +480,6 @@ def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[S
     return counts
 
 
-__all__ = ['build_config', 'compare', 'custom_data', 'Difference', 'find_recorded_params', 'output_messages',
-           'params_from_file', 'parse_override', 'recorded_steps', 'RecordedSteps',
-           'rerun_steps', 'Tick', 'write_rerun_bag']
+__all__ = ['build_config', 'compare', 'custom_data', 'Difference', 'find_recorded_params',
+           'output_messages', 'params_from_file', 'parse_override', 'recorded_steps',
+           'RecordedSteps', 'rerun_steps', 'Tick', 'write_rerun_bag']
