@@ -102,7 +102,7 @@ def test_round_trip_two_independent_readers(tmp_path: Path) -> None:
     assert sorted(p.name for p in bag.iterdir()) == ['metadata.yaml', 'run1_0.mcap']
     # rosbags and mcap_ros2 both decode everything; counts agree with metadata.yaml.
     counts = cross_check(bag)
-    assert counts == {name: 20 for name in DEFAULT_TOPICS}
+    assert counts == dict.fromkeys(DEFAULT_TOPICS, 20)
     with BagReader(bag) as reader:
         got: dict[str, list] = {name: [] for name in DEFAULT_TOPICS}
         last = 0
@@ -159,7 +159,7 @@ def test_mcap_layout_matches_rosbag2(tmp_path: Path) -> None:
     assert offered[0]['reliability'] == 'reliable' and offered[0]['history'] == 'keep_last'
     assert summary.chunk_indexes, 'chunked with indexes'
     inner = yaml.safe_load(metadata['rosbag2']['serialized_metadata'])
-    assert inner['version'] == 9 and inner['message_count'] == 20
+    assert inner['version'] == 9 and inner['message_count'] == 2 * len(DEFAULT_TOPICS)
     info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert list(info) == ['version', 'storage_identifier', 'duration', 'starting_time',
                           'message_count', 'topics_with_message_count', 'compression_format',
@@ -307,7 +307,7 @@ def test_info_on_bag_dir_and_mcap_file(tmp_path: Path) -> None:
     for target in (bag, bag / 'b_0.mcap'):
         done = run_cli('info', str(target))
         assert done.returncode == 0, done.stderr
-        assert 'Messages:          30' in done.stdout
+        assert f'Messages:          {3 * len(DEFAULT_TOPICS)}' in done.stdout
         assert 'Storage id:        mcap' in done.stdout
         assert 'Duration:          0.020000009s' in done.stdout
         assert done.stdout.count('| Serialization Format: cdr') == len(DEFAULT_TOPICS)
