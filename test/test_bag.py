@@ -309,7 +309,8 @@ def test_info_on_bag_dir_and_mcap_file(tmp_path: Path) -> None:
         assert done.returncode == 0, done.stderr
         assert f'Messages:          {3 * len(DEFAULT_TOPICS)}' in done.stdout
         assert 'Storage id:        mcap' in done.stdout
-        assert 'Duration:          0.020000009s' in done.stdout
+        duration_ns = 20_000_000 + len(DEFAULT_TOPICS) - 1
+        assert f'Duration:          {duration_ns / 1e9:.9f}s' in done.stdout
         assert done.stdout.count('| Serialization Format: cdr') == len(DEFAULT_TOPICS)
 
 
