@@ -52,7 +52,7 @@ def table(rows: list[dict]) -> str:
             'live / offline mean |')
     lines = [head, '|' + '|'.join(['---'] * (head.count('|') - 1)) + '|']
     for i, m in enumerate(rows, 1):
-        s = m['seeds'][0]
+        s = m['runs'][0]
         lat = m['latency_s']
         off_mean = m['offline_seeds']['mean_rmse_m']
         lines.append(
@@ -81,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     for i in range(args.runs):
         out = runs_dir / f'run{i + 1}'
         rows.append(run_once(scenario, args.duration, args.seed + i, args.offline_seeds, out))
-        print(f'run {i + 1}: live RMSE {rows[-1]["seeds"][0]["rmse_m"]:.4f} m', flush=True)
-    lm = [r['loop_model'] for r in rows]
+        print(f'run {i + 1}: live RMSE {rows[-1]["runs"][0]["rmse_m"]:.4f} m', flush=True)
+    lm = [r['loop'] for r in rows]
     text = '\n'.join([
         '# Live loop over DDS (bench/bench_live.py)',
         '',

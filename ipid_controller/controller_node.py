@@ -192,6 +192,8 @@ class IpidControllerNode(Node):
     # ------------------------------------------------------------------ control
     def _tick(self) -> None:
         now = self.get_clock().now().to_msg()
+        if now.sec == 0 and now.nanosec == 0:
+            return  # use_sim_time and no /clock yet
         if self.time_origin is None or (now.sec - self.time_origin) < self._t_prev_sec:
             if self.time_origin is not None:
                 self.get_logger().warn('time jumped back: restarting the controller')

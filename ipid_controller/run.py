@@ -8,8 +8,10 @@ the tracking metrics from ground truth, measures the control rate, the period ji
 latencies, runs the offline loop (``run_closed_loop``) for the same scenario and seed with
 that latency and jitter in its ``LoopModel``, and prints both side by side.
 
-Written to ``--out DIR``: ``metrics.json`` (the keys of ``ipid_offline`` per seed, plus
-``live``/``offline`` sub-dicts, rate, jitter, latency and the loop model used), a copy of the
+Written to ``--out DIR``: ``metrics.json`` (the keys of ``ipid_offline``: ``runs`` with per
+seed ``seed``, ``rmse_m``, ``final_error_m``, ``final_speed_mps``, ... of the live run, each
+with ``live`` and ``offline`` sub-dicts, ``mean_*``, ``loop`` = the offline LoopModel used;
+plus rate, jitter, latency and the offline figures over ``--offline-seeds`` seeds), a copy of the
 scenario file, the node logs and, when recording, the bag.
 """
 from __future__ import annotations
@@ -27,7 +29,8 @@ import sys
 import time
 from typing import Any, NoReturn, Optional, Sequence
 
-from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop, sim_from_params
+from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
+                                              sim_from_params, summarize)
 from ipid_controller.core.controller import ControllerConfig, PRESETS
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.scenario import load_scenario, Scenario
@@ -415,10 +418,22 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
             ctrl_cmd += ['-p', 'use_sim_time:=true']
         children.start('ipid_controller', ctrl_cmd)
         rec = monitor.rec
-        if not _spin_until(executor, lambda: bool(rec['u']) and monitor.count_publishers(
-                'ipid/measurement') > 0, START_TIMEOUT_S, children):
+        def controller_seen() -> bool:
+            # under sim time the controller does not step before the simulator's /clock
+            found = bool(rec['u']) or (use_sim_time and monitor.count_publishers('ipid/u') > 0)
+            return found and monitor.count_publishers('ipid/measurement') > 0
+
+        if not _spin_until(executor, controller_seen, START_TIMEOUT_S, children):
             raise RunError(f'no ipid/u from the controller within {START_TIMEOUT_S:g} s '
                            '(DDS discovery failed?)')
+        if any(name == 'recorder' for name, _p, _l in children.procs):
+            # the recorder must see the first measurement too (a bag re-run needs them all)
+            def recorder_ready() -> bool:
+                return (monitor.count_subscribers('ipid/measurement') >= 2
+                        and monitor.count_subscribers('ipid/u') >= 2)
+
+            if not _spin_until(executor, recorder_ready, 10.0, children) and not quiet:
+                print(f'{PROG}: the recorder has not subscribed yet; starting anyway')
         children.start('sim_unicycle', [py, '-m', 'sim_unicycle.sim_node', '--ros-args',
                                         '--params-file', str(scenario_path),
                                         '-p', f'noise.seed:={seed}'])
@@ -470,7 +485,7 @@ def _record_topics() -> Optional[list[str]]:
         from ipid_controller.bag.topics import DEFAULT_TOPICS
     except Exception:  # noqa: B902 (any failure means: recorder not usable)
         return None
-    return list(DEFAULT_TOPICS) + ['/ipid/measurement']
+    return list(dict.fromkeys(list(DEFAULT_TOPICS) + ['/ipid/measurement']))
 
 
 def _progress(t: float, rec: dict[str, list]) -> str:
@@ -525,6 +540,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except RunError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 2
+    # Ctrl-C and SIGTERM stop the run (and its children) cleanly, also when this process was
+    # started with SIGINT ignored (a background job of a non-interactive shell)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         return _main(args)
@@ -543,7 +561,8 @@ def _main(args: argparse.Namespace) -> int:
     config = ControllerConfig.from_params(ctrl_flat)
     _model, _noise, sim_p = sim_from_params(scenario.sim)
     duration = args.duration if args.duration is not None else scenario.duration_s
-    steady = args.steady_from if args.steady_from is not None else scenario.steady_from_s
+    steady = (args.steady_from if args.steady_from is not None
+              else min(scenario.steady_from_s, 0.5 * duration))  # as ipid_offline
     if not (duration > 0 and math.isfinite(duration)):
         raise RunError(f'ipid_offline.duration_s must be > 0, got {duration!r}')
     seed = args.seed
@@ -559,6 +578,9 @@ def _main(args: argparse.Namespace) -> int:
                            'integer') from None
     out = Path(args.out) if args.out else Path('runs') / datetime.now().strftime(
         '%Y%m%d-%H%M%S')
+    if not args.no_record and (out / 'bag').exists():
+        raise RunError(f'{out / "bag"} exists already, not overwriting (choose another --out '
+                       'or --no-record)')
     try:
         out.mkdir(parents=True, exist_ok=True)
         scen_copy = out / scenario_path.name
@@ -587,15 +609,17 @@ def _main(args: argparse.Namespace) -> int:
     rmses = np.array([r['rmse_m'] for r in runs])
     offline_seeds = {'seeds': runs, 'mean_rmse_m': float(np.mean(rmses)),
                      'std_rmse_m': float(np.std(rmses))}
-    keys = ('rmse_m', 'max_error_m', 'final_error_m', 'final_speed_mps')
-    per_seed = {'seed': seed, **{k: live[k] for k in keys},
-                'live': live, 'offline': offline}
+    keys = ('rmse_m', 'max_error_m', 'final_error_m', 'final_speed_mps', 'control_effort')
+    run = {'seed': seed, **{k: live[k] for k in keys}, 'live': live, 'offline': offline}
     ratio = live['rmse_m'] / offline['rmse_m'] if offline['rmse_m'] > 0 else None
+    preset = scenario.controller.get('controller.preset', '') or 'default'
     doc = {
-        'scenario': str(scenario_path), 'duration_s': duration, 'steady_from_s': steady,
-        'seeds': [per_seed],
-        **{f'mean_{k}': live[k] for k in keys},
-        'live': {k: live[k] for k in keys + ('control_effort',)},
+        # the keys of ipid_offline's metrics.json (per run: the live figures)
+        'scenario': str(scenario_path), 'controller': preset, 'duration_s': duration,
+        'steady_from_s': steady, 'loop': {f: getattr(loop, f) for f in loop.__dataclass_fields__},
+        **summarize([{k: run[k] for k in ('seed',) + keys}]),
+        # and the live run's own
+        'live': {k: live[k] for k in keys},
         'offline': offline,
         'offline_seeds': offline_seeds,
         'live_over_offline_rmse': ratio,
@@ -604,9 +628,9 @@ def _main(args: argparse.Namespace) -> int:
         'jitter_p50_s': live['jitter_s']['p50'],
         'jitter_p99_s': live['jitter_s']['p99'],
         'latency_s': live['latency_s'],
-        'loop_model': {f: getattr(loop, f) for f in loop.__dataclass_fields__},
         'domain_id': domain,
     }
+    doc['runs'] = [run]
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
     print(report(live, offline, loop, offline_seeds))
     print(f'{PROG}: wrote {out / "metrics.json"}')

@@ -208,13 +208,14 @@ def test_live_tracking_matches_offline(tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     m = json.loads((out / 'metrics.json').read_text())
     assert (out / 'tracking12.yaml').is_file()
-    live = m['seeds'][0]
+    live = m['runs'][0]
     for key in ('seed', 'rmse_m', 'final_error_m', 'final_speed_mps'):
         assert key in live
     assert m['rate_hz'] >= 90.0
     assert live['rmse_m'] <= 0.04, res.stdout
     assert live['rmse_m'] <= 1.5 * m['offline_seeds']['mean_rmse_m'], res.stdout
-    assert m['loop_model']['transport_s'] > 0.0 and m['loop_model']['cmd_latency_s'] > 0.0
+    assert m['loop']['transport_s'] > 0.0 and m['loop']['cmd_latency_s'] > 0.0
+    assert m['mean_rmse_m'] == live['rmse_m'] and 'offline' in live and 'live' in live
 
 
 def test_rate_nan_timeout_gains_and_shutdown(probe):
