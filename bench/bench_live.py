@@ -5,8 +5,8 @@ Usage::
     python bench/bench_live.py [SCENARIO] [--runs 3] [--duration 20] [--offline-seeds 5]
 
 Each run uses its own random ROS_DOMAIN_ID (100-230) and seed ``SEED + i``; the table goes to
-stdout and to ``bench/results/live.md``, the per-run metrics.json files under
-``bench/results/live_runs/``.
+stdout and to ``bench/results/live.md``, each run's output (metrics.json, logs, live.npz)
+under ``runs/bench_live/``.
 """
 from __future__ import annotations
 
@@ -22,6 +22,32 @@ import sys
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'bench' / 'results'
+
+NOTES = """\
+Columns: rate and period jitter (|period - 10 ms|) from the `ipid/u` stamps (the step times);
+transport = receipt of `odom` by another process minus its stamp (the sample time); command =
+receipt of `ipid/u` minus its stamp (step time -> a Twist published in the same tick reaches
+another process); sim->ctrl->sim = sample time of the measurement a step used -> that step's
+command received (measurement waiting for the tick + step + transport). All best-effort
+subscriptions, as the nodes use.
+
+What mattered to get the live loop to the offline figures (measured while developing):
+
+- The core must not see epoch times: at 1.8e9 s, `t + 1e-12 == t`, and the controller's
+  applied-command lookup (`Controller._applied`, used by the fused heading to flip the
+  velocity direction when v < 0) then returns zero: the heading estimate drifted whenever the
+  robot reversed and the live loop diverged (RMSE 0.3-10 m). The node now passes times
+  relative to an integer `time_origin` (as the offline loop, which starts at 0).
+- Pose2D stamped on receipt carries the executor's scheduling jitter into the estimates: about
+  1.4 x the offline RMSE on a loaded machine; stamping with the DDS source timestamp (the
+  simulator's write time) brought it to 0.8-1.2 x. Offline, an exponential 3 ms arrival jitter
+  reproduces the +15 %.
+- A reliable `cmd_vel` reader holds every later command while a lost sample is repaired:
+  command latency p99 went to 210 ms and the RMSE to 0.046 m in one run; the simulator's
+  `cmd_vel` subscription is best effort.
+- CPU starvation by other processes on this 2-core machine (load average 3) still shows: one
+  run with 0.6 s of 20-40 ms periods and measurement gaps gave 0.066 m (offline 0.026 m).
+"""
 
 
 def _ms(x: float) -> str:
@@ -76,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--offline-seeds', type=int, default=5)
     args = p.parse_args(argv)
     scenario = Path(args.scenario)
-    runs_dir = RESULTS / 'live_runs'
+    runs_dir = REPO / 'runs' / 'bench_live'
     rows = []
     for i in range(args.runs):
         out = runs_dir / f'run{i + 1}'
@@ -99,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         '',
         table(rows),
         '',
+        NOTES,
     ])
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / 'live.md').write_text(text, encoding='utf-8')

@@ -418,6 +418,7 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
             ctrl_cmd += ['-p', 'use_sim_time:=true']
         children.start('ipid_controller', ctrl_cmd)
         rec = monitor.rec
+
         def controller_seen() -> bool:
             # under sim time the controller does not step before the simulator's /clock
             found = bool(rec['u']) or (use_sim_time and monitor.count_publishers('ipid/u') > 0)

@@ -19,6 +19,7 @@ from typing import Any, Callable
 
 from geometry_msgs.msg import Pose2D, Twist, Vector3Stamped
 from ipid_controller.controller_node import IpidControllerNode
+from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -28,6 +29,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -68,9 +70,13 @@ class Probe:
         self.executor.add_node(self.node)
         self.cmd: list[tuple[float, float, float]] = []
         self.u: list[tuple[float, float, float, float]] = []
+        self.gt: list[tuple[float, float, float, float]] = []
         self.node.create_subscription(Twist, 'cmd_vel', self._on_cmd, 100)
         self.node.create_subscription(Vector3Stamped, 'ipid/u', self._on_u, 100)
+        self.node.create_subscription(Odometry, 'ground_truth', self._on_gt, 100)
         self.pose_pub = self.node.create_publisher(Pose2D, 'pose', 10)
+        self.cmd_pub = self.node.create_publisher(Twist, 'cmd_vel', 10)
+        self.reset_client = self.node.create_client(Trigger, 'reset')
         self.set_client = self.node.create_client(SetParameters,
                                                   '/ipid_controller/set_parameters')
 
@@ -80,6 +86,10 @@ class Probe:
     def _on_u(self, m: Vector3Stamped) -> None:
         s = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
         self.u.append((s, m.vector.x, m.vector.y, m.vector.z))
+
+    def _on_gt(self, m: Odometry) -> None:
+        p = m.pose.pose.position
+        self.gt.append((time.monotonic(), p.x, p.y, m.twist.twist.linear.x))
 
     def spin(self, seconds: float, until: Callable[[], bool] = lambda: False) -> bool:
         end = time.monotonic() + seconds
@@ -201,21 +211,68 @@ def test_live_tracking_matches_offline(tmp_path):
     doc['ipid_offline'] = {'ros__parameters': {'duration_s': 12.0, 'steady_from_s': 6.0}}
     scen = tmp_path / 'tracking12.yaml'
     scen.write_text(yaml.safe_dump(doc))
+
+    def run(out: Path) -> tuple[dict, str]:
+        res = subprocess.run(RUN + [str(scen), '--out', str(out), '--no-record', '--quiet',
+                                    '--domain-id', str(DOMAIN), '--offline-seeds', '5'],
+                             env=ENV, capture_output=True, text=True, timeout=80)
+        assert res.returncode == 0, res.stdout + res.stderr
+        return json.loads((out / 'metrics.json').read_text()), res.stdout
+
     out = tmp_path / 'run'
-    res = subprocess.run(RUN + [str(scen), '--out', str(out), '--no-record', '--quiet',
-                                '--domain-id', str(DOMAIN), '--offline-seeds', '5'],
-                         env=ENV, capture_output=True, text=True, timeout=80)
-    assert res.returncode == 0, res.stdout + res.stderr
-    m = json.loads((out / 'metrics.json').read_text())
+    m, text = run(out)
+    live = m['runs'][0]
+    good = live['rmse_m'] <= min(0.04, 1.5 * m['offline_seeds']['mean_rmse_m'])
+    starved = live['live']['stalls'] > 0.02 * live['live']['samples']['u']
+    if not good and starved:
+        # Other processes starved this 2-core machine (> 2 % of the periods late by more
+        # than 3 ms): that measures the machine, not the loop. Once more.
+        out = tmp_path / 'run_again'
+        m, text = run(out)
     assert (out / 'tracking12.yaml').is_file()
     live = m['runs'][0]
     for key in ('seed', 'rmse_m', 'final_error_m', 'final_speed_mps'):
         assert key in live
     assert m['rate_hz'] >= 90.0
-    assert live['rmse_m'] <= 0.04, res.stdout
-    assert live['rmse_m'] <= 1.5 * m['offline_seeds']['mean_rmse_m'], res.stdout
+    assert live['rmse_m'] <= 0.04, text
+    assert live['rmse_m'] <= 1.5 * m['offline_seeds']['mean_rmse_m'], text
     assert m['loop']['transport_s'] > 0.0 and m['loop']['cmd_latency_s'] > 0.0
     assert m['mean_rmse_m'] == live['rmse_m'] and 'offline' in live and 'live' in live
+
+
+def test_sim_commands_stale_nonfinite_and_reset(probe):
+    """The simulator alone: commands act, NaN is ignored, stale means stop, reset."""
+    sim = _start(SIM + ['--ros-args', '-p', 'noise.enabled:=false', '-p', 'cmd_timeout_s:=0.3'])
+    try:
+        assert probe.spin(15.0, lambda: len(probe.gt) > 5), 'no ground truth'
+        drive = Twist()
+        drive.linear.x = 1.0
+        nan = Twist()
+        nan.linear.x = math.nan
+        for _ in range(30):  # 1 m/s for 0.6 s
+            probe.cmd_pub.publish(drive)
+            probe.spin(0.02)
+        assert probe.gt[-1][3] == 1.0
+        k = len(probe.gt)
+        for _ in range(10):  # NaN commands are ignored: still 1 m/s
+            probe.cmd_pub.publish(nan)
+            probe.spin(0.02)
+        assert all(g[3] == 1.0 for g in probe.gt[k:])
+        t_last = time.monotonic()  # last valid command ~0.2 s ago; timeout 0.3 s
+        probe.spin(0.6)
+        stopped = [g for g in probe.gt if g[0] > t_last and g[3] == 0.0]
+        assert stopped and stopped[0][0] - t_last <= 0.3 + 0.1
+        x_moved = probe.gt[-1][1]
+        assert x_moved > 0.4
+        assert probe.reset_client.wait_for_service(timeout_sec=10.0)
+        fut = probe.reset_client.call_async(Trigger.Request())
+        probe.spin(5.0, fut.done)
+        assert fut.result().success
+        k = len(probe.gt)
+        probe.spin(0.1)
+        assert probe.gt[k:] and abs(probe.gt[-1][1]) < 1e-9 and abs(probe.gt[-1][2]) < 1e-9
+    finally:
+        _stop(sim)
 
 
 def test_rate_nan_timeout_gains_and_shutdown(probe):
