@@ -226,3 +226,41 @@ def test_paper_preset_uses_the_algebraic_chain():
         out = c.step(k * 0.01, Measurement(k * 0.01, 0.25, -0.5))
     np.testing.assert_allclose(c.algebraic.dp, 0.0, atol=1e-12)
     assert out.alpha_index in (1, 2, 3, 4)
+
+
+def test_default_stabilizes_at_the_paper_point_within_target():
+    """Target of the core issue, as means over seeds: final error <= 0.03 m, |v| < 0.02 m/s.
+
+    Single seeds can miss (seed 1 is still moving at 20 s), so like the benchmark this checks
+    the mean, here over 6 seeds (bench/bench_table.py uses 20).
+    """
+    sc = load_scenario(STABILIZATION)
+    for latency in (0.0, 0.02):
+        ms = [metrics(run_closed_loop({**sc.controller, 'delay.command_s': latency}, sc.sim,
+                                      20.0, seed=seed, loop=LoopModel(cmd_latency_s=latency)))
+              for seed in range(1, 7)]
+        assert np.mean([m['final_error_m'] for m in ms]) <= 0.03
+        assert np.mean([m['final_speed_mps'] for m in ms]) < 0.02
+
+
+def test_goal_hold_stops_within_tolerance_and_resumes_beyond():
+    c = make(**{'reference.type': 'point', 'reference.point': [0.0, 0.0]})
+    for k in range(50):
+        out = c.step(k * 0.01, Measurement(k * 0.01, 0.002, 0.0))
+    assert c.holding and out.v == 0.0 and out.omega == 0.0
+    for k in range(50, 200):  # pushed 0.3 m away: the observer follows, the hold lets go
+        out = c.step(k * 0.01, Measurement(k * 0.01, 0.3, 0.0))
+    assert not c.holding and out.v != 0.0
+    moving = make()
+    for k in range(50):
+        moving.step(k * 0.01, Measurement(k * 0.01, 0.0, 0.0))
+    assert not moving.holding  # never for a moving reference
+
+
+def test_noise_std_is_estimated_from_the_data():
+    rng = np.random.default_rng(2)
+    c = make(**{'observer.meas_std_auto': True})
+    for k in range(300):
+        t = k * 0.01
+        c.step(t, Measurement(t, math.sin(t) + rng.normal(0, 0.05), rng.normal(0, 0.01)))
+    np.testing.assert_allclose(np.sqrt(c.observer.r), [0.05, 0.01], rtol=0.2)

@@ -213,3 +213,17 @@ def test_observer_rejects_outlier_and_restarts_after_a_real_jump():
     for k in range(6):
         obs.update(0.51 + 0.01 * k, np.array([3.0, 3.0]), hist)
     np.testing.assert_allclose(obs.z[0], [3.0, 3.0])
+
+
+def test_input_history_lookup_works_at_epoch_times():
+    """At t ~ 1.8e9 s, t + 1e-12 == t: lookups must not depend on tiny offsets."""
+    hist = InputHistory()
+    t0 = 1.8e9
+    hist.push(t0, np.array([1.0, 2.0]))
+    hist.push(t0 + 0.01, np.array([-3.0, 4.0]))
+    np.testing.assert_array_equal(hist.value_at(t0 + 0.005), [1.0, 2.0])
+    np.testing.assert_array_equal(hist.value_at(t0 + 0.01), [-3.0, 4.0])
+    np.testing.assert_array_equal(hist.value_at(t0 - 1.0), [0.0, 0.0])
+    pieces = list(hist.segments(t0 + 0.005, t0 + 0.02))
+    assert [b.tolist() for _h, b in pieces] == [[1.0, 2.0], [-3.0, 4.0]]
+    assert sum(h for h, _b in pieces) == pytest.approx(0.015, abs=1e-6)

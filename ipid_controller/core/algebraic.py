@@ -53,9 +53,7 @@ class AlgebraicEstimator:
         n = grid.shape[0]
         for k, sample in enumerate(grid):
             tg = t_last - (n - 1 - k) * self.ts
-            b = np.zeros(2)
-            for _dur, b in inputs.segments(tg, tg + 1e-9):
-                break
+            b = inputs.value_at(tg)
             self.dp = self.bank.update(sample)[0]
             self.f = self.f_est.update(sample, b)
         self.p = np.asarray(y, dtype=float)

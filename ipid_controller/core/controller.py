@@ -15,7 +15,14 @@ Per step:
 3. ``e = Y''_ref - K2 (Y'_hat - Y'_ref) - K1 (Y_hat - Y_ref)`` at ``t_apply``, and
    ``u = alpha^-1 (e - F_hat)`` (eq. 9) with ``u = [xi, omega]``; ``v`` is integrated from
    ``xi`` over the real elapsed time. Limits on xi, v and omega; the estimators are fed the
-   input actually applied (anti-windup by construction).
+   input actually applied (anti-windup by construction). With the linearizing alpha the
+   observer is fed the acceleration the applied input gives with the estimated heading and the
+   true (integrated) v, ``G(theta_hat, v) u``, rather than ``alpha u`` whose ``v_min`` floor
+   claims a sideways acceleration a unicycle at rest cannot have; F then holds what that
+   model does not know. With the other alphas ``b = alpha u`` as in the paper.
+4. For a stationary reference (a point), the gains ``gains.static_k1/k2`` apply and, with
+   ``hold.enabled``, a goal hold stops the robot within ``hold.tolerance_in_m`` until the
+   estimate leaves ``hold.tolerance_out_m`` (as a goal checker does).
 
 Laws: ``ipid`` (with ``controller.use_f: false`` it is classic feedback linearisation on the
 same estimates), ``kanayama`` (Kanayama et al. 1990 tracking law on the same estimates).
@@ -30,13 +37,14 @@ import numpy as np
 
 from .alpha import alpha_matrix, AlphaMode
 from .errors import ConfigError
-from .observer import AxisObserver, InputHistory
+from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, unflatten, validate
 from .references import Reference, reference_from_dict
 
 PRESETS: dict[str, dict[str, Any]] = {
     'default': {},
-    'paper': {'gains.k1': 100.0, 'gains.k2': 20.0, 'estimator.type': 'algebraic',
+    'paper': {'gains.k1': 100.0, 'gains.k2': 20.0, 'gains.static_k1': 100.0,
+              'gains.static_k2': 20.0, 'hold.enabled': False, 'estimator.type': 'algebraic',
               'estimator.f_window_s': 3.0, 'alpha.mode': 'switching',
               'heading.mode': 'velocity', 'delay.command_s': 0.0},
     'feedback_linearization': {'controller.use_f': False, 'alpha.mode': 'linearizing'},
@@ -100,10 +108,15 @@ class ControllerConfig:
         rest = {k: v for k, v in flat.items() if not k.startswith('reference.')}
         values = validate(rest, CONTROLLER_PARAMS, ignore_unknown)
         ref_values = validate(ref_flat, REFERENCE_PARAMS)
-        k1, k2 = values['gains.k1'], values['gains.k2']
-        if values['controller.law'] == 'ipid' and not (k1 > 0 and k2 > 0):
-            raise ConfigError(f'gains: s^2 + K2 s + K1 must be Hurwitz (K1 > 0 and K2 > 0), '
-                              f'got gains.k1={k1}, gains.k2={k2}')
+        for n1, n2 in (('gains.k1', 'gains.k2'), ('gains.static_k1', 'gains.static_k2')):
+            k1, k2 = values[n1], values[n2]
+            if values['controller.law'] == 'ipid' and not (k1 > 0 and k2 > 0):
+                raise ConfigError(f'gains: s^2 + K2 s + K1 must be Hurwitz (K1 > 0 and K2 > 0),'
+                                  f' got {n1}={k1}, {n2}={k2}')
+        if values['hold.tolerance_out_m'] < values['hold.tolerance_in_m']:
+            raise ConfigError('hold.tolerance_out_m must be >= hold.tolerance_in_m, got '
+                              f'{values["hold.tolerance_out_m"]} < '
+                              f'{values["hold.tolerance_in_m"]}')
         reference = reference_from_dict(unflatten(ref_values)['reference'])
         return cls(values=values, reference=reference)
 
@@ -136,6 +149,7 @@ class Controller:
                 ts=self.ts, window_s=c['estimator.window_s'],
                 f_window_s=c['estimator.f_window_s'], alpha=c['estimator.jacobi_alpha'],
                 beta=c['estimator.jacobi_beta'], n_trunc=c['estimator.n_trunc'])
+        self.noise = NoiseEstimator() if c['observer.meas_std_auto'] else None
         self.inputs = InputHistory()   # applied alpha*u (for the observer)
         self.commands = InputHistory()  # applied (v, omega) (for the heading)
         self.reset()
@@ -177,12 +191,15 @@ class Controller:
         self.theta = float(self.config['heading.initial'])
         self.theta_t = -math.inf
         self.f_hat = np.zeros(2)
+        self.holding = False
         self.timed_out = False
         self.dropped = 0
         self._restart_estimators()
 
     def _restart_estimators(self) -> None:
         self.observer.reset()
+        if self.noise is not None:
+            self.noise.reset()
         if self.algebraic is not None:
             self.algebraic.reset()
         self.inputs.reset()
@@ -213,16 +230,11 @@ class Controller:
         self.theta_t = stamp
         speed = math.hypot(dp[0], dp[1])
         if speed > self.config['heading.v_min']:
-            v_applied = self._applied(stamp)[0]
+            v_applied = self.commands.value_at(stamp)[0]
             th_vel = math.atan2(dp[1], dp[0]) + (math.pi if v_applied < 0.0 else 0.0)
             gain = min(1.0, self.config['heading.gain'] * h)
             self.theta += gain * wrap_angle(th_vel - self.theta)
         self.theta = wrap_angle(self.theta)
-
-    def _applied(self, t: float) -> np.ndarray:
-        for _dur, vw in self.commands.segments(t, t + 1e-12):
-            return vw
-        return np.zeros(2)
 
     def _ingest(self, m: Measurement, t_now: float) -> bool:
         if not self._accept(m, t_now):
@@ -240,6 +252,10 @@ class Controller:
         if not ok:
             self.dropped += 1
             return False
+        if self.noise is not None:
+            r = self.noise.update(y)
+            if r is not None:
+                self.observer.r = r
         self.last_stamp = m.stamp
         self.last_meas = y
         if self.t_start is None:
@@ -299,7 +315,13 @@ class Controller:
         rp, rdp, rddp = self.reference.evaluate(t_ref)
         v_max, w_max, xi_max = c['limits.v_max'], c['limits.omega_max'], c['limits.xi_max']
         v_old = self.v
-        if self.law == 'kanayama':
+        static = not (np.any(rdp) or np.any(rddp))
+        self._update_hold(static, float(np.hypot(*(p - rp))))
+        if self.holding:
+            v_new, omega = 0.0, 0.0
+            xi = (v_new - v_old) / dt if dt > 0 else 0.0
+            a, _a_inv, idx = alpha_matrix(self.alpha_mode, theta, v_old, c['alpha.v_min'])
+        elif self.law == 'kanayama':
             v_cmd, omega = self._kanayama(p, theta, rp, rdp, rddp)
             v_new = min(max(v_cmd, -v_max), v_max)
             if dt > 0:
@@ -308,7 +330,9 @@ class Controller:
             omega = min(max(omega, -w_max), w_max)
             a, _a_inv, idx = alpha_matrix(AlphaMode.LINEARIZING, theta, v_new, c['alpha.v_min'])
         else:
-            e = rddp - self.k2 * (dp - rdp) - self.k1 * (p - rp)
+            k1, k2 = ((c['gains.static_k1'], c['gains.static_k2']) if static
+                      else (self.k1, self.k2))
+            e = rddp - k2 * (dp - rdp) - k1 * (p - rp)
             f_used = f if self.use_f else np.zeros(2)
             a, a_inv, idx = alpha_matrix(self.alpha_mode, theta, v_old, c['alpha.v_min'])
             xi, omega = a_inv @ (e - f_used)
@@ -319,6 +343,9 @@ class Controller:
         if not (math.isfinite(v_new) and math.isfinite(omega)):
             return StepOutput(t=t_now, v=math.nan, omega=math.nan, xi=0.0, status='reset')
         self.v = v_new
+        if self.alpha_mode is AlphaMode.LINEARIZING or self.law == 'kanayama':
+            ct, st = math.cos(theta), math.sin(theta)
+            a = np.array([[ct, -v_new * st], [st, v_new * ct]])  # G(theta_hat, v) applied
         b = a @ np.array([xi, omega])
         self.inputs.push(t_apply, b)
         self.commands.push(t_apply, np.array([v_new, omega]))
@@ -327,6 +354,16 @@ class Controller:
                           status='ok', t_ref=t_ref, ref_p=rp, ref_dp=rdp, est_p=np.array(p),
                           est_dp=np.array(dp), theta_hat=wrap_angle(theta), f_hat=self.f_hat,
                           alpha_index=idx, measurement_accepted=accepted)
+
+    def _update_hold(self, static: bool, error_m: float) -> None:
+        """Goal hold with hysteresis, only for a stationary reference."""
+        c = self.config.values
+        if not (static and c['hold.enabled']):
+            self.holding = False
+        elif self.holding and error_m > c['hold.tolerance_out_m']:
+            self.holding = False
+        elif not self.holding and error_m < c['hold.tolerance_in_m']:
+            self.holding = True
 
     def _kanayama(self, p: np.ndarray, theta: float, rp: np.ndarray, rdp: np.ndarray,
                   rddp: np.ndarray) -> tuple[float, float]:

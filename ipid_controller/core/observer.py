@@ -45,6 +45,13 @@ class InputHistory:
             self._t.popleft()
             self._b.popleft()
 
+    def value_at(self, t: float) -> np.ndarray:
+        """The input acting at time ``t`` (zeros before the first push)."""
+        for k in range(len(self._t) - 1, -1, -1):
+            if self._t[k] <= t:
+                return self._b[k]
+        return np.zeros(2)
+
     def segments(self, t0: float, t1: float) -> Iterator[tuple[float, np.ndarray]]:
         """Yield ``(duration, b)`` pieces covering ``[t0, t1]``."""
         zero = np.zeros(2)
@@ -158,3 +165,38 @@ class AxisObserver:
         if t <= self.t:
             return self.z.copy()
         return self.propagate(self.z, None, self.t, t, inputs)[0]
+
+
+class NoiseEstimator:
+    """Robust running estimate of the white measurement noise variance per axis.
+
+    The second difference ``y[k+1] - 2 y[k] + y[k-1]`` of white noise of variance R has
+    variance 6 R, while a smooth signal sampled at 100 Hz contributes almost nothing to it.
+    The estimate is the median of the squared second differences over the last ``window``
+    samples divided by the median of chi-square(1) (0.45494) and by 6, so outliers barely move
+    it. Recomputed on every sample for the first 30, then every 10th.
+    """
+
+    CHI2_1_MEDIAN = 0.45494
+
+    def __init__(self, window: int = 200, min_samples: int = 5) -> None:
+        self.window = window
+        self.min_samples = min_samples
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self._buf = np.zeros((self.window, 2))
+        self._n = 0
+
+    def update(self, y: np.ndarray) -> np.ndarray | None:
+        """Add a sample; return the new variance estimate (2,) when one was computed."""
+        self._buf[self._n % self.window] = y
+        self._n += 1
+        n = min(self._n, self.window)
+        if n < self.min_samples or (self._n >= 30 and self._n % 10):
+            return None
+        idx = (self._n - n + np.arange(n)) % self.window  # oldest first
+        y_seq = self._buf[idx]
+        d2 = y_seq[2:] - 2.0 * y_seq[1:-1] + y_seq[:-2]
+        return np.maximum(np.median(d2 ** 2, axis=0) / self.CHI2_1_MEDIAN / 6.0, 1e-10)

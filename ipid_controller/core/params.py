@@ -41,6 +41,15 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               'bool'),
     _f('gains.k1', 25.0, 'K1 of eq. (9) (1/s^2); s^2 + K2 s + K1 must be Hurwitz.', 0.0, 1e6),
     _f('gains.k2', 10.0, 'K2 of eq. (9) (1/s).', 0.0, 1e4),
+    _f('gains.static_k1', 1.0, 'K1 used while the reference is stationary (a point): a lower '
+       'bandwidth for a noisy goal where the unicycle cannot move sideways.', 0.0, 1e6),
+    _f('gains.static_k2', 2.0, 'K2 used while the reference is stationary.', 0.0, 1e4),
+    ParamSpec('hold.enabled', True, 'Goal hold for stationary references: stop (v = omega = 0) '
+              'once the estimated position is within hold.tolerance_in_m, resume beyond '
+              'hold.tolerance_out_m (like a goal checker). false: the plain i-PID law.',
+              'bool'),
+    _f('hold.tolerance_in_m', 0.01, 'Goal hold: enter within this distance (m).', 0.0, 100.0),
+    _f('hold.tolerance_out_m', 0.05, 'Goal hold: leave beyond this distance (m).', 0.0, 100.0),
     _f('kanayama.kx', 3.0, 'Kanayama longitudinal gain (1/s).', 0.0, 1e3),
     _f('kanayama.ky', 25.0, 'Kanayama lateral gain (1/m^2).', 0.0, 1e4),
     _f('kanayama.ktheta', 8.0, 'Kanayama heading gain (1/m).', 0.0, 1e3),
@@ -60,7 +69,10 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               'delayed; 1: less delay, more noise).', 'int', 0, 3),
     ParamSpec('observer.meas_std', [0.02, 0.02], 'Position noise std (m) on x and y assumed '
               'by the observer.', 'float_list', 1e-6, 100.0, length=2),
-    _f('observer.q_f', 50.0, 'Random-walk intensity of F (m^2/s^5): observer bandwidth.',
+    ParamSpec('observer.meas_std_auto', True, 'Estimate the position noise std from the data '
+              '(robust second differences of the last 200 samples) instead of '
+              'observer.meas_std.', 'bool'),
+    _f('observer.q_f', 0.01, 'Random-walk intensity of F (m^2/s^5): observer bandwidth.',
        1e-9, 1e9),
     _f('observer.q_v', 0.0, 'Extra acceleration noise on dY (m^2/s^3).', 0.0, 1e6),
     _f('observer.gate_sigma', 8.0, 'Reject measurements whose innovation exceeds this many '
