@@ -635,7 +635,21 @@ def _main(args: argparse.Namespace) -> int:
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
     print(report(live, offline, loop, offline_seeds))
     print(f'{PROG}: wrote {out / "metrics.json"}')
+    if (out / 'bag').is_dir():
+        _report_bag(out)
     return 0
+
+
+def _report_bag(out: Path) -> None:
+    """Report from the bag alone (``ipid_bag report``) into ``out/report``."""
+    from .bag.errors import BagError
+    from .bag.report import write_report
+    try:
+        report_dir, _metrics = write_report(out / 'bag', out / 'report')
+    except BagError as exc:
+        print(f'{PROG}: no report from the bag: {exc}')
+        return
+    print(f'{PROG}: report from the bag (metrics.json, figures) in {report_dir}')
 
 
 if __name__ == '__main__':
