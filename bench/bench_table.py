@@ -38,6 +38,8 @@ CONTROLLERS = [
     ('default, switching alpha (eq. 10)', 'default', {'alpha.mode': 'switching'}),
     ('default, algebraic estimators', 'default', {'estimator.type': 'algebraic'}),
     ('default, no delay compensation', 'default', {'delay.command_s': 0.0}),
+    ('default, no goal hold', 'default', {'hold.enabled': False}),
+    ('default, q_f 0.01 (smoother, less robust)', 'default', {'observer.q_f': 0.01}),
 ]
 LATENCIES_MS = (0.0, 10.0, 20.0)
 TARGET_RMSE, TARGET_FINAL, TARGET_SPEED = 0.03, 0.03, 0.02
@@ -49,7 +51,7 @@ def run_cell(scenario, preset: str, overrides: dict, latency_ms: float,
     ctrl = dict(scenario.controller)
     if preset != 'paper':
         ctrl['delay.command_s'] = latency_ms / 1000.0
-    ctrl.update(overrides)
+    ctrl.update(overrides)  # after: the no-compensation row keeps delay.command_s = 0
     loop = LoopModel(cmd_latency_s=latency_ms / 1000.0)
     out = []
     for seed in range(1, seeds + 1):

@@ -140,7 +140,7 @@ def test_reconfigure_keeps_state_for_gains_and_rebuilds_for_estimator():
     assert c.reconfigure(ControllerConfig.from_params({**flat, 'gains.k1': 50.0}))
     assert c.k1 == 50.0
     np.testing.assert_array_equal(c.observer.z, z)
-    assert not c.reconfigure(ControllerConfig.from_params({**flat, 'observer.q_f': 1.0}))
+    assert not c.reconfigure(ControllerConfig.from_params({**flat, 'observer.q_f': 5.0}))
     assert c.t_start is None
 
 

@@ -20,7 +20,8 @@ Per step:
    true (integrated) v, ``G(theta_hat, v) u``, rather than ``alpha u`` whose ``v_min`` floor
    claims a sideways acceleration a unicycle at rest cannot have; F then holds what that
    model does not know. With the other alphas ``b = alpha u`` as in the paper.
-4. For a stationary reference (a point), the gains ``gains.static_k1/k2`` apply and, with
+4. For a stationary reference (a point), the gains ``gains.static_k1/k2`` and the observer
+   bandwidth ``observer.q_f_static`` apply and, with
    ``hold.enabled``, a goal hold stops the robot within ``hold.tolerance_in_m`` until the
    estimate leaves ``hold.tolerance_out_m`` (as a goal checker does).
 
@@ -316,6 +317,7 @@ class Controller:
         v_max, w_max, xi_max = c['limits.v_max'], c['limits.omega_max'], c['limits.xi_max']
         v_old = self.v
         static = not (np.any(rdp) or np.any(rddp))
+        self.observer.q_f = c['observer.q_f_static'] if static else c['observer.q_f']
         self._update_hold(static, float(np.hypot(*(p - rp))))
         if self.holding:
             v_new, omega = 0.0, 0.0

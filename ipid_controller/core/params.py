@@ -48,7 +48,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               'once the estimated position is within hold.tolerance_in_m, resume beyond '
               'hold.tolerance_out_m (like a goal checker). false: the plain i-PID law.',
               'bool'),
-    _f('hold.tolerance_in_m', 0.01, 'Goal hold: enter within this distance (m).', 0.0, 100.0),
+    _f('hold.tolerance_in_m', 0.02, 'Goal hold: enter within this distance (m).', 0.0, 100.0),
     _f('hold.tolerance_out_m', 0.05, 'Goal hold: leave beyond this distance (m).', 0.0, 100.0),
     _f('kanayama.kx', 3.0, 'Kanayama longitudinal gain (1/s).', 0.0, 1e3),
     _f('kanayama.ky', 25.0, 'Kanayama lateral gain (1/m^2).', 0.0, 1e4),
@@ -72,8 +72,11 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('observer.meas_std_auto', True, 'Estimate the position noise std from the data '
               '(robust second differences of the last 200 samples) instead of '
               'observer.meas_std.', 'bool'),
-    _f('observer.q_f', 0.01, 'Random-walk intensity of F (m^2/s^5): observer bandwidth.',
+    _f('observer.q_f', 1.0, 'Random-walk intensity of F (m^2/s^5): the observer bandwidth; '
+       'larger follows faster what the model does not know (faults), smaller is smoother.',
        1e-9, 1e9),
+    _f('observer.q_f_static', 0.01, 'observer.q_f while the reference is stationary (the '
+       'robot should come to rest: a smoother estimate at the goal).', 1e-9, 1e9),
     _f('observer.q_v', 0.0, 'Extra acceleration noise on dY (m^2/s^3).', 0.0, 1e6),
     _f('observer.gate_sigma', 8.0, 'Reject measurements whose innovation exceeds this many '
        'standard deviations.', 1.0, 1e3),
