@@ -20,8 +20,8 @@ WINDOWS = (0.1, 0.2, 0.5, 1.0, 3.0)
 
 def main() -> int:
     """Print and write the table."""
-    head = ('| order | alpha = beta | N | ' + ' | '.join(f'T = {w:g} s: delay (s) / gain'
-                                                       for w in WINDOWS) + ' |')
+    cols = ' | '.join(f'T = {w:g} s: delay (s) / gain' for w in WINDOWS)
+    head = f'| order | alpha = beta | N | {cols} |'
     lines = [head, '|---' * (3 + len(WINDOWS)) + '|']
     for order, ab in ((1, 1.0), (1, 2.0), (2, 2.0)):
         for n in (0, 1):

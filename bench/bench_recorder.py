@@ -22,12 +22,11 @@ import time
 os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(100, 200))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-import rclpy  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-
 from ipid_controller.bag.reader import BagReader  # noqa: E402
 from ipid_controller.bag.recorder import start_recorder_process  # noqa: E402
 from ipid_controller.bag.recorder import stop_recorder_process  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.node import Node  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -12,11 +12,10 @@ from pathlib import Path
 import sys
 import time
 
-import numpy as np
-
 from ipid_controller.core import closed_loop
 from ipid_controller.core.controller import Controller
 from ipid_controller.core.scenario import load_scenario
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 

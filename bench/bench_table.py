@@ -22,10 +22,9 @@ from pathlib import Path
 import sys
 import time
 
-import numpy as np
-
 from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop
 from ipid_controller.core.scenario import load_scenario
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 # (label, preset, overrides): the four of the issue, then ablations of the default

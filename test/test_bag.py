@@ -11,9 +11,6 @@ import sys
 import tempfile
 
 from hypothesis import given, settings, strategies as st
-import pytest
-import yaml
-
 from ipid_controller.bag import qos, typesupport
 from ipid_controller.bag.check import cross_check
 from ipid_controller.bag.errors import BagError
@@ -21,6 +18,8 @@ from ipid_controller.bag.reader import BagReader, decode
 from ipid_controller.bag.recover import recover
 from ipid_controller.bag.topics import DEFAULT_TOPICS, resolve_topic
 from ipid_controller.bag.writer import BagWriter
+import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 #: From `ros2 interface` / rosbag2 Jazzy bags (and the brief): the RIHS01 hash of Twist.

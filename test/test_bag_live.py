@@ -14,12 +14,6 @@ from typing import Any, Callable
 os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(100, 200))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-import pytest  # noqa: E402
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-
 from ipid_controller.bag import typesupport  # noqa: E402
 from ipid_controller.bag.check import cross_check  # noqa: E402
 from ipid_controller.bag.reader import BagReader, decode  # noqa: E402
@@ -28,6 +22,11 @@ from ipid_controller.bag.recorder import (BagRecorder, start_recorder_process,  
 from ipid_controller.bag.rosqos import message_class  # noqa: E402
 from ipid_controller.bag.topics import DEFAULT_TOPICS  # noqa: E402
 from ipid_controller.bag.writer import BagWriter  # noqa: E402
+import pytest  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(REPO))

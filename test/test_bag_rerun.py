@@ -18,9 +18,6 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-import pytest
-
 from ipid_controller.bag.check import cross_check
 from ipid_controller.bag.cli import main
 from ipid_controller.bag.reader import BagReader, read_decoded
@@ -28,6 +25,8 @@ from ipid_controller.bag.rerun import (build_config, compare, find_recorded_para
                                        recorded_steps, rerun_steps)
 from ipid_controller.bag.writer import BagWriter
 from ipid_controller.plots import FIGURES
+import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / 'config' / 'paper_tracking.yaml'

@@ -6,15 +6,14 @@ import subprocess
 import sys
 
 from hypothesis import given, settings, strategies as st
-import numpy as np
-import pytest
-
 from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.references import reference_from_dict
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.unicycle import Unicycle
+import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TRACKING = ROOT / 'config' / 'paper_tracking.yaml'

@@ -1,9 +1,6 @@
 """Tests of the numpy core: references, model, noise, alpha, F estimate, observer."""
 import math
 
-import numpy as np
-import pytest
-
 from ipid_controller.core.alpha import ALPHA_MATRICES, alpha_matrix, AlphaMode, \
     switching_index
 from ipid_controller.core.errors import ConfigError
@@ -11,6 +8,8 @@ from ipid_controller.core.f_estimator import AlgebraicFEstimator
 from ipid_controller.core.observer import AxisObserver, InputHistory
 from ipid_controller.core.references import reference_from_dict
 from ipid_controller.core.unicycle import NoiseModel, snr_to_std, Unicycle, unicycle_step
+import numpy as np
+import pytest
 
 REFS = [
     {'type': 'sinusoid', 'x': {'amplitude': 1.0, 'frequency': 2.0},

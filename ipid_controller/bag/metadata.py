@@ -9,10 +9,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ipid_controller.bag import qos
 from ipid_controller.bag.errors import BagError
+import yaml
 
 METADATA_FILE = 'metadata.yaml'
 METADATA_VERSION = 9

@@ -11,12 +11,11 @@ import os
 import time
 from typing import Any, Callable, Iterable
 
-from rclpy.node import Node
-
 from ipid_controller.bag import qos
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader
 from ipid_controller.bag.rosqos import dict_to_profile, message_class
+from rclpy.node import Node
 
 
 class BagPlayer:

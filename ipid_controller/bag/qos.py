@@ -16,9 +16,8 @@ from __future__ import annotations
 
 from typing import Any
 
-import yaml
-
 from ipid_controller.bag.errors import BagError
+import yaml
 
 #: rmw's infinite duration, ``RMW_DURATION_INFINITE`` (2**63 - 1 ns).
 INFINITE_NS = 2**63 - 1

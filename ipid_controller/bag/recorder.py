@@ -20,14 +20,13 @@ import sys
 import time
 from typing import Any, Callable, Iterable
 
-from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
-
 from ipid_controller.bag import qos
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.rosqos import dict_to_profile, message_class, profile_to_dict
 from ipid_controller.bag.topics import DEFAULT_TOPICS, EXCLUDED_BY_DEFAULT, resolve_topic
 from ipid_controller.bag.writer import BagWriter
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
 
 
 class BagRecorder:

@@ -16,12 +16,11 @@ import os
 from pathlib import Path
 from typing import Any, Optional
 
-import numpy as np
-
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
 from ipid_controller.bag.rerun import (custom_data, recorded_steps, SOURCE_KEY, stamp_ns,
                                        U_TOPIC)
+import numpy as np
 
 REQUIRED = ('/ground_truth', '/reference', U_TOPIC)
 DEFAULT_STEADY_FROM_S = 10.0

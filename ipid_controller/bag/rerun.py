@@ -22,13 +22,12 @@ import os
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
-import numpy as np
-
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
 from ipid_controller.core.errors import ConfigError
+import numpy as np
 
 NS = 1_000_000_000
 U_TOPIC = '/ipid/u'

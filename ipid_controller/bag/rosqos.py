@@ -3,11 +3,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from ipid_controller.bag import qos
 from rclpy.duration import Duration
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
-
-from ipid_controller.bag import qos
 
 
 def _name(policy: Any) -> str:
