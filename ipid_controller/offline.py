@@ -13,6 +13,8 @@ import sys
 import time
 from typing import Optional
 
+import yaml
+
 from .core.closed_loop import LoopModel, metrics, run_closed_loop, summarize
 from .core.controller import PRESETS
 from .core.errors import ConfigError
@@ -37,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--latency-ms', type=float, default=None,
                    help='command latency of the simulated loop in ms (also told to the '
                    'controller as delay.command_s unless the preset is paper)')
+    p.add_argument('-p', '--param', action='append', default=[], metavar='NAME=VALUE',
+                   help='override one ipid_controller parameter (after the preset), VALUE as '
+                   'YAML, e.g. -p gains.k1=50.0; repeatable')
     p.add_argument('--out', default=None, help='output directory (default runs/offline-...)')
     p.add_argument('--no-figures', action='store_true', help='write metrics.json only')
     return p
@@ -71,6 +76,16 @@ def _run(args: argparse.Namespace) -> int:
         loop['cmd_latency_s'] = args.latency_ms / 1000.0
         if args.controller != 'paper':
             ctrl['delay.command_s'] = args.latency_ms / 1000.0
+    if args.controller is not None:
+        ctrl.update(PRESETS[args.controller])
+    for text in args.param:
+        name, sep, value = text.partition('=')
+        if not sep or not name:
+            raise ConfigError(f'-p expects NAME=VALUE, got {text!r}')
+        try:
+            ctrl[name.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise ConfigError(f'-p {name}: value {value!r} is not valid YAML') from None
     loop_model = LoopModel.from_dict(loop)
     first = args.seed if args.seed is not None else int(sc.sim.get('noise.seed', 0))
     name = args.controller or 'default'
@@ -80,7 +95,7 @@ def _run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     for k in range(args.seeds):
         seed = first + k
-        res = run_closed_loop(ctrl, sc.sim, duration, seed, loop_model, preset=args.controller)
+        res = run_closed_loop(ctrl, sc.sim, duration, seed, loop_model)
         m = {'seed': seed, **metrics(res, steady)}
         runs.append(m)
         print(f'[{k + 1}/{args.seeds}] seed {seed}: rmse {m["rmse_m"]:.4f} m, final error '
