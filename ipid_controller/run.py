@@ -64,7 +64,14 @@ def default_scenario() -> Path:
             pass
     except ImportError:
         pass
-    return Path(__file__).resolve().parents[1] / 'config' / DEFAULT_SCENARIO
+    # a pip install into a venv (no AMENT_PREFIX_PATH): data_files under sys.prefix/share;
+    # else the source tree, else the working directory
+    candidates = (Path(sys.prefix) / 'share' / 'ipid_controller' / 'config',
+                  Path(__file__).resolve().parents[1] / 'config', Path.cwd() / 'config')
+    for c in candidates:
+        if (c / DEFAULT_SCENARIO).is_file():
+            return c / DEFAULT_SCENARIO
+    return candidates[0] / DEFAULT_SCENARIO
 
 
 def _positive(text: str) -> float:

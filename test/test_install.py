@@ -107,3 +107,10 @@ def test_installed_code_and_default_scenario(prefix, tmp_path):
     site = str(_site_packages(prefix))
     assert run_file.startswith(site) and sim_file.startswith(site)
     assert Path(scenario) == prefix / 'share' / PACKAGE / 'config' / 'paper_tracking.yaml'
+
+
+def test_default_scenario_found_in_a_venv_install():
+    """``ipid_run`` with no argument finds the installed scenario (share/ under the prefix)."""
+    from ipid_controller.run import default_scenario
+    path = default_scenario()
+    assert path.is_file() and path.name == 'paper_tracking.yaml'
