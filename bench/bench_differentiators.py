@@ -1,4 +1,5 @@
-"""Delay and white-noise gain of the algebraic differentiator designs (ts = 0.01 s).
+"""
+Delay and white-noise gain of the algebraic differentiator designs (ts = 0.01 s).
 
 For each derivative order, Jacobi parameters (alpha = beta) and truncation order N, the
 estimation delay and the noise gain (output std per unit of white input noise std, i.e. the

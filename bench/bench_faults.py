@@ -1,4 +1,5 @@
-"""Robustness under faults: the default i-PID and the baselines, offline, paper tracking scenario.
+"""
+Robustness under faults: the default i-PID and the baselines, offline, paper tracking scenario.
 
 Faults of the live loop (timer jitter and stalls, dropped samples, a latency the controller
 is told wrongly, transport delay) and of the robot (actuator gain errors and an angular bias
@@ -41,7 +42,7 @@ FAULTS = (
 
 def main(argv=None) -> int:
     """Run every fault for every controller, print and write the table."""
-    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     p.add_argument('--seeds', type=int, default=10)
     p.add_argument('--out', default=str(ROOT / 'bench' / 'results'))
     args = p.parse_args(argv)

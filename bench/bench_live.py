@@ -1,4 +1,5 @@
-"""Live-loop bench: ``ipid_run`` N times over DDS; rate, jitter, latency, live vs offline RMSE.
+"""
+Live-loop bench: ``ipid_run`` N times over DDS; rate, jitter, latency, live vs offline RMSE.
 
 Usage::
 
@@ -94,7 +95,7 @@ def table(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the bench; return the exit code."""
-    p = argparse.ArgumentParser(prog='bench_live', description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog='bench_live', description=__doc__.strip().splitlines()[0])
     p.add_argument('scenario', nargs='?', default=str(REPO / 'config' / 'paper_tracking.yaml'))
     p.add_argument('--runs', type=int, default=3)
     p.add_argument('--duration', type=float, default=20.0)

@@ -1,4 +1,5 @@
-"""Benchmark: highest Twist rate ``ipid_bag record`` sustains with zero loss.
+"""
+Benchmark: highest Twist rate ``ipid_bag record`` sustains with zero loss.
 
 For each target rate a fresh recorder subprocess records ``/cmd_vel`` while this process
 publishes Twist for ``--seconds`` (reliable, keep_last ``--depths``: 10 like the project's
@@ -114,7 +115,7 @@ def table(rows: list[dict], seconds: float) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and write ``bench/results/recorder.md``."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--rates', type=int, nargs='+', default=[1000, 2000, 5000, 10000, 20000])
     parser.add_argument('--depths', type=int, nargs='+', default=[10, 1000])
     parser.add_argument('--seconds', type=float, default=3.0)

@@ -1,4 +1,5 @@
-"""Per-step cost of the controller (median and p99, microseconds), per preset.
+"""
+Per-step cost of the controller (median and p99, microseconds), per preset.
 
 Steps each controller 20 s of the paper tracking scenario in the offline loop, timing only
 ``Controller.step`` with ``time.perf_counter_ns``. Prints a table and writes it to

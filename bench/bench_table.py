@@ -1,4 +1,5 @@
-"""Results table: paper recipe, project default and two baselines, 0/10/20 ms of latency.
+"""
+Results table: paper recipe, project default and two baselines, 0/10/20 ms of latency.
 
 For each controller preset and command latency, runs the paper's two scenarios for ``--seeds``
 seeds (default 20) through the offline closed loop and reports
@@ -62,7 +63,7 @@ def run_cell(scenario, preset: str, overrides: dict, latency_ms: float,
 
 def main(argv=None) -> int:
     """Run every cell, print and write the table."""
-    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     p.add_argument('--seeds', type=int, default=20)
     p.add_argument('--out', default=str(ROOT / 'bench' / 'results'))
     args = p.parse_args(argv)

@@ -1,4 +1,5 @@
-"""``ipid_controller``: the i-PID controller step as a ROS 2 node.
+"""
+``ipid_controller``: the i-PID controller step as a ROS 2 node.
 
 A thin shell over ``ipid_controller.core.controller.Controller``: messages become a
 ``Measurement``, a timer on the node clock calls ``step``, the ``StepOutput`` becomes messages.
@@ -95,12 +96,14 @@ CORE_NAMES = tuple(s.name for s in CORE_PARAMS)
 
 
 class IpidControllerNode(Node):
-    """The controller node (see the module docstring).
+    """
+    The controller node (see the module docstring).
 
     Parameters
     ----------
     **kwargs
         Passed to ``rclpy.node.Node`` (``parameter_overrides``, ``context``, ...).
+
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -182,7 +185,8 @@ class IpidControllerNode(Node):
                                throttle_duration_sec=2.0)
 
     def core_time(self, stamp: Any) -> float:
-        """Time (s) of a stamp as the core sees it: relative to the integer ``time_origin``.
+        """
+        Time (s) of a stamp as the core sees it: relative to the integer ``time_origin``.
 
         The core runs on times relative to a whole second near the start, as the offline loop
         does (epoch times near 1.8e9 s leave only 0.2 us of float resolution).
@@ -317,7 +321,7 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the controller node until SIGINT/SIGTERM; return the exit code."""
     if wants_help(args):
-        print(usage('ipid_controller', __doc__.splitlines()[0], ALL_PARAMS,
+        print(usage('ipid_controller', __doc__.strip().splitlines()[0], ALL_PARAMS,
                     'topics: pose or odom (in); cmd_vel, reference, ipid/u, ipid/measurement, '
                     'ipid/estimate, ipid/f_hat, ipid/alpha_index (out)'))
         return 0

@@ -1,4 +1,5 @@
-"""``ipid_offline``: run a scenario file through the offline closed loop.
+"""
+``ipid_offline``: run a scenario file through the offline closed loop.
 
 Writes ``OUT/metrics.json`` (per seed ``seed``, ``rmse_m``, ``max_error_m``,
 ``final_error_m``, ``final_speed_mps``, ``control_effort``, and their means) and the figures of
@@ -22,7 +23,7 @@ from .core.scenario import load_scenario
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command-line interface."""
+    """Build the command-line interface."""
     p = argparse.ArgumentParser(
         prog='ipid_offline', description='Run a scenario (ROS 2 parameter file with '
         'sim_unicycle / ipid_controller sections) through the offline closed loop and write '

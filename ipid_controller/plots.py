@@ -1,4 +1,5 @@
-"""Figures of a run, equivalent to the paper's Figs. 2-13, plus the XY path (matplotlib Agg).
+"""
+Figures of a run, equivalent to the paper's Figs. 2-13, plus the XY path (matplotlib Agg).
 
 Input is a dict of time series, the shape both the offline loop and a recorded bag give:
 ``t`` (n,), ``truth`` (n, >=2), ``ref`` (n, 2), ``alpha_index`` (n,), ``v`` (n,),

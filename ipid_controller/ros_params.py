@@ -1,4 +1,5 @@
-"""Shared helpers of the nodes: declare ROS parameters from the core's ``ParamSpec`` tables.
+"""
+Shared helpers of the nodes: declare ROS parameters from the core's ``ParamSpec`` tables.
 
 The tables in ``ipid_controller.core.params`` are the one place that defines each parameter's
 default, range and description. These helpers turn a spec into a ``ParameterDescriptor``
@@ -46,7 +47,8 @@ def _finite(x: Optional[float]) -> bool:
 
 
 def descriptor(spec: ParamSpec, read_only: bool = False) -> ParameterDescriptor:
-    """Return the ``ParameterDescriptor`` of one spec.
+    """
+    Return the ``ParameterDescriptor`` of one spec.
 
     Parameters
     ----------
@@ -60,6 +62,7 @@ def descriptor(spec: ParamSpec, read_only: bool = False) -> ParameterDescriptor:
     ParameterDescriptor
         Name, type, description, range (numbers with two finite bounds) and the choices or
         list constraints as ``additional_constraints``.
+
     """
     d = ParameterDescriptor(name=spec.name, type=_TYPES[spec.kind],
                             description=spec.description, read_only=read_only)
@@ -95,7 +98,8 @@ def to_python(value: Any) -> Any:
 def declare_specs(node: Node, specs: Iterable[ParamSpec],
                   defaults: Optional[Mapping[str, Any]] = None,
                   read_only: Sequence[str] = ()) -> dict[str, Any]:
-    """Declare every spec as a node parameter and return the validated flat values.
+    """
+    Declare every spec as a node parameter and return the validated flat values.
 
     Parameters
     ----------
@@ -120,6 +124,7 @@ def declare_specs(node: Node, specs: Iterable[ParamSpec],
         A value is of the wrong kind, out of range or not one of the choices (message names
         the parameter). rclpy's own exceptions (wrong type, out of the descriptor's range)
         pass through; ``one_line_error`` formats them.
+
     """
     defaults = defaults or {}
     overrides = getattr(node, '_parameter_overrides', None) or {}
@@ -139,13 +144,15 @@ def declare_specs(node: Node, specs: Iterable[ParamSpec],
 
 
 def check_override(spec: ParamSpec, value: Any) -> None:
-    """Check a value from a parameter file or ``-p`` before rclpy sees it.
+    """
+    Check a value from a parameter file or ``-p`` before rclpy sees it.
 
     Raises
     ------
     ConfigError
         With a message naming the parameter: wrong type (an integer written for a float is
         reported with the fix), out of range, not one of the choices.
+
     """
     def is_int(v: Any) -> bool:
         return isinstance(v, int) and not isinstance(v, bool)
@@ -162,7 +169,8 @@ def check_override(spec: ParamSpec, value: Any) -> None:
 
 
 def check_args(argv: Optional[Sequence[str]]) -> None:
-    """Check the ``--params-file`` files in ``argv`` before ``rclpy.init`` parses them.
+    """
+    Check the ``--params-file`` files in ``argv`` before ``rclpy.init`` parses them.
 
     rcl reports a missing or malformed file with a log line and a long error; this gives one
     line naming the file and the problem instead.
@@ -171,6 +179,7 @@ def check_args(argv: Optional[Sequence[str]]) -> None:
     ------
     ConfigError
         A parameter file cannot be read, is not YAML, or is not ``node: ros__parameters:``.
+
     """
     import yaml
 
@@ -197,12 +206,13 @@ def check_args(argv: Optional[Sequence[str]]) -> None:
 
 
 def current_values(node: Node, names: Iterable[str]) -> dict[str, Any]:
-    """Current values of the named (declared) parameters, as plain Python."""
+    """Return the values of the named (declared) parameters, as plain Python."""
     return {n: to_python(node.get_parameter(n).value) for n in names}
 
 
 def unknown_overrides(node: Node, known: Iterable[str]) -> list[str]:
-    """Names given in a parameter file or ``-p`` for this node that no spec declares.
+    """
+    Names given in a parameter file or ``-p`` for this node that no spec declares.
 
     rclpy silently ignores overrides of undeclared parameters, so a misspelt name in a
     parameter file would otherwise go unnoticed.
@@ -234,7 +244,7 @@ def one_line_error(exc: BaseException) -> str:
 
 
 def wants_help(argv: Optional[Sequence[str]]) -> bool:
-    """True if ``-h``/``--help`` appears before ``--ros-args`` in ``argv``."""
+    """Tell whether ``-h``/``--help`` appears before ``--ros-args`` in ``argv``."""
     args = list(sys.argv[1:] if argv is None else argv)
     if '--ros-args' in args:
         args = args[:args.index('--ros-args')]

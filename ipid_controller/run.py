@@ -1,4 +1,5 @@
-"""``ipid_run``: one closed-loop run over DDS, next to the offline loop with the same latency.
+"""
+``ipid_run``: one closed-loop run over DDS, next to the offline loop with the same latency.
 
 Starts ``sim_unicycle`` and ``ipid_controller`` as separate processes on a scenario file (and
 the ``ipid_bag`` recorder when it is available), watches ``ground_truth``, ``reference``,
@@ -52,7 +53,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def default_scenario() -> Path:
-    """The installed ``share/ipid_controller/config/paper_tracking.yaml`` or the source one."""
+    """Return the installed ``config/paper_tracking.yaml``, or the source tree's."""
     try:
         from ament_index_python.packages import (get_package_share_directory,
                                                  PackageNotFoundError)
@@ -103,7 +104,7 @@ def _int_in(low: int, high: int):
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the ``ipid_run`` argument parser."""
-    p = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    p = _Parser(prog=PROG, description=__doc__.strip().splitlines()[0])
     p.add_argument('scenario', nargs='?', default=None,
                    help=f'scenario file (default: the installed config/{DEFAULT_SCENARIO})')
     p.add_argument('--duration', type=_positive, default=None, metavar='S',
@@ -128,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def controller_flat(scenario: Scenario) -> dict[str, Any]:
-    """The controller section as the node sees it: preset values as defaults, file on top."""
+    """Return the controller section as the node sees it: preset defaults, file on top."""
     flat = {k: v for k, v in scenario.controller.items()
             if not k.startswith(('measurement.', 'use_sim_time', 'qos_overrides'))}
     preset = flat.pop('controller.preset', '') or ''
@@ -149,7 +150,8 @@ def _percentiles(x: Sequence[float]) -> dict[str, float]:
 def live_metrics(rec: dict[str, list], t_start: float, duration_s: float,
                  steady_from_s: float, rate_hz: float, stamp_is_sample: bool = True
                  ) -> dict[str, Any]:
-    """Metrics of a live run from the monitored messages (see ``Monitor``).
+    """
+    Metrics of a live run from the monitored messages (see ``Monitor``).
 
     Parameters
     ----------
@@ -174,6 +176,7 @@ def live_metrics(rec: dict[str, list], t_start: float, duration_s: float,
         ``closed_loop.metrics``), ``control_effort``, ``rate_hz``, ``period_s`` and
         ``jitter_s`` percentiles, ``latency_s`` (``transport``, ``command``,
         ``measurement_age``, ``loop``) percentiles, sample counts.
+
     """
     gt = np.asarray(rec['gt'], dtype=float).reshape(-1, 5)
     ref = np.asarray(rec['ref'], dtype=float).reshape(-1, 3)
@@ -243,7 +246,8 @@ def live_metrics(rec: dict[str, list], t_start: float, duration_s: float,
 
 
 def loop_model_from(live: dict[str, Any], rate_hz: float) -> LoopModel:
-    """The offline ``LoopModel`` with the latency, jitter and stalls the live loop had.
+    """
+    Fit the offline ``LoopModel`` to the latency, jitter and stalls the live loop had.
 
     ``transport_s`` and ``cmd_latency_s`` are the medians of the measured transport (sim ->
     another process) and command (step -> Twist at another process) latencies. The offline
@@ -511,7 +515,7 @@ def _fmt(x: Any) -> str:
 
 def report(live: dict[str, Any], offline: dict[str, Any], loop: LoopModel,
            offline_seeds: Optional[dict[str, Any]] = None) -> str:
-    """The side-by-side table printed at the end of a run."""
+    """Format the side-by-side table printed at the end of a run."""
     rows = ['                      live      offline']
     for k in ('rmse_m', 'max_error_m', 'final_error_m', 'final_speed_mps', 'control_effort'):
         rows.append(f'{k:<18} {_fmt(live[k]):>9} {_fmt(offline[k]):>12}')

@@ -1,4 +1,5 @@
-"""``sim_unicycle``: the unicycle of eq. (1) as a ROS 2 node, in the manner of turtlesim.
+"""
+``sim_unicycle``: the unicycle of eq. (1) as a ROS 2 node, in the manner of turtlesim.
 
 Topics (relative names, so namespaces and remapping work):
 
@@ -60,12 +61,14 @@ def _stamp(t_s: float) -> Any:
 
 
 class SimUnicycle(Node):
-    """The simulator node (see the module docstring).
+    """
+    The simulator node (see the module docstring).
 
     Parameters
     ----------
     **kwargs
         Passed to ``rclpy.node.Node`` (``parameter_overrides``, ``context``, ...).
+
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -118,7 +121,7 @@ class SimUnicycle(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def now_s(self) -> float:
-        """Current simulation time (s)."""
+        """Return the current simulation time (s)."""
         return self.sim_t if self.own_clock else self._clock_now()
 
     def _noise_std(self) -> np.ndarray:
@@ -223,7 +226,7 @@ class SimUnicycle(Node):
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the simulator node until SIGINT/SIGTERM; return the exit code."""
     if wants_help(args):
-        print(usage('sim_unicycle', __doc__.splitlines()[0], SIM_PARAMS,
+        print(usage('sim_unicycle', __doc__.strip().splitlines()[0], SIM_PARAMS,
                     'topics: cmd_vel (in), pose, odom, ground_truth, /clock (out); '
                     'service: reset'))
         return 0

@@ -1,4 +1,5 @@
-"""``ipid_bag rerun`` and ``ipid_bag report`` on a bag recorded from the real nodes.
+"""
+``ipid_bag rerun`` and ``ipid_bag report`` on a bag recorded from the real nodes.
 
 One module fixture records a live run the way ``ipid_run`` does: the recorder, the
 ``ipid_controller`` node and ``sim_unicycle`` as subprocesses on ``config/paper_tracking.yaml``,

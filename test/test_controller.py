@@ -230,7 +230,8 @@ def test_paper_preset_uses_the_algebraic_chain():
 
 
 def test_default_stabilizes_at_the_paper_point_within_target():
-    """Target of the core issue, as means over seeds: final error <= 0.03 m, |v| < 0.02 m/s.
+    """
+    Target of the core issue, as means over seeds: final error <= 0.03 m, |v| < 0.02 m/s.
 
     Single seeds can miss (seed 1 is still moving at 20 s), so like the benchmark this checks
     the mean, here over 6 seeds (bench/bench_table.py uses 20).

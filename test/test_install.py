@@ -1,4 +1,5 @@
-"""Install the package into a prefix the way colcon's ament_python build does; check it.
+r"""
+Install the package into a prefix the way colcon's ament_python build does; check it.
 
 colcon (colcon-core's python build task, used for ``build_type: ament_python``) runs, in the
 package's source directory::
@@ -26,7 +27,7 @@ PACKAGE = 'ipid_controller'
 
 
 def console_scripts() -> dict[str, str]:
-    """``{executable: 'module:function'}`` from setup.py's ``console_scripts``."""
+    """Return ``{executable: 'module:function'}`` from setup.py's ``console_scripts``."""
     tree = ast.parse((REPO / 'setup.py').read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Dict):

@@ -1,4 +1,5 @@
-"""Integration tests of the nodes: the real executables over DDS in an isolated domain.
+"""
+Integration tests of the nodes: the real executables over DDS in an isolated domain.
 
 Each test starts ``sim_unicycle``, ``ipid_controller`` or ``ipid_run`` as subprocesses with
 ``ROS_DOMAIN_ID`` random in 100-230 (for this module) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=
@@ -201,7 +202,8 @@ def test_descriptors_from_the_spec_tables():
 
 # ---------------------------------------------------------------------- over DDS
 def test_live_tracking_matches_offline(tmp_path):
-    """12 s of the paper tracking scenario over DDS: steady-state RMSE (t >= 6 s).
+    """
+    12 s of the paper tracking scenario over DDS: steady-state RMSE (t >= 6 s).
 
     Bounds: 0.04 m (issue 3) and 1.5 x the offline loop's mean over 5 seeds with the
     measured latency and jitter (the offline per-seed spread is about +-25 %, and live runs

@@ -1,4 +1,5 @@
-"""rosbag2-compatible MCAP recording, replay, inspection and recovery (``ipid_bag``).
+"""
+rosbag2-compatible MCAP recording, replay, inspection and recovery (``ipid_bag``).
 
 Pure modules (no rclpy): :mod:`.writer`, :mod:`.reader`, :mod:`.recover`, :mod:`.metadata`,
 :mod:`.qos`, :mod:`.typesupport`, :mod:`.topics`. ROS shells: :mod:`.recorder`,

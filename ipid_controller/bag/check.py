@@ -1,4 +1,5 @@
-"""Cross-check a bag with two independent readers (rosbags and mcap_ros2).
+"""
+Cross-check a bag with two independent readers (rosbags and mcap_ros2).
 
 Used by the tests and handy after writing a bag from Python: every message must decode with
 both, and the per-topic counts must agree with ``metadata.yaml`` and the MCAP statistics.
@@ -14,7 +15,8 @@ from ipid_controller.bag.reader import BagReader
 
 
 def cross_check(path: str | os.PathLike[str]) -> dict[str, int]:
-    """Decode every message of the bag directory ``path`` with rosbags and with mcap_ros2.
+    """
+    Decode every message of the bag directory ``path`` with rosbags and with mcap_ros2.
 
     Returns
     -------
@@ -25,6 +27,7 @@ def cross_check(path: str | os.PathLike[str]) -> dict[str, int]:
     ------
     BagError
         Naming the first disagreement.
+
     """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory

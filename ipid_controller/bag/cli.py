@@ -1,4 +1,5 @@
-"""``ipid_bag``: record, play, inspect, recover, re-run and report rosbag2 MCAP bags.
+"""
+``ipid_bag``: record, play, inspect, recover, re-run and report rosbag2 MCAP bags.
 
 Every failure is one line on stderr (``ipid_bag VERB: error: ...``) and a non-zero exit code:
 1 for a bad bag or value, 2 for bad arguments, 3 for an unexpected internal error.
@@ -47,7 +48,7 @@ def _nonnegative_float(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the ``ipid_bag`` argument parser with its subcommands."""
-    parser = _Parser(prog='ipid_bag', description=__doc__.splitlines()[0])
+    parser = _Parser(prog='ipid_bag', description=__doc__.strip().splitlines()[0])
     verbs = parser.add_subparsers(dest='verb', metavar='VERB', parser_class=_Parser)
     verbs.required = True
 
@@ -347,7 +348,8 @@ def _cmd_play(args: argparse.Namespace) -> int:
 
 
 def _ignore_late_signals() -> None:
-    """Ignore SIGINT/SIGTERM after a clean stop.
+    """
+    Ignore SIGINT/SIGTERM after a clean stop.
 
     A second Ctrl-C while the interpreter exits must not turn exit 0 into a KeyboardInterrupt.
     """

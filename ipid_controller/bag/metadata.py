@@ -1,4 +1,5 @@
-"""rosbag2 ``metadata.yaml`` (version 9, as ``ros2 bag record -s mcap`` writes on Jazzy).
+"""
+rosbag2 ``metadata.yaml`` (version 9, as ``ros2 bag record -s mcap`` writes on Jazzy).
 
 :func:`build_metadata` makes the ``rosbag2_bagfile_information`` mapping, :func:`dump_yaml`
 writes it in yaml-cpp's block style, and :func:`parse_metadata` validates one that was read.
@@ -123,13 +124,15 @@ def _get(mapping: Any, key: str, kind: type | tuple[type, ...], where: str) -> A
 
 
 def parse_metadata(path: Path) -> BagMetadata:
-    """Read and validate a rosbag2 ``metadata.yaml``.
+    """
+    Read and validate a rosbag2 ``metadata.yaml``.
 
     Raises
     ------
     BagError
         If the file is missing, not YAML, not a rosbag2 metadata file, of an unknown version,
         or of another storage than MCAP.
+
     """
     where = str(path)
     try:

@@ -1,4 +1,5 @@
-"""Replay a bag: republish its serialized messages with the recorded timing and QoS.
+"""
+Replay a bag: republish its serialized messages with the recorded timing and QoS.
 
 Each topic gets a publisher with a QoS derived from the recorded offers
 (:func:`ipid_controller.bag.qos.offer_for_playback`); messages are published raw, at
@@ -19,7 +20,8 @@ from rclpy.node import Node
 
 
 class BagPlayer:
-    """Publish the messages of a bag on ``node``.
+    """
+    Publish the messages of a bag on ``node``.
 
     Parameters
     ----------
@@ -43,6 +45,7 @@ class BagPlayer:
     ------
     BagError
         If the bag cannot be read, a topic is unknown, or a value is out of range.
+
     """
 
     def __init__(self, node: Node, path: str | os.PathLike[str], rate: float = 1.0,
@@ -118,7 +121,8 @@ class BagPlayer:
 
     def play(self, progress: Callable[[int, int], None] | None = None,
              should_stop: Callable[[], bool] | None = None) -> int:
-        """Play the bag (once, or until stopped with ``loop``); return messages published.
+        """
+        Play the bag (once, or until stopped with ``loop``); return messages published.
 
         Parameters
         ----------
@@ -126,6 +130,7 @@ class BagPlayer:
             Called as ``progress(published, bag_time_ns)`` about every second.
         should_stop : callable, optional
             Polled between messages and while waiting; playback ends when it returns true.
+
         """
         def stopped() -> bool:
             if should_stop is not None and should_stop():
@@ -167,7 +172,8 @@ class BagPlayer:
         self.stopped = True
 
     def wait_for_acks(self, timeout_s: float = 2.0) -> bool:
-        """Wait until reliable subscribers acknowledged everything published (or timeout).
+        """
+        Wait until reliable subscribers acknowledged everything published (or timeout).
 
         Without it the last messages can be lost when the process exits right after
         publishing them.

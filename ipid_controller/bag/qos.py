@@ -1,4 +1,5 @@
-"""QoS profiles as rosbag2 Jazzy stores them, as plain dicts (no rclpy import).
+"""
+QoS profiles as rosbag2 Jazzy stores them, as plain dicts (no rclpy import).
 
 rosbag2 (metadata version 9) writes each profile as a mapping with string enums::
 
@@ -65,12 +66,14 @@ def make_profile(history: str = 'keep_last', depth: int = 10, reliability: str =
 
 
 def normalize_profile(profile: Any) -> dict[str, Any]:
-    """Validate one profile (version 9 strings or version <= 8 integers) into version 9 form.
+    """
+    Validate one profile (version 9 strings or version <= 8 integers) into version 9 form.
 
     Raises
     ------
     BagError
         If a key is missing or a value is out of range.
+
     """
     if not isinstance(profile, dict):
         msg = f'QoS profile {profile!r} is not a mapping.'
@@ -103,12 +106,14 @@ def normalize_profile(profile: Any) -> dict[str, Any]:
 
 
 def parse_profiles(value: Any) -> list[dict[str, Any]]:
-    """Parse ``offered_qos_profiles`` given as a YAML string or an already parsed list.
+    """
+    Parse ``offered_qos_profiles`` given as a YAML string or an already parsed list.
 
     Raises
     ------
     BagError
         If the text is not YAML or not a list of profiles.
+
     """
     if value is None or value == '':
         return []
@@ -136,7 +141,8 @@ def dump_profiles(profiles: list[dict[str, Any]]) -> str:
 
 
 def request_for_offers(profiles: list[dict[str, Any]], depth: int = 1000) -> dict[str, Any]:
-    """Choose a subscription profile compatible with every offer (rosbag2's adaptation).
+    """
+    Choose a subscription profile compatible with every offer (rosbag2's adaptation).
 
     Reliable only if every publisher offers reliable, transient_local only if every publisher
     offers it; keep_last with ``depth`` so a burst does not overflow the reader.
@@ -154,7 +160,8 @@ def request_for_offers(profiles: list[dict[str, Any]], depth: int = 1000) -> dic
 
 
 def offer_for_playback(profiles: list[dict[str, Any]], depth: int = 100) -> dict[str, Any]:
-    """Choose a publisher profile for replay from the recorded offers.
+    """
+    Choose a publisher profile for replay from the recorded offers.
 
     If every recorded publisher offered the same reliability and durability, those are used
     (a best-effort or volatile recording stays so); otherwise reliable and volatile, which

@@ -1,4 +1,5 @@
-"""Read rosbag2 MCAP bags (a bag directory or a bare ``.mcap`` file).
+"""
+Read rosbag2 MCAP bags (a bag directory or a bare ``.mcap`` file).
 
 :class:`BagReader` validates the layout before anything is read: ``metadata.yaml`` present,
 parseable, of a known version and of MCAP storage; the MCAP file starts and ends with the
@@ -31,12 +32,14 @@ class BagMessage(NamedTuple):
 
 
 def check_mcap_file(path: Path, require_footer: bool = True) -> None:
-    """Check that ``path`` is a readable MCAP file (magic at the start, and at the end).
+    """
+    Check that ``path`` is a readable MCAP file (magic at the start, and at the end).
 
     Raises
     ------
     BagError
         If the file is missing, not MCAP, or (with ``require_footer``) unfinished.
+
     """
     if not path.exists():
         msg = f'{path} does not exist.'
@@ -67,12 +70,14 @@ def check_mcap_file(path: Path, require_footer: bool = True) -> None:
 
 
 def find_mcap_file(path: Path) -> tuple[Path, BagMetadata | None]:
-    """Locate the MCAP file of a bag directory or file, and parse ``metadata.yaml`` if any.
+    """
+    Locate the MCAP file of a bag directory or file, and parse ``metadata.yaml`` if any.
 
     Raises
     ------
     BagError
         If the path is missing or does not look like a single-file MCAP bag.
+
     """
     if not path.exists():
         msg = f'{path} does not exist.'
@@ -105,7 +110,8 @@ def find_mcap_file(path: Path) -> tuple[Path, BagMetadata | None]:
 
 
 class BagReader:
-    """Open a rosbag2 MCAP bag for reading.
+    """
+    Open a rosbag2 MCAP bag for reading.
 
     Parameters
     ----------
@@ -123,6 +129,7 @@ class BagReader:
         Topics with type, offered QoS, type hash and message count.
     start_ns, end_ns, message_count : int
         First and last log time and total count, from the MCAP statistics.
+
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
@@ -193,12 +200,14 @@ class BagReader:
         return max(0, self.end_ns - self.start_ns) if self.message_count else 0
 
     def check_topics(self, topics: Iterable[str]) -> list[str]:
-        """Return ``topics`` as a list, after checking each is in the bag.
+        """
+        Return ``topics`` as a list, after checking each is in the bag.
 
         Raises
         ------
         BagError
             Naming the first topic that is not in the bag.
+
         """
         wanted = list(topics)
         for name in wanted:
@@ -210,7 +219,8 @@ class BagReader:
 
     def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
                  end_ns: int | None = None) -> Iterator[BagMessage]:
-        """Yield messages in log-time order, optionally filtered by topic and time range.
+        """
+        Yield messages in log-time order, optionally filtered by topic and time range.
 
         Parameters
         ----------
@@ -218,6 +228,7 @@ class BagReader:
             Topics to read; all when None. Unknown topics raise :class:`BagError`.
         start_ns, end_ns : int, optional
             Inclusive start and exclusive end of log time.
+
         """
         wanted = None if topics is None else self.check_topics(topics)
         try:

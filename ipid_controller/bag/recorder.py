@@ -1,4 +1,5 @@
-"""Record ROS 2 topics into a rosbag2 MCAP bag (the ROS shell around :class:`BagWriter`).
+"""
+Record ROS 2 topics into a rosbag2 MCAP bag (the ROS shell around :class:`BagWriter`).
 
 :class:`BagRecorder` adds raw (serialized) subscriptions to a node the caller spins: topics are
 discovered by polling the graph, typed from the graph, subscribed with a QoS compatible with
@@ -30,7 +31,8 @@ from rclpy.node import Node
 
 
 class BagRecorder:
-    """Record topics seen by ``node`` into a new bag at ``path``.
+    """
+    Record topics seen by ``node`` into a new bag at ``path``.
 
     Parameters
     ----------
@@ -56,6 +58,7 @@ class BagRecorder:
     ------
     BagError
         If ``path`` exists or the regex is invalid.
+
     """
 
     def __init__(self, node: Node, path: str | os.PathLike[str],
@@ -194,7 +197,8 @@ class BagRecorder:
 
 
 def _make_executor(context: Any) -> Any:
-    """Return rclpy's C++ EventsExecutor if there is one, else the SingleThreadedExecutor.
+    """
+    Return rclpy's C++ EventsExecutor if there is one, else the SingleThreadedExecutor.
 
     The EventsExecutor costs about a third of the CPU per message (bench/bench_recorder.py).
     ``IPID_BAG_EXECUTOR=single`` forces the Python executor.
@@ -217,7 +221,8 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
                  quiet: bool = False, progress_period_s: float = 3.0,
                  node_name: str | None = None,
                  should_stop: Callable[[], bool] | None = None) -> dict[str, int]:
-    """Record until SIGINT/SIGTERM or ``duration_s``, in this process; return the counts.
+    """
+    Record until SIGINT/SIGTERM or ``duration_s``, in this process; return the counts.
 
     Initializes and shuts down rclpy itself, so it is meant for a process of its own, e.g.
     ``ipid_bag record``. Without ``should_stop`` it handles SIGINT/SIGTERM itself (and restores

@@ -1,4 +1,5 @@
-"""Salvage an unfinished MCAP bag (killed recorder: no summary, no footer, no metadata.yaml).
+"""
+Salvage an unfinished MCAP bag (killed recorder: no summary, no footer, no metadata.yaml).
 
 Records are read in file order with mcap's :class:`~mcap.stream_reader.StreamReader`, which
 reads one record (a whole chunk at a time) before yielding it; the first incomplete or corrupt
@@ -73,7 +74,8 @@ def _describe(exc: Exception) -> str:
 
 def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None,
             ) -> RecoverResult:
-    """Copy every complete message of a possibly unfinished MCAP bag into a new valid bag.
+    """
+    Copy every complete message of a possibly unfinished MCAP bag into a new valid bag.
 
     Parameters
     ----------
@@ -91,6 +93,7 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
     ------
     BagError
         If the input is not MCAP, holds no schema or channel, or the output exists.
+
     """
     from mcap.records import Channel, DataEnd, Footer, Message, Schema
     from mcap.stream_reader import StreamReader

@@ -1,4 +1,5 @@
-"""Metrics and figures of a recorded run from the bag alone (``ipid_bag report``).
+"""
+Metrics and figures of a recorded run from the bag alone (``ipid_bag report``).
 
 Needs ``/ground_truth`` (what the robot did), ``/reference`` (what it was asked to do, one per
 controlling step, stamped ``t_apply``) and ``/ipid/u`` (every step); uses ``/ipid/alpha_index``,
@@ -39,12 +40,14 @@ def _percentile_ms(x: np.ndarray, q: float) -> float:
 
 
 def dropped_in(times_s: np.ndarray) -> tuple[int, float]:
-    """Messages missing from a periodic stream: gaps over 1.5 nominal (median) periods.
+    """
+    Messages missing from a periodic stream: gaps over 1.5 nominal (median) periods.
 
     Returns
     -------
     tuple
         The number of missing messages and the nominal period (s).
+
     """
     t = np.sort(np.asarray(times_s, dtype=float))
     if len(t) < 3:
@@ -58,7 +61,8 @@ def dropped_in(times_s: np.ndarray) -> tuple[int, float]:
 
 
 def bag_series(reader: BagReader) -> dict[str, Any]:
-    """Time series of a recorded run, in the shape of ``plots.write_figures``.
+    """
+    Time series of a recorded run, in the shape of ``plots.write_figures``.
 
     Returns
     -------
@@ -73,6 +77,7 @@ def bag_series(reader: BagReader) -> dict[str, Any]:
     ------
     BagError
         Naming the missing topics, or if they hold no overlapping data.
+
     """
     missing = [t for t in REQUIRED if t not in reader.topics]
     if missing:
@@ -182,7 +187,7 @@ def default_steady_from(duration_s: float) -> float:
 
 def report_metrics(series: dict[str, Any], steady_from_s: Optional[float] = None
                    ) -> dict[str, Any]:
-    """The metrics of one recorded run (the keys of ``ipid_offline`` plus loop statistics)."""
+    """Compute the metrics of a recorded run (ipid_offline's keys plus loop statistics)."""
     t = series['t']
     err = np.hypot(*(series['truth'] - series['ref']).T)
     duration = float(t[-1] - t[0])
@@ -223,7 +228,8 @@ def report_metrics(series: dict[str, Any], steady_from_s: Optional[float] = None
 def write_report(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None,
                  steady_from_s: Optional[float] = None, figures: bool = True
                  ) -> tuple[Path, dict[str, Any]]:
-    """Write ``metrics.json`` and the figures of the bag ``bag`` into ``out_dir``.
+    """
+    Write ``metrics.json`` and the figures of the bag ``bag`` into ``out_dir``.
 
     Parameters
     ----------
@@ -247,6 +253,7 @@ def write_report(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str] | 
     ------
     BagError
         For a bad bag, a bag without the needed topics, or a bad output directory.
+
     """
     bag = Path(bag)
     with BagReader(bag) as reader:

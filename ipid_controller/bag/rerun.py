@@ -1,4 +1,5 @@
-"""Re-run the controller core on the measurements of a recorded bag (``ipid_bag rerun``).
+"""
+Re-run the controller core on the measurements of a recorded bag (``ipid_bag rerun``).
 
 The controller node publishes, every tick, ``/ipid/u`` stamped with the step time and, when a
 measurement was passed to the step, ``/ipid/measurement`` (``header.stamp`` = the measurement
@@ -63,7 +64,8 @@ def core_time(ns: int, time_origin: int) -> float:
 
 @dataclass(frozen=True)
 class Tick:
-    """One controller step of the recording.
+    """
+    One controller step of the recording.
 
     Attributes
     ----------
@@ -77,6 +79,7 @@ class Tick:
         What was passed to ``step`` in this tick.
     recorded_u : tuple of float or None
         Recorded ``(xi, omega, v)`` of ``/ipid/u``, None if the recorder lost it.
+
     """
 
     stamp_ns: int
@@ -88,7 +91,8 @@ class Tick:
 
 @dataclass(frozen=True)
 class RecordedSteps:
-    """The ``step`` calls of a recording, in time order.
+    """
+    The ``step`` calls of a recording, in time order.
 
     Attributes
     ----------
@@ -99,6 +103,7 @@ class RecordedSteps:
         Recorded ``t_apply - t_now`` (ns), None without ``/reference`` messages.
     inferred : int
         Ticks recovered from other topics because their ``/ipid/u`` was not recorded.
+
     """
 
     ticks: list[Tick]
@@ -130,7 +135,7 @@ def _mode(values: Iterable[int]) -> Optional[int]:
 
 def apply_delay_ns(u_log: np.ndarray, u_stamp: np.ndarray,
                    applied: Sequence[tuple[int, int, Any]]) -> Optional[int]:
-    """Recorded ``t_apply - t_now`` (ns): the most common offset to the nearest-received u."""
+    """Estimate ``t_apply - t_now`` (ns): the most common offset to the nearest-received u."""
     if not len(applied) or not len(u_log):
         return None
     logs = np.array([a[0] for a in applied], dtype=np.int64)
@@ -142,7 +147,8 @@ def apply_delay_ns(u_log: np.ndarray, u_stamp: np.ndarray,
 
 
 def recorded_steps(reader: BagReader, require_measurements: bool = True) -> RecordedSteps:
-    """Rebuild the ``step`` calls of the run recorded in ``reader``.
+    """
+    Rebuild the ``step`` calls of the run recorded in ``reader``.
 
     Parameters
     ----------
@@ -155,6 +161,7 @@ def recorded_steps(reader: BagReader, require_measurements: bool = True) -> Reco
     ------
     BagError
         If a needed topic is missing or empty, or the step times go back (a restarted clock).
+
     """
     needed = [U_TOPIC] + ([MEAS_TOPIC] if require_measurements else [])
     missing = [t for t in needed if t not in reader.topics]
@@ -261,7 +268,7 @@ def compare(steps: RecordedSteps, outputs: Sequence[StepOutput]) -> Difference:
 
 # ---------------------------------------------------------------------- parameters
 def custom_data(bag: Path) -> dict[str, str]:
-    """The ``custom_data`` mapping of a bag directory's ``metadata.yaml`` (empty if none)."""
+    """Get the ``custom_data`` mapping of a bag directory's ``metadata.yaml`` (empty if none)."""
     import yaml
 
     meta = bag / 'metadata.yaml'
@@ -276,7 +283,8 @@ def custom_data(bag: Path) -> dict[str, str]:
 
 
 def params_from_file(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """The controller's flat parameters from a scenario or ``ipid_controller`` params file.
+    """
+    Read the controller's flat parameters from a scenario or ``ipid_controller`` file.
 
     The node's view: the ``controller.preset`` values as defaults, the file on top,
     ``measurement.*`` and other node-only keys removed.
@@ -285,6 +293,7 @@ def params_from_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     ------
     BagError
         If the file is missing, bad, or has no ``ipid_controller`` section.
+
     """
     from ipid_controller.core.scenario import load_scenario
     from ipid_controller.run import controller_flat
@@ -311,7 +320,8 @@ def _has_controller_section(path: Path) -> bool:
 
 
 def find_recorded_params(bag: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
-    """The parameters a bag was recorded (or re-run) with, and where they came from.
+    """
+    Find the parameters a bag was recorded (or re-run) with, and where they came from.
 
     A re-run bag carries them in its metadata ``custom_data``; a bag of ``ipid_run`` sits in
     its run folder next to the copy of the scenario file (``DIR/bag`` and ``DIR/*.yaml``).
@@ -320,6 +330,7 @@ def find_recorded_params(bag: str | os.PathLike[str]) -> tuple[dict[str, Any], s
     ------
     BagError
         If none or several candidate files are found.
+
     """
     bag = Path(bag)
     data = custom_data(bag) if bag.is_dir() else {}
@@ -345,12 +356,14 @@ def find_recorded_params(bag: str | os.PathLike[str]) -> tuple[dict[str, Any], s
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """``NAME=VALUE`` (also ``NAME:=VALUE``), VALUE parsed as YAML.
+    """
+    ``NAME=VALUE`` (also ``NAME:=VALUE``), VALUE parsed as YAML.
 
     Raises
     ------
     BagError
         If there is no ``=`` or the value is not YAML.
+
     """
     import yaml
 
@@ -368,7 +381,8 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 def build_config(flat: Mapping[str, Any], preset: Optional[str] = None,
                  overrides: Sequence[str] = ()) -> tuple[ControllerConfig, dict[str, Any]]:
-    """Apply a preset and ``-p`` overrides to ``flat``; validate.
+    """
+    Apply a preset and ``-p`` overrides to ``flat``; validate.
 
     Returns
     -------
@@ -379,6 +393,7 @@ def build_config(flat: Mapping[str, Any], preset: Optional[str] = None,
     ------
     BagError
         With the one-line reason of a bad value or name.
+
     """
     out = dict(flat)
     if preset:
@@ -401,7 +416,7 @@ def _header(ns: int, frame_id: str = '') -> dict[str, Any]:
 
 
 def output_messages(tick: Tick, out: StepOutput, delay_ns: int) -> list[tuple[str, dict]]:
-    """The messages the node publishes for one step, as ``(topic, fields)``."""
+    """Return the messages the node publishes for one step, as ``(topic, fields)``."""
     msgs: list[tuple[str, dict]] = [
         ('/cmd_vel', {'linear': {'x': out.v}, 'angular': {'z': out.omega}}),
         ('/ipid/u', {'header': _header(tick.stamp_ns),
@@ -431,7 +446,8 @@ def output_messages(tick: Tick, out: StepOutput, delay_ns: int) -> list[tuple[st
 def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[StepOutput],
                     config: ControllerConfig, flat: Mapping[str, Any],
                     out_path: str | os.PathLike[str]) -> dict[str, int]:
-    """Write the recorded inputs plus the re-run's outputs into the new bag ``out_path``.
+    """
+    Write the recorded inputs plus the re-run's outputs into the new bag ``out_path``.
 
     Returns
     -------
@@ -442,6 +458,7 @@ def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[S
     ------
     BagError
         If ``out_path`` exists.
+
     """
     from ipid_controller.bag import qos
     from ipid_controller.bag.typesupport import serialize

@@ -1,4 +1,5 @@
-"""Default topic set of the simulator and the controller, the one place that lists it.
+"""
+Default topic set of the simulator and the controller, the one place that lists it.
 
 The nodes import these names so the recorder and the publishers cannot drift apart.
 """
@@ -26,7 +27,8 @@ EXCLUDED_BY_DEFAULT: frozenset[str] = frozenset({'/parameter_events', '/rosout'}
 
 
 def resolve_topic(name: str, namespace: str = '/') -> str:
-    """Return the absolute form of a topic name.
+    """
+    Return the absolute form of a topic name.
 
     Parameters
     ----------
@@ -39,6 +41,7 @@ def resolve_topic(name: str, namespace: str = '/') -> str:
     -------
     str
         The absolute name, without a trailing slash.
+
     """
     name = name.strip()
     if name.startswith('/'):

@@ -1,4 +1,5 @@
-"""Message definitions, RIHS01 type hashes and CDR (de)serialization through rosbags.
+"""
+Message definitions, RIHS01 type hashes and CDR (de)serialization through rosbags.
 
 The rosbags typestore for Jazzy knows the standard message packages. A type it does not know
 is registered from the concatenated definition text of an MCAP schema
@@ -47,12 +48,14 @@ def _find_msg_file(package: str, name: str) -> Path | None:
 
 
 def ensure_type(typename: str) -> None:
-    """Make sure the typestore knows ``typename``, loading installed ``.msg`` files if needed.
+    """
+    Make sure the typestore knows ``typename``, loading installed ``.msg`` files if needed.
 
     Raises
     ------
     BagError
         If the type and its dependencies cannot be found.
+
     """
     from rosbags.typesys import get_types_from_msg
 
@@ -102,7 +105,8 @@ def _missing_dependencies(types: dict[str, Any]) -> set[str]:
 
 
 def register_definition(typename: str, text: str) -> None:
-    """Register ``typename`` from a ros2msg definition (with ``MSG:`` dependency sections).
+    """
+    Register ``typename`` from a ros2msg definition (with ``MSG:`` dependency sections).
 
     Types the store knows already are kept as they are.
 
@@ -110,6 +114,7 @@ def register_definition(typename: str, text: str) -> None:
     ------
     BagError
         If the definition does not parse.
+
     """
     from rosbags.typesys import get_types_from_msg
 
@@ -137,12 +142,14 @@ def type_hash(typename: str) -> str:
 
 
 def deserialize(data: bytes | memoryview, typename: str) -> Any:
-    """Decode CDR bytes into a rosbags message object.
+    """
+    Decode CDR bytes into a rosbags message object.
 
     Raises
     ------
     BagError
         If the bytes do not decode as ``typename``.
+
     """
     ensure_type(typename)
     try:
@@ -153,12 +160,14 @@ def deserialize(data: bytes | memoryview, typename: str) -> Any:
 
 
 def serialize(message: Any, typename: str) -> bytes:
-    """Encode a rosbags message object, or a nested dict of its fields, into CDR bytes.
+    """
+    Encode a rosbags message object, or a nested dict of its fields, into CDR bytes.
 
     Raises
     ------
     BagError
         If a field is missing or has a bad value.
+
     """
     ensure_type(typename)
     if isinstance(message, dict):
@@ -179,12 +188,14 @@ def _zero(base: str) -> Any:
 
 
 def from_dict(values: dict[str, Any], typename: str) -> Any:
-    """Build a rosbags message of ``typename`` from a nested dict; missing fields are zero.
+    """
+    Build a rosbags message of ``typename`` from a nested dict; missing fields are zero.
 
     Raises
     ------
     BagError
         If a key is not a field of the type.
+
     """
     from rosbags.typesys.base import Nodetype
     import numpy as np

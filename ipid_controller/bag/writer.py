@@ -1,4 +1,5 @@
-"""Write rosbag2 MCAP bags: ``<dir>/metadata.yaml`` plus ``<dir>/<dir name>_0.mcap``.
+"""
+Write rosbag2 MCAP bags: ``<dir>/metadata.yaml`` plus ``<dir>/<dir name>_0.mcap``.
 
 The layout follows ``ros2 bag record -s mcap`` on Jazzy: profile ``ros2``, one schema per type
 (encoding ``ros2msg``, the full definition with its ``MSG:`` dependencies), one channel per
@@ -26,7 +27,8 @@ def mcap_file_name(bag_dir: Path) -> str:
 
 
 class BagWriter:
-    """Write a new rosbag2 MCAP bag directory.
+    """
+    Write a new rosbag2 MCAP bag directory.
 
     Parameters
     ----------
@@ -49,6 +51,7 @@ class BagWriter:
     >>> with BagWriter(tmp / 'bag') as bag:                            # doctest: +SKIP
     ...     bag.add_topic('/cmd_vel', 'geometry_msgs/msg/Twist')
     ...     bag.write_msg('/cmd_vel', 10**9, 'geometry_msgs/msg/Twist', {'linear': {'x': 1.0}})
+
     """
 
     def __init__(self, path: str | os.PathLike[str], chunk_size: int = 768 * 1024,
@@ -88,7 +91,8 @@ class BagWriter:
     def add_topic(self, name: str, type: str,  # noqa: A002 - rosbag2's field name
                   qos_yaml: str | list[dict[str, Any]] | None = None,
                   type_hash: str | None = None, definition: str | None = None) -> None:
-        """Declare a topic (and its type's schema) before writing to it.
+        """
+        Declare a topic (and its type's schema) before writing to it.
 
         Parameters
         ----------
@@ -107,6 +111,7 @@ class BagWriter:
         ------
         BagError
             If the topic exists with another type, or the type is unknown.
+
         """
         self._check_open()
         if name in self._topics:
@@ -140,19 +145,21 @@ class BagWriter:
 
     @property
     def message_count(self) -> int:
-        """Number of messages written so far."""
+        """Return the number of messages written so far."""
         return sum(t.message_count for t in self._topics.values())
 
     # -- messages ----------------------------------------------------------------------------
 
     def write(self, topic: str, log_time_ns: int, raw: bytes | memoryview,
               publish_time_ns: int | None = None) -> None:
-        """Write one serialized (CDR) message received at ``log_time_ns``.
+        """
+        Write one serialized (CDR) message received at ``log_time_ns``.
 
         Raises
         ------
         BagError
             If the topic was not added or the writer is closed.
+
         """
         self._check_open()
         channel = self._channels.get(topic)
@@ -175,7 +182,8 @@ class BagWriter:
 
     def write_msg(self, topic: str, log_time_ns: int, typename: str, message: Any,
                   qos_yaml: str | list[dict[str, Any]] | None = None) -> None:
-        """Serialize a rosbags message (or nested dict) with the typestore and write it.
+        """
+        Serialize a rosbags message (or nested dict) with the typestore and write it.
 
         The topic is added on first use with ``qos_yaml`` (default: rclcpp's default QoS).
         """
@@ -209,7 +217,8 @@ class BagWriter:
                               self._custom_data)
 
     def close(self) -> None:
-        """Write the rosbag2 metadata record, the MCAP summary and footer, then metadata.yaml.
+        """
+        Write the rosbag2 metadata record, the MCAP summary and footer, then metadata.yaml.
 
         Closing twice is harmless.
         """

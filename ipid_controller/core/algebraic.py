@@ -1,4 +1,5 @@
-"""The paper's estimator chain: algebraic differentiators of Y and eq. (19) for F.
+"""
+The paper's estimator chain: algebraic differentiators of Y and eq. (19) for F.
 
 Stamped measurements are put on the uniform grid of period ``ts`` (``StampedResampler``:
 gaps filled by linear interpolation, duplicates and out-of-order samples ignored), then

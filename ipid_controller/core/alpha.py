@@ -1,4 +1,5 @@
-"""Choices of the matrix alpha of the local model ``Y'' = F + alpha u`` (section III-B).
+"""
+Choices of the matrix alpha of the local model ``Y'' = F + alpha u`` (section III-B).
 
 - ``switching`` (eq. (10)): ``alpha = [[sig(cos), -sig(sin)], [sig(sin), sig(cos)]]`` of the
   estimated heading, with ``sig(0) = 1``: one of the four constant matrices alpha_1..alpha_4,
@@ -33,12 +34,13 @@ _INVERSES = {k: np.linalg.inv(a) for k, a in ALPHA_MATRICES.items()}
 
 
 def sig(value: float) -> float:
-    """Sign with ``sig(0) = 1`` as in the paper."""
+    """Return -1.0 for a negative value, else 1.0 (the paper's sign function, 0 -> 1)."""
     return -1.0 if value < 0.0 else 1.0
 
 
 def switching_index(theta_hat: float) -> int:
-    """Switching signal ``i(theta_hat)`` of eq. (10), in {1, 2, 3, 4}.
+    """
+    Switching signal ``i(theta_hat)`` of eq. (10), in {1, 2, 3, 4}.
 
     Built from the signs of cos and sin with ``sig(0) = 1``, so the boundaries (where eq. (10)
     leaves the index open) fall on the side where the sign function puts them.

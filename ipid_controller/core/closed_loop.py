@@ -1,4 +1,5 @@
-"""Offline closed loop: the controller step against the unicycle model, with a live loop's faults.
+"""
+Offline closed loop: the controller step against the unicycle model, with a live loop's faults.
 
 Event driven, in the time order a live ROS loop would see things:
 
@@ -74,7 +75,8 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
                     duration_s: float = 20.0, seed: int = 0,
                     loop: LoopModel = LoopModel(), preset: Optional[str] = None
                     ) -> dict[str, np.ndarray]:
-    """Run the loop; return time series (one row per controller tick) and the noise samples.
+    """
+    Run the loop; return time series (one row per controller tick) and the noise samples.
 
     Keys: ``t``, ``truth`` (n, 3), ``meas`` (n, 2, last measurement used, nan before the
     first), ``ref`` (n, 2), ``est_p``, ``est_dp`` (n, 2), ``theta_hat``, ``f_hat`` (n, 2),
@@ -177,7 +179,7 @@ def metrics(res: Mapping[str, np.ndarray], steady_from_s: float = 10.0) -> dict[
 
 
 def summarize(per_seed: list[dict[str, float]]) -> dict[str, Any]:
-    """``{'runs': per_seed, 'mean_<key>': ...}`` for every numeric key of the runs."""
+    """Return ``{'runs': per_seed, 'mean_<key>': ...}`` for every numeric key of the runs."""
     out: dict[str, Any] = {'runs': per_seed}
     if per_seed:
         for k in per_seed[0]:

@@ -1,4 +1,5 @@
-"""The controller step: the i-PID law (eq. 9) on the extended system, and two baselines.
+"""
+The controller step: the i-PID law (eq. 9) on the extended system, and two baselines.
 
 One object, ``Controller``, is what the ROS node, the offline closed loop and the bag re-run
 all call: ``step(t_now, measurement_or_None) -> StepOutput``. Everything it uses is time
@@ -158,7 +159,8 @@ class Controller:
     _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial')
 
     def reconfigure(self, config: ControllerConfig) -> bool:
-        """Switch to ``config`` between two steps; return True if the state was kept.
+        """
+        Switch to ``config`` between two steps; return True if the state was kept.
 
         Gains, limits, alpha and heading modes, delays and the reference take effect at the
         next step with the estimates kept. A change of an estimator setting (``estimator.*``,

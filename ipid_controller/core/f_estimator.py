@@ -1,4 +1,5 @@
-"""Algebraic estimate of F, eqs. (13)-(19) of the paper.
+"""
+Algebraic estimate of F, eqs. (13)-(19) of the paper.
 
 Over a sliding window of length ``T`` (``delta = tau / T`` in [0, 1])::
 
@@ -46,7 +47,8 @@ def _kernel_weights(window_s: float, ts: float, coeffs: np.ndarray,
 
 
 class AlgebraicFEstimator:
-    """Streaming eq. (19) for both axes.
+    """
+    Streaming eq. (19) for both axes.
 
     Parameters
     ----------
@@ -54,6 +56,7 @@ class AlgebraicFEstimator:
         Window length T (s); the paper uses 3 s.
     ts : float
         Grid period (s).
+
     """
 
     def __init__(self, window_s: float = 3.0, ts: float = 0.01) -> None:
@@ -81,11 +84,12 @@ class AlgebraicFEstimator:
 
     @property
     def ready(self) -> bool:
-        """True once the window is full."""
+        """Tell whether the window is full."""
         return self.count >= self.n
 
     def update(self, y: np.ndarray, alpha_u: np.ndarray) -> np.ndarray:
-        """Push one grid sample of Y and of the applied ``alpha u``; return F (zeros until full).
+        """
+        Push one grid sample of Y and of the applied ``alpha u``; return F (zeros until full).
 
         If the window is not full yet, the missing history is padded with the first sample
         (robot at rest before the start), so the estimate is defined from the first sample.

@@ -1,4 +1,5 @@
-"""Extended-state observer for the local model, one Kalman filter per axis.
+"""
+Extended-state observer for the local model, one Kalman filter per axis.
 
 For each output axis the state is ``z = [p, p', F]`` with ``p'' = F + b`` where ``b`` is the
 component of ``alpha u`` actually applied to the robot (after saturation, and delayed by the
@@ -46,7 +47,7 @@ class InputHistory:
             self._b.popleft()
 
     def value_at(self, t: float) -> np.ndarray:
-        """The input acting at time ``t`` (zeros before the first push)."""
+        """Return the input acting at time ``t`` (zeros before the first push)."""
         for k in range(len(self._t) - 1, -1, -1):
             if self._t[k] <= t:
                 return self._b[k]
@@ -74,7 +75,8 @@ class InputHistory:
 
 
 class AxisObserver:
-    """Kalman filter on ``[p, p', F]`` for both axes at once (see module docstring).
+    """
+    Kalman filter on ``[p, p', F]`` for both axes at once (see module docstring).
 
     Parameters
     ----------
@@ -88,6 +90,7 @@ class AxisObserver:
         Innovations larger than this many standard deviations are rejected as outliers.
     max_rejects : int
         After this many consecutive rejections the filter restarts on the new data.
+
     """
 
     def __init__(self, meas_std: float | tuple[float, float] = 0.02, q_f: float = 50.0,
@@ -168,7 +171,8 @@ class AxisObserver:
 
 
 class NoiseEstimator:
-    """Robust running estimate of the white measurement noise variance per axis.
+    """
+    Robust running estimate of the white measurement noise variance per axis.
 
     The second difference ``y[k+1] - 2 y[k] + y[k-1]`` of white noise of variance R has
     variance 6 R, while a smooth signal sampled at 100 Hz contributes almost nothing to it.

@@ -1,4 +1,5 @@
-"""The one place that defines every parameter: name, default, range, description.
+"""
+The one place that defines every parameter: name, default, range, description.
 
 The ROS nodes declare their parameters from these tables (``ParameterDescriptor`` with the
 range and description), and the core validates a flat ``{dotted.name: value}`` dict against
@@ -236,7 +237,8 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
 
 def validate(flat: Mapping[str, Any], specs: Sequence[ParamSpec],
              ignore_unknown: Sequence[str] = ()) -> dict[str, Any]:
-    """Defaults overlaid with ``flat``, every value checked; unknown names are an error.
+    """
+    Defaults overlaid with ``flat``, every value checked; unknown names are an error.
 
     Names starting with one of ``ignore_unknown`` (e.g. ``'use_sim_time'``) pass through.
     """

@@ -1,4 +1,5 @@
-"""Reference trajectories with analytic first and second derivatives.
+"""
+Reference trajectories with analytic first and second derivatives.
 
 Built from a plain dict, the shape a ROS 2 parameter YAML gives (``reference:`` section)::
 
@@ -121,7 +122,8 @@ class Lemniscate(Reference):
 
 
 class Waypoints(Reference):
-    """A smooth path through points: a natural cubic spline in chord length, run at ``speed``.
+    """
+    A smooth path through points: a natural cubic spline in chord length, run at ``speed``.
 
     The spline parameter is the cumulative chord length, so the speed along the path is close
     to ``speed`` (exactly ``speed`` on straight segments). After the last point the reference

@@ -1,4 +1,5 @@
-"""Scenario files: standard ROS 2 parameter files with one section per node.
+"""
+Scenario files: standard ROS 2 parameter files with one section per node.
 
 ``sim_unicycle: ros__parameters: ...`` and ``ipid_controller: ros__parameters: ...`` feed the
 nodes (``--ros-args --params-file``) and the offline loop alike; an optional
@@ -41,7 +42,7 @@ class Scenario:
 
     @property
     def loop(self) -> dict[str, float]:
-        """The ``loop.*`` keys without the prefix."""
+        """Return the ``loop.*`` keys without the prefix."""
         return {k[5:]: v for k, v in self.offline.items() if k.startswith('loop.')}
 
 

@@ -1,4 +1,5 @@
-"""Unicycle kinematics, eq. (1) of the paper, and the measurement noise model.
+"""
+Unicycle kinematics, eq. (1) of the paper, and the measurement noise model.
 
 ``Unicycle`` holds the state ``(x, y, theta)`` and a piecewise-constant command ``(v, omega)``.
 ``advance(t)`` integrates exactly up to time ``t`` (closed form for constant v and omega), and
@@ -86,7 +87,8 @@ def snr_to_std(signal_power: float, snr_db: float) -> float:
 
 
 class NoiseModel:
-    """White Gaussian measurement noise on (x, y), seeded and reproducible.
+    """
+    White Gaussian measurement noise on (x, y), seeded and reproducible.
 
     Parameters
     ----------
@@ -101,6 +103,7 @@ class NoiseModel:
         Standard deviation of the noise added to the heading (rad).
     seed : int
         Seed of the generator.
+
     """
 
     def __init__(self, snr_db: Optional[float] = 30.0,
@@ -134,7 +137,7 @@ class NoiseModel:
         self._n = 0
 
     def std(self) -> np.ndarray:
-        """Current standard deviation per axis."""
+        """Return the current standard deviation per axis."""
         if self.fixed_std is not None:
             return self.fixed_std
         if self.snr_db is None:
