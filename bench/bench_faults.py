@@ -21,8 +21,11 @@ from ipid_controller.core.scenario import load_scenario
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-CONTROLLERS = (('default (ours)', None), ('feedback linearisation', 'feedback_linearization'),
-               ('Kanayama', 'kanayama'))
+# (column, preset, controller overrides)
+CONTROLLERS = (('default (ours)', None, {}),
+               ('feedback linearisation', 'feedback_linearization', {}),
+               ('Kanayama', 'kanayama', {}),
+               ('default with q_f 0.01', None, {'observer.q_f': 0.01}))
 # (label, sim overrides, loop model, controller overrides)
 FAULTS = (
     ('none', {}, LoopModel(), {}),
@@ -52,8 +55,9 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     for k, (label, sim_over, loop, ctrl_over) in enumerate(FAULTS):
         cells = []
-        for _name, preset in CONTROLLERS:
-            ctrl = {**sc.controller, 'delay.command_s': loop.cmd_latency_s, **ctrl_over}
+        for _name, preset, col_over in CONTROLLERS:
+            ctrl = {**sc.controller, 'delay.command_s': loop.cmd_latency_s, **col_over,
+                    **ctrl_over}
             r = [metrics(run_closed_loop(ctrl, {**sc.sim, **sim_over}, sc.duration_s, seed,
                                          loop, preset=preset), sc.steady_from_s)['rmse_m']
                  for seed in range(1, args.seeds + 1)]
