@@ -266,3 +266,10 @@ def test_noise_std_is_estimated_from_the_data():
         t = k * 0.01
         c.step(t, Measurement(t, math.sin(t) + rng.normal(0, 0.05), rng.normal(0, 0.01)))
     np.testing.assert_allclose(np.sqrt(c.observer.r), [0.05, 0.01], rtol=0.2)
+
+
+def test_estimator_window_not_on_the_grid_is_a_config_error():
+    flat = {**load_scenario(TRACKING).controller, 'estimator.type': 'algebraic',
+            'estimator.f_window_s': 0.333}
+    with pytest.raises(ConfigError, match='window_s'):  # at validation, before any step
+        ControllerConfig.from_params(flat)

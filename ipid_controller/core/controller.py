@@ -38,6 +38,7 @@ from typing import Any, Mapping, NamedTuple, Optional
 import numpy as np
 
 from .alpha import alpha_matrix, AlphaMode
+from .differentiators import JacobiDesign
 from .errors import ConfigError
 from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, unflatten, validate
@@ -119,6 +120,11 @@ class ControllerConfig:
             raise ConfigError('hold.tolerance_out_m must be >= hold.tolerance_in_m, got '
                               f'{values["hold.tolerance_out_m"]} < '
                               f'{values["hold.tolerance_in_m"]}')
+        if values['estimator.type'] == 'algebraic':  # designs raise ConfigError naming the value
+            ts = 1.0 / values['rate_hz']
+            JacobiDesign(1, values['estimator.window_s'], ts, values['estimator.jacobi_alpha'],
+                         values['estimator.jacobi_beta'], values['estimator.n_trunc'])
+            JacobiDesign(2, values['estimator.f_window_s'], ts, 2.0, 2.0, 0)
         reference = reference_from_dict(unflatten(ref_values)['reference'])
         return cls(values=values, reference=reference)
 

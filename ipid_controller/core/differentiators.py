@@ -89,6 +89,8 @@ from typing import Sequence, Union
 import numpy as np
 from numpy.polynomial import legendre
 
+from .errors import ConfigError
+
 DEFAULT_ALPHA = 2.0
 DEFAULT_BETA = 2.0
 DEFAULT_N_TRUNC = 0
@@ -100,7 +102,7 @@ _WINDOW_MULTIPLE_RTOL = 1e-6
 PerOrder = Union[float, Sequence[float]]
 
 
-class DifferentiatorError(ValueError):
+class DifferentiatorError(ConfigError):
     """
     A differentiator design parameter or a sample has a bad value.
 

@@ -9,41 +9,20 @@ Over a sliding window of length ``T`` (``delta = tau / T`` in [0, 1])::
 ``alpha u`` is the input actually applied (after saturation). Both kernels are symmetric about
 the window centre, so the estimate is that of F at the centre: a delay of ``T / 2``.
 
-Discretisation: trapezoidal weights, then the minimum-norm correction that makes the discrete
-moments equal the continuous ones exactly (degrees 0..3 for the Y kernel, 0..2 for the input
-kernel). Hence a constant, linear or quadratic Y gives exactly its second derivative (a
-position offset does not leak into F), and a constant F is recovered exactly from noise-free
-data of the local model. Samples are on the uniform grid of period ``ts``; the caller resamples
+Both kernels are Jacobi kernels with alpha = beta = 2 and N = 0 (see ``differentiators``): the
+Y kernel is the second-derivative estimator ``60 / T^3 (6 u^2 - 6 u + 1)``, the input kernel
+the order-0 one ``30 u^2 (1 - u)^2 / T``, so their discrete weights come from
+``differentiators.design_weights``: exact on cubics for Y (a position offset does not leak into
+F, and Y of the local model with a constant or linear ``alpha u`` gives F exactly) and on linear
+inputs for ``alpha u``. Samples are on the uniform grid of period ``ts``; the caller resamples
 irregular data onto it.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .differentiators import design_weights
 from .errors import ConfigError
-
-
-def exact_moment_weights(nodes: np.ndarray, weights: np.ndarray,
-                         moments: np.ndarray) -> np.ndarray:
-    """Minimum-norm change of ``weights`` so that ``sum w_j nodes_j**m == moments[m]``."""
-    v = np.vander(nodes, len(moments), increasing=True).T
-    resid = moments - v @ weights
-    return weights + v.T @ np.linalg.solve(v @ v.T, resid)
-
-
-def _kernel_weights(window_s: float, ts: float, coeffs: np.ndarray,
-                    n_moments: int) -> np.ndarray:
-    """Weights of ``int_0^1 k(delta) s(delta T) d delta`` for polynomial ``k`` (increasing)."""
-    m = int(round(window_s / ts))
-    delta = np.linspace(0.0, 1.0, m + 1)
-    k = np.polynomial.polynomial.polyval(delta, coeffs)
-    w = k / m
-    w[0] *= 0.5
-    w[-1] *= 0.5
-    # exact moments int_0^1 k(d) d^j dd
-    moments = np.array([sum(c / (i + j + 1) for i, c in enumerate(coeffs))
-                        for j in range(n_moments)])
-    return exact_moment_weights(delta, w, moments)
 
 
 class AlgebraicFEstimator:
@@ -66,10 +45,9 @@ class AlgebraicFEstimator:
             raise ConfigError(f'F window must be at least 4 samples, got {window_s!r} s')
         self.window_s = float(window_s)
         self.ts = float(ts)
-        # Y kernel: 60/T^2 (6 d^2 - 6 d + 1); input kernel: 30 (1 - d)^2 d^2
-        self.w_y = _kernel_weights(window_s, ts, np.array([1.0, -6.0, 6.0]), 4)
-        self.w_y *= 60.0 / window_s ** 2
-        self.w_u = _kernel_weights(window_s, ts, 30.0 * np.array([0.0, 0.0, 1.0, -2.0, 1.0]), 3)
+        # oldest sample first (delta = 0 .. 1); design_weights puts the newest first
+        self.w_y = design_weights(2, window_s, ts, 2.0, 2.0, 0)[::-1].copy()
+        self.w_u = design_weights(0, window_s, ts, 2.0, 2.0, 0)[::-1].copy()
         self.n = len(self.w_y)
         self.delay_s = 0.5 * (self.n - 1) * ts
         self.reset()
