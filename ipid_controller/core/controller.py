@@ -195,7 +195,6 @@ class Controller:
         self.t_start: Optional[float] = None
         self.t_prev: Optional[float] = None
         self.last_stamp = -math.inf
-        self.last_meas: Optional[np.ndarray] = None
         self.v = 0.0
         self.theta = float(self.config['heading.initial'])
         self.theta_t = -math.inf
@@ -266,7 +265,6 @@ class Controller:
             if r is not None:
                 self.observer.r = r
         self.last_stamp = m.stamp
-        self.last_meas = y
         if self.t_start is None:
             self.t_start = m.stamp
         if self.heading_mode == 'fused':
