@@ -14,7 +14,6 @@ import os
 from pathlib import Path
 import random
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -22,6 +21,7 @@ import time
 from ipid_controller.bag.check import cross_check
 from ipid_controller.bag.cli import main
 from ipid_controller.bag.reader import BagReader, read_decoded
+from ipid_controller.bag.recorder import stop_recorder_process as _stop  # any child
 from ipid_controller.bag.rerun import (build_config, compare, find_recorded_params,
                                        recorded_steps, rerun_steps)
 from ipid_controller.bag.writer import BagWriter
@@ -43,16 +43,6 @@ def _env() -> dict[str, str]:
     env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + [p for p in env.get(
         'PYTHONPATH', '').split(os.pathsep) if p])
     return env
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def digest(path: Path) -> str:

@@ -19,6 +19,7 @@ import time
 from typing import Any, Callable
 
 from geometry_msgs.msg import Pose2D, Twist, Vector3Stamped
+from ipid_controller.bag.recorder import stop_recorder_process as _stop  # any child
 from ipid_controller.controller_node import IpidControllerNode
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -48,16 +49,6 @@ RUN = [PY, '-m', 'ipid_controller.run']
 def _start(cmd: list[str]) -> subprocess.Popen:
     return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, text=True)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 class Probe:

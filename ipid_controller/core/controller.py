@@ -137,16 +137,10 @@ class Controller:
     """The streaming controller step (see module docstring)."""
 
     def __init__(self, config: ControllerConfig) -> None:
-        self.config = config
+        self._read_config(config)
         c = config.values
-        self.law = c['controller.law']
-        self.use_f = bool(c['controller.use_f'])
-        self.k1, self.k2 = c['gains.k1'], c['gains.k2']
-        self.alpha_mode = AlphaMode(c['alpha.mode'])
         self.estimator_type = c['estimator.type']
-        self.heading_mode = c['heading.mode']
         self.ts = 1.0 / c['rate_hz']
-        self.reference = config.reference
         self.observer = AxisObserver(meas_std=c['observer.meas_std'], q_f=c['observer.q_f'],
                                      q_v=c['observer.q_v'],
                                      gate_sigma=c['observer.gate_sigma'])
@@ -179,6 +173,11 @@ class Controller:
         if stateful:
             self.__init__(config)
             return False
+        self._read_config(config)
+        return True
+
+    def _read_config(self, config: ControllerConfig) -> None:
+        """Take the settings that apply from the next step on, without touching the state."""
         c = config.values
         self.config = config
         self.law = c['controller.law']
@@ -187,7 +186,6 @@ class Controller:
         self.alpha_mode = AlphaMode(c['alpha.mode'])
         self.heading_mode = c['heading.mode']
         self.reference = config.reference
-        return True
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
