@@ -70,7 +70,7 @@ from ipid_controller.ros_params import (check_args, check_no_unknown, current_va
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
@@ -139,7 +139,7 @@ class IpidControllerNode(Node):
             self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
         else:
             self.create_subscription(Pose2D, 'pose', self._on_pose, qos_profile_sensor_data)
-        self.timer = self.create_timer(1.0 / self.config['rate_hz'], self._tick)
+        self.timer = self._create_step_timer(self.config['rate_hz'])
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(
@@ -194,6 +194,23 @@ class IpidControllerNode(Node):
         return float(stamp.sec - self.time_origin) + stamp.nanosec * 1e-9
 
     # ------------------------------------------------------------------ control
+    def _create_step_timer(self, rate_hz: float) -> Any:
+        """
+        Create the step timer on the node clock, its ticks on the clock's grid of its period.
+
+        rcl runs a timer at ``creation time + k * period``. A ROS-time timer created before
+        ``/clock`` runs is created at time 0, so under sim time the steps fall on whole
+        multiples of the period; on the system clock the timer is created just after such a
+        multiple, so that live steps do too. A bag played in lockstep (``ipid_bag play
+        --lockstep``) can then repeat every recorded step time exactly.
+        """
+        period_ns = int(float(1.0 / rate_hz) * 1e9)  # as rclpy's create_timer rounds it
+        if not self._ros_time_active():
+            target = -(-time.time_ns() // period_ns) * period_ns
+            while time.time_ns() < target:  # the system clock of rcl is CLOCK_REALTIME
+                time.sleep(max(target - time.time_ns(), 0) * 1e-9)
+        return self.create_timer(1.0 / rate_hz, self._tick)
+
     def _tick(self) -> None:
         now = self.get_clock().now().to_msg()
         if now.sec == 0 and now.nanosec == 0:
@@ -240,7 +257,7 @@ class IpidControllerNode(Node):
         if config['rate_hz'] != old_rate:
             self.timer.cancel()
             self.destroy_timer(self.timer)
-            self.timer = self.create_timer(1.0 / config['rate_hz'], self._tick)
+            self.timer = self._create_step_timer(config['rate_hz'])
         self.get_logger().info('parameters applied'
                                + ('' if kept else ' (estimators restarted)'))
 
@@ -338,7 +355,12 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     code = 0
     try:
         node = IpidControllerNode()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        # Wake up at least every 0.1 s: under sim time with no /clock nothing else ends the
+        # wait, and the SIGINT/SIGTERM handlers only run between two waits.
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except PARAMETER_ERRORS as exc:
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
         code = 1

@@ -20,6 +20,7 @@ import time
 
 from ipid_controller.bag.check import cross_check
 from ipid_controller.bag.cli import main
+from ipid_controller.bag.lockstep import first_unreachable_tick, timer_period_ns
 from ipid_controller.bag.reader import BagReader, read_decoded
 from ipid_controller.bag.recorder import stop_recorder_process as _stop  # any child
 from ipid_controller.bag.rerun import (build_config, compare, find_recorded_params,
@@ -200,3 +201,96 @@ def test_bad_inputs_give_one_line(live_bag: Path, tmp_path: Path) -> None:
         assert 'Traceback' not in done.stderr
     assert not (tmp_path / 'x').exists() and not (tmp_path / 'y').exists()
     assert {p: digest(p) for p in before} == before
+
+
+# ---------------------------------------------------------------------- lockstep play
+def _lockstep(bag: Path, *controller_args: str, wait_s: float = 30.0
+              ) -> subprocess.CompletedProcess:
+    """Play ``bag`` in lockstep to a fresh controller node started with ``controller_args``."""
+    env = _env()
+    scenario = bag.parent / SCENARIO.name
+    controller = subprocess.Popen(
+        [sys.executable, '-m', 'ipid_controller.controller_node', '--ros-args',
+         '--params-file', str(scenario), *controller_args],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        return subprocess.run(
+            [sys.executable, '-m', 'ipid_controller.bag.cli', 'play', str(bag), '--lockstep',
+             '-q', '--wait-for-controller', str(wait_s)],
+            capture_output=True, text=True, timeout=120, env=env)
+    finally:
+        _stop(controller)
+
+
+def test_lockstep_play_repeats_the_live_commands(live_bag: Path) -> None:
+    # The live controller read /pose (stamped with the DDS source time); a fresh node fed
+    # the same stamps on /odom, with /clock at the recorded step times, must command
+    # exactly what the live one did, step for step.
+    before = digest(live_bag)
+    with BagReader(live_bag) as reader:
+        steps = recorded_steps(reader)
+    done = _lockstep(live_bag, '-p', 'use_sim_time:=true', '-p', 'measurement.type:=odom')
+    assert done.returncode == 0, done.stderr
+    text = done.stdout
+    assert f'lockstep: {len(steps.ticks)} steps ({steps.n_measurements} with a measurement' \
+        in text, text
+    assert 'max |difference| xi 0, omega 0, v 0' in text, text
+    assert 'measurements not as recorded: 0' in text, text
+    assert digest(live_bag) == before
+
+
+def test_lockstep_play_tells_when_the_controller_differs(live_bag: Path) -> None:
+    # the same replay against other gains: the comparison must see it and fail
+    done = _lockstep(live_bag, '-p', 'use_sim_time:=true', '-p', 'measurement.type:=odom',
+                     '-p', 'gains.k1:=50.0')
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'did not repeat the recorded run' in lines[0], done.stderr
+    assert 'measurements not as recorded: 0' in done.stdout  # only the commands differ
+
+
+def test_lockstep_play_refuses_a_pose_controller(live_bag: Path) -> None:
+    done = _lockstep(live_bag, '-p', 'use_sim_time:=true', wait_s=4.0)
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'measurement.type:=odom' in lines[0], done.stderr
+    assert 'Traceback' not in done.stderr
+
+
+def test_lockstep_bad_inputs_give_one_line(live_bag: Path, tmp_path: Path) -> None:
+    no_u = tmp_path / 'no_u'
+    with BagWriter(no_u) as writer:
+        writer.write_msg('/pose', 10**9, 'geometry_msgs/msg/Pose2D', {'x': 1.0})
+    before = digest(live_bag)
+    for args, needle in [((str(live_bag), '--lockstep', '--rate', '2'), '--rate'),
+                         ((str(live_bag), '--lockstep', '--clock'), '--clock'),
+                         ((str(no_u), '--lockstep'), '/ipid/u'),
+                         ((str(tmp_path / 'missing'), '--lockstep'), 'does not exist')]:
+        done = _cli('play', *args)
+        assert done.returncode == 1, (args, done.stderr)
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], (args, done.stderr)
+    assert digest(live_bag) == before
+
+
+def test_live_step_times_are_on_the_sim_time_timer_grid(live_bag: Path) -> None:
+    # what lockstep relies on: every live step time is one a sim-time rcl timer fires at
+    with BagReader(live_bag) as reader:
+        stamps = [k.stamp_ns for k in recorded_steps(reader).ticks]
+    assert first_unreachable_tick(stamps, timer_period_ns(100.0)) is None
+
+
+def test_first_unreachable_tick_follows_rcl() -> None:
+    p = 10_000_000
+    assert timer_period_ns(100.0) == p and timer_period_ns(30.0) == 33_333_333
+    on_grid = [k * p + 300_000 for k in range(100, 110)]
+    assert first_unreachable_tick(on_grid, p) is None
+    # a late step (a stall of 2.5 periods) skips the missed periods, as rcl does
+    stalled = on_grid[:3] + [on_grid[3] + 2 * p + 500_000] + [t + 3 * p for t in on_grid[5:]]
+    assert first_unreachable_tick(stalled, p) is None
+    # a step before the next period boundary cannot be fired by a /clock at that time
+    early = on_grid[:4] + [on_grid[4] - 400_000] + on_grid[5:]
+    assert first_unreachable_tick(early, p) == 4
+    # an unaligned live timer: phase wanders across the grid boundary
+    wander = [k * p + 9_990_000 + (20_000 if k % 2 else 0) for k in range(100, 110)]
+    assert first_unreachable_tick(wander, p) is not None

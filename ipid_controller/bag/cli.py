@@ -84,6 +84,18 @@ def build_parser() -> argparse.ArgumentParser:
                       help='wait S seconds after creating the publishers')
     play.add_argument('--wait-for-subscribers', type=_nonnegative_float, default=0.0,
                       metavar='S', help='wait up to S seconds until every topic is subscribed')
+    play.add_argument('--lockstep', action='store_true',
+                      help='feed a recorded ipid_controller run step by step to a controller '
+                           'started with -p use_sim_time:=true -p measurement.type:=odom: '
+                           "publish each step's measurement on /odom and its time on /clock, "
+                           'wait for its /ipid/u, and compare with the recorded commands '
+                           '(exit 1 if they differ); plays no other topic')
+    play.add_argument('--settle', type=_nonnegative_float, default=0.002, metavar='S',
+                      help='with --lockstep: wait S seconds between a measurement and the '
+                           '/clock of its step (default 0.002)')
+    play.add_argument('--wait-for-controller', type=_positive_float, default=30.0,
+                      metavar='S', help='with --lockstep: wait up to S seconds for the '
+                                        'controller (default 30)')
     play.add_argument('-q', '--quiet', action='store_true', help='no progress lines')
 
     info = verbs.add_parser('info', help='describe a bag',
@@ -302,6 +314,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 
 def _cmd_play(args: argparse.Namespace) -> int:
+    if args.lockstep:
+        return _cmd_lockstep(args)
     should_stop = _stop_on_signals()
     import time
 
@@ -344,6 +358,63 @@ def _cmd_play(args: argparse.Namespace) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+    return 0
+
+
+def _cmd_lockstep(args: argparse.Namespace) -> int:
+    clash = [flag for flag, used in (('--rate', args.rate != 1.0), ('--loop', args.loop),
+                                     ('--topics', bool(args.topics)),
+                                     ('--start-offset', args.start_offset > 0),
+                                     ('--clock', args.clock is not None)) if used]
+    if clash:
+        msg = (f'--lockstep sets the timing and the topics itself; drop {", ".join(clash)}.')
+        raise BagError(msg)
+    should_stop = _stop_on_signals()
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    from ipid_controller.bag.lockstep import LockstepPlayer, TOLERANCE
+
+    def say(text: str) -> None:
+        if not args.quiet:
+            print(f'ipid_bag play: {text}', file=sys.stderr, flush=True)
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = player = None
+    try:
+        node = Node(f'ipid_bag_player_{os.getpid()}', context=context)
+        player = LockstepPlayer(node, args.bag, settle_s=args.settle)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        say(f'lockstep: {len(player.steps.ticks)} steps of {args.bag}; waiting for the '
+            'controller')
+        player.wait_for_controller(executor, args.wait_for_controller, should_stop)
+        result = player.play(executor, progress=lambda n, total: say(f'step {n}/{total}'),
+                             should_stop=should_stop)
+    finally:
+        if player is not None:
+            player.close()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    if should_stop():
+        print(f'ipid_bag play: stopped after {result.steps} steps', file=sys.stderr)
+        return 130
+    print(f'ipid_bag play: lockstep: {result.steps} steps ({result.measurements} with a '
+          f'measurement, {result.synthesized} built from /ipid/measurement) in '
+          f"{result.seconds:.1f} s; the controller's /ipid/u against the recorded one over "
+          f'{result.compared} steps: max |difference| xi {result.max_diff[0]:.3g}, omega '
+          f'{result.max_diff[1]:.3g}, v {result.max_diff[2]:.3g}'
+          + (f' (max at t={result.worst_t:.3f} s)' if result.max > 0 else '')
+          + f'; measurements not as recorded: {result.measurement_mismatches}')
+    if not result.identical:
+        print(f'ipid_bag play: error: the controller did not repeat the recorded run (max '
+              f'|difference| {result.max:.3g}, tolerance {TOLERANCE:g}; other parameters, or '
+              f'a measurement that missed its step?)', file=sys.stderr)
+        return 1
     return 0
 
 

@@ -79,6 +79,8 @@ class Tick:
         What was passed to ``step`` in this tick.
     recorded_u : tuple of float or None
         Recorded ``(xi, omega, v)`` of ``/ipid/u``, None if the recorder lost it.
+    measurement_stamp_ns : int or None
+        The measurement's stamp (ROS time, ns) as the node received it.
 
     """
 
@@ -87,6 +89,7 @@ class Tick:
     t: float
     measurement: Optional[Measurement]
     recorded_u: Optional[tuple[float, float, float]]
+    measurement_stamp_ns: Optional[int] = None
 
 
 @dataclass(frozen=True)
@@ -222,9 +225,11 @@ def recorded_steps(reader: BagReader, require_measurements: bool = True) -> Reco
                     f'whole-second time origin {origin}.')
             raise BagError(msg_)
         entry = ticks.setdefault(ns, [log_ns, None, None])
-        entry[2] = Measurement(core_time(stamp_ns(msg.header.stamp), origin),
-                               float(msg.point.x), float(msg.point.y))
-    out = [Tick(ns, e[0], core_time(ns, origin), e[2], e[1]) for ns, e in sorted(ticks.items())]
+        m_ns = stamp_ns(msg.header.stamp)
+        entry[2] = (Measurement(core_time(m_ns, origin), float(msg.point.x),
+                                float(msg.point.y)), m_ns)
+    out = [Tick(ns, e[0], core_time(ns, origin), e[2][0] if e[2] else None, e[1],
+                e[2][1] if e[2] else None) for ns, e in sorted(ticks.items())]
     return RecordedSteps(ticks=out, time_origin=origin, delay_ns=delay,
                          inferred=len(out) - n_u)
 
