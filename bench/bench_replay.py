@@ -10,7 +10,7 @@ Without ``--bag`` it records one live run with ``ipid_run`` (default scenario) u
 
 1. offline (the controller core, ``ipid_bag rerun`` machinery): the recorded step calls with
    small perturbations of their inputs: the step times moved by Gaussian jitter, one step time
-   moved by 1 us, one measurement handed to the next step instead, the whole run shifted by
+   moved by 1 us, one step without its measurement (as if it came late), the whole run shifted by
    5 ms (times and stamps alike: float rounding only);
 2. over DDS (unless ``--no-dds``): a fresh ``ipid_controller`` node (sim time, ``odom``) fed
    the bag by ``ipid_bag play --lockstep``, and by a plain timed ``ipid_bag play --clock 1000``
@@ -103,8 +103,8 @@ class Recording:
         m = (self.t >= self.t0) & np.all(np.isfinite(self.recorded), axis=1)
         if horizon is not None:
             m &= self.t < self.t0 + horizon
+        m &= np.all(np.isfinite(new), axis=1)  # a replay with steps of its own may end early
         d = new[m] - self.recorded[m]
-        d[~np.isfinite(d)] = np.inf
         out = []
         for j in (1, 2):
             scale = float(np.sqrt(np.mean(self.recorded[m, j] ** 2)))
@@ -127,11 +127,9 @@ def offline_cases(rec: Recording, seed: int) -> list[tuple[str, Callable[[], lis
         out[i] = dataclasses.replace(out[i], t=out[i].t + dt)
         return out
 
-    def late_measurement() -> list:
+    def dropped_measurement() -> list:
         out = list(ticks)
-        i = next(i for i in range(first + 50, len(out) - 1)
-                 if out[i].measurement is not None and out[i + 1].measurement is None)
-        out[i + 1] = dataclasses.replace(out[i + 1], measurement=out[i].measurement)
+        i = next(i for i in range(first + 50, len(out)) if out[i].measurement is not None)
         out[i] = dataclasses.replace(out[i], measurement=None)
         return out
 
@@ -147,7 +145,7 @@ def offline_cases(rec: Recording, seed: int) -> list[tuple[str, Callable[[], lis
     return [('step times + N(0, 1 us)', lambda: jitter(1e-6)),
             ('step times + N(0, 10 us)', lambda: jitter(1e-5)),
             ('one step time + 1 us', lambda: one_step(1e-6)),
-            ('one measurement one step late', late_measurement),
+            ('one measurement missing (the step after 0.5 s)', dropped_measurement),
             ('whole run shifted by 5 ms', lambda: shifted(5e-3))]
 
 
@@ -198,46 +196,60 @@ def dds_lockstep(bag: Path, rec: Recording, work: Path) -> np.ndarray:
     return np.array([result.replayed_u.get(k.stamp_ns, (np.nan,) * 3) for k in rec.ticks])
 
 
-def dds_plain(bag: Path, rec: Recording, work: Path) -> np.ndarray:
-    """Commands of a fresh node fed by a plain ``ipid_bag play --clock 1000 --topics /odom``."""
+def _plain_start_offset(bag: Path, rec: Recording) -> float:
+    """Seconds of bag time to skip so that the first /odom played is the live first sample."""
+    from ipid_controller.bag.reader import BagReader, decode
+    from ipid_controller.bag.rerun import stamp_ns
+
+    first = next(k.measurement_stamp_ns for k in rec.ticks if k.measurement is not None)
+    with BagReader(bag) as reader:
+        for message in reader.messages(['/odom']):
+            # the simulator stamps /pose (DDS write time) and /odom (sample time) in one tick
+            if stamp_ns(decode(message).header.stamp) >= first - 2_000_000:
+                return max(0.0, (message.log_time_ns - reader.start_ns - 1000) / 1e9)
+    msg = f'{bag}: no /odom at or after the first measurement'
+    raise SystemExit(msg)
+
+
+def dds_plain(bag: Path, rec: Recording, work: Path) -> tuple[np.ndarray, float]:
+    """
+    Commands of a fresh node fed by a plain timed ``ipid_bag play --clock 1000 --topics /odom``.
+
+    Played from the live controller's first sample on, so both start their reference at the
+    same measurement; step k after the first measurement is compared with recorded step k.
+    Returns the aligned commands and the offset used.
+    """
+    from ipid_controller.bag.reader import BagReader
+    from ipid_controller.bag.rerun import recorded_steps
+
     env = _env(random.SystemRandom().randint(100, 230))
-    out = work / 'plain_u'
+    out = work / f'plain_{datetime.now(timezone.utc).strftime("%H%M%S")}'
+    offset = _plain_start_offset(bag, rec)
     controller = _start_controller(bag, env, work / 'plain_controller.log')
     recorder = None
     try:
         recorder = subprocess.Popen(
             [sys.executable, '-m', 'ipid_controller.bag.cli', 'record', '-o', str(out),
-             '--use-sim-time', '-q', '--', '/ipid/u'], env=env)
+             '--use-sim-time', '-q', '--', '/ipid/u', '/ipid/measurement'], env=env)
         subprocess.run(
             [sys.executable, '-m', 'ipid_controller.bag.cli', 'play', str(bag), '--topics',
-             '/odom', '--clock', '1000', '--wait-for-subscribers', '20', '--delay', '1', '-q'],
-            env=env, check=True)
+             '/odom', '--clock', '1000', '--start-offset', f'{offset:.9f}',
+             '--wait-for-subscribers', '20', '--delay', '2', '-q'], env=env, check=True)
         time.sleep(0.5)
     finally:
         _stop(controller)
         if recorder is not None:
             _stop(recorder)
-    # the replayed steps have their own times: compare step k after the first measurement
-    # with recorded step k after the first measurement
-    from ipid_controller.bag.reader import read_decoded
-
-    rows = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
-             (m.vector.x, m.vector.y, m.vector.z)) for _, _, m in read_decoded(out, ['/ipid/u'])]
-    rows.sort()
-    u = np.array([r[1] for r in rows])
-    moving = np.flatnonzero(np.any(u != 0.0, axis=1))
-    first_rec = int(np.flatnonzero(rec.t >= rec.t0)[0])
+    with BagReader(out) as reader:
+        replay = recorded_steps(reader).ticks
     new = np.full_like(rec.recorded, np.nan)
-    if len(moving):
-        # the first step with a measurement commands zero acceleration but v 0: align on the
-        # first non-zero command of each
-        rec_moving = int(np.flatnonzero(np.any(np.nan_to_num(rec.recorded) != 0.0, axis=1))[0])
-        offset = rec_moving - int(moving[0])
-        for i in range(len(u)):
-            j = i + offset
-            if first_rec <= j < len(new):
-                new[j] = u[i]
-    return new
+    i0 = next(i for i, k in enumerate(replay) if k.measurement is not None)
+    j0 = next(j for j, k in enumerate(rec.ticks) if k.measurement is not None)
+    for i in range(i0, len(replay)):
+        j = j0 + i - i0
+        if j < len(new) and replay[i].recorded_u is not None:
+            new[j] = replay[i].recorded_u
+    return new, offset
 
 
 def main(argv: Optional[list[str]] = None) -> int:
@@ -264,8 +276,9 @@ def main(argv: Optional[list[str]] = None) -> int:
         print('DDS: lockstep play', file=sys.stderr, flush=True)
         rows.append(('node', 'ipid_bag play --lockstep', dds_lockstep(bag, rec, work)))
         print('DDS: plain play --clock 1000', file=sys.stderr, flush=True)
-        rows.append(('node', 'ipid_bag play --clock 1000 --topics /odom',
-                     dds_plain(bag, rec, work)))
+        plain, offset = dds_plain(bag, rec, work)
+        rows.append(('node', f'ipid_bag play --clock 1000 --topics /odom --start-offset '
+                             f'{offset:.3f}', plain))
     span = rec.t[-1] - rec.t0
     head = ('| replay | perturbation | omega 1 s | v 1 s | omega 4 s | v 4 s | '
             f'omega {span:.0f} s | v {span:.0f} s |')

@@ -384,6 +384,28 @@ class Children:
             self.stop(name)
 
 
+def _set_parameter(node: Any, executor: Any, children: Children, target: str, name: str,
+                   value: Any, timeout_s: float = 15.0) -> None:
+    """Set one parameter of the node ``target`` through its set_parameters service."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    client = node.create_client(SetParameters, f'/{target}/set_parameters')
+    try:
+        if not _spin_until(executor, client.service_is_ready, timeout_s, children):
+            raise RunError(f'{target} offers no set_parameters service within {timeout_s:g} s')
+        request = SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()])
+        future = client.call_async(request)
+        if not _spin_until(executor, future.done, timeout_s, children):
+            raise RunError(f'{target} did not answer setting {name} within {timeout_s:g} s')
+        result = future.result().results[0]
+        if not result.successful:
+            raise RunError(f'{target} refused {name}={value!r}: {result.reason}')
+    finally:
+        node.destroy_client(client)
+
+
 def _spin_until(executor: Any, cond: Any, timeout_s: float, children: Children) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -439,16 +461,33 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
             raise RunError(f'no ipid/u from the controller within {START_TIMEOUT_S:g} s '
                            '(DDS discovery failed?)')
         if any(name == 'recorder' for name, _p, _l in children.procs):
-            # the recorder must see the first measurement too (a bag re-run needs them all)
+            # the recorder must see the controller's first step with a measurement too
+            # (a bag re-run needs them all)
             def recorder_ready() -> bool:
                 return (monitor.count_subscribers('ipid/measurement') >= 2
                         and monitor.count_subscribers('ipid/u') >= 2)
 
             if not _spin_until(executor, recorder_ready, 10.0, children) and not quiet:
                 print(f'{PROG}: the recorder has not subscribed yet; starting anyway')
+        recording = any(name == 'recorder' for name, _p, _l in children.procs)
+        sim_topics = ('pose', 'odom', 'ground_truth')
+        before = {t: monitor.count_subscribers(t) for t in sim_topics}
+        # With a recorder the simulator starts paused: DDS discovery of a new process takes
+        # 0.3 s or, often, about 3 s, and a bag that starts after the controller's first
+        # measurements cannot be played back. It is started once the recorder subscribed.
         children.start('sim_unicycle', [py, '-m', 'sim_unicycle.sim_node', '--ros-args',
                                         '--params-file', str(scenario_path),
-                                        '-p', f'noise.seed:={seed}'])
+                                        '-p', f'noise.seed:={seed}',
+                                        '-p', f'paused:={str(recording).lower()}'])
+        if recording:
+            def recorder_on_sim() -> bool:
+                return all(monitor.count_subscribers(t) > before[t] for t in sim_topics)
+
+            if not _spin_until(executor, recorder_on_sim, 15.0, children) and not quiet:
+                print(f'{PROG}: the recorder has not subscribed to the simulator yet; '
+                      'starting anyway')
+            _spin_until(executor, lambda: False, 0.3, children)  # its readers match
+            _set_parameter(monitor, executor, children, 'sim_unicycle', 'paused', False)
         if not _spin_until(executor, lambda: bool(rec['meas']), START_TIMEOUT_S, children):
             raise RunError(f'no measurement reached the controller within {START_TIMEOUT_S:g} '
                            's (DDS discovery failed?)')

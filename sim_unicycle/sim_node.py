@@ -20,7 +20,9 @@ Topics (relative names, so namespaces and remapping work):
 
 Parameters: ``SIM_PARAMS`` of ``ipid_controller.core.params`` (``sim_unicycle --help`` lists
 them). ``initial_pose``, ``cmd_timeout_s`` and ``limits.*`` can change at run time
-(``initial_pose`` takes effect at the next reset); the others are read-only.
+(``initial_pose`` takes effect at the next reset), and so can ``paused``: while it is true the
+robot holds still and nothing is published, so a run can be started (``paused:=false``) once
+every subscriber, e.g. a recorder, is in place; the others are read-only.
 """
 from __future__ import annotations
 
@@ -48,7 +50,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
 
 NODE_NAME = 'sim_unicycle'
-DYNAMIC = ('initial_pose', 'cmd_timeout_s', 'limits.v_max', 'limits.omega_max')
+DYNAMIC = ('initial_pose', 'cmd_timeout_s', 'limits.v_max', 'limits.omega_max', 'paused')
 
 
 def _yaw_quaternion(theta: float) -> tuple[float, float]:
@@ -82,6 +84,7 @@ class SimUnicycle(Node):
         self.rate_hz = p['rate_hz']
         self.own_clock = bool(p['publish_clock'])
         self.time_scale = p['time_scale']
+        self.paused = bool(p['paused'])
         self.last_cmd_t: Optional[float] = None
         self.n_cmd = 0
         self.n_ignored = 0
@@ -114,7 +117,8 @@ class SimUnicycle(Node):
         self.get_logger().info(
             f'unicycle at {self.model.x0.tolist()}, {self.rate_hz:g} Hz, noise std '
             f'{self._noise_std().round(4).tolist()} m'
-            + (f', publishing /clock x{self.time_scale:g}' if self.own_clock else ''))
+            + (f', publishing /clock x{self.time_scale:g}' if self.own_clock else '')
+            + (', paused' if self.paused else ''))
 
     # ------------------------------------------------------------------ time
     def _clock_now(self) -> float:
@@ -129,6 +133,8 @@ class SimUnicycle(Node):
 
     # ------------------------------------------------------------------ callbacks
     def _on_cmd(self, msg: Twist) -> None:
+        if self.paused:
+            return
         v, omega = msg.linear.x, msg.angular.z
         if not (math.isfinite(v) and math.isfinite(omega)):
             self.n_ignored += 1
@@ -142,6 +148,8 @@ class SimUnicycle(Node):
         self.n_cmd += 1
 
     def _tick(self) -> None:
+        if self.paused:
+            return
         if self.own_clock:
             self.sim_t += 1.0 / self.rate_hz
             msg = ClockMsg()
@@ -221,6 +229,14 @@ class SimUnicycle(Node):
         self.model.omega_max = p['limits.omega_max']
         self.model.set_command(self.model.v, self.model.omega)  # re-clip
         self.cmd_timeout_s = p['cmd_timeout_s']
+        if bool(p['paused']) != self.paused:
+            t = self.now_s()
+            self.model.advance(t)  # up to now with the old command, then hold still
+            self.model.set_command(0.0, 0.0)
+            self.last_cmd_t = None
+            self.paused = bool(p['paused'])
+            self.get_logger().info(('paused' if self.paused else 'running')
+                                   + f' at t={t:.3f} s')
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:

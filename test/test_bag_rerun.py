@@ -1,10 +1,10 @@
 """
 ``ipid_bag rerun`` and ``ipid_bag report`` on a bag recorded from the real nodes.
 
-One module fixture records a live run the way ``ipid_run`` does: the recorder, the
-``ipid_controller`` node and ``sim_unicycle`` as subprocesses on ``config/paper_tracking.yaml``,
-in an isolated DDS domain, the scenario file copied next to the bag. The simulator starts only
-once the recorder has subscribed to the controller's topics, so the bag holds every step.
+One module fixture records a live run with ``ipid_run`` (the recorder, the ``ipid_controller``
+node and ``sim_unicycle`` as subprocesses on ``config/paper_tracking.yaml``, in an isolated DDS
+domain, the scenario file copied next to the bag). The simulator runs only once the recorder
+has subscribed to both nodes' topics, so the bag holds every step and every sample.
 """
 from __future__ import annotations
 
@@ -13,10 +13,8 @@ import json
 import os
 from pathlib import Path
 import random
-import shutil
 import subprocess
 import sys
-import time
 
 from ipid_controller.bag.check import cross_check
 from ipid_controller.bag.cli import main
@@ -58,42 +56,30 @@ def digest(path: Path) -> str:
 
 @pytest.fixture(scope='module')
 def live_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp('run')
-    scenario = run / SCENARIO.name
-    shutil.copyfile(SCENARIO, scenario)
+    run = tmp_path_factory.mktemp('run') / 'run'
     env = _env()
-    py = sys.executable
-    log_path = run / 'recorder.log'
-    procs = []
-    with open(log_path, 'wb') as log:
-        try:
-            procs.append(subprocess.Popen(
-                [py, '-m', 'ipid_controller.bag.cli', 'record', '-o', str(run / 'bag')],
-                env=env, stdout=log, stderr=log))
-            procs.append(subprocess.Popen(
-                [py, '-m', 'ipid_controller.controller_node', '--ros-args', '--params-file',
-                 str(scenario)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-            deadline = time.monotonic() + 20.0
-            while not all(f'subscribed to {t} ' in log_path.read_text()
-                          for t in ('/ipid/u', '/ipid/measurement', '/reference')):
-                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                    pytest.fail('the recorder did not subscribe to the controller topics: '
-                                + log_path.read_text()[-300:])
-                time.sleep(0.05)
-            procs.append(subprocess.Popen(
-                [py, '-m', 'sim_unicycle.sim_node', '--ros-args', '--params-file',
-                 str(scenario)], env=env, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL))
-            deadline = time.monotonic() + 20.0
-            while 'subscribed to /ground_truth ' not in log_path.read_text():
-                if time.monotonic() > deadline:
-                    pytest.fail('the recorder never saw /ground_truth')
-                time.sleep(0.05)
-            time.sleep(RUN_S)
-        finally:
-            for proc in procs[1:] + procs[:1]:  # controller, simulator, then the recorder
-                _stop(proc)
+    done = subprocess.run(
+        [sys.executable, '-m', 'ipid_controller.run', str(SCENARIO), '--out', str(run),
+         '--duration', str(RUN_S), '--offline-seeds', '1', '--quiet',
+         '--domain-id', env['ROS_DOMAIN_ID']],
+        env=env, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stdout[-500:] + done.stderr[-500:]
+    assert (run / SCENARIO.name).is_file()
     return run / 'bag'
+
+
+def test_the_bag_holds_every_sample_from_the_first_measurement_on(live_bag: Path) -> None:
+    # ipid_run starts the simulator paused until the recorder subscribed to it: the bag's
+    # /odom and /ground_truth start no later than the controller's first measurement
+    with BagReader(live_bag) as reader:
+        steps = recorded_steps(reader)
+        first = next(k.measurement_stamp_ns for k in steps.ticks if k.measurement is not None)
+        for topic in ('/odom', '/ground_truth'):
+            stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                      for _, _, m in read_decoded(live_bag, [topic])]
+            assert stamps[0] <= first, (topic, (stamps[0] - first) * 1e-9)
+            # and nothing in between was lost: 100 Hz samples, no gap over 3 periods
+            assert max(b - a for a, b in zip(stamps, stamps[1:])) < 30_000_000, topic
 
 
 def test_rerun_with_recorded_parameters_reproduces_commands(live_bag: Path,

@@ -268,6 +268,35 @@ def test_sim_commands_stale_nonfinite_and_reset(probe):
         _stop(sim)
 
 
+def test_sim_paused_publishes_nothing_until_started(probe):
+    """``paused:=true``: no samples and no motion, however driven; ``paused:=false`` starts."""
+    sim = _start(SIM + ['--ros-args', '-p', 'noise.enabled:=false', '-p', 'paused:=true'])
+    client = probe.node.create_client(SetParameters, '/sim_unicycle/set_parameters')
+    try:
+        assert client.wait_for_service(timeout_sec=15.0)
+        drive = Twist()
+        drive.linear.x = 1.0
+        for _ in range(50):  # 1 s of commands to a paused robot
+            probe.cmd_pub.publish(drive)
+            probe.spin(0.02)
+        assert probe.gt == []
+        req = SetParameters.Request()
+        req.parameters = [ParameterMsg(name='paused', value=ParameterValue(
+            type=ParameterType.PARAMETER_BOOL, bool_value=False))]
+        fut = client.call_async(req)
+        assert probe.spin(10.0, fut.done) and fut.result().results[0].successful
+        assert probe.spin(5.0, lambda: len(probe.gt) > 10), 'no ground truth after start'
+        # the commands sent while paused did not act: still at the initial pose, at rest
+        assert all(g[1] == 0.0 and g[2] == 0.0 and g[3] == 0.0 for g in probe.gt)
+        for _ in range(20):
+            probe.cmd_pub.publish(drive)
+            probe.spin(0.02)
+        assert probe.gt[-1][3] == 1.0 and probe.gt[-1][1] > 0.0
+    finally:
+        probe.node.destroy_client(client)
+        _stop(sim)
+
+
 def test_rate_nan_timeout_gains_and_shutdown(probe):
     sim = _start(SIM + ['--ros-args', '--params-file', str(SCENARIO)])
     ctrl = _start(CTRL + ['--ros-args', '--params-file', str(SCENARIO)])

@@ -156,6 +156,9 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
     _f('fault.omega_bias', 0.0, 'Actuator fault: added to the commanded omega (rad/s).', -10.0,
        10.0),
     ParamSpec('publish_clock', False, 'Publish /clock from the simulation time.', 'bool'),
+    ParamSpec('paused', False, 'Hold the robot still and publish nothing (no pose, odom, '
+              'ground_truth or /clock) while true; cmd_vel is ignored. Setting it false '
+              'starts the run, e.g. once a recorder has subscribed.', 'bool'),
     _f('time_scale', 1.0, 'Simulated seconds per wall-clock second when publish_clock is true.',
        0.01, 100.0),
 )
