@@ -296,7 +296,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             f'({len(rec.ticks)} steps, {rec.steps.n_measurements} with a measurement); '
             f'{platform.node()}, {os.cpu_count()} cores, '
             f'{datetime.now(timezone.utc).isoformat(timespec="seconds")}; '
-            f'command: `python bench/bench_replay.py{" " + " ".join(argv or sys.argv[1:])}`')
+            f'command: `{" ".join(["python", "bench/bench_replay.py"] + list(argv or sys.argv[1:]))}`')
     (RESULTS / 'replay.md').write_text(f'# Replay of a recorded run\n\n{meta}\n\n{table}\n\n'
                                        f'{NOTES}')
     print(f'wrote {RESULTS / "replay.md"}', file=sys.stderr)

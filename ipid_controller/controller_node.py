@@ -17,7 +17,9 @@ Topics (relative names, so namespaces and remapping work):
   - ``measurement.type: odom``: ``odom`` (nav_msgs/Odometry), stamped with ``header.stamp``.
 
   Non-finite or out-of-order measurements are dropped with a throttled warning.
-- publishes at ``rate_hz`` (default 100), each tick:
+- publishes at ``rate_hz`` (default 100), each tick of a timer on the node clock whose ticks
+  lie on the clock's grid of its period (k / rate_hz, live and under sim time alike, so that
+  ``ipid_bag play --lockstep`` can repeat every step time of a recording):
 
   - ``cmd_vel`` (geometry_msgs/Twist): ``linear.x`` = v, ``angular.z`` = omega;
   - ``ipid/u`` (geometry_msgs/Vector3Stamped): x = xi (m/s^2), y = omega (rad/s),

@@ -5,6 +5,10 @@ Each topic gets a publisher with a QoS derived from the recorded offers
 (:func:`ipid_controller.bag.qos.offer_for_playback`); messages are published raw, at
 ``t0_wall + (log_time - t0_bag) / rate``. With ``clock_hz`` the player also publishes
 ``/clock`` from the bag time, so nodes with ``use_sim_time`` follow the replay.
+
+A timed replay does not make an ``ipid_controller`` node repeat its live commands (its own
+step times and arrival order differ, and in open loop it does not forget a difference); for
+that, :mod:`ipid_controller.bag.lockstep` feeds it the recorded steps one at a time.
 """
 from __future__ import annotations
 
