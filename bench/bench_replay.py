@@ -292,11 +292,12 @@ def main(argv: Optional[list[str]] = None) -> int:
     table = '\n'.join(lines)
     print(table)
     RESULTS.mkdir(parents=True, exist_ok=True)
+    command = ' '.join(['python', 'bench/bench_replay.py'] + list(argv or sys.argv[1:]))
     meta = (f'bag: `{bag.relative_to(REPO) if bag.is_relative_to(REPO) else bag}` '
             f'({len(rec.ticks)} steps, {rec.steps.n_measurements} with a measurement); '
             f'{platform.node()}, {os.cpu_count()} cores, '
             f'{datetime.now(timezone.utc).isoformat(timespec="seconds")}; '
-            f'command: `{" ".join(["python", "bench/bench_replay.py"] + list(argv or sys.argv[1:]))}`')
+            f'command: `{command}`')
     (RESULTS / 'replay.md').write_text(f'# Replay of a recorded run\n\n{meta}\n\n{table}\n\n'
                                        f'{NOTES}')
     print(f'wrote {RESULTS / "replay.md"}', file=sys.stderr)
