@@ -8,10 +8,11 @@ Set ``IPID_BAG_DEBUG=1`` to get the traceback of an internal error.
 from __future__ import annotations
 
 import argparse
+import contextlib
 from datetime import datetime, timezone
 import os
 import sys
-from typing import Any, NoReturn, Sequence
+from typing import Any, Iterator, NoReturn, Sequence
 
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.topics import DEFAULT_TOPICS
@@ -319,10 +320,6 @@ def _cmd_play(args: argparse.Namespace) -> int:
     should_stop = _stop_on_signals()
     import time
 
-    import rclpy
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
-
     from ipid_controller.bag.player import BagPlayer
     from ipid_controller.bag.reader import BagReader
 
@@ -330,35 +327,53 @@ def _cmd_play(args: argparse.Namespace) -> int:
         if args.topics:
             reader.check_topics(args.topics)
 
+    say = _sayer('ipid_bag play', args.quiet)
+    with _player_node() as node:
+        player = BagPlayer(node, args.bag, args.rate, args.topics, args.start_offset,
+                           args.clock, args.loop)
+        try:
+            if args.wait_for_subscribers > 0 and not player.wait_for_subscribers(
+                    args.wait_for_subscribers):
+                say(f'not every topic had a subscriber after {args.wait_for_subscribers} s')
+            deadline = time.monotonic() + args.delay
+            while time.monotonic() < deadline and not should_stop():
+                time.sleep(0.01)
+            say(f'playing {len(player.topics)} topics from {args.bag} at rate {args.rate}')
+            count = player.play(
+                progress=lambda n, t: say(f'{n} messages published, bag time {t / 1e9:.3f}'),
+                should_stop=should_stop)
+            say(f'done: {count} messages published')
+        finally:
+            player.close()
+    return 0
+
+
+def _sayer(prog: str, quiet: bool) -> Any:
+    """Return a function printing progress lines to stderr (nothing when quiet)."""
     def say(text: str) -> None:
-        if not args.quiet:
-            print(f'ipid_bag play: {text}', file=sys.stderr, flush=True)
+        if not quiet:
+            print(f'{prog}: {text}', file=sys.stderr, flush=True)
+
+    return say
+
+
+@contextlib.contextmanager
+def _player_node() -> Iterator[Any]:
+    """Give a node of the player's own rclpy context (our signal handling, not rclpy's)."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
 
     context = rclpy.context.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = player = None
+    node = None
     try:
         node = Node(f'ipid_bag_player_{os.getpid()}', context=context)
-        player = BagPlayer(node, args.bag, args.rate, args.topics, args.start_offset,
-                           args.clock, args.loop)
-        if args.wait_for_subscribers > 0 and not player.wait_for_subscribers(
-                args.wait_for_subscribers):
-            say(f'not every topic had a subscriber after {args.wait_for_subscribers} s')
-        deadline = time.monotonic() + args.delay
-        while time.monotonic() < deadline and not should_stop():
-            time.sleep(0.01)
-        say(f'playing {len(player.topics)} topics from {args.bag} at rate {args.rate}')
-        count = player.play(
-            progress=lambda n, t: say(f'{n} messages published, bag time {t / 1e9:.3f}'),
-            should_stop=should_stop)
-        say(f'done: {count} messages published')
+        yield node
     finally:
-        if player is not None:
-            player.close()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-    return 0
 
 
 def _cmd_lockstep(args: argparse.Namespace) -> int:
@@ -370,36 +385,24 @@ def _cmd_lockstep(args: argparse.Namespace) -> int:
         msg = (f'--lockstep sets the timing and the topics itself; drop {", ".join(clash)}.')
         raise BagError(msg)
     should_stop = _stop_on_signals()
-    import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
 
     from ipid_controller.bag.lockstep import LockstepPlayer, TOLERANCE
 
-    def say(text: str) -> None:
-        if not args.quiet:
-            print(f'ipid_bag play: {text}', file=sys.stderr, flush=True)
-
-    context = rclpy.context.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = player = None
-    try:
-        node = Node(f'ipid_bag_player_{os.getpid()}', context=context)
+    say = _sayer('ipid_bag play', args.quiet)
+    with _player_node() as node:
         player = LockstepPlayer(node, args.bag, settle_s=args.settle)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        say(f'lockstep: {len(player.steps.ticks)} steps of {args.bag}; waiting for the '
-            'controller')
-        player.wait_for_controller(executor, args.wait_for_controller, should_stop)
-        result = player.play(executor, progress=lambda n, total: say(f'step {n}/{total}'),
-                             should_stop=should_stop)
-    finally:
-        if player is not None:
+        try:
+            executor = SingleThreadedExecutor(context=node.context)
+            executor.add_node(node)
+            say(f'lockstep: {len(player.steps.ticks)} steps of {args.bag}; waiting for the '
+                'controller')
+            player.wait_for_controller(executor, args.wait_for_controller, should_stop)
+            result = player.play(executor,
+                                 progress=lambda n, total: say(f'step {n}/{total}'),
+                                 should_stop=should_stop)
+        finally:
             player.close()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
     if should_stop():
         print(f'ipid_bag play: stopped after {result.steps} steps', file=sys.stderr)
         return 130
