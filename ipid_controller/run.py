@@ -460,7 +460,8 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
         if not _spin_until(executor, controller_seen, START_TIMEOUT_S, children):
             raise RunError(f'no ipid/u from the controller within {START_TIMEOUT_S:g} s '
                            '(DDS discovery failed?)')
-        if any(name == 'recorder' for name, _p, _l in children.procs):
+        recording = any(name == 'recorder' for name, _p, _l in children.procs)
+        if recording:
             # the recorder must see the controller's first step with a measurement too
             # (a bag re-run needs them all)
             def recorder_ready() -> bool:
@@ -469,7 +470,6 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
 
             if not _spin_until(executor, recorder_ready, 10.0, children) and not quiet:
                 print(f'{PROG}: the recorder has not subscribed yet; starting anyway')
-        recording = any(name == 'recorder' for name, _p, _l in children.procs)
         sim_topics = ('pose', 'odom', 'ground_truth')
         before = {t: monitor.count_subscribers(t) for t in sim_topics}
         # With a recorder the simulator starts paused: DDS discovery of a new process takes

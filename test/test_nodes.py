@@ -194,21 +194,23 @@ def test_descriptors_from_the_spec_tables():
 # ---------------------------------------------------------------------- over DDS
 def test_live_tracking_matches_offline(tmp_path):
     """
-    12 s of the paper tracking scenario over DDS: steady-state RMSE (t >= 6 s).
+    20 s of the paper tracking scenario over DDS: steady-state RMSE (t >= 6 s).
 
     Bounds: 0.04 m (issue 3) and 1.5 x the offline loop's mean over 5 seeds with the
-    measured latency and jitter (the offline per-seed spread is about +-25 %, and live runs
-    on a loaded 2-core machine measured 0.9-1.2 x; see bench/results/live.md).
+    measured latency and jitter (the offline per-seed spread is about +-25 %). Over a 6 s
+    window (12 s runs) single live runs measured 0.84-1.33 x in 10 runs and once 1.61 x (a
+    fresh-clone CI run: omega saturating where v crosses 0 at a turn, 0.09 m for a moment);
+    over 14 s (20 s runs) 0.90-1.15 x in 6 runs, so the run is 20 s long.
     """
     doc = yaml.safe_load(SCENARIO.read_text())
-    doc['ipid_offline'] = {'ros__parameters': {'duration_s': 12.0, 'steady_from_s': 6.0}}
-    scen = tmp_path / 'tracking12.yaml'
+    doc['ipid_offline'] = {'ros__parameters': {'duration_s': 20.0, 'steady_from_s': 6.0}}
+    scen = tmp_path / 'tracking20.yaml'
     scen.write_text(yaml.safe_dump(doc))
 
     def run(out: Path) -> tuple[dict, str]:
         res = subprocess.run(RUN + [str(scen), '--out', str(out), '--no-record', '--quiet',
                                     '--domain-id', str(DOMAIN), '--offline-seeds', '5'],
-                             env=ENV, capture_output=True, text=True, timeout=80)
+                             env=ENV, capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, res.stdout + res.stderr
         return json.loads((out / 'metrics.json').read_text()), res.stdout
 
@@ -222,7 +224,7 @@ def test_live_tracking_matches_offline(tmp_path):
         # than 3 ms): that measures the machine, not the loop. Once more.
         out = tmp_path / 'run_again'
         m, text = run(out)
-    assert (out / 'tracking12.yaml').is_file()
+    assert (out / 'tracking20.yaml').is_file()
     live = m['runs'][0]
     for key in ('seed', 'rmse_m', 'final_error_m', 'final_speed_mps'):
         assert key in live

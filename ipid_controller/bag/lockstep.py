@@ -150,6 +150,7 @@ class LockstepPlayer:
 
     def __init__(self, node: Any, path: str | os.PathLike[str], settle_s: float = 0.002,
                  rate_hz: Optional[float] = None) -> None:
+        from geometry_msgs.msg import PointStamped, Vector3Stamped
         from nav_msgs.msg import Odometry
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
@@ -180,14 +181,11 @@ class LockstepPlayer:
         self._odom_pub = node.create_publisher(Odometry, ODOM_TOPIC, profile)
         self._clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10)
         self._replies: dict[int, tuple[float, float, float]] = {}
-        self._measured: dict[int, tuple[int, float]] = {}
+        self._measured: dict[int, float] = {}  # stamp (ns) -> step time the node passed it at
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        from geometry_msgs.msg import PointStamped, Vector3Stamped
-
         self._subs = [node.create_subscription(Vector3Stamped, U_TOPIC, self._on_u, reliable),
                       node.create_subscription(PointStamped, MEAS_TOPIC, self._on_meas,
                                                reliable)]
-        self.stopped = False
 
     # ------------------------------------------------------------------ the recording
     @staticmethod
@@ -231,7 +229,7 @@ class LockstepPlayer:
         self._replies[stamp_ns(msg.header.stamp)] = (float(v.x), float(v.y), float(v.z))
 
     def _on_meas(self, msg: Any) -> None:
-        self._measured[stamp_ns(msg.header.stamp)] = (len(self._replies), float(msg.point.z))
+        self._measured[stamp_ns(msg.header.stamp)] = float(msg.point.z)
 
     def _spin(self, executor: Any, cond: Callable[[], bool], timeout_s: float,
               should_stop: Callable[[], bool]) -> bool:
@@ -365,7 +363,7 @@ class LockstepPlayer:
         result.replayed_u = dict(self._replies)
         expected = {k.measurement_stamp_ns: k.t for k in self.steps.ticks
                     if k.measurement is not None}
-        got = {ns: z for ns, (_n, z) in self._measured.items()}
+        got = self._measured
         result.measurement_mismatches = sum(
             1 for ns in set(expected) | set(got) if expected.get(ns) != got.get(ns))
 
