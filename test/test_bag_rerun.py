@@ -218,8 +218,10 @@ def test_lockstep_play_repeats_the_live_commands(live_bag: Path) -> None:
     done = _lockstep(live_bag, '-p', 'use_sim_time:=true', '-p', 'measurement.type:=odom')
     assert done.returncode == 0, done.stderr
     text = done.stdout
-    assert f'lockstep: {len(steps.ticks)} steps ({steps.n_measurements} with a measurement' \
-        in text, text
+    # every measurement built from /ipid/measurement: /odom carries the sample time, not the
+    # DDS source time the live node stamped its /pose with
+    assert (f'lockstep: {len(steps.ticks)} steps ({steps.n_measurements} with a measurement, '
+            f'{steps.n_measurements} built from /ipid/measurement)') in text, text
     assert 'max |difference| xi 0, omega 0, v 0' in text, text
     assert 'measurements not as recorded: 0' in text, text
     assert digest(live_bag) == before
