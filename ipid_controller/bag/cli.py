@@ -406,16 +406,16 @@ def _cmd_lockstep(args: argparse.Namespace) -> int:
     if should_stop():
         print(f'ipid_bag play: stopped after {result.steps} steps', file=sys.stderr)
         return 130
+    diff = result.difference
     print(f'ipid_bag play: lockstep: {result.steps} steps ({result.measurements} with a '
           f'measurement, {result.synthesized} built from /ipid/measurement) in '
           f"{result.seconds:.1f} s; the controller's /ipid/u against the recorded one over "
-          f'{result.compared} steps: max |difference| xi {result.max_diff[0]:.3g}, omega '
-          f'{result.max_diff[1]:.3g}, v {result.max_diff[2]:.3g}'
-          + (f' (max at t={result.worst_t:.3f} s)' if result.max > 0 else '')
+          f'{diff.compared} steps: max |difference| xi {diff.xi:.3g}, omega {diff.omega:.3g}, '
+          f'v {diff.v:.3g}' + (f' (max at t={diff.worst_t:.3f} s)' if diff.max > 0 else '')
           + f'; measurements not as recorded: {result.measurement_mismatches}')
     if not result.identical:
         print(f'ipid_bag play: error: the controller did not repeat the recorded run (max '
-              f'|difference| {result.max:.3g}, tolerance {TOLERANCE:g}; other parameters, or '
+              f'|difference| {diff.max:.3g}, tolerance {TOLERANCE:g}; other parameters, or '
               f'a measurement that missed its step?)', file=sys.stderr)
         return 1
     return 0

@@ -38,8 +38,8 @@ from typing import Any, Callable, Optional
 from ipid_controller.bag import qos
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
-from ipid_controller.bag.rerun import (find_recorded_params, recorded_steps, RecordedSteps,
-                                       stamp_ns, Tick)
+from ipid_controller.bag.rerun import (compare_commands, Difference, find_recorded_params,
+                                       recorded_steps, RecordedSteps, stamp_ns, Tick, TOLERANCE)
 from ipid_controller.bag.rosqos import dict_to_profile
 
 NS = 1_000_000_000
@@ -48,7 +48,6 @@ POSE_TOPIC = '/pose'
 CLOCK_TOPIC = '/clock'
 U_TOPIC = '/ipid/u'
 MEAS_TOPIC = '/ipid/measurement'
-TOLERANCE = 1e-9
 
 
 def timer_period_ns(rate_hz: float) -> int:
@@ -88,12 +87,9 @@ class LockstepResult:
     synthesized : int
         Measurements built from ``/ipid/measurement`` because ``/odom`` of that stamp was not
         recorded.
-    compared : int
-        Steps with a recorded ``/ipid/u`` to compare with.
-    max_diff : tuple of float
-        Largest |replayed - recorded| of (xi, omega, v).
-    worst_t : float
-        Step time (s since the time origin) of the largest difference.
+    difference : Difference
+        Largest |replayed - recorded| of xi, omega and v over the steps with a recorded
+        ``/ipid/u``, and where.
     measurement_mismatches : int
         Steps where the controller's ``/ipid/measurement`` is not the recorded one (missing,
         extra, or other stamp or step time).
@@ -105,23 +101,16 @@ class LockstepResult:
     steps: int = 0
     measurements: int = 0
     synthesized: int = 0
-    compared: int = 0
-    max_diff: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    worst_t: float = math.nan
+    difference: Difference = Difference(0.0, 0.0, 0.0, 0, math.nan)
     measurement_mismatches: int = 0
     seconds: float = 0.0
     replayed_u: dict[int, tuple[float, float, float]] = field(default_factory=dict, repr=False)
 
     @property
-    def max(self) -> float:  # noqa: A003 - the natural name
-        """Largest of the three differences."""
-        return max(self.max_diff)
-
-    @property
     def identical(self) -> bool:
         """Tell whether the replay gave the recorded commands on the recorded measurements."""
-        return (self.max <= TOLERANCE and self.measurement_mismatches == 0
-                and self.compared > 0)
+        return (self.difference.max <= TOLERANCE and self.measurement_mismatches == 0
+                and self.difference.compared > 0)
 
 
 class LockstepPlayer:
@@ -344,22 +333,8 @@ class LockstepPlayer:
         return result
 
     def _compare(self, result: LockstepResult) -> None:
-        worst = (-1.0, math.nan)
-        diffs = [0.0, 0.0, 0.0]
-        for tick in self.steps.ticks:
-            got = self._replies.get(tick.stamp_ns)
-            if got is None or tick.recorded_u is None:
-                continue
-            result.compared += 1
-            for j in range(3):
-                d = abs(got[j] - tick.recorded_u[j])
-                if math.isnan(d):
-                    d = math.inf
-                diffs[j] = max(diffs[j], d)
-                if d > worst[0]:
-                    worst = (d, tick.t)
-        result.max_diff = (diffs[0], diffs[1], diffs[2])
-        result.worst_t = worst[1]
+        result.difference = compare_commands(
+            self.steps.ticks, [self._replies.get(k.stamp_ns) for k in self.steps.ticks])
         result.replayed_u = dict(self._replies)
         expected = {k.measurement_stamp_ns: k.t for k in self.steps.ticks
                     if k.measurement is not None}
@@ -376,4 +351,5 @@ class LockstepPlayer:
         self._subs.clear()
 
 
-__all__ = ['first_unreachable_tick', 'LockstepPlayer', 'LockstepResult', 'timer_period_ns']
+__all__ = ['first_unreachable_tick', 'LockstepPlayer', 'LockstepResult', 'timer_period_ns',
+           'TOLERANCE']

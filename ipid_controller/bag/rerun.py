@@ -258,8 +258,14 @@ class Difference:
 
 def compare(steps: RecordedSteps, outputs: Sequence[StepOutput]) -> Difference:
     """Compare the re-run commands with the recorded ones, tick by tick."""
-    rows = [(k.recorded_u, (o.xi, o.omega, o.v), k.t)
-            for k, o in zip(steps.ticks, outputs) if k.recorded_u is not None]
+    return compare_commands(steps.ticks, [(o.xi, o.omega, o.v) for o in outputs])
+
+
+def compare_commands(ticks: Sequence[Tick],
+                     commands: Sequence[Optional[tuple[float, float, float]]]) -> Difference:
+    """Compare ``(xi, omega, v)`` per tick (None: no command to compare) with the recorded."""
+    rows = [(k.recorded_u, c, k.t) for k, c in zip(ticks, commands)
+            if k.recorded_u is not None and c is not None]
     if not rows:
         return Difference(0.0, 0.0, 0.0, 0, math.nan)
     rec = np.array([r[0] for r in rows])
@@ -501,6 +507,7 @@ def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[S
     return counts
 
 
-__all__ = ['build_config', 'compare', 'custom_data', 'Difference', 'find_recorded_params',
-           'output_messages', 'params_from_file', 'parse_override', 'recorded_steps',
-           'RecordedSteps', 'rerun_steps', 'Tick', 'write_rerun_bag']
+__all__ = ['build_config', 'compare', 'compare_commands', 'custom_data', 'Difference',
+           'find_recorded_params', 'output_messages', 'params_from_file', 'parse_override',
+           'recorded_steps', 'RecordedSteps', 'rerun_steps', 'Tick', 'TOLERANCE',
+           'write_rerun_bag']
