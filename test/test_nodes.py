@@ -191,6 +191,29 @@ def test_descriptors_from_the_spec_tables():
         rclpy.try_shutdown(context=context)
 
 
+def test_live_step_timer_is_on_the_clock_grid_of_its_period():
+    """
+    On the system clock the step timer's calls fall just after multiples of its period.
+
+    That is what lets ``ipid_bag play --lockstep`` repeat the live step times under sim time,
+    where rcl puts the timer on those multiples. An unaligned timer would pass each check
+    below with probability 0.2 (2 ms of a 10 ms period), all of them about once in 10^4.
+    """
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    try:
+        for rate_hz in (100.0, 100.0, 100.0, 100.0, 30.0, 100.0):
+            node = IpidControllerNode(context=context, parameter_overrides=[
+                Parameter('rate_hz', Parameter.Type.DOUBLE, rate_hz)])
+            period_ns = node.timer.timer_period_ns
+            next_call = time.time_ns() + node.timer.time_until_next_call()
+            node.destroy_node()
+            assert period_ns == int(float(1.0 / rate_hz) * 1e9)
+            assert next_call % period_ns < 2_000_000, (rate_hz, next_call % period_ns)
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 # ---------------------------------------------------------------------- over DDS
 def test_live_tracking_matches_offline(tmp_path):
     """
