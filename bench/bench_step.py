@@ -38,7 +38,7 @@ WARMUP = 100
 
 
 def reference_workload() -> float:
-    """Fixed pure-Python work (float arithmetic, calls, a list, a dict): never change it."""
+    """Do fixed pure-Python work (float arithmetic, calls, a list, a dict): never change it."""
     acc = 0.0
     x = 0.3
     vals = []
@@ -86,7 +86,7 @@ def time_steps(sc, preset: str, seeds: int) -> list[float]:
 
 
 def loop_speed(sc, seeds: int) -> float:
-    """Simulated seconds per CPU second of the offline loop (default preset)."""
+    """Return the simulated seconds per CPU second of the offline loop (default preset)."""
     t0 = time.process_time()
     for seed in range(1, seeds + 1):
         closed_loop.run_closed_loop(sc.controller, sc.sim, sc.duration_s, seed)
@@ -161,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
                'step_baseline.md, the step before issue 9)' if base else '')
             + f'. Offline closed loop (default preset): {speed:.1f} simulated s per CPU s. '
             f'Machine: {result["machine"]}, shared with other processes (1-min load average '
-            f'{result["load_average_1min_at_end"]:.2f} at the end of the run).\n\n' + '\n'.join(lines) + '\n')
+            f'{result["load_average_1min_at_end"]:.2f} at the end of the run).\n\n'
+            + '\n'.join(lines) + '\n')
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = 'step_baseline' if args.baseline else 'step'

@@ -224,5 +224,5 @@ def test_input_history_lookup_works_at_epoch_times():
     np.testing.assert_array_equal(hist.value_at(t0 + 0.01), [-3.0, 4.0])
     np.testing.assert_array_equal(hist.value_at(t0 - 1.0), [0.0, 0.0])
     pieces = list(hist.segments(t0 + 0.005, t0 + 0.02))
-    assert [b.tolist() for _h, b in pieces] == [[1.0, 2.0], [-3.0, 4.0]]
+    assert [list(b) for _h, b in pieces] == [[1.0, 2.0], [-3.0, 4.0]]
     assert sum(h for h, _b in pieces) == pytest.approx(0.015, abs=1e-6)

@@ -31,6 +31,9 @@ ALPHA_MATRICES = {
     4: np.array([[1.0, 1.0], [-1.0, 1.0]]),
 }
 _INVERSES = {k: np.linalg.inv(a) for k, a in ALPHA_MATRICES.items()}
+# the same as flat tuples of floats (a00, a01, a10, a11) for the scalar path
+_FLAT = {k: tuple(float(v) for v in a.ravel()) for k, a in ALPHA_MATRICES.items()}
+_FLAT_INV = {k: tuple(float(v) for v in a.ravel()) for k, a in _INVERSES.items()}
 
 
 def sig(value: float) -> float:
@@ -49,6 +52,27 @@ def switching_index(theta_hat: float) -> int:
     if c > 0:
         return 1 if s > 0 else 4
     return 2 if s > 0 else 3
+
+
+def alpha_entries(mode: AlphaMode, theta_hat: float, v_hat: float = 0.0, v_min: float = 0.1
+                  ) -> tuple[tuple[float, float, float, float],
+                             tuple[float, float, float, float], int]:
+    """
+    Return ``alpha_matrix`` on plain floats: ``((a00, a01, a10, a11), inverse, index)``.
+
+    The matrices are row-major flattened; the numbers are those of ``alpha_matrix``.
+    """
+    c, s = math.cos(theta_hat), math.sin(theta_hat)
+    if c < 0.0:  # switching_index with the cos and sin computed once
+        idx = 3 if s < 0.0 else 2
+    else:
+        idx = 4 if s < 0.0 else 1
+    if mode is AlphaMode.SWITCHING:
+        return _FLAT[idx], _FLAT_INV[idx], idx
+    if mode is AlphaMode.ROTATION:
+        return (c, -s, s, c), (c, s, -s, c), idx
+    vf = v_hat if abs(v_hat) >= v_min else (v_min if v_hat >= 0.0 else -v_min)
+    return (c, -vf * s, s, vf * c), (c, s, -s / vf, c / vf), idx
 
 
 def alpha_matrix(mode: AlphaMode, theta_hat: float, v_hat: float = 0.0,

@@ -37,12 +37,14 @@ from typing import Any, Mapping, NamedTuple, Optional
 
 import numpy as np
 
-from .alpha import alpha_matrix, AlphaMode
+from .alpha import alpha_entries, AlphaMode
 from .differentiators import JacobiDesign
 from .errors import ConfigError
 from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, unflatten, validate
 from .references import Reference, reference_from_dict
+
+Pair = tuple[float, float]
 
 PRESETS: dict[str, dict[str, Any]] = {
     'default': {},
@@ -246,27 +248,26 @@ class Controller:
         if not self._accept(m, t_now):
             self.dropped += 1
             return False
-        y = np.array([m.x, m.y])
         if self.timed_out:
             self._restart_estimators()
             self.timed_out = False
         if self.algebraic is not None:
-            self.algebraic.update(m.stamp, y, self.inputs)
+            self.algebraic.update(m.stamp, np.array([m.x, m.y]), self.inputs)
             ok = True
         else:
-            ok = self.observer.update(m.stamp, y, self.inputs)
+            ok = self.observer.update_xy(m.stamp, m.x, m.y, self.inputs)
         if not ok:
             self.dropped += 1
             return False
         if self.noise is not None:
-            r = self.noise.update(y)
+            r = self.noise.update((m.x, m.y))
             if r is not None:
                 self.observer.r = r
         self.last_stamp = m.stamp
         if self.t_start is None:
             self.t_start = m.stamp
         if self.heading_mode == 'fused':
-            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.z[1])
+            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             self._heading_update(m.stamp, dp)
         return True
 
@@ -296,13 +297,15 @@ class Controller:
             return self._zero(t_now, 'reset', accepted)
         return out
 
-    def _estimate(self, t_apply: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """Position, velocity, F and heading estimated at ``t_apply``."""
+    def _estimate(self, t_apply: float) -> tuple[Pair, Pair, Pair, float]:
+        """Position, velocity, F (each ``(x, y)``) and heading estimated at ``t_apply``."""
         if self.algebraic is not None:
-            p, dp, f = self.algebraic.p, self.algebraic.dp, self.algebraic.f
+            a = self.algebraic
+            p, dp, f = ((float(a.p[0]), float(a.p[1])), (float(a.dp[0]), float(a.dp[1])),
+                        (float(a.f[0]), float(a.f[1])))
         else:
-            z = self.observer.predict(t_apply, self.inputs)
-            p, dp, f = z[0], z[1], z[2]
+            px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
+            p, dp, f = (px, py), (vx, vy), (fx, fy)
         if self.heading_mode == 'velocity':
             theta = math.atan2(dp[1], dp[0])
         else:
@@ -317,31 +320,40 @@ class Controller:
         t_apply = t_now + c['delay.command_s']
         t_ref = t_apply - self.t_start
         p, dp, f, theta = self._estimate(t_apply)
-        rp, rdp, rddp = self.reference.evaluate(t_ref)
+        px, py = p
+        vx, vy = dp
+        fx, fy = f
+        rp = self.reference.evaluate_xy(t_ref)
+        rpx, rpy, rvx, rvy, rax, ray = rp
         v_max, w_max, xi_max = c['limits.v_max'], c['limits.omega_max'], c['limits.xi_max']
         v_old = self.v
-        static = not (np.any(rdp) or np.any(rddp))
+        static = not (rvx or rvy or rax or ray)
         self.observer.q_f = c['observer.q_f_static'] if static else c['observer.q_f']
-        self._update_hold(static, float(np.hypot(*(p - rp))))
+        self._update_hold(static, math.hypot(px - rpx, py - rpy))
         if self.holding:
             v_new, omega = 0.0, 0.0
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
-            a, _a_inv, idx = alpha_matrix(self.alpha_mode, theta, v_old, c['alpha.v_min'])
+            a, _a_inv, idx = alpha_entries(self.alpha_mode, theta, v_old, c['alpha.v_min'])
         elif self.law == 'kanayama':
-            v_cmd, omega = self._kanayama(p, theta, rp, rdp, rddp)
+            v_cmd, omega = self._kanayama(p, theta, rp[0:2], rp[2:4], rp[4:6])
             v_new = min(max(v_cmd, -v_max), v_max)
             if dt > 0:
                 v_new = min(max(v_new, v_old - xi_max * dt), v_old + xi_max * dt)
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             omega = min(max(omega, -w_max), w_max)
-            a, _a_inv, idx = alpha_matrix(AlphaMode.LINEARIZING, theta, v_new, c['alpha.v_min'])
+            a, _a_inv, idx = alpha_entries(AlphaMode.LINEARIZING, theta, v_new,
+                                           c['alpha.v_min'])
         else:
             k1, k2 = ((c['gains.static_k1'], c['gains.static_k2']) if static
                       else (self.k1, self.k2))
-            e = rddp - k2 * (dp - rdp) - k1 * (p - rp)
-            f_used = f if self.use_f else np.zeros(2)
-            a, a_inv, idx = alpha_matrix(self.alpha_mode, theta, v_old, c['alpha.v_min'])
-            xi, omega = a_inv @ (e - f_used)
+            ex = rax - k2 * (vx - rvx) - k1 * (px - rpx)
+            ey = ray - k2 * (vy - rvy) - k1 * (py - rpy)
+            if self.use_f:
+                ex, ey = ex - fx, ey - fy
+            a, (i00, i01, i10, i11), idx = alpha_entries(self.alpha_mode, theta, v_old,
+                                                         c['alpha.v_min'])
+            xi = i00 * ex + i01 * ey
+            omega = i10 * ex + i11 * ey
             xi = min(max(xi, -xi_max), xi_max)
             omega = min(max(omega, -w_max), w_max)
             v_new = min(max(v_old + xi * dt, -v_max), v_max)
@@ -351,15 +363,15 @@ class Controller:
         self.v = v_new
         if self.alpha_mode is AlphaMode.LINEARIZING or self.law == 'kanayama':
             ct, st = math.cos(theta), math.sin(theta)
-            a = np.array([[ct, -v_new * st], [st, v_new * ct]])  # G(theta_hat, v) applied
-        b = a @ np.array([xi, omega])
-        self.inputs.push(t_apply, b)
-        self.commands.push(t_apply, np.array([v_new, omega]))
-        self.f_hat = np.asarray(f, dtype=float)
+            a = (ct, -v_new * st, st, v_new * ct)  # G(theta_hat, v) applied
+        self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
+        self.commands.push_xy(t_apply, v_new, omega)
+        self.f_hat = np.array(f)
         return StepOutput(t=t_now, v=float(v_new), omega=float(omega), xi=float(xi),
-                          status='ok', t_ref=t_ref, ref_p=rp, ref_dp=rdp, est_p=np.array(p),
-                          est_dp=np.array(dp), theta_hat=wrap_angle(theta), f_hat=self.f_hat,
-                          alpha_index=idx, measurement_accepted=accepted)
+                          status='ok', t_ref=t_ref, ref_p=np.array(rp[0:2]),
+                          ref_dp=np.array(rp[2:4]), est_p=np.array(p), est_dp=np.array(dp),
+                          theta_hat=wrap_angle(theta), f_hat=self.f_hat, alpha_index=idx,
+                          measurement_accepted=accepted)
 
     def _update_hold(self, static: bool, error_m: float) -> None:
         """Goal hold with hysteresis, only for a stationary reference."""
@@ -371,8 +383,8 @@ class Controller:
         elif not self.holding and error_m < c['hold.tolerance_in_m']:
             self.holding = True
 
-    def _kanayama(self, p: np.ndarray, theta: float, rp: np.ndarray, rdp: np.ndarray,
-                  rddp: np.ndarray) -> tuple[float, float]:
+    def _kanayama(self, p: Pair, theta: float, rp: Pair, rdp: Pair,
+                  rddp: Pair) -> tuple[float, float]:
         c = self.config.values
         v_r = math.hypot(rdp[0], rdp[1])
         th_r = math.atan2(rdp[1], rdp[0]) if v_r > 1e-9 else theta

@@ -4,10 +4,12 @@ Extended-state observer for the local model, one Kalman filter per axis.
 For each output axis the state is ``z = [p, p', F]`` with ``p'' = F + b`` where ``b`` is the
 component of ``alpha u`` actually applied to the robot (after saturation, and delayed by the
 command latency), and ``F`` a random walk of intensity ``q_f`` (m^2/s^5). The measurement is
-``p`` plus white noise of standard deviation ``meas_std``. Because both axes share the model,
-the sample times, the state is a 3 x 2 array (rows p, p', F; columns x, y); each axis has its
-own covariance (3 x 3) since the noise may differ per axis, so the per-step cost is a handful
-of 3 x 3 products.
+``p`` plus white noise of standard deviation ``meas_std``. Both axes share the model and the
+sample times, so they share the transition; each axis has its own covariance (3 x 3,
+symmetric: six numbers) since the noise may differ per axis. The filter is written out on
+plain floats (the transition is upper triangular and the measurement picks ``p``, so
+``A P A^T + Q`` and the update are a few dozen multiplications): a numpy call on a 3 x 3 array
+costs more than the arithmetic it does.
 
 Measurements carry their own time stamps; the filter propagates over the real elapsed time,
 through every change of the applied input in between (``InputHistory``), so a late or missing
@@ -16,15 +18,22 @@ with the inputs already issued, which is how the controller compensates the loop
 """
 from __future__ import annotations
 
+from bisect import bisect_left, insort
 from collections import deque
 import math
-from typing import Iterator
+from typing import Iterator, Sequence
 
 import numpy as np
 
+_ZERO = (0.0, 0.0)
+
 
 class InputHistory:
-    """The applied input ``b(t)`` as a piecewise-constant signal with change times."""
+    """
+    The applied input ``b(t)`` as a piecewise-constant signal with change times.
+
+    Values are kept and returned as tuples of floats (``(bx, by)``, or ``(v, omega)``).
+    """
 
     def __init__(self, horizon_s: float = 2.0) -> None:
         self.horizon_s = horizon_s
@@ -33,45 +42,56 @@ class InputHistory:
     def reset(self) -> None:
         """Forget every input: ``b = 0`` everywhere."""
         self._t: deque[float] = deque()
-        self._b: deque[np.ndarray] = deque()
+        self._b: deque[tuple[float, float]] = deque()
 
-    def push(self, t_apply: float, b: np.ndarray) -> None:
+    def push(self, t_apply: float, b: Sequence[float]) -> None:
         """``b`` acts from ``t_apply`` on (until the next push). Older entries are pruned."""
-        while self._t and self._t[-1] >= t_apply:  # a later push replaces overlapping ones
-            self._t.pop()
-            self._b.pop()
-        self._t.append(t_apply)
-        self._b.append(np.asarray(b, dtype=float).copy())
-        while len(self._t) > 2 and self._t[1] < t_apply - self.horizon_s:
-            self._t.popleft()
-            self._b.popleft()
+        self.push_xy(t_apply, float(b[0]), float(b[1]))
 
-    def value_at(self, t: float) -> np.ndarray:
+    def push_xy(self, t_apply: float, bx: float, by: float) -> None:
+        """Push ``(bx, by)`` from ``t_apply`` on (as ``push``, on two floats)."""
+        ts, bs = self._t, self._b
+        while ts and ts[-1] >= t_apply:  # a later push replaces overlapping ones
+            ts.pop()
+            bs.pop()
+        ts.append(t_apply)
+        bs.append((bx, by))
+        old = t_apply - self.horizon_s
+        while len(ts) > 2 and ts[1] < old:
+            ts.popleft()
+            bs.popleft()
+
+    def value_at(self, t: float) -> tuple[float, float]:
         """Return the input acting at time ``t`` (zeros before the first push)."""
-        for k in range(len(self._t) - 1, -1, -1):
-            if self._t[k] <= t:
+        ts = self._t
+        for k in range(len(ts) - 1, -1, -1):
+            if ts[k] <= t:
                 return self._b[k]
-        return np.zeros(2)
+        return _ZERO
 
-    def segments(self, t0: float, t1: float) -> Iterator[tuple[float, np.ndarray]]:
-        """Yield ``(duration, b)`` pieces covering ``[t0, t1]``."""
-        zero = np.zeros(2)
+    def pieces(self, t0: float, t1: float) -> list[tuple[float, tuple[float, float]]]:
+        """Return the ``(duration, b)`` pieces covering ``[t0, t1]`` (as ``segments``)."""
+        ts, bs = self._t, self._b
+        n = len(ts)
+        i = n - 1  # index of the last change at or before t0
+        while i >= 0 and ts[i] > t0:
+            i -= 1
+        out = []
         t = t0
-        n = len(self._t)
-        # index of the last change at or before t0
-        i = -1
-        for k in range(n - 1, -1, -1):
-            if self._t[k] <= t0:
-                i = k
-                break
         while t < t1:
-            b = self._b[i] if i >= 0 else zero
-            t_next = self._t[i + 1] if i + 1 < n else math.inf
-            end = min(t_next, t1)
+            j = i + 1
+            end = ts[j] if j < n else math.inf
+            if end > t1:
+                end = t1
             if end > t:
-                yield end - t, b
+                out.append((end - t, bs[i] if i >= 0 else _ZERO))
             t = end
-            i += 1
+            i = j
+        return out
+
+    def segments(self, t0: float, t1: float) -> Iterator[tuple[float, tuple[float, float]]]:
+        """Yield ``(duration, b)`` pieces covering ``[t0, t1]``."""
+        yield from self.pieces(t0, t1)
 
 
 class AxisObserver:
@@ -91,83 +111,160 @@ class AxisObserver:
     max_rejects : int
         After this many consecutive rejections the filter restarts on the new data.
 
+    The state is ``xs`` and ``ys`` (``[p, p', F]`` of each axis, lists of floats) with the
+    covariances ``px`` and ``py`` (``[P00, P01, P02, P11, P12, P22]``); ``z`` gives it as the
+    3 x 2 array (rows p, p', F; columns x, y).
+
     """
 
     def __init__(self, meas_std: float | tuple[float, float] = 0.02, q_f: float = 50.0,
                  q_v: float = 0.0, gate_sigma: float = 8.0, max_rejects: int = 25) -> None:
-        self.r = np.broadcast_to(np.asarray(meas_std, dtype=float) ** 2, (2,)).copy()
+        self.r = np.broadcast_to(np.asarray(meas_std, dtype=float) ** 2, (2,))
         self.q_f = q_f
         self.q_v = q_v
         self.gate_sigma = gate_sigma
         self.max_rejects = max_rejects
         self.reset()
 
+    @property
+    def r(self) -> np.ndarray:
+        """Measurement noise variance per axis (m^2)."""
+        return np.array([self._rx, self._ry])
+
+    @r.setter
+    def r(self, value: Sequence[float]) -> None:
+        self._rx, self._ry = float(value[0]), float(value[1])
+
+    @property
+    def z(self) -> np.ndarray:
+        """State ``[p, p', F]`` as a 3 x 2 array (a copy)."""
+        return np.array([self.xs, self.ys]).T
+
+    @property
+    def p(self) -> np.ndarray:
+        """Covariances as a (2, 3, 3) array (a copy)."""
+        def full(c):
+            return [[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]]
+        return np.array([full(self.px), full(self.py)])
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """Estimated ``p'`` of both axes at the last measurement."""
+        return self.xs[1], self.ys[1]
+
     def reset(self) -> None:
         """Uninitialised: the next measurement initialises the state."""
-        self.z = np.zeros((3, 2))
-        self.p = np.zeros((2, 3, 3))
+        self.xs = [0.0, 0.0, 0.0]
+        self.ys = [0.0, 0.0, 0.0]
+        self.px = [0.0] * 6
+        self.py = [0.0] * 6
         self.t = -math.inf
         self.initialized = False
         self.rejects = 0
 
-    def _init(self, t: float, y: np.ndarray) -> None:
-        self.z = np.zeros((3, 2))
-        self.z[0] = y
-        self.p = np.stack([np.diag([r, 0.05 ** 2, 4.0]) for r in self.r])
+    def _init(self, t: float, x: float, y: float) -> None:
+        self.xs = [x, 0.0, 0.0]
+        self.ys = [y, 0.0, 0.0]
+        self.px = [self._rx, 0.0, 0.0, 0.05 ** 2, 0.0, 4.0]
+        self.py = [self._ry, 0.0, 0.0, 0.05 ** 2, 0.0, 4.0]
         self.t = t
         self.initialized = True
         self.rejects = 0
 
-    def _propagate(self, z: np.ndarray, p: np.ndarray | None, h: float,
-                   b: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        acc = z[2] + b
-        z = np.stack([z[0] + h * z[1] + 0.5 * h * h * acc, z[1] + h * acc, z[2]])
-        if p is None:
-            return z, None
-        a = np.array([[1.0, h, 0.5 * h * h], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
-        h2, h3 = h * h, h * h * h
-        q = self.q_f * np.array([[h2 * h3 / 20.0, h2 * h2 / 8.0, h3 / 6.0],
-                                 [h2 * h2 / 8.0, h3 / 3.0, h2 / 2.0],
-                                 [h3 / 6.0, h2 / 2.0, h]])
-        q[:2, :2] += self.q_v * np.array([[h3 / 3.0, h2 / 2.0], [h2 / 2.0, h]])
-        return z, a @ p @ a.T + q  # (2, 3, 3): a and q broadcast over the axes
-
-    def propagate(self, z: np.ndarray, p: np.ndarray | None, t0: float, t1: float,
-                  inputs: InputHistory) -> tuple[np.ndarray, np.ndarray | None]:
-        """Propagate ``(z, P)`` from ``t0`` to ``t1`` through the applied inputs."""
-        for h, b in inputs.segments(t0, t1):
-            z, p = self._propagate(z, p, h, b)
-        return z, p
-
-    def update(self, t: float, y: np.ndarray, inputs: InputHistory) -> bool:
+    def update(self, t: float, y: Sequence[float], inputs: InputHistory) -> bool:
         """Fuse the measurement ``y = (x, y)`` taken at ``t``; False if rejected."""
+        return self.update_xy(t, float(y[0]), float(y[1]), inputs)
+
+    def update_xy(self, t: float, mx: float, my: float, inputs: InputHistory) -> bool:
+        """Fuse the measurement ``(mx, my)`` taken at ``t``; False if rejected."""
         if not self.initialized:
-            self._init(t, y)
+            self._init(t, mx, my)
             return True
         if t <= self.t:
             return False
-        z, p = self.propagate(self.z, self.p, self.t, t, inputs)
-        s = p[:, 0, 0] + self.r
-        innov = y - z[0]
-        if np.any(np.abs(innov) > self.gate_sigma * np.sqrt(s)):
+        x0, x1, x2 = self.xs
+        y0, y1, y2 = self.ys
+        a00, a01, a02, a11, a12, a22 = self.px
+        b00, b01, b02, b11, b12, b22 = self.py
+        q_f, q_v = self.q_f, self.q_v
+        for h, (ux, uy) in inputs.pieces(self.t, t):
+            c = 0.5 * h * h
+            acc = x2 + ux
+            x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
+            acc = y2 + uy
+            y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+            h2 = h * h
+            h3 = h2 * h
+            q00 = q_f * (h2 * h3 / 20.0) + q_v * (h3 / 3.0)
+            q01 = q_f * (h2 * h2 / 8.0) + q_v * (h2 / 2.0)
+            q02 = q_f * (h3 / 6.0)
+            q11 = q_f * (h3 / 3.0) + q_v * h
+            q12 = q_f * (h2 / 2.0)
+            q22 = q_f * h
+            # A P A^T + Q with A = [[1, h, c], [0, 1, h], [0, 0, 1]], per axis
+            m02 = a02 + h * a12 + c * a22
+            m12 = a12 + h * a22
+            m01 = a01 + h * a11 + c * a12
+            m00 = a00 + h * a01 + c * a02
+            m11 = a11 + h * a12
+            a00 = m00 + h * m01 + c * m02 + q00
+            a01 = m01 + h * m02 + q01
+            a02 = m02 + q02
+            a11 = m11 + h * m12 + q11
+            a12 = m12 + q12
+            a22 = a22 + q22
+            m02 = b02 + h * b12 + c * b22
+            m12 = b12 + h * b22
+            m01 = b01 + h * b11 + c * b12
+            m00 = b00 + h * b01 + c * b02
+            m11 = b11 + h * b12
+            b00 = m00 + h * m01 + c * m02 + q00
+            b01 = m01 + h * m02 + q01
+            b02 = m02 + q02
+            b11 = m11 + h * m12 + q11
+            b12 = m12 + q12
+            b22 = b22 + q22
+        sx = a00 + self._rx
+        sy = b00 + self._ry
+        ix = mx - x0
+        iy = my - y0
+        g = self.gate_sigma
+        if abs(ix) > g * math.sqrt(sx) or abs(iy) > g * math.sqrt(sy):
             self.rejects += 1
             if self.rejects > self.max_rejects:
-                self._init(t, y)
+                self._init(t, mx, my)
                 return True
             return False
-        k = p[:, :, 0] / s[:, None]  # (2, 3): gain per axis
-        self.z = z + (k * innov[:, None]).T
-        self.p = p - k[:, :, None] * p[:, 0, None, :]
-        self.p = 0.5 * (self.p + self.p.transpose(0, 2, 1))
+        k0, k1, k2 = a00 / sx, a01 / sx, a02 / sx
+        self.xs = [x0 + k0 * ix, x1 + k1 * ix, x2 + k2 * ix]
+        self.px = [a00 - k0 * a00, a01 - k0 * a01, a02 - k0 * a02,
+                   a11 - k1 * a01, a12 - k1 * a02, a22 - k2 * a02]
+        k0, k1, k2 = b00 / sy, b01 / sy, b02 / sy
+        self.ys = [y0 + k0 * iy, y1 + k1 * iy, y2 + k2 * iy]
+        self.py = [b00 - k0 * b00, b01 - k0 * b01, b02 - k0 * b02,
+                   b11 - k1 * b01, b12 - k1 * b02, b22 - k2 * b02]
         self.t = t
         self.rejects = 0
         return True
 
+    def predict_xy(self, t: float, inputs: InputHistory
+                   ) -> tuple[float, float, float, float, float, float]:
+        """State extrapolated to ``t``: ``(px, py, vx, vy, fx, fy)`` (no change to the filter)."""
+        x0, x1, x2 = self.xs
+        y0, y1, y2 = self.ys
+        if t > self.t:
+            for h, (ux, uy) in inputs.pieces(self.t, t):
+                c = 0.5 * h * h
+                acc = x2 + ux
+                x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
+                acc = y2 + uy
+                y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+        return x0, y0, x1, y1, x2, y2
+
     def predict(self, t: float, inputs: InputHistory) -> np.ndarray:
         """State ``[p, p', F]`` (3 x 2) extrapolated to time ``t`` (no change to the filter)."""
-        if t <= self.t:
-            return self.z.copy()
-        return self.propagate(self.z, None, self.t, t, inputs)[0]
+        x0, y0, x1, y1, x2, y2 = self.predict_xy(t, inputs)
+        return np.array([[x0, y0], [x1, y1], [x2, y2]])
 
 
 class NoiseEstimator:
@@ -178,7 +275,8 @@ class NoiseEstimator:
     variance 6 R, while a smooth signal sampled at 100 Hz contributes almost nothing to it.
     The estimate is the median of the squared second differences over the last ``window``
     samples divided by the median of chi-square(1) (0.45494) and by 6, so outliers barely move
-    it. Recomputed on every sample for the first 30, then every 10th.
+    it. Recomputed on every sample for the first 30, then every 10th. The squared differences
+    of the window are kept sorted as they come and go, so a median costs nothing.
     """
 
     CHI2_1_MEDIAN = 0.45494
@@ -190,17 +288,43 @@ class NoiseEstimator:
 
     def reset(self) -> None:
         """Forget every sample."""
-        self._buf = np.zeros((self.window, 2))
         self._n = 0
+        self._prev: list[tuple[float, float]] = []  # the last two samples
+        self._fifo: deque[tuple[float, float]] = deque()  # squared differences, oldest first
+        self._sorted: tuple[list[float], list[float]] = ([], [])
 
-    def update(self, y: np.ndarray) -> np.ndarray | None:
+    def update(self, y: Sequence[float]) -> np.ndarray | None:
         """Add a sample; return the new variance estimate (2,) when one was computed."""
-        self._buf[self._n % self.window] = y
+        yx, yy = float(y[0]), float(y[1])
+        prev = self._prev
+        if len(prev) == 2:
+            (ax, ay), (bx, by) = prev
+            dx = yx - 2.0 * bx + ax
+            dy = yy - 2.0 * by + ay
+            dx, dy = dx * dx, dy * dy
+            sx, sy = self._sorted
+            fifo = self._fifo
+            if len(fifo) == self.window - 2:
+                ox, oy = fifo.popleft()
+                del sx[bisect_left(sx, ox)]
+                del sy[bisect_left(sy, oy)]
+            fifo.append((dx, dy))
+            insort(sx, dx)
+            insort(sy, dy)
+            prev[0] = prev[1]
+            prev[1] = (yx, yy)
+        else:
+            prev.append((yx, yy))
         self._n += 1
         n = min(self._n, self.window)
         if n < self.min_samples or (self._n >= 30 and self._n % 10):
             return None
-        idx = (self._n - n + np.arange(n)) % self.window  # oldest first
-        y_seq = self._buf[idx]
-        d2 = y_seq[2:] - 2.0 * y_seq[1:-1] + y_seq[:-2]
-        return np.maximum(np.median(d2 ** 2, axis=0) / self.CHI2_1_MEDIAN / 6.0, 1e-10)
+        return np.array([max(_median(s) / self.CHI2_1_MEDIAN / 6.0, 1e-10)
+                         for s in self._sorted])
+
+
+def _median(s: list[float]) -> float:
+    m = len(s)
+    if m % 2:
+        return s[m // 2]
+    return (s[m // 2 - 1] + s[m // 2]) / 2.0

@@ -34,8 +34,17 @@ class Reference:
         """Return position, velocity and acceleration at time ``t`` (s)."""
         raise NotImplementedError
 
+    def evaluate_xy(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """Return ``(x, y, dx, dy, ddx, ddy)`` at one time ``t`` as plain floats."""
+        p, dp, ddp = self.evaluate(float(t))
+        return (float(p[0]), float(p[1]), float(dp[0]), float(dp[1]), float(ddp[0]),
+                float(ddp[1]))
+
     def position(self, t: float | np.ndarray) -> np.ndarray:
         """Return the reference position at ``t``."""
+        if isinstance(t, (float, int)):
+            x, y = self.evaluate_xy(t)[:2]
+            return np.array([x, y])
         return self.evaluate(t)[0]
 
     def signal_power(self, duration_s: float, ts: float = 0.01) -> np.ndarray:
@@ -54,6 +63,20 @@ class Sinusoid(Reference):
     frequency: tuple[float, float] = (2.0, 0.5)
     phase: tuple[float, float] = (0.0, 0.0)
 
+    def __post_init__(self) -> None:
+        """Keep the parameters as floats for the scalar path."""
+        object.__setattr__(self, '_axes', tuple(
+            (float(o), float(a), float(w), float(ph)) for o, a, w, ph in
+            zip(self.offset, self.amplitude, self.frequency, self.phase)))
+
+    def evaluate_xy(self, t):
+        """Return ``(x, y, dx, dy, ddx, ddy)`` at one time ``t``."""
+        (ox, ax, wx, phx), (oy, ay, wy, phy) = self._axes
+        sx, cx = math.sin(wx * t + phx), math.cos(wx * t + phx)
+        sy, cy = math.sin(wy * t + phy), math.cos(wy * t + phy)
+        return (ox + ax * sx, oy + ay * sy, ax * wx * cx, ay * wy * cy, -ax * wx * wx * sx,
+                -ay * wy * wy * sy)
+
     def evaluate(self, t):
         """Return position, velocity and acceleration at ``t``."""
         t = np.asarray(t, dtype=float)
@@ -71,6 +94,10 @@ class Point(Reference):
     """A fixed point (the paper's stabilisation at (4, 1))."""
 
     point: tuple[float, float] = (4.0, 1.0)
+
+    def evaluate_xy(self, t):
+        """Return the point with zero velocity and acceleration."""
+        return float(self.point[0]), float(self.point[1]), 0.0, 0.0, 0.0, 0.0
 
     def evaluate(self, t):
         """Return the point with zero velocity and acceleration."""
