@@ -8,7 +8,10 @@ cheaper (issue 9, item 2). The test replays the same calls, open loop, into a fr
 built from the same fully explicit parameters (every controller and reference parameter is
 stored with the case, so a later change of a default cannot change the case) and compares
 every field: numbers within 1e-9 (absolute, or relative for values above 1), strings, indices
-and flags exactly.
+and flags exactly. The scalar step of issue 9 is within 3e-12 of the recording (the paper
+preset bit-identical): it sums the 3 x 3 and 2 x 2 products in its own order where numpy's
+matmul used BLAS, and keeps the covariance exactly symmetric where the old one was symmetrised
+after each update; nothing else differs.
 
 Cases: the paper tracking and stabilisation scenarios for each preset (the default with
 ``heading.mode: fused`` set explicitly), a live loop's faults (``LoopModel``: latency,
@@ -29,8 +32,10 @@ from pathlib import Path
 import sys
 
 from ipid_controller.core import closed_loop
+from ipid_controller.core.alpha import alpha_entries, alpha_matrix, AlphaMode
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement, PRESETS
 from ipid_controller.core.params import CONTROLLER_PARAMS, REFERENCE_PARAMS
+from ipid_controller.core.references import reference_from_dict
 from ipid_controller.core.scenario import load_scenario
 import numpy as np
 import pytest
@@ -208,6 +213,30 @@ def test_cases_cover_what_they_claim():
     assert (~faults['has_m']).sum() > 50  # drops
     alpha = _load('tracking_paper')['out.alpha_index']
     assert len(set(alpha.tolist())) >= 3
+
+
+
+@pytest.mark.parametrize('kind', ['sinusoid', 'point', 'circle', 'lemniscate', 'waypoints'])
+def test_reference_scalar_path_matches_the_array_path(kind):
+    ref = reference_from_dict({'type': kind, 'x': {'phase': 0.3}, 'circle': {'radius': 2.0},
+                               'waypoints': {'points': [0.0, 0.0, 1.0, 0.0, 1.0, 1.0]}})
+    ts = np.linspace(-1.0, 12.0, 53)
+    arr = np.concatenate(ref.evaluate(ts))  # (6, n): x, y, dx, dy, ddx, ddy
+    scalar = np.array([ref.evaluate_xy(float(t)) for t in ts]).T
+    np.testing.assert_allclose(scalar, arr, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.array([ref.position(float(t)) for t in ts]).T, arr[:2],
+                               rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('mode', list(AlphaMode))
+def test_alpha_entries_are_alpha_matrix(mode):
+    for theta in np.linspace(-4.0, 4.0, 41).tolist() + [0.0, math.pi, -math.pi / 2]:
+        for v in (-1.0, -0.05, 0.0, 0.03, 0.7):
+            a, a_inv, idx = alpha_matrix(mode, theta, v, 0.1)
+            fa, fi, fidx = alpha_entries(mode, theta, v, 0.1)
+            assert fidx == idx
+            np.testing.assert_array_equal(np.reshape(fa, (2, 2)), a)
+            np.testing.assert_array_equal(np.reshape(fi, (2, 2)), a_inv)
 
 
 if __name__ == '__main__':

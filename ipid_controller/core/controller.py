@@ -90,6 +90,27 @@ class StepOutput:
     measurement_accepted: bool = False
 
 
+_new_object = object.__new__
+
+
+def _step_output(t: float, v: float, omega: float, xi: float, status: str, t_ref: float,
+                 ref_p: np.ndarray, ref_dp: np.ndarray, est_p: np.ndarray, est_dp: np.ndarray,
+                 theta_hat: float, f_hat: np.ndarray, alpha_index: int,
+                 measurement_accepted: bool) -> StepOutput:
+    """
+    Return ``StepOutput(...)`` with every field given, built without the frozen ``__init__``.
+
+    The same object (equal, frozen, same fields); the generated ``__init__`` of a frozen
+    dataclass sets each field through ``object.__setattr__``, which was a tenth of a step.
+    """
+    out = _new_object(StepOutput)
+    out.__dict__.update(t=t, v=v, omega=omega, xi=xi, status=status, t_ref=t_ref, ref_p=ref_p,
+                        ref_dp=ref_dp, est_p=est_p, est_dp=est_dp, theta_hat=theta_hat,
+                        f_hat=f_hat, alpha_index=alpha_index,
+                        measurement_accepted=measurement_accepted)
+    return out
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Validated controller parameters (see ``params.CONTROLLER_PARAMS``)."""
@@ -367,11 +388,9 @@ class Controller:
         self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
         self.f_hat = np.array(f)
-        return StepOutput(t=t_now, v=float(v_new), omega=float(omega), xi=float(xi),
-                          status='ok', t_ref=t_ref, ref_p=np.array(rp[0:2]),
-                          ref_dp=np.array(rp[2:4]), est_p=np.array(p), est_dp=np.array(dp),
-                          theta_hat=wrap_angle(theta), f_hat=self.f_hat, alpha_index=idx,
-                          measurement_accepted=accepted)
+        return _step_output(t_now, float(v_new), float(omega), float(xi), 'ok', t_ref,
+                            np.array(rp[0:2]), np.array(rp[2:4]), np.array(p), np.array(dp),
+                            wrap_angle(theta), self.f_hat, idx, accepted)
 
     def _update_hold(self, static: bool, error_m: float) -> None:
         """Goal hold with hysteresis, only for a stationary reference."""

@@ -90,8 +90,8 @@ class InputHistory:
         return out
 
     def segments(self, t0: float, t1: float) -> Iterator[tuple[float, tuple[float, float]]]:
-        """Yield ``(duration, b)`` pieces covering ``[t0, t1]``."""
-        yield from self.pieces(t0, t1)
+        """Iterate over the ``(duration, b)`` pieces covering ``[t0, t1]``."""
+        return iter(self.pieces(t0, t1))
 
 
 class AxisObserver:
