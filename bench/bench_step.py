@@ -4,8 +4,8 @@ Per-step cost of the controller, per preset, against a fixed pure-Python referen
 Steps each controller through the paper tracking scenario in the offline loop (``--seeds``
 runs of 20 s), timing only ``Controller.step`` with ``time.process_time_ns`` (CPU time of this
 process, so other processes on a shared machine count less than in wall-clock time). In the
-same run it times ``reference_workload()``, a fixed piece of pure-Python arithmetic, between
-the presets, and gives every median as a multiple of the reference's median: that ratio
+same run it times ``reference_workload()``, a fixed piece of pure-Python arithmetic, before and
+after every run (presets in turn, seed by seed), and gives every median as a multiple of the reference's median: that ratio
 compares machines (and loaded and idle runs) where microseconds do not. It also times the
 offline closed loop itself (simulated seconds per CPU second, default preset).
 
@@ -13,7 +13,7 @@ Prints a table and writes ``bench/results/step.md`` and ``step.json``; with ``--
 ``step_baseline.md`` / ``.json`` instead. If a baseline file exists, the table also gives each
 preset's ratio as a fraction of the baseline's.
 
-Usage: python bench/bench_step.py [--seeds N] [--baseline]
+Usage: python bench/bench_step.py [--seeds N] [--baseline] [--note TEXT]
 """
 from __future__ import annotations
 
@@ -61,8 +61,8 @@ def time_reference(n: int) -> list[float]:
     return out
 
 
-def time_steps(sc, preset: str, seeds: int) -> list[float]:
-    """CPU microseconds of every ``Controller.step`` after the warm-up, over ``seeds`` runs."""
+def time_steps(sc, preset: str, seed: int) -> list[float]:
+    """CPU microseconds of every ``Controller.step`` of one run after the warm-up."""
     orig = Controller.step
     times: list[float] = []
 
@@ -72,17 +72,13 @@ def time_steps(sc, preset: str, seeds: int) -> list[float]:
         times.append(time.process_time_ns() - t0)
         return out
 
-    out: list[float] = []
-    for seed in range(1, seeds + 1):
-        times.clear()
-        Controller.step = timed
-        try:
-            closed_loop.run_closed_loop(sc.controller, sc.sim, sc.duration_s, seed,
-                                        preset=None if preset == 'default' else preset)
-        finally:
-            Controller.step = orig
-        out.extend(t / 1000.0 for t in times[WARMUP:])
-    return out
+    Controller.step = timed
+    try:
+        closed_loop.run_closed_loop(sc.controller, sc.sim, sc.duration_s, seed,
+                                    preset=None if preset == 'default' else preset)
+    finally:
+        Controller.step = orig
+    return [t / 1000.0 for t in times[WARMUP:]]
 
 
 def loop_speed(sc, seeds: int) -> float:
@@ -111,19 +107,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--seeds', type=int, default=3, help='20 s runs per preset (default 3)')
     ap.add_argument('--baseline', action='store_true',
                     help='write step_baseline.md/.json (the code before a change)')
+    ap.add_argument('--note', default='', help='a sentence added to the table text')
     args = ap.parse_args(argv)
     if args.seeds < 1:
         print(f'--seeds must be >= 1, got {args.seeds}', file=sys.stderr)
         return 2
     sc = load_scenario(ROOT / 'config' / 'paper_tracking.yaml')
     time_reference(200)  # warm-up
-    ref: list[float] = []
-    rows = {}
-    for preset in PRESETS:
-        ref.extend(time_reference(1000))
-        rows[preset] = time_steps(sc, preset, args.seeds)
-    ref.extend(time_reference(1000))
+    # round robin over seeds, the reference timed just before and after each run: a burst of
+    # load on the shared machine then falls on a preset and on its reference alike
+    rows: dict[str, list[float]] = {p: [] for p in PRESETS}
+    near: dict[str, list[float]] = {p: [] for p in PRESETS}
+    for seed in range(1, args.seeds + 1):
+        for preset in PRESETS:
+            near[preset].extend(time_reference(250))
+            rows[preset].extend(time_steps(sc, preset, seed))
+            near[preset].extend(time_reference(250))
     speed = loop_speed(sc, 2)
+    ref = [x for p in PRESETS for x in near[p]]
     ref_med = float(np.median(ref))
     base = None
     base_path = RESULTS / 'step_baseline.json'
@@ -142,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         a = np.asarray(us)
         med = float(np.median(a))
         r = {'median_us': med, 'p99_us': float(np.percentile(a, 99)), 'steps': len(a),
-             'ratio_to_reference': med / ref_med}
+             'reference_median_us': float(np.median(near[preset])),
+             'ratio_to_reference': med / float(np.median(near[preset]))}
         result['presets'][preset] = r
         line = (f'| {preset} | {med:.1f} | {r["p99_us"]:.1f} | {r["ratio_to_reference"]:.2f} |'
                 f' {len(a)} |')
@@ -155,13 +157,16 @@ def main(argv: list[str] | None = None) -> int:
             f'{args.seeds}`): {args.seeds} x 20 s of the paper tracking scenario per preset, '
             f'the first {WARMUP} steps of each run dropped, `time.process_time_ns`. Reference '
             f'workload (fixed pure Python, `reference_workload()`) median {ref_med:.1f} us over '
-            f'{len(ref)} calls in the same run; "median / reference" is the step median in units '
-            f'of it, the figure to compare across machines'
+            f'{len(ref)} calls in the same run, timed before and after each run (presets in '
+            f'turn, seed by seed); "median / reference" is the step median over the median of '
+            f'the reference calls next to that preset\'s runs, the figure to compare across '
+            f'machines'
             + ('; "/ baseline" is that ratio over the baseline\'s (bench/results/'
                'step_baseline.md, the step before issue 9)' if base else '')
             + f'. Offline closed loop (default preset): {speed:.1f} simulated s per CPU s. '
             f'Machine: {result["machine"]}, shared with other processes (1-min load average '
-            f'{result["load_average_1min_at_end"]:.2f} at the end of the run).\n\n'
+            f'{result["load_average_1min_at_end"]:.2f} at the end of the run).'
+            + (f' {args.note}' if args.note else '') + '\n\n'
             + '\n'.join(lines) + '\n')
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
