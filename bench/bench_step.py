@@ -4,10 +4,11 @@ Per-step cost of the controller, per preset, against a fixed pure-Python referen
 Steps each controller through the paper tracking scenario in the offline loop (``--seeds``
 runs of 20 s), timing only ``Controller.step`` with ``time.process_time_ns`` (CPU time of this
 process, so other processes on a shared machine count less than in wall-clock time). In the
-same run it times ``reference_workload()``, a fixed piece of pure-Python arithmetic, before and
-after every run (presets in turn, seed by seed), and gives every median as a multiple of the reference's median: that ratio
-compares machines (and loaded and idle runs) where microseconds do not. It also times the
-offline closed loop itself (simulated seconds per CPU second, default preset).
+same run it times ``reference_workload()``, a fixed piece of pure-Python arithmetic, before
+and after every run (presets in turn, seed by seed), and gives each preset's median as a
+multiple of the median of the reference calls next to its runs: that ratio compares machines
+(and loaded and idle runs) where microseconds do not. It also times the offline closed loop
+itself (simulated seconds per CPU second, default preset).
 
 Prints a table and writes ``bench/results/step.md`` and ``step.json``; with ``--baseline``
 ``step_baseline.md`` / ``.json`` instead. If a baseline file exists, the table also gives each
@@ -159,9 +160,9 @@ def main(argv: list[str] | None = None) -> int:
             f'workload (fixed pure Python, `reference_workload()`) median {ref_med:.1f} us over '
             f'{len(ref)} calls in the same run, timed before and after each run (presets in '
             f'turn, seed by seed); "median / reference" is the step median over the median of '
-            f'the reference calls next to that preset\'s runs, the figure to compare across '
+            f'the reference calls next to the runs of that preset, the figure to compare across '
             f'machines'
-            + ('; "/ baseline" is that ratio over the baseline\'s (bench/results/'
+            + ('; "/ baseline" is that ratio over that of the baseline (bench/results/'
                'step_baseline.md, the step before issue 9)' if base else '')
             + f'. Offline closed loop (default preset): {speed:.1f} simulated s per CPU s. '
             f'Machine: {result["machine"]}, shared with other processes (1-min load average '
