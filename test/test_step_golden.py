@@ -215,7 +215,6 @@ def test_cases_cover_what_they_claim():
     assert len(set(alpha.tolist())) >= 3
 
 
-
 @pytest.mark.parametrize('kind', ['sinusoid', 'point', 'circle', 'lemniscate', 'waypoints'])
 def test_reference_scalar_path_matches_the_array_path(kind):
     ref = reference_from_dict({'type': kind, 'x': {'phase': 0.3}, 'circle': {'radius': 2.0},
