@@ -65,7 +65,9 @@ from geometry_msgs.msg import PointStamped, Pose2D, Twist, Vector3Stamped
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.params import CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS
+from ipid_controller.core.params import (CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, ParamSpec,
+                                         REFERENCE_PARAMS)
+from ipid_controller.core.timebase import core_time
 from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
                                         declare_specs, one_line_error, PARAMETER_ERRORS,
                                         to_python, usage, wants_help)
@@ -81,17 +83,7 @@ from std_msgs.msg import Int32
 
 NODE_NAME = 'ipid_controller'
 
-NODE_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec('measurement.type', 'pose', 'Measurement: pose (geometry_msgs/Pose2D on pose, '
-              'stamped on receipt) or odom (nav_msgs/Odometry on odom, header stamp). '
-              'Read-only.', 'str', choices=('pose', 'odom')),
-    ParamSpec('measurement.pose_stamp', 'source', 'Stamp of a Pose2D (no header): source '
-              '(the DDS write time of the publisher, i.e. the sample time, when the node runs '
-              'on the system clock; else the receive time) or receive (the receive time). '
-              'Read-only.', 'str', choices=('source', 'receive')),
-    ParamSpec('controller.preset', '', 'Preset of controller settings used as defaults '
-              "('' none). Read-only.", 'str', choices=('',) + tuple(PRESETS)),
-)
+NODE_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_NODE_PARAMS
 CORE_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_PARAMS + REFERENCE_PARAMS
 ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + CORE_PARAMS
 CORE_NAMES = tuple(s.name for s in CORE_PARAMS)
@@ -193,7 +185,7 @@ class IpidControllerNode(Node):
         The core runs on times relative to a whole second near the start, as the offline loop
         does (epoch times near 1.8e9 s leave only 0.2 us of float resolution).
         """
-        return float(stamp.sec - self.time_origin) + stamp.nanosec * 1e-9
+        return core_time(stamp.sec, stamp.nanosec, self.time_origin)
 
     # ------------------------------------------------------------------ control
     def _create_step_timer(self, rate_hz: float) -> Any:

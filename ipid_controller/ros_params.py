@@ -17,7 +17,7 @@ import sys
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.params import check_value, ParamSpec
+from ipid_controller.core.params import check_value, ParamSpec, ROS_BUILTIN_PREFIXES
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
@@ -32,9 +32,6 @@ _TYPES = {
     'str': ParameterType.PARAMETER_STRING,
     'float_list': ParameterType.PARAMETER_DOUBLE_ARRAY,
 }
-
-#: Parameters every node has or may be given that are not in the spec tables.
-ROS_BUILTIN_PREFIXES = ('use_sim_time', 'qos_overrides', 'start_type_description_service')
 
 #: Exceptions rclpy raises for a bad parameter value, type or name.
 PARAMETER_ERRORS = (ConfigError, ParameterException, InvalidParameterTypeException,
@@ -116,7 +113,11 @@ def declare_specs(node: Node, specs: Iterable[ParamSpec],
     Returns
     -------
     dict
-        ``{name: value}`` after the overrides, each checked with ``check_value``.
+        ``{name: value}`` after the overrides, each checked with ``check_value``: a file or
+        ``-p`` value goes through the core's parser, as in the offline tools, so an integer
+        given for a float (``gains.k1: 50``, ``reference.point: [4, 1]``) is declared as that
+        float (rclpy alone would refuse the type). A dynamic update (``ros2 param set``) is
+        typed by rclpy: an integer for a float is refused there with rclpy's reason.
 
     Raises
     ------
@@ -131,41 +132,29 @@ def declare_specs(node: Node, specs: Iterable[ParamSpec],
     out: dict[str, Any] = {}
     for spec in specs:
         if spec.name in overrides:
-            check_override(spec, to_python(overrides[spec.name].value))
-        default = defaults.get(spec.name, spec.default)
-        if spec.kind == 'float_list':
-            default = [float(v) for v in default]
-        elif spec.kind == 'float':
-            default = float(default)
-        param = node.declare_parameter(spec.name, default,
-                                       descriptor(spec, spec.name in read_only))
+            value = check_override(spec, to_python(overrides[spec.name].value))
+        else:
+            value = check_value(spec, defaults.get(spec.name, spec.default))
+        # the override is already in ``value``, converted: rclpy must not re-read it
+        param = node.declare_parameter(spec.name, value,
+                                       descriptor(spec, spec.name in read_only),
+                                       ignore_override=True)
         out[spec.name] = check_value(spec, to_python(param.value))
     return out
 
 
-def check_override(spec: ParamSpec, value: Any) -> None:
+def check_override(spec: ParamSpec, value: Any) -> Any:
     """
-    Check a value from a parameter file or ``-p`` before rclpy sees it.
+    Check a value from a parameter file or ``-p`` as the offline tools do; return it converted.
 
     Raises
     ------
     ConfigError
-        With a message naming the parameter: wrong type (an integer written for a float is
-        reported with the fix), out of range, not one of the choices.
+        With a message naming the parameter: wrong type, out of range, not one of the
+        choices (``core.params.check_value``).
 
     """
-    def is_int(v: Any) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool)
-
-    if spec.kind == 'float' and is_int(value):
-        raise ConfigError(f'{spec.name} = {value!r}: must be a float (write {value}.0); '
-                          'ROS 2 parameters are typed')
-    if spec.kind == 'float_list' and isinstance(value, list) and value and all(
-            is_int(v) for v in value):
-        fixed = ', '.join(f'{v}.0' for v in value)
-        raise ConfigError(f'{spec.name} = {value!r}: must be a list of floats (write '
-                          f'[{fixed}]); ROS 2 parameters are typed')
-    check_value(spec, value)
+    return check_value(spec, value)
 
 
 def check_args(argv: Optional[Sequence[str]]) -> None:

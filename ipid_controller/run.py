@@ -32,9 +32,9 @@ from typing import Any, NoReturn, Optional, Sequence
 
 from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
                                               sim_from_params, summarize)
-from ipid_controller.core.controller import ControllerConfig, PRESETS
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.scenario import load_scenario, Scenario
+from ipid_controller.core.params import MAX_DURATION_S, MAX_SEED
+from ipid_controller.core.scenario import load_scenario
 import numpy as np
 
 PROG = 'ipid_run'
@@ -126,16 +126,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help='ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else 0)')
     p.add_argument('--quiet', action='store_true', help='no progress lines')
     return p
-
-
-def controller_flat(scenario: Scenario) -> dict[str, Any]:
-    """Return the controller section as the node sees it: preset defaults, file on top."""
-    flat = {k: v for k, v in scenario.controller.items()
-            if not k.startswith(('measurement.', 'use_sim_time', 'qos_overrides'))}
-    preset = flat.pop('controller.preset', '') or ''
-    if preset and preset not in PRESETS:
-        raise ConfigError(f'controller.preset is {preset!r}; allowed: {", ".join(PRESETS)}')
-    return {**PRESETS.get(preset, {}), **flat}
 
 
 def _percentiles(x: Sequence[float]) -> dict[str, float]:
@@ -607,18 +597,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     scenario_path = Path(args.scenario) if args.scenario else default_scenario()
-    scenario = load_scenario(scenario_path)
-    ctrl_flat = controller_flat(scenario)
-    config = ControllerConfig.from_params(ctrl_flat)
+    scenario = load_scenario(scenario_path)  # every section checked: one line if bad
+    setup = scenario.controller_setup()
+    ctrl_flat, config = setup.flat, setup.config
     _model, _noise, sim_p = sim_from_params(scenario.sim)
     duration = args.duration if args.duration is not None else scenario.duration_s
     steady = (args.steady_from if args.steady_from is not None
               else min(scenario.steady_from_s, 0.5 * duration))  # as ipid_offline
-    if not (duration > 0 and math.isfinite(duration)):
-        raise RunError(f'ipid_offline.duration_s must be > 0, got {duration!r}')
-    seed = args.seed
-    if seed is None:
-        seed = int(scenario.offline.get('seed', sim_p['noise.seed']))
+    if not (0 < duration <= MAX_DURATION_S):
+        raise RunError(f'--duration must be > 0 and <= {MAX_DURATION_S:g} s, got {duration!r}')
+    seed = args.seed if args.seed is not None else scenario.seed
+    if seed + args.offline_seeds - 1 > MAX_SEED:
+        raise RunError(f'--seed {seed} with --offline-seeds {args.offline_seeds} goes past '
+                       f'the largest seed {MAX_SEED}')
     if args.domain_id is not None:
         domain = args.domain_id
     else:
@@ -643,16 +634,14 @@ def _main(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f'{PROG}: {scenario_path} for {duration:g} s, seed {seed}, domain {domain}, '
               f'output {out}', flush=True)
-    stamp_is_sample = (scenario.controller.get('measurement.type', 'pose') == 'odom'
-                       or (scenario.controller.get('measurement.pose_stamp', 'source')
-                           == 'source' and not use_sim_time))
+    stamp_is_sample = not setup.stamps_on_arrival(use_sim_time)
     live = run_live(scen_copy, out, duration, steady, seed, domain, not args.no_record,
                     config['rate_hz'], use_sim_time, args.quiet, stamp_is_sample)
     loop = loop_model_from(live, config['rate_hz'])
     runs = []
     for k in range(args.offline_seeds):
         res = run_closed_loop(ctrl_flat, scenario.sim, duration_s=duration, seed=seed + k,
-                              loop=loop)
+                              loop=loop, stamp_on_arrival=not stamp_is_sample)
         runs.append({'seed': seed + k, **metrics(res, steady_from_s=steady)})
     offline = dict(runs[0])
     offline.pop('seed')
@@ -663,7 +652,7 @@ def _main(args: argparse.Namespace) -> int:
     keys = ('rmse_m', 'max_error_m', 'final_error_m', 'final_speed_mps', 'control_effort')
     run = {'seed': seed, **{k: live[k] for k in keys}, 'live': live, 'offline': offline}
     ratio = live['rmse_m'] / offline['rmse_m'] if offline['rmse_m'] > 0 else None
-    preset = scenario.controller.get('controller.preset', '') or 'default'
+    preset = setup.preset or 'default'
     doc = {
         # the keys of ipid_offline's metrics.json (per run: the live figures)
         'scenario': str(scenario_path), 'controller': preset, 'duration_s': duration,

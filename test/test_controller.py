@@ -197,7 +197,7 @@ def test_offline_cli_writes_metrics_and_figures(tmp_path):
     ([str(TRACKING), '--seeds', '0'], '--seeds must be >= 1'),
     ([str(TRACKING), '--duration', '-3'], '--duration must be > 0'),
     ([str(TRACKING), '-p', 'gains.k3=1.0'], "unknown parameter 'gains.k3'"),
-    ([str(TRACKING), '-p', 'gains.k1'], '-p expects NAME=VALUE'),
+    ([str(TRACKING), '-p', 'gains.k1'], 'expected NAME=VALUE'),
 ])
 def test_offline_cli_bad_input_one_line(args, match, tmp_path):
     r = subprocess.run([sys.executable, '-m', 'ipid_controller.offline', *args,

@@ -25,12 +25,13 @@ from typing import Any, Iterable, Mapping, Optional, Sequence
 
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
+from ipid_controller.core import scenario as pipeline
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
-                                             PRESETS, StepOutput)
+                                             StepOutput)
 from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.timebase import core_time_ns, NS, ns_from_core_time, stamp_ns
 import numpy as np
 
-NS = 1_000_000_000
 U_TOPIC = '/ipid/u'
 MEAS_TOPIC = '/ipid/measurement'
 #: Outputs stamped with ``t_apply`` = the step time plus ``delay.command_s``.
@@ -52,14 +53,9 @@ SOURCE_KEY = 'ipid_rerun.source'
 TOLERANCE = 1e-9
 
 
-def stamp_ns(stamp: Any) -> int:
-    """Nanoseconds of a ``builtin_interfaces/Time``."""
-    return int(stamp.sec) * NS + int(stamp.nanosec)
-
-
 def core_time(ns: int, time_origin: int) -> float:
-    """Seconds of a stamp as the node passes them to the core (relative to ``time_origin``)."""
-    return float(ns // NS - time_origin) + (ns % NS) * 1e-9
+    """Seconds of a stamp as the node passes them to the core (``timebase.core_time_ns``)."""
+    return core_time_ns(ns, time_origin)
 
 
 @dataclass(frozen=True)
@@ -218,9 +214,8 @@ def recorded_steps(reader: BagReader, require_measurements: bool = True) -> Reco
         z = float(msg.point.z)
         if not math.isfinite(z):
             continue
-        whole = math.floor(z)
-        ns = (origin + whole) * NS + int(round((z - whole) * NS))
-        if core_time(ns, origin) != z:
+        ns = ns_from_core_time(z, origin)
+        if ns is None:
             msg_ = (f'{reader.path}: {MEAS_TOPIC} step time {z!r} does not come from a '
                     f'whole-second time origin {origin}.')
             raise BagError(msg_)
@@ -297,8 +292,9 @@ def params_from_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     """
     Read the controller's flat parameters from a scenario or ``ipid_controller`` file.
 
-    The node's view: the ``controller.preset`` values as defaults, the file on top,
-    ``measurement.*`` and other node-only keys removed.
+    The node's view, from the scenario pipeline (``core.scenario.controller_setup``): the
+    ``controller.preset`` values as defaults, the file on top, the node-only keys checked and
+    removed.
 
     Raises
     ------
@@ -306,15 +302,12 @@ def params_from_file(path: str | os.PathLike[str]) -> dict[str, Any]:
         If the file is missing, bad, or has no ``ipid_controller`` section.
 
     """
-    from ipid_controller.core.scenario import load_scenario
-    from ipid_controller.run import controller_flat
-
     try:
-        scenario = load_scenario(path)
+        scenario = pipeline.load_scenario(path)
         if not scenario.controller:
             msg = f'{path} has no ipid_controller: ros__parameters: section.'
             raise BagError(msg)
-        return controller_flat(scenario)
+        return scenario.controller_setup().flat
     except ConfigError as exc:
         raise BagError(str(exc)) from None
 
@@ -368,7 +361,7 @@ def find_recorded_params(bag: str | os.PathLike[str]) -> tuple[dict[str, Any], s
 
 def parse_override(text: str) -> tuple[str, Any]:
     """
-    ``NAME=VALUE`` (also ``NAME:=VALUE``), VALUE parsed as YAML.
+    ``NAME=VALUE`` (also ``NAME:=VALUE``), VALUE parsed as a parameter file's values.
 
     Raises
     ------
@@ -376,24 +369,19 @@ def parse_override(text: str) -> tuple[str, Any]:
         If there is no ``=`` or the value is not YAML.
 
     """
-    import yaml
-
-    name, sep, value = text.partition('=')
-    name = name.rstrip(':').strip()
-    if not sep or not name:
-        msg = f'-p {text!r}: expected NAME=VALUE, e.g. -p gains.k1=50.0'
-        raise BagError(msg)
     try:
-        return name, yaml.safe_load(value)
-    except yaml.YAMLError:
-        msg = f'-p {text!r}: the value is not valid YAML.'
-        raise BagError(msg) from None
+        return pipeline.parse_override(text)
+    except ConfigError as exc:
+        raise BagError(str(exc)) from None
 
 
 def build_config(flat: Mapping[str, Any], preset: Optional[str] = None,
                  overrides: Sequence[str] = ()) -> tuple[ControllerConfig, dict[str, Any]]:
     """
-    Apply a preset and ``-p`` overrides to ``flat``; validate.
+    Run recorded parameters, a preset and ``-p`` overrides through the scenario pipeline.
+
+    The one rule (``core.scenario``): the preset gives defaults, the keys of ``flat``
+    override them, the overrides override both.
 
     Returns
     -------
@@ -406,19 +394,11 @@ def build_config(flat: Mapping[str, Any], preset: Optional[str] = None,
         With the one-line reason of a bad value or name.
 
     """
-    out = dict(flat)
-    if preset:
-        if preset not in PRESETS:
-            msg = f'controller preset {preset!r} unknown; allowed: {", ".join(PRESETS)}'
-            raise BagError(msg)
-        out.update(PRESETS[preset])
-    for text in overrides:
-        name, value = parse_override(text)
-        out[name] = value
     try:
-        return ControllerConfig.from_params(out), out
+        setup = pipeline.controller_setup(flat, preset, [str(t) for t in overrides])
     except ConfigError as exc:
         raise BagError(str(exc)) from None
+    return setup.config, setup.flat
 
 
 # ---------------------------------------------------------------------- writing

@@ -4,8 +4,13 @@ Offline closed loop: the controller step against the unicycle model, with a live
 Event driven, in the time order a live ROS loop would see things:
 
 - the simulator samples the true pose every ``1 / sim_rate_hz`` and adds noise; the sample
-  reaches the controller ``transport_s`` later, unless dropped (``drop_prob``), stamped with
-  its arrival time (as the node stamps a Pose2D, which has no header);
+  reaches the controller ``transport_s`` later, unless dropped (``drop_prob``), stamped as
+  the node stamps it (``stamp_on_arrival``): by default with its sample time, as the node
+  does with its default ``measurement.pose_stamp: source`` (a Pose2D has no header: the DDS
+  source timestamp, the simulator's publish time, which is the sample time) and with an
+  Odometry (``header.stamp``); with ``measurement.pose_stamp: receive`` (or under sim time)
+  with its arrival time. Until this release the offline loop always stamped on arrival, which
+  only differs when ``transport_s > 0`` (as ``ipid_run``'s fitted model has);
 - the controller timer fires at ``1 / rate_hz`` plus timer jitter (``jitter_s``, half-normal)
   and occasional stalls (``stall_prob`` per tick, up to ``stall_max_s``); each tick steps the
   controller with the newest measurement that arrived since the previous tick;
@@ -23,7 +28,9 @@ import numpy as np
 
 from .controller import Controller, ControllerConfig, Measurement
 from .errors import ConfigError
-from .params import SIM_PARAMS, validate
+from .metrics import run_metrics
+from .params import (CONTROLLER_NODE_PARAMS, ROS_BUILTIN_PREFIXES, SIM_PARAMS, spec_table,
+                     validate)
 from .unicycle import NoiseModel, Unicycle
 
 
@@ -57,7 +64,7 @@ class LoopModel:
 def sim_from_params(flat: Mapping[str, Any], seed: Optional[int] = None
                     ) -> tuple[Unicycle, Optional[NoiseModel], dict[str, Any]]:
     """Model and noise from the simulator's flat parameters (``SIM_PARAMS``)."""
-    p = validate(flat, SIM_PARAMS, ignore_unknown=('use_sim_time',))
+    p = validate(flat, SIM_PARAMS, ignore_unknown=ROS_BUILTIN_PREFIXES)
     model = Unicycle(p['initial_pose'], v_max=p['limits.v_max'],
                      omega_max=p['limits.omega_max'], v_scale=p['fault.v_scale'],
                      omega_scale=p['fault.omega_scale'], omega_bias=p['fault.omega_bias'])
@@ -71,12 +78,35 @@ def sim_from_params(flat: Mapping[str, Any], seed: Optional[int] = None
     return model, noise, p
 
 
+def stamps_on_arrival(controller_params: Mapping[str, Any], use_sim_time: bool = False
+                      ) -> bool:
+    """
+    Tell whether the controller node stamps a measurement with its arrival time.
+
+    From the node's own keys of a controller section (``measurement.type``,
+    ``measurement.pose_stamp``): an Odometry carries its sample time; a Pose2D gets the DDS
+    source time (the sample time) with ``pose_stamp: source`` on the system clock, else
+    (``receive``, or under sim time) its receive time.
+    """
+    table = spec_table(CONTROLLER_NODE_PARAMS)
+    node = validate({k: v for k, v in controller_params.items() if k in table},
+                    CONTROLLER_NODE_PARAMS)
+    if node['measurement.type'] == 'odom':
+        return False
+    return node['measurement.pose_stamp'] == 'receive' or bool(use_sim_time)
+
+
 def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[str, Any],
                     duration_s: float = 20.0, seed: int = 0,
-                    loop: LoopModel = LoopModel(), preset: Optional[str] = None
-                    ) -> dict[str, np.ndarray]:
+                    loop: LoopModel = LoopModel(), preset: Optional[str] = None,
+                    stamp_on_arrival: Optional[bool] = None) -> dict[str, np.ndarray]:
     """
     Run the loop; return time series (one row per controller tick) and the noise samples.
+
+    ``controller_params`` is a controller section (``ControllerConfig.from_params``: the
+    preset, this argument or its ``controller.preset``, gives defaults). ``stamp_on_arrival``
+    None takes the node's stamping from the section (``stamps_on_arrival``; the sim section's
+    ``publish_clock`` means sim time).
 
     Keys: ``t``, ``truth`` (n, 3), ``meas`` (n, 2, last measurement used, nan before the
     first), ``ref`` (n, 2), ``est_p``, ``est_dp`` (n, 2), ``theta_hat``, ``f_hat`` (n, 2),
@@ -88,6 +118,8 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
     config = ControllerConfig.from_params(controller_params, preset=preset)
     ctrl = Controller(config)
     model, noise, sp = sim_from_params(sim_params, seed=seed)
+    if stamp_on_arrival is None:
+        stamp_on_arrival = stamps_on_arrival(controller_params, sp['publish_clock'])
     rng = np.random.default_rng(seed + 7919)
     ts_ctrl = 1.0 / config['rate_hz']
     ts_sim = 1.0 / sp['rate_hz']
@@ -128,9 +160,11 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
             noise_t.append(t)
             noise_v.append(z[:2] - state[:2])
             if not (loop.drop_prob and rng.random() < loop.drop_prob):
-                push(t + loop.transport_s, 2, ('arrive', z))
+                push(t + loop.transport_s, 2, ('arrive', (t, z)))
         elif kind == 'arrive':
-            pending = Measurement(t, float(payload[0]), float(payload[1]))
+            t_sample, z = payload
+            pending = Measurement(t if stamp_on_arrival else t_sample, float(z[0]),
+                                  float(z[1]))
         else:
             m, pending = pending, None
             if m is not None:
@@ -162,20 +196,17 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
 
 
 def metrics(res: Mapping[str, np.ndarray], steady_from_s: float = 10.0) -> dict[str, float]:
-    """Tracking metrics from the truth: RMSE over ``t >= steady_from_s``, max, final."""
-    t = res['t']
-    err = np.linalg.norm(res['truth'][:, :2] - res['ref'], axis=1)
-    ss = t >= steady_from_s
-    if not np.any(ss):
-        ss = np.ones_like(t, dtype=bool)
-    effort = float(np.sqrt(np.mean(np.asarray(res['xi']) ** 2 + np.asarray(res['omega']) ** 2)))
-    return {
-        'rmse_m': float(np.sqrt(np.mean(err[ss] ** 2))),
-        'max_error_m': float(np.max(err[ss])),
-        'final_error_m': float(err[-1]),
-        'final_speed_mps': float(abs(res['applied_v'][-1])),
-        'control_effort': effort,
-    }
+    """
+    Compute the run's metrics from the truth, as ``core.metrics.run_metrics`` defines them.
+
+    Over the controlling steps: from the first tick with status ``ok`` (``t = 0`` there) on.
+    """
+    ok = np.flatnonzero(np.asarray(res['status']) == 'ok')
+    first = int(ok[0]) if len(ok) else 0
+    t = np.asarray(res['t'][first:], dtype=float)
+    return run_metrics(t - t[0], res['truth'][first:], res['ref'][first:],
+                       res['applied_v'][-1], res['xi'][first:], res['omega'][first:],
+                       steady_from_s)
 
 
 def summarize(per_seed: list[dict[str, float]]) -> dict[str, Any]:

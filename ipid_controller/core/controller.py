@@ -41,9 +41,11 @@ from .alpha import alpha_matrix, AlphaMode
 from .differentiators import JacobiDesign
 from .errors import ConfigError
 from .observer import AxisObserver, InputHistory, NoiseEstimator
-from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, unflatten, validate
+from .params import (check_known, CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, is_ros_builtin,
+                     REFERENCE_PARAMS, unflatten, validate)
 from .references import Reference, reference_from_dict
 
+#: Named controller settings (names: ``params.PRESET_NAMES``), applied as defaults.
 PRESETS: dict[str, dict[str, Any]] = {
     'default': {},
     'paper': {'gains.k1': 100.0, 'gains.k2': 20.0, 'gains.static_k1': 100.0,
@@ -53,6 +55,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     'feedback_linearization': {'controller.use_f': False, 'alpha.mode': 'linearizing'},
     'kanayama': {'controller.law': 'kanayama'},
 }
+NODE_NAMES = frozenset(s.name for s in CONTROLLER_NODE_PARAMS)
 
 
 def wrap_angle(a: float) -> float:
@@ -96,20 +99,32 @@ class ControllerConfig:
     reference: Reference
 
     @classmethod
-    def from_params(cls, flat: Mapping[str, Any], preset: Optional[str] = None,
-                    ignore_unknown: tuple[str, ...] = ('use_sim_time', 'measurement', 'qos',
-                                                       'frame_id')
+    def from_params(cls, flat: Mapping[str, Any], preset: Optional[str] = None
                     ) -> 'ControllerConfig':
-        """Build from a flat ``{dotted.name: value}`` dict (a node's parameters)."""
+        """
+        Build from a flat ``{dotted.name: value}`` dict (a node's parameters or a file section).
+
+        The one rule for presets, the node's: the preset (``preset``, else the
+        ``controller.preset`` key of ``flat``; '' or None: none) gives defaults, and the keys of
+        ``flat`` override them. The controller node's own keys (``CONTROLLER_NODE_PARAMS``:
+        ``measurement.*``, ``controller.preset``) are checked and set aside, rclpy's
+        (``use_sim_time``, ...) passed over; any other name is an error. An integer given for
+        a float is taken as that float.
+        """
         flat = dict(flat)
-        if preset is not None:
-            if preset not in PRESETS:
-                raise ConfigError(f'controller preset {preset!r} unknown; allowed: '
+        node = check_known({k: flat.pop(k) for k in list(flat) if k in NODE_NAMES},
+                           CONTROLLER_NODE_PARAMS)
+        for k in [k for k in flat if is_ros_builtin(k)]:
+            del flat[k]
+        name = preset if preset is not None else node.get('controller.preset', '')
+        if name:
+            if name not in PRESETS:
+                raise ConfigError(f'controller preset {name!r} unknown; allowed: '
                                   f'{", ".join(PRESETS)}')
-            flat.update(PRESETS[preset])
+            flat = {**PRESETS[name], **flat}
         ref_flat = {k: v for k, v in flat.items() if k.startswith('reference.')}
         rest = {k: v for k, v in flat.items() if not k.startswith('reference.')}
-        values = validate(rest, CONTROLLER_PARAMS, ignore_unknown)
+        values = validate(rest, CONTROLLER_PARAMS)
         ref_values = validate(ref_flat, REFERENCE_PARAMS)
         for n1, n2 in (('gains.k1', 'gains.k2'), ('gains.static_k1', 'gains.static_k2')):
             k1, k2 = values[n1], values[n2]

@@ -164,6 +164,49 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
 )
 
 
+#: The controller presets by name (their values: ``PRESETS`` in ``core/controller.py``).
+PRESET_NAMES: tuple[str, ...] = ('default', 'paper', 'feedback_linearization', 'kanayama')
+
+#: Parameters only the controller node has (how it takes its measurements, which preset it
+#: starts from); every consumer of a scenario file checks them against these specs and sets
+#: them aside, so a file one accepts the others accept.
+CONTROLLER_NODE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('measurement.type', 'pose', 'Measurement: pose (geometry_msgs/Pose2D on pose, '
+              'no header: see measurement.pose_stamp) or odom (nav_msgs/Odometry on odom, '
+              'header stamp). Read-only.', 'str', choices=('pose', 'odom')),
+    ParamSpec('measurement.pose_stamp', 'source', 'Stamp of a Pose2D (no header): source '
+              '(the DDS write time of the publisher, i.e. the sample time, when the node runs '
+              'on the system clock; else the receive time) or receive (the receive time). '
+              'Read-only.', 'str', choices=('source', 'receive')),
+    ParamSpec('controller.preset', '', 'Preset of controller settings used as defaults, which '
+              "the file's own keys and -p override ('' none). Read-only.", 'str',
+              choices=('',) + PRESET_NAMES),
+)
+
+#: Parameters rclpy gives every node, not in the tables: passed through, never refused.
+ROS_BUILTIN_PREFIXES: tuple[str, ...] = ('use_sim_time', 'qos_overrides',
+                                         'start_type_description_service')
+
+#: The ``ipid_offline:`` section: what only the offline loop (and ipid_run's offline
+#: prediction) reads. ``loop.*`` is the model of a live loop (``LoopModel``).
+MAX_DURATION_S = 3600.0
+MAX_SEED = 2 ** 31 - 1
+OFFLINE_PARAMS: tuple[ParamSpec, ...] = (
+    _f('duration_s', 20.0, 'Run length (s); at most 3600 s (the offline loop keeps every '
+       'tick in memory, about 0.1 GB per simulated hour at 100 Hz).', 1e-3, MAX_DURATION_S),
+    _f('steady_from_s', 10.0, 'Start (s) of the steady-state window of the tracking RMSE '
+       '(at most half the run).', 0.0, MAX_DURATION_S),
+    ParamSpec('seed', 0, 'First noise seed (default: sim_unicycle noise.seed).', 'int', 0,
+              MAX_SEED),
+    _f('loop.transport_s', 0.0, 'Measurement transport delay (s).', 0.0, 1.0),
+    _f('loop.cmd_latency_s', 0.0, 'Command latency (s) from issue to effect.', 0.0, 1.0),
+    _f('loop.jitter_s', 0.0, 'Timer jitter (s, half-normal scale).', 0.0, 1.0),
+    _f('loop.stall_prob', 0.0, 'Probability per tick of a timer stall.', 0.0, 0.999),
+    _f('loop.stall_max_s', 0.0, 'Longest stall (s, uniform).', 0.0, 10.0),
+    _f('loop.drop_prob', 0.0, 'Probability that a measurement is lost.', 0.0, 0.999),
+)
+
+
 def spec_table(specs: Sequence[ParamSpec]) -> dict[str, ParamSpec]:
     """Specs by name."""
     return {s.name: s for s in specs}
@@ -186,7 +229,10 @@ def check_value(spec: ParamSpec, value: Any) -> Any:
         if not isinstance(value, (list, tuple)) or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
             raise ConfigError(f'{n} must be a list of numbers, got {value!r}')
-        vals = [float(v) for v in value]
+        try:
+            vals = [float(v) for v in value]
+        except OverflowError:
+            raise ConfigError(f'{n} must be finite, got {value!r}') from None
         if not all(math.isfinite(v) for v in vals):
             raise ConfigError(f'{n} must be finite, got {value!r}')
         if spec.length is not None and len(vals) != spec.length:
@@ -204,7 +250,10 @@ def check_value(spec: ParamSpec, value: Any) -> Any:
             raise ConfigError(f'{n} must be an integer, got {value!r}')
         value = int(value)
     else:
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(f'{n} must be finite, got {value!r}') from None
         if not math.isfinite(value):
             raise ConfigError(f'{n} must be finite, got {value!r}')
     if spec.low is not None and value < spec.low:
@@ -238,20 +287,44 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _unknown(name: str, table: Mapping[str, ParamSpec]) -> ConfigError:
+    close = [s for s in table if s.split('.')[0] == name.split('.')[0]]
+    hint = f'; known: {", ".join(close[:8])}' if close else ''
+    return ConfigError(f'unknown parameter {name!r}{hint}')
+
+
+def is_ros_builtin(name: str) -> bool:
+    """Tell whether ``name`` is one of the parameters rclpy gives every node."""
+    return any(name == p or name.startswith(p + '.') for p in ROS_BUILTIN_PREFIXES)
+
+
+def check_known(flat: Mapping[str, Any], specs: Sequence[ParamSpec],
+                ignore_unknown: Sequence[str] = ()) -> dict[str, Any]:
+    """
+    Check every value of ``flat`` against its spec; return them converted (no defaults).
+
+    An integer given for a float (``k1: 50``, or ``[4, 1]`` for a list of floats) becomes a
+    float, an integral float given for an integer an int; unknown names are an error, except
+    the names starting with one of ``ignore_unknown``, which are left out of the result.
+    """
+    table = spec_table(specs)
+    out: dict[str, Any] = {}
+    for name, value in flat.items():
+        if name in table:
+            out[name] = check_value(table[name], value)
+        elif not any(name == p or name.startswith(p + '.') for p in ignore_unknown):
+            raise _unknown(name, table)
+    return out
+
+
 def validate(flat: Mapping[str, Any], specs: Sequence[ParamSpec],
              ignore_unknown: Sequence[str] = ()) -> dict[str, Any]:
     """
     Defaults overlaid with ``flat``, every value checked; unknown names are an error.
 
-    Names starting with one of ``ignore_unknown`` (e.g. ``'use_sim_time'``) pass through.
+    Names starting with one of ``ignore_unknown`` (e.g. ``ROS_BUILTIN_PREFIXES``) pass
+    through.
     """
-    table = spec_table(specs)
     out = {s.name: s.default for s in specs}
-    for name, value in flat.items():
-        if name in table:
-            out[name] = check_value(table[name], value)
-        elif not any(name == p or name.startswith(p + '.') for p in ignore_unknown):
-            close = [s for s in table if s.split('.')[0] == name.split('.')[0]]
-            hint = f'; known: {", ".join(close[:8])}' if close else ''
-            raise ConfigError(f'unknown parameter {name!r}{hint}')
+    out.update(check_known(flat, specs, ignore_unknown))
     return out
