@@ -587,7 +587,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         return _main(args)
-    except (RunError, ConfigError) as exc:
+    except ConfigError as exc:  # bad input: 2, as argparse and every executable here
+        print(f'{PROG}: error: {exc}', file=sys.stderr)
+        return 2
+    except RunError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
@@ -605,11 +608,12 @@ def _main(args: argparse.Namespace) -> int:
     steady = (args.steady_from if args.steady_from is not None
               else min(scenario.steady_from_s, 0.5 * duration))  # as ipid_offline
     if not (0 < duration <= MAX_DURATION_S):
-        raise RunError(f'--duration must be > 0 and <= {MAX_DURATION_S:g} s, got {duration!r}')
+        raise ConfigError(f'--duration must be > 0 and <= {MAX_DURATION_S:g} s, got '
+                          f'{duration!r}')
     seed = args.seed if args.seed is not None else scenario.seed
     if seed + args.offline_seeds - 1 > MAX_SEED:
-        raise RunError(f'--seed {seed} with --offline-seeds {args.offline_seeds} goes past '
-                       f'the largest seed {MAX_SEED}')
+        raise ConfigError(f'--seed {seed} with --offline-seeds {args.offline_seeds} goes past '
+                          f'the largest seed {MAX_SEED}')
     if args.domain_id is not None:
         domain = args.domain_id
     else:

@@ -271,7 +271,22 @@ def test_recover_cli_reports_counts(tmp_path: Path) -> None:
     assert 'Topic: /cmd_vel | Type: geometry_msgs/msg/Twist | Count: 10 | ' \
            'Serialization Format: cdr' in info.stdout
     again = run_cli('recover', str(bag), '-o', str(out))
-    assert again.returncode == 1 and 'exists already' in again.stderr
+    assert again.returncode == 2 and 'exists already' in again.stderr
+    assert 'no footer (an unfinished recording)' in done.stdout
+
+
+def test_recover_cli_names_a_crc_failure(tmp_path: Path) -> None:
+    """Failed on main: a CRC-damaged chunk was reported as 'no footer'."""
+    bag = _unfinished_bag(tmp_path, flushes=4, per_flush=20, cut=0)
+    path = bag / 'crash_0.mcap'
+    data = bytearray(path.read_bytes())
+    offset = len(data) - 1200  # inside the last chunk, as the test below
+    data[offset:offset + 8] = b'\xff' * 8
+    path.write_bytes(bytes(data))
+    done = run_cli('recover', str(bag), '-o', str(tmp_path / 'fixed'))
+    assert done.returncode == 0, done.stderr
+    assert 'the file is damaged: a chunk fails its CRC check' in done.stdout
+    assert 'no footer' not in done.stdout
 
 
 def test_corrupt_chunk_is_an_error_and_recover_stops_there(tmp_path: Path) -> None:
@@ -372,7 +387,7 @@ def test_bad_input_one_line_no_traceback_input_unchanged(tmp_path: Path, kind: s
     args, named = _make_bad(kind, tmp_path)
     before = file_hashes(tmp_path)
     done = run_cli(*args)
-    assert done.returncode != 0
+    assert done.returncode == 2  # bad input (the package's exit-code rule)
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
     assert 'Traceback' not in done.stderr and 'internal error' not in done.stderr

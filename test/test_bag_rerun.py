@@ -19,11 +19,12 @@ import sys
 from ipid_controller.bag.check import cross_check
 from ipid_controller.bag.cli import main
 from ipid_controller.bag.lockstep import first_unreachable_tick, timer_period_ns
-from ipid_controller.bag.reader import BagReader, read_decoded
+from ipid_controller.bag.reader import BagReader, decode, read_decoded
 from ipid_controller.bag.recorder import stop_recorder_process as _stop  # any child
 from ipid_controller.bag.rerun import (build_config, compare, find_recorded_params,
                                        recorded_steps, rerun_steps)
 from ipid_controller.bag.writer import BagWriter
+from ipid_controller.core.timebase import stamp_ns
 from ipid_controller.plots import FIGURES
 import numpy as np
 import pytest
@@ -145,11 +146,23 @@ def test_report_writes_metrics_and_figures(live_bag: Path, tmp_path: Path, which
     run = doc['runs'][0]
     for key in METRIC_KEYS:
         assert key in run and f'mean_{key}' in doc, key
-    # 100 Hz nominal; a loaded 2-core machine still keeps the median period near 10 ms
-    assert 50.0 < run['rate_hz'] < 150.0 and 5.0 < run['period_p50_ms'] < 20.0
-    assert run['ticks'] > 200 and 0 <= run['ticks_without_measurement'] < run['ticks']
-    # the default controller tracks sin 2t, sin t/2 within decimetres after the transient
-    assert np.isfinite(run['rmse_m']) and run['rmse_m'] < 0.5
+    # rate and median period are those of the bag's own /ipid/u step times from the first
+    # controlling step on (recomputed here), and the 100 Hz timer can only fall short of its
+    # rate (rcl skips a missed period, never doubles a tick): 0.5 % margin for the float span
+    with BagReader(bag) as reader:
+        steps = recorded_steps(reader, require_measurements=False)
+        first_ref = min(stamp_ns(decode(m).header.stamp) for m in reader.messages(['/reference']))
+    u_ns = np.array([k.stamp_ns for k in steps.ticks if k.recorded_u is not None])
+    u_ns = u_ns[u_ns >= first_ref - (steps.delay_ns or 0)]
+    assert run['ticks'] == len(u_ns) > 200
+    assert run['rate_hz'] == pytest.approx((len(u_ns) - 1) / ((u_ns[-1] - u_ns[0]) * 1e-9),
+                                           rel=1e-9)
+    assert run['period_p50_ms'] == pytest.approx(np.median(np.diff(u_ns)) * 1e-6, rel=1e-9)
+    assert run['rate_hz'] <= 100.5
+    assert 0 <= run['ticks_without_measurement'] < run['ticks']
+    # the default controller's live tracking RMSE on this run: about 0.02 m (issue 11); the
+    # live target is 0.04 m; 0.05 m catches a controller or a report that lost its accuracy
+    assert np.isfinite(run['rmse_m']) and run['rmse_m'] < 0.05
     assert run['max_error_m'] >= run['rmse_m']
     assert (doc['rerun_of'] is not None) == (which == 'rerun')
     for stem in FIGURES:
@@ -181,12 +194,35 @@ def test_bad_inputs_give_one_line(live_bag: Path, tmp_path: Path) -> None:
     ]
     for args, needle in cases:
         done = _cli(*args)
-        assert done.returncode == 1, (args, done.stderr)
+        assert done.returncode == 2, (args, done.stderr)  # bad input
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], (args, done.stderr)
         assert 'Traceback' not in done.stderr
     assert not (tmp_path / 'x').exists() and not (tmp_path / 'y').exists()
     assert {p: digest(p) for p in before} == before
+
+
+def test_report_and_play_values_are_checked_before_any_work(live_bag: Path,
+                                                            tmp_path: Path) -> None:
+    """Failed on main: the report replaced metrics.json, used another window, play exit 0/3."""
+    out = tmp_path / 'report'
+    assert main(['report', str(live_bag), '-o', str(out), '--no-figures']) == 0
+    first = (out / 'metrics.json').read_bytes()
+    cases = [
+        (('report', str(live_bag), '-o', str(out), '--no-figures'), 'earlier report'),
+        (('report', str(live_bag), '-o', str(tmp_path / 'r2'), '--steady-from', '1000'),
+         '--steady-from 1000 s is outside the run'),
+        (('play', str(live_bag), '--start-offset', '1e300'), 'past the end'),
+        (('play', str(live_bag), '--start-offset', '3600'), 'past the end'),
+    ]
+    for args, needle in cases:
+        done = _cli(*args)
+        assert done.returncode == 2, (args, done.stderr)
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], (args, done.stderr)
+    assert (out / 'metrics.json').read_bytes() == first
+    assert not (tmp_path / 'r2').exists()
+    assert main(['report', str(live_bag), '-o', str(out), '--no-figures', '--force']) == 0
 
 
 # ---------------------------------------------------------------------- lockstep play
@@ -239,7 +275,7 @@ def test_lockstep_play_tells_when_the_controller_differs(live_bag: Path) -> None
 
 def test_lockstep_play_refuses_a_pose_controller(live_bag: Path) -> None:
     done = _lockstep(live_bag, '-p', 'use_sim_time:=true', wait_s=4.0)
-    assert done.returncode == 1
+    assert done.returncode == 2  # bad input: a controller that cannot be fed its stamps
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and 'measurement.type:=odom' in lines[0], done.stderr
     assert 'Traceback' not in done.stderr
@@ -255,7 +291,7 @@ def test_lockstep_bad_inputs_give_one_line(live_bag: Path, tmp_path: Path) -> No
                          ((str(no_u), '--lockstep'), '/ipid/u'),
                          ((str(tmp_path / 'missing'), '--lockstep'), 'does not exist')]:
         done = _cli('play', *args)
-        assert done.returncode == 1, (args, done.stderr)
+        assert done.returncode == 2, (args, done.stderr)
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], (args, done.stderr)
     assert digest(live_bag) == before

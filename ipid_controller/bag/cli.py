@@ -1,9 +1,11 @@
 """
 ``ipid_bag``: record, play, inspect, recover, re-run and report rosbag2 MCAP bags.
 
-Every failure is one line on stderr (``ipid_bag VERB: error: ...``) and a non-zero exit code:
-1 for a bad bag or value, 2 for bad arguments, 3 for an unexpected internal error.
-Set ``IPID_BAG_DEBUG=1`` to get the traceback of an internal error.
+Every failure is one line on stderr (``ipid_bag VERB: error: ...``) and a non-zero exit code,
+the rule of every executable of the package: 2 for bad input (arguments, a bad or unsuitable
+bag, file or value: nothing was done), 1 for a run that failed (a re-run or lockstep replay
+that does not repeat the recorded commands), 130 when interrupted, 3 for an unexpected
+internal error (set ``IPID_BAG_DEBUG=1`` to get its traceback).
 """
 from __future__ import annotations
 
@@ -152,6 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help='start of the steady-state RMSE window, s after the first reference '
                          '(default 10, or half the run if shorter)')
     rp.add_argument('--no-figures', action='store_true', help='write metrics.json only')
+    rp.add_argument('--force', action='store_true',
+                    help='replace an earlier report (metrics.json) in the output directory')
     return parser
 
 
@@ -203,8 +207,12 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     result = recover(args.bag, args.output)
     if result.complete:
         state = 'the file was complete'
-    else:
-        state = f'no footer; reading stopped where {result.problem or "the file ends"}'
+    elif result.problem == 'the last record is incomplete' or not result.problem:
+        state = ('no footer (an unfinished recording); reading stopped where '
+                 f'{result.problem or "the file ends"}')
+    else:  # damaged, not merely cut short: say what and that the rest is lost
+        state = (f'the file is damaged: {result.problem}; what follows it was not '
+                 'recovered')
     print(f'recovered {result.message_count} messages from {result.source} ({state}) '
           f'into {result.output}')
     for topic, count in sorted(result.counts.items()):
@@ -276,7 +284,8 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from ipid_controller.bag.report import write_report
 
-    out, doc = write_report(args.bag, args.output, args.steady_from, not args.no_figures)
+    out, doc = write_report(args.bag, args.output, args.steady_from, not args.no_figures,
+                            force=args.force)
     m = doc['runs'][0]
     print(f'ipid_bag report: rmse {m["rmse_m"]:.4f} m (t >= {m["steady_from_s"]:g} s), max '
           f'{m["max_error_m"]:.4f} m, final {m["final_error_m"]:.4f} m, effort '
@@ -326,6 +335,11 @@ def _cmd_play(args: argparse.Namespace) -> int:
     with BagReader(args.bag) as reader:  # fail on a bad bag or topic before starting ROS
         if args.topics:
             reader.check_topics(args.topics)
+        length_s = reader.duration_ns * 1e-9
+        if args.start_offset > length_s:
+            msg = (f'--start-offset {args.start_offset:g} s is past the end of {args.bag} '
+                   f'({length_s:.3f} s of messages): nothing to play.')
+            raise BagError(msg)
 
     say = _sayer('ipid_bag play', args.quiet)
     with _player_node() as node:
@@ -451,9 +465,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.verb in ('record', 'play'):
             _ignore_late_signals()
         return code
-    except BagError as exc:
+    except BagError as exc:  # the input cannot be used (EXIT_CODES)
         print(f'{prog}: error: {exc}', file=sys.stderr)
-        return 1
+        return 2
     except KeyboardInterrupt:
         print(f'{prog}: interrupted', file=sys.stderr)
         return 130

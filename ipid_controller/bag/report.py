@@ -19,8 +19,9 @@ from typing import Any, Optional
 
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
-from ipid_controller.bag.rerun import (custom_data, recorded_steps, SOURCE_KEY, stamp_ns,
-                                       U_TOPIC)
+from ipid_controller.bag.rerun import custom_data, recorded_steps, SOURCE_KEY, U_TOPIC
+from ipid_controller.core.metrics import run_metrics
+from ipid_controller.core.timebase import stamp_ns
 import numpy as np
 
 REQUIRED = ('/ground_truth', '/reference', U_TOPIC)
@@ -187,29 +188,36 @@ def default_steady_from(duration_s: float) -> float:
 
 def report_metrics(series: dict[str, Any], steady_from_s: Optional[float] = None
                    ) -> dict[str, Any]:
-    """Compute the metrics of a recorded run (ipid_offline's keys plus loop statistics)."""
+    """
+    Compute the metrics of a recorded run (ipid_offline's keys plus loop statistics).
+
+    The tracking metrics and the control effort are ``core.metrics.run_metrics``, as offline.
+
+    Raises
+    ------
+    BagError
+        If ``steady_from_s`` is negative or past the last controlling step.
+
+    """
     t = series['t']
-    err = np.hypot(*(series['truth'] - series['ref']).T)
     duration = float(t[-1] - t[0])
     steady = default_steady_from(duration) if steady_from_s is None else float(steady_from_s)
-    ss = t >= steady
-    if not np.any(ss):
-        ss = np.ones_like(t, dtype=bool)
+    if not 0.0 <= steady <= float(t[-1]):
+        msg = (f'--steady-from {steady:g} s is outside the run (0 to {float(t[-1]):.3f} s '
+               'from the first controlling step).')
+        raise BagError(msg)
     u_t = series['u_t']
     in_run = u_t >= -series['delay_s'] - 1e-9  # from the first controlling step on
     u = series['u'][in_run]
     stamps = u_t[in_run]
     periods = np.diff(stamps)
-    effort = float(np.sqrt(np.mean(u[:, 0] ** 2 + u[:, 1] ** 2))) if len(u) else math.nan
+    tracking = run_metrics(t, series['truth'], series['ref'], series['speed'], u[:, 0],
+                           u[:, 1], steady)
     dropped, period = dropped_in(series['measurement_times_s'])
     dropped_gt, _ = dropped_in(series['ground_truth_times_s'])
     measured = series['ticks_measured'][in_run]
     return {
-        'rmse_m': float(np.sqrt(np.mean(err[ss] ** 2))),
-        'max_error_m': float(np.max(err[ss])),
-        'final_error_m': float(err[-1]),
-        'final_speed_mps': series['speed'],
-        'control_effort': effort,
+        **tracking,
         'rate_hz': float((len(stamps) - 1) / (stamps[-1] - stamps[0])) if len(stamps) > 2
         else math.nan,
         'period_p50_ms': _percentile_ms(periods, 50),
@@ -226,8 +234,8 @@ def report_metrics(series: dict[str, Any], steady_from_s: Optional[float] = None
 
 
 def write_report(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None,
-                 steady_from_s: Optional[float] = None, figures: bool = True
-                 ) -> tuple[Path, dict[str, Any]]:
+                 steady_from_s: Optional[float] = None, figures: bool = True,
+                 force: bool = False) -> tuple[Path, dict[str, Any]]:
     """
     Write ``metrics.json`` and the figures of the bag ``bag`` into ``out_dir``.
 
@@ -236,13 +244,15 @@ def write_report(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str] | 
     bag : str or Path
         Bag directory (or ``.mcap`` file); never modified.
     out_dir : str or Path, optional
-        Output directory (default: ``BAG_report`` next to the bag); created if needed, files
-        in it are replaced. It may not be inside the bag.
+        Output directory (default: ``BAG_report`` next to the bag); created if needed. It
+        may not be inside the bag, nor hold an earlier ``metrics.json`` unless ``force``.
     steady_from_s : float, optional
         Start of the steady-state window (s from the first reference); default 10 s or half
         the run if shorter.
     figures : bool
         Also write the PNG figures.
+    force : bool
+        Replace an earlier report in ``out_dir``.
 
     Returns
     -------
@@ -266,6 +276,9 @@ def write_report(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str] | 
         raise BagError(msg)
     if out.exists() and not out.is_dir():
         msg = f'{out} exists and is not a directory.'
+        raise BagError(msg)
+    if (out / 'metrics.json').exists() and not force:
+        msg = f'{out} holds an earlier report (metrics.json), not replacing it (--force does).'
         raise BagError(msg)
     run = report_metrics(series, steady_from_s)
     from ipid_controller.core.closed_loop import summarize
