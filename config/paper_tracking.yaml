@@ -12,7 +12,8 @@ sim_unicycle:
     noise:
       snr_db: 30.0
       # mean square of the reference over the 20 s run, as awgn(x, 30, 'measured') measures
-      # it (checked by test/test_scenarios.py): std 0.0225 m in x, 0.0218 m in y
+      # it (checked by test_scenario_noise_power_is_the_reference_mean_square in
+      # test/test_controller.py): std 0.0225 m in x, 0.0218 m in y
       signal_power: [0.50609673, 0.47701204]
       seed: 1
 ipid_controller:

@@ -226,7 +226,20 @@ def test_paper_preset_uses_the_algebraic_chain():
     for k in range(5):
         out = c.step(k * 0.01, Measurement(k * 0.01, 0.25, -0.5))
     np.testing.assert_allclose(c.algebraic.dp, 0.0, atol=1e-12)
-    assert out.alpha_index in (1, 2, 3, 4)
+    assert out.theta_hat == 0.0 and out.alpha_index == 1  # heading 0: cos > 0, sig(0) = 1
+
+
+@pytest.mark.parametrize('heading, index', [(0.5, 1), (2.0, 2), (-2.0, 3), (-1.0, 4)])
+def test_paper_switching_index_is_the_quadrant_of_the_heading(heading, index):
+    # a straight line at 1 m/s: the algebraic derivative is exact on it once its 0.2 s window
+    # is full, so the velocity heading is the line's, and eq. (10)'s index its quadrant
+    # (signs of cos, sin: 1 ++, 2 -+, 3 --, 4 +-)
+    c = make(preset='paper')
+    for k in range(40):
+        t = k * 0.01
+        out = c.step(t, Measurement(t, math.cos(heading) * t, math.sin(heading) * t))
+    assert out.theta_hat == pytest.approx(heading, abs=1e-6)
+    assert out.alpha_index == index
 
 
 def test_default_stabilizes_at_the_paper_point_within_target():

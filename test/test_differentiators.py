@@ -327,9 +327,19 @@ def test_bank_rejects_bad_per_order_parameters_and_sample_shape():
 
 def test_describe_and_design_summary():
     summary = design_summary(2, 3.0, TS)
-    assert summary == AlgebraicDifferentiator(2, 3.0, TS).describe()
     assert set(summary) == {'order', 'window_s', 'ts', 'alpha', 'beta', 'n_trunc', 'delay_s',
                             'noise_gain', 'n_samples'}
+    assert (summary['order'], summary['window_s'], summary['ts'], summary['alpha'],
+            summary['beta'], summary['n_trunc']) == (2, 3.0, TS, 2.0, 2.0, 0)
+    # the streaming differentiator describes the design it runs: other parameters, other
+    # figures, each matching its own weights (white-noise gain = ||w||_2)
+    other = AlgebraicDifferentiator(1, 0.5, TS, alpha=1.0, beta=1.0, n_trunc=1).describe()
+    assert (other['order'], other['window_s'], other['alpha'], other['n_trunc']) == \
+        (1, 0.5, 1.0, 1)
+    for d in (summary, other):
+        w = design_weights(d['order'], d['window_s'], TS, d['alpha'], d['beta'], d['n_trunc'])
+        assert d['n_samples'] == len(w)
+        assert d['noise_gain'] == pytest.approx(float(np.sqrt(np.dot(w, w))), rel=1e-12)
     assert summary['n_samples'] == 301
     assert summary['delay_s'] == pytest.approx(1.5)
     assert summary['noise_gain'] == pytest.approx(math.sqrt(720.0 * TS / 3.0 ** 5), rel=0.02)

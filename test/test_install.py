@@ -89,8 +89,7 @@ def test_executables_in_lib(prefix):
 def test_installed_executable_help(prefix, tmp_path, name):
     module = console_scripts()[name].split(':')[0]
     rel = Path(*module.split('.')).with_suffix('.py')
-    if not (_site_packages(prefix) / rel).is_file():
-        pytest.skip(f'{module} is not written yet')
+    assert (_site_packages(prefix) / rel).is_file(), f'{module} is not installed'
     res = subprocess.run([str(prefix / 'lib' / PACKAGE / name), '--help'], cwd=tmp_path,
                          env=_env(prefix), capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr[-2000:]
@@ -110,8 +109,21 @@ def test_installed_code_and_default_scenario(prefix, tmp_path):
     assert Path(scenario) == prefix / 'share' / PACKAGE / 'config' / 'paper_tracking.yaml'
 
 
-def test_default_scenario_found_in_a_venv_install():
-    """``ipid_run`` with no argument finds the installed scenario (share/ under the prefix)."""
-    from ipid_controller.run import default_scenario
-    path = default_scenario()
-    assert path.is_file() and path.name == 'paper_tracking.yaml'
+def test_default_scenario_found_in_a_venv_install(prefix, tmp_path):
+    """
+    ``ipid_run`` with no argument finds the installed scenario (share/ under ``sys.prefix``).
+
+    A pip install into a venv has no ament index and puts ``data_files`` under the venv's
+    prefix: run the installed code (not this checkout, whose source tree also has config/)
+    with no ``AMENT_PREFIX_PATH`` and ``sys.prefix`` set to the install prefix.
+    """
+    code = ('import sys; sys.prefix = sys.argv[1]; import ipid_controller.run as r; '
+            'print(r.__file__); print(r.default_scenario())')
+    env = {k: v for k, v in _env(prefix).items() if k != 'AMENT_PREFIX_PATH'}
+    res = subprocess.run([sys.executable, '-c', code, str(prefix)], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    run_file, scenario = res.stdout.split()
+    assert run_file.startswith(str(_site_packages(prefix)))
+    assert Path(scenario) == prefix / 'share' / PACKAGE / 'config' / 'paper_tracking.yaml'
+    assert Path(scenario).is_file()

@@ -20,9 +20,10 @@ Why it repeats the live run exactly:
   sees the same float times.
 
 Why this is needed: with the robot out of the loop the i-PID (v integrated from xi, F estimated
-from its own past inputs) amplifies any difference in its inputs. Shifting the recorded step
-times by 10 us gives commands that differ by most of their size after 20 s
-(``bench/bench_replay.py``), so a replay with its own timing cannot repeat the live commands.
+from its own past inputs) does not forget a difference in its inputs: jittering the recorded
+step times by 10 us moves the commands by 1-4 % (RMS) after 20 s, one missing measurement by
+13-38 %, and a plain timed replay is 90-170 % off by 4 s (``bench/bench_replay.py``,
+``bench/results/replay.md``), so a replay with its own timing cannot repeat the live commands.
 
 A Pose2D has no header; under sim time the node stamps it on receipt, so a controller reading
 ``/pose`` cannot be fed its live stamps: the player refuses to run against one.

@@ -192,8 +192,9 @@ ROS_BUILTIN_PREFIXES: tuple[str, ...] = ('use_sim_time', 'qos_overrides',
 MAX_DURATION_S = 3600.0
 MAX_SEED = 2 ** 31 - 1
 OFFLINE_PARAMS: tuple[ParamSpec, ...] = (
-    _f('duration_s', 20.0, 'Run length (s); at most 3600 s (the offline loop keeps every '
-       'tick in memory, about 0.1 GB per simulated hour at 100 Hz).', 1e-3, MAX_DURATION_S),
+    _f('duration_s', 20.0, 'Run length (s); at most 3600 s: the offline loop keeps every '
+       'tick in memory, about 0.18 MB per simulated second at 100 Hz (0.7 GB and about 70 '
+       'CPU-s per seed for 3600 s).', 1e-3, MAX_DURATION_S),
     _f('steady_from_s', 10.0, 'Start (s) of the steady-state window of the tracking RMSE '
        '(at most half the run).', 0.0, MAX_DURATION_S),
     ParamSpec('seed', 0, 'First noise seed (default: sim_unicycle noise.seed).', 'int', 0,
