@@ -19,7 +19,8 @@ from typing import Any, Optional
 
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
-from ipid_controller.bag.rerun import custom_data, recorded_steps, SOURCE_KEY, U_TOPIC
+from ipid_controller.bag.rerun import custom_data, SOURCE_KEY
+from ipid_controller.bag.steps import recorded_steps, U_TOPIC
 from ipid_controller.core.metrics import run_metrics
 from ipid_controller.core.timebase import stamp_ns
 import numpy as np

@@ -1,41 +1,33 @@
 """
 Re-run the controller core on the measurements of a recorded bag (``ipid_bag rerun``).
 
-The controller node publishes, every tick, ``/ipid/u`` stamped with the step time and, when a
-measurement was passed to the step, ``/ipid/measurement`` (``header.stamp`` = the measurement
-stamp, ``point.z`` = the step time as the core saw it). From these two topics the exact
-sequence of ``Controller.step(t_now, measurement_or_None)`` calls is rebuilt, with the node's
-time conversion ``t = (sec - time_origin) + nanosec * 1e-9``. Ticks whose ``/ipid/u`` the
-recorder lost are recovered from the other stamped outputs of the same tick
-(``/ipid/measurement``, and ``/reference``, ``/ipid/estimate``, ``/ipid/f_hat`` stamped with the
-step time plus the command delay).
+The recorded ``step`` calls come from ``bag.steps`` (re-exported here for the other bag
+modules); the parameters from the bag's metadata or its run folder's scenario file, through
+the scenario pipeline (``core.scenario``: preset defaults, the file over them, ``-p`` over
+both); the new bag holds the recorded inputs and the re-run's outputs in the node's layout.
 
 An offline re-run cannot change what the robot did: the measurements are the recorded ones,
 so with other parameters the result is what the controller would have commanded on them.
 """
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass
 import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 from ipid_controller.bag.errors import BagError
-from ipid_controller.bag.reader import BagReader, decode
+from ipid_controller.bag.reader import BagReader
+from ipid_controller.bag.steps import (apply_delay_ns, APPLY_TOPICS, core_time, MEAS_TOPIC,
+                                       recorded_steps, RecordedSteps, stamp_ns, Tick, U_TOPIC)
 from ipid_controller.core import scenario as pipeline
-from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
-                                             StepOutput)
+from ipid_controller.core.controller import Controller, ControllerConfig, StepOutput
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.timebase import core_time_ns, NS, ns_from_core_time, stamp_ns
+from ipid_controller.core.timebase import NS
 import numpy as np
 
-U_TOPIC = '/ipid/u'
-MEAS_TOPIC = '/ipid/measurement'
-#: Outputs stamped with ``t_apply`` = the step time plus ``delay.command_s``.
-APPLY_TOPICS = ('/reference', '/ipid/estimate', '/ipid/f_hat')
 #: Recorded inputs copied as they are into a re-run bag.
 INPUT_TOPICS = ('/pose', '/odom', '/ipid/measurement', '/ground_truth', '/clock')
 #: Outputs the re-run computes and writes (the node's layout).
@@ -51,182 +43,6 @@ OUTPUT_TOPICS = {
 PARAMS_KEY = 'ipid_rerun.params'
 SOURCE_KEY = 'ipid_rerun.source'
 TOLERANCE = 1e-9
-
-
-def core_time(ns: int, time_origin: int) -> float:
-    """Seconds of a stamp as the node passes them to the core (``timebase.core_time_ns``)."""
-    return core_time_ns(ns, time_origin)
-
-
-@dataclass(frozen=True)
-class Tick:
-    """
-    One controller step of the recording.
-
-    Attributes
-    ----------
-    stamp_ns : int
-        Step time ``t_now`` (ROS time, ns).
-    log_time_ns : int
-        When the recorder received the tick's ``/ipid/u`` (or the first other output of it).
-    t : float
-        Step time as the core saw it (s).
-    measurement : Measurement or None
-        What was passed to ``step`` in this tick.
-    recorded_u : tuple of float or None
-        Recorded ``(xi, omega, v)`` of ``/ipid/u``, None if the recorder lost it.
-    measurement_stamp_ns : int or None
-        The measurement's stamp (ROS time, ns) as the node received it.
-
-    """
-
-    stamp_ns: int
-    log_time_ns: int
-    t: float
-    measurement: Optional[Measurement]
-    recorded_u: Optional[tuple[float, float, float]]
-    measurement_stamp_ns: Optional[int] = None
-
-
-@dataclass(frozen=True)
-class RecordedSteps:
-    """
-    The ``step`` calls of a recording, in time order.
-
-    Attributes
-    ----------
-    ticks : list of Tick
-    time_origin : int
-        The node's integer time origin (s).
-    delay_ns : int or None
-        Recorded ``t_apply - t_now`` (ns), None without ``/reference`` messages.
-    inferred : int
-        Ticks recovered from other topics because their ``/ipid/u`` was not recorded.
-
-    """
-
-    ticks: list[Tick]
-    time_origin: int
-    delay_ns: Optional[int]
-    inferred: int
-
-    @property
-    def n_measurements(self) -> int:
-        """Ticks that were passed a measurement."""
-        return sum(1 for k in self.ticks if k.measurement is not None)
-
-
-def _stamped(reader: BagReader, topic: str) -> list[tuple[int, int, Any]]:
-    """``(log_time_ns, stamp_ns, decoded)`` of a stamped topic, empty if absent."""
-    if topic not in reader.topics:
-        return []
-    out = []
-    for message in reader.messages([topic]):
-        msg = decode(message)
-        out.append((message.log_time_ns, stamp_ns(msg.header.stamp), msg))
-    return out
-
-
-def _mode(values: Iterable[int]) -> Optional[int]:
-    counts = Counter(values)
-    return counts.most_common(1)[0][0] if counts else None
-
-
-def apply_delay_ns(u_log: np.ndarray, u_stamp: np.ndarray,
-                   applied: Sequence[tuple[int, int, Any]]) -> Optional[int]:
-    """Estimate ``t_apply - t_now`` (ns): the most common offset to the nearest-received u."""
-    if not len(applied) or not len(u_log):
-        return None
-    logs = np.array([a[0] for a in applied], dtype=np.int64)
-    j = np.clip(np.searchsorted(u_log, logs), 1, max(len(u_log) - 1, 1))
-    j = np.minimum(j, len(u_log) - 1)
-    prev = np.maximum(j - 1, 0)
-    j = np.where(np.abs(u_log[prev] - logs) <= np.abs(u_log[j] - logs), prev, j)
-    return _mode(int(a[1]) - int(u_stamp[k]) for a, k in zip(applied, j))
-
-
-def recorded_steps(reader: BagReader, require_measurements: bool = True) -> RecordedSteps:
-    """
-    Rebuild the ``step`` calls of the run recorded in ``reader``.
-
-    Parameters
-    ----------
-    reader : BagReader
-        An open bag with ``/ipid/u`` (and ``/ipid/measurement``).
-    require_measurements : bool
-        Raise if ``/ipid/measurement`` is missing (a re-run needs it; a report does not).
-
-    Raises
-    ------
-    BagError
-        If a needed topic is missing or empty, or the step times go back (a restarted clock).
-
-    """
-    needed = [U_TOPIC] + ([MEAS_TOPIC] if require_measurements else [])
-    missing = [t for t in needed if t not in reader.topics]
-    if missing:
-        msg = (f'{reader.path} has no {" and no ".join(missing)} (topics of the ipid_controller '
-               f'node); it has {", ".join(sorted(reader.topics)) or "no topics"}.')
-        raise BagError(msg)
-    u = _stamped(reader, U_TOPIC)
-    if not u:
-        msg = f'{reader.path}: {U_TOPIC} has no messages.'
-        raise BagError(msg)
-    u_log = np.array([r[0] for r in u], dtype=np.int64)
-    u_stamp = np.array([r[1] for r in u], dtype=np.int64)
-    back = np.flatnonzero(np.diff(u_stamp) < 0)
-    if len(back):
-        msg = (f'{reader.path}: the step time of {U_TOPIC} goes back at message {back[0] + 1} '
-               '(restarted or sim clock): only one continuous run can be re-run.')
-        raise BagError(msg)
-    ticks: dict[int, list[Any]] = {}
-    for log_ns, ns, msg in u:
-        v = msg.vector
-        ticks.setdefault(ns, [log_ns, (float(v.x), float(v.y), float(v.z)), None])
-    applied = [r for topic in APPLY_TOPICS for r in _stamped(reader, topic)]
-    delay = apply_delay_ns(u_log, u_stamp, sorted(applied, key=lambda r: r[0]))
-    n_u = len(ticks)
-    if delay is not None:
-        for log_ns, ns, _msg in applied:
-            entry = ticks.setdefault(ns - delay, [log_ns, None, None])
-            entry[0] = min(entry[0], log_ns)
-    meas = _stamped(reader, MEAS_TOPIC)
-    by_log = sorted((e[0], ns) for ns, e in ticks.items())
-    logs = np.array([r[0] for r in by_log], dtype=np.int64)
-    origins = []
-    for log_ns, _ns, msg in meas:
-        z = float(msg.point.z)
-        if not math.isfinite(z):
-            continue
-        whole = math.floor(z)
-        frac = int(round((z - whole) * NS)) % NS
-        j = int(np.searchsorted(logs, log_ns))
-        near = sorted(range(max(j - 4, 0), min(j + 4, len(by_log))),
-                      key=lambda k: abs(int(logs[k]) - log_ns))
-        for k in near:  # the same tick's /ipid/u is received close by
-            if by_log[k][1] % NS == frac:
-                origins.append(by_log[k][1] // NS - whole)
-                break
-    origin = _mode(origins)
-    if origin is None:
-        origin = int(u_stamp[0] // NS)
-    for log_ns, _ns, msg in meas:
-        z = float(msg.point.z)
-        if not math.isfinite(z):
-            continue
-        ns = ns_from_core_time(z, origin)
-        if ns is None:
-            msg_ = (f'{reader.path}: {MEAS_TOPIC} step time {z!r} does not come from a '
-                    f'whole-second time origin {origin}.')
-            raise BagError(msg_)
-        entry = ticks.setdefault(ns, [log_ns, None, None])
-        m_ns = stamp_ns(msg.header.stamp)
-        entry[2] = (Measurement(core_time(m_ns, origin), float(msg.point.x),
-                                float(msg.point.y)), m_ns)
-    out = [Tick(ns, e[0], core_time(ns, origin), e[2][0] if e[2] else None, e[1],
-                e[2][1] if e[2] else None) for ns, e in sorted(ticks.items())]
-    return RecordedSteps(ticks=out, time_origin=origin, delay_ns=delay,
-                         inferred=len(out) - n_u)
 
 
 def rerun_steps(steps: RecordedSteps, config: ControllerConfig) -> list[StepOutput]:
@@ -487,7 +303,8 @@ def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[S
     return counts
 
 
-__all__ = ['build_config', 'compare', 'compare_commands', 'custom_data', 'Difference',
+__all__ = ['apply_delay_ns', 'APPLY_TOPICS', 'build_config', 'core_time', 'MEAS_TOPIC',
+           'stamp_ns', 'U_TOPIC', 'compare', 'compare_commands', 'custom_data', 'Difference',
            'find_recorded_params', 'output_messages', 'params_from_file', 'parse_override',
            'recorded_steps', 'RecordedSteps', 'rerun_steps', 'Tick', 'TOLERANCE',
            'write_rerun_bag']
