@@ -181,3 +181,21 @@ def test_node_refuses_a_dynamic_integer_as_rclpy_types_it(tmp_path):
             node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
+
+
+@pytest.mark.parametrize('lines, needle', [('duration_s: long', 'duration_s must be a number'),
+                                           ('seed: abc', 'seed must be a number')])
+def test_ipid_run_refuses_bad_scenario_values_before_starting(tmp_path, lines, needle):
+    """Failed on main: a traceback (duration_s), or seed: abc accepted until int() failed."""
+    import subprocess
+    import sys
+
+    path = scenario_file(tmp_path, '', lines)
+    out = tmp_path / 'run'
+    done = subprocess.run([sys.executable, '-m', 'ipid_controller.run', str(path), '--out',
+                           str(out), '--quiet'], capture_output=True, text=True, timeout=60,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert done.returncode == 2, done.stderr
+    lines_out = done.stderr.strip().splitlines()
+    assert len(lines_out) == 1 and needle in lines_out[0], done.stderr
+    assert not out.exists()
