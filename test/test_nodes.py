@@ -127,7 +127,7 @@ def test_help(cmd):
 
 BAD_FILES = [
     ('ipid_controller', {'gains': {'k1': -5.0}}, 'gains.k1'),
-    ('ipid_controller', {'gains': {'k1': 5}}, 'gains.k1'),  # integer for a float
+    ('ipid_controller', {'gains': {'k1': '5'}}, 'gains.k1'),  # string (an int is a float)
     ('ipid_controller', {'gains': {'k1': 0.0}}, 'gains.k1'),  # not Hurwitz
     ('ipid_controller', {'reference': {'type': 'spiral'}}, 'reference.type'),
     ('ipid_controller', {'gains': {'kl': 1.0}}, 'gains.kl'),  # misspelt
