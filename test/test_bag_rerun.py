@@ -214,6 +214,7 @@ def test_report_and_play_values_are_checked_before_any_work(live_bag: Path,
          '--steady-from 1000 s is outside the run'),
         (('play', str(live_bag), '--start-offset', '1e300'), 'past the end'),
         (('play', str(live_bag), '--start-offset', '3600'), 'past the end'),
+        (('play', str(live_bag), '--rate', '1e-300'), 'is below 0.01'),
     ]
     for args, needle in cases:
         done = _cli(*args)

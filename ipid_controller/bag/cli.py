@@ -49,6 +49,17 @@ def _nonnegative_float(text: str) -> float:
     return value
 
 
+MIN_RATE = 0.01  # a 20 s bag then takes 33 min; slower is more likely a typo than a wish
+
+
+def _rate(text: str) -> float:
+    value = _positive_float(text)
+    if value < MIN_RATE:
+        raise argparse.ArgumentTypeError(f'{text!r} is below {MIN_RATE:g} (a 1 s gap of the bag '
+                                         f'would take more than {1 / MIN_RATE:g} s)')
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the ``ipid_bag`` argument parser with its subcommands."""
     parser = _Parser(prog='ipid_bag', description=__doc__.strip().splitlines()[0])
@@ -75,8 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     play = verbs.add_parser('play', help='replay a bag',
                             description='Republish the messages of a bag with their timing.')
     play.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
-    play.add_argument('-r', '--rate', type=_positive_float, default=1.0,
-                      help='speed factor (default 1.0)')
+    play.add_argument('-r', '--rate', type=_rate, default=1.0,
+                      help=f'speed factor, at least {MIN_RATE:g} (default 1.0)')
     play.add_argument('-l', '--loop', action='store_true', help='play again at the end')
     play.add_argument('--topics', nargs='+', metavar='T', help='only these topics')
     play.add_argument('--start-offset', type=_nonnegative_float, default=0.0, metavar='S',
