@@ -3,7 +3,10 @@ The one place that defines every parameter: name, default, range, description.
 
 The ROS nodes declare their parameters from these tables (``ParameterDescriptor`` with the
 range and description), and the core validates a flat ``{dotted.name: value}`` dict against
-the same tables, so a default or a range is written once.
+the same tables, so a default or a range is written once. ``CONTROLLER_NODE_PARAMS`` are the
+controller node's own keys, ``ROS_BUILTIN_PREFIXES`` rclpy's, ``OFFLINE_PARAMS`` the
+``ipid_offline:`` section of a scenario; ``check_value`` is the one converter of a value from
+a file or ``-p`` (``core.scenario`` reads them).
 """
 from __future__ import annotations
 
