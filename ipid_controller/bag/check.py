@@ -2,13 +2,15 @@
 Cross-check a bag with two independent readers (rosbags and mcap_ros2).
 
 Used by the tests and handy after writing a bag from Python: every message must decode with
-both, and the per-topic counts must agree with ``metadata.yaml`` and the MCAP statistics.
+both, and the per-topic counts must agree with ``metadata.yaml`` and the MCAP statistics, as
+must its per-file entries (count, start, duration) with each storage file's statistics.
 """
 from __future__ import annotations
 
 from collections import Counter
 import os
 from pathlib import Path
+from typing import Any
 
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader
@@ -39,7 +41,7 @@ def cross_check(path: str | os.PathLike[str]) -> dict[str, int]:
         expected = {name: t.message_count for name, t in ours.topics.items()}
         meta = ours.metadata
         hashes = {name: t.type_description_hash for name, t in ours.topics.items()}
-        mcap_path = ours.mcap_path
+        mcap_paths = list(ours.mcap_paths)
     if meta is not None:
         listed = {t.name: t.message_count for t in meta.topics}
         if listed != expected:
@@ -48,6 +50,7 @@ def cross_check(path: str | os.PathLike[str]) -> dict[str, int]:
         if meta.message_count != sum(expected.values()):
             msg = f'metadata.yaml message_count {meta.message_count} is not the sum.'
             raise BagError(msg)
+        _check_files(meta, mcap_paths)
 
     store = get_typestore(Stores.ROS2_JAZZY)
     counted: Counter[str] = Counter()
@@ -69,14 +72,38 @@ def cross_check(path: str | os.PathLike[str]) -> dict[str, int]:
         raise BagError(msg)
 
     counted.clear()
-    with open(mcap_path, 'rb') as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        for _, channel, _, _ in reader.iter_decoded_messages():
-            counted[channel.topic] += 1
+    for mcap_path in mcap_paths:
+        with open(mcap_path, 'rb') as stream:
+            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+            for _, channel, _, _ in reader.iter_decoded_messages():
+                counted[channel.topic] += 1
     if dict(counted) != {k: v for k, v in expected.items() if v}:
         msg = f'mcap_ros2 read {dict(counted)}, expected {expected}.'
         raise BagError(msg)
     return expected
+
+
+def _check_files(meta: Any, mcap_paths: list[Path]) -> None:
+    """Check metadata.yaml's ``files`` entries against each file's MCAP statistics."""
+    from mcap.reader import make_reader
+
+    names = [p.name for p in mcap_paths]
+    if [f.path for f in meta.files] != names:
+        msg = f'metadata.yaml files {[f.path for f in meta.files]} are not {names}.'
+        raise BagError(msg)
+    for entry, mcap_path in zip(meta.files, mcap_paths):
+        with open(mcap_path, 'rb') as stream:
+            stats = make_reader(stream).get_summary().statistics
+        duration = stats.message_end_time - stats.message_start_time if \
+            stats.message_count else 0
+        got = (entry.message_count, entry.starting_time_ns if stats.message_count else 0,
+               entry.duration_ns)
+        want = (stats.message_count, stats.message_start_time if stats.message_count else 0,
+                 duration)
+        if got != want:
+            msg = (f'metadata.yaml entry of {entry.path} (count, start, duration) {got} '
+                   f'differs from its MCAP statistics {want}.')
+            raise BagError(msg)
 
 
 __all__ = ['cross_check']

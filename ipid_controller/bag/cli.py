@@ -2,7 +2,8 @@
 ``ipid_bag``: record, play, inspect, recover, re-run and report rosbag2 MCAP bags.
 
 Every failure is one line on stderr (``ipid_bag VERB: error: ...``) and a non-zero exit code:
-1 for a bad bag or value, 2 for bad arguments, 3 for an unexpected internal error.
+2 for bad usage (an unknown flag, a bad value, options that contradict each other), 1 for a
+bad or missing bag and other failures, 3 for an unexpected internal error.
 Set ``IPID_BAG_DEBUG=1`` to get the traceback of an internal error.
 """
 from __future__ import annotations
@@ -14,8 +15,9 @@ import os
 import sys
 from typing import Any, Iterator, NoReturn, Sequence
 
-from ipid_controller.bag.errors import BagError
+from ipid_controller.bag.errors import BagError, UsageError
 from ipid_controller.bag.topics import DEFAULT_TOPICS
+from ipid_controller.bag.writer import COMPRESSIONS, MIN_SPLIT_SIZE
 
 
 class _OneLineError(Exception):
@@ -47,6 +49,24 @@ def _nonnegative_float(text: str) -> float:
     return value
 
 
+def _byte_count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a whole number of bytes') from None
+    if value < 0 or 0 < value < MIN_SPLIT_SIZE:
+        raise argparse.ArgumentTypeError(
+            f'{text!r} is not 0 (no split) or a size of at least {MIN_SPLIT_SIZE} bytes')
+    return value
+
+
+def _remap(text: str) -> tuple[str, str]:
+    source, sep, target = text.partition(':=')
+    if not sep or not source.strip() or not target.strip() or ':=' in target:
+        raise argparse.ArgumentTypeError(f'{text!r} is not FROM:=TO')
+    return source.strip(), target.strip()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the ``ipid_bag`` argument parser with its subcommands."""
     parser = _Parser(prog='ipid_bag', description=__doc__.strip().splitlines()[0])
@@ -64,6 +84,20 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument('-e', '--regex', metavar='R', help='also record topics matching R')
     rec.add_argument('-a', '--all', action='store_true', dest='all_topics',
                      help='record every topic except /parameter_events and /rosout')
+    rec.add_argument('-x', '--exclude-regex', metavar='R',
+                     help='do not record topics matching R, on top of the topics, --regex '
+                          'and --all (as ros2 bag record --exclude-regex)')
+    rec.add_argument('--compression', choices=COMPRESSIONS, default='none',
+                     help='MCAP chunk compression (default none, as rosbag2; zstd is what '
+                          'ros2 bag record -s mcap --storage-preset-profile zstd_fast writes, '
+                          'metadata.yaml is the same)')
+    rec.add_argument('-b', '--max-bag-size', type=_byte_count, default=0, metavar='BYTES',
+                     help='split into BAG_0.mcap, BAG_1.mcap, ... when a file reaches BYTES '
+                          f'(>= {MIN_SPLIT_SIZE}; default 0: no split)')
+    rec.add_argument('--max-bag-duration', type=_nonnegative_float, default=0.0, metavar='S',
+                     help='split when a message comes more than S seconds after the first '
+                          'one of its file (default 0: no split); with both limits the '
+                          'first one reached splits')
     rec.add_argument('-d', '--duration', type=_positive_float, metavar='S',
                      help='stop after S seconds')
     rec.add_argument('--use-sim-time', action='store_true',
@@ -310,7 +344,9 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from ipid_controller.bag.recorder import run_recorder
 
     run_recorder(args.output, args.topics or None, args.regex, args.all_topics,
-                 args.duration, args.use_sim_time, args.quiet, should_stop=should_stop)
+                 args.duration, args.use_sim_time, args.quiet, should_stop=should_stop,
+                 exclude_regex=args.exclude_regex, compression=args.compression,
+                 max_bag_size=args.max_bag_size, max_bag_duration_s=args.max_bag_duration)
     return 0
 
 
@@ -451,6 +487,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.verb in ('record', 'play'):
             _ignore_late_signals()
         return code
+    except UsageError as exc:
+        print(f'{prog}: error: {exc}', file=sys.stderr)
+        return 2
     except BagError as exc:
         print(f'{prog}: error: {exc}', file=sys.stderr)
         return 1

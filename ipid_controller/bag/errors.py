@@ -1,4 +1,4 @@
-"""The one error type of the bag subsystem."""
+"""The error types of the bag subsystem (:class:`UsageError` is a :class:`BagError`)."""
 from __future__ import annotations
 
 
@@ -9,3 +9,7 @@ class BagError(Exception):
     The message is one line that names the offending path, topic or value, so the command
     line tool can print it as is.
     """
+
+
+class UsageError(BagError):
+    """A bad command-line value or a contradiction between options (``ipid_bag`` exits 2)."""

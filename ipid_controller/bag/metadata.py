@@ -61,11 +61,39 @@ def topic_metadata(topic: TopicInfo) -> dict[str, Any]:
     }
 
 
-def build_metadata(relative_file: str, topics: list[TopicInfo], starting_time_ns: int,
-                   duration_ns: int, custom_data: dict[str, str] | None = None,
-                   ) -> dict[str, Any]:
-    """Build the ``rosbag2_bagfile_information`` mapping for a single-file MCAP bag."""
+@dataclass
+class FileEntry:
+    """One storage file of a bag: rosbag2's ``files`` entry (version >= 5)."""
+
+    path: str
+    starting_time_ns: int = 0
+    duration_ns: int = 0
+    message_count: int = 0
+
+
+def file_entry(entry: FileEntry) -> dict[str, Any]:
+    """Return rosbag2's ``files`` mapping of one storage file."""
+    return {
+        'path': entry.path,
+        'starting_time': {'nanoseconds_since_epoch': int(entry.starting_time_ns)},
+        'duration': {'nanoseconds': int(entry.duration_ns)},
+        'message_count': int(entry.message_count),
+    }
+
+
+def build_metadata(files: str | list[FileEntry], topics: list[TopicInfo],
+                   starting_time_ns: int, duration_ns: int,
+                   custom_data: dict[str, str] | None = None) -> dict[str, Any]:
+    """
+    Build the ``rosbag2_bagfile_information`` mapping of an MCAP bag.
+
+    ``files`` lists the storage files in order (a single name stands for a one-file bag
+    holding every message). MCAP chunk compression is a storage option: rosbag2 leaves
+    ``compression_format`` and ``compression_mode`` (its own compressor's) empty for it.
+    """
     count = sum(t.message_count for t in topics)
+    if isinstance(files, str):
+        files = [FileEntry(files, starting_time_ns, duration_ns, count)]
     return {
         'version': METADATA_VERSION,
         'storage_identifier': 'mcap',
@@ -77,13 +105,8 @@ def build_metadata(relative_file: str, topics: list[TopicInfo], starting_time_ns
             for t in topics],
         'compression_format': '',
         'compression_mode': '',
-        'relative_file_paths': [relative_file],
-        'files': [{
-            'path': relative_file,
-            'starting_time': {'nanoseconds_since_epoch': int(starting_time_ns)},
-            'duration': {'nanoseconds': int(duration_ns)},
-            'message_count': count,
-        }],
+        'relative_file_paths': [f.path for f in files],
+        'files': [file_entry(f) for f in files],
         'custom_data': dict(custom_data) if custom_data else None,
         'ros_distro': ROS_DISTRO,
     }
@@ -110,6 +133,8 @@ class BagMetadata:
     message_count: int
     topics: list[TopicInfo]
     ros_distro: str = ''
+    #: rosbag2's per-file entries (empty before metadata version 5).
+    files: list[FileEntry] = field(default_factory=list)
 
 
 def _get(mapping: Any, key: str, kind: type | tuple[type, ...], where: str) -> Any:
@@ -182,6 +207,15 @@ def parse_metadata(path: Path) -> BagMetadata:
             offered_qos_profiles=profiles,
             type_description_hash=str(meta.get('type_description_hash', '') or ''),
             message_count=_get(item, 'message_count', int, where)))
+    entries = []
+    for item in info.get('files') or []:
+        entries.append(FileEntry(
+            path=_get(item, 'path', str, where),
+            starting_time_ns=_get(_get(item, 'starting_time', dict, where),
+                                  'nanoseconds_since_epoch', int, where),
+            duration_ns=_get(_get(item, 'duration', dict, where), 'nanoseconds', int, where),
+            message_count=_get(item, 'message_count', int, where)))
     return BagMetadata(version=version, storage_identifier=storage, relative_file_paths=files,
                        starting_time_ns=starting, duration_ns=duration, message_count=count,
-                       topics=topics, ros_distro=str(info.get('ros_distro', '') or ''))
+                       topics=topics, ros_distro=str(info.get('ros_distro', '') or ''),
+                       files=entries)

@@ -22,12 +22,47 @@ import time
 from typing import Any, Callable, Iterable
 
 from ipid_controller.bag import qos
-from ipid_controller.bag.errors import BagError
+from ipid_controller.bag.errors import BagError, UsageError
 from ipid_controller.bag.rosqos import dict_to_profile, message_class, profile_to_dict
 from ipid_controller.bag.topics import DEFAULT_TOPICS, EXCLUDED_BY_DEFAULT, resolve_topic
-from ipid_controller.bag.writer import BagWriter
+from ipid_controller.bag.writer import BagWriter, check_split_options
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+
+
+def compile_regex(flag: str, pattern: str | None) -> re.Pattern[str] | None:
+    """
+    Compile a topic regex given with ``flag`` (None for none).
+
+    Raises
+    ------
+    UsageError
+        Naming the flag and the pattern if it is not a valid regex.
+
+    """
+    if not pattern:
+        return None
+    try:
+        return re.compile(pattern)
+    except re.error as exc:
+        msg = f'bad {flag} {pattern!r}: {exc}.'
+        raise UsageError(msg) from None
+
+
+def duration_ns(seconds: float) -> int:
+    """
+    Return a split duration in integer nanoseconds.
+
+    Raises
+    ------
+    UsageError
+        If ``seconds`` is negative or not finite.
+
+    """
+    if not 0.0 <= seconds < float('inf'):
+        msg = f'max bag duration {seconds!r} s must be a number >= 0 (0: no split).'
+        raise UsageError(msg)
+    return int(round(seconds * 1e9))
 
 
 class BagRecorder:
@@ -47,6 +82,12 @@ class BagRecorder:
         Also record every topic whose absolute name matches (``re.search``).
     all_topics : bool
         Record every topic except ``/parameter_events`` and ``/rosout``.
+    exclude_regex : str, optional
+        Never record a topic whose absolute name matches, on top of the others (as
+        ``ros2 bag record --exclude-regex``); a listed topic it matches is an error.
+    compression, max_bag_size, max_bag_duration_s :
+        MCAP chunk compression (``none``, ``zstd``, ``lz4``) and the split limits in bytes
+        and seconds (0: no split), see :class:`BagWriter`.
     poll_period_s, flush_period_s : float
         Graph polling period, and the longest time a message stays only in memory.
     depth : int
@@ -57,7 +98,7 @@ class BagRecorder:
     Raises
     ------
     BagError
-        If ``path`` exists or the regex is invalid.
+        If ``path`` exists; :class:`UsageError` for a bad regex or storage option.
 
     """
 
@@ -65,15 +106,20 @@ class BagRecorder:
                  topics: Iterable[str] | None = None, regex: str | None = None,
                  all_topics: bool = False, poll_period_s: float = 0.2,
                  flush_period_s: float = 0.25, depth: int = 1000,
-                 log: Callable[[str], None] | None = None) -> None:
-        try:
-            self._regex = re.compile(regex) if regex else None
-        except re.error as exc:
-            msg = f'bad --regex {regex!r}: {exc}.'
-            raise BagError(msg) from None
+                 log: Callable[[str], None] | None = None, exclude_regex: str | None = None,
+                 compression: str = 'none', max_bag_size: int = 0,
+                 max_bag_duration_s: float = 0.0) -> None:
+        self._regex = compile_regex('--regex', regex)
+        self._exclude = compile_regex('--exclude-regex', exclude_regex)
         explicit = [resolve_topic(t) for t in topics] if topics else []
         if not explicit and self._regex is None and not all_topics:
             explicit = list(DEFAULT_TOPICS)
+        if self._exclude is not None and topics:
+            clash = [t for t in explicit if self._exclude.search(t)]
+            if clash:
+                msg = (f'topic {clash[0]} is listed and excluded by --exclude-regex '
+                       f'{exclude_regex!r}.')
+                raise UsageError(msg)
         self._explicit = set(explicit)
         self._all = all_topics
         self._node = node
@@ -81,7 +127,8 @@ class BagRecorder:
         self._poll_period_s = poll_period_s
         self._flush_period_s = flush_period_s
         self._log = log or (lambda text: None)
-        self._writer = BagWriter(path)
+        self._writer = BagWriter(path, compression=compression, max_file_size=max_bag_size,
+                                 max_file_duration_ns=duration_ns(max_bag_duration_s))
         self.path = self._writer.path
         self._subscriptions: dict[str, Any] = {}
         self._skipped: set[str] = set()
@@ -90,6 +137,8 @@ class BagRecorder:
 
     def wanted(self, topic: str) -> bool:
         """Tell whether ``topic`` (absolute) is to be recorded."""
+        if self._exclude is not None and self._exclude.search(topic):
+            return False
         if topic in self._explicit:
             return True
         if topic in EXCLUDED_BY_DEFAULT:
@@ -220,14 +269,16 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
                  duration_s: float | None = None, use_sim_time: bool = False,
                  quiet: bool = False, progress_period_s: float = 3.0,
                  node_name: str | None = None,
-                 should_stop: Callable[[], bool] | None = None) -> dict[str, int]:
+                 should_stop: Callable[[], bool] | None = None,
+                 **options: Any) -> dict[str, int]:
     """
     Record until SIGINT/SIGTERM or ``duration_s``, in this process; return the counts.
 
     Initializes and shuts down rclpy itself, so it is meant for a process of its own, e.g.
     ``ipid_bag record``. Without ``should_stop`` it handles SIGINT/SIGTERM itself (and restores
     the previous handlers at the end); with it, it polls ``should_stop()`` and leaves signals
-    to the caller.
+    to the caller. ``options`` go to :class:`BagRecorder` (``exclude_regex``, ``compression``,
+    ``max_bag_size``, ``max_bag_duration_s``); they are checked before ROS starts.
     """
     import rclpy
     from rclpy.parameter import Parameter
@@ -236,6 +287,10 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
     if Path(path).exists() or Path(path).is_symlink():
         msg = f'{path} exists already, not overwriting.'
         raise BagError(msg)
+    compile_regex('--regex', regex)
+    compile_regex('--exclude-regex', options.get('exclude_regex'))
+    check_split_options(options.get('compression', 'none'), options.get('max_bag_size', 0),
+                        duration_ns(options.get('max_bag_duration_s', 0.0)))
     stop = {'flag': False}
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -258,7 +313,7 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
     try:
         node = Node(node_name or f'ipid_bag_recorder_{os.getpid()}', context=context,
                     parameter_overrides=[Parameter('use_sim_time', value=use_sim_time)])
-        recorder = BagRecorder(node, path, topics, regex, all_topics, log=say)
+        recorder = BagRecorder(node, path, topics, regex, all_topics, log=say, **options)
         executor = _make_executor(context)
         executor.add_node(node)
         recorder.start()
@@ -323,5 +378,5 @@ def stop_recorder_process(process: subprocess.Popen[Any], timeout_s: float = 10.
     return process.returncode
 
 
-__all__ = ['BagRecorder', 'recorder_command', 'run_recorder', 'start_recorder_process',
+__all__ = ['BagRecorder', 'compile_regex', 'duration_ns', 'recorder_command', 'run_recorder', 'start_recorder_process',
            'stop_recorder_process']
