@@ -20,6 +20,10 @@ from ipid_controller.bag.topics import DEFAULT_TOPICS
 from ipid_controller.bag.writer import COMPRESSIONS, MIN_SPLIT_SIZE
 
 
+#: Node name of ``ipid_bag play`` (its service: ``/ipid_bag_player/resume``).
+PLAYER_NODE = 'ipid_bag_player'
+
+
 class _OneLineError(Exception):
     """An argparse error, raised instead of argparse's usage-and-exit."""
 
@@ -119,6 +123,16 @@ def build_parser() -> argparse.ArgumentParser:
                       help='wait S seconds after creating the publishers')
     play.add_argument('--wait-for-subscribers', type=_nonnegative_float, default=0.0,
                       metavar='S', help='wait up to S seconds until every topic is subscribed')
+    play.add_argument('-m', '--remap', type=_remap, action='append', default=[],
+                      metavar='FROM:=TO', help='publish the bag topic FROM on TO (as ros2 bag '
+                                               'play --remap); repeatable')
+    play.add_argument('-p', '--start-paused', action='store_true',
+                      help='wait for the resume service before playing: ros2 service call '
+                           f'/{PLAYER_NODE}/resume std_srvs/srv/Trigger (the node is '
+                           '/NAME with --node-name NAME)')
+    play.add_argument('--node-name', default=PLAYER_NODE, metavar='NAME',
+                      help=f'name of the player node (default {PLAYER_NODE}); its '
+                           '~/resume service (std_srvs/Trigger) starts a --start-paused play')
     play.add_argument('--lockstep', action='store_true',
                       help='feed a recorded ipid_controller run step by step to a controller '
                            'started with -p use_sim_time:=true -p measurement.type:=odom: '
@@ -206,7 +220,7 @@ def format_info(reader: Any) -> str:
     """Return the ``ros2 bag info`` style description of an open :class:`BagReader`."""
     meta = reader.metadata
     files = meta.relative_file_paths if meta else [reader.mcap_path.name]
-    rows = [('Files', '  '.join(files)), ('Bag size', _size(reader.size_bytes)),
+    rows = [('Files', ('\n' + ' ' * 19).join(files)), ('Bag size', _size(reader.size_bytes)),
             ('Storage id', 'mcap'), ('ROS Distro', (meta.ros_distro if meta else '') or '-'),
             ('Duration', f'{reader.duration_ns / 1e9:.9f}s'),
             ('Start', _stamp(reader.start_ns)), ('End', _stamp(reader.end_ns)),
@@ -241,6 +255,10 @@ def _cmd_recover(args: argparse.Namespace) -> int:
         state = f'no footer; reading stopped where {result.problem or "the file ends"}'
     print(f'recovered {result.message_count} messages from {result.source} ({state}) '
           f'into {result.output}')
+    if len(result.files) > 1:
+        for name, kept, complete, problem in result.files:
+            print(f'  {name}: {kept} messages, '
+                  + ('complete' if complete else f'unfinished ({problem or "no footer"})'))
     for topic, count in sorted(result.counts.items()):
         print(f'  {topic}: {count}')
     return 0
@@ -356,17 +374,21 @@ def _cmd_play(args: argparse.Namespace) -> int:
     should_stop = _stop_on_signals()
     import time
 
-    from ipid_controller.bag.player import BagPlayer
+    from ipid_controller.bag.player import BagPlayer, resolve_remaps
     from ipid_controller.bag.reader import BagReader
 
     with BagReader(args.bag) as reader:  # fail on a bad bag or topic before starting ROS
-        if args.topics:
-            reader.check_topics(args.topics)
+        played = reader.check_topics(args.topics) if args.topics else list(reader.topics)
+        if args.clock is not None:
+            played = [t for t in played if t != '/clock']
+        resolve_remaps(args.remap, reader, played, args.clock is not None)
 
     say = _sayer('ipid_bag play', args.quiet)
-    with _player_node() as node:
+    _check_node_name(args.node_name)
+    with _player_node(args.node_name) as node, _spinning(node):
         player = BagPlayer(node, args.bag, args.rate, args.topics, args.start_offset,
-                           args.clock, args.loop)
+                           args.clock, args.loop, remap=args.remap,
+                           start_paused=args.start_paused)
         try:
             if args.wait_for_subscribers > 0 and not player.wait_for_subscribers(
                     args.wait_for_subscribers):
@@ -374,7 +396,11 @@ def _cmd_play(args: argparse.Namespace) -> int:
             deadline = time.monotonic() + args.delay
             while time.monotonic() < deadline and not should_stop():
                 time.sleep(0.01)
-            say(f'playing {len(player.topics)} topics from {args.bag} at rate {args.rate}')
+            if player.paused:
+                say(f'paused; resume with: ros2 service call {player.resume_service_name} '
+                    'std_srvs/srv/Trigger')
+            say(f'playing {len(player.topics)} topics from {args.bag} at rate {args.rate}'
+                + (' once resumed' if player.paused else ''))
             count = player.play(
                 progress=lambda n, t: say(f'{n} messages published, bag time {t / 1e9:.3f}'),
                 should_stop=should_stop)
@@ -393,8 +419,37 @@ def _sayer(prog: str, quiet: bool) -> Any:
     return say
 
 
+def _check_node_name(name: str) -> None:
+    from rclpy.exceptions import InvalidNodeNameException
+    from rclpy.validate_node_name import validate_node_name
+
+    try:
+        validate_node_name(name)
+    except InvalidNodeNameException:
+        msg = f'--node-name {name!r} is not a valid node name.'
+        raise UsageError(msg) from None
+
+
 @contextlib.contextmanager
-def _player_node() -> Iterator[Any]:
+def _spinning(node: Any) -> Iterator[None]:
+    """Spin ``node`` in a background thread (services) while the main thread publishes."""
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, name='ipid_bag_play_spin', daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        thread.join(timeout=2.0)
+
+
+@contextlib.contextmanager
+def _player_node(name: str | None = None) -> Iterator[Any]:
     """Give a node of the player's own rclpy context (our signal handling, not rclpy's)."""
     import rclpy
     from rclpy.node import Node
@@ -404,7 +459,7 @@ def _player_node() -> Iterator[Any]:
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        node = Node(f'ipid_bag_player_{os.getpid()}', context=context)
+        node = Node(name or f'ipid_bag_player_{os.getpid()}', context=context)
         yield node
     finally:
         if node is not None:
@@ -416,10 +471,12 @@ def _cmd_lockstep(args: argparse.Namespace) -> int:
     clash = [flag for flag, used in (('--rate', args.rate != 1.0), ('--loop', args.loop),
                                      ('--topics', bool(args.topics)),
                                      ('--start-offset', args.start_offset > 0),
-                                     ('--clock', args.clock is not None)) if used]
+                                     ('--clock', args.clock is not None),
+                                     ('--remap', bool(args.remap)),
+                                     ('--start-paused', args.start_paused)) if used]
     if clash:
         msg = (f'--lockstep sets the timing and the topics itself; drop {", ".join(clash)}.')
-        raise BagError(msg)
+        raise UsageError(msg)
     should_stop = _stop_on_signals()
     from rclpy.executors import SingleThreadedExecutor
 

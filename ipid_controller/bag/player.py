@@ -4,7 +4,9 @@ Replay a bag: republish its serialized messages with the recorded timing and QoS
 Each topic gets a publisher with a QoS derived from the recorded offers
 (:func:`ipid_controller.bag.qos.offer_for_playback`); messages are published raw, at
 ``t0_wall + (log_time - t0_bag) / rate``. With ``clock_hz`` the player also publishes
-``/clock`` from the bag time, so nodes with ``use_sim_time`` follow the replay.
+``/clock`` from the bag time, so nodes with ``use_sim_time`` follow the replay. Topics can
+be remapped (``FROM:=TO``), and the player can start paused until its node's ``~/resume``
+service (``std_srvs/Trigger``) is called, as ``ros2 bag play --remap`` / ``--start-paused``.
 
 A timed replay does not make an ``ipid_controller`` node repeat its live commands (its own
 step times and arrival order differ, and in open loop it does not forget a difference); for
@@ -13,14 +15,61 @@ that, :mod:`ipid_controller.bag.lockstep` feeds it the recorded steps one at a t
 from __future__ import annotations
 
 import os
+import threading
 import time
 from typing import Any, Callable, Iterable
 
 from ipid_controller.bag import qos
-from ipid_controller.bag.errors import BagError
+from ipid_controller.bag.errors import BagError, UsageError
 from ipid_controller.bag.reader import BagReader
 from ipid_controller.bag.rosqos import dict_to_profile, message_class
+from ipid_controller.bag.topics import resolve_topic
 from rclpy.node import Node
+
+
+def resolve_remaps(remap: Iterable[tuple[str, str]], reader: BagReader, played: list[str],
+                   clock: bool = False) -> dict[str, str]:
+    """
+    Check ``(FROM, TO)`` remaps against the bag; return bag topic -> published topic.
+
+    Raises
+    ------
+    UsageError
+        If FROM is not in the bag or remapped twice, TO is not a valid topic name, or two
+        topics of different types would be published on one topic.
+
+    """
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+
+    mapping: dict[str, str] = {}
+    for source, target in remap:
+        text = f'{source}:={target}'
+        source, target = resolve_topic(source), resolve_topic(target)
+        if source not in reader.topics:
+            msg = (f'--remap {text}: {source} is not a topic of {reader.path} '
+                   f'(it has {", ".join(sorted(reader.topics)) or "no topics"}).')
+            raise UsageError(msg)
+        if source in mapping:
+            msg = f'--remap {text}: {source} is remapped twice.'
+            raise UsageError(msg)
+        try:
+            validate_full_topic_name(target)
+        except InvalidTopicNameException:
+            msg = f'--remap {text}: {target!r} is not a valid topic name.'
+            raise UsageError(msg) from None
+        mapping[source] = target
+    types: dict[str, tuple[str, str]] = {'/clock': ('rosgraph_msgs/msg/Clock', '--clock')} \
+        if clock else {}
+    for name in played:
+        target = mapping.get(name, name)
+        typename = reader.topics[name].type
+        seen = types.setdefault(target, (typename, name))
+        if seen[0] != typename:
+            msg = (f'--remap: {name} [{typename}] and {seen[1]} [{seen[0]}] would both be '
+                   f'published on {target}.')
+            raise UsageError(msg)
+    return {k: v for k, v in mapping.items() if k in played}
 
 
 class BagPlayer:
@@ -44,17 +93,26 @@ class BagPlayer:
         then).
     loop : bool
         Start again at the end until stopped.
+    remap : iterable of (str, str), optional
+        ``(FROM, TO)`` pairs: the bag's topic FROM is published on TO (as
+        ``ros2 bag play --remap FROM:=TO``; relative names resolve in the root namespace).
+    start_paused : bool
+        :meth:`play` waits until the node's ``~/resume`` service (``std_srvs/Trigger``) is
+        called; someone must spin ``node`` (the CLI spins it in a thread).
 
     Raises
     ------
     BagError
-        If the bag cannot be read, a topic is unknown, or a value is out of range.
+        If the bag cannot be read, a topic is unknown, or a value is out of range
+        (:class:`UsageError` for a bad remap).
 
     """
 
     def __init__(self, node: Node, path: str | os.PathLike[str], rate: float = 1.0,
                  topics: Iterable[str] | None = None, start_offset_s: float = 0.0,
-                 clock_hz: float | None = None, loop: bool = False) -> None:
+                 clock_hz: float | None = None, loop: bool = False,
+                 remap: Iterable[tuple[str, str]] | None = None,
+                 start_paused: bool = False) -> None:
         if not rate > 0.0 or rate == float('inf'):
             msg = f'rate must be a positive number, not {rate}.'
             raise BagError(msg)
@@ -65,9 +123,14 @@ class BagPlayer:
             msg = f'clock rate must be > 0 Hz, not {clock_hz}.'
             raise BagError(msg)
         self._reader = BagReader(path)
-        wanted = self._reader.check_topics(topics) if topics else list(self._reader.topics)
-        if clock_hz is not None:
-            wanted = [t for t in wanted if t != '/clock']
+        try:
+            wanted = self._reader.check_topics(topics) if topics else list(self._reader.topics)
+            if clock_hz is not None:
+                wanted = [t for t in wanted if t != '/clock']
+            self.remap = resolve_remaps(remap or (), self._reader, wanted, clock_hz is not None)
+        except BagError:
+            self._reader.close()
+            raise
         self._node = node
         self.rate = rate
         self.loop = loop
@@ -75,15 +138,19 @@ class BagPlayer:
         self.topics = wanted
         self.start_ns = self._reader.start_ns + int(start_offset_s * 1e9)
         self._publishers: dict[str, Any] = {}
+        self._by_target: dict[str, Any] = {}
         for name in wanted:
             info = self._reader.topics[name]
             cls = message_class(info.type)
             if cls is None:
-                self._reader.close()
+                self.close()
                 msg = f'cannot play {name}: message package of {info.type} is not installed.'
                 raise BagError(msg)
-            profile = dict_to_profile(qos.offer_for_playback(info.offered_qos_profiles))
-            self._publishers[name] = node.create_publisher(cls, name, profile)
+            target = self.remap.get(name, name)
+            if target not in self._by_target:
+                profile = dict_to_profile(qos.offer_for_playback(info.offered_qos_profiles))
+                self._by_target[target] = node.create_publisher(cls, target, profile)
+            self._publishers[name] = self._by_target[target]
         self._clock_pub = None
         if clock_hz is not None:
             from rosgraph_msgs.msg import Clock
@@ -92,12 +159,36 @@ class BagPlayer:
         self.published = 0
         self.stopped = False
         self._next_clock = 0.0
+        from std_srvs.srv import Trigger
+
+        self._resumed = threading.Event()
+        if not start_paused:
+            self._resumed.set()
+        self._resume_service = node.create_service(Trigger, '~/resume', self._on_resume)
+        self.resume_service_name = self._resume_service.srv_name
+
+    @property
+    def paused(self) -> bool:
+        """True until ``~/resume`` is called when started paused."""
+        return not self._resumed.is_set()
+
+    def resume(self) -> bool:
+        """Start a paused player; False if it was not paused."""
+        if self._resumed.is_set():
+            return False
+        self._resumed.set()
+        return True
+
+    def _on_resume(self, request: Any, response: Any) -> Any:
+        response.success = self.resume()
+        response.message = 'resumed' if response.success else 'not paused'
+        return response
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
         """Wait until every publisher has a matched subscription; False on timeout."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and not self.stopped:
-            if all(p.get_subscription_count() > 0 for p in self._publishers.values()):
+            if all(p.get_subscription_count() > 0 for p in self._by_target.values()):
                 return True
             time.sleep(0.02)
         return False
@@ -141,6 +232,9 @@ class BagPlayer:
                 self.stopped = True
             return self.stopped
 
+        while not self._resumed.wait(0.05):
+            if stopped():
+                return self.published
         last_progress = time.monotonic()
         while not stopped():
             wall0 = time.monotonic()
@@ -186,7 +280,7 @@ class BagPlayer:
 
         deadline = time.monotonic() + timeout_s
         done = True
-        for publisher in self._publishers.values():
+        for publisher in self._by_target.values():
             left = max(0.0, deadline - time.monotonic())
             done = publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and done
         return done
@@ -194,12 +288,16 @@ class BagPlayer:
     def close(self) -> None:
         """Wait briefly for acknowledgements, destroy the publishers and close the bag."""
         self.wait_for_acks()
-        for publisher in self._publishers.values():
+        for publisher in self._by_target.values():
             self._node.destroy_publisher(publisher)
-        if self._clock_pub is not None:
+        if getattr(self, '_clock_pub', None) is not None:
             self._node.destroy_publisher(self._clock_pub)
+        if getattr(self, '_resume_service', None) is not None:
+            self._node.destroy_service(self._resume_service)
+            self._resume_service = None
         self._publishers.clear()
+        self._by_target.clear()
         self._reader.close()
 
 
-__all__ = ['BagPlayer']
+__all__ = ['BagPlayer', 'resolve_remaps']

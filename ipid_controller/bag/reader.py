@@ -142,7 +142,7 @@ class _File:
         """Yield ``(log_time, topic, channel id, data, publish_time)`` in log-time order."""
         try:
             for _, channel, message in self.reader.iter_messages(
-                    topics=topics, start_time=start_ns, end_time=end_ns,
+                    topics=topics, starting_at=start_ns, ending_before=end_ns,
                     log_time_order=True):
                 yield (message.log_time, channel.topic, channel.id, message.data,
                        message.publish_time)
