@@ -314,3 +314,190 @@ def test_early_sigint_still_leaves_a_valid_bag(tmp_path: Path) -> None:
     code = stop_recorder_process(recorder)
     assert code == 0, recorder.stderr.read().decode()
     assert cross_check(bag) == {}
+
+
+# -- split, compressed and filtered recordings; remap and start-paused play -------------------
+
+def _storage_files(bag: Path) -> list[Path]:
+    return sorted(bag.glob('*.mcap'), key=lambda p: int(p.stem.rsplit('_', 1)[1]))
+
+
+def _read_alone(mcap_file: Path) -> dict[str, list[float]]:
+    """Read one storage file alone with rosbags and mcap_ros2 (they must agree)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import get_typestore, Stores
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    by_rosbags: dict[str, list[float]] = {}
+    with Reader(mcap_file) as reader:
+        for connection, _, raw in reader.messages():
+            msg = store.deserialize_cdr(raw, connection.msgtype)
+            by_rosbags.setdefault(connection.topic, []).append(msg.linear.x)
+    by_mcap: dict[str, list[float]] = {}
+    with open(mcap_file, 'rb') as stream:
+        for _, channel, _, msg in make_reader(
+                stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            by_mcap.setdefault(channel.topic, []).append(msg.linear.x)
+    assert by_rosbags == by_mcap, mcap_file
+    return by_mcap
+
+
+def test_split_zstd_recording_survives_sigkill(node: Node, tmp_path: Path) -> None:
+    from geometry_msgs.msg import Twist
+
+    bag = tmp_path / 'split'
+    kept_pub = node.create_publisher(Twist, '/t/kept', 10)
+    skip_pub = node.create_publisher(Twist, '/t/skip', 10)
+    recorder = start_recorder_process(
+        bag, regex='^/t/', env=ENV,
+        extra_args=['--exclude-regex', 'skip', '--compression', 'zstd',
+                    '--max-bag-size', '4096'])
+    try:
+        wait_for(lambda: kept_pub.get_subscription_count() > 0, 15.0,
+                 'the recorder to subscribe')
+
+        def send(i: int) -> None:
+            kept_pub.publish(twist(i))
+            skip_pub.publish(twist(-i))
+
+        def kill_at(i: int) -> bool:
+            if i == 399:
+                os.kill(recorder.pid, signal.SIGKILL)
+                return True
+            return False
+
+        sent = publish_at(200.0, 1000, send, kill_at)
+    finally:
+        recorder.kill()
+        recorder.wait()
+    assert sent == 400
+    assert not (bag / 'metadata.yaml').exists()
+    files = _storage_files(bag)
+    assert len(files) >= 3, 'split by size'
+    finished: list[float] = []
+    for path in files[:-1]:  # every finished file is a complete MCAP, readable alone
+        with BagReader(path) as reader:
+            assert list(reader.topics) == ['/t/kept'], 'excluded topic never subscribed'
+        finished += _read_alone(path)['/t/kept']
+    assert finished == [float(i) for i in range(len(finished))]
+    done = subprocess.run([sys.executable, '-m', 'ipid_controller.bag.cli', 'recover',
+                           str(bag)], capture_output=True, text=True, env=ENV, timeout=30)
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / 'split_recovered'
+    counts = cross_check(out)
+    with BagReader(out) as reader:
+        kept = [decode(m).linear.x for m in reader.messages()]
+    assert kept[:len(finished)] == finished
+    assert kept == [float(i) for i in range(len(kept))], 'a prefix of what was published'
+    assert sent - len(kept) <= 200, f'lost {sent - len(kept)} messages (> 1 s at 200 Hz)'
+    assert counts == {'/t/kept': len(kept)}
+
+
+def test_split_lz4_recording_then_remapped_play(node: Node, tmp_path: Path) -> None:
+    from geometry_msgs.msg import Twist
+
+    bag = tmp_path / 'parts'
+    a_pub = node.create_publisher(Twist, '/t/a', 10)
+    b_pub = node.create_publisher(Twist, '/t/b', 10)
+    skip_pub = node.create_publisher(Twist, '/t/skip_me', 10)
+    recorder = start_recorder_process(
+        bag, regex='^/t/', env=ENV, stderr=subprocess.PIPE,
+        extra_args=['-x', 'skip', '--compression', 'lz4', '--max-bag-duration', '0.4'])
+    try:
+        wait_for(lambda: a_pub.get_subscription_count() and b_pub.get_subscription_count(),
+                 15.0, 'the recorder to subscribe')
+
+        def send(i: int) -> None:
+            a_pub.publish(twist(i))
+            b_pub.publish(twist(1000 + i))
+            skip_pub.publish(twist(i))
+
+        publish_at(100.0, 150, send)
+        time.sleep(0.3)
+    finally:
+        code = stop_recorder_process(recorder)
+    assert code == 0, recorder.stderr.read().decode()
+    assert cross_check(bag) == {'/t/a': 150, '/t/b': 150}
+    files = _storage_files(bag)
+    assert len(files) >= 3, 'split by duration (1.5 s in 0.4 s files)'
+    for path in files:
+        _read_alone(path)
+
+    arrivals: list = []
+    _receive(node, '/renamed', Twist, arrivals, 1000)
+    _receive(node, '/t/b', Twist, arrivals, 1000)
+    original: list = []
+    _receive(node, '/t/a', Twist, original, 1000)
+    node.destroy_publisher(a_pub)
+    node.destroy_publisher(b_pub)
+    player = subprocess.Popen(
+        [sys.executable, '-m', 'ipid_controller.bag.cli', 'play', str(bag), '--remap',
+         '/t/a:=renamed', '--wait-for-subscribers', '10', '--rate', '3', '-q'],
+        env=ENV, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: player.poll() is not None, 30.0, 'the replay to end', spin=node)
+    finally:
+        if player.poll() is None:
+            player.kill()
+        player.wait(timeout=10)
+    assert player.returncode == 0, player.stderr.read()
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        node.executor.spin_once(timeout_sec=0.01)
+    with BagReader(bag) as reader:
+        recorded = [(m.topic, decode(m).linear.x) for m in reader.messages()]
+    # Each topic in recorded order (across two topics DDS does not keep the order).
+    for topic, kept in (('/t/a', lambda x: x < 1000), ('/t/b', lambda x: x >= 1000)):
+        got = [m.linear.x for _, m in arrivals if kept(m.linear.x)]
+        assert got == [x for t, x in recorded if t == topic], topic
+    assert len(recorded) == 300
+    assert not original, 'the remapped topic is not published under its old name'
+
+
+def test_start_paused_waits_for_resume_service(node: Node, tmp_path: Path) -> None:
+    from geometry_msgs.msg import Twist
+    from std_srvs.srv import Trigger
+
+    bag = tmp_path / 'paused'
+    with BagWriter(bag, max_file_size=1024) as writer:
+        for i in range(40):
+            writer.write_msg('/cmd_vel', 10**18 + i * 25_000_000, 'geometry_msgs/msg/Twist',
+                             {'linear': {'x': float(i)}})
+    assert len(_storage_files(bag)) > 1
+    arrivals: list = []
+    _receive(node, '/cmd_vel', Twist, arrivals)
+    client = node.create_client(Trigger, '/ipid_bag_player/resume')
+    player = subprocess.Popen(
+        [sys.executable, '-m', 'ipid_controller.bag.cli', 'play', str(bag), '--start-paused',
+         '--wait-for-subscribers', '10'], env=ENV, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: client.service_is_ready(), 15.0, 'the resume service', spin=node)
+        hold = time.monotonic() + 1.0
+        while time.monotonic() < hold:
+            node.executor.spin_once(timeout_sec=0.01)
+        assert not arrivals, 'nothing is played before resume'
+        assert player.poll() is None
+
+        def call() -> Any:
+            future = client.call_async(Trigger.Request())
+            wait_for(future.done, 10.0, 'the resume response', spin=node)
+            return future.result()
+
+        first = call()
+        second = call()  # while playing (1 s of bag)
+        wait_for(lambda: player.poll() is not None, 20.0, 'the replay to end', spin=node)
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            node.executor.spin_once(timeout_sec=0.01)
+    finally:
+        if player.poll() is None:
+            player.kill()
+        player.wait(timeout=10)
+    stderr = player.stderr.read()
+    assert player.returncode == 0, stderr
+    assert (first.success, second.success) == (True, False), (first, second)
+    assert second.message == 'not paused'
+    assert '/ipid_bag_player/resume' in stderr, 'tells how to resume'
+    assert [m.linear.x for _, m in arrivals] == [float(i) for i in range(40)]

@@ -255,7 +255,8 @@ def test_lockstep_bad_inputs_give_one_line(live_bag: Path, tmp_path: Path) -> No
                          ((str(no_u), '--lockstep'), '/ipid/u'),
                          ((str(tmp_path / 'missing'), '--lockstep'), 'does not exist')]:
         done = _cli('play', *args)
-        assert done.returncode == 1, (args, done.stderr)
+        # 2: flags that contradict --lockstep (bad usage); 1: a bad bag.
+        assert done.returncode == (2 if needle.startswith('--') else 1), (args, done.stderr)
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], (args, done.stderr)
     assert digest(live_bag) == before

@@ -165,7 +165,7 @@ class BagPlayer:
         if not start_paused:
             self._resumed.set()
         self._resume_service = node.create_service(Trigger, '~/resume', self._on_resume)
-        self.resume_service_name = self._resume_service.srv_name
+        self.resume_service_name = node.resolve_service_name('~/resume')
 
     @property
     def paused(self) -> bool:
