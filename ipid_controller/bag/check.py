@@ -99,7 +99,7 @@ def _check_files(meta: Any, mcap_paths: list[Path]) -> None:
         got = (entry.message_count, entry.starting_time_ns if stats.message_count else 0,
                entry.duration_ns)
         want = (stats.message_count, stats.message_start_time if stats.message_count else 0,
-                 duration)
+                duration)
         if got != want:
             msg = (f'metadata.yaml entry of {entry.path} (count, start, duration) {got} '
                    f'differs from its MCAP statistics {want}.')

@@ -169,7 +169,7 @@ class BagPlayer:
 
     @property
     def paused(self) -> bool:
-        """True until ``~/resume`` is called when started paused."""
+        """Tell whether the player still waits for ``~/resume`` (started paused)."""
         return not self._resumed.is_set()
 
     def resume(self) -> bool:

@@ -378,5 +378,5 @@ def stop_recorder_process(process: subprocess.Popen[Any], timeout_s: float = 10.
     return process.returncode
 
 
-__all__ = ['BagRecorder', 'compile_regex', 'duration_ns', 'recorder_command', 'run_recorder', 'start_recorder_process',
-           'stop_recorder_process']
+__all__ = ['BagRecorder', 'compile_regex', 'duration_ns', 'recorder_command', 'run_recorder',
+           'start_recorder_process', 'stop_recorder_process']
