@@ -501,3 +501,40 @@ def test_start_paused_waits_for_resume_service(node: Node, tmp_path: Path) -> No
     assert second.message == 'not paused'
     assert '/ipid_bag_player/resume' in stderr, 'tells how to resume'
     assert [m.linear.x for _, m in arrivals] == [float(i) for i in range(40)]
+
+
+def test_rerun_and_report_read_a_split_compressed_bag(tmp_path: Path) -> None:
+    import json
+
+    run = tmp_path / 'run'
+    done = subprocess.run(
+        [sys.executable, '-m', 'ipid_controller.run', str(REPO / 'config' /
+                                                           'paper_tracking.yaml'),
+         '--out', str(run), '--duration', '3', '--offline-seeds', '1', '--quiet',
+         '--domain-id', os.environ['ROS_DOMAIN_ID']],
+        env=ENV, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stdout[-500:] + done.stderr[-500:]
+    whole, split = run / 'bag', run / 'bag_split'
+    with BagReader(whole) as reader, BagWriter(split, compression='zstd',
+                                               max_file_size=16384) as writer:
+        for name, info in reader.topics.items():
+            writer.add_topic(name, info.type, info.offered_qos_profiles,
+                             type_hash=info.type_description_hash)
+        for message in reader.messages():
+            writer.write(message.topic, message.log_time_ns, message.data,
+                         message.publish_time_ns)
+    assert len(_storage_files(split)) >= 3
+    assert cross_check(split) == cross_check(whole)
+    outputs = {}
+    for bag in (whole, split):
+        rerun = subprocess.run([sys.executable, '-m', 'ipid_controller.bag.cli', 'rerun',
+                                str(bag)], capture_output=True, text=True, env=ENV, timeout=60)
+        assert rerun.returncode == 0, rerun.stderr
+        report = subprocess.run([sys.executable, '-m', 'ipid_controller.bag.cli', 'report',
+                                 str(bag), '-o', str(tmp_path / f'{bag.name}_report'),
+                                 '--no-figures'], capture_output=True, text=True, env=ENV,
+                                timeout=60)
+        assert report.returncode == 0, report.stderr
+        metrics = json.loads((tmp_path / f'{bag.name}_report' / 'metrics.json').read_text())
+        outputs[bag.name] = (rerun.stdout.replace(str(bag), 'BAG'), metrics['runs'])
+    assert outputs['bag_split'] == outputs['bag']

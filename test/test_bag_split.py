@@ -72,6 +72,15 @@ def read_alone(mcap_file: Path) -> dict[str, int]:
     return by_mcap
 
 
+def rosbag2_record(mcap_file: Path) -> dict:
+    from mcap.reader import make_reader
+
+    with open(mcap_file, 'rb') as stream:
+        records = [m for m in make_reader(stream).iter_metadata() if m.name == 'rosbag2']
+    assert len(records) == 1
+    return yaml.safe_load(records[0].metadata['serialized_metadata'])
+
+
 def chunk_compressions(mcap_file: Path) -> set[str]:
     from mcap.reader import make_reader
 
@@ -126,6 +135,13 @@ def test_split_by_size(tmp_path: Path, compression: str) -> None:
     for path in files[:-1]:
         # Split once a file reaches the limit (rosbag2: size >= max before a message).
         assert limit <= path.stat().st_size < 2 * limit + 4096, path
+    # Each file's rosbag2 record holds the bag's metadata up to that file (as rosbag2 writes
+    # it when it splits); the last one's is metadata.yaml.
+    for k, path in enumerate(files):
+        record = rosbag2_record(path)
+        assert record['relative_file_paths'] == [p.name for p in files[:k + 1]]
+        assert record['files'] == info['files'][:k + 1]
+    assert rosbag2_record(files[-1]) == info
     alone = [read_alone(p) for p in files]
     assert sum(c.get('/cmd_vel', 0) for c in alone) == 2000
     assert [c['/cmd_vel'] + c.get('/n', 0) for c in alone] == \

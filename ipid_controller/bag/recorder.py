@@ -228,6 +228,11 @@ class BagRecorder:
         return {name: t.message_count for name, t in self._writer.topics.items()}
 
     @property
+    def current_file(self) -> str:
+        """Name of the storage file being written."""
+        return self._writer.file_name
+
+    @property
     def subscribed(self) -> list[str]:
         """Topics subscribed to so far."""
         return sorted(self._subscriptions)
@@ -320,8 +325,12 @@ def run_recorder(path: str | os.PathLike[str], topics: Iterable[str] | None = No
         say(f'recording to {recorder.path}')
         started = time.monotonic()
         next_progress = started + progress_period_s
+        current = recorder.current_file
         while not should_stop() and context.ok():
             executor.spin_once(timeout_sec=0.05)
+            if recorder.current_file != current:
+                say(f'split: {current} is complete, now writing {recorder.current_file}')
+                current = recorder.current_file
             now = time.monotonic()
             if duration_s is not None and now - started >= duration_s:
                 break
