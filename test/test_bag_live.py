@@ -507,10 +507,10 @@ def test_rerun_and_report_read_a_split_compressed_bag(tmp_path: Path) -> None:
     import json
 
     run = tmp_path / 'run'
+    scenario = REPO / 'config' / 'paper_tracking.yaml'
     done = subprocess.run(
-        [sys.executable, '-m', 'ipid_controller.run', str(REPO / 'config' /
-                                                           'paper_tracking.yaml'),
-         '--out', str(run), '--duration', '3', '--offline-seeds', '1', '--quiet',
+        [sys.executable, '-m', 'ipid_controller.run', str(scenario), '--out', str(run),
+         '--duration', '3', '--offline-seeds', '1', '--quiet',
          '--domain-id', os.environ['ROS_DOMAIN_ID']],
         env=ENV, capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stdout[-500:] + done.stderr[-500:]
