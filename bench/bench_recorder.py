@@ -27,14 +27,14 @@ import time
 
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(100, 200)))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # this tree's ipid_controller, as the recorder subprocess uses
 
 from ipid_controller.bag.reader import BagReader  # noqa: E402
 from ipid_controller.bag.recorder import start_recorder_process  # noqa: E402
 from ipid_controller.bag.recorder import stop_recorder_process  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def cpu_seconds(pid: int) -> float:
