@@ -16,8 +16,13 @@ import os
 import sys
 from typing import Any, Iterator, NoReturn, Sequence
 
-from ipid_controller.bag.errors import BagError
+from ipid_controller.bag.errors import BagError, UsageError
 from ipid_controller.bag.topics import DEFAULT_TOPICS
+from ipid_controller.bag.writer import COMPRESSIONS, MIN_SPLIT_SIZE
+
+
+#: Node name of ``ipid_bag play`` (its service: ``/ipid_bag_player/resume``).
+PLAYER_NODE = 'ipid_bag_player'
 
 
 class _OneLineError(Exception):
@@ -60,6 +65,24 @@ def _rate(text: str) -> float:
     return value
 
 
+def _byte_count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a whole number of bytes') from None
+    if value < 0 or 0 < value < MIN_SPLIT_SIZE:
+        raise argparse.ArgumentTypeError(
+            f'{text!r} is not 0 (no split) or a size of at least {MIN_SPLIT_SIZE} bytes')
+    return value
+
+
+def _remap(text: str) -> tuple[str, str]:
+    source, sep, target = text.partition(':=')
+    if not sep or not source.strip() or not target.strip() or ':=' in target:
+        raise argparse.ArgumentTypeError(f'{text!r} is not FROM:=TO')
+    return source.strip(), target.strip()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the ``ipid_bag`` argument parser with its subcommands."""
     parser = _Parser(prog='ipid_bag', description=__doc__.strip().splitlines()[0])
@@ -77,6 +100,20 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument('-e', '--regex', metavar='R', help='also record topics matching R')
     rec.add_argument('-a', '--all', action='store_true', dest='all_topics',
                      help='record every topic except /parameter_events and /rosout')
+    rec.add_argument('-x', '--exclude-regex', metavar='R',
+                     help='do not record topics matching R, on top of the topics, --regex '
+                          'and --all (as ros2 bag record --exclude-regex)')
+    rec.add_argument('--compression', choices=COMPRESSIONS, default='none',
+                     help='MCAP chunk compression (default none, as rosbag2; zstd is what '
+                          'ros2 bag record -s mcap --storage-preset-profile zstd_fast writes, '
+                          'metadata.yaml is the same)')
+    rec.add_argument('-b', '--max-bag-size', type=_byte_count, default=0, metavar='BYTES',
+                     help='split into BAG_0.mcap, BAG_1.mcap, ... when a file reaches BYTES '
+                          f'(>= {MIN_SPLIT_SIZE}; default 0: no split)')
+    rec.add_argument('--max-bag-duration', type=_nonnegative_float, default=0.0, metavar='S',
+                     help='split when a message comes more than S seconds after the first '
+                          'one of its file (default 0: no split); with both limits the '
+                          'first one reached splits')
     rec.add_argument('-d', '--duration', type=_positive_float, metavar='S',
                      help='stop after S seconds')
     rec.add_argument('--use-sim-time', action='store_true',
@@ -98,6 +135,16 @@ def build_parser() -> argparse.ArgumentParser:
                       help='wait S seconds after creating the publishers')
     play.add_argument('--wait-for-subscribers', type=_nonnegative_float, default=0.0,
                       metavar='S', help='wait up to S seconds until every topic is subscribed')
+    play.add_argument('-m', '--remap', type=_remap, action='append', default=[],
+                      metavar='FROM:=TO', help='publish the bag topic FROM on TO (as ros2 bag '
+                                               'play --remap); repeatable')
+    play.add_argument('-p', '--start-paused', action='store_true',
+                      help='wait for the resume service before playing: ros2 service call '
+                           f'/{PLAYER_NODE}/resume std_srvs/srv/Trigger (the node is '
+                           '/NAME with --node-name NAME)')
+    play.add_argument('--node-name', default=PLAYER_NODE, metavar='NAME',
+                      help=f'name of the player node (default {PLAYER_NODE}); its '
+                           '~/resume service (std_srvs/Trigger) starts a --start-paused play')
     play.add_argument('--lockstep', action='store_true',
                       help='feed a recorded ipid_controller run step by step to a controller '
                            'started with -p use_sim_time:=true -p measurement.type:=odom: '
@@ -187,7 +234,7 @@ def format_info(reader: Any) -> str:
     """Return the ``ros2 bag info`` style description of an open :class:`BagReader`."""
     meta = reader.metadata
     files = meta.relative_file_paths if meta else [reader.mcap_path.name]
-    rows = [('Files', '  '.join(files)), ('Bag size', _size(reader.size_bytes)),
+    rows = [('Files', ('\n' + ' ' * 19).join(files)), ('Bag size', _size(reader.size_bytes)),
             ('Storage id', 'mcap'), ('ROS Distro', (meta.ros_distro if meta else '') or '-'),
             ('Duration', f'{reader.duration_ns / 1e9:.9f}s'),
             ('Start', _stamp(reader.start_ns)), ('End', _stamp(reader.end_ns)),
@@ -226,6 +273,10 @@ def _cmd_recover(args: argparse.Namespace) -> int:
                  'recovered')
     print(f'recovered {result.message_count} messages from {result.source} ({state}) '
           f'into {result.output}')
+    if len(result.files) > 1:
+        for name, kept, complete, problem in result.files:
+            print(f'  {name}: {kept} messages, '
+                  + ('complete' if complete else f'unfinished ({problem or "no footer"})'))
     for topic, count in sorted(result.counts.items()):
         print(f'  {topic}: {count}')
     return 0
@@ -330,7 +381,9 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from ipid_controller.bag.recorder import run_recorder
 
     run_recorder(args.output, args.topics or None, args.regex, args.all_topics,
-                 args.duration, args.use_sim_time, args.quiet, should_stop=should_stop)
+                 args.duration, args.use_sim_time, args.quiet, should_stop=should_stop,
+                 exclude_regex=args.exclude_regex, compression=args.compression,
+                 max_bag_size=args.max_bag_size, max_bag_duration_s=args.max_bag_duration)
     return 0
 
 
@@ -340,22 +393,26 @@ def _cmd_play(args: argparse.Namespace) -> int:
     should_stop = _stop_on_signals()
     import time
 
-    from ipid_controller.bag.player import BagPlayer
+    from ipid_controller.bag.player import BagPlayer, resolve_remaps
     from ipid_controller.bag.reader import BagReader
 
     with BagReader(args.bag) as reader:  # fail on a bad bag or topic before starting ROS
-        if args.topics:
-            reader.check_topics(args.topics)
+        played = reader.check_topics(args.topics) if args.topics else list(reader.topics)
         length_s = reader.duration_ns * 1e-9
         if args.start_offset > length_s:
             msg = (f'--start-offset {args.start_offset:g} s is past the end of {args.bag} '
                    f'({length_s:.3f} s of messages): nothing to play.')
             raise BagError(msg)
+        if args.clock is not None:
+            played = [t for t in played if t != '/clock']
+        resolve_remaps(args.remap, reader, played, args.clock is not None)
 
     say = _sayer('ipid_bag play', args.quiet)
-    with _player_node() as node:
+    _check_node_name(args.node_name)
+    with _player_node(args.node_name) as node, _spinning(node):
         player = BagPlayer(node, args.bag, args.rate, args.topics, args.start_offset,
-                           args.clock, args.loop)
+                           args.clock, args.loop, remap=args.remap,
+                           start_paused=args.start_paused)
         try:
             if args.wait_for_subscribers > 0 and not player.wait_for_subscribers(
                     args.wait_for_subscribers):
@@ -363,7 +420,11 @@ def _cmd_play(args: argparse.Namespace) -> int:
             deadline = time.monotonic() + args.delay
             while time.monotonic() < deadline and not should_stop():
                 time.sleep(0.01)
-            say(f'playing {len(player.topics)} topics from {args.bag} at rate {args.rate}')
+            if player.paused:
+                say(f'paused; resume with: ros2 service call {player.resume_service_name} '
+                    'std_srvs/srv/Trigger')
+            say(f'playing {len(player.topics)} topics from {args.bag} at rate {args.rate}'
+                + (' once resumed' if player.paused else ''))
             count = player.play(
                 progress=lambda n, t: say(f'{n} messages published, bag time {t / 1e9:.3f}'),
                 should_stop=should_stop)
@@ -382,8 +443,37 @@ def _sayer(prog: str, quiet: bool) -> Any:
     return say
 
 
+def _check_node_name(name: str) -> None:
+    from rclpy.exceptions import InvalidNodeNameException
+    from rclpy.validate_node_name import validate_node_name
+
+    try:
+        validate_node_name(name)
+    except InvalidNodeNameException:
+        msg = f'--node-name {name!r} is not a valid node name.'
+        raise UsageError(msg) from None
+
+
 @contextlib.contextmanager
-def _player_node() -> Iterator[Any]:
+def _spinning(node: Any) -> Iterator[None]:
+    """Spin ``node`` in a background thread (services) while the main thread publishes."""
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, name='ipid_bag_play_spin', daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        thread.join(timeout=2.0)
+
+
+@contextlib.contextmanager
+def _player_node(name: str | None = None) -> Iterator[Any]:
     """Give a node of the player's own rclpy context (our signal handling, not rclpy's)."""
     import rclpy
     from rclpy.node import Node
@@ -393,7 +483,7 @@ def _player_node() -> Iterator[Any]:
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        node = Node(f'ipid_bag_player_{os.getpid()}', context=context)
+        node = Node(name or f'ipid_bag_player_{os.getpid()}', context=context)
         yield node
     finally:
         if node is not None:
@@ -405,10 +495,12 @@ def _cmd_lockstep(args: argparse.Namespace) -> int:
     clash = [flag for flag, used in (('--rate', args.rate != 1.0), ('--loop', args.loop),
                                      ('--topics', bool(args.topics)),
                                      ('--start-offset', args.start_offset > 0),
-                                     ('--clock', args.clock is not None)) if used]
+                                     ('--clock', args.clock is not None),
+                                     ('--remap', bool(args.remap)),
+                                     ('--start-paused', args.start_paused)) if used]
     if clash:
         msg = (f'--lockstep sets the timing and the topics itself; drop {", ".join(clash)}.')
-        raise BagError(msg)
+        raise UsageError(msg)
     should_stop = _stop_on_signals()
     from rclpy.executors import SingleThreadedExecutor
 
