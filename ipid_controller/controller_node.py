@@ -121,7 +121,7 @@ class IpidControllerNode(Node):
         self.controller = Controller(self.config)
 
         self._lock = threading.Lock()
-        self._latest: Optional[tuple[int, Any, float, float]] = None
+        self._latest: Optional[tuple[int, Any, float, float, float]] = None
         self._fresh = False
         self._pending: Optional[ControllerConfig] = None
         self.time_origin: Optional[int] = None
@@ -159,7 +159,7 @@ class IpidControllerNode(Node):
             # the publisher's write time, on the same (system) clock: the sample time
             if src and now.nanoseconds - 1_000_000_000 < src <= now.nanoseconds:
                 stamp = Time(nanoseconds=src, clock_type=now.clock_type)
-        self._offer(stamp.to_msg(), msg.x, msg.y)
+        self._offer(stamp.to_msg(), msg.x, msg.y, msg.theta)
 
     def _ros_time_active(self) -> bool:
         clock = self.get_clock()
@@ -167,9 +167,11 @@ class IpidControllerNode(Node):
 
     def _on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
-        self._offer(msg.header.stamp, p.x, p.y)
+        q = msg.pose.pose.orientation  # yaw; NaN (no heading) if the quaternion is not finite
+        yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+        self._offer(msg.header.stamp, p.x, p.y, yaw)
 
-    def _offer(self, stamp: Any, x: float, y: float) -> None:
+    def _offer(self, stamp: Any, x: float, y: float, theta: float = math.nan) -> None:
         ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         with self._lock:
             prev = self._latest[0] if self._latest is not None else None
@@ -179,7 +181,7 @@ class IpidControllerNode(Node):
                 reason = (f'out-of-order measurement (stamp {ns * 1e-9:.6f} <= '
                           f'{prev * 1e-9:.6f})')
             else:
-                self._latest = (ns, stamp, x, y)
+                self._latest = (ns, stamp, x, y, float(theta))
                 self._fresh = True
                 return
             self.n_dropped += 1
@@ -236,8 +238,8 @@ class IpidControllerNode(Node):
             self._swap(pending)
         m = None
         if taken is not None:
-            _ns, stamp, x, y = taken
-            m = Measurement(self.core_time(stamp), x, y)
+            _ns, stamp, x, y, theta = taken
+            m = Measurement(self.core_time(stamp), x, y, theta)
         out = self.controller.step(t_now, m)
         self.n_steps += 1
         self._publish(now, t_now, out, taken, m)

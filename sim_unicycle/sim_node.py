@@ -158,7 +158,7 @@ class SimUnicycle(Node):
         t = self.now_s()
         if (self.cmd_timeout_s > 0.0 and self.last_cmd_t is not None
                 and t - self.last_cmd_t > self.cmd_timeout_s
-                and (self.model.v != 0.0 or self.model.omega != 0.0)):
+                and (self.model.v_target != 0.0 or self.model.omega_target != 0.0)):
             self.model.advance(self.last_cmd_t + self.cmd_timeout_s)
             self.model.set_command(0.0, 0.0)
             self.n_stale_stops += 1

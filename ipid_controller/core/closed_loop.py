@@ -60,7 +60,8 @@ def sim_from_params(flat: Mapping[str, Any], seed: Optional[int] = None
     p = validate(flat, SIM_PARAMS, ignore_unknown=('use_sim_time',))
     model = Unicycle(p['initial_pose'], v_max=p['limits.v_max'],
                      omega_max=p['limits.omega_max'], v_scale=p['fault.v_scale'],
-                     omega_scale=p['fault.omega_scale'], omega_bias=p['fault.omega_bias'])
+                     omega_scale=p['fault.omega_scale'], omega_bias=p['fault.omega_bias'],
+                     lag_s=p['fault.lag_s'])
     noise = None
     if p['noise.enabled']:
         std = p['noise.std'] if min(p['noise.std']) >= 0 else None
@@ -130,7 +131,7 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
             if not (loop.drop_prob and rng.random() < loop.drop_prob):
                 push(t + loop.transport_s, 2, ('arrive', z))
         elif kind == 'arrive':
-            pending = Measurement(t, float(payload[0]), float(payload[1]))
+            pending = Measurement(t, float(payload[0]), float(payload[1]), float(payload[2]))
         else:
             m, pending = pending, None
             if m is not None:

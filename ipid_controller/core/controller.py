@@ -31,7 +31,7 @@ same estimates), ``kanayama`` (Kanayama et al. 1990 tracking law on the same est
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from typing import Any, Mapping, NamedTuple, Optional
 
@@ -40,6 +40,7 @@ import numpy as np
 from .alpha import alpha_matrix, AlphaMode
 from .differentiators import JacobiDesign
 from .errors import ConfigError
+from .heading import AdaptiveHeading
 from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, unflatten, validate
 from .references import Reference, reference_from_dict
@@ -50,6 +51,11 @@ PRESETS: dict[str, dict[str, Any]] = {
               'gains.static_k2': 20.0, 'hold.enabled': False, 'estimator.type': 'algebraic',
               'estimator.f_window_s': 3.0, 'alpha.mode': 'switching',
               'heading.mode': 'velocity', 'delay.command_s': 0.0},
+    'paper_fused_heading': {'gains.k1': 100.0, 'gains.k2': 20.0, 'gains.static_k1': 100.0,
+                            'gains.static_k2': 20.0, 'hold.enabled': False,
+                            'estimator.type': 'algebraic', 'estimator.f_window_s': 3.0,
+                            'alpha.mode': 'switching', 'heading.mode': 'fused',
+                            'delay.command_s': 0.0},
     'feedback_linearization': {'controller.use_f': False, 'alpha.mode': 'linearizing'},
     'kanayama': {'controller.law': 'kanayama'},
 }
@@ -61,11 +67,12 @@ def wrap_angle(a: float) -> float:
 
 
 class Measurement(NamedTuple):
-    """A position measurement taken at ``stamp`` (s)."""
+    """A position measurement taken at ``stamp`` (s), with an optional heading (NaN: none)."""
 
     stamp: float
     x: float
     y: float
+    theta: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -120,6 +127,9 @@ class ControllerConfig:
             raise ConfigError('hold.tolerance_out_m must be >= hold.tolerance_in_m, got '
                               f'{values["hold.tolerance_out_m"]} < '
                               f'{values["hold.tolerance_in_m"]}')
+        if values['heading.use_measured'] and values['heading.mode'] != 'adaptive':
+            raise ConfigError('heading.use_measured needs heading.mode adaptive, got '
+                              f'heading.mode={values["heading.mode"]!r}')
         if values['estimator.type'] == 'algebraic':  # designs raise ConfigError naming the value
             ts = 1.0 / values['rate_hz']
             JacobiDesign(1, values['estimator.window_s'], ts, values['estimator.jacobi_alpha'],
@@ -154,9 +164,19 @@ class Controller:
         self.noise = NoiseEstimator() if c['observer.meas_std_auto'] else None
         self.inputs = InputHistory()   # applied alpha*u (for the observer)
         self.commands = InputHistory()  # applied (v, omega) (for the heading)
+        self.heading_filter = AdaptiveHeading(
+            theta0=c['heading.initial'], v_min=c['heading.v_min'], dir_std=c['heading.dir_std'],
+            vel_std=c['heading.vel_std'], q_theta=c['heading.q_theta'],
+            q_gain=c['heading.q_gain'], q_bias=c['heading.q_bias'],
+            gain_std0=c['heading.gain_std0'], bias_std0=c['heading.bias_std0'],
+            speed_window_s=c['heading.speed_window_s'], measured_std=c['heading.measured_std'])
+        self.sent = InputHistory()  # (v, omega) sent to the robot (adaptive heading)
         self.reset()
 
-    _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial')
+    _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial',
+                          'heading.dir_std', 'heading.vel_std', 'heading.q_',
+                          'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s',
+                          'heading.measured_std', 'heading.v_min')
 
     def reconfigure(self, config: ControllerConfig) -> bool:
         """
@@ -200,6 +220,7 @@ class Controller:
         self.holding = False
         self.timed_out = False
         self.dropped = 0
+        self.heading_filter.reset(self.theta)
         self._restart_estimators()
 
     def _restart_estimators(self) -> None:
@@ -210,6 +231,8 @@ class Controller:
             self.algebraic.reset()
         self.inputs.reset()
         self.commands.reset()
+        self.sent.reset()
+        self.heading_filter.t = -math.inf  # keeps heading, gains and bias
         self.theta_t = -math.inf
         self.v = 0.0
 
@@ -268,6 +291,14 @@ class Controller:
         if self.heading_mode == 'fused':
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.z[1])
             self._heading_update(m.stamp, dp)
+        elif self.heading_mode == 'adaptive':
+            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.z[1])
+            hf = self.heading_filter
+            segs = self.sent.segments(hf.t, m.stamp) if hf.t > -math.inf else ()
+            th_m = m.theta if self.config['heading.use_measured'] else None
+            vw = self.sent.value_at(m.stamp)
+            hf.update(m.stamp, dp, float(vw[0]), segs, th_m, float(vw[1]))
+            self.theta = hf.theta
         return True
 
     # ------------------------------------------------------------------ step
@@ -294,7 +325,23 @@ class Controller:
         if not (math.isfinite(out.v) and math.isfinite(out.omega)):
             self._restart_estimators()
             return self._zero(t_now, 'reset', accepted)
+        if self.heading_mode == 'adaptive':
+            out = self._compensate(t_now, out)
         return out
+
+    def _compensate(self, t_now: float, out: StepOutput) -> StepOutput:
+        """Command that makes the robot do the law's (v, omega), with the estimated s, g, b."""
+        c = self.config.values
+        v, w = out.v, out.omega
+        _rp, rdp, rddp = self.reference.evaluate(out.t_ref)
+        moving = bool(np.any(rdp) or np.any(rddp))  # at a goal: estimate only (README)
+        if c['heading.compensate'] and moving and (v != 0.0 or w != 0.0):  # a stop stays
+            hf = self.heading_filter
+            v_max, w_max = c['limits.v_max'], c['limits.omega_max']
+            v = min(max(v / hf.s, -v_max), v_max)
+            w = min(max((w - hf.bias) / hf.gain, -w_max), w_max)
+        self.sent.push(t_now + c['delay.command_s'], np.array([v, w]))
+        return replace(out, v=float(v), omega=float(w))
 
     def _estimate(self, t_apply: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """Position, velocity, F and heading estimated at ``t_apply``."""
@@ -305,6 +352,9 @@ class Controller:
             p, dp, f = z[0], z[1], z[2]
         if self.heading_mode == 'velocity':
             theta = math.atan2(dp[1], dp[0])
+        elif self.heading_mode == 'adaptive':
+            hf = self.heading_filter
+            theta = hf.theta_at(t_apply, self.sent.segments(hf.t, t_apply))
         else:
             theta = self.theta
             if self.theta_t > -math.inf:

@@ -81,15 +81,39 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _f('observer.q_v', 0.0, 'Extra acceleration noise on dY (m^2/s^3).', 0.0, 1e6),
     _f('observer.gate_sigma', 8.0, 'Reject measurements whose innovation exceeds this many '
        'standard deviations.', 1.0, 1e3),
-    ParamSpec('heading.mode', 'fused', 'Heading estimate: velocity (atan2 of the estimated '
-              'velocity, as the paper) or fused (integrated commanded omega, corrected by the '
-              'velocity direction with the sign of v).', 'str',
-              choices=('velocity', 'fused')),
+    ParamSpec('heading.mode', 'adaptive', 'Heading estimate: velocity (atan2 of the estimated '
+              'velocity, as the paper), fused (integrated commanded omega, corrected by the '
+              'velocity direction with the sign of v) or adaptive (fused, with the turn-rate '
+              'gain and bias and the speed gain of the robot estimated online: core/heading.py).',
+              'str', choices=('velocity', 'fused', 'adaptive')),
     _f('heading.gain', 1.0, 'Correction rate (1/s) of the fused heading towards the velocity '
        'direction.', 0.0, 100.0),
     _f('heading.v_min', 0.1, 'Speed (m/s) below which the velocity direction is not trusted.',
        0.0, 10.0),
     _f('heading.initial', 0.0, 'Heading (rad) assumed at start.', -math.pi, math.pi),
+    ParamSpec('heading.compensate', True, 'Adaptive heading: send v / s and (omega - b) / g, '
+              'the command that makes the robot do what the law asked, with the estimated '
+              'speed gain s, turn-rate gain g and bias b. false: estimate only.', 'bool'),
+    _f('heading.dir_std', 0.05, 'Adaptive heading: std (rad) of the velocity direction as a '
+       'heading measurement at high speed.', 1e-4, 10.0),
+    _f('heading.vel_std', 0.05, 'Adaptive heading: std (m/s) of the estimated velocity; the '
+       'direction std grows as vel_std / speed at low speed.', 1e-4, 10.0),
+    _f('heading.q_theta', 1e-5, 'Adaptive heading: heading random walk (rad^2/s).', 0.0, 100.0),
+    _f('heading.q_gain', 1e-4, 'Adaptive heading: random walk of the turn-rate gain (1/s).',
+       0.0, 100.0),
+    _f('heading.q_bias', 1e-4, 'Adaptive heading: random walk of the turn-rate bias '
+       '(rad^2/s^3).', 0.0, 100.0),
+    _f('heading.gain_std0', 0.3, 'Adaptive heading: prior std of the turn-rate gain (1 = '
+       'nominal).', 1e-6, 10.0),
+    _f('heading.bias_std0', 0.3, 'Adaptive heading: prior std (rad/s) of the turn-rate bias.',
+       1e-6, 10.0),
+    _f('heading.speed_window_s', 2.0, 'Adaptive heading: forgetting time (s) of the speed-gain '
+       'estimate |dY| / |v|.', 0.01, 1000.0),
+    ParamSpec('heading.use_measured', False, 'Adaptive heading: fuse the heading carried by the '
+              'measurement (Pose2D theta, Odometry yaw) when present. Off by default: a '
+              'wheel-odometry heading shares the wheel model error.', 'bool'),
+    _f('heading.measured_std', 0.05, 'Std (rad) of a measured heading (heading.use_measured).',
+       1e-6, 10.0),
     ParamSpec('alpha.mode', 'linearizing', 'Choice of alpha (section III-B): switching (eq. '
               '10), rotation or linearizing (G with the estimated heading and speed).', 'str',
               choices=('switching', 'rotation', 'linearizing')),
@@ -155,6 +179,8 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
        'commanded omega.', 0.0, 10.0),
     _f('fault.omega_bias', 0.0, 'Actuator fault: added to the commanded omega (rad/s).', -10.0,
        10.0),
+    _f('fault.lag_s', 0.0, 'Actuator fault: time constant (s) of a first-order lag of v and '
+       'omega behind the (scaled) command; 0: none.', 0.0, 10.0),
     ParamSpec('publish_clock', False, 'Publish /clock from the simulation time.', 'bool'),
     ParamSpec('paused', False, 'Hold the robot still and publish nothing (no pose, odom, '
               'ground_truth or /clock) while true; cmd_vel is ignored. Setting it false '

@@ -5,6 +5,10 @@ Unicycle kinematics, eq. (1) of the paper, and the measurement noise model.
 ``advance(t)`` integrates exactly up to time ``t`` (closed form for constant v and omega), and
 ``set_command(v, omega)`` changes the command from the current time on, so a command that
 arrives between two simulator ticks acts from its arrival time, not from the next tick.
+With an actuator lag (``lag_s`` > 0) the robot's v and omega follow the (scaled) command
+through a first-order lag, ``dv/dt = (v_cmd - v) / lag_s`` (same for omega): v and omega are
+then integrated exactly, the pose in sub-steps of at most ``lag_s / 50`` (and 1 ms), each with
+the exact mean v and omega over the sub-step.
 
 Noise (``NoiseModel``): white Gaussian, independent per axis, either from an explicit standard
 deviation or from a signal-to-noise ratio in dB with the definition of MATLAB's
@@ -43,9 +47,12 @@ class Unicycle:
 
     def __init__(self, x0: Sequence[float] = (0.0, 0.0, 0.0), t0: float = 0.0,
                  v_max: float = math.inf, omega_max: float = math.inf, v_scale: float = 1.0,
-                 omega_scale: float = 1.0, omega_bias: float = 0.0) -> None:
+                 omega_scale: float = 1.0, omega_bias: float = 0.0, lag_s: float = 0.0) -> None:
         if v_max <= 0 or omega_max <= 0:
             raise ConfigError(f'limits must be > 0, got v_max={v_max}, omega_max={omega_max}')
+        if not (math.isfinite(lag_s) and lag_s >= 0.0):
+            raise ConfigError(f'fault.lag_s must be a finite number >= 0, got {lag_s!r}')
+        self.lag_s = float(lag_s)
         self.x0 = np.asarray(x0, dtype=float).copy()
         self.v_max = float(v_max)
         self.omega_max = float(omega_max)
@@ -61,6 +68,8 @@ class Unicycle:
         self.t = float(t0)
         self.v = 0.0
         self.omega = 0.0
+        self.v_target = 0.0
+        self.omega_target = 0.0
 
     def set_command(self, v: float, omega: float) -> bool:
         """Apply ``(v, omega)`` from now on (clipped to the limits). Non-finite is ignored."""
@@ -68,17 +77,36 @@ class Unicycle:
             return False
         v = min(max(float(v), -self.v_max), self.v_max)
         omega = min(max(float(omega), -self.omega_max), self.omega_max)
-        self.v = self.v_scale * v
-        self.omega = self.omega_scale * omega + self.omega_bias
+        v_t = self.v_scale * v
+        w_t = self.omega_scale * omega + self.omega_bias
+        self.v_target, self.omega_target = v_t, w_t
+        if self.lag_s == 0.0:
+            self.v, self.omega = v_t, w_t
         return True
 
     def advance(self, t: float) -> np.ndarray:
         """Integrate up to time ``t`` (no-op if ``t`` is not later than the state time)."""
         dt = t - self.t
         if dt > 0.0:
-            self.state = unicycle_step(self.state, self.v, self.omega, dt)
+            if self.lag_s == 0.0:
+                self.state = unicycle_step(self.state, self.v, self.omega, dt)
+            else:
+                self._advance_lagged(dt)
             self.t = float(t)
         return self.state
+
+    def _advance_lagged(self, dt: float) -> None:
+        tau = self.lag_s
+        n = max(1, int(math.ceil(dt / min(tau / 50.0, 1e-3))))
+        h = dt / n
+        a = math.exp(-h / tau)
+        mean_frac = tau * (1.0 - a) / h  # mean of exp(-s / tau) over [0, h], over h
+        for _ in range(n):
+            v_mean = self.v_target + (self.v - self.v_target) * mean_frac
+            w_mean = self.omega_target + (self.omega - self.omega_target) * mean_frac
+            self.state = unicycle_step(self.state, v_mean, w_mean, h)
+            self.v = self.v_target + (self.v - self.v_target) * a
+            self.omega = self.omega_target + (self.omega - self.omega_target) * a
 
 
 def snr_to_std(signal_power: float, snr_db: float) -> float:

@@ -1,0 +1,186 @@
+"""
+Adaptive heading: heading, turn-rate gain and bias, and speed gain, estimated online.
+
+The paper measures position only; the heading of a unicycle is then the direction of its
+velocity (with the sign of v). The fused heading of ``heading.mode: fused`` integrates the
+commanded omega between velocity corrections, so a robot that turns at 70 % of what it is told
+drifts away between corrections. This filter assumes instead that the robot turns at
+
+    omega_true = g * omega_cmd + b       (g: turn-rate gain, b: bias, both unknown, slow)
+
+and moves at ``v_true = s * v_cmd`` (s: speed gain, unknown, slow), and estimates
+``[theta, g, b]`` with an extended Kalman filter:
+
+- predict: ``theta += (g * omega_cmd + b) dt`` over the commands actually applied;
+- correct, when the estimated speed exceeds ``v_min`` and the commanded v is not ~0: the
+  direction of the estimated velocity, plus pi when v < 0, with a standard deviation that
+  grows as the speed falls (``dir_std`` + ``vel_std / speed``);
+- correct, when enabled and present, with a measured heading (``measured_std``).
+
+``s`` is a ratio of exponentially forgotten sums, ``sum(|dp| |v_cmd|) / sum(v_cmd^2)``, over
+the samples where ``|v_cmd| > v_min``. With this, the controller computes the input it wants
+the robot to realise and sends ``v / s`` and ``(omega - b) / g``.
+
+It cannot work where the velocity carries no heading: at rest and at low speed it integrates
+the corrected omega only (any error in g, b stays as it was), at a reversal of v the direction
+flips and is skipped below ``v_min``, and without turning (omega_cmd ~ constant) g and b are not
+separable (their covariance keeps them at the prior, the sum g * omega + b is still learned).
+Pure: numpy and math only.
+"""
+from __future__ import annotations
+
+import math
+from typing import Iterable, Optional
+
+import numpy as np
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class AdaptiveHeading:
+    """EKF on ``[theta, g, b]`` plus a speed-gain ratio (see module docstring)."""
+
+    def __init__(self, theta0: float = 0.0, v_min: float = 0.1, dir_std: float = 0.05,
+                 vel_std: float = 0.05, q_theta: float = 1e-5, q_gain: float = 1e-4,
+                 q_bias: float = 1e-4, gain_std0: float = 0.3, bias_std0: float = 0.3,
+                 speed_window_s: float = 2.0, measured_std: float = 0.05,
+                 gain_limits: tuple[float, float] = (0.2, 5.0), turn_lag_s: float = 0.05,
+                 v_learn: float = 0.3) -> None:
+        self.theta0 = float(theta0)
+        self.v_min = float(v_min)
+        self.dir_std = float(dir_std)
+        self.vel_std = float(vel_std)
+        self.q = np.diag([q_theta, q_gain, q_bias])
+        self.p0 = np.diag([1e-4, gain_std0 ** 2, bias_std0 ** 2])
+        self.speed_window_s = float(speed_window_s)
+        self.measured_std = float(measured_std)
+        self.gain_limits = gain_limits
+        self.turn_lag_s = turn_lag_s
+        self.v_learn = v_learn
+        self.lost_var = 0.5 ** 2
+        self.gate_sigma = 5.0
+        self.gate_min_rad = 0.5
+        self.outliers_to_reacquire = 25
+        self.reset()
+
+    def reset(self, theta0: Optional[float] = None) -> None:
+        """Back to the prior: heading ``theta0``, g = 1, b = 0, s = 1, no time yet."""
+        th = self.theta0 if theta0 is None else float(theta0)
+        self.x = np.array([th, 1.0, 0.0])
+        self.p = self.p0.copy()
+        self.t = -math.inf
+        self._num = self._den = 0.5  # prior weight of s = 1: 0.5 (m/s)^2 s
+        self.s = 1.0
+        self._outliers = 0
+
+    @property
+    def theta(self) -> float:
+        """Heading estimate (rad) at ``self.t``."""
+        return float(self.x[0])
+
+    @property
+    def gain(self) -> float:
+        """Turn-rate gain g."""
+        return float(self.x[1])
+
+    @property
+    def bias(self) -> float:
+        """Turn-rate bias b (rad/s)."""
+        return float(self.x[2])
+
+    def _predict(self, segments: Iterable[tuple[float, np.ndarray]]) -> None:
+        for dur, vw in segments:
+            w = float(vw[1])
+            if not (math.isfinite(w) and math.isfinite(dur)) or dur <= 0.0:
+                continue
+            self.x[0] += dur * (self.x[1] * w + self.x[2])
+            f = np.array([[1.0, dur * w, dur], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+            self.p = f @ self.p @ f.T + self.q * dur
+
+    def _reacquire(self, z: float, std: float) -> None:
+        """Take ``z`` as the heading, keep g and b: the heading was lost, not informative."""
+        self.x[0] = _wrap(z)
+        self.p[0, :] = 0.0
+        self.p[:, 0] = 0.0
+        self.p[0, 0] = std * std
+        self._outliers = 0
+
+    def _correct(self, z: float, std: float, learn: bool = True) -> None:
+        innov = _wrap(z - self.x[0])
+        s = self.p[0, 0] + std * std
+        if self.p[0, 0] > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
+            self._reacquire(z, std)
+            return
+        if abs(innov) > max(self.gate_sigma * math.sqrt(s), self.gate_min_rad):
+            self._outliers += 1  # a reversal, a cusp: skip, unless it persists
+            if self._outliers >= self.outliers_to_reacquire:
+                self._reacquire(z, std)
+            return
+        self._outliers = 0
+        k = self.p[:, 0] / s
+        if not learn:  # heading only: g and b keep their value and covariance (Joseph form)
+            k[1:] = 0.0
+        self.x = self.x + k * innov
+        a = np.eye(3)
+        a[:, 0] -= k
+        self.p = a @ self.p @ a.T + std * std * np.outer(k, k)
+        self.p = 0.5 * (self.p + self.p.T)
+        lo, hi = self.gain_limits
+        self.x[1] = min(max(self.x[1], lo), hi)
+        self.x[0] = _wrap(self.x[0])
+
+    def theta_at(self, t: float, segments: Iterable[tuple[float, np.ndarray]]) -> float:
+        """Heading extrapolated from ``self.t`` to ``t`` over ``segments`` (state unchanged)."""
+        th = float(self.x[0])
+        if self.t == -math.inf:
+            return th
+        for dur, vw in segments:
+            w = float(vw[1])
+            if math.isfinite(w) and math.isfinite(dur) and dur > 0.0:
+                th += dur * (self.x[1] * w + self.x[2])
+        return th
+
+    def update(self, stamp: float, dp: np.ndarray, v_cmd: float,
+               segments: Iterable[tuple[float, np.ndarray]],
+               theta_measured: Optional[float] = None, omega_cmd: float = 0.0) -> None:
+        """
+        Propagate to ``stamp`` over ``segments`` (the commands applied since ``self.t``), correct.
+
+        ``dp``: estimated velocity at ``stamp``; ``v_cmd``: commanded v acting at ``stamp``;
+        ``theta_measured``: a measured heading to fuse, or None; ``omega_cmd``: the commanded
+        omega acting at ``stamp`` (the velocity direction lags the heading by about
+        ``turn_lag_s`` times the turn rate). Non-finite input is ignored.
+        """
+        if not math.isfinite(stamp):
+            return
+        if self.t == -math.inf:
+            self.t = stamp
+            if theta_measured is not None and math.isfinite(theta_measured):
+                self.x[0] = _wrap(theta_measured)
+            return
+        h = stamp - self.t
+        if h <= 0.0:
+            return
+        self._predict(segments)
+        self.t = stamp
+        speed = math.hypot(float(dp[0]), float(dp[1]))
+        ok_v = math.isfinite(speed) and math.isfinite(v_cmd)
+        if ok_v and speed > self.v_min and abs(v_cmd) > 0.5 * self.v_min:
+            z = math.atan2(float(dp[1]), float(dp[0])) + (math.pi if v_cmd < 0.0 else 0.0)
+            w = self.x[1] * omega_cmd + self.x[2] if math.isfinite(omega_cmd) else 0.0
+            std = math.sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
+                            + (self.turn_lag_s * w) ** 2)
+            self._correct(z, std, learn=speed > self.v_learn)
+        if theta_measured is not None and math.isfinite(theta_measured):
+            self._correct(float(theta_measured), self.measured_std)
+        if ok_v and abs(v_cmd) > self.v_min:
+            lam = math.exp(-h / self.speed_window_s)
+            self._num = lam * self._num + h * speed * abs(v_cmd)
+            self._den = lam * self._den + h * v_cmd * v_cmd
+            self.s = min(max(self._num / self._den, self.gain_limits[0]), self.gain_limits[1])
+        if not np.all(np.isfinite(self.x)) or not np.all(np.isfinite(self.p)):
+            th = self.x[0] if math.isfinite(self.x[0]) else self.theta0
+            self.reset(th)
+            self.t = stamp

@@ -1,0 +1,156 @@
+"""Issue 8: adaptive and measured heading, actuator lag, and the old fused heading unchanged."""
+import json
+import math
+from pathlib import Path
+
+from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
+                                              sim_from_params)
+from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
+from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.heading import AdaptiveHeading
+from ipid_controller.core.scenario import load_scenario
+from ipid_controller.core.unicycle import Unicycle, unicycle_step
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TRACK = load_scenario(ROOT / 'config' / 'paper_tracking.yaml')
+
+
+def _mean_rmse(ctrl_over, sim_over, seeds):
+    return float(np.mean([
+        metrics(run_closed_loop({**TRACK.controller, **ctrl_over}, {**TRACK.sim, **sim_over},
+                                TRACK.duration_s, seed), TRACK.steady_from_s)['rmse_m']
+        for seed in seeds]))
+
+
+def test_fused_mode_repeats_the_outputs_recorded_before_issue_8():
+    rec = json.loads((ROOT / 'test' / 'data' / 'fused_heading_3s.json').read_text())
+    for name, r in rec.items():
+        res = run_closed_loop({**TRACK.controller, **r['ctrl']}, {**TRACK.sim, **r['sim']},
+                              3.0, 1, LoopModel(**r['loop']))
+        for key in ('v', 'omega', 'theta_hat'):
+            diff = np.max(np.abs(res[key] - np.array(r[key])))
+            assert diff <= 1e-9, (name, key, diff)
+
+
+def _drive(hf, g, b, s=1.0, seconds=40.0, dt=0.01, noise=0.0, seed=0):
+    """Feed the filter a unicycle turning at g * omega + b, moving at s * v."""
+    rng = np.random.default_rng(seed)
+    th, t = 0.3, 0.0
+    hist = []  # (t, v, w) commands, piecewise constant from t on
+    hf.reset(th)
+    for k in range(int(seconds / dt)):
+        v = 1.0 + 0.3 * math.sin(0.7 * t)
+        w = 1.5 * math.sin(0.9 * t) + 0.5 * math.sin(2.3 * t)
+        hist.append((t, v, w))
+        th += dt * (g * w + b)
+        t += dt
+        d = s * v * np.array([math.cos(th), math.sin(th)]) + noise * rng.standard_normal(2)
+        hf.update(t, d, v, [(dt, np.array([v, w]))], None, w)
+    return th
+
+
+def test_filter_learns_a_known_turn_rate_gain_and_bias():
+    hf = AdaptiveHeading()
+    th = _drive(hf, g=0.7, b=0.2, s=1.3)
+    assert abs(hf.gain - 0.7) < 0.03
+    assert abs(hf.bias - 0.2) < 0.03
+    assert abs(hf.s - 1.3) < 0.02
+    assert abs(math.remainder(hf.theta - th, 2 * math.pi)) < 0.02
+    hf2 = AdaptiveHeading()
+    _drive(hf2, g=1.3, b=-0.3, noise=0.05, seed=3)
+    assert abs(hf2.gain - 1.3) < 0.05 and abs(hf2.bias + 0.3) < 0.05
+
+
+def test_filter_does_nothing_at_rest_and_stays_finite_on_bad_input():
+    hf = AdaptiveHeading(theta0=0.5)
+    hf.update(0.0, np.zeros(2), 0.0, [])
+    for k in range(1, 300):  # at rest, sensor noise only: no correction, no learning
+        d = 0.01 * np.array([math.cos(k), math.sin(k)])
+        hf.update(0.01 * k, d, 0.0, [(0.01, np.zeros(2))], None, 0.0)
+    assert (hf.theta, hf.gain, hf.bias, hf.s) == (0.5, 1.0, 0.0, 1.0)
+    for bad in (math.nan, math.inf, -math.inf):
+        hf.update(hf.t + 0.01, np.array([bad, 1.0]), bad,
+                  [(0.01, np.array([bad, bad]))], bad, bad)
+        hf.update(bad, np.array([1.0, bad]), 1.0, [])
+        assert np.all(np.isfinite([hf.theta, hf.gain, hf.bias, hf.s]))
+        assert math.isfinite(hf.theta_at(hf.t + 1.0, [(1.0, np.array([bad, bad]))]))
+
+
+def test_omega_x07_is_absorbed_where_the_fused_heading_is_lost():
+    seeds = range(1, 6)
+    adaptive = _mean_rmse({}, {'fault.omega_scale': 0.7}, seeds)
+    assert adaptive <= 0.035
+    assert _mean_rmse({'heading.mode': 'fused'}, {'fault.omega_scale': 0.7}, (1,)) > 0.3
+
+
+def test_speed_gain_is_absorbed():
+    assert _mean_rmse({}, {'fault.v_scale': 0.7}, range(1, 4)) <= 0.025
+    # without the compensation the same robot ends about 0.06 m
+    assert _mean_rmse({'heading.compensate': False}, {'fault.v_scale': 0.7}, (1,)) > 0.04
+
+
+def test_nominal_robot_is_not_worse_than_the_fused_heading_beyond_the_noise():
+    seeds = range(1, 6)
+    new = _mean_rmse({}, {}, seeds)
+    old = _mean_rmse({'heading.mode': 'fused'}, {}, seeds)
+    assert new <= 0.02 and new <= 1.1 * old
+
+
+def test_measured_heading_is_used_only_when_enabled():
+    sim = {**TRACK.sim, 'fault.omega_scale': 0.5, 'noise.theta_std': 0.02}
+
+    def heading_error(over):
+        res = run_closed_loop({**TRACK.controller, **over}, sim, 6.0, 1)
+        ok = res['status'] == 'ok'
+        err = np.abs(np.remainder(res['theta_hat'][ok] - res['truth'][ok, 2] + np.pi,
+                                  2 * np.pi) - np.pi)
+        return float(np.mean(err[len(err) // 2:]))
+    used = heading_error({'heading.use_measured': True, 'heading.measured_std': 0.02})
+    assert used < 0.03 and used < 0.7 * heading_error({})
+    cfg = ControllerConfig.from_params(dict(TRACK.controller))
+    a, b = Controller(cfg), Controller(cfg)
+    for k in range(200):  # off: a heading in the measurement changes nothing
+        t = 0.01 * k
+        x, y = math.sin(2 * t), math.sin(0.5 * t)
+        oa = a.step(t, Measurement(t, x, y))
+        ob = b.step(t, Measurement(t, x, y, 2.5))
+        assert (oa.v, oa.omega, oa.theta_hat) == (ob.v, ob.omega, ob.theta_hat)
+
+
+def test_heading_parameters_are_checked():
+    with pytest.raises(ConfigError, match='heading.use_measured'):
+        ControllerConfig.from_params({'heading.use_measured': True, 'heading.mode': 'fused'})
+    with pytest.raises(ConfigError, match='heading.dir_std'):
+        ControllerConfig.from_params({'heading.dir_std': 0.0})
+    with pytest.raises(ConfigError, match='heading.mode'):
+        ControllerConfig.from_params({'heading.mode': 'compass'})
+    with pytest.raises(ConfigError, match='fault.lag_s'):
+        sim_from_params({'fault.lag_s': -0.1})
+
+
+def test_lag_integrates_like_a_fine_euler_reference():
+    tau, v_c, w_c = 0.08, 1.2, 2.0
+    m = Unicycle(lag_s=tau)
+    m.set_command(v_c, w_c)
+    m.advance(0.05)
+    m.set_command(-0.5, -1.0)
+    got = m.advance(0.3).copy()
+    x = np.zeros(3)
+    v = w = 0.0
+    h = 1e-6
+    for k in range(int(round(0.3 / h))):
+        vt, wt = (v_c, w_c) if k * h < 0.05 else (-0.5, -1.0)
+        x += h * np.array([v * math.cos(x[2]), v * math.sin(x[2]), w])
+        v += h * (vt - v) / tau
+        w += h * (wt - w) / tau
+    assert np.max(np.abs(got - x)) < 1e-5
+    assert abs(m.v - v) < 1e-5 and abs(m.omega - w) < 1e-5
+
+
+def test_no_lag_keeps_the_exact_step():
+    m = Unicycle(lag_s=0.0)
+    m.set_command(1.0, 0.7)
+    got = m.advance(0.37)
+    assert np.array_equal(got, unicycle_step(np.zeros(3), 1.0, 0.7, 0.37))
