@@ -17,8 +17,9 @@ and moves at ``v_true = s * v_cmd`` (s: speed gain, unknown, slow), and estimate
   grows as the speed falls (``dir_std`` + ``vel_std / speed``);
 - correct, when enabled and present, with a measured heading (``measured_std``).
 
-``s`` is a ratio of exponentially forgotten sums, ``sum(|dp| |v_cmd|) / sum(v_cmd^2)``, over
-the samples where ``|v_cmd| > v_min``. With this, the controller computes the input it wants
+``s`` is a ratio of exponentially forgotten means, ``mean(|dp|) / mean(|v_cmd|)``, over the
+samples where ``|v_cmd| > v_min`` (a ratio of means, not a regression, so that a lag between
+command and motion biases it less). With this, the controller computes the input it wants
 the robot to realise and sends ``v / s`` and ``(omega - b) / g``.
 
 It cannot work where the velocity carries no heading: at rest and at low speed it integrates
@@ -42,12 +43,12 @@ def _wrap(a: float) -> float:
 class AdaptiveHeading:
     """EKF on ``[theta, g, b]`` plus a speed-gain ratio (see module docstring)."""
 
-    def __init__(self, theta0: float = 0.0, v_min: float = 0.1, dir_std: float = 0.05,
+    def __init__(self, theta0: float = 0.0, v_min: float = 0.1, dir_std: float = 0.2,
                  vel_std: float = 0.05, q_theta: float = 1e-5, q_gain: float = 1e-4,
                  q_bias: float = 1e-4, gain_std0: float = 0.3, bias_std0: float = 0.3,
                  speed_window_s: float = 2.0, measured_std: float = 0.05,
-                 gain_limits: tuple[float, float] = (0.2, 5.0), turn_lag_s: float = 0.05,
-                 v_learn: float = 0.3) -> None:
+                 gain_limits: tuple[float, float] = (0.5, 2.0), turn_lag_s: float = 0.05,
+                 v_learn: float = 0.3, lock_updates: int = 50) -> None:
         self.theta0 = float(theta0)
         self.v_min = float(v_min)
         self.dir_std = float(dir_std)
@@ -63,6 +64,7 @@ class AdaptiveHeading:
         self.gate_sigma = 5.0
         self.gate_min_rad = 0.5
         self.outliers_to_reacquire = 25
+        self.lock_updates = lock_updates
         self.reset()
 
     def reset(self, theta0: Optional[float] = None) -> None:
@@ -71,9 +73,10 @@ class AdaptiveHeading:
         self.x = np.array([th, 1.0, 0.0])
         self.p = self.p0.copy()
         self.t = -math.inf
-        self._num = self._den = 0.5  # prior weight of s = 1: 0.5 (m/s)^2 s
+        self._num = self._den = 0.5  # prior weight of s = 1: 0.5 m
         self.s = 1.0
         self._outliers = 0
+        self._locked = 0
 
     @property
     def theta(self) -> float:
@@ -106,6 +109,7 @@ class AdaptiveHeading:
         self.p[:, 0] = 0.0
         self.p[0, 0] = std * std
         self._outliers = 0
+        self._locked = 0
 
     def _correct(self, z: float, std: float, learn: bool = True) -> None:
         innov = _wrap(z - self.x[0])
@@ -119,8 +123,10 @@ class AdaptiveHeading:
                 self._reacquire(z, std)
             return
         self._outliers = 0
+        # learn g and b only after lock_updates consecutive inliers at speed (not at start-up)
+        self._locked = min(self._locked + 1, self.lock_updates) if learn else 0
         k = self.p[:, 0] / s
-        if not learn:  # heading only: g and b keep their value and covariance (Joseph form)
+        if self._locked < self.lock_updates:  # heading only: g, b keep value and covariance
             k[1:] = 0.0
         self.x = self.x + k * innov
         a = np.eye(3)
@@ -177,8 +183,8 @@ class AdaptiveHeading:
             self._correct(float(theta_measured), self.measured_std)
         if ok_v and abs(v_cmd) > self.v_min:
             lam = math.exp(-h / self.speed_window_s)
-            self._num = lam * self._num + h * speed * abs(v_cmd)
-            self._den = lam * self._den + h * v_cmd * v_cmd
+            self._num = lam * self._num + h * speed
+            self._den = lam * self._den + h * abs(v_cmd)
             self.s = min(max(self._num / self._den, self.gain_limits[0]), self.gain_limits[1])
         if not np.all(np.isfinite(self.x)) or not np.all(np.isfinite(self.p)):
             th = self.x[0] if math.isfinite(self.x[0]) else self.theta0

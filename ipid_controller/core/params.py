@@ -94,7 +94,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('heading.compensate', True, 'Adaptive heading: send v / s and (omega - b) / g, '
               'the command that makes the robot do what the law asked, with the estimated '
               'speed gain s, turn-rate gain g and bias b. false: estimate only.', 'bool'),
-    _f('heading.dir_std', 0.05, 'Adaptive heading: std (rad) of the velocity direction as a '
+    _f('heading.dir_std', 0.2, 'Adaptive heading: std (rad) of the velocity direction as a '
        'heading measurement at high speed.', 1e-4, 10.0),
     _f('heading.vel_std', 0.05, 'Adaptive heading: std (m/s) of the estimated velocity; the '
        'direction std grows as vel_std / speed at low speed.', 1e-4, 10.0),
