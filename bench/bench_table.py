@@ -34,6 +34,8 @@ CONTROLLERS = [
     ('(b) default (ours)', 'default', {}),
     ('(c) feedback linearisation', 'feedback_linearization', {}),
     ('(d) Kanayama', 'kanayama', {}),
+    ('paper + fused heading (smallest change that helps)', 'paper_fused_heading', {}),
+    ('default, old fused heading', 'default', {'heading.mode': 'fused'}),
     ('default, heading from velocity only', 'default', {'heading.mode': 'velocity'}),
     ('default, switching alpha (eq. 10)', 'default', {'alpha.mode': 'switching'}),
     ('default, algebraic estimators', 'default', {'estimator.type': 'algebraic'}),

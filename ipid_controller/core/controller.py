@@ -26,6 +26,12 @@ Per step:
    ``hold.enabled``, a goal hold stops the robot within ``hold.tolerance_in_m`` until the
    estimate leaves ``hold.tolerance_out_m`` (as a goal checker does).
 
+Heading (``heading.mode``): ``adaptive`` (default, ``heading.AdaptiveHeading``: heading,
+turn-rate gain g and bias b, speed gain s estimated online; while the reference moves the
+command sent is ``(v / s, (omega - b) / g)``, so the robot does what the law asked; with
+``heading.use_measured`` the measurement's heading is fused too), ``fused`` (the integrated
+commanded omega corrected towards the velocity direction; unchanged) or ``velocity``.
+
 Laws: ``ipid`` (with ``controller.use_f: false`` it is classic feedback linearisation on the
 same estimates), ``kanayama`` (Kanayama et al. 1990 tracking law on the same estimates).
 """
