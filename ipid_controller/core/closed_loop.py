@@ -67,7 +67,8 @@ def sim_from_params(flat: Mapping[str, Any], seed: Optional[int] = None
     p = validate(flat, SIM_PARAMS, ignore_unknown=ROS_BUILTIN_PREFIXES)
     model = Unicycle(p['initial_pose'], v_max=p['limits.v_max'],
                      omega_max=p['limits.omega_max'], v_scale=p['fault.v_scale'],
-                     omega_scale=p['fault.omega_scale'], omega_bias=p['fault.omega_bias'])
+                     omega_scale=p['fault.omega_scale'], omega_bias=p['fault.omega_bias'],
+                     lag_s=p['fault.lag_s'])
     noise = None
     if p['noise.enabled']:
         std = p['noise.std'] if min(p['noise.std']) >= 0 else None
@@ -164,7 +165,7 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
         elif kind == 'arrive':
             t_sample, z = payload
             pending = Measurement(t if stamp_on_arrival else t_sample, float(z[0]),
-                                  float(z[1]))
+                                  float(z[1]), float(z[2]))
         else:
             m, pending = pending, None
             if m is not None:

@@ -26,12 +26,18 @@ Per step:
    ``hold.enabled``, a goal hold stops the robot within ``hold.tolerance_in_m`` until the
    estimate leaves ``hold.tolerance_out_m`` (as a goal checker does).
 
+Heading (``heading.mode``): ``adaptive`` (default, ``heading.AdaptiveHeading``: heading,
+turn-rate gain g and bias b, speed gain s estimated online; while the reference moves the
+command sent is ``(v / s, (omega - b) / g)``, so the robot does what the law asked; with
+``heading.use_measured`` the measurement's heading is fused too), ``fused`` (the integrated
+commanded omega corrected towards the velocity direction; unchanged) or ``velocity``.
+
 Laws: ``ipid`` (with ``controller.use_f: false`` it is classic feedback linearisation on the
 same estimates), ``kanayama`` (Kanayama et al. 1990 tracking law on the same estimates).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from typing import Any, Mapping, NamedTuple, Optional
 
@@ -40,6 +46,7 @@ import numpy as np
 from .alpha import alpha_entries, AlphaMode
 from .differentiators import JacobiDesign
 from .errors import ConfigError
+from .heading import AdaptiveHeading
 from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import (check_known, CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, is_ros_builtin,
                      REFERENCE_PARAMS, unflatten, validate)
@@ -54,6 +61,11 @@ PRESETS: dict[str, dict[str, Any]] = {
               'gains.static_k2': 20.0, 'hold.enabled': False, 'estimator.type': 'algebraic',
               'estimator.f_window_s': 3.0, 'alpha.mode': 'switching',
               'heading.mode': 'velocity', 'delay.command_s': 0.0},
+    'paper_fused_heading': {'gains.k1': 100.0, 'gains.k2': 20.0, 'gains.static_k1': 100.0,
+                            'gains.static_k2': 20.0, 'hold.enabled': False,
+                            'estimator.type': 'algebraic', 'estimator.f_window_s': 3.0,
+                            'alpha.mode': 'switching', 'heading.mode': 'fused',
+                            'delay.command_s': 0.0},
     'feedback_linearization': {'controller.use_f': False, 'alpha.mode': 'linearizing'},
     'kanayama': {'controller.law': 'kanayama'},
 }
@@ -66,11 +78,12 @@ def wrap_angle(a: float) -> float:
 
 
 class Measurement(NamedTuple):
-    """A position measurement taken at ``stamp`` (s)."""
+    """A position measurement taken at ``stamp`` (s), with an optional heading (NaN: none)."""
 
     stamp: float
     x: float
     y: float
+    theta: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -158,6 +171,9 @@ class ControllerConfig:
             raise ConfigError('hold.tolerance_out_m must be >= hold.tolerance_in_m, got '
                               f'{values["hold.tolerance_out_m"]} < '
                               f'{values["hold.tolerance_in_m"]}')
+        if values['heading.use_measured'] and values['heading.mode'] != 'adaptive':
+            raise ConfigError('heading.use_measured needs heading.mode adaptive, got '
+                              f'heading.mode={values["heading.mode"]!r}')
         if values['estimator.type'] == 'algebraic':  # designs raise ConfigError naming the value
             ts = 1.0 / values['rate_hz']
             JacobiDesign(1, values['estimator.window_s'], ts, values['estimator.jacobi_alpha'],
@@ -192,9 +208,19 @@ class Controller:
         self.noise = NoiseEstimator() if c['observer.meas_std_auto'] else None
         self.inputs = InputHistory()   # applied alpha*u (for the observer)
         self.commands = InputHistory()  # applied (v, omega) (for the heading)
+        self.heading_filter = AdaptiveHeading(
+            theta0=c['heading.initial'], v_min=c['heading.v_min'], dir_std=c['heading.dir_std'],
+            vel_std=c['heading.vel_std'], q_theta=c['heading.q_theta'],
+            q_gain=c['heading.q_gain'], q_bias=c['heading.q_bias'],
+            gain_std0=c['heading.gain_std0'], bias_std0=c['heading.bias_std0'],
+            speed_window_s=c['heading.speed_window_s'], measured_std=c['heading.measured_std'])
+        self.sent = InputHistory()  # (v, omega) sent to the robot (adaptive heading)
         self.reset()
 
-    _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial')
+    _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial',
+                          'heading.dir_std', 'heading.vel_std', 'heading.q_',
+                          'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s',
+                          'heading.measured_std', 'heading.v_min')
 
     def reconfigure(self, config: ControllerConfig) -> bool:
         """
@@ -231,6 +257,7 @@ class Controller:
         self.t_start: Optional[float] = None
         self.t_prev: Optional[float] = None
         self.last_stamp = -math.inf
+        self._static = True
         self.v = 0.0
         self.theta = float(self.config['heading.initial'])
         self.theta_t = -math.inf
@@ -238,6 +265,7 @@ class Controller:
         self.holding = False
         self.timed_out = False
         self.dropped = 0
+        self.heading_filter.reset(self.theta)
         self._restart_estimators()
 
     def _restart_estimators(self) -> None:
@@ -248,6 +276,8 @@ class Controller:
             self.algebraic.reset()
         self.inputs.reset()
         self.commands.reset()
+        self.sent.reset()
+        self.heading_filter.t = -math.inf  # keeps heading, gains and bias
         self.theta_t = -math.inf
         self.v = 0.0
 
@@ -305,6 +335,14 @@ class Controller:
         if self.heading_mode == 'fused':
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             self._heading_update(m.stamp, dp)
+        elif self.heading_mode == 'adaptive':
+            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
+            hf = self.heading_filter
+            segs = self.sent.segments(hf.t, m.stamp) if hf.t > -math.inf else ()
+            th_m = m.theta if self.config['heading.use_measured'] else None
+            vw = self.sent.value_at(m.stamp)
+            hf.update(m.stamp, dp, float(vw[0]), segs, th_m, float(vw[1]))
+            self.theta = hf.theta
         return True
 
     # ------------------------------------------------------------------ step
@@ -331,7 +369,24 @@ class Controller:
         if not (math.isfinite(out.v) and math.isfinite(out.omega)):
             self._restart_estimators()
             return self._zero(t_now, 'reset', accepted)
+        if self.heading_mode == 'adaptive':
+            out = self._compensate(t_now, out)
         return out
+
+    def _compensate(self, t_now: float, out: StepOutput) -> StepOutput:
+        """Command that makes the robot do the law's (v, omega), with the estimated s, g, b."""
+        c = self.config.values
+        v, w = out.v, out.omega
+        moving = not self._static  # at a goal: estimate only (README)
+        if c['heading.compensate'] and moving and (v != 0.0 or w != 0.0):  # a stop stays
+            hf = self.heading_filter
+            v_max, w_max = c['limits.v_max'], c['limits.omega_max']
+            v = min(max(v / hf.s, -v_max), v_max)
+            w = min(max((w - hf.bias) / hf.gain, -w_max), w_max)
+        self.sent.push_xy(t_now + c['delay.command_s'], v, w)
+        if v == out.v and w == out.omega:
+            return out
+        return replace(out, v=float(v), omega=float(w))
 
     def _estimate(self, t_apply: float) -> tuple[Pair, Pair, Pair, float]:
         """Position, velocity, F (each ``(x, y)``) and heading estimated at ``t_apply``."""
@@ -344,6 +399,9 @@ class Controller:
             p, dp, f = (px, py), (vx, vy), (fx, fy)
         if self.heading_mode == 'velocity':
             theta = math.atan2(dp[1], dp[0])
+        elif self.heading_mode == 'adaptive':
+            hf = self.heading_filter
+            theta = hf.theta_at(t_apply, self.sent.segments(hf.t, t_apply))
         else:
             theta = self.theta
             if self.theta_t > -math.inf:
@@ -364,6 +422,7 @@ class Controller:
         v_max, w_max, xi_max = c['limits.v_max'], c['limits.omega_max'], c['limits.xi_max']
         v_old = self.v
         static = not (rvx or rvy or rax or ray)
+        self._static = static
         self.observer.q_f = c['observer.q_f_static'] if static else c['observer.q_f']
         self._update_hold(static, math.hypot(px - rpx, py - rpy))
         if self.holding:
