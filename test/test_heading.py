@@ -27,8 +27,9 @@ def _mean_rmse(ctrl_over, sim_over, seeds):
 def test_fused_mode_repeats_the_outputs_recorded_before_issue_8():
     rec = json.loads((ROOT / 'test' / 'data' / 'fused_heading_3s.json').read_text())
     for name, r in rec.items():
+        # recorded when the offline loop stamped on arrival (it now stamps the sample time)
         res = run_closed_loop({**TRACK.controller, **r['ctrl']}, {**TRACK.sim, **r['sim']},
-                              3.0, 1, LoopModel(**r['loop']))
+                              3.0, 1, LoopModel(**r['loop']), stamp_on_arrival=True)
         for key in ('v', 'omega', 'theta_hat'):
             diff = np.max(np.abs(res[key] - np.array(r[key])))
             assert diff <= 1e-9, (name, key, diff)

@@ -194,7 +194,8 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
 
 
 #: The controller presets by name (their values: ``PRESETS`` in ``core/controller.py``).
-PRESET_NAMES: tuple[str, ...] = ('default', 'paper', 'feedback_linearization', 'kanayama')
+PRESET_NAMES: tuple[str, ...] = ('default', 'paper', 'paper_fused_heading',
+                                 'feedback_linearization', 'kanayama')
 
 #: Parameters only the controller node has (how it takes its measurements, which preset it
 #: starts from); every consumer of a scenario file checks them against these specs and sets
