@@ -17,14 +17,21 @@ Topics (relative names, so namespaces and remapping work):
   - ``measurement.type: odom``: ``odom`` (nav_msgs/Odometry), stamped with ``header.stamp``.
 
   Non-finite or out-of-order measurements are dropped with a throttled warning.
-- publishes at ``rate_hz`` (default 100), each tick of a timer on the node clock whose ticks
-  lie on the clock's grid of its period (k / rate_hz, live and under sim time alike, so that
-  ``ipid_bag play --lockstep`` can repeat every step time of a recording):
+- publishes at ``rate_hz`` (default 100), each step of a timer whose steps lie on the
+  clock's grid of its period (each in its own cell ``[k, k + 1) / rate_hz``, live and under
+  sim time alike, so that ``ipid_bag play --lockstep`` can repeat every step time of a
+  recording). Live (system clock) the timer is a thread of its own on absolute deadlines at
+  multiples of the period of CLOCK_REALTIME (``ipid_controller.ticker``), under SCHED_FIFO
+  when the system permits it (one line says whether); a step that wakes late uses the real
+  time it runs at, one that would fall into the next cell is skipped, and the skipped ones
+  are reported (throttled warning). Under sim time it is an rcl timer on the ROS clock
+  (rcl puts it on multiples of its period). Topics:
 
   - ``cmd_vel`` (geometry_msgs/Twist): ``linear.x`` = v, ``angular.z`` = omega;
   - ``ipid/u`` (geometry_msgs/Vector3Stamped): x = xi (m/s^2), y = omega (rad/s),
     z = v (m/s); ``header.stamp`` is the step time ``t_now`` exactly as the controller used it
-    (every tick, also while waiting or timed out);
+    (every tick, also while waiting or timed out; with ``ipid/measurement`` turned off by
+    ``publish.step_topics: false``);
   - ``ipid/measurement`` (geometry_msgs/PointStamped): the measurement passed to the step in
     this tick (only when one was), ``header.stamp`` = its stamp, x, y = the position (m),
     z = the step time it was passed at, as the core saw it (below), so a re-run from a
@@ -35,7 +42,16 @@ Topics (relative names, so namespaces and remapping work):
     position, orientation from the estimated heading, ``twist.linear.x`` = v and
     ``twist.angular.z`` = omega commanded), ``ipid/f_hat`` (geometry_msgs/Vector3Stamped:
     x, y = the estimate of F, m/s^2) and ``ipid/alpha_index`` (std_msgs/Int32: the switching
-    index i(theta_hat) of eq. (10), 0 for the other alpha modes).
+    index i(theta_hat) of eq. (10), 0 for the other alpha modes). These four are published
+    every ``publish.estimates_every``-th controlling step (default 1: every step; 0: never).
+
+  ``ipid_bag rerun``, ``report`` and ``play --lockstep`` and ``ipid_run`` need ``ipid/u`` and
+  ``ipid/measurement`` every step (keep ``publish.step_topics`` true), and ``report`` and
+  ``ipid_run`` need ``reference`` (its RMSE is over the published references).
+
+It warns (throttled) when another node publishes ``cmd_vel`` or the measurement topic has more
+than one publisher (a stray simulator or controller on the same domain), and says once that it
+is waiting for a first measurement.
 
 Time: the core runs on seconds relative to an integer ``time_origin`` (the ``sec`` of the node
 clock at the first step): ``t = (sec - time_origin) + nanosec * 1e-9`` for every stamp, so
@@ -50,17 +66,24 @@ bad dynamic update is rejected with the reason; a good one is applied between tw
 
 The reference clock starts at the first valid measurement; no valid measurement for
 ``timeouts.measurement_s`` gives a zero Twist and an estimator restart when data returns.
-SIGINT/SIGTERM publish a final zero Twist before the node exits.
+SIGINT/SIGTERM (at any moment, also during start-up) end the node with exit status 0, after
+a final zero Twist once it is running.
 """
 from __future__ import annotations
 
 import math
-import signal
+from pathlib import Path
 import sys
 import threading
 import time
 from typing import Any, Optional, Sequence
 
+if __name__ == '__main__' or Path(sys.argv[0]).name == 'ipid_controller':
+    # before the ROS imports (0.2-1 s): a stop signal during them ends the node quietly
+    from ipid_controller.supervisor import STOP
+    STOP.install()
+
+from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PointStamped, Pose2D, Twist, Vector3Stamped
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
@@ -69,6 +92,8 @@ from ipid_controller.core.params import CONTROLLER_PARAMS, ParamSpec, REFERENCE_
 from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
                                         declare_specs, one_line_error, PARAMETER_ERRORS,
                                         to_python, usage, wants_help)
+from ipid_controller.supervisor import STOP
+from ipid_controller.ticker import RT_PRIORITY, Ticker, try_realtime
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -91,6 +116,11 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               'Read-only.', 'str', choices=('source', 'receive')),
     ParamSpec('controller.preset', '', 'Preset of controller settings used as defaults '
               "('' none). Read-only.", 'str', choices=('',) + tuple(PRESETS)),
+    ParamSpec('publish.estimates_every', 1, 'Publish reference, ipid/estimate, ipid/f_hat and '
+              'ipid/alpha_index every N-th controlling step (1: every step, 0: never; '
+              'ipid_run and ipid_bag report need reference). Read-only.', 'int', 0, 1000000),
+    ParamSpec('publish.step_topics', True, 'Publish ipid/measurement every step (ipid_bag '
+              'rerun, report, play --lockstep and ipid_run need it). Read-only.', 'bool'),
 )
 CORE_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_PARAMS + REFERENCE_PARAMS
 ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + CORE_PARAMS
@@ -116,6 +146,8 @@ class IpidControllerNode(Node):
         self.preset = node_values['controller.preset']
         self.measurement_type = node_values['measurement.type']
         self.pose_stamp = node_values['measurement.pose_stamp']
+        self.estimates_every = int(node_values['publish.estimates_every'])
+        self.step_topics = bool(node_values['publish.step_topics'])
         declare_specs(self, CORE_PARAMS, defaults=PRESETS.get(self.preset, {}))
         self.config = ControllerConfig.from_params(current_values(self, CORE_NAMES))
         self.controller = Controller(self.config)
@@ -129,6 +161,10 @@ class IpidControllerNode(Node):
         self._status = ''
         self.n_dropped = 0
         self.n_steps = 0
+        self._n_ok = 0
+        self._waiting_said = False
+        self._missed_reported = 0
+        self._next_check = 0.0
 
         self.pub_cmd = self.create_publisher(Twist, 'cmd_vel', 10)
         self.pub_u = self.create_publisher(Vector3Stamped, 'ipid/u', 10)
@@ -137,11 +173,23 @@ class IpidControllerNode(Node):
         self.pub_est = self.create_publisher(Odometry, 'ipid/estimate', 10)
         self.pub_f = self.create_publisher(Vector3Stamped, 'ipid/f_hat', 10)
         self.pub_alpha = self.create_publisher(Int32, 'ipid/alpha_index', 10)
+        # one instance of each message, filled in every step (publish copies it)
+        self._m_cmd, self._m_u, self._m_meas = Twist(), Vector3Stamped(), PointStamped()
+        self._m_ref, self._m_est, self._m_f = PointStamped(), Odometry(), Vector3Stamped()
+        self._m_alpha = Int32()
+        self._m_meas.header.frame_id = 'odom'
+        self._m_ref.header.frame_id = 'odom'
+        self._m_est.header.frame_id = 'odom'
+        self._m_est.child_frame_id = 'base_link'
+        self.meas_topic = 'odom' if self.measurement_type == 'odom' else 'pose'
         if self.measurement_type == 'odom':
             self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
         else:
             self.create_subscription(Pose2D, 'pose', self._on_pose, qos_profile_sensor_data)
-        self.timer = self._create_step_timer(self.config['rate_hz'])
+        self.live = not self._ros_time_active()
+        self.timer: Any = None
+        self.ticker: Optional[Ticker] = None
+        self._start_step_timer(self.config['rate_hz'])
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(
@@ -149,6 +197,11 @@ class IpidControllerNode(Node):
             f'reference {self.get_parameter("reference.type").value}, '
             f'measurement {self.measurement_type}'
             + (f', preset {self.preset}' if self.preset else ''))
+        if self.ticker is not None:
+            self.get_logger().info(
+                'step timer: own thread on CLOCK_REALTIME deadlines, '
+                + ('real-time priority (SCHED_FIFO)' if self.ticker.realtime is None else
+                   f'normal priority (SCHED_FIFO not permitted: {self.ticker.realtime})'))
 
     # ------------------------------------------------------------------ measurements
     def _on_pose(self, msg: Pose2D, info: Any = None) -> None:
@@ -196,27 +249,37 @@ class IpidControllerNode(Node):
         return float(stamp.sec - self.time_origin) + stamp.nanosec * 1e-9
 
     # ------------------------------------------------------------------ control
-    def _create_step_timer(self, rate_hz: float) -> Any:
+    def _start_step_timer(self, rate_hz: float) -> None:
         """
-        Create the step timer on the node clock, its ticks on the clock's grid of its period.
+        Start the step timer, its steps on the clock's grid of its period.
 
-        rcl runs a timer at ``creation time + k * period``. A ROS-time timer created before
-        ``/clock`` runs is created at time 0, so under sim time the steps fall on whole
-        multiples of the period; on the system clock the timer is created just after such a
-        multiple, so that live steps do too. A bag played in lockstep (``ipid_bag play
-        --lockstep``) can then repeat every recorded step time exactly.
+        Live: a ``Ticker`` thread on deadlines at multiples of the period of CLOCK_REALTIME
+        (the system clock of rcl), each step in its own cell of that grid. Under sim time: an
+        rcl timer on the ROS clock; a ROS-time timer created before ``/clock`` runs is created
+        at time 0, so its steps fall on whole multiples of the period. A bag played in
+        lockstep (``ipid_bag play --lockstep``) can then repeat every recorded step time.
         """
         period_ns = int(float(1.0 / rate_hz) * 1e9)  # as rclpy's create_timer rounds it
-        if not self._ros_time_active():
-            target = -(-time.time_ns() // period_ns) * period_ns
-            while time.time_ns() < target:  # the system clock of rcl is CLOCK_REALTIME
-                time.sleep(max(target - time.time_ns(), 0) * 1e-9)
-        return self.create_timer(1.0 / rate_hz, self._tick)
+        if self.live:
+            if self.ticker is not None:
+                self.ticker.retime(period_ns)
+            else:
+                self.ticker = Ticker(period_ns, self._on_deadline, clock=time.time_ns,
+                                     aligned=True, catch_up=False, name='ipid_step').start()
+        else:
+            self.timer = self.create_timer(1.0 / rate_hz, self._tick)
+
+    def _on_deadline(self, _deadline_ns: int, now_ns: int) -> None:
+        sec, nsec = divmod(now_ns, 1_000_000_000)
+        self._step(TimeMsg(sec=sec, nanosec=nsec), now_ns)
 
     def _tick(self) -> None:
-        now = self.get_clock().now().to_msg()
-        if now.sec == 0 and now.nanosec == 0:
+        now = self.get_clock().now()
+        if now.nanoseconds == 0:
             return  # use_sim_time and no /clock yet
+        self._step(now.to_msg(), now.nanoseconds)
+
+    def _step(self, now: Any, now_ns: int) -> None:
         if self.time_origin is None or (now.sec - self.time_origin) < self._t_prev_sec:
             if self.time_origin is not None:
                 self.get_logger().warn('time jumped back: restarting the controller')
@@ -240,7 +303,7 @@ class IpidControllerNode(Node):
             m = Measurement(self.core_time(stamp), x, y)
         out = self.controller.step(t_now, m)
         self.n_steps += 1
-        self._publish(now, t_now, out, taken, m)
+        self._publish(now, now_ns, t_now, out, taken, m)
         if out.status != self._status:
             log = self.get_logger()
             if out.status == 'timeout':
@@ -251,60 +314,104 @@ class IpidControllerNode(Node):
             elif out.status == 'reset':
                 log.warn('non-finite command: estimators restarted')
             self._status = out.status
+        if not self._waiting_said and self._status != 'ok' and self._latest is None:
+            self._waiting_said = True
+            self.get_logger().info(f'waiting for a first measurement on {self.meas_topic} '
+                                   '(zero command until then)')
+
+    def housekeeping(self) -> None:
+        """Report missed steps and stray publishers (call about every 0.1 s)."""
+        now = time.monotonic()
+        if now < self._next_check:
+            return
+        self._next_check = now + 1.0
+        log = self.get_logger()
+        if self.ticker is not None:
+            if self.ticker.error is not None:
+                raise self.ticker.error
+            missed = self.ticker.n_missed
+            if missed > self._missed_reported:
+                late = max(self.ticker.lateness, default=0)
+                log.warn(f'step timer: {missed - self._missed_reported} steps missed (late by '
+                         f'more than a period; {missed} in all, worst lateness of the last '
+                         f'1000 steps {late * 1e-6:.1f} ms): the machine is overloaded',
+                         throttle_duration_sec=5.0)
+                self._missed_reported = missed
+        n_cmd = self.count_publishers('cmd_vel')
+        if n_cmd > 1:
+            log.warn(f'cmd_vel has {n_cmd - 1} other publisher(s): another node drives this '
+                     'robot (a stray controller on this ROS_DOMAIN_ID?)',
+                     throttle_duration_sec=10.0)
+        n_meas = self.count_publishers(self.meas_topic)
+        if n_meas > 1:
+            log.warn(f'{self.meas_topic} has {n_meas} publishers: measurements from several '
+                     'sources are mixed (a stray simulator on this ROS_DOMAIN_ID?)',
+                     throttle_duration_sec=10.0)
+
+    def destroy_node(self) -> None:
+        """Stop the step thread, then destroy the node."""
+        if self.ticker is not None:
+            self.ticker.stop()
+        super().destroy_node()
 
     def _swap(self, config: ControllerConfig) -> None:
         old_rate = self.config['rate_hz']
         kept = self.controller.reconfigure(config)
         self.config = config
         if config['rate_hz'] != old_rate:
-            self.timer.cancel()
-            self.destroy_timer(self.timer)
-            self.timer = self._create_step_timer(config['rate_hz'])
+            if self.timer is not None:
+                self.timer.cancel()
+                self.destroy_timer(self.timer)
+                self.timer = None
+            self._start_step_timer(config['rate_hz'])
         self.get_logger().info('parameters applied'
                                + ('' if kept else ' (estimators restarted)'))
 
-    def _publish(self, now: Any, t_now: float, out: StepOutput, taken: Optional[tuple],
-                 m: Optional[Measurement]) -> None:
-        cmd = Twist()
+    def _publish(self, now: Any, now_ns: int, t_now: float, out: StepOutput,
+                 taken: Optional[tuple], m: Optional[Measurement]) -> None:
+        cmd = self._m_cmd
         cmd.linear.x = out.v
         cmd.angular.z = out.omega
         self.pub_cmd.publish(cmd)
-        u = Vector3Stamped()
+        u = self._m_u
         u.header.stamp = now
-        u.vector.x, u.vector.y, u.vector.z = out.xi, out.omega, out.v
+        vec = u.vector
+        vec.x, vec.y, vec.z = out.xi, out.omega, out.v
         self.pub_u.publish(u)
-        if taken is not None and m is not None:
-            pm = PointStamped()
+        if taken is not None and m is not None and self.step_topics:
+            pm = self._m_meas
             pm.header.stamp = taken[1]
-            pm.header.frame_id = 'odom'
             pm.point.x, pm.point.y, pm.point.z = m.x, m.y, t_now
             self.pub_meas.publish(pm)
         if out.status != 'ok':
             return
-        t_apply_ns = (Time.from_msg(now).nanoseconds
-                      + int(round(self.config['delay.command_s'] * 1e9)))
-        stamp = Time(nanoseconds=t_apply_ns).to_msg()
-        ref = PointStamped()
+        self._n_ok += 1
+        every = self.estimates_every
+        if every <= 0 or (self._n_ok - 1) % every:
+            return
+        sec, nsec = divmod(now_ns + int(round(self.config['delay.command_s'] * 1e9)),
+                           1_000_000_000)
+        stamp = TimeMsg(sec=sec, nanosec=nsec)
+        ref = self._m_ref
         ref.header.stamp = stamp
-        ref.header.frame_id = 'odom'
         ref.point.x, ref.point.y = float(out.ref_p[0]), float(out.ref_p[1])
         self.pub_ref.publish(ref)
-        est = Odometry()
+        est = self._m_est
         est.header.stamp = stamp
-        est.header.frame_id = 'odom'
-        est.child_frame_id = 'base_link'
-        est.pose.pose.position.x = float(out.est_p[0])
-        est.pose.pose.position.y = float(out.est_p[1])
-        est.pose.pose.orientation.z = math.sin(0.5 * out.theta_hat)
-        est.pose.pose.orientation.w = math.cos(0.5 * out.theta_hat)
+        pose = est.pose.pose
+        pose.position.x = float(out.est_p[0])
+        pose.position.y = float(out.est_p[1])
+        pose.orientation.z = math.sin(0.5 * out.theta_hat)
+        pose.orientation.w = math.cos(0.5 * out.theta_hat)
         est.twist.twist.linear.x = out.v
         est.twist.twist.angular.z = out.omega
         self.pub_est.publish(est)
-        f = Vector3Stamped()
+        f = self._m_f
         f.header.stamp = stamp
         f.vector.x, f.vector.y = float(out.f_hat[0]), float(out.f_hat[1])
         self.pub_f.publish(f)
-        self.pub_alpha.publish(Int32(data=int(out.alpha_index)))
+        self._m_alpha.data = int(out.alpha_index)
+        self.pub_alpha.publish(self._m_alpha)
 
     def publish_zero(self) -> None:
         """Publish a zero Twist (used at shutdown)."""
@@ -333,8 +440,23 @@ class IpidControllerNode(Node):
             self._pending = config
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
+def _make_executor(live: bool) -> Any:
+    """
+    Return the executor of the node: rclpy's EventsExecutor live, else SingleThreadedExecutor.
+
+    The EventsExecutor (C++) costs about a fifth of the CPU of the Python executor for the
+    measurement subscription and the services. Under sim time the rcl step timer on the ROS
+    clock runs on the SingleThreadedExecutor, whose timer semantics ``ipid_bag play
+    --lockstep`` relies on.
+    """
+    if live:
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor()
+    return SingleThreadedExecutor()
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:
@@ -344,34 +466,40 @@ def main(args: Optional[Sequence[str]] = None) -> int:
                     'topics: pose or odom (in); cmd_vel, reference, ipid/u, ipid/measurement, '
                     'ipid/estimate, ipid/f_hat, ipid/alpha_index (out)'))
         return 0
+    stop = STOP if STOP.installed else STOP.install()
+    if stop.requested:
+        return 0
+    # the whole process (the threads rclpy and DDS start inherit it) under SCHED_FIFO below
+    # the step thread's priority, when permitted: on a busy machine the thread holding the
+    # GIL or delivering a message is not preempted by ordinary processes
+    try_realtime(RT_PRIORITY - 5)
     try:
         check_args(args)
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
         return 1
-    # Our own handlers: the context must still be valid to send the final zero Twist.
-    signal.signal(signal.SIGINT, _raise_interrupt)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None
     code = 0
     try:
         node = IpidControllerNode()
-        executor = SingleThreadedExecutor()
+        executor = _make_executor(node.live)
         executor.add_node(node)
         # Wake up at least every 0.1 s: under sim time with no /clock nothing else ends the
         # wait, and the SIGINT/SIGTERM handlers only run between two waits.
-        while rclpy.ok():
+        while rclpy.ok() and not stop.requested:
             executor.spin_once(timeout_sec=0.1)
+            node.housekeeping()
     except PARAMETER_ERRORS as exc:
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        stop.ignore()
         if node is not None:
+            if node.ticker is not None:
+                node.ticker.stop()
             try:
                 node.publish_zero()
                 time.sleep(0.05)

@@ -1,13 +1,24 @@
 """
 ``ipid_run``: one closed-loop run over DDS, next to the offline loop with the same latency.
 
-Starts ``sim_unicycle`` and ``ipid_controller`` as separate processes on a scenario file (and
-the ``ipid_bag`` recorder when it is available), watches ``ground_truth``, ``reference``,
-``odom``, ``ipid/u`` and ``ipid/measurement`` with a monitor node, prints one progress line per
-second, then stops the children (SIGINT: the controller sends its final zero Twist), computes
-the tracking metrics from ground truth, measures the control rate, the period jitter and the
-latencies, runs the offline loop (``run_closed_loop``) for the same scenario and seed with
-that latency and jitter in its ``LoopModel``, and prints both side by side.
+Starts the ``ipid_bag`` recorder, ``ipid_controller`` and ``sim_unicycle`` (paused until the
+recorder has subscribed) as separate processes on a scenario file, prints one progress line
+per second, then stops the children in order (SIGINT: the controller first, which sends its
+final zero Twist; the recorder last, which closes the bag), computes the tracking metrics from
+ground truth in the bag, the control rate, the period jitter and the latencies (receive times:
+the recorder's), runs the offline loop (``run_closed_loop``) for the same scenario and seed
+with that latency and jitter in its ``LoopModel``, and prints both side by side. While the
+run goes on it takes only the newest ``ipid/u``, ``reference`` and ``ground_truth`` now and
+then for the progress line (no callback per message). With ``--no-record`` the bag is a
+temporary one, deleted after the metrics.
+
+The run has a ROS domain of its own: a random one in ``RANDOM_DOMAINS`` where nothing publishes
+its topics, printed on the first line, or ``--domain-id N``, refused when its topics already
+have publishers there. A stray publisher that shows up during the run (another simulator or
+controller on that domain) stops it with an error. The children are in process groups of their
+own and die with ``ipid_run``, also on SIGKILL (``ipid_controller.supervisor``). SIGINT or
+SIGTERM stop the children in order and end ``ipid_run`` with ``interrupted`` and exit status
+130 (the run is incomplete; no metrics), without a traceback at any moment.
 
 Written to ``--out DIR``: ``metrics.json`` (the keys of ``ipid_offline``: ``runs`` with per
 seed ``seed``, ``rmse_m``, ``final_error_m``, ``final_speed_mps``, ... of the live run, each
@@ -23,10 +34,10 @@ import json
 import math
 import os
 from pathlib import Path
+import random
 import shutil
-import signal
-import subprocess
 import sys
+import tempfile
 import time
 from typing import Any, NoReturn, Optional, Sequence
 
@@ -35,11 +46,13 @@ from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loo
 from ipid_controller.core.controller import ControllerConfig, PRESETS
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.scenario import load_scenario, Scenario
+from ipid_controller.supervisor import ChildExited, last_line, STOP, Supervisor
 import numpy as np
 
 PROG = 'ipid_run'
 DEFAULT_SCENARIO = 'paper_tracking.yaml'
 START_TIMEOUT_S = 20.0
+RANDOM_DOMAINS = (140, 229)
 STALL_EXCESS_S = 0.003
 
 
@@ -123,7 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
                         'mean as the offline prediction (default 5)')
     p.add_argument('--no-record', action='store_true', help='do not record a bag')
     p.add_argument('--domain-id', type=_int_in(0, 232), default=None, metavar='N',
-                   help='ROS_DOMAIN_ID of the run (default: $ROS_DOMAIN_ID, else 0)')
+                   help='ROS_DOMAIN_ID of the run; refused when its topics already have '
+                        'publishers there (default: a random free one in '
+                        f'{RANDOM_DOMAINS[0]}-{RANDOM_DOMAINS[1]}, printed)')
     p.add_argument('--quiet', action='store_true', help='no progress lines')
     return p
 
@@ -269,57 +284,100 @@ def loop_model_from(live: dict[str, Any], rate_hz: float) -> LoopModel:
                      stall_max_s=ok(stall_max))
 
 
-# ---------------------------------------------------------------------- ROS side
-def _make_monitor(use_sim_time: bool) -> Any:
-    from geometry_msgs.msg import PointStamped, Vector3Stamped
-    from nav_msgs.msg import Odometry
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from rclpy.qos import qos_profile_sensor_data
+# ---------------------------------------------------------------------- the bag as the monitor
+BAG_TOPICS = ('/ground_truth', '/reference', '/ipid/u', '/ipid/measurement', '/odom')
+
+
+def rec_from_bag(bag: Path) -> dict[str, list]:
+    """
+    The rows ``live_metrics`` needs, from the bag the recorder wrote.
+
+    Receive times are the recorder's (the bag's log times, on its node clock); ``odom`` and
+    ``ipid/u`` are received by another process, as the simulator and the controller see them.
+    """
+    from .bag.reader import BagReader, decode
 
     def s(stamp: Any) -> float:
         return stamp.sec + stamp.nanosec * 1e-9
 
-    class Monitor(Node):
-        """Collects what the metrics need, with receive times on the node clock."""
+    rec: dict[str, list] = {k: [] for k in ('gt', 'ref', 'u', 'meas', 'odom')}
+    with BagReader(bag) as reader:
+        topics = [t for t in BAG_TOPICS if t in reader.topics]
+        for m in reader.messages(topics):
+            msg = decode(m)
+            recv = m.log_time_ns * 1e-9
+            if m.topic == '/ground_truth':
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                rec['gt'].append((s(msg.header.stamp), p.x, p.y, msg.twist.twist.linear.x,
+                                  2.0 * math.atan2(q.z, q.w)))
+            elif m.topic == '/odom':
+                p = msg.pose.pose.position
+                rec['odom'].append((s(msg.header.stamp), recv, p.x, p.y))
+            elif m.topic == '/reference':
+                rec['ref'].append((s(msg.header.stamp), msg.point.x, msg.point.y))
+            elif m.topic == '/ipid/u':
+                v = msg.vector
+                rec['u'].append((s(msg.header.stamp), recv, v.x, v.y, v.z))
+            else:
+                rec['meas'].append((s(msg.header.stamp), msg.point.z, msg.point.x,
+                                    msg.point.y))
+    return rec
 
-        def __init__(self) -> None:
-            super().__init__('ipid_run_monitor', parameter_overrides=[
-                Parameter('use_sim_time', Parameter.Type.BOOL, use_sim_time)])
-            self.rec: dict[str, list] = {k: [] for k in ('gt', 'ref', 'u', 'meas', 'odom')}
-            self.create_subscription(Odometry, 'ground_truth', self._gt, 100)
-            # odom and ipid/u with the QoS the controller and the simulator use (best effort),
-            # so the latencies are what they see
-            self.create_subscription(Odometry, 'odom', self._odom, qos_profile_sensor_data)
-            self.create_subscription(PointStamped, 'reference', self._ref, 100)
-            self.create_subscription(Vector3Stamped, 'ipid/u', self._u,
-                                     qos_profile_sensor_data)
-            self.create_subscription(PointStamped, 'ipid/measurement', self._meas, 100)
 
-        def now_s(self) -> float:
-            return self.get_clock().now().nanoseconds * 1e-9
+# ---------------------------------------------------------------------- ROS side
+WATCHED = {'ipid/u': 'geometry_msgs.msg.Vector3Stamped',
+           'ipid/measurement': 'geometry_msgs.msg.PointStamped',
+           'reference': 'geometry_msgs.msg.PointStamped',
+           'ground_truth': 'nav_msgs.msg.Odometry'}
+# topics that one node each publishes in a run: another publisher is a stray node
+SINGLE_PUBLISHER = ('cmd_vel', 'pose', 'odom', 'ground_truth', 'ipid/u', 'reference')
 
-        def _gt(self, m: Odometry) -> None:
-            p = m.pose.pose.position
-            q = m.pose.pose.orientation
-            self.rec['gt'].append((s(m.header.stamp), p.x, p.y, m.twist.twist.linear.x,
-                                   2.0 * math.atan2(q.z, q.w)))
 
-        def _odom(self, m: Odometry) -> None:
-            p = m.pose.pose.position
-            self.rec['odom'].append((s(m.header.stamp), self.now_s(), p.x, p.y))
+class Watch:
+    """
+    The latest message of a few topics, taken when asked: no callback per message.
 
-        def _ref(self, m: PointStamped) -> None:
-            self.rec['ref'].append((s(m.header.stamp), m.point.x, m.point.y))
+    Its subscriptions (best effort, depth 1) live on a node that no executor spins: the DDS
+    reader keeps the newest sample, :meth:`latest` takes it. That is all ``ipid_run`` needs
+    while the run goes on (the progress line, the end of the run); the metrics come from the
+    bag afterwards.
+    """
 
-        def _u(self, m: Vector3Stamped) -> None:
-            v = m.vector
-            self.rec['u'].append((s(m.header.stamp), self.now_s(), v.x, v.y, v.z))
+    def __init__(self, context: Any, use_sim_time: bool) -> None:
+        import importlib
 
-        def _meas(self, m: PointStamped) -> None:
-            self.rec['meas'].append((s(m.header.stamp), m.point.z, m.point.x, m.point.y))
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rclpy.qos import QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
 
-    return Monitor()
+        self.node = Node('ipid_run_watch', context=context, parameter_overrides=[
+            Parameter('use_sim_time', Parameter.Type.BOOL, use_sim_time)])
+        qos = QoSProfile(depth=1, history=QoSHistoryPolicy.KEEP_LAST,
+                         reliability=QoSReliabilityPolicy.BEST_EFFORT)
+        self.subs = {}
+        for topic, path in WATCHED.items():
+            module, name = path.rsplit('.', 1)
+            cls = getattr(importlib.import_module(module), name)
+            self.subs[topic] = self.node.create_subscription(cls, topic, lambda m: None, qos)
+        self.last: dict[str, Any] = {}
+
+    def latest(self, topic: str) -> Any:
+        """Return the newest message of ``topic`` received since the last call, or None."""
+        sub = self.subs[topic]
+        msg = None
+        with sub.handle:
+            while True:
+                info = sub.handle.take_message(sub.msg_type, sub.raw)
+                if info is None:
+                    break
+                msg = info[0]
+        if msg is not None:
+            self.last[topic] = msg
+        return msg
+
+    def destroy(self) -> None:
+        """Destroy the node."""
+        self.node.destroy_node()
 
 
 def _child_env(domain_id: int) -> dict[str, str]:
@@ -333,55 +391,17 @@ def _child_env(domain_id: int) -> dict[str, str]:
     return env
 
 
-def _last_line(path: Path) -> str:
-    try:
-        lines = [ln.strip() for ln in path.read_text(errors='replace').splitlines()
-                 if ln.strip()]
-    except OSError:
-        return ''
-    errors = [ln for ln in lines if ': error: ' in ln]
-    return (errors or lines or [''])[-1]
-
-
-class Children:
-    """The child processes of a run, stopped in order with SIGINT (then SIGKILL)."""
-
-    def __init__(self, out: Path, env: dict[str, str]) -> None:
-        self.out = out
-        self.env = env
-        self.procs: list[tuple[str, subprocess.Popen, Any]] = []
-
-    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
-        log = open(self.out / f'{name}.log', 'wb')
-        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL)
-        self.procs.append((name, proc, log))
-        return proc
+class Children(Supervisor):
+    """The child processes of a run (``Supervisor``; a child's end is a ``RunError``)."""
 
     def check(self) -> None:
-        for name, proc, _log in self.procs:
-            code = proc.poll()
-            if code is not None:
-                line = _last_line(self.out / f'{name}.log')
-                raise RunError(f'{name} exited with status {code}'
-                               + (f': {line}' if line else ''))
-
-    def stop(self, name: str, timeout_s: float = 5.0) -> None:
-        for n, proc, log in self.procs:
-            if n != name:
-                continue
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout_s)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-            log.close()
-
-    def stop_all(self) -> None:
-        for name, _p, _l in list(reversed(self.procs)):
-            self.stop(name)
+        """Raise ``RunError`` if a child has ended, or a stop signal has arrived."""
+        if STOP.requested:
+            raise KeyboardInterrupt
+        try:
+            super().check()
+        except ChildExited as exc:
+            raise RunError(str(exc)) from None
 
 
 def _set_parameter(node: Any, executor: Any, children: Children, target: str, name: str,
@@ -416,6 +436,79 @@ def _spin_until(executor: Any, cond: Any, timeout_s: float, children: Children) 
     return False
 
 
+def _wait_until(cond: Any, timeout_s: float, children: Children, period_s: float = 0.02
+                ) -> bool:
+    """Poll ``cond`` (no executor) until true or ``timeout_s``; check the children."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        children.check()
+        STOP.event.wait(period_s)
+    return False
+
+
+def _strays(node: Any, own: int = 0) -> list[str]:
+    """Return ``topic (n publishers)`` for run topics with more than ``own`` publishers."""
+    found = []
+    for topic in SINGLE_PUBLISHER:
+        n = node.count_publishers(topic)
+        if n > own:
+            found.append(f'{topic} ({n} publisher{"s" if n > 1 else ""})')
+    return found
+
+
+def _domain_in_use(domain_id: int, settle_s: float) -> list[str]:
+    """What already publishes the run's topics on ``domain_id`` (after ``settle_s`` s)."""
+    import rclpy
+    from rclpy.node import Node
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = None
+    try:
+        node = Node(f'ipid_run_probe_{os.getpid()}', context=context)
+        end = time.monotonic() + settle_s
+        found: list[str] = []
+        while time.monotonic() < end and not found:
+            STOP.event.wait(0.05)
+            if STOP.requested:
+                raise KeyboardInterrupt
+            found = _strays(node)
+        return found
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def choose_domain(requested: Optional[int], settle_s: float = 1.0,
+                  tries: int = 8) -> tuple[int, str]:
+    """
+    Return the run's ROS_DOMAIN_ID and how it was chosen.
+
+    With ``requested`` (``--domain-id``), that domain, unless the run's topics already have
+    publishers there (then ``RunError``). Else a random domain in ``RANDOM_DOMAINS`` where
+    nothing publishes them.
+    """
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if requested is not None:
+        found = _domain_in_use(requested, settle_s)
+        if found:
+            raise RunError(f'domain {requested} is in use: {", ".join(found)} already '
+                           'published by other nodes (stop them, or leave --domain-id out '
+                           'for a free domain)')
+        return requested, 'from --domain-id'
+    rng = random.SystemRandom()
+    for _ in range(tries):
+        domain = rng.randint(*RANDOM_DOMAINS)
+        if not _domain_in_use(domain, settle_s):
+            return domain, (f'random in {RANDOM_DOMAINS[0]}-{RANDOM_DOMAINS[1]}, free; '
+                            '--domain-id N to choose')
+    raise RunError(f'no free ROS domain found in {tries} random tries within '
+                   f'{RANDOM_DOMAINS[0]}-{RANDOM_DOMAINS[1]}; give one with --domain-id')
+
+
 def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: float,
              seed: int, domain_id: int, record: bool, rate_hz: float, use_sim_time: bool,
              quiet: bool, stamp_is_sample: bool = True) -> dict[str, Any]:
@@ -424,94 +517,122 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
+    if _record_topics() is None:
+        raise RunError('the bag recorder (ipid_controller.bag) is not usable: its metrics '
+                       'come from the bag')
+    # without --no-record the bag is kept in out/bag; with it, it is a temporary one
+    bag = out / 'bag' if record else Path(tempfile.mkdtemp(prefix='.live-bag-', dir=out))
+    if not record:
+        bag.rmdir()  # the recorder creates it
     env = _child_env(domain_id)
     children = Children(out, env)
     py = sys.executable
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
-    monitor = None
+    node = watch = None
     try:
-        monitor = _make_monitor(use_sim_time)
+        node = Node('ipid_run', parameter_overrides=[
+            Parameter('use_sim_time', Parameter.Type.BOOL, use_sim_time)])
         executor = SingleThreadedExecutor()
-        executor.add_node(monitor)
-        if record:
-            topics = _record_topics()
-            if topics is not None:
-                children.start('recorder', [py, '-m', 'ipid_controller.bag.cli', 'record',
-                                            '-o', str(out / 'bag')] + topics)
-            elif not quiet:
-                print(f'{PROG}: the bag recorder is not available: not recording')
-        # The controller first: once its ipid/u reaches the monitor (it publishes zero
-        # commands while it waits for a measurement) the monitor sees every step; then the
-        # simulator, whose first pose starts the controller and the reference clock.
+        executor.add_node(node)  # only for the service call below
+        watch = Watch(node.context, use_sim_time)
+        rec_cmd = [py, '-m', 'ipid_controller.bag.cli', 'record', '-o', str(bag)]
+        if use_sim_time:
+            rec_cmd.append('--use-sim-time')
+        children.start('recorder', rec_cmd + _record_topics())
+        # The controller first (it publishes zero commands while it waits for a measurement),
+        # then the simulator, whose first pose starts the controller and the reference clock.
         ctrl_cmd = [py, '-m', 'ipid_controller.controller_node', '--ros-args',
                     '--params-file', str(scenario_path)]
         if use_sim_time:
             ctrl_cmd += ['-p', 'use_sim_time:=true']
         children.start('ipid_controller', ctrl_cmd)
-        rec = monitor.rec
 
         def controller_seen() -> bool:
-            # under sim time the controller does not step before the simulator's /clock
-            found = bool(rec['u']) or (use_sim_time and monitor.count_publishers('ipid/u') > 0)
-            return found and monitor.count_publishers('ipid/measurement') > 0
+            return (node.count_publishers('ipid/u') > 0
+                    and node.count_publishers('ipid/measurement') > 0)
 
-        if not _spin_until(executor, controller_seen, START_TIMEOUT_S, children):
+        if not _wait_until(controller_seen, START_TIMEOUT_S, children):
             raise RunError(f'no ipid/u from the controller within {START_TIMEOUT_S:g} s '
                            '(DDS discovery failed?)')
-        recording = any(name == 'recorder' for name, _p, _l in children.procs)
-        if recording:
-            # the recorder must see the controller's first step with a measurement too
-            # (a bag re-run needs them all)
-            def recorder_ready() -> bool:
-                return (monitor.count_subscribers('ipid/measurement') >= 2
-                        and monitor.count_subscribers('ipid/u') >= 2)
 
-            if not _spin_until(executor, recorder_ready, 10.0, children) and not quiet:
-                print(f'{PROG}: the recorder has not subscribed yet; starting anyway')
+        # the recorder must see the controller's first step with a measurement too
+        # (a bag re-run needs them all): it subscribes besides the watch
+        def recorder_ready() -> bool:
+            return (node.count_subscribers('ipid/measurement') >= 2
+                    and node.count_subscribers('ipid/u') >= 2)
+
+        if not _wait_until(recorder_ready, 10.0, children) and not quiet:
+            print(f'{PROG}: the recorder has not subscribed yet; starting anyway')
         sim_topics = ('pose', 'odom', 'ground_truth')
-        before = {t: monitor.count_subscribers(t) for t in sim_topics}
-        # With a recorder the simulator starts paused: DDS discovery of a new process takes
-        # 0.3 s or, often, about 3 s, and a bag that starts after the controller's first
-        # measurements cannot be played back. It is started once the recorder subscribed.
+        before = {t: node.count_subscribers(t) for t in sim_topics}
+        # The simulator starts paused: DDS discovery of a new process takes 0.3 s or, often,
+        # about 3 s, and a bag that starts after the controller's first measurements cannot
+        # be played back. It is started once the recorder subscribed.
         children.start('sim_unicycle', [py, '-m', 'sim_unicycle.sim_node', '--ros-args',
                                         '--params-file', str(scenario_path),
-                                        '-p', f'noise.seed:={seed}',
-                                        '-p', f'paused:={str(recording).lower()}'])
-        if recording:
-            def recorder_on_sim() -> bool:
-                return all(monitor.count_subscribers(t) > before[t] for t in sim_topics)
+                                        '-p', f'noise.seed:={seed}', '-p', 'paused:=true'])
 
-            if not _spin_until(executor, recorder_on_sim, 15.0, children) and not quiet:
-                print(f'{PROG}: the recorder has not subscribed to the simulator yet; '
-                      'starting anyway')
-            _spin_until(executor, lambda: False, 0.3, children)  # its readers match
-            _set_parameter(monitor, executor, children, 'sim_unicycle', 'paused', False)
-        if not _spin_until(executor, lambda: bool(rec['meas']), START_TIMEOUT_S, children):
+        def recorder_on_sim() -> bool:
+            return all(node.count_subscribers(t) > before[t] for t in sim_topics)
+
+        if not _wait_until(recorder_on_sim, 15.0, children) and not quiet:
+            print(f'{PROG}: the recorder has not subscribed to the simulator yet; '
+                  'starting anyway')
+        _wait_until(lambda: False, 0.3, children)  # its readers match
+        strays = _strays(node, own=1)
+        if strays:
+            raise RunError(f'another node publishes on domain {domain_id}: '
+                           f'{", ".join(strays)}; not starting')
+        _set_parameter(node, executor, children, 'sim_unicycle', 'paused', False)
+        if not _wait_until(lambda: watch.latest('ipid/measurement') is not None,
+                           START_TIMEOUT_S, children):
             raise RunError(f'no measurement reached the controller within {START_TIMEOUT_S:g} '
                            's (DDS discovery failed?)')
-        t_start = rec['meas'][0][0]
+        first = watch.last['ipid/measurement'].header.stamp
+        t_first = first.sec + first.nanosec * 1e-9  # the latest at the time: >= the first
         next_print = 1.0
+        next_check = time.monotonic() + 1.0
         last_progress = time.monotonic()
-        n_u = 0
+        t_u = -math.inf
         while True:
-            executor.spin_once(timeout_sec=0.02)
+            STOP.event.wait(0.05)
             children.check()
-            t = rec['u'][-1][0] - t_start if rec['u'] else 0.0
-            if len(rec['u']) != n_u:
-                n_u, last_progress = len(rec['u']), time.monotonic()
+            msg = watch.latest('ipid/u')
+            if msg is not None:
+                t_u = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 - t_first
+                last_progress = time.monotonic()
             elif time.monotonic() - last_progress > 5.0:
                 raise RunError('the controller stopped publishing ipid/u for 5 s')
-            if t >= next_print and not quiet:
-                print(_progress(t, rec), flush=True)
-                next_print += 1.0
-            if t >= duration_s:
+            if time.monotonic() >= next_check:
+                next_check += 1.0
+                strays = _strays(node, own=1)
+                if strays:
+                    raise RunError(f'another node publishes on domain {domain_id}: '
+                                   f'{", ".join(strays)}; the run is not valid')
+            if t_u >= next_print and not quiet:
+                print(_progress(t_u, watch), flush=True)
+                next_print = math.floor(t_u) + 1.0
+            if t_u >= duration_s:
                 break
-        # Let the last messages arrive, then stop the controller first (final zero Twist).
-        _spin_until(executor, lambda: False, 0.2, children)
+        # Let the last messages arrive, then stop the controller first (final zero Twist),
+        # the simulator, and the recorder last (it closes the bag).
+        _wait_until(lambda: False, 0.2, children)
         children.stop('ipid_controller')
-        _spin_until(executor, lambda: False, 0.2, _NoChildren())
+        time.sleep(0.2)
+        children.stop('sim_unicycle')
+        code = children.stop('recorder', timeout_s=15.0)
+        if code != 0:
+            raise RunError(f'the recorder exited with status {code}: '
+                           f'{last_line(out / "recorder.log")}')
+        with STOP.raising():
+            rec = rec_from_bag(bag)
+        if not rec['meas']:
+            raise RunError(f'the bag {bag} holds no ipid/measurement: the loop never ran')
+        t_start = min(r[0] for r in rec['meas'])
         np.savez_compressed(out / 'live.npz', t_start=t_start,
                             **{k: np.asarray(v, dtype=float) for k, v in rec.items()})
         live = live_metrics(rec, t_start, duration_s, steady_from_s, rate_hz,
@@ -519,15 +640,16 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
         live['t_start'] = t_start
         return live
     finally:
+        STOP.ignore()  # the children are stopped in order, whatever comes now
         children.stop_all()
-        if monitor is not None:
-            monitor.destroy_node()
+        if watch is not None:
+            watch.destroy()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
-
-
-class _NoChildren:
-    def check(self) -> None:
-        pass
+        if not record:
+            shutil.rmtree(bag, ignore_errors=True)
+        STOP.install()
 
 
 def _record_topics() -> Optional[list[str]]:
@@ -539,13 +661,15 @@ def _record_topics() -> Optional[list[str]]:
     return list(dict.fromkeys(list(DEFAULT_TOPICS) + ['/ipid/measurement']))
 
 
-def _progress(t: float, rec: dict[str, list]) -> str:
-    if not rec['ref'] or not rec['gt']:
+def _progress(t: float, watch: Watch) -> str:
+    watch.latest('reference')
+    watch.latest('ground_truth')
+    ref, gt = watch.last.get('reference'), watch.last.get('ground_truth')
+    if ref is None or gt is None:
         return f't={t:5.1f} s  (waiting for the reference)'
-    _s, rx, ry = rec['ref'][-1]
-    gt = rec['gt'][-1]
-    return (f't={t:5.1f} s  error={math.hypot(gt[1] - rx, gt[2] - ry):.3f} m  '
-            f'v={gt[3]:+.2f} m/s')
+    p = gt.pose.pose.position
+    return (f't={t:5.1f} s  error={math.hypot(p.x - ref.point.x, p.y - ref.point.y):.3f} m  '
+            f'v={gt.twist.twist.linear.x:+.2f} m/s')
 
 
 def _fmt(x: Any) -> str:
@@ -591,16 +715,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except RunError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 2
-    # Ctrl-C and SIGTERM stop the run (and its children) cleanly, also when this process was
-    # started with SIGINT ignored (a background job of a non-interactive shell)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    # Ctrl-C and SIGTERM stop the run (and its children, in order) cleanly, also when this
+    # process was started with SIGINT ignored (a background job of a non-interactive shell):
+    # they set a flag the live phase polls, and raise KeyboardInterrupt elsewhere
+    STOP.install()
     try:
-        return _main(args)
+        with STOP.raising():
+            return _main(args)
     except (RunError, ConfigError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        STOP.ignore()
         print(f'{PROG}: interrupted', file=sys.stderr)
         return 130
 
@@ -619,14 +745,6 @@ def _main(args: argparse.Namespace) -> int:
     seed = args.seed
     if seed is None:
         seed = int(scenario.offline.get('seed', sim_p['noise.seed']))
-    if args.domain_id is not None:
-        domain = args.domain_id
-    else:
-        try:
-            domain = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
-        except ValueError:
-            raise RunError(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]!r} is not an '
-                           'integer') from None
     out = Path(args.out) if args.out else Path('runs') / datetime.now().strftime(
         '%Y%m%d-%H%M%S')
     if not args.no_record and (out / 'bag').exists():
@@ -640,14 +758,16 @@ def _main(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise RunError(f'{out}: cannot write ({exc.strerror})') from None
     use_sim_time = bool(sim_p['publish_clock'])
-    if not args.quiet:
-        print(f'{PROG}: {scenario_path} for {duration:g} s, seed {seed}, domain {domain}, '
-              f'output {out}', flush=True)
+    with STOP.deferred():
+        domain, how = choose_domain(args.domain_id)
+    print(f'{PROG}: {scenario_path} for {duration:g} s, seed {seed}, ROS_DOMAIN_ID {domain} '
+          f'({how}), output {out}', flush=True)
     stamp_is_sample = (scenario.controller.get('measurement.type', 'pose') == 'odom'
                        or (scenario.controller.get('measurement.pose_stamp', 'source')
                            == 'source' and not use_sim_time))
-    live = run_live(scen_copy, out, duration, steady, seed, domain, not args.no_record,
-                    config['rate_hz'], use_sim_time, args.quiet, stamp_is_sample)
+    with STOP.deferred():
+        live = run_live(scen_copy, out, duration, steady, seed, domain, not args.no_record,
+                        config['rate_hz'], use_sim_time, args.quiet, stamp_is_sample)
     loop = loop_model_from(live, config['rate_hz'])
     runs = []
     for k in range(args.offline_seeds):

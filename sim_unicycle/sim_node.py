@@ -23,12 +23,27 @@ them). ``initial_pose``, ``cmd_timeout_s`` and ``limits.*`` can change at run ti
 (``initial_pose`` takes effect at the next reset), and so can ``paused``: while it is true the
 robot holds still and nothing is published, so a run can be started (``paused:=false``) once
 every subscriber, e.g. a recorder, is in place; the others are read-only.
+
+Timing: on the system clock (and with ``publish_clock``) the ticks come from a thread of its
+own on absolute CLOCK_MONOTONIC deadlines (``ipid_controller.ticker``, under SCHED_FIFO when
+the system permits it; one line says whether); a tick that wakes late samples the state at
+the time it runs, and ticks missed by up to 10 periods are made up at once, so the rate holds
+on average (more are skipped and reported). Under ``use_sim_time`` the tick is an rcl timer
+on the ROS clock. SIGINT/SIGTERM end the node with exit status 0 at any moment.
 """
 from __future__ import annotations
 
 import math
+from pathlib import Path
 import sys
+import threading
+import time
 from typing import Any, Optional, Sequence
+
+if __name__ == '__main__' or Path(sys.argv[0]).name == 'sim_unicycle':
+    # before the ROS imports (0.2-1 s): a stop signal during them ends the node quietly
+    from ipid_controller.supervisor import STOP
+    STOP.install()
 
 from geometry_msgs.msg import Pose2D, Twist
 from ipid_controller.core.closed_loop import sim_from_params
@@ -37,14 +52,16 @@ from ipid_controller.core.params import SIM_PARAMS
 from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
                                         declare_specs, one_line_error, PARAMETER_ERRORS,
                                         to_python, usage, wants_help)
+from ipid_controller.supervisor import STOP
+from ipid_controller.ticker import RT_PRIORITY, Ticker, try_realtime
 from nav_msgs.msg import Odometry
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
@@ -90,14 +107,23 @@ class SimUnicycle(Node):
         self.n_ignored = 0
         self.n_stale_stops = 0
 
+        self._lock = threading.Lock()  # the model: ticks, commands, parameters, reset
         self.pub_pose = self.create_publisher(Pose2D, 'pose', 10)
         self.pub_odom = self.create_publisher(Odometry, 'odom', 10)
         self.pub_truth = self.create_publisher(Odometry, 'ground_truth', 10)
+        # one instance of each message, filled in every tick (publish copies it)
+        self._m_pose = Pose2D()
+        self._m_odom, self._m_truth = self._odometry_template(), self._odometry_template()
+        self._m_truth.pose.covariance = [0.0] * 36
+        self._cov_std: Optional[tuple[float, float, float]] = None
+        self._m_clock = ClockMsg()
         # best effort: a lost command is superseded 10 ms later, whereas a reliable reader
         # holds every later command until the lost one is resent (~0.2 s measured)
         self.create_subscription(Twist, 'cmd_vel', self._on_cmd, qos_profile_sensor_data)
         self.create_service(Trigger, 'reset', self._on_reset)
 
+        self.timer: Any = None
+        self.ticker: Optional[Ticker] = None
         if self.own_clock:
             if self.get_parameter('use_sim_time').value:
                 self.get_logger().warn('publish_clock is true: the simulator owns time and '
@@ -105,13 +131,21 @@ class SimUnicycle(Node):
             self.pub_clock = self.create_publisher(ClockMsg, '/clock', 10)
             self.sim_t = 0.0
             self.model.reset(self.sim_t)
-            self.timer = self.create_timer(1.0 / (self.rate_hz * self.time_scale), self._tick,
-                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+            period_s = 1.0 / (self.rate_hz * self.time_scale)
         else:
             self.pub_clock = None
             self.sim_t = self._clock_now()
             self.model.reset(self.sim_t)
-            self.timer = self.create_timer(1.0 / self.rate_hz, self._tick)
+            period_s = 1.0 / self.rate_hz
+        self.live = self.own_clock or not self.get_parameter('use_sim_time').value
+        if self.live:
+            self.ticker = Ticker(int(period_s * 1e9), lambda _d, _n: self._tick(),
+                                 clock=time.monotonic_ns, aligned=False, catch_up=True,
+                                 name='sim_tick').start()
+        else:
+            self.timer = self.create_timer(period_s, self._tick)
+        self._missed_reported = 0
+        self._next_check = 0.0
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(
@@ -119,6 +153,32 @@ class SimUnicycle(Node):
             f'{self._noise_std().round(4).tolist()} m'
             + (f', publishing /clock x{self.time_scale:g}' if self.own_clock else '')
             + (', paused' if self.paused else ''))
+        if self.ticker is not None:
+            self.get_logger().info(
+                'tick timer: own thread on CLOCK_MONOTONIC deadlines, '
+                + ('real-time priority (SCHED_FIFO)' if self.ticker.realtime is None else
+                   f'normal priority (SCHED_FIFO not permitted: {self.ticker.realtime})'))
+
+    def housekeeping(self) -> None:
+        """Report missed ticks (call about every 0.1 s)."""
+        now = time.monotonic()
+        if self.ticker is None or now < self._next_check:
+            return
+        self._next_check = now + 1.0
+        if self.ticker.error is not None:
+            raise self.ticker.error
+        missed = self.ticker.n_missed
+        if missed > self._missed_reported:
+            self.get_logger().warn(f'tick timer: {missed - self._missed_reported} ticks '
+                                   f'skipped ({missed} in all): the machine is overloaded',
+                                   throttle_duration_sec=5.0)
+            self._missed_reported = missed
+
+    def destroy_node(self) -> None:
+        """Stop the tick thread, then destroy the node."""
+        if self.ticker is not None:
+            self.ticker.stop()
+        super().destroy_node()
 
     # ------------------------------------------------------------------ time
     def _clock_now(self) -> float:
@@ -141,67 +201,83 @@ class SimUnicycle(Node):
             self.get_logger().warn(f'ignoring non-finite cmd_vel (v={v}, omega={omega}); '
                                    f'{self.n_ignored} so far', throttle_duration_sec=2.0)
             return
-        t = self.now_s()
-        self.model.advance(t)
-        self.model.set_command(v, omega)
-        self.last_cmd_t = t
-        self.n_cmd += 1
+        with self._lock:
+            t = self.now_s()
+            self.model.advance(t)
+            self.model.set_command(v, omega)
+            self.last_cmd_t = t
+            self.n_cmd += 1
 
     def _tick(self) -> None:
         if self.paused:
             return
-        if self.own_clock:
-            self.sim_t += 1.0 / self.rate_hz
-            msg = ClockMsg()
-            msg.clock = _stamp(self.sim_t)
-            self.pub_clock.publish(msg)
-        t = self.now_s()
-        if (self.cmd_timeout_s > 0.0 and self.last_cmd_t is not None
-                and t - self.last_cmd_t > self.cmd_timeout_s
-                and (self.model.v != 0.0 or self.model.omega != 0.0)):
-            self.model.advance(self.last_cmd_t + self.cmd_timeout_s)
-            self.model.set_command(0.0, 0.0)
-            self.n_stale_stops += 1
+        with self._lock:
+            if self.own_clock:
+                self.sim_t += 1.0 / self.rate_hz
+                self._m_clock.clock = _stamp(self.sim_t)
+                self.pub_clock.publish(self._m_clock)
+            t = self.now_s()
+            stale = (self.cmd_timeout_s > 0.0 and self.last_cmd_t is not None
+                     and t - self.last_cmd_t > self.cmd_timeout_s
+                     and (self.model.v != 0.0 or self.model.omega != 0.0))
+            if stale:
+                self.model.advance(self.last_cmd_t + self.cmd_timeout_s)
+                self.model.set_command(0.0, 0.0)
+                self.n_stale_stops += 1
+            state = self.model.advance(t).copy()
+            z = self.noise.sample(state) if self.noise is not None else state.copy()
+            v, omega = float(self.model.v), float(self.model.omega)
+        if stale:
             self.get_logger().warn(f'no cmd_vel for {self.cmd_timeout_s:g} s: stopping',
                                    throttle_duration_sec=2.0)
-        state = self.model.advance(t).copy()
-        z = self.noise.sample(state) if self.noise is not None else state.copy()
-        self._publish(t, state, z)
+        self._publish(t, state, z, v, omega)
 
-    def _publish(self, t: float, state: np.ndarray, z: np.ndarray) -> None:
-        pose = Pose2D()
+    def _publish(self, t: float, state: np.ndarray, z: np.ndarray, v: float,
+                 omega: float) -> None:
+        pose = self._m_pose
         pose.x, pose.y, pose.theta = float(z[0]), float(z[1]), float(z[2])
         self.pub_pose.publish(pose)
         stamp = _stamp(t)
         std = self._noise_std()
         theta_std = self.noise.theta_std if self.noise is not None else 0.0
-        cov = [0.0] * 36
-        cov[0], cov[7], cov[35] = float(std[0] ** 2), float(std[1] ** 2), theta_std ** 2
-        self.pub_odom.publish(self._odometry(stamp, z, cov))
-        self.pub_truth.publish(self._odometry(stamp, state, [0.0] * 36))
+        key = (float(std[0]), float(std[1]), float(theta_std))
+        if key != self._cov_std:  # the std changes only with a measured signal power
+            cov = [0.0] * 36
+            cov[0], cov[7], cov[35] = key[0] ** 2, key[1] ** 2, key[2] ** 2
+            self._m_odom.pose.covariance = cov
+            self._cov_std = key
+        self.pub_odom.publish(self._fill(self._m_odom, stamp, z, v, omega))
+        self.pub_truth.publish(self._fill(self._m_truth, stamp, state, v, omega))
 
-    def _odometry(self, stamp: Any, pose: np.ndarray, cov: Sequence[float]) -> Odometry:
+    @staticmethod
+    def _odometry_template() -> Odometry:
         msg = Odometry()
-        msg.header.stamp = stamp
         msg.header.frame_id = 'odom'
         msg.child_frame_id = 'base_link'
-        msg.pose.pose.position.x = float(pose[0])
-        msg.pose.pose.position.y = float(pose[1])
+        return msg
+
+    @staticmethod
+    def _fill(msg: Odometry, stamp: Any, pose: np.ndarray, v: float, omega: float
+              ) -> Odometry:
+        msg.header.stamp = stamp
+        p = msg.pose.pose
+        p.position.x = float(pose[0])
+        p.position.y = float(pose[1])
         qz, qw = _yaw_quaternion(float(pose[2]))
-        msg.pose.pose.orientation.z = qz
-        msg.pose.pose.orientation.w = qw
-        msg.pose.covariance = list(cov)
-        msg.twist.twist.linear.x = float(self.model.v)
-        msg.twist.twist.angular.z = float(self.model.omega)
+        p.orientation.z = qz
+        p.orientation.w = qw
+        msg.twist.twist.linear.x = v
+        msg.twist.twist.angular.z = omega
         return msg
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
-        t = self.now_s()
-        self.model.reset(t)
-        if self.noise is not None:
-            self.noise.reset()
-        self.last_cmd_t = None
+        with self._lock:
+            t = self.now_s()
+            self.model.reset(t)
+            if self.noise is not None:
+                self.noise.reset()
+            self.last_cmd_t = None
         response.success = True
         response.message = f'reset to {self.model.x0.tolist()} at t={t:.3f} s'
         self.get_logger().info(response.message)
@@ -224,6 +300,10 @@ class SimUnicycle(Node):
 
     def _apply_parameters(self, params: Sequence[Any]) -> None:
         _model, _noise, p = sim_from_params(self._merged([]))
+        with self._lock:
+            self._apply_locked(p)
+
+    def _apply_locked(self, p: dict[str, Any]) -> None:
         self.model.x0 = np.asarray(p['initial_pose'], dtype=float)
         self.model.v_max = p['limits.v_max']
         self.model.omega_max = p['limits.omega_max']
@@ -246,9 +326,16 @@ def main(args: Optional[Sequence[str]] = None) -> int:
                     'topics: cmd_vel (in), pose, odom, ground_truth, /clock (out); '
                     'service: reset'))
         return 0
+    stop = STOP if STOP.installed else STOP.install()
+    if stop.requested:
+        return 0
+    # the whole process (the threads rclpy and DDS start inherit it) under SCHED_FIFO below
+    # the step thread's priority, when permitted: on a busy machine the thread holding the
+    # GIL or delivering a message is not preempted by ordinary processes
+    try_realtime(RT_PRIORITY - 5)
     try:
         check_args(args)
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
         return 1
@@ -256,13 +343,26 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     code = 0
     try:
         node = SimUnicycle()
-        rclpy.spin(node)
+        executor: Any = None
+        if node.live:
+            try:
+                from rclpy.experimental import EventsExecutor
+                executor = EventsExecutor()
+            except ImportError:
+                pass
+        if executor is None:
+            executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not stop.requested:
+            executor.spin_once(timeout_sec=0.1)
+            node.housekeeping()
     except PARAMETER_ERRORS as exc:
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        stop.ignore()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

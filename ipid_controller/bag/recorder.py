@@ -26,6 +26,7 @@ from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.rosqos import dict_to_profile, message_class, profile_to_dict
 from ipid_controller.bag.topics import DEFAULT_TOPICS, EXCLUDED_BY_DEFAULT, resolve_topic
 from ipid_controller.bag.writer import BagWriter
+from ipid_controller.supervisor import stop_process
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
@@ -313,14 +314,7 @@ def start_recorder_process(path: str | os.PathLike[str], topics: Iterable[str] |
 
 def stop_recorder_process(process: subprocess.Popen[Any], timeout_s: float = 10.0) -> int:
     """Stop a recorder subprocess with SIGINT (SIGKILL after ``timeout_s``); return its code."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-    return process.returncode
+    return stop_process(process, timeout_s, signal.SIGINT)
 
 
 __all__ = ['BagRecorder', 'recorder_command', 'run_recorder', 'start_recorder_process',
