@@ -41,6 +41,12 @@ import tempfile
 import time
 from typing import Any, NoReturn, Optional, Sequence
 
+if __name__ == '__main__' or Path(sys.argv[0]).name == 'ipid_run':
+    # before the imports below (numpy, 0.2-1 s): a stop signal during them ends the run
+    # quietly (exit status 130)
+    from ipid_controller.supervisor import STOP
+    STOP.install()
+
 from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
                                               sim_from_params, summarize)
 from ipid_controller.core.controller import ControllerConfig, PRESETS
@@ -290,7 +296,7 @@ BAG_TOPICS = ('/ground_truth', '/reference', '/ipid/u', '/ipid/measurement', '/o
 
 def rec_from_bag(bag: Path) -> dict[str, list]:
     """
-    The rows ``live_metrics`` needs, from the bag the recorder wrote.
+    Return the rows ``live_metrics`` needs, from the bag the recorder wrote.
 
     Receive times are the recorder's (the bag's log times, on its node clock); ``odom`` and
     ``ipid/u`` are received by another process, as the simulator and the controller see them.
@@ -459,7 +465,7 @@ def _strays(node: Any, own: int = 0) -> list[str]:
 
 
 def _domain_in_use(domain_id: int, settle_s: float) -> list[str]:
-    """What already publishes the run's topics on ``domain_id`` (after ``settle_s`` s)."""
+    """Return what already publishes the run's topics on ``domain_id`` (within ``settle_s``)."""
     import rclpy
     from rclpy.node import Node
 
@@ -709,6 +715,10 @@ def report(live: dict[str, Any], offline: dict[str, Any], loop: LoopModel,
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``ipid_run``; return the exit code."""
+    STOP.install()
+    if STOP.requested:
+        print(f'{PROG}: interrupted', file=sys.stderr)
+        return 130
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -718,7 +728,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     # Ctrl-C and SIGTERM stop the run (and its children, in order) cleanly, also when this
     # process was started with SIGINT ignored (a background job of a non-interactive shell):
     # they set a flag the live phase polls, and raise KeyboardInterrupt elsewhere
-    STOP.install()
     try:
         with STOP.raising():
             return _main(args)

@@ -1,0 +1,126 @@
+"""
+SIGINT, SIGTERM and SIGKILL at several moments of every executable's life (issue 10).
+
+``sim_unicycle`` and ``ipid_controller`` end with status 0, ``ipid_run`` with 130 (an
+interrupted run: no metrics), none with a traceback, whether the signal comes during the
+imports (0.2 s), while starting (1 s) or running (3 s, and during ``ipid_run``'s live phase).
+A SIGKILLed ``ipid_run`` leaves no child running.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / 'config' / 'paper_tracking.yaml'
+DOMAIN = random.SystemRandom().randint(100, 139)
+ENV = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+           PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in os.environ.get(
+               'PYTHONPATH', '').split(os.pathsep) if p]), PYTHONUNBUFFERED='1')
+PY = sys.executable
+NODES = {
+    'sim_unicycle': [PY, '-m', 'sim_unicycle.sim_node', '--ros-args', '--params-file',
+                     str(SCENARIO)],
+    'ipid_controller': [PY, '-m', 'ipid_controller.controller_node', '--ros-args',
+                        '--params-file', str(SCENARIO)],
+}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state != 'Z'
+
+
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid``."""
+    found = []
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _signal_after(cmd: list[str], delay_s: float, sig: int, timeout_s: float = 30.0
+                  ) -> tuple[int, str, list[int]]:
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, text=True)
+    try:
+        time.sleep(delay_s)
+        kids = _children(proc.pid)
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, out, kids
+
+
+MOMENTS = [(0.2, signal.SIGINT), (0.2, signal.SIGTERM), (1.0, signal.SIGTERM),
+           (3.0, signal.SIGINT), (3.0, signal.SIGTERM)]
+
+
+@pytest.mark.parametrize('name', sorted(NODES))
+@pytest.mark.parametrize('delay_s,sig', MOMENTS,
+                         ids=[f'{d:g}s-{signal.Signals(s).name}' for d, s in MOMENTS])
+def test_node_stops_cleanly(name, delay_s, sig):
+    code, out, _kids = _signal_after(NODES[name], delay_s, sig)
+    assert 'Traceback' not in out, out
+    assert code == 0, out
+
+
+RUN_MOMENTS = [(0.2, signal.SIGINT), (1.0, signal.SIGTERM), (3.0, signal.SIGINT),
+               (7.0, signal.SIGTERM)]
+
+
+@pytest.mark.parametrize('delay_s,sig', RUN_MOMENTS,
+                         ids=[f'{d:g}s-{signal.Signals(s).name}' for d, s in RUN_MOMENTS])
+def test_run_stops_cleanly_with_its_children(tmp_path, delay_s, sig):
+    cmd = [PY, '-m', 'ipid_controller.run', str(SCENARIO), '--duration', '20', '--out',
+           str(tmp_path / 'run'), '--offline-seeds', '1']
+    code, out, kids = _signal_after(cmd, delay_s, sig)
+    assert 'Traceback' not in out, out
+    assert code == 130 and 'ipid_run: interrupted' in out, out
+    assert not any(_alive(p) for p in kids), out
+    for log in (tmp_path / 'run').glob('*.log'):
+        assert 'Traceback' not in log.read_text(errors='replace'), log
+
+
+def test_sigkill_of_run_leaves_no_child(tmp_path):
+    cmd = [PY, '-m', 'ipid_controller.run', str(SCENARIO), '--duration', '30', '--out',
+           str(tmp_path / 'run'), '--offline-seeds', '1', '--quiet']
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30.0
+        kids: list[int] = []
+        while time.monotonic() < deadline and len(kids) < 3:  # recorder, controller, sim
+            time.sleep(0.1)
+            kids = _children(proc.pid)
+        assert len(kids) == 3, kids
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and any(_alive(p) for p in kids):
+            time.sleep(0.05)
+        assert not any(_alive(p) for p in kids)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in _children(proc.pid):
+            os.kill(pid, signal.SIGKILL)

@@ -1,0 +1,156 @@
+"""The process supervisor, the stop signals and the deadline ticker (no ROS)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+from ipid_controller.supervisor import ChildExited, StopSignals, stop_process, Supervisor
+from ipid_controller.ticker import Ticker
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PY = sys.executable
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie waiting for its reaper does not)."""
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state != 'Z'
+
+
+def test_supervisor_start_check_stop(tmp_path):
+    sup = Supervisor(tmp_path)
+    sup.start('sleeper', [PY, '-c', 'import time; time.sleep(60)'])
+    sup.start('failer', [PY, '-c', 'import sys; print("x: error: bad thing"); sys.exit(3)'])
+    deadline = time.monotonic() + 10.0
+    with pytest.raises(ChildExited, match='failer exited with status 3: x: error: bad thing'):
+        while time.monotonic() < deadline:
+            sup.check()
+            time.sleep(0.02)
+    pid = sup.pids()['sleeper']
+    assert os.getpgid(pid) == pid  # a process group of its own: a terminal Ctrl-C spares it
+    sup.stop_all()
+    assert not _alive(pid)
+    assert sup.names() == ['sleeper', 'failer']
+
+
+def test_stop_process_escalates_to_sigkill():
+    proc = subprocess.Popen([PY, '-c', 'import signal, time\n'
+                             'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+                             'print("ready", flush=True)\ntime.sleep(60)'],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == 'ready'
+    t0 = time.monotonic()
+    assert stop_process(proc, timeout_s=0.5) == -signal.SIGKILL
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_children_die_with_a_sigkilled_parent(tmp_path):
+    """The parent-death signal: SIGKILL of the supervising process ends its children."""
+    parent = textwrap.dedent(f'''
+        import sys, time
+        sys.path.insert(0, {str(REPO)!r})
+        from pathlib import Path
+        from ipid_controller.supervisor import Supervisor
+        sup = Supervisor(Path({str(tmp_path)!r}))
+        for name in ('a', 'b'):
+            sup.start(name, [sys.executable, '-c', 'import time; time.sleep(120)'])
+        print(' '.join(str(p) for p in sup.pids().values()), flush=True)
+        time.sleep(120)
+    ''')
+    proc = subprocess.Popen([PY, '-c', parent], stdout=subprocess.PIPE, text=True)
+    pids = [int(p) for p in proc.stdout.readline().split()]
+    assert len(pids) == 2 and all(_alive(p) for p in pids)
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.05)
+    assert not any(_alive(p) for p in pids)
+
+
+def test_stop_signals_flag_deferred_and_raising():
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        stop = StopSignals().install()
+        called = []
+        stop.on_stop(lambda: called.append(1))
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.01)  # the handler runs between two bytecodes
+        assert stop.requested and stop.signum == signal.SIGTERM and called == [1]
+        with pytest.raises(KeyboardInterrupt):
+            with stop.raising():  # an earlier signal counts
+                pass
+        stop = StopSignals().install()
+        with pytest.raises(KeyboardInterrupt):
+            with stop.raising():
+                with stop.deferred():
+                    os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(0.01)
+                    assert stop.requested  # only the flag in here
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.5)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def test_ticker_grid_cells_and_missed_deadlines():
+    """Aligned deadlines; a call that overruns skips deadlines, each call in its own cell."""
+    calls = []
+    period = 5_000_000
+
+    def fn(deadline: int, now: int) -> None:
+        calls.append((deadline, now))
+        if len(calls) == 5:
+            time.sleep(0.023)  # overrun: 4 more deadlines pass
+
+    t = Ticker(period, fn, clock=time.time_ns, aligned=True, catch_up=False,
+               priority=0).start()
+    time.sleep(0.2)
+    t.stop()
+    assert t.error is None and t.n_calls == len(calls) >= 10
+    assert all(d % period == 0 and now >= d for d, now in calls)
+    cells = [now // period for _d, now in calls]
+    assert len(set(cells)) == len(cells)
+    assert t.n_missed >= 4
+    gaps = [b[0] - a[0] for a, b in zip(calls, calls[1:])]
+    assert max(gaps) >= 5 * period
+
+
+def test_ticker_catch_up_keeps_the_count():
+    """catch_up=True makes up missed deadlines: calls = deadlines passed."""
+    calls = []
+    period = 5_000_000
+
+    def fn(deadline: int, now: int) -> None:
+        calls.append(deadline)
+        if len(calls) == 3:
+            time.sleep(0.03)
+
+    t = Ticker(period, fn, clock=time.monotonic_ns, aligned=False, catch_up=True,
+               priority=0).start()
+    first = t.next_deadline_ns
+    time.sleep(0.2)
+    t_stop = time.monotonic_ns()
+    t.stop()
+    assert t.n_missed == 0
+    assert calls == [first + k * period for k in range(len(calls))]
+    assert calls[-1] >= t_stop - 10 * period  # the 6 periods of the overrun were made up
+
+
+def test_ticker_reports_the_error_of_its_function():
+    def fn(deadline: int, now: int) -> None:
+        raise ValueError('boom')
+
+    t = Ticker(1_000_000, fn, priority=0).start()
+    time.sleep(0.05)
+    assert isinstance(t.error, ValueError) and not t.running
