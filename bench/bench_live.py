@@ -1,13 +1,19 @@
 """
-Live-loop bench: ``ipid_run`` N times over DDS; rate, jitter, latency, live vs offline RMSE.
+Live-loop bench: ``ipid_run`` over DDS beside N CPU hogs; rate, timing, CPU, live vs offline.
 
 Usage::
 
-    python bench/bench_live.py [SCENARIO] [--runs 3] [--duration 20] [--offline-seeds 5]
+    python bench/bench_live.py [SCENARIO] [--hogs 0 2] [--runs 3] [--duration 20]
+        [--offline-seeds 5] [--repo DIR]
 
-Each run uses its own random ROS_DOMAIN_ID (100-230) and seed ``SEED + i``; the table goes to
-stdout and to ``bench/results/live.md``, each run's output (metrics.json, logs, live.npz)
-under ``runs/bench_live/``.
+For each hog count N, N CPU-bound processes (``while True: pass``) run beside ``ipid_run``
+(recording, as ``make run`` does) for ``--runs`` runs with seeds ``SEED + i``, each in its own
+random ROS_DOMAIN_ID (140-229). The CPU share of every process of the run (CPU-seconds per
+wall-second, utime + stime from ``/proc/<pid>/stat``) is measured from the first progress
+line (t = 1 s) to the last but one, i.e. over the live phase. ``--repo DIR`` runs another
+checkout's ``ipid_run`` (to compare before and after). The table goes to stdout and to
+``bench/results/live.md`` (``--results`` another file), each run's output (metrics.json, logs,
+bag) under ``runs/bench_live/``.
 """
 from __future__ import annotations
 
@@ -18,19 +24,23 @@ import os
 from pathlib import Path
 import platform
 import random
+import shutil
 import subprocess
 import sys
+import time
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / 'bench' / 'results'
 
 NOTES = """\
-Columns: rate and period jitter (|period - 10 ms|) from the `ipid/u` stamps (the step times);
+Columns: hogs = CPU-bound processes beside the run; CPU = CPU-seconds per wall-second of each
+process of the run (utime + stime from /proc) over its live phase (t = 1 s to the end);
+rate and period jitter (|period - 10 ms|) from the `ipid/u` stamps (the step times);
 transport = receipt of `odom` by another process minus its stamp (the sample time); command =
 receipt of `ipid/u` minus its stamp (step time -> a Twist published in the same tick reaches
-another process); sim->ctrl->sim = sample time of the measurement a step used -> that step's
-command received (measurement waiting for the tick + step + transport). All best-effort
-subscriptions, as the nodes use.
+another process, the recorder's receipt); sim->ctrl->sim = sample time of the measurement a
+step used -> that step's command received (measurement waiting for the tick + step +
+transport).
 
 What mattered to get the live loop to the offline figures (measured while developing):
 
@@ -51,43 +61,107 @@ What mattered to get the live loop to the offline figures (measured while develo
 """
 
 
+HZ = os.sysconf('SC_CLK_TCK')
+ROLES = (('ipid_run', 'ipid_controller.run'), ('recorder', 'bag.cli'),
+         ('controller', 'controller_node'), ('simulator', 'sim_node'))
+
+
 def _ms(x: float) -> str:
     return f'{x * 1e3:.2f}'
 
 
-def run_once(scenario: Path, duration: float, seed: int, offline_seeds: int, out: Path
-             ) -> dict:
-    """One ``ipid_run``; return its metrics.json."""
-    domain = random.SystemRandom().randint(100, 230)
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONPATH=os.pathsep.join([str(REPO)] + [
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of ``pid`` so far; nan if it is gone."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return float('nan')
+    return (int(fields[11]) + int(fields[12])) / HZ
+
+
+def _family(pid: int) -> dict[str, int]:
+    """The run's processes by role: ipid_run and its children."""
+    found = {'ipid_run': pid}
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            ppid = int(stat.read_text().rsplit(')', 1)[1].split()[1])
+            if ppid != pid:
+                continue
+            cmd = (stat.parent / 'cmdline').read_bytes().replace(b'\0', b' ').decode()
+        except (OSError, ValueError):
+            continue
+        for role, key in ROLES[1:]:
+            if key in cmd:
+                found[role] = int(stat.parent.name)
+    return found
+
+
+def run_once(scenario: Path, duration: float, seed: int, offline_seeds: int, out: Path,
+             repo: Path) -> dict:
+    """One ``ipid_run``; return its metrics.json plus ``cpu`` (share per process)."""
+    domain = random.SystemRandom().randint(140, 229)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
+               PYTHONPATH=os.pathsep.join([str(repo)] + [
                    p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]))
+    if out.exists():
+        shutil.rmtree(out)
     cmd = [sys.executable, '-m', 'ipid_controller.run', str(scenario), '--duration',
-           str(duration), '--seed', str(seed), '--out', str(out), '--no-record', '--quiet',
-           '--domain-id', str(domain), '--offline-seeds', str(offline_seeds)]
-    res = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    if res.returncode != 0:
-        raise SystemExit(f'bench_live: run failed: {(res.stderr or res.stdout).strip()}')
-    return json.loads((out / 'metrics.json').read_text())
+           str(duration), '--seed', str(seed), '--out', str(out), '--domain-id', str(domain),
+           '--offline-seeds', str(offline_seeds)]
+    proc = subprocess.Popen(cmd, env=env, cwd=repo, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    start = end = None
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if line.startswith('t='):
+            t = float(line.split()[0][2:] or line.split()[1])
+            if start is None:
+                fam = _family(proc.pid)
+                start = (time.monotonic(), {r: _cpu_s(p) for r, p in fam.items()})
+            elif t <= duration - 1.0 + 1e-6:
+                end = (time.monotonic(), {r: _cpu_s(p) for r, p in fam.items()})
+    proc.wait()
+    if proc.returncode != 0:
+        raise SystemExit(f'bench_live: run failed: {"".join(lines[-5:]).strip()}')
+    doc = json.loads((out / 'metrics.json').read_text())
+    if start and end and end[0] > start[0]:
+        wall = end[0] - start[0]
+        doc['cpu'] = {r: (end[1][r] - start[1][r]) / wall for r in start[1]}
+        doc['cpu']['total'] = sum(doc['cpu'].values())
+        doc['cpu_window_s'] = wall
+    else:
+        doc['cpu'] = {}
+    return doc
+
+
+def _hogs(n: int) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(n)]
 
 
 def table(rows: list[dict]) -> str:
     """Markdown table of the runs."""
-    head = ('| run | seed | rate (Hz) | jitter p50 / p99 (ms) | max period (ms) | '
+    head = ('| hogs | run | seed | rate (Hz) | jitter p50 / p99 (ms) | max period (ms) | '
             'transport p50 / p99 (ms) | command p50 / p99 (ms) | sim->ctrl->sim p50 / p99 '
-            '(ms) | live RMSE (m) | offline RMSE same seed (m) | offline mean (m) | '
+            '(ms) | CPU ipid_run / recorder / controller / simulator / total (cores) | '
+            'live RMSE (m) | offline RMSE same seed (m) | offline mean (m) | '
             'live / offline mean |')
     lines = [head, '|' + '|'.join(['---'] * (head.count('|') - 1)) + '|']
-    for i, m in enumerate(rows, 1):
+    for m in rows:
         s = m['runs'][0]
+        cpu = m.get('cpu', {})
+        cpu_text = ' / '.join(f'{cpu[r]:.3f}' if r in cpu else '-'
+                              for r in ('ipid_run', 'recorder', 'controller', 'simulator',
+                                        'total'))
         lat = m['latency_s']
         off_mean = m['offline_seeds']['mean_rmse_m']
         lines.append(
-            f'| {i} | {s["seed"]} | {m["rate_hz"]:.2f} | {_ms(m["jitter_p50_s"])} / '
+            f'| {m["hogs"]} | {m["run"]} | {s["seed"]} | {m["rate_hz"]:.2f} | '
+            f'{_ms(m["jitter_p50_s"])} / '
             f'{_ms(m["jitter_p99_s"])} | {_ms(s["live"]["period_s"]["max"])} | '
             f'{_ms(lat["transport"]["p50"])} / {_ms(lat["transport"]["p99"])} | '
             f'{_ms(lat["command"]["p50"])} / {_ms(lat["command"]["p99"])} | '
-            f'{_ms(lat["loop"]["p50"])} / {_ms(lat["loop"]["p99"])} | '
+            f'{_ms(lat["loop"]["p50"])} / {_ms(lat["loop"]["p99"])} | {cpu_text} | '
             f'{s["rmse_m"]:.4f} | {m["offline"]["rmse_m"]:.4f} | {off_mean:.4f} | '
             f'{s["rmse_m"] / off_mean:.2f} |')
     return '\n'.join(lines)
@@ -98,23 +172,41 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog='bench_live', description=__doc__.strip().splitlines()[0])
     p.add_argument('scenario', nargs='?', default=str(REPO / 'config' / 'paper_tracking.yaml'))
     p.add_argument('--runs', type=int, default=3)
+    p.add_argument('--hogs', type=int, nargs='+', default=[0], metavar='N',
+                   help='CPU-bound processes beside the run (one block of runs per value)')
     p.add_argument('--duration', type=float, default=20.0)
     p.add_argument('--seed', type=int, default=1)
     p.add_argument('--offline-seeds', type=int, default=5)
+    p.add_argument('--repo', default=str(REPO), help='checkout whose ipid_run to run')
+    p.add_argument('--results', default=str(RESULTS / 'live.md'), help='table file')
     args = p.parse_args(argv)
-    scenario = Path(args.scenario)
+    scenario = Path(args.scenario).resolve()
+    repo = Path(args.repo).resolve()
     runs_dir = REPO / 'runs' / 'bench_live'
     rows = []
-    for i in range(args.runs):
-        out = runs_dir / f'run{i + 1}'
-        rows.append(run_once(scenario, args.duration, args.seed + i, args.offline_seeds, out))
-        print(f'run {i + 1}: live RMSE {rows[-1]["runs"][0]["rmse_m"]:.4f} m', flush=True)
+    for n_hogs in args.hogs:
+        hogs = _hogs(n_hogs)
+        try:
+            for i in range(args.runs):
+                out = runs_dir / f'hogs{n_hogs}_run{i + 1}'
+                row = run_once(scenario, args.duration, args.seed + i, args.offline_seeds,
+                               out, repo)
+                row['hogs'], row['run'] = n_hogs, i + 1
+                rows.append(row)
+                cpu = row['cpu'].get('total', float('nan'))
+                print(f'hogs {n_hogs} run {i + 1}: {row["rate_hz"]:.2f} Hz, live RMSE '
+                      f'{row["runs"][0]["rmse_m"]:.4f} m, CPU {cpu:.3f} cores', flush=True)
+        finally:
+            for h in hogs:
+                h.kill()
+                h.wait()
     lm = [r['loop'] for r in rows]
     text = '\n'.join([
         '# Live loop over DDS (bench/bench_live.py)',
         '',
         f'{datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}, {platform.node()}, '
-        f'{os.cpu_count()} CPUs, Python {platform.python_version()}; scenario '
+        f'{os.cpu_count()} CPUs (shared with other work unless said otherwise), Python '
+        f'{platform.python_version()}, ipid_run of `{repo}`; scenario '
         f'`{scenario.name}`, {args.duration:g} s per run, steady-state RMSE of the true '
         f'position over t >= {rows[0]["steady_from_s"]:g} s. Offline: `run_closed_loop` with '
         'the LoopModel fitted to each live run (transport '
@@ -128,8 +220,9 @@ def main(argv: list[str] | None = None) -> int:
         '',
         NOTES,
     ])
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / 'live.md').write_text(text, encoding='utf-8')
+    results = Path(args.results)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(text, encoding='utf-8')
     print(text)
     return 0
 
