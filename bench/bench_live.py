@@ -80,7 +80,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def _family(pid: int) -> dict[str, int]:
-    """The run's processes by role: ipid_run and its children."""
+    """Return the run's processes by role: ipid_run and its children."""
     found = {'ipid_run': pid}
     for stat in Path('/proc').glob('[0-9]*/stat'):
         try:
