@@ -591,7 +591,7 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
         _wait_until(lambda: False, 0.3, children)  # its readers match
         strays = _strays(node, own=1)
         if strays:
-            raise RunError(f'another node publishes on domain {domain_id}: '
+            raise RunError(f'domain {domain_id} is in use: other nodes publish '
                            f'{", ".join(strays)}; not starting')
         _set_parameter(node, executor, children, 'sim_unicycle', 'paused', False)
         if not _wait_until(lambda: watch.latest('ipid/measurement') is not None,
@@ -617,7 +617,7 @@ def run_live(scenario_path: Path, out: Path, duration_s: float, steady_from_s: f
                 next_check += 1.0
                 strays = _strays(node, own=1)
                 if strays:
-                    raise RunError(f'another node publishes on domain {domain_id}: '
+                    raise RunError(f'domain {domain_id} is in use: other nodes publish '
                                    f'{", ".join(strays)}; the run is not valid')
             if t_u >= next_print and not quiet:
                 print(_progress(t_u, watch), flush=True)

@@ -288,6 +288,31 @@ def test_live_tracking_matches_offline(tmp_path):
     assert m['mean_rmse_m'] == live['rmse_m'] and 'offline' in live and 'live' in live
 
 
+def test_run_refuses_a_domain_in_use_and_picks_a_free_one(tmp_path):
+    """A stray simulator on the domain asked for: one line, non-zero; by default another."""
+    sim = _start(SIM + ['--ros-args', '-p', 'noise.enabled:=false'])
+    try:
+        time.sleep(1.0)
+        res = subprocess.run(RUN + [str(SCENARIO), '--duration', '1', '--domain-id',
+                                    str(DOMAIN), '--out', str(tmp_path / 'a'), '--no-record'],
+                             env=ENV, capture_output=True, text=True, timeout=60)
+        # found before the children start, or (DDS discovery can take seconds) before the
+        # simulator is unpaused: one error line either way
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert res.returncode == 1 and len(lines) == 1, res.stdout + res.stderr
+        assert f'domain {DOMAIN} is in use' in lines[0] and 'ground_truth' in lines[0], lines
+        assert 'Traceback' not in res.stdout
+        res = subprocess.run(RUN + [str(SCENARIO), '--duration', '2', '--out',
+                                    str(tmp_path / 'b'), '--offline-seeds', '1', '--quiet'],
+                             env=ENV, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stdout + res.stderr
+        first = res.stdout.splitlines()[0]
+        domain = json.loads((tmp_path / 'b' / 'metrics.json').read_text())['domain_id']
+        assert domain != DOMAIN and f'ROS_DOMAIN_ID {domain} (random' in first, first
+    finally:
+        _stop(sim)
+
+
 def test_sim_commands_stale_nonfinite_and_reset(probe):
     """The simulator alone: commands act, NaN is ignored, stale means stop, reset."""
     sim = _start(SIM + ['--ros-args', '-p', 'noise.enabled:=false', '-p', 'cmd_timeout_s:=0.3'])
