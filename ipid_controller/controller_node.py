@@ -71,17 +71,18 @@ a final zero Twist once it is running.
 """
 from __future__ import annotations
 
+# first of all (the ROS imports below take 0.2-1 s): a stop signal during them ends the node
+# quietly
+if __name__ == '__main__' or __import__('os').path.basename(
+        __import__('sys').argv[0]) == 'ipid_controller':
+    from ipid_controller.supervisor import STOP
+    STOP.install()
+
 import math
-from pathlib import Path
 import sys
 import threading
 import time
 from typing import Any, Optional, Sequence
-
-if __name__ == '__main__' or Path(sys.argv[0]).name == 'ipid_controller':
-    # before the ROS imports (0.2-1 s): a stop signal during them ends the node quietly
-    from ipid_controller.supervisor import STOP
-    STOP.install()
 
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PointStamped, Pose2D, Twist, Vector3Stamped

@@ -3,7 +3,7 @@
 
 Starts the ``ipid_bag`` recorder, ``ipid_controller`` and ``sim_unicycle`` (paused until the
 recorder has subscribed) as separate processes on a scenario file, prints one progress line
-per second, then stops the children in order (SIGINT: the controller first, which sends its
+per second, then stops the children in order (SIGTERM: the controller first, which sends its
 final zero Twist; the recorder last, which closes the bag), computes the tracking metrics from
 ground truth in the bag, the control rate, the period jitter and the latencies (receive times:
 the recorder's), runs the offline loop (``run_closed_loop``) for the same scenario and seed
@@ -28,6 +28,13 @@ scenario file, the node logs and, when recording, the bag.
 """
 from __future__ import annotations
 
+# first of all (the imports below take 0.2-1 s): a stop signal during them ends the run
+# quietly (exit status 130)
+if __name__ == '__main__' or __import__('os').path.basename(
+        __import__('sys').argv[0]) == 'ipid_run':
+    from ipid_controller.supervisor import STOP
+    STOP.install()
+
 import argparse
 from datetime import datetime
 import json
@@ -40,12 +47,6 @@ import sys
 import tempfile
 import time
 from typing import Any, NoReturn, Optional, Sequence
-
-if __name__ == '__main__' or Path(sys.argv[0]).name == 'ipid_run':
-    # before the imports below (numpy, 0.2-1 s): a stop signal during them ends the run
-    # quietly (exit status 130)
-    from ipid_controller.supervisor import STOP
-    STOP.install()
 
 from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
                                               sim_from_params, summarize)

@@ -5,7 +5,8 @@ Child processes and stop signals, without ROS (used by ``ipid_run``, the recorde
   the terminal reaches only the parent, which stops them in order) and with a parent-death
   signal (``prctl(PR_SET_PDEATHSIG, SIGTERM)``), so they end even when the parent is killed
   with SIGKILL. :meth:`Supervisor.check` raises :class:`ChildExited` when one has ended;
-  :meth:`Supervisor.stop` stops one with SIGINT, then SIGKILL after a timeout.
+  :meth:`Supervisor.stop` stops one with SIGTERM (which, unlike SIGINT, also ends a Python
+  child still in its start-up without a traceback), then SIGKILL after a timeout.
 - :func:`stop_process` is that stop for any ``Popen``.
 - :class:`StopSignals` turns SIGINT/SIGTERM into a flag (and an event to wait on), so a
   program ends at a point of its choosing instead of wherever a ``KeyboardInterrupt`` lands.
@@ -15,13 +16,14 @@ Child processes and stop signals, without ROS (used by ``ipid_run``, the recorde
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
 from pathlib import Path
 import signal
-import subprocess
 import threading
-from typing import Any, Callable, Iterator, Optional, Sequence
+from typing import Any, Callable, Iterator, Optional, Sequence, TYPE_CHECKING
+
+if TYPE_CHECKING:  # subprocess and ctypes are imported when used: the executables import
+    import subprocess  # this module first of all, to catch a stop signal during start-up
 
 PR_SET_PDEATHSIG = 1
 
@@ -31,14 +33,13 @@ class ChildExited(Exception):
 
 
 def _libc_prctl() -> Optional[Callable[..., int]]:
+    import ctypes
+
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         return libc.prctl
     except (OSError, AttributeError):
         return None
-
-
-_PRCTL = _libc_prctl()
 
 
 def parent_death_preexec(sig: int = signal.SIGTERM) -> Callable[[], None]:
@@ -49,7 +50,7 @@ def parent_death_preexec(sig: int = signal.SIGTERM) -> Callable[[], None]:
     when the child runs it (a race with SIGKILL), the child sends itself ``sig`` at once.
     """
     parent = os.getpid()
-    prctl = _PRCTL
+    prctl = _libc_prctl()  # resolved here: the child only calls it
 
     def preexec() -> None:
         os.setpgid(0, 0)
@@ -64,6 +65,8 @@ def parent_death_preexec(sig: int = signal.SIGTERM) -> Callable[[], None]:
 def stop_process(process: subprocess.Popen[Any], timeout_s: float = 10.0,
                  sig: int = signal.SIGINT) -> int:
     """Stop ``process`` with ``sig`` (SIGKILL after ``timeout_s``); return its exit code."""
+    import subprocess
+
     if process.poll() is None:
         try:
             process.send_signal(sig)
@@ -108,6 +111,8 @@ class Supervisor:
 
     def start(self, name: str, cmd: Sequence[str]) -> subprocess.Popen[Any]:
         """Start ``cmd`` as the child ``name`` (own process group, dies with this process)."""
+        import subprocess
+
         log = open(self.log_dir / f'{name}.log', 'wb')
         try:
             proc = subprocess.Popen(list(cmd), env=self.env, stdout=log,
@@ -137,11 +142,11 @@ class Supervisor:
                                   + (f': {line}' if line else ''))
 
     def stop(self, name: str, timeout_s: float = 5.0) -> Optional[int]:
-        """Stop the child ``name`` with SIGINT (SIGKILL after ``timeout_s``); its code."""
+        """Stop the child ``name`` with SIGTERM (SIGKILL after ``timeout_s``); its code."""
         code = None
         for n, proc, log in self.procs:
             if n == name:
-                code = stop_process(proc, timeout_s)
+                code = stop_process(proc, timeout_s, signal.SIGTERM)
                 log.close()
         return code
 

@@ -33,17 +33,18 @@ on the ROS clock. SIGINT/SIGTERM end the node with exit status 0 at any moment.
 """
 from __future__ import annotations
 
+# first of all (the ROS imports below take 0.2-1 s): a stop signal during them ends the node
+# quietly
+if __name__ == '__main__' or __import__('os').path.basename(
+        __import__('sys').argv[0]) == 'sim_unicycle':
+    from ipid_controller.supervisor import STOP
+    STOP.install()
+
 import math
-from pathlib import Path
 import sys
 import threading
 import time
 from typing import Any, Optional, Sequence
-
-if __name__ == '__main__' or Path(sys.argv[0]).name == 'sim_unicycle':
-    # before the ROS imports (0.2-1 s): a stop signal during them ends the node quietly
-    from ipid_controller.supervisor import STOP
-    STOP.install()
 
 from geometry_msgs.msg import Pose2D, Twist
 from ipid_controller.core.closed_loop import sim_from_params

@@ -54,12 +54,32 @@ def _children(pid: int) -> list[int]:
     return found
 
 
+def _catches_sigterm(pid: int) -> bool:
+    try:
+        status = Path(f'/proc/{pid}/status').read_text()
+    except OSError:
+        return True  # gone: nothing to wait for
+    mask = next(int(ln.split()[1], 16) for ln in status.splitlines()
+                if ln.startswith('SigCgt:'))
+    return bool(mask & (1 << (signal.SIGTERM - 1)))
+
+
 def _signal_after(cmd: list[str], delay_s: float, sig: int, timeout_s: float = 30.0
                   ) -> tuple[int, str, list[int]]:
+    """
+    Send ``sig`` ``delay_s`` after the start; return the code, the output and the children.
+
+    Not before the program's first line has run, though (its SIGTERM handler is in place):
+    until then the interpreter is starting (0.05 s idle, 0.2 s and more beside two CPU hogs)
+    and a signal gets Python's default handling, which no program can change.
+    """
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, text=True)
     try:
         time.sleep(delay_s)
+        deadline = time.monotonic() + 10.0
+        while not _catches_sigterm(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.002)
         kids = _children(proc.pid)
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=timeout_s)
@@ -124,3 +144,34 @@ def test_sigkill_of_run_leaves_no_child(tmp_path):
             proc.wait()
         for pid in _children(proc.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize('name,heavy', [('sim_unicycle', '_rclpy_pybind11'),
+                                        ('ipid_controller', '_rclpy_pybind11'),
+                                        ('ipid_run', '_multiarray_umath')])
+def test_signal_during_the_imports(tmp_path, name, heavy):
+    """
+    The stop handlers are in place before the heavy imports, and a signal then ends quietly.
+
+    The test watches the process from its start and, the moment its SIGTERM handler shows in
+    ``/proc/<pid>/status``, checks that ``heavy`` (rclpy's or numpy's extension) is not loaded
+    yet and sends SIGTERM: that lands in the imports.
+    """
+    cmd = (NODES[name] if name in NODES else
+           [PY, '-m', 'ipid_controller.run', str(SCENARIO), '--out', str(tmp_path / 'run')])
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, text=True)
+    try:
+        deadline = time.monotonic() + 20.0
+        while not _catches_sigterm(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.0005)
+        maps = Path(f'/proc/{proc.pid}/maps').read_text()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert heavy not in maps, f'the handler came after {heavy} was loaded'
+    assert 'Traceback' not in out, out
+    assert proc.returncode == (130 if name == 'ipid_run' else 0), out

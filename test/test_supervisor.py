@@ -9,7 +9,7 @@ import sys
 import textwrap
 import time
 
-from ipid_controller.supervisor import ChildExited, StopSignals, stop_process, Supervisor
+from ipid_controller.supervisor import ChildExited, stop_process, StopSignals, Supervisor
 from ipid_controller.ticker import Ticker
 import pytest
 
@@ -55,7 +55,7 @@ def test_stop_process_escalates_to_sigkill():
 
 def test_children_die_with_a_sigkilled_parent(tmp_path):
     """The parent-death signal: SIGKILL of the supervising process ends its children."""
-    parent = textwrap.dedent(f'''
+    parent = textwrap.dedent(f"""
         import sys, time
         sys.path.insert(0, {str(REPO)!r})
         from pathlib import Path
@@ -65,7 +65,7 @@ def test_children_die_with_a_sigkilled_parent(tmp_path):
             sup.start(name, [sys.executable, '-c', 'import time; time.sleep(120)'])
         print(' '.join(str(p) for p in sup.pids().values()), flush=True)
         time.sleep(120)
-    ''')
+    """)
     proc = subprocess.Popen([PY, '-c', parent], stdout=subprocess.PIPE, text=True)
     pids = [int(p) for p in proc.stdout.readline().split()]
     assert len(pids) == 2 and all(_alive(p) for p in pids)
