@@ -211,6 +211,11 @@ CONTROLLER_NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('controller.preset', '', 'Preset of controller settings used as defaults, which '
               "the file's own keys and -p override ('' none). Read-only.", 'str',
               choices=('',) + PRESET_NAMES),
+    ParamSpec('publish.estimates_every', 1, 'Publish reference, ipid/estimate, ipid/f_hat and '
+              'ipid/alpha_index every N-th controlling step (1: every step, 0: never; '
+              'ipid_run and ipid_bag report need reference). Read-only.', 'int', 0, 1000000),
+    ParamSpec('publish.step_topics', True, 'Publish ipid/measurement every step (ipid_bag '
+              'rerun, report, play --lockstep and ipid_run need it). Read-only.', 'bool'),
 )
 
 #: Parameters rclpy gives every node, not in the tables: passed through, never refused.
