@@ -765,9 +765,8 @@ def _main(args: argparse.Namespace) -> int:
     use_sim_time = bool(sim_p['publish_clock'])
     with STOP.deferred():
         domain, how = choose_domain(args.domain_id)
-    if not args.quiet:
-        print(f'{PROG}: {scenario_path} for {duration:g} s, seed {seed}, ROS_DOMAIN_ID {domain} '
-              f'({how}), output {out}', flush=True)
+    print(f'{PROG}: {scenario_path} for {duration:g} s, seed {seed}, ROS_DOMAIN_ID {domain} '
+          f'({how}), output {out}', flush=True)
     stamp_is_sample = not setup.stamps_on_arrival(use_sim_time)
     with STOP.deferred():
         live = run_live(scen_copy, out, duration, steady, seed, domain, not args.no_record,
