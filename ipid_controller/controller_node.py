@@ -51,6 +51,12 @@ bad dynamic update is rejected with the reason; a good one is applied between tw
 The reference clock starts at the first valid measurement; no valid measurement for
 ``timeouts.measurement_s`` gives a zero Twist and an estimator restart when data returns.
 SIGINT/SIGTERM publish a final zero Twist before the node exits.
+
+Issue 12 (``ipid_controller.node_interfaces``): ``cmd_vel.stamped`` publishes TwistStamped;
+``path`` (nav_msgs/Path, with ``reference.type: path``) and ``goal_pose``
+(geometry_msgs/PoseStamped) switch the reference; services ``~/stop`` and ``~/start``;
+``/diagnostics`` at 1 Hz. While stopped, ``reference`` and the estimates are still published
+(the reference where start resumes it).
 """
 from __future__ import annotations
 
@@ -61,11 +67,13 @@ import threading
 import time
 from typing import Any, Optional, Sequence
 
-from geometry_msgs.msg import PointStamped, Pose2D, Twist, Vector3Stamped
+from geometry_msgs.msg import PointStamped, Pose2D, Vector3Stamped
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.params import CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS
+from ipid_controller.core.params import (CONTROLLER_INTERFACE_PARAMS, CONTROLLER_PARAMS,
+                                         ParamSpec, REFERENCE_PARAMS)
+from ipid_controller.node_interfaces import ControllerInterfaces, REFERENCE_STATUSES
 from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
                                         declare_specs, one_line_error, PARAMETER_ERRORS,
                                         to_python, usage, wants_help)
@@ -93,7 +101,7 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
               "('' none). Read-only.", 'str', choices=('',) + tuple(PRESETS)),
 )
 CORE_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_PARAMS + REFERENCE_PARAMS
-ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + CORE_PARAMS
+ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + CORE_PARAMS + CONTROLLER_INTERFACE_PARAMS
 CORE_NAMES = tuple(s.name for s in CORE_PARAMS)
 
 
@@ -130,7 +138,10 @@ class IpidControllerNode(Node):
         self.n_dropped = 0
         self.n_steps = 0
 
-        self.pub_cmd = self.create_publisher(Twist, 'cmd_vel', 10)
+        # issue 12: cmd_vel (Twist or TwistStamped), path, goal_pose, ~/stop, ~/start,
+        # /diagnostics
+        self.interfaces = ControllerInterfaces(self)
+        self.pub_cmd = self.interfaces.cmd.publisher
         self.pub_u = self.create_publisher(Vector3Stamped, 'ipid/u', 10)
         self.pub_meas = self.create_publisher(PointStamped, 'ipid/measurement', 10)
         self.pub_ref = self.create_publisher(PointStamped, 'reference', 10)
@@ -167,6 +178,8 @@ class IpidControllerNode(Node):
 
     def _on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
+        if msg.header.frame_id:  # issue 12: paths and goals must be in this frame
+            self.interfaces.measurement_frame = msg.header.frame_id
         self._offer(msg.header.stamp, p.x, p.y)
 
     def _offer(self, stamp: Any, x: float, y: float) -> None:
@@ -234,12 +247,14 @@ class IpidControllerNode(Node):
             self._fresh = False
         if pending is not None:
             self._swap(pending)
+        self.interfaces.apply_pending(self.controller, self.core_time)  # issue 12
         m = None
         if taken is not None:
             _ns, stamp, x, y = taken
             m = Measurement(self.core_time(stamp), x, y)
         out = self.controller.step(t_now, m)
         self.n_steps += 1
+        self.interfaces.record_step(now, t_now, out, None if m is None else m.stamp)  # issue 12
         self._publish(now, t_now, out, taken, m)
         if out.status != self._status:
             log = self.get_logger()
@@ -250,6 +265,8 @@ class IpidControllerNode(Node):
                 log.info('measurements received: controlling')
             elif out.status == 'reset':
                 log.warn('non-finite command: estimators restarted')
+            elif out.status == 'no_path':  # issue 12
+                log.info('reference.type path: zero command until a path arrives on path')
             self._status = out.status
 
     def _swap(self, config: ControllerConfig) -> None:
@@ -265,10 +282,7 @@ class IpidControllerNode(Node):
 
     def _publish(self, now: Any, t_now: float, out: StepOutput, taken: Optional[tuple],
                  m: Optional[Measurement]) -> None:
-        cmd = Twist()
-        cmd.linear.x = out.v
-        cmd.angular.z = out.omega
-        self.pub_cmd.publish(cmd)
+        self.interfaces.cmd.publish(out.v, out.omega, now)  # issue 12: maybe stamped
         u = Vector3Stamped()
         u.header.stamp = now
         u.vector.x, u.vector.y, u.vector.z = out.xi, out.omega, out.v
@@ -279,7 +293,7 @@ class IpidControllerNode(Node):
             pm.header.frame_id = 'odom'
             pm.point.x, pm.point.y, pm.point.z = m.x, m.y, t_now
             self.pub_meas.publish(pm)
-        if out.status != 'ok':
+        if out.status not in REFERENCE_STATUSES:  # issue 12: also while stopped
             return
         t_apply_ns = (Time.from_msg(now).nanoseconds
                       + int(round(self.config['delay.command_s'] * 1e9)))
@@ -307,8 +321,8 @@ class IpidControllerNode(Node):
         self.pub_alpha.publish(Int32(data=int(out.alpha_index)))
 
     def publish_zero(self) -> None:
-        """Publish a zero Twist (used at shutdown)."""
-        self.pub_cmd.publish(Twist())
+        """Publish a zero command (used at shutdown)."""
+        self.interfaces.cmd.publish(0.0, 0.0, self.get_clock().now().to_msg())  # issue 12
 
     # ------------------------------------------------------------------ parameters
     def _merged(self, params: Sequence[Any]) -> dict[str, Any]:
@@ -341,8 +355,9 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the controller node until SIGINT/SIGTERM; return the exit code."""
     if wants_help(args):
         print(usage('ipid_controller', __doc__.strip().splitlines()[0], ALL_PARAMS,
-                    'topics: pose or odom (in); cmd_vel, reference, ipid/u, ipid/measurement, '
-                    'ipid/estimate, ipid/f_hat, ipid/alpha_index (out)'))
+                    'topics: pose or odom, path, goal_pose (in); cmd_vel, reference, ipid/u, '
+                    'ipid/measurement, ipid/estimate, ipid/f_hat, ipid/alpha_index, '
+                    '/diagnostics (out); services: ~/stop, ~/start'))
         return 0
     try:
         check_args(args)

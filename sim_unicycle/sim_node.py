@@ -3,7 +3,8 @@
 
 Topics (relative names, so namespaces and remapping work):
 
-- subscribes ``cmd_vel`` (geometry_msgs/Twist, best-effort QoS, which matches reliable and
+- subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel.stamped``,
+  best-effort QoS, which matches reliable and
   best-effort publishers): ``linear.x`` = v (m/s), ``angular.z`` = omega (rad/s). The model
   is integrated exactly up to the arrival time of each command, which then acts from that
   instant on. Non-finite commands are ignored (throttled warning); the command is
@@ -34,6 +35,7 @@ from geometry_msgs.msg import Pose2D, Twist
 from ipid_controller.core.closed_loop import sim_from_params
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.params import SIM_PARAMS
+from ipid_controller.node_interfaces import create_cmd_vel_subscription
 from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
                                         declare_specs, one_line_error, PARAMETER_ERRORS,
                                         to_python, usage, wants_help)
@@ -95,7 +97,9 @@ class SimUnicycle(Node):
         self.pub_truth = self.create_publisher(Odometry, 'ground_truth', 10)
         # best effort: a lost command is superseded 10 ms later, whereas a reliable reader
         # holds every later command until the lost one is resent (~0.2 s measured)
-        self.create_subscription(Twist, 'cmd_vel', self._on_cmd, qos_profile_sensor_data)
+        # issue 12: Twist or, with cmd_vel.stamped, TwistStamped
+        create_cmd_vel_subscription(self, p['cmd_vel.stamped'], self._on_cmd,
+                                    qos_profile_sensor_data)
         self.create_service(Trigger, 'reset', self._on_reset)
 
         if self.own_clock:

@@ -24,6 +24,7 @@ import numpy as np
 from .controller import Controller, ControllerConfig, Measurement
 from .errors import ConfigError
 from .params import SIM_PARAMS, validate
+from .references import Reference
 from .unicycle import NoiseModel, Unicycle
 
 
@@ -73,8 +74,8 @@ def sim_from_params(flat: Mapping[str, Any], seed: Optional[int] = None
 
 def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[str, Any],
                     duration_s: float = 20.0, seed: int = 0,
-                    loop: LoopModel = LoopModel(), preset: Optional[str] = None
-                    ) -> dict[str, np.ndarray]:
+                    loop: LoopModel = LoopModel(), preset: Optional[str] = None,
+                    reference: Optional[Reference] = None) -> dict[str, np.ndarray]:
     """
     Run the loop; return time series (one row per controller tick) and the noise samples.
 
@@ -82,11 +83,14 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
     first), ``ref`` (n, 2), ``est_p``, ``est_dp`` (n, 2), ``theta_hat``, ``f_hat`` (n, 2),
     ``alpha_index``, ``v``, ``omega``, ``xi``, ``status`` (str), ``applied_v`` (the v acting
     on the robot at the tick), ``noise_t``, ``noise`` (m, 2: measurement minus truth).
+    ``reference`` replaces the parameters' reference from t = 0 (as a path the node receives).
     """
     if not duration_s > 0:
         raise ConfigError(f'duration must be > 0, got {duration_s!r}')
     config = ControllerConfig.from_params(controller_params, preset=preset)
     ctrl = Controller(config)
+    if reference is not None:  # issue 12
+        ctrl.set_reference(reference, 0.0)
     model, noise, sp = sim_from_params(sim_params, seed=seed)
     rng = np.random.default_rng(seed + 7919)
     ts_ctrl = 1.0 / config['rate_hz']
@@ -116,8 +120,6 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
     noise_t, noise_v = [], []
     pending: Optional[Measurement] = None
     last_meas = np.full(2, np.nan)
-    t_start: Optional[float] = None
-    reference = config.reference
     while events:
         t, _prio, _s, (kind, payload) = heapq.heappop(events)
         state = model.advance(t)
@@ -136,14 +138,13 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
             if m is not None:
                 last_meas = np.array([m.x, m.y])
             out = ctrl.step(t, m)
-            if t_start is None and ctrl.t_start is not None:
-                t_start = ctrl.t_start
             push(t + loop.cmd_latency_s, 0, ('apply', (out.v, out.omega)))
-            ref_t = 0.0 if t_start is None else t - t_start
+            origin = ctrl.reference_origin  # the first measurement, or the injected t = 0
+            ref_t = 0.0 if origin is None else t - origin
             rows['t'].append(t)
             rows['truth'].append(state.copy())
             rows['meas'].append(last_meas.copy())
-            rows['ref'].append(reference.position(ref_t))
+            rows['ref'].append(ctrl.reference.position(ref_t))
             rows['est_p'].append(out.est_p)
             rows['est_dp'].append(out.est_dp)
             rows['theta_hat'].append(out.theta_hat)

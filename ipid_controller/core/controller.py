@@ -76,7 +76,9 @@ class StepOutput:
     v: float
     omega: float
     xi: float
-    status: str  # 'ok', 'waiting' (no measurement yet), 'timeout', 'invalid_time'
+    # 'ok', 'waiting' (no measurement yet), 'timeout', 'invalid_time', 'reset', and (issue 12)
+    # 'stopped' (stop() until start()), 'no_path' (reference.type path, no path received yet)
+    status: str
     t_ref: float = 0.0
     ref_p: np.ndarray = field(default_factory=lambda: np.zeros(2))
     ref_dp: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -133,6 +135,17 @@ class ControllerConfig:
         return self.values[name]
 
 
+def same_reference(a: Reference, b: Reference) -> bool:
+    """Whether two references are the same trajectory (same type and parameters)."""
+    if type(a) is not type(b):
+        return False
+    va = {k: v for k, v in vars(a).items() if not k.startswith('_')}
+    vb = {k: v for k, v in vars(b).items() if not k.startswith('_')}
+    if va.keys() != vb.keys():
+        return False
+    return all(np.array_equal(np.asarray(va[k]), np.asarray(vb[k])) for k in va)
+
+
 class Controller:
     """The streaming controller step (see module docstring)."""
 
@@ -168,12 +181,15 @@ class Controller:
         restarts from its next measurement.
         """
         old = self.config.values
+        kept = self._interface_state(config)  # issue 12: topic reference, stop
         stateful = any(old[k] != config.values[k] for k in old
                        if k.startswith(self._STATEFUL_PREFIXES))
         if stateful:
             self.__init__(config)
+            self._restore_interface_state(kept)  # issue 12
             return False
         self._read_config(config)
+        self._restore_interface_state(kept)  # issue 12
         return True
 
     def _read_config(self, config: ControllerConfig) -> None:
@@ -200,6 +216,7 @@ class Controller:
         self.holding = False
         self.timed_out = False
         self.dropped = 0
+        self._init_interface_state()  # issue 12
         self._restart_estimators()
 
     def _restart_estimators(self) -> None:
@@ -290,6 +307,9 @@ class Controller:
         if t_now - self.last_stamp > self.config['timeouts.measurement_s']:
             self.timed_out = True
             return self._zero(t_now, 'timeout', accepted)
+        idle = self._idle_status(t_now)  # issue 12: stopped, or no path yet
+        if idle is not None:
+            return self._idle(t_now, idle, accepted)
         out = self._control(t_now, dt, accepted)
         if not (math.isfinite(out.v) and math.isfinite(out.omega)):
             self._restart_estimators()
@@ -315,7 +335,7 @@ class Controller:
     def _control(self, t_now: float, dt: float, accepted: bool) -> StepOutput:
         c = self.config.values
         t_apply = t_now + c['delay.command_s']
-        t_ref = t_apply - self.t_start
+        t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         p, dp, f, theta = self._estimate(t_apply)
         rp, rdp, rddp = self.reference.evaluate(t_ref)
         v_max, w_max, xi_max = c['limits.v_max'], c['limits.omega_max'], c['limits.xi_max']
@@ -360,6 +380,83 @@ class Controller:
                           status='ok', t_ref=t_ref, ref_p=rp, ref_dp=rdp, est_p=np.array(p),
                           est_dp=np.array(dp), theta_hat=wrap_angle(theta), f_hat=self.f_hat,
                           alpha_index=idx, measurement_accepted=accepted)
+
+    # ------------------------------------------------------------------ issue 12: references
+    # from topics, stop and start. The node calls these between two steps (never during one).
+    def set_reference(self, reference: Reference, t0: Optional[float] = None) -> None:
+        """
+        Track ``reference`` from core time ``t0`` on (None: from the next step's ``t_now``).
+
+        It replaces the parameters' reference (a path or goal received by the node) until
+        another ``set_reference`` or a change of the ``reference.*`` parameters; other
+        parameter changes keep it. The estimates are kept.
+        """
+        self.reference = reference
+        self.t_ref0 = t0
+        self._origin_next_step = t0 is None
+        self._topic_reference = True
+        self.holding = False
+
+    def stop(self) -> None:
+        """Command zero from the next step on (status ``stopped``) until ``start``."""
+        self.stopped = True
+
+    def start(self, t0: Optional[float] = None) -> None:
+        """Leave ``stop``; restart the current reference from ``t0`` (None: the next step)."""
+        self.stopped = False
+        self.t_ref0 = t0
+        self._origin_next_step = t0 is None
+        self.holding = False
+
+    @property
+    def reference_origin(self) -> Optional[float]:
+        """Core time at which the reference's time is 0 (None before it is known)."""
+        return self.t_start if self.t_ref0 is None else self.t_ref0
+
+    def _init_interface_state(self) -> None:
+        self.t_ref0: Optional[float] = None
+        self._origin_next_step = False
+        self._topic_reference = False
+        self.stopped = False
+
+    def _interface_state(self, config: ControllerConfig) -> Optional[tuple]:
+        """What ``reconfigure`` to ``config`` keeps: the topic reference unless replaced."""
+        keep_ref = self._topic_reference and same_reference(self.config.reference,
+                                                            config.reference)
+        return (keep_ref, self.reference, self.t_ref0, self._origin_next_step, self.stopped,
+                self._topic_reference)
+
+    def _restore_interface_state(self, kept: tuple) -> None:
+        keep_ref, reference, t_ref0, next_step, stopped, _topic = kept
+        self.stopped = stopped
+        if keep_ref:
+            self.reference, self.t_ref0, self._origin_next_step = reference, t_ref0, next_step
+            self._topic_reference = True
+        elif _topic:  # the reference parameters changed: theirs, from the next step
+            self.t_ref0, self._origin_next_step, self._topic_reference = None, True, False
+
+    def _idle_status(self, t_now: float) -> Optional[str]:
+        if self._origin_next_step:
+            self.t_ref0, self._origin_next_step = t_now, False
+        if self.stopped:
+            return 'stopped'
+        if getattr(self.reference, 'awaiting', False):
+            return 'no_path'
+        return None
+
+    def _idle(self, t_now: float, status: str, accepted: bool) -> StepOutput:
+        """Zero command, the estimators running; stopped: the reference where start resumes it."""
+        t_apply = t_now + self.config['delay.command_s']
+        p, dp, f, theta = self._estimate(t_apply)
+        self.v = 0.0
+        self.holding = False
+        self.inputs.push(t_apply, np.zeros(2))
+        self.commands.push(t_apply, np.zeros(2))
+        rp = self.reference.evaluate(0.0)[0] if status == 'stopped' else np.zeros(2)
+        return StepOutput(t=t_now, v=0.0, omega=0.0, xi=0.0, status=status, t_ref=0.0,
+                          ref_p=np.asarray(rp, dtype=float), est_p=np.array(p),
+                          est_dp=np.array(dp), theta_hat=wrap_angle(theta),
+                          f_hat=np.asarray(f, dtype=float), measurement_accepted=accepted)
 
     def _update_hold(self, static: bool, error_m: float) -> None:
         """Goal hold with hysteresis, only for a stationary reference."""

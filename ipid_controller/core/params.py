@@ -107,7 +107,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
 
 REFERENCE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('reference.type', 'sinusoid', 'Reference type.', 'str',
-              choices=('sinusoid', 'point', 'circle', 'lemniscate', 'waypoints')),
+              choices=('sinusoid', 'point', 'circle', 'lemniscate', 'waypoints', 'path')),
     _f('reference.x.offset', 0.0, 'Sinusoid: x offset (m).'),
     _f('reference.x.amplitude', 1.0, 'Sinusoid: x amplitude (m).'),
     _f('reference.x.frequency', 2.0, 'Sinusoid: x angular frequency (rad/s).'),
@@ -130,6 +130,27 @@ REFERENCE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('reference.waypoints.points', [0.0, 0.0, 1.0, 0.0, 1.0, 1.0],
               'Waypoints: flat list [x0, y0, x1, y1, ...] (m).', 'float_list'),
     _f('reference.waypoints.speed', 0.3, 'Waypoints: speed along the path (m/s).', 1e-6),
+    # issue 12: reference.type path follows nav_msgs/Path on the topic path
+    _f('reference.path.speed_mps', 0.3, 'Path: cruise speed (m/s) along a path whose pose '
+       'stamps do not strictly increase (a timed path keeps its own timing). Applies to the '
+       'next path received.', 1e-3, 10.0),
+    _f('reference.path.accel_mps2', 0.5, 'Path: peak acceleration (m/s^2) of the smooth '
+       'speed ramps from rest and back to rest along such a path.', 1e-3, 100.0),
+)
+
+#: The controller node's interface parameters (issue 12), all read-only: not the core's.
+CONTROLLER_INTERFACE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('cmd_vel.stamped', False, 'Publish cmd_vel as geometry_msgs/TwistStamped '
+              '(header.stamp = the step time, frame_id = cmd_vel.frame_id), as Jazzy\'s '
+              'diff_drive_controller takes it; false: geometry_msgs/Twist. Read-only.', 'bool'),
+    ParamSpec('cmd_vel.frame_id', 'base_link', 'header.frame_id of a stamped cmd_vel. '
+              'Read-only.', 'str'),
+    _f('diagnostics.period_s', 1.0, 'Period (s) of the diagnostic_msgs/DiagnosticArray on '
+       '/diagnostics. Read-only.', 0.1, 60.0),
+    _f('diagnostics.rate_warn_ratio', 0.95, 'Diagnostics WARN when the achieved step rate '
+       'falls below this fraction of rate_hz. Read-only.', 0.0, 1.0),
+    _f('diagnostics.no_measurement_error_s', 5.0, 'Diagnostics ERROR when no measurement has '
+       'arrived this long (s) after the first step. Read-only.', 0.1, 3600.0),
 )
 
 SIM_PARAMS: tuple[ParamSpec, ...] = (
@@ -161,6 +182,8 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
               'starts the run, e.g. once a recorder has subscribed.', 'bool'),
     _f('time_scale', 1.0, 'Simulated seconds per wall-clock second when publish_clock is true.',
        0.01, 100.0),
+    ParamSpec('cmd_vel.stamped', False, 'Subscribe cmd_vel as geometry_msgs/TwistStamped '
+              '(as a Jazzy diff_drive_controller) instead of geometry_msgs/Twist.', 'bool'),
 )
 
 

@@ -3,7 +3,7 @@ Reference trajectories with analytic first and second derivatives.
 
 Built from a plain dict, the shape a ROS 2 parameter YAML gives (``reference:`` section)::
 
-    type: sinusoid          # sinusoid | point | circle | lemniscate | waypoints
+    type: sinusoid          # sinusoid | point | circle | lemniscate | waypoints | path
     x: {offset: 0.0, amplitude: 1.0, frequency: 2.0, phase: 0.0}   # frequency in rad/s
     y: {offset: 0.0, amplitude: 1.0, frequency: 0.5, phase: 0.0}
     point: [4.0, 1.0]
@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import ConfigError
 
-REFERENCE_TYPES = ('sinusoid', 'point', 'circle', 'lemniscate', 'waypoints')
+REFERENCE_TYPES = ('sinusoid', 'point', 'circle', 'lemniscate', 'waypoints', 'path')
 
 
 class Reference:
@@ -239,6 +239,9 @@ def reference_from_dict(d: Mapping[str, Any], prefix: str = 'reference') -> Refe
                         phase=tuple(ph))
     if kind == 'point':
         return Point(point=_pair(d.get('point', [4.0, 1.0]), f'{prefix}.point'))
+    if kind == 'path':  # issue 12: nav_msgs/Path on a topic; zero command until the first one
+        from .path_reference import AwaitingPath
+        return AwaitingPath()
     if not isinstance(sub, Mapping):
         raise ConfigError(f'{prefix}.{kind} must be a mapping, got {sub!r}')
     n = f'{prefix}.{kind}'
