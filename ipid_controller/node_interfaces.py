@@ -159,8 +159,8 @@ class ControllerInterfaces:
     def _frame_ok(self, topic: str, frame_ids: list[str]) -> bool:
         for f in frame_ids:
             if f and f != self.measurement_frame:
-                self._reject(topic, 'frame', f'frame_id {f!r} is not the measurement\'s '
-                             f'{self.measurement_frame!r}')
+                self._reject(topic, 'frame', f'frame_id {f!r} is not the measurement '
+                             f'frame {self.measurement_frame!r}')
                 return False
         return True
 

@@ -1,6 +1,8 @@
 """
-Live tests of issue 12's interfaces over DDS: stamped cmd_vel, path and goal references with
-their bad input, ~/stop and ~/start, /diagnostics levels.
+Live tests of issue 12's interfaces over DDS.
+
+Stamped cmd_vel, path and goal references with their bad input, ~/stop and ~/start,
+/diagnostics levels.
 
 ``sim_unicycle`` and ``ipid_controller`` run as subprocesses with ``ROS_DOMAIN_ID`` random in
 100-230 and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; the test's node runs in a private
@@ -121,7 +123,7 @@ class Probe:
                 and (not status or _kv(d)['status'] == status)][0]
 
     def at_rest_near(self, x: float, y: float, tol: float) -> bool:
-        """The last 5 ground-truth samples within ``tol`` of (x, y) with v == 0."""
+        """Return whether the last 5 ground-truth samples are near (x, y) and at rest."""
         last = self.gt[-5:]
         return len(last) == 5 and all(
             math.hypot(g[1] - x, g[2] - y) < tol and g[3] == 0.0 for g in last)
@@ -145,6 +147,8 @@ def probe():
 
 def test_diagnostics_levels_stamped_cmd_vel_and_stop_start(probe):
     """
+    Check the diagnostics levels, stamped cmd_vel, ~/stop and ~/start on one pair of nodes.
+
     Controller alone: diagnostics ERROR (no measurement after 5 s); with the (stamped)
     simulator: OK, stamped commands stamped with the step time drive the robot; ~/stop gives
     zero and the reference at its start; ~/start restarts the reference from now; the
@@ -240,6 +244,8 @@ def _goal(x: float, y: float, frame: str = 'odom') -> PoseStamped:
 
 def test_path_then_goal_reached_at_rest_and_bad_input_rejected(probe):
     """
+    Follow a path, then a goal, to rest; reject bad paths and goals.
+
     ``reference.type: path``: zero (status no_path) until a path; bad paths and goals are
     rejected naming the fault and change nothing; an arc-length path is followed to rest at
     its last pose; a goal_pose is then reached within 0.03 m at rest.

@@ -1,22 +1,23 @@
 """
-Pure-core tests of issue 12: the path reference, the reference API of the controller, stop and
-start, and the loop statistics behind ``/diagnostics`` (no ROS).
+Pure-core tests of issue 12, no ROS.
+
+The path reference, the reference API of the controller, stop and start, and the loop
+statistics behind ``/diagnostics``.
 """
 from __future__ import annotations
 
+from pathlib import Path
 import time
 
 from ipid_controller.core.closed_loop import metrics, run_closed_loop
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
 from ipid_controller.core.diagnostics import ERROR, LoopStats, OK, WARN
 from ipid_controller.core.path_reference import (AwaitingPath, check_goal, path_from_poses,
-                                                 PathError, PathReference, SpeedProfile)
+                                                 PathError, SpeedProfile)
 from ipid_controller.core.references import Point, reference_from_dict, Sinusoid
 import numpy as np
 import pytest
 import yaml
-
-from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = yaml.safe_load((REPO / 'config' / 'paper_tracking.yaml').read_text())
@@ -108,15 +109,15 @@ def test_arc_length_path_starts_and_ends_at_rest_with_a_smooth_speed_profile():
     mid = (t > prof.ramp_s + 0.5) & (t < ref.duration_s - prof.ramp_s - 0.5)
     assert 0.3 < np.median(speed[mid]) < 0.45 and np.max(speed) < 0.6
     # the profile itself: peak s'' is the acceleration asked for
-    _s, ds, dds = prof.eval(np.linspace(0, prof.duration_s, 100001))
+    _s, ds, dds = prof.at(np.linspace(0, prof.duration_s, 100001))
     assert np.max(np.abs(dds)) == pytest.approx(0.5, rel=1e-3) and np.max(ds) == 0.4
 
 
 def test_short_arc_length_path_slows_down_to_stay_within_the_acceleration():
     prof = SpeedProfile.design(0.1, 1.0, 0.5)
     assert prof.speed < 1.0
-    _s, _ds, dds = prof.eval(np.linspace(0, prof.duration_s, 20001))
-    s_end = prof.eval(prof.duration_s)[0]
+    _s, _ds, dds = prof.at(np.linspace(0, prof.duration_s, 20001))
+    s_end = prof.at(prof.duration_s)[0]
     assert float(s_end) == pytest.approx(0.1) and np.max(np.abs(dds)) <= 0.5 * (1 + 1e-3)
 
 
@@ -219,8 +220,10 @@ def test_goal_point_stabilises_at_rest_offline():
 
 def test_path_sampled_at_10_hz_tracks_as_the_parameter_sinusoid():
     """
-    The paper's sinusoid as a timed nav_msgs/Path sampled at 10 Hz, against the same
-    reference from parameters: offline closed loop, same seeds, RMSE within 10 %.
+    Track the paper's sinusoid as a timed path sampled at 10 Hz as from parameters.
+
+    Offline closed loop, the same seeds, the tracking RMSE within 10 % of the sinusoid given
+    as parameters.
     """
     stamps = np.arange(0.0, 25.0 + 1e-9, 0.1)
     sinusoid = reference_from_dict(CTRL['reference'])

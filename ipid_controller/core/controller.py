@@ -420,7 +420,7 @@ class Controller:
         self.stopped = False
 
     def _interface_state(self, config: ControllerConfig) -> Optional[tuple]:
-        """What ``reconfigure`` to ``config`` keeps: the topic reference unless replaced."""
+        """Return what ``reconfigure`` to ``config`` keeps: the topic reference, the stop."""
         keep_ref = self._topic_reference and same_reference(self.config.reference,
                                                             config.reference)
         return (keep_ref, self.reference, self.t_ref0, self._origin_next_step, self.stopped,

@@ -90,7 +90,7 @@ class LoopStats:
                 self.window_ages.append(measurement_age_s)
 
     def report(self, t: float, rate_hz: float, dropped: int = 0) -> LoopReport:
-        """Close the window at ``t`` (s) and return its report (``rate_hz``: the configured rate)."""
+        """Close the window at ``t`` (s); return its report for the configured ``rate_hz``."""
         with self._lock:
             span = t - self.t_window if self.t_window is not None else 0.0
             achieved = self.window_steps / span if span > 0.0 else 0.0

@@ -141,7 +141,7 @@ REFERENCE_PARAMS: tuple[ParamSpec, ...] = (
 #: The controller node's interface parameters (issue 12), all read-only: not the core's.
 CONTROLLER_INTERFACE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('cmd_vel.stamped', False, 'Publish cmd_vel as geometry_msgs/TwistStamped '
-              '(header.stamp = the step time, frame_id = cmd_vel.frame_id), as Jazzy\'s '
+              '(header.stamp = the step time, frame_id = cmd_vel.frame_id), as the Jazzy '
               'diff_drive_controller takes it; false: geometry_msgs/Twist. Read-only.', 'bool'),
     ParamSpec('cmd_vel.frame_id', 'base_link', 'header.frame_id of a stamped cmd_vel. '
               'Read-only.', 'str'),

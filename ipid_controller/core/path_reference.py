@@ -94,7 +94,7 @@ class _Curve:
         self.u = u
         self.coef = [_spline_c2(u, points[:, k]) for k in range(2)]
 
-    def eval(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def at(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return c, c', c'' at ``u`` (clipped to the knot range), each of shape (2,) + u.shape."""
         u = np.clip(u, self.u[0], self.u[-1])
         idx = np.clip(np.searchsorted(self.u, u, side='right') - 1, 0, len(self.u) - 2)
@@ -122,7 +122,7 @@ class SpeedProfile:
 
     @classmethod
     def design(cls, length_m: float, speed_mps: float, accel_mps2: float) -> 'SpeedProfile':
-        """The profile with peak speed ``speed_mps`` (less on a short path), peak |s''| accel."""
+        """Design the profile: peak speed ``speed_mps`` (less on a short path), peak |s''|."""
         ramp = 1.5 * speed_mps / accel_mps2
         if speed_mps * ramp > length_m:  # the two ramps alone would overshoot: slower
             speed_mps = math.sqrt(accel_mps2 * length_m / 1.5)
@@ -134,7 +134,7 @@ class SpeedProfile:
         """Time from the start to rest at the end."""
         return self.ramp_s + self.length_m / self.speed
 
-    def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return s, s', s'' at ``t`` (0 before the start, the length after the end)."""
         t = np.asarray(t, dtype=float)
         v, tr, total = self.speed, self.ramp_s, self.duration_s
@@ -196,11 +196,11 @@ class PathReference(Reference):
         """Return position, velocity and acceleration at ``t`` (s after the time origin)."""
         t = np.asarray(t, dtype=float)
         if self.timed:
-            c, dc, ddc = self._curve.eval(t)
+            c, dc, ddc = self._curve.at(t)
             moving = (t >= 0.0) & (t < self.duration_s)
             return c, dc * moving, ddc * moving
-        s, ds, dds = self.profile.eval(t)
-        c, dc, ddc = self._curve.eval(s)
+        s, ds, dds = self.profile.at(t)
+        c, dc, ddc = self._curve.at(s)
         return c, dc * ds, ddc * ds ** 2 + dc * dds
 
     def describe(self) -> str:
