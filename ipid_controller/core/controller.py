@@ -100,7 +100,7 @@ class ControllerConfig:
     @classmethod
     def from_params(cls, flat: Mapping[str, Any], preset: Optional[str] = None,
                     ignore_unknown: tuple[str, ...] = ('use_sim_time', 'measurement', 'qos',
-                                                       'frame_id')
+                                                       'frame_id', 'cmd_vel', 'diagnostics')
                     ) -> 'ControllerConfig':
         """Build from a flat ``{dotted.name: value}`` dict (a node's parameters)."""
         flat = dict(flat)
