@@ -138,10 +138,6 @@ class IpidControllerNode(Node):
         self.n_dropped = 0
         self.n_steps = 0
 
-        # issue 12: cmd_vel (Twist or TwistStamped), path, goal_pose, ~/stop, ~/start,
-        # /diagnostics
-        self.interfaces = ControllerInterfaces(self)
-        self.pub_cmd = self.interfaces.cmd.publisher
         self.pub_u = self.create_publisher(Vector3Stamped, 'ipid/u', 10)
         self.pub_meas = self.create_publisher(PointStamped, 'ipid/measurement', 10)
         self.pub_ref = self.create_publisher(PointStamped, 'reference', 10)
@@ -153,6 +149,11 @@ class IpidControllerNode(Node):
         else:
             self.create_subscription(Pose2D, 'pose', self._on_pose, qos_profile_sensor_data)
         self.timer = self._create_step_timer(self.config['rate_hz'])
+        # issue 12: cmd_vel (Twist or TwistStamped), path, goal_pose, ~/stop, ~/start,
+        # /diagnostics. Created after the step timer: their DDS endpoints created before it
+        # delayed it past the grid (median 3.4 ms after the multiple instead of 0.2 ms).
+        self.interfaces = ControllerInterfaces(self)
+        self.pub_cmd = self.interfaces.cmd.publisher
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(
