@@ -24,6 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseStamped, TwistStamped, Vector3Stamped
 from ipid_controller.bag.recorder import stop_recorder_process as _stop  # any child
 from nav_msgs.msg import Odometry, Path
+import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -219,15 +220,14 @@ def test_diagnostics_levels_stamped_cmd_vel_and_stop_start(probe):
 
 
 def _path(points: list[tuple[float, float]], frame: str = 'odom',
-          stamps: list[float] | None = None) -> Path:
+          stamps_ns: list[int] | None = None) -> Path:
     msg = Path()
     msg.header.frame_id = frame
     for k, (x, y) in enumerate(points):
         ps = PoseStamped()
         ps.header.frame_id = frame
-        if stamps is not None:
-            ps.header.stamp.sec = int(stamps[k])
-            ps.header.stamp.nanosec = int(round((stamps[k] % 1.0) * 1e9))
+        if stamps_ns is not None:
+            ps.header.stamp.sec, ps.header.stamp.nanosec = divmod(stamps_ns[k], 1_000_000_000)
         ps.pose.position.x, ps.pose.position.y = float(x), float(y)
         ps.pose.orientation.w = 1.0
         msg.poses.append(ps)
@@ -294,3 +294,52 @@ def test_path_then_goal_reached_at_rest_and_bad_input_rejected(probe):
     assert sum('path pose 1 is not finite' in ln for ln in lines) == 1, out
     assert any('path: following 3 poses, along its arc length' in ln for ln in lines), out
     assert any('goal_pose: stabilising at (1.600, 0.600)' in ln for ln in lines), out
+
+
+def test_in_process_path_conversion_timing_and_read_only_parameters():
+    """
+    Convert messages in the node, without DDS traffic.
+
+    A timed Path becomes a timed reference from its receipt, on the next step; bad ones are
+    rejected; a goal replaces it; the interface parameters are read-only.
+    """
+    from ipid_controller.controller_node import IpidControllerNode
+    from ipid_controller.core.path_reference import PathReference
+    from rclpy.parameter import Parameter
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    try:
+        node = IpidControllerNode(context=context, parameter_overrides=[
+            Parameter('reference.type', Parameter.Type.STRING, 'path')])
+        ifc = node.interfaces
+        t0 = 1_797_000_000_950_000_000  # epoch-like stamps (ns): only differences count
+        msg = _path([(0.0, 0.0), (1.0, 0.0), (2.0, 1.0)],
+                    stamps_ns=[t0, t0 + 100_000_000, t0 + 300_000_000])
+        ifc._on_path(msg)
+        node._tick()
+        ref = node.controller.reference
+        assert isinstance(ref, PathReference) and ref.timed
+        np.testing.assert_allclose(ref.times_s, [0.0, 0.1, 0.3], atol=1e-9)
+        origin = node.controller.reference_origin
+        assert origin is not None and 0.0 <= node.controller.t_prev - origin < 1.0
+        # rejected: another frame; one pose; the reference stays
+        n = ifc.n_rejected
+        ifc._on_path(_path([(0.0, 0.0), (1.0, 0.0)], frame='map'))
+        ifc._on_path(_path([(0.0, 0.0)]))
+        ifc._on_goal(_goal(math.inf, 0.0))
+        node._tick()
+        assert ifc.n_rejected == n + 3 and node.controller.reference is ref
+        # a goal replaces the path, whatever the type
+        ifc._on_goal(_goal(2.0, -1.0, frame='odom'))
+        node._tick()
+        assert node.controller.reference.point == (2.0, -1.0)
+        for name, value in (('cmd_vel.stamped', True), ('cmd_vel.frame_id', 'x'),
+                            ('diagnostics.period_s', 2.0)):
+            kind = {bool: Parameter.Type.BOOL, str: Parameter.Type.STRING,
+                    float: Parameter.Type.DOUBLE}[type(value)]
+            res = node.set_parameters([Parameter(name, kind, value)])[0]
+            assert not res.successful, name
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)

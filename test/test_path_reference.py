@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 import time
 
+from hypothesis import given, settings, strategies as st
 from ipid_controller.core.closed_loop import metrics, run_closed_loop
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
 from ipid_controller.core.diagnostics import ERROR, LoopStats, OK, WARN
@@ -141,6 +142,26 @@ def test_timing_decides_timed_versus_arc_length():
     # timed at 1 m/s: at t = 1 s at the middle pose; arc length at 0.3 m/s: far behind
     assert path_from_poses([0.0, 1.0, 2.0], xy, 0.3, 0.5).evaluate(1.0)[0][0] == 1.0
     assert path_from_poses([0.0, 0.0, 0.0], xy, 0.3, 0.5).evaluate(1.0)[0][0] < 0.3
+
+
+@settings(max_examples=80, deadline=None)
+@given(poses=st.lists(st.tuples(st.floats(allow_nan=True, allow_infinity=True),
+                                st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)),
+                      min_size=0, max_size=12),
+       timed=st.booleans())
+def test_any_path_is_rejected_or_gives_a_finite_reference(poses, timed):
+    """A PathError naming the fault, or p, p', p'' finite everywhere (incl. past the end)."""
+    stamps = [p[0] for p in poses] if timed else [0.0] * len(poses)
+    xy = np.array([[p[1], p[2]] for p in poses]).reshape(-1, 2)
+    try:
+        ref = path_from_poses(stamps, xy, 0.3, 0.5)
+    except PathError as exc:
+        assert 'path' in str(exc)
+        return
+    t = np.linspace(-1.0, ref.duration_s + 1.0, 501)
+    for arr in ref.evaluate(t):
+        assert np.all(np.isfinite(arr))
+    np.testing.assert_allclose(ref.evaluate(ref.duration_s + 1.0)[0], ref.end)
 
 
 def test_goal_check():

@@ -3,12 +3,12 @@ A path received as a message (``nav_msgs/Path``) as a ``Reference`` with continu
 
 Two kinds, chosen by the poses' stamps (the node converts the message to arrays):
 
-- **timed**: the stamps strictly increase. Pose i is due ``stamp_i - stamp_0`` after the time
-  origin (the receipt of the path). The reference is the natural cubic spline through
+- **timed**: the stamps strictly increase (by at least 1 ns). Pose i is due
+  ``stamp_i - stamp_0`` after the time origin (the receipt of the path). The reference is the natural cubic spline through
   ``(stamp_i - stamp_0, x_i)`` and ``(.., y_i)``: C2 in time (continuous position, velocity and
   acceleration at every knot), exactly the poses at their times.
-- **arc length**: any other stamps (all zero, as most planners leave them). The points (with
-  consecutive duplicates removed) are joined by the natural cubic spline in their cumulative
+- **arc length**: any other stamps (all zero, as most planners leave them). The points (each
+  within 1 um of the previous one dropped) are joined by the natural cubic spline in their cumulative
   chord length ``s`` (C2 in ``s``), run along ``s(t)``: a speed profile that starts and ends at
   rest, ``speed_mps`` in between, with ramps whose acceleration rises and falls smoothly
   (``s'`` is the cubic smoothstep, so ``s''`` is continuous and zero at both ends and the
@@ -32,6 +32,14 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .references import Reference
+
+
+#: Longest timed path accepted (s): beyond it the spline's powers of time overflow.
+MAX_DURATION_S = 1e6
+#: Smallest stamp step of a timed path (s): the resolution of a ROS stamp.
+MIN_STEP_S = 0.5e-9
+#: Points of an arc-length path closer than this (m) to the previous one are dropped.
+MIN_SPACING_M = 1e-6
 
 
 class PathError(ValueError):
@@ -181,8 +189,7 @@ class PathReference(Reference):
             self.length_m = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
             self.duration_s = float(self.times_s[-1])
         else:
-            keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0.0, axis=1)])
-            self.points = pts[keep]
+            self.points = _spaced(pts)
             self.times_s = None
             s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.points, axis=0),
                                                                 axis=1))])
@@ -195,13 +202,15 @@ class PathReference(Reference):
     def evaluate(self, t):
         """Return position, velocity and acceleration at ``t`` (s after the time origin)."""
         t = np.asarray(t, dtype=float)
+        done = t >= self.duration_s
+        end = self.end.reshape((2,) + (1,) * t.ndim)
         if self.timed:
             c, dc, ddc = self._curve.at(t)
-            moving = (t >= 0.0) & (t < self.duration_s)
-            return c, dc * moving, ddc * moving
+            moving = (t >= 0.0) & ~done
+            return np.where(done, end, c), dc * moving, ddc * moving
         s, ds, dds = self.profile.at(t)
         c, dc, ddc = self._curve.at(s)
-        return c, dc * ds, ddc * ds ** 2 + dc * dds
+        return np.where(done, end, c), dc * ds, ddc * ds ** 2 + dc * dds
 
     def describe(self) -> str:
         """One line for the log: kind, poses, length, duration and the end point."""
@@ -209,6 +218,15 @@ class PathReference(Reference):
                 else f'along its arc length at {self.profile.speed:.3g} m/s')
         return (f'{len(self.points)} poses, {kind}, {self.length_m:.2f} m in '
                 f'{self.duration_s:.2f} s, ending at ({self.end[0]:.3f}, {self.end[1]:.3f})')
+
+
+def _spaced(pts: np.ndarray) -> np.ndarray:
+    """Drop each point within ``MIN_SPACING_M`` (per axis) of the last one kept."""
+    kept = [pts[0]]
+    for q in pts[1:]:
+        if float(np.max(np.abs(q - kept[-1]))) > MIN_SPACING_M:
+            kept.append(q)
+    return np.asarray(kept)
 
 
 def path_from_poses(stamps_s: Sequence[float], xy: np.ndarray, speed_mps: float,
@@ -241,12 +259,16 @@ def path_from_poses(stamps_s: Sequence[float], xy: np.ndarray, speed_mps: float,
         i = int(bad[0])
         raise PathError(f'path pose {i} is not finite: ({xy[i, 0]}, {xy[i, 1]})')
     timed = len(stamps) == len(xy) and np.all(np.isfinite(stamps)) and np.all(
-        np.diff(stamps) > 0.0)
+        np.diff(stamps) >= MIN_STEP_S)
     if timed:
+        span = stamps[-1] - stamps[0]
+        if span > MAX_DURATION_S:
+            raise PathError(f'path stamps span {span:.6g} s; a timed path may last at most '
+                            f'{MAX_DURATION_S:g} s')
         return PathReference(xy, stamps - stamps[0])
-    if not np.any(np.diff(xy, axis=0) != 0.0):
-        raise PathError('path poses are all at the same point and not timed: nothing to '
-                        'follow')
+    if len(_spaced(xy)) < 2:
+        raise PathError(f'path poses are all within {MIN_SPACING_M:g} m of the same point and '
+                        'not timed: nothing to follow')
     return PathReference(xy, None, speed_mps, accel_mps2)
 
 
