@@ -4,13 +4,15 @@ A path received as a message (``nav_msgs/Path``) as a ``Reference`` with continu
 Two kinds, chosen by the poses' stamps (the node converts the message to arrays):
 
 - **timed**: the stamps strictly increase (by at least 1 ns). Pose i is due
-  ``stamp_i - stamp_0`` after the time origin (the receipt of the path). The reference is the natural cubic spline through
-  ``(stamp_i - stamp_0, x_i)`` and ``(.., y_i)``: C2 in time (continuous position, velocity and
-  acceleration at every knot), exactly the poses at their times.
+  ``stamp_i - stamp_0`` after the time origin (the receipt of the path). The reference is
+  the natural cubic spline through ``(stamp_i - stamp_0, x_i)`` and ``(.., y_i)``: C2 in
+  time (continuous position, velocity and acceleration at every knot), exactly the poses at
+  their times.
 - **arc length**: any other stamps (all zero, as most planners leave them). The points (each
-  within 1 um of the previous one dropped) are joined by the natural cubic spline in their cumulative
-  chord length ``s`` (C2 in ``s``), run along ``s(t)``: a speed profile that starts and ends at
-  rest, ``speed_mps`` in between, with ramps whose acceleration rises and falls smoothly
+  within 1 um of the previous one dropped) are joined by the natural cubic spline in their
+  cumulative chord length ``s`` (C2 in ``s``), run along ``s(t)``: a speed profile that
+  starts and ends at rest, ``speed_mps`` in between, with ramps whose acceleration rises and
+  falls smoothly
   (``s'`` is the cubic smoothstep, so ``s''`` is continuous and zero at both ends and the
   peak ``|s''|`` is ``accel_mps2``). ``p' = c'(s) s'`` and ``p'' = c''(s) s'^2 + c'(s) s''``
   are then continuous too, and zero at the start. A path too short to reach ``speed_mps``
