@@ -419,7 +419,7 @@ class Controller:
         self._topic_reference = False
         self.stopped = False
 
-    def _interface_state(self, config: ControllerConfig) -> Optional[tuple]:
+    def _interface_state(self, config: ControllerConfig) -> tuple:
         """Return what ``reconfigure`` to ``config`` keeps: the topic reference, the stop."""
         keep_ref = self._topic_reference and same_reference(self.config.reference,
                                                             config.reference)
