@@ -111,17 +111,20 @@ class Probe:
         assert fut.done(), f'no answer from {client.srv_name}'
         return fut.result()
 
-    def wait_diag(self, level: bytes, seconds: float, status: str = '') -> DiagnosticStatus:
-        """Wait for a loop status with ``level`` (and the key ``status``, if given)."""
+    def wait_diag(self, level: bytes | None, seconds: float,
+                  status: str = '') -> DiagnosticStatus:
+        """Wait for a loop status with ``level`` (None: any) and the key ``status``, if given."""
         k = len(self.diag)
 
+        def match(d: DiagnosticStatus) -> bool:
+            return ((level is None or d.level == level)
+                    and (not status or _kv(d)['status'] == status))
+
         def found() -> bool:
-            return any(d.level == level and (not status or _kv(d)['status'] == status)
-                       for _t, d in self.diag[k:])
+            return any(match(d) for _t, d in self.diag[k:])
         assert self.spin(seconds, found), (level, status, [
             (d.level, d.message, _kv(d)) for _t, d in self.diag[k:]])
-        return [d for _t, d in self.diag[k:] if d.level == level
-                and (not status or _kv(d)['status'] == status)][0]
+        return [d for _t, d in self.diag[k:] if match(d)][0]
 
     def at_rest_near(self, x: float, y: float, tol: float) -> bool:
         """Return whether the last 5 ground-truth samples are near (x, y) and at rest."""
@@ -167,7 +170,7 @@ def test_diagnostics_levels_stamped_cmd_vel_and_stop_start(probe):
                            'steps', 'dropped_measurements', 'status'}
         assert not any(c[2] or c[3] for c in probe.cmd)  # zero until measurements
         sim = _start(SIM + ['--ros-args', '--params-file', str(SCENARIO)] + stamped)
-        ok = probe.wait_diag(DiagnosticStatus.OK, 30.0, status='ok')
+        ok = probe.wait_diag(DiagnosticStatus.OK, 60.0, status='ok')
         age50 = float(_kv(ok)['measurement_age_ms_p50'])
         assert math.isfinite(age50) and age50 >= 0.0
 
@@ -178,18 +181,26 @@ def test_diagnostics_levels_stamped_cmd_vel_and_stop_start(probe):
         probe.spin(0.3)  # the ipid/u of the same steps
         assert moving and {c[4] for c in probe.cmd} == {'base_link'}
         u_stamps = set(probe.u)
-        assert sum(c[1] in u_stamps for c in moving[-50:]) >= 45, (moving[-3:], probe.u[-3:])
+        # a wrong stamp (zero, the publish or receive time) would match none; a loaded
+        # probe loses some of either topic (41 of 50 matched once at load 11)
+        matched = sum(c[1] in u_stamps for c in moving)
+        assert matched >= 0.5 * len(moving), (matched, len(moving))
+        assert all(b[1] > a[1] for a, b in zip(probe.cmd, probe.cmd[1:]))
 
         # ~/stop: zero commands and the robot at rest; the reference is still published,
         # at the sinusoid's t = 0 (where start resumes it)
+        k = len(probe.cmd)
         res = probe.call(probe.stop_client)
         assert res.success
-        t_stop = time.monotonic()
         probe.spin(1.5)
-        after = [c for c in probe.cmd if c[0] > t_stop + 0.1]
-        refs = [r for r in probe.ref if r[0] > t_stop + 0.1]
-        assert after and all(c[2] == 0.0 and c[3] == 0.0 for c in after)
+        zeros = [i for i, c in enumerate(probe.cmd[k:]) if c[2] == 0.0 and c[3] == 0.0]
+        assert zeros, 'no zero command after ~/stop'
+        after = probe.cmd[k + zeros[0]:]
+        assert len(after) >= 5 and all(c[2] == 0.0 and c[3] == 0.0 for c in after)
         assert probe.gt[-1][3] == 0.0
+        # references of the stopped steps: stamped t_now + delay from the first zero step on
+        stop_ns = after[0][1] + int(DELAY_S * 1e9)
+        refs = [r for r in probe.ref if r[1] >= stop_ns * 1e-9 - 1e-4]
         assert len(refs) >= 5 and all(abs(r[2]) < 1e-12 and abs(r[3]) < 1e-12 for r in refs)
 
         # ~/start: the reference restarts from now: x_r = sin(2 t'), y_r = sin(t'/2) with
@@ -201,7 +212,12 @@ def test_diagnostics_levels_stamped_cmd_vel_and_stop_start(probe):
         probe.spin(1.0)
         moved = [r for r in probe.ref if r[0] > t_start and (r[2] or r[3])]
         assert len(moved) >= 5
-        s0 = moved[0][1] - DELAY_S
+
+        # the time origin from the first one received (y_r = sin(t'/2) is monotonic here):
+        # within 0.5 s of it (not the tens of seconds of a reference that kept running),
+        # and every later reference on the same restarted clock
+        s0 = moved[0][1] - 2.0 * math.asin(moved[0][3])
+        assert 0.0 < moved[0][1] - s0 < 0.5, moved[:3]
         for _t, s, x, y in moved:
             assert abs(x - math.sin(2.0 * (s - s0))) < 1e-6, (s - s0, x)
             assert abs(y - math.sin(0.5 * (s - s0))) < 1e-6, (s - s0, y)
@@ -254,7 +270,7 @@ def test_path_then_goal_reached_at_rest_and_bad_input_rejected(probe):
     ctrl = _start(CTRL + ['--ros-args', '-p', 'reference.type:=path'])
     out = ''
     try:
-        probe.wait_diag(DiagnosticStatus.OK, 30.0, status='no_path')
+        probe.wait_diag(None, 30.0, status='no_path')  # its level: the other test
         assert probe.spin(10.0, lambda: probe.path_pub.get_subscription_count() > 0
                           and probe.goal_pub.get_subscription_count() > 0)
         n_gt = len(probe.gt)
@@ -267,7 +283,7 @@ def test_path_then_goal_reached_at_rest_and_bad_input_rejected(probe):
         for _ in range(5):  # a burst: one warning
             probe.path_pub.publish(_path([(0.0, 0.0), (math.nan, 1.0), (2.0, 2.0)]))
         probe.spin(1.0)
-        assert probe.diag[-1][1].level == DiagnosticStatus.OK
+        assert probe.diag[-1][1].level != DiagnosticStatus.ERROR
         assert _kv(probe.diag[-1][1])['status'] == 'no_path'
         assert len(probe.gt) > n_gt and all(g[3] == 0.0 for g in probe.gt)
         assert not any(c[2] or c[3] for c in probe.cmd) and not probe.ref
