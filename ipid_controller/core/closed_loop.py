@@ -31,6 +31,7 @@ from .errors import ConfigError
 from .metrics import run_metrics
 from .params import (CONTROLLER_NODE_PARAMS, ROS_BUILTIN_PREFIXES, SIM_PARAMS, spec_table,
                      validate)
+from .references import Reference
 from .unicycle import NoiseModel, Unicycle
 
 
@@ -100,7 +101,8 @@ def stamps_on_arrival(controller_params: Mapping[str, Any], use_sim_time: bool =
 def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[str, Any],
                     duration_s: float = 20.0, seed: int = 0,
                     loop: LoopModel = LoopModel(), preset: Optional[str] = None,
-                    stamp_on_arrival: Optional[bool] = None) -> dict[str, np.ndarray]:
+                    stamp_on_arrival: Optional[bool] = None,
+                    reference: Optional[Reference] = None) -> dict[str, np.ndarray]:
     """
     Run the loop; return time series (one row per controller tick) and the noise samples.
 
@@ -113,11 +115,14 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
     first), ``ref`` (n, 2), ``est_p``, ``est_dp`` (n, 2), ``theta_hat``, ``f_hat`` (n, 2),
     ``alpha_index``, ``v``, ``omega``, ``xi``, ``status`` (str), ``applied_v`` (the v acting
     on the robot at the tick), ``noise_t``, ``noise`` (m, 2: measurement minus truth).
+    ``reference`` replaces the parameters' reference from t = 0 (as a path the node receives).
     """
     if not duration_s > 0:
         raise ConfigError(f'duration must be > 0, got {duration_s!r}')
     config = ControllerConfig.from_params(controller_params, preset=preset)
     ctrl = Controller(config)
+    if reference is not None:  # issue 12
+        ctrl.set_reference(reference, 0.0)
     model, noise, sp = sim_from_params(sim_params, seed=seed)
     if stamp_on_arrival is None:
         stamp_on_arrival = stamps_on_arrival(controller_params, sp['publish_clock'])
@@ -149,8 +154,6 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
     noise_t, noise_v = [], []
     pending: Optional[Measurement] = None
     last_meas = np.full(2, np.nan)
-    t_start: Optional[float] = None
-    reference = config.reference
     while events:
         t, _prio, _s, (kind, payload) = heapq.heappop(events)
         state = model.advance(t)
@@ -171,14 +174,13 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
             if m is not None:
                 last_meas = np.array([m.x, m.y])
             out = ctrl.step(t, m)
-            if t_start is None and ctrl.t_start is not None:
-                t_start = ctrl.t_start
             push(t + loop.cmd_latency_s, 0, ('apply', (out.v, out.omega)))
-            ref_t = 0.0 if t_start is None else t - t_start
+            origin = ctrl.reference_origin  # the first measurement, or the injected t = 0
+            ref_t = 0.0 if origin is None else t - origin
             rows['t'].append(t)
             rows['truth'].append(state.copy())
             rows['meas'].append(last_meas.copy())
-            rows['ref'].append(reference.position(ref_t))
+            rows['ref'].append(ctrl.reference.position(ref_t))
             rows['est_p'].append(out.est_p)
             rows['est_dp'].append(out.est_dp)
             rows['theta_hat'].append(out.theta_hat)
