@@ -68,6 +68,12 @@ The reference clock starts at the first valid measurement; no valid measurement 
 ``timeouts.measurement_s`` gives a zero Twist and an estimator restart when data returns.
 SIGINT/SIGTERM (at any moment, also during start-up) end the node with exit status 0, after
 a final zero Twist once it is running.
+
+Issue 12 (``ipid_controller.node_interfaces``): ``cmd_vel.stamped`` publishes TwistStamped;
+``path`` (nav_msgs/Path, with ``reference.type: path``) and ``goal_pose``
+(geometry_msgs/PoseStamped) switch the reference; services ``~/stop`` and ``~/start``;
+``/diagnostics`` at 1 Hz. While stopped, ``reference`` and the estimates are still published
+(the reference where start resumes it).
 """
 from __future__ import annotations
 
@@ -85,13 +91,14 @@ import time
 from typing import Any, Optional, Sequence
 
 from builtin_interfaces.msg import Time as TimeMsg
-from geometry_msgs.msg import PointStamped, Pose2D, Twist, Vector3Stamped
+from geometry_msgs.msg import PointStamped, Pose2D, Vector3Stamped
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.params import (CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, ParamSpec,
-                                         REFERENCE_PARAMS)
+from ipid_controller.core.params import (CONTROLLER_INTERFACE_PARAMS, CONTROLLER_OWN_PARAMS,
+                                         CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS)
 from ipid_controller.core.timebase import core_time
+from ipid_controller.node_interfaces import ControllerInterfaces, REFERENCE_STATUSES
 from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
                                         declare_specs, one_line_error, PARAMETER_ERRORS,
                                         to_python, usage, wants_help)
@@ -109,9 +116,9 @@ from std_msgs.msg import Int32
 
 NODE_NAME = 'ipid_controller'
 
-NODE_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_NODE_PARAMS
+NODE_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_OWN_PARAMS
 CORE_PARAMS: tuple[ParamSpec, ...] = CONTROLLER_PARAMS + REFERENCE_PARAMS
-ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + CORE_PARAMS
+ALL_PARAMS: tuple[ParamSpec, ...] = NODE_PARAMS + CORE_PARAMS + CONTROLLER_INTERFACE_PARAMS
 CORE_NAMES = tuple(s.name for s in CORE_PARAMS)
 
 
@@ -154,7 +161,6 @@ class IpidControllerNode(Node):
         self._missed_reported = 0
         self._next_check = 0.0
 
-        self.pub_cmd = self.create_publisher(Twist, 'cmd_vel', 10)
         self.pub_u = self.create_publisher(Vector3Stamped, 'ipid/u', 10)
         self.pub_meas = self.create_publisher(PointStamped, 'ipid/measurement', 10)
         self.pub_ref = self.create_publisher(PointStamped, 'reference', 10)
@@ -162,7 +168,7 @@ class IpidControllerNode(Node):
         self.pub_f = self.create_publisher(Vector3Stamped, 'ipid/f_hat', 10)
         self.pub_alpha = self.create_publisher(Int32, 'ipid/alpha_index', 10)
         # one instance of each message, filled in every step (publish copies it)
-        self._m_cmd, self._m_u, self._m_meas = Twist(), Vector3Stamped(), PointStamped()
+        self._m_u, self._m_meas = Vector3Stamped(), PointStamped()
         self._m_ref, self._m_est, self._m_f = PointStamped(), Odometry(), Vector3Stamped()
         self._m_alpha = Int32()
         self._m_meas.header.frame_id = 'odom'
@@ -178,6 +184,11 @@ class IpidControllerNode(Node):
         self.timer: Any = None
         self.ticker: Optional[Ticker] = None
         self._start_step_timer(self.config['rate_hz'])
+        # issue 12: cmd_vel (Twist or TwistStamped), path, goal_pose, ~/stop, ~/start,
+        # /diagnostics. Created after the step timer: their DDS endpoints created before it
+        # delayed it past the grid (median 3.4 ms after the multiple instead of 0.2 ms).
+        self.interfaces = ControllerInterfaces(self)
+        self.pub_cmd = self.interfaces.cmd.publisher
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(
@@ -210,6 +221,8 @@ class IpidControllerNode(Node):
         p = msg.pose.pose.position
         q = msg.pose.pose.orientation  # yaw; NaN (no heading) if the quaternion is not finite
         yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+        if msg.header.frame_id:  # issue 12: paths and goals must be in this frame
+            self.interfaces.measurement_frame = msg.header.frame_id
         self._offer(msg.header.stamp, p.x, p.y, yaw)
 
     def _offer(self, stamp: Any, x: float, y: float, theta: float = math.nan) -> None:
@@ -287,12 +300,14 @@ class IpidControllerNode(Node):
             self._fresh = False
         if pending is not None:
             self._swap(pending)
+        self.interfaces.apply_pending(self.controller, self.core_time)  # issue 12
         m = None
         if taken is not None:
             _ns, stamp, x, y, theta = taken
             m = Measurement(self.core_time(stamp), x, y, theta)
         out = self.controller.step(t_now, m)
         self.n_steps += 1
+        self.interfaces.record_step(now, t_now, out, None if m is None else m.stamp)  # issue 12
         self._publish(now, now_ns, t_now, out, taken, m)
         if out.status != self._status:
             log = self.get_logger()
@@ -303,6 +318,8 @@ class IpidControllerNode(Node):
                 log.info('measurements received: controlling')
             elif out.status == 'reset':
                 log.warn('non-finite command: estimators restarted')
+            elif out.status == 'no_path':  # issue 12
+                log.info('reference.type path: zero command until a path arrives on path')
             self._status = out.status
         if not self._waiting_said and self._status != 'ok' and self._latest is None:
             self._waiting_said = True
@@ -359,10 +376,7 @@ class IpidControllerNode(Node):
 
     def _publish(self, now: Any, now_ns: int, t_now: float, out: StepOutput,
                  taken: Optional[tuple], m: Optional[Measurement]) -> None:
-        cmd = self._m_cmd
-        cmd.linear.x = out.v
-        cmd.angular.z = out.omega
-        self.pub_cmd.publish(cmd)
+        self.interfaces.cmd.publish(out.v, out.omega, now)  # issue 12: maybe stamped
         u = self._m_u
         u.header.stamp = now
         vec = u.vector
@@ -373,7 +387,7 @@ class IpidControllerNode(Node):
             pm.header.stamp = taken[1]
             pm.point.x, pm.point.y, pm.point.z = m.x, m.y, t_now
             self.pub_meas.publish(pm)
-        if out.status != 'ok':
+        if out.status not in REFERENCE_STATUSES:  # issue 12: also while stopped
             return
         self._n_ok += 1
         every = self.estimates_every
@@ -404,8 +418,8 @@ class IpidControllerNode(Node):
         self.pub_alpha.publish(self._m_alpha)
 
     def publish_zero(self) -> None:
-        """Publish a zero Twist (used at shutdown)."""
-        self.pub_cmd.publish(Twist())
+        """Publish a zero command (used at shutdown)."""
+        self.interfaces.cmd.publish(0.0, 0.0, self.get_clock().now().to_msg())  # issue 12
 
     # ------------------------------------------------------------------ parameters
     def _merged(self, params: Sequence[Any]) -> dict[str, Any]:
@@ -453,8 +467,9 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the controller node until SIGINT/SIGTERM; return the exit code."""
     if wants_help(args):
         print(usage('ipid_controller', __doc__.strip().splitlines()[0], ALL_PARAMS,
-                    'topics: pose or odom (in); cmd_vel, reference, ipid/u, ipid/measurement, '
-                    'ipid/estimate, ipid/f_hat, ipid/alpha_index (out)'))
+                    'topics: pose or odom, path, goal_pose (in); cmd_vel, reference, ipid/u, '
+                    'ipid/measurement, ipid/estimate, ipid/f_hat, ipid/alpha_index, '
+                    '/diagnostics (out); services: ~/stop, ~/start'))
         return 0
     stop = STOP if STOP.installed else STOP.install()
     if stop.requested:
