@@ -213,14 +213,17 @@ class Controller:
             vel_std=c['heading.vel_std'], q_theta=c['heading.q_theta'],
             q_gain=c['heading.q_gain'], q_bias=c['heading.q_bias'],
             gain_std0=c['heading.gain_std0'], bias_std0=c['heading.bias_std0'],
-            speed_window_s=c['heading.speed_window_s'], measured_std=c['heading.measured_std'])
+            speed_window_s=c['heading.speed_window_s'], measured_std=c['heading.measured_std'],
+            lag0=c['heading.actuator_lag_s'], lag_std0=c['heading.lag_std0'],
+            q_lag=c['heading.q_lag'])
         self.sent = InputHistory()  # (v, omega) sent to the robot (adaptive heading)
         self.reset()
 
     _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial',
                           'heading.dir_std', 'heading.vel_std', 'heading.q_',
                           'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s',
-                          'heading.measured_std', 'heading.v_min')
+                          'heading.measured_std', 'heading.v_min', 'heading.actuator_lag_s',
+                          'heading.lag_std0')
 
     def reconfigure(self, config: ControllerConfig) -> bool:
         """
@@ -383,10 +386,16 @@ class Controller:
             v_max, w_max = c['limits.v_max'], c['limits.omega_max']
             v = min(max(v / hf.s, -v_max), v_max)
             w = min(max((w - hf.bias) / hf.gain, -w_max), w_max)
-        self.sent.push_xy(t_now + c['delay.command_s'], v, w)
+        self.sent.push_xy(t_now + self._latency(), v, w)
         if v == out.v and w == out.omega:
             return out
         return replace(out, v=float(v), omega=float(w))
+
+    def _latency(self) -> float:
+        """Time from now until a command acts: ``delay.command_s`` plus the estimated lag."""
+        if self.heading_mode == 'adaptive':
+            return self.config['delay.command_s'] + self.heading_filter.lag
+        return self.config['delay.command_s']
 
     def _estimate(self, t_apply: float) -> tuple[Pair, Pair, Pair, float]:
         """Position, velocity, F (each ``(x, y)``) and heading estimated at ``t_apply``."""
@@ -411,7 +420,7 @@ class Controller:
 
     def _control(self, t_now: float, dt: float, accepted: bool) -> StepOutput:
         c = self.config.values
-        t_apply = t_now + c['delay.command_s']
+        t_apply = t_now + self._latency()
         t_ref = t_apply - self.t_start
         p, dp, f, theta = self._estimate(t_apply)
         px, py = p

@@ -48,13 +48,16 @@ class AdaptiveHeading:
                  q_bias: float = 1e-4, gain_std0: float = 0.3, bias_std0: float = 0.3,
                  speed_window_s: float = 2.0, measured_std: float = 0.05,
                  gain_limits: tuple[float, float] = (0.5, 2.0), turn_lag_s: float = 0.05,
-                 v_learn: float = 0.3, lock_updates: int = 50) -> None:
+                 v_learn: float = 0.3, lock_updates: int = 50, lag0: float = 0.0,
+                 lag_std0: float = 0.05, q_lag: float = 1e-5, lag_max: float = 0.3) -> None:
         self.theta0 = float(theta0)
         self.v_min = float(v_min)
         self.dir_std = float(dir_std)
         self.vel_std = float(vel_std)
-        self.q = np.diag([q_theta, q_gain, q_bias])
-        self.p0 = np.diag([1e-4, gain_std0 ** 2, bias_std0 ** 2])
+        self.q = np.diag([q_theta, q_gain, q_bias, q_lag])
+        self.p0 = np.diag([1e-4, gain_std0 ** 2, bias_std0 ** 2, lag_std0 ** 2])
+        self.lag0 = min(max(float(lag0), 0.0), float(lag_max))
+        self.lag_max = float(lag_max)
         self.speed_window_s = float(speed_window_s)
         self.measured_std = float(measured_std)
         self.gain_limits = gain_limits
@@ -70,13 +73,14 @@ class AdaptiveHeading:
     def reset(self, theta0: Optional[float] = None) -> None:
         """Back to the prior: heading ``theta0``, g = 1, b = 0, s = 1, no time yet."""
         th = self.theta0 if theta0 is None else float(theta0)
-        self.x = np.array([th, 1.0, 0.0])
+        self.x = np.array([th, 1.0, 0.0, self.lag0])
         self.p = self.p0.copy()
         self.t = -math.inf
         self._num = self._den = 0.5  # prior weight of s = 1: 0.5 m
         self.s = 1.0
         self._outliers = 0
         self._locked = 0
+        self._w_last = math.nan
 
     @property
     def theta(self) -> float:
@@ -93,14 +97,34 @@ class AdaptiveHeading:
         """Turn-rate bias b (rad/s)."""
         return float(self.x[2])
 
+    @property
+    def lag(self) -> float:
+        """Actuator lag L (s): the commands act as if ``L`` later than sent."""
+        return float(self.x[3])
+
     def _predict(self, segments: Iterable[tuple[float, np.ndarray]]) -> None:
+        """
+        ``theta += (g w + b) dur`` per segment; the Jacobian carries the lag's column.
+
+        The segments are the commands as the controller timed them, already shifted by the lag
+        estimate of the moment. A change of the lag L by dL shifts the command time line by
+        dL, so the heading integral over a step changes by ``-g (w_end - w_start) dL`` (the
+        difference of the turn rate across the step's ends): that is the (theta, L) entry of
+        the step's Jacobian, accumulated over the segments.
+        """
+        w_prev = self._w_last
         for dur, vw in segments:
             w = float(vw[1])
             if not (math.isfinite(w) and math.isfinite(dur)) or dur <= 0.0:
                 continue
-            self.x[0] += dur * (self.x[1] * w + self.x[2])
-            f = np.array([[1.0, dur * w, dur], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+            g = self.x[1]
+            self.x[0] += dur * (g * w + self.x[2])
+            dw = w - w_prev if math.isfinite(w_prev) else 0.0
+            w_prev = w
+            f = np.array([[1.0, dur * w, dur, -g * dw], [0.0, 1.0, 0.0, 0.0],
+                          [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
             self.p = f @ self.p @ f.T + self.q * dur
+        self._w_last = w_prev
 
     def _reacquire(self, z: float, std: float) -> None:
         """Take ``z`` as the heading, keep g and b: the heading was lost, not informative."""
@@ -129,12 +153,13 @@ class AdaptiveHeading:
         if self._locked < self.lock_updates:  # heading only: g, b keep value and covariance
             k[1:] = 0.0
         self.x = self.x + k * innov
-        a = np.eye(3)
+        a = np.eye(4)
         a[:, 0] -= k
         self.p = a @ self.p @ a.T + std * std * np.outer(k, k)
         self.p = 0.5 * (self.p + self.p.T)
         lo, hi = self.gain_limits
         self.x[1] = min(max(self.x[1], lo), hi)
+        self.x[3] = min(max(self.x[3], 0.0), self.lag_max)
         self.x[0] = _wrap(self.x[0])
 
     def theta_at(self, t: float, segments: Iterable[tuple[float, np.ndarray]]) -> float:
