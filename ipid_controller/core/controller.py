@@ -344,7 +344,7 @@ class Controller:
             segs = self.sent.segments(hf.t, m.stamp) if hf.t > -math.inf else ()
             th_m = m.theta if self.config['heading.use_measured'] else None
             vw = self.sent.value_at(m.stamp)
-            hf.update(m.stamp, dp, float(vw[0]), segs, th_m, float(vw[1]))
+            hf.update(m.stamp, dp, float(vw[0]), segs, th_m, float(vw[1]), not self._static)
             self.theta = hf.theta
         return True
 
@@ -392,8 +392,14 @@ class Controller:
         return replace(out, v=float(v), omega=float(w))
 
     def _latency(self) -> float:
-        """Time from now until a command acts: ``delay.command_s`` plus the estimated lag."""
-        if self.heading_mode == 'adaptive':
+        """
+        Time from now until a command acts: ``delay.command_s``, plus the estimated lag.
+
+        The lag (``AdaptiveHeading.lag``) is added only while the reference moves; at a goal
+        the estimates are not used on the command (as with the compensation), so that a lag
+        learned wrongly while turning in place does not move the robot away from its goal.
+        """
+        if self.heading_mode == 'adaptive' and not self._static:
             return self.config['delay.command_s'] + self.heading_filter.lag
         return self.config['delay.command_s']
 

@@ -102,7 +102,7 @@ class AdaptiveHeading:
         """Actuator lag L (s): the commands act as if ``L`` later than sent."""
         return float(self.x[3])
 
-    def _predict(self, segments: Iterable[tuple[float, np.ndarray]]) -> None:
+    def _predict(self, segments: Iterable[tuple[float, np.ndarray]], lag: bool) -> None:
         """
         ``theta += (g w + b) dur`` per segment; the Jacobian carries the lag's column.
 
@@ -110,7 +110,8 @@ class AdaptiveHeading:
         estimate of the moment. A change of the lag L by dL shifts the command time line by
         dL, so the heading integral over a step changes by ``-g (w_end - w_start) dL`` (the
         difference of the turn rate across the step's ends): that is the (theta, L) entry of
-        the step's Jacobian, accumulated over the segments.
+        the step's Jacobian, accumulated over the segments. ``lag`` False: the commands are
+        not shifted by L (entry 0), and the filter is the three-state one on ``[theta, g, b]``.
         """
         w_prev = self._w_last
         for dur, vw in segments:
@@ -119,7 +120,7 @@ class AdaptiveHeading:
                 continue
             g = self.x[1]
             self.x[0] += dur * (g * w + self.x[2])
-            dw = w - w_prev if math.isfinite(w_prev) else 0.0
+            dw = w - w_prev if lag and math.isfinite(w_prev) else 0.0
             w_prev = w
             f = np.array([[1.0, dur * w, dur, -g * dw], [0.0, 1.0, 0.0, 0.0],
                           [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
@@ -135,7 +136,7 @@ class AdaptiveHeading:
         self._outliers = 0
         self._locked = 0
 
-    def _correct(self, z: float, std: float, learn: bool = True) -> None:
+    def _correct(self, z: float, std: float, learn: bool = True, lag: bool = True) -> None:
         innov = _wrap(z - self.x[0])
         s = self.p[0, 0] + std * std
         if self.p[0, 0] > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
@@ -150,8 +151,10 @@ class AdaptiveHeading:
         # learn g and b only after lock_updates consecutive inliers at speed (not at start-up)
         self._locked = min(self._locked + 1, self.lock_updates) if learn else 0
         k = self.p[:, 0] / s
-        if self._locked < self.lock_updates:  # heading only: g, b keep value and covariance
-            k[1:] = 0.0
+        if self._locked < self.lock_updates:  # g, b keep value and covariance
+            k[1:3] = 0.0
+        if not lag:
+            k[3] = 0.0
         self.x = self.x + k * innov
         a = np.eye(4)
         a[:, 0] -= k
@@ -175,14 +178,17 @@ class AdaptiveHeading:
 
     def update(self, stamp: float, dp: np.ndarray, v_cmd: float,
                segments: Iterable[tuple[float, np.ndarray]],
-               theta_measured: Optional[float] = None, omega_cmd: float = 0.0) -> None:
+               theta_measured: Optional[float] = None, omega_cmd: float = 0.0,
+               lag: bool = True) -> None:
         """
         Propagate to ``stamp`` over ``segments`` (the commands applied since ``self.t``), correct.
 
         ``dp``: estimated velocity at ``stamp``; ``v_cmd``: commanded v acting at ``stamp``;
         ``theta_measured``: a measured heading to fuse, or None; ``omega_cmd``: the commanded
         omega acting at ``stamp`` (the velocity direction lags the heading by about
-        ``turn_lag_s`` times the turn rate). Non-finite input is ignored.
+        ``turn_lag_s`` times the turn rate); ``lag``: the segments are shifted by the lag
+        estimate (the controller uses it), learn it; False: keep it. Non-finite input is
+        ignored.
         """
         if not math.isfinite(stamp):
             return
@@ -194,7 +200,7 @@ class AdaptiveHeading:
         h = stamp - self.t
         if h <= 0.0:
             return
-        self._predict(segments)
+        self._predict(segments, lag)
         self.t = stamp
         speed = math.hypot(float(dp[0]), float(dp[1]))
         ok_v = math.isfinite(speed) and math.isfinite(v_cmd)
@@ -203,9 +209,9 @@ class AdaptiveHeading:
             w = self.x[1] * omega_cmd + self.x[2] if math.isfinite(omega_cmd) else 0.0
             std = math.sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
                             + (self.turn_lag_s * w) ** 2)
-            self._correct(z, std, learn=speed > self.v_learn)
+            self._correct(z, std, learn=speed > self.v_learn, lag=lag)
         if theta_measured is not None and math.isfinite(theta_measured):
-            self._correct(float(theta_measured), self.measured_std)
+            self._correct(float(theta_measured), self.measured_std, lag=lag)
         if ok_v and abs(v_cmd) > self.v_min:
             lam = math.exp(-h / self.speed_window_s)
             self._num = lam * self._num + h * speed
