@@ -49,7 +49,8 @@ class AdaptiveHeading:
                  speed_window_s: float = 2.0, measured_std: float = 0.05,
                  gain_limits: tuple[float, float] = (0.5, 2.0), turn_lag_s: float = 0.05,
                  v_learn: float = 0.3, lock_updates: int = 50, lag0: float = 0.0,
-                 lag_std0: float = 0.05, q_lag: float = 1e-5, lag_max: float = 0.3) -> None:
+                 lag_std0: float = 0.05, q_lag: float = 1e-5, lag_max: float = 0.3,
+                 lag_settle: float = 0.01, lag_settle_s: float = 2.0) -> None:
         self.theta0 = float(theta0)
         self.v_min = float(v_min)
         self.dir_std = float(dir_std)
@@ -58,6 +59,8 @@ class AdaptiveHeading:
         self.p0 = np.diag([1e-4, gain_std0 ** 2, bias_std0 ** 2, lag_std0 ** 2])
         self.lag0 = min(max(float(lag0), 0.0), float(lag_max))
         self.lag_max = float(lag_max)
+        self.lag_settle = float(lag_settle)
+        self.lag_settle_s = float(lag_settle_s)
         self.speed_window_s = float(speed_window_s)
         self.measured_std = float(measured_std)
         self.gain_limits = gain_limits
@@ -81,6 +84,7 @@ class AdaptiveHeading:
         self._outliers = 0
         self._locked = 0
         self._w_last = math.nan
+        self._lag_slow = self.lag0
 
     @property
     def theta(self) -> float:
@@ -151,7 +155,8 @@ class AdaptiveHeading:
         # learn g and b only after lock_updates consecutive inliers at speed (not at start-up)
         self._locked = min(self._locked + 1, self.lock_updates) if learn else 0
         k = self.p[:, 0] / s
-        if self._locked < self.lock_updates:  # g, b keep value and covariance
+        settled = abs(self.x[3] - self._lag_slow) < self.lag_settle
+        if self._locked < self.lock_updates or not settled:  # g, b keep value and covariance
             k[1:3] = 0.0
         if not lag:
             k[3] = 0.0
@@ -202,6 +207,8 @@ class AdaptiveHeading:
             return
         self._predict(segments, lag)
         self.t = stamp
+        lam_l = math.exp(-h / self.lag_settle_s)
+        self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * self.x[3]
         speed = math.hypot(float(dp[0]), float(dp[1]))
         ok_v = math.isfinite(speed) and math.isfinite(v_cmd)
         if ok_v and speed > self.v_min and abs(v_cmd) > 0.5 * self.v_min:
