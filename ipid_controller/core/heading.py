@@ -49,7 +49,7 @@ class AdaptiveHeading:
                  speed_window_s: float = 2.0, measured_std: float = 0.05,
                  gain_limits: tuple[float, float] = (0.5, 2.0), turn_lag_s: float = 0.05,
                  v_learn: float = 0.3, lock_updates: int = 50, lag0: float = 0.0,
-                 lag_std0: float = 0.05, q_lag: float = 1e-5, lag_max: float = 0.3,
+                 lag_std0: float = 0.1, q_lag: float = 1e-5, lag_max: float = 0.3,
                  lag_settle: float = 0.01, lag_settle_s: float = 2.0) -> None:
         self.theta0 = float(theta0)
         self.v_min = float(v_min)

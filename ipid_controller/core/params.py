@@ -113,7 +113,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     _f('heading.actuator_lag_s', 0.0, 'Adaptive heading: actuator lag (s) assumed at start '
        '(e.g. the time constant of a step test); estimated online from there (heading.lag_std0)'
        ' and added to the command latency the controller predicts over.', 0.0, 0.3),
-    _f('heading.lag_std0', 0.05, 'Adaptive heading: prior std (s) of the actuator lag; 1e-6: '
+    _f('heading.lag_std0', 0.1, 'Adaptive heading: prior std (s) of the actuator lag; 1e-6: '
        'keep heading.actuator_lag_s.', 1e-6, 1.0),
     _f('heading.q_lag', 1e-5, 'Adaptive heading: random walk of the actuator lag (s^2/s).',
        0.0, 1.0),
