@@ -50,7 +50,8 @@ class AdaptiveHeading:
                  gain_limits: tuple[float, float] = (0.5, 2.0), turn_lag_s: float = 0.05,
                  v_learn: float = 0.3, lock_updates: int = 50, lag0: float = 0.0,
                  lag_std0: float = 0.1, q_lag: float = 1e-5, lag_max: float = 0.3,
-                 lag_settle: float = 0.01, lag_settle_s: float = 2.0) -> None:
+                 lag_settle: float = 0.01, lag_settle_s: float = 2.0,
+                 rest_bias_sigma: float = 2.0) -> None:
         self.theta0 = float(theta0)
         self.v_min = float(v_min)
         self.dir_std = float(dir_std)
@@ -61,6 +62,7 @@ class AdaptiveHeading:
         self.lag_max = float(lag_max)
         self.lag_settle = float(lag_settle)
         self.lag_settle_s = float(lag_settle_s)
+        self.rest_bias_sigma = float(rest_bias_sigma)
         self.speed_window_s = float(speed_window_s)
         self.measured_std = float(measured_std)
         self.gain_limits = gain_limits
@@ -123,7 +125,9 @@ class AdaptiveHeading:
             if not (math.isfinite(w) and math.isfinite(dur)) or dur <= 0.0:
                 continue
             g = self.x[1]
-            self.x[0] += dur * (g * w + self.x[2])
+            if (lag or w != 0.0 or vw[0] != 0.0
+                    or self.x[2] ** 2 > self.rest_bias_sigma ** 2 * self.p[2, 2]):
+                self.x[0] += dur * (g * w + self.x[2])
             dw = w - w_prev if lag and math.isfinite(w_prev) else 0.0
             w_prev = w
             f = np.array([[1.0, dur * w, dur, -g * dw], [0.0, 1.0, 0.0, 0.0],
