@@ -56,8 +56,8 @@ class AdaptiveHeading:
         self.v_min = float(v_min)
         self.dir_std = float(dir_std)
         self.vel_std = float(vel_std)
-        self.q = np.diag([q_theta, q_gain, q_bias, q_lag])
-        self.p0 = np.diag([1e-4, gain_std0 ** 2, bias_std0 ** 2, lag_std0 ** 2])
+        self.q = (float(q_theta), float(q_gain), float(q_bias), float(q_lag))
+        self.p0 = (1e-4, gain_std0 ** 2, bias_std0 ** 2, lag_std0 ** 2)  # diagonal
         self.lag0 = min(max(float(lag0), 0.0), float(lag_max))
         self.lag_max = float(lag_max)
         self.lag_settle = float(lag_settle)
@@ -78,8 +78,8 @@ class AdaptiveHeading:
     def reset(self, theta0: Optional[float] = None) -> None:
         """Back to the prior: heading ``theta0``, g = 1, b = 0, s = 1, no time yet."""
         th = self.theta0 if theta0 is None else float(theta0)
-        self.x = np.array([th, 1.0, 0.0, self.lag0])
-        self.p = self.p0.copy()
+        self.x = [th, 1.0, 0.0, self.lag0]  # [theta, g, b, L]
+        self.p = [[self.p0[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
         self.t = -math.inf
         self._num = self._den = 0.5  # prior weight of s = 1: 0.5 m
         self.s = 1.0
@@ -104,6 +104,11 @@ class AdaptiveHeading:
         return float(self.x[2])
 
     @property
+    def lag_settled(self) -> bool:
+        """Whether the lag estimate is within ``lag_settle`` of its forgotten mean."""
+        return abs(self.x[3] - self._lag_slow) < self.lag_settle
+
+    @property
     def lag(self) -> float:
         """Actuator lag L (s): the commands act as if ``L`` later than sent."""
         return float(self.x[3])
@@ -119,35 +124,54 @@ class AdaptiveHeading:
         the step's Jacobian, accumulated over the segments. ``lag`` False: the commands are
         not shifted by L (entry 0), and the filter is the three-state one on ``[theta, g, b]``.
         """
+        x, p, q = self.x, self.p, self.q
         w_prev = self._w_last
         for dur, vw in segments:
             w = float(vw[1])
             if not (math.isfinite(w) and math.isfinite(dur)) or dur <= 0.0:
                 continue
-            g = self.x[1]
+            g = x[1]
             if (lag or w != 0.0 or vw[0] != 0.0
-                    or self.x[2] ** 2 > self.rest_bias_sigma ** 2 * self.p[2, 2]):
-                self.x[0] += dur * (g * w + self.x[2])
+                    or x[2] * x[2] > self.rest_bias_sigma ** 2 * p[2][2]):
+                x[0] += dur * (g * w + x[2])
             dw = w - w_prev if lag and math.isfinite(w_prev) else 0.0
             w_prev = w
-            f = np.array([[1.0, dur * w, dur, -g * dw], [0.0, 1.0, 0.0, 0.0],
-                          [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-            self.p = f @ self.p @ f.T + self.q * dur
+            # F = I + e0 h', h = (0, dur w, dur, -g dw): P <- F P F' + Q dur, i.e. with
+            # u = P h: P[0][j] += u[j], P[i][0] += u[i], P[0][0] += h' P h (= h' u)
+            h1, h2, h3 = dur * w, dur, -g * dw
+            u = [p[i][1] * h1 + p[i][2] * h2 + p[i][3] * h3 for i in range(4)]
+            hph = u[1] * h1 + u[2] * h2 + u[3] * h3
+            p00 = p[0][0] + 2.0 * u[0] + hph
+            for i in range(1, 4):
+                p[0][i] = p[i][0] = p[i][0] + u[i]
+            p[0][0] = p00
+            for i in range(4):
+                p[i][i] += q[i] * dur
         self._w_last = w_prev
 
     def _reacquire(self, z: float, std: float) -> None:
         """Take ``z`` as the heading, keep g and b: the heading was lost, not informative."""
         self.x[0] = _wrap(z)
-        self.p[0, :] = 0.0
-        self.p[:, 0] = 0.0
-        self.p[0, 0] = std * std
+        for i in range(4):
+            self.p[0][i] = self.p[i][0] = 0.0
+        self.p[0][0] = std * std
         self._outliers = 0
         self._locked = 0
 
     def _correct(self, z: float, std: float, learn: bool = True, lag: bool = True) -> None:
-        innov = _wrap(z - self.x[0])
-        s = self.p[0, 0] + std * std
-        if self.p[0, 0] > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
+        """
+        Correct with a heading measurement ``z`` of std ``std`` (H = e0, the Joseph form).
+
+        ``k = P[:, 0] / S`` with ``S = P[0][0] + std^2``, with the entries of the states that
+        are not learned now set to 0 (g, b before the lock and while the lag settles; L
+        when ``lag`` is False); ``x += k innov``; ``P <- (I - k e0') P (I - k e0')' + std^2 k k'``,
+        which for any k is ``P[i][j] - k_i P[0][j] - P[i][0] k_j + k_i k_j S``.
+        """
+        x, p = self.x, self.p
+        innov = _wrap(z - x[0])
+        r = std * std
+        s = p[0][0] + r
+        if p[0][0] > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
             self._reacquire(z, std)
             return
         if abs(innov) > max(self.gate_sigma * math.sqrt(s), self.gate_min_rad):
@@ -158,21 +182,21 @@ class AdaptiveHeading:
         self._outliers = 0
         # learn g and b only after lock_updates consecutive inliers at speed (not at start-up)
         self._locked = min(self._locked + 1, self.lock_updates) if learn else 0
-        k = self.p[:, 0] / s
-        settled = abs(self.x[3] - self._lag_slow) < self.lag_settle
-        if self._locked < self.lock_updates or not settled:  # g, b keep value and covariance
-            k[1:3] = 0.0
+        p0 = [p[i][0] for i in range(4)]
+        k = [v / s for v in p0]
+        if self._locked < self.lock_updates or not self.lag_settled:  # g, b keep their P
+            k[1] = k[2] = 0.0
         if not lag:
             k[3] = 0.0
-        self.x = self.x + k * innov
-        a = np.eye(4)
-        a[:, 0] -= k
-        self.p = a @ self.p @ a.T + std * std * np.outer(k, k)
-        self.p = 0.5 * (self.p + self.p.T)
+        for i in range(4):
+            x[i] += k[i] * innov
+        for i in range(4):
+            for j in range(i, 4):
+                p[i][j] = p[j][i] = p[i][j] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s
         lo, hi = self.gain_limits
-        self.x[1] = min(max(self.x[1], lo), hi)
-        self.x[3] = min(max(self.x[3], 0.0), self.lag_max)
-        self.x[0] = _wrap(self.x[0])
+        x[1] = min(max(x[1], lo), hi)
+        x[3] = min(max(x[3], 0.0), self.lag_max)
+        x[0] = _wrap(x[0])
 
     def theta_at(self, t: float, segments: Iterable[tuple[float, np.ndarray]]) -> float:
         """Heading extrapolated from ``self.t`` to ``t`` over ``segments`` (state unchanged)."""
@@ -228,7 +252,7 @@ class AdaptiveHeading:
             self._num = lam * self._num + h * speed
             self._den = lam * self._den + h * abs(v_cmd)
             self.s = min(max(self._num / self._den, self.gain_limits[0]), self.gain_limits[1])
-        if not np.all(np.isfinite(self.x)) or not np.all(np.isfinite(self.p)):
+        if not all(math.isfinite(v) for v in self.x + [e for row in self.p for e in row]):
             th = self.x[0] if math.isfinite(self.x[0]) else self.theta0
             self.reset(th)
             self.t = stamp
