@@ -92,6 +92,25 @@ def test_speed_gain_is_absorbed():
     assert _mean_rmse({'heading.compensate': False}, {'fault.v_scale': 0.7}, (1,)) > 0.04
 
 
+def test_actuator_lag_is_learned_and_predicted_over():
+    # before the lag state (issue 8, h8b) 50 ms gave 0.58 m; 0.020 m with it (seeds 1-3)
+    lagged = {'fault.lag_s': 0.05}
+    assert _mean_rmse({}, lagged, range(1, 4)) <= 0.03
+    # the same filter with its lag held at 0 loses the robot
+    assert _mean_rmse({'heading.lag_std0': 1e-6, 'heading.q_lag': 0.0}, lagged, (1,)) > 0.1
+
+
+def test_stabilisation_under_omega_x15_ends_at_rest_at_the_goal():
+    # before: a bias learned wrongly while turning at the goal turned the held heading away
+    # (0.046 m, still moving at 0.062 m/s); now 0.006 m at rest (seeds 1-3)
+    stab = load_scenario(ROOT / 'config' / 'paper_stabilization.yaml')
+    ms = [metrics(run_closed_loop({**stab.controller, 'delay.command_s': 0.0},
+                                  {**stab.sim, 'fault.omega_scale': 1.5}, stab.duration_s,
+                                  seed), stab.steady_from_s) for seed in range(1, 4)]
+    assert np.mean([m['final_error_m'] for m in ms]) <= 0.03
+    assert np.mean([m['final_speed_mps'] for m in ms]) < 0.02
+
+
 def test_nominal_robot_is_not_worse_than_the_fused_heading_beyond_the_noise():
     seeds = range(1, 6)
     new = _mean_rmse({}, {}, seeds)
@@ -125,6 +144,10 @@ def test_heading_parameters_are_checked():
         ControllerConfig.from_params({'heading.use_measured': True, 'heading.mode': 'fused'})
     with pytest.raises(ConfigError, match='heading.dir_std'):
         ControllerConfig.from_params({'heading.dir_std': 0.0})
+    with pytest.raises(ConfigError, match='heading.actuator_lag_s'):
+        ControllerConfig.from_params({'heading.actuator_lag_s': -0.01})
+    with pytest.raises(ConfigError, match='heading.lag_std0'):
+        ControllerConfig.from_params({'heading.lag_std0': 0.0})
     with pytest.raises(ConfigError, match='heading.mode'):
         ControllerConfig.from_params({'heading.mode': 'compass'})
     with pytest.raises(ConfigError, match='fault.lag_s'):
