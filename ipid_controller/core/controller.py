@@ -27,8 +27,9 @@ Per step:
    estimate leaves ``hold.tolerance_out_m`` (as a goal checker does).
 
 Heading (``heading.mode``): ``adaptive`` (default, ``heading.AdaptiveHeading``: heading,
-turn-rate gain g and bias b, speed gain s estimated online; while the reference moves the
-command sent is ``(v / s, (omega - b) / g)``, so the robot does what the law asked; with
+turn-rate gain g and bias b, actuator lag L, speed gain s estimated online; while the
+reference moves the command sent is ``(v / s, (omega - b) / g)``, so the robot does what the
+law asked, and L is added to ``delay.command_s`` as the latency predicted over; with
 ``heading.use_measured`` the measurement's heading is fused too), ``fused`` (the integrated
 commanded omega corrected towards the velocity direction; unchanged) or ``velocity``.
 

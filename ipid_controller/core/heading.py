@@ -1,21 +1,34 @@
 """
-Adaptive heading: heading, turn-rate gain and bias, and speed gain, estimated online.
+Adaptive heading: heading, turn-rate gain and bias, actuator lag and speed gain, online.
 
 The paper measures position only; the heading of a unicycle is then the direction of its
 velocity (with the sign of v). The fused heading of ``heading.mode: fused`` integrates the
 commanded omega between velocity corrections, so a robot that turns at 70 % of what it is told
 drifts away between corrections. This filter assumes instead that the robot turns at
 
-    omega_true = g * omega_cmd + b       (g: turn-rate gain, b: bias, both unknown, slow)
+    omega_true(t) = g * omega_cmd(t - L) + b   (g: turn-rate gain, b: bias, L: actuator lag)
 
-and moves at ``v_true = s * v_cmd`` (s: speed gain, unknown, slow), and estimates
-``[theta, g, b]`` with an extended Kalman filter:
+with g, b, L unknown and slow, and moves at ``v_true = s * v_cmd`` (s: speed gain), and
+estimates ``[theta, g, b, L]`` with an extended Kalman filter. A first-order actuator lag of
+time constant tau is, at the frequencies the loop tracks, a delay of tau: the controller adds
+L to the latency it predicts over (the commands are timed L later, for the observer and for
+this filter, and the law acts on the state L later). The filter, as scalar updates:
 
-- predict: ``theta += (g * omega_cmd + b) dt`` over the commands actually applied;
-- correct, when the estimated speed exceeds ``v_min`` and the commanded v is not ~0: the
-  direction of the estimated velocity, plus pi when v < 0, with a standard deviation that
-  grows as the speed falls (``dir_std`` + ``vel_std / speed``);
-- correct, when enabled and present, with a measured heading (``measured_std``).
+- predict, per command segment ``(dur, w)`` (timed with the L of the moment):
+  ``theta += (g w + b) dur``; Jacobian row ``h = (dur w, dur, -g dw)`` for (g, b, L), ``dw``
+  the change of w at the segment start (a shift dL of the command time line changes the
+  heading integral by ``-g dw dL``); ``P <- F P F' + Q dur`` with ``F = I + e0 h'``;
+- correct (H = e0, Joseph form), when the estimated speed exceeds ``v_min`` and the commanded
+  v is not ~0: the direction of the estimated velocity, plus pi when v < 0, with a standard
+  deviation ``dir_std`` + ``vel_std / speed`` (+ ``turn_lag_s`` times the turn rate); when
+  enabled and present, a measured heading (``measured_std``);
+- L is learned from the first inlier correction at speed; g and b only after ``lock_updates``
+  consecutive inliers above ``v_learn`` and while L is within ``lag_settle`` of its
+  ``lag_settle_s`` forgotten mean (a lag not yet learned looks like a smaller g: learn it
+  first);
+- at a goal (``lag`` False, the controller's stationary reference) L is neither used nor
+  learned (the three-state filter on ``[theta, g, b]``), and a zero command does not turn the
+  estimate by a bias that is within ``rest_bias_sigma`` standard deviations of 0.
 
 ``s`` is a ratio of exponentially forgotten means, ``mean(|dp|) / mean(|v_cmd|)``, over the
 samples where ``|v_cmd| > v_min`` (a ratio of means, not a regression, so that a lag between
@@ -26,7 +39,8 @@ It cannot work where the velocity carries no heading: at rest and at low speed i
 the corrected omega only (any error in g, b stays as it was), at a reversal of v the direction
 flips and is skipped below ``v_min``, and without turning (omega_cmd ~ constant) g and b are not
 separable (their covariance keeps them at the prior, the sum g * omega + b is still learned).
-Pure: numpy and math only.
+The lag is modelled as a delay: a lag long against the loop's time scales (100 ms here) is
+only approximately one. Pure: math only (numpy for the input arrays).
 """
 from __future__ import annotations
 
@@ -41,7 +55,7 @@ def _wrap(a: float) -> float:
 
 
 class AdaptiveHeading:
-    """EKF on ``[theta, g, b]`` plus a speed-gain ratio (see module docstring)."""
+    """EKF on ``[theta, g, b, L]`` plus a speed-gain ratio (see module docstring)."""
 
     def __init__(self, theta0: float = 0.0, v_min: float = 0.1, dir_std: float = 0.2,
                  vel_std: float = 0.05, q_theta: float = 1e-5, q_gain: float = 1e-4,
@@ -119,10 +133,11 @@ class AdaptiveHeading:
 
         The segments are the commands as the controller timed them, already shifted by the lag
         estimate of the moment. A change of the lag L by dL shifts the command time line by
-        dL, so the heading integral over a step changes by ``-g (w_end - w_start) dL`` (the
-        difference of the turn rate across the step's ends): that is the (theta, L) entry of
-        the step's Jacobian, accumulated over the segments. ``lag`` False: the commands are
-        not shifted by L (entry 0), and the filter is the three-state one on ``[theta, g, b]``.
+        dL, so the heading integral over a step changes by ``-g dw dL``, ``dw`` the change of
+        the turn rate at the step's start: that is the (theta, L) entry of the step's
+        Jacobian. ``lag`` False (at a goal): the commands are not shifted by L (entry 0), the
+        filter is the three-state one on ``[theta, g, b]``, and a zero command does not turn
+        the heading by an insignificant bias (|b| within ``rest_bias_sigma`` std of 0).
         """
         x, p, q = self.x, self.p, self.q
         w_prev = self._w_last
