@@ -178,3 +178,17 @@ def test_no_lag_keeps_the_exact_step():
     m.set_command(1.0, 0.7)
     got = m.advance(0.37)
     assert np.array_equal(got, unicycle_step(np.zeros(3), 1.0, 0.7, 0.37))
+
+
+def test_the_published_reference_is_at_the_stamped_time_when_a_lag_is_estimated():
+    # the node stamps ref_p with t + delay.command_s; the law looks delay + L ahead: a report
+    # comparing the ground truth with the published reference must not see L * speed
+    cfg = ControllerConfig.from_params({**TRACK.controller, 'heading.actuator_lag_s': 0.05})
+    ctrl = Controller(cfg)
+    delay = cfg['delay.command_s']
+    for k in range(50):
+        t = 0.01 * k
+        out = ctrl.step(t, Measurement(t, math.sin(2 * t), math.sin(0.5 * t)))
+    assert ctrl.heading_filter.lag > 0.04 and out.status == 'ok'
+    assert out.t_ref == pytest.approx(t + delay - ctrl.t_start, abs=1e-12)
+    assert np.allclose(out.ref_p, cfg.reference.evaluate_xy(out.t_ref)[0:2], atol=1e-12)

@@ -396,7 +396,11 @@ class Controller:
         """
         Time from now until a command acts: ``delay.command_s``, plus the estimated lag.
 
-        The lag (``AdaptiveHeading.lag``) is added only while the reference moves; at a goal
+        The lag (``AdaptiveHeading.lag``) is added only while the reference moves (the law then
+        acts on the state and the reference ``delay.command_s + lag`` ahead; the step's
+        ``t_ref``, ``ref_p`` and ``ref_dp`` stay those at ``delay.command_s``, the time the node
+        stamps them with, while ``est_p``, ``est_dp`` and ``theta_hat`` are the estimates the
+        law used); at a goal
         the estimates are not used on the command (as with the compensation), so that a lag
         learned wrongly while turning in place does not move the robot away from its goal.
         """
@@ -478,6 +482,9 @@ class Controller:
         self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
         self.f_hat = np.array(f)
+        if t_apply != t_now + c['delay.command_s']:  # a lag estimate: the law looked further
+            t_ref = t_now + c['delay.command_s'] - self.t_start  # the reference as published
+            rp = self.reference.evaluate_xy(t_ref)
         return _step_output(t_now, float(v_new), float(omega), float(xi), 'ok', t_ref,
                             np.array(rp[0:2]), np.array(rp[2:4]), np.array(p), np.array(dp),
                             wrap_angle(theta), self.f_hat, idx, accepted)
