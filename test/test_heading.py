@@ -92,6 +92,25 @@ def test_speed_gain_is_absorbed():
     assert _mean_rmse({'heading.compensate': False}, {'fault.v_scale': 0.7}, (1,)) > 0.04
 
 
+def test_actuator_lag_is_learned_and_predicted_over():
+    # before the lag state (issue 8, h8b) 50 ms gave 0.58 m; 0.020 m with it (seeds 1-3)
+    lagged = {'fault.lag_s': 0.05}
+    assert _mean_rmse({}, lagged, range(1, 4)) <= 0.03
+    # the same filter with its lag held at 0 loses the robot
+    assert _mean_rmse({'heading.lag_std0': 1e-6, 'heading.q_lag': 0.0}, lagged, (1,)) > 0.1
+
+
+def test_stabilisation_under_omega_x15_ends_at_rest_at_the_goal():
+    # before: a bias learned wrongly while turning at the goal turned the held heading away
+    # (0.046 m, still moving at 0.062 m/s); now 0.006 m at rest (seeds 1-3)
+    stab = load_scenario(ROOT / 'config' / 'paper_stabilization.yaml')
+    ms = [metrics(run_closed_loop({**stab.controller, 'delay.command_s': 0.0},
+                                  {**stab.sim, 'fault.omega_scale': 1.5}, stab.duration_s,
+                                  seed), stab.steady_from_s) for seed in range(1, 4)]
+    assert np.mean([m['final_error_m'] for m in ms]) <= 0.03
+    assert np.mean([m['final_speed_mps'] for m in ms]) < 0.02
+
+
 def test_nominal_robot_is_not_worse_than_the_fused_heading_beyond_the_noise():
     seeds = range(1, 6)
     new = _mean_rmse({}, {}, seeds)
@@ -125,6 +144,10 @@ def test_heading_parameters_are_checked():
         ControllerConfig.from_params({'heading.use_measured': True, 'heading.mode': 'fused'})
     with pytest.raises(ConfigError, match='heading.dir_std'):
         ControllerConfig.from_params({'heading.dir_std': 0.0})
+    with pytest.raises(ConfigError, match='heading.actuator_lag_s'):
+        ControllerConfig.from_params({'heading.actuator_lag_s': -0.01})
+    with pytest.raises(ConfigError, match='heading.lag_std0'):
+        ControllerConfig.from_params({'heading.lag_std0': 0.0})
     with pytest.raises(ConfigError, match='heading.mode'):
         ControllerConfig.from_params({'heading.mode': 'compass'})
     with pytest.raises(ConfigError, match='fault.lag_s'):
@@ -155,3 +178,17 @@ def test_no_lag_keeps_the_exact_step():
     m.set_command(1.0, 0.7)
     got = m.advance(0.37)
     assert np.array_equal(got, unicycle_step(np.zeros(3), 1.0, 0.7, 0.37))
+
+
+def test_the_published_reference_is_at_the_stamped_time_when_a_lag_is_estimated():
+    # the node stamps ref_p with t + delay.command_s; the law looks delay + L ahead: a report
+    # comparing the ground truth with the published reference must not see L * speed
+    cfg = ControllerConfig.from_params({**TRACK.controller, 'heading.actuator_lag_s': 0.05})
+    ctrl = Controller(cfg)
+    delay = cfg['delay.command_s']
+    for k in range(50):
+        t = 0.01 * k
+        out = ctrl.step(t, Measurement(t, math.sin(2 * t), math.sin(0.5 * t)))
+    assert ctrl.heading_filter.lag > 0.04 and out.status == 'ok'
+    assert out.t_ref == pytest.approx(t + delay - ctrl.t_start, abs=1e-12)
+    assert np.allclose(out.ref_p, cfg.reference.evaluate_xy(out.t_ref)[0:2], atol=1e-12)

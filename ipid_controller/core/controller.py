@@ -27,8 +27,9 @@ Per step:
    estimate leaves ``hold.tolerance_out_m`` (as a goal checker does).
 
 Heading (``heading.mode``): ``adaptive`` (default, ``heading.AdaptiveHeading``: heading,
-turn-rate gain g and bias b, speed gain s estimated online; while the reference moves the
-command sent is ``(v / s, (omega - b) / g)``, so the robot does what the law asked; with
+turn-rate gain g and bias b, actuator lag L, speed gain s estimated online; while the
+reference moves the command sent is ``(v / s, (omega - b) / g)``, so the robot does what the
+law asked, and L is added to ``delay.command_s`` as the latency predicted over; with
 ``heading.use_measured`` the measurement's heading is fused too), ``fused`` (the integrated
 commanded omega corrected towards the velocity direction; unchanged) or ``velocity``.
 
@@ -226,14 +227,17 @@ class Controller:
             vel_std=c['heading.vel_std'], q_theta=c['heading.q_theta'],
             q_gain=c['heading.q_gain'], q_bias=c['heading.q_bias'],
             gain_std0=c['heading.gain_std0'], bias_std0=c['heading.bias_std0'],
-            speed_window_s=c['heading.speed_window_s'], measured_std=c['heading.measured_std'])
+            speed_window_s=c['heading.speed_window_s'], measured_std=c['heading.measured_std'],
+            lag0=c['heading.actuator_lag_s'], lag_std0=c['heading.lag_std0'],
+            q_lag=c['heading.q_lag'])
         self.sent = InputHistory()  # (v, omega) sent to the robot (adaptive heading)
         self.reset()
 
     _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial',
                           'heading.dir_std', 'heading.vel_std', 'heading.q_',
                           'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s',
-                          'heading.measured_std', 'heading.v_min')
+                          'heading.measured_std', 'heading.v_min', 'heading.actuator_lag_s',
+                          'heading.lag_std0')
 
     def reconfigure(self, config: ControllerConfig) -> bool:
         """
@@ -358,7 +362,7 @@ class Controller:
             segs = self.sent.segments(hf.t, m.stamp) if hf.t > -math.inf else ()
             th_m = m.theta if self.config['heading.use_measured'] else None
             vw = self.sent.value_at(m.stamp)
-            hf.update(m.stamp, dp, float(vw[0]), segs, th_m, float(vw[1]))
+            hf.update(m.stamp, dp, float(vw[0]), segs, th_m, float(vw[1]), not self._static)
             self.theta = hf.theta
         return True
 
@@ -403,10 +407,26 @@ class Controller:
             v_max, w_max = c['limits.v_max'], c['limits.omega_max']
             v = min(max(v / hf.s, -v_max), v_max)
             w = min(max((w - hf.bias) / hf.gain, -w_max), w_max)
-        self.sent.push_xy(t_now + c['delay.command_s'], v, w)
+        self.sent.push_xy(t_now + self._latency(), v, w)
         if v == out.v and w == out.omega:
             return out
         return replace(out, v=float(v), omega=float(w))
+
+    def _latency(self) -> float:
+        """
+        Time from now until a command acts: ``delay.command_s``, plus the estimated lag.
+
+        The lag (``AdaptiveHeading.lag``) is added only while the reference moves (the law then
+        acts on the state and the reference ``delay.command_s + lag`` ahead; the step's
+        ``t_ref``, ``ref_p`` and ``ref_dp`` stay those at ``delay.command_s``, the time the node
+        stamps them with, while ``est_p``, ``est_dp`` and ``theta_hat`` are the estimates the
+        law used); at a goal
+        the estimates are not used on the command (as with the compensation), so that a lag
+        learned wrongly while turning in place does not move the robot away from its goal.
+        """
+        if self.heading_mode == 'adaptive' and not self._static:
+            return self.config['delay.command_s'] + self.heading_filter.lag
+        return self.config['delay.command_s']
 
     def _estimate(self, t_apply: float) -> tuple[Pair, Pair, Pair, float]:
         """Position, velocity, F (each ``(x, y)``) and heading estimated at ``t_apply``."""
@@ -431,7 +451,7 @@ class Controller:
 
     def _control(self, t_now: float, dt: float, accepted: bool) -> StepOutput:
         c = self.config.values
-        t_apply = t_now + c['delay.command_s']
+        t_apply = t_now + self._latency()
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         p, dp, f, theta = self._estimate(t_apply)
         px, py = p
@@ -482,6 +502,9 @@ class Controller:
         self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
         self.f_hat = np.array(f)
+        if t_apply != t_now + c['delay.command_s']:  # a lag estimate: the law looked further
+            t_ref = t_now + c['delay.command_s'] - self.reference_origin  # as published
+            rp = self.reference.evaluate_xy(t_ref)
         return _step_output(t_now, float(v_new), float(omega), float(xi), 'ok', t_ref,
                             np.array(rp[0:2]), np.array(rp[2:4]), np.array(p), np.array(dp),
                             wrap_angle(theta), self.f_hat, idx, accepted)

@@ -1,21 +1,34 @@
 """
-Adaptive heading: heading, turn-rate gain and bias, and speed gain, estimated online.
+Adaptive heading: heading, turn-rate gain and bias, actuator lag and speed gain, online.
 
 The paper measures position only; the heading of a unicycle is then the direction of its
 velocity (with the sign of v). The fused heading of ``heading.mode: fused`` integrates the
 commanded omega between velocity corrections, so a robot that turns at 70 % of what it is told
 drifts away between corrections. This filter assumes instead that the robot turns at
 
-    omega_true = g * omega_cmd + b       (g: turn-rate gain, b: bias, both unknown, slow)
+    omega_true(t) = g * omega_cmd(t - L) + b   (g: turn-rate gain, b: bias, L: actuator lag)
 
-and moves at ``v_true = s * v_cmd`` (s: speed gain, unknown, slow), and estimates
-``[theta, g, b]`` with an extended Kalman filter:
+with g, b, L unknown and slow, and moves at ``v_true = s * v_cmd`` (s: speed gain), and
+estimates ``[theta, g, b, L]`` with an extended Kalman filter. A first-order actuator lag of
+time constant tau is, at the frequencies the loop tracks, a delay of tau: the controller adds
+L to the latency it predicts over (the commands are timed L later, for the observer and for
+this filter, and the law acts on the state L later). The filter, as scalar updates:
 
-- predict: ``theta += (g * omega_cmd + b) dt`` over the commands actually applied;
-- correct, when the estimated speed exceeds ``v_min`` and the commanded v is not ~0: the
-  direction of the estimated velocity, plus pi when v < 0, with a standard deviation that
-  grows as the speed falls (``dir_std`` + ``vel_std / speed``);
-- correct, when enabled and present, with a measured heading (``measured_std``).
+- predict, per command segment ``(dur, w)`` (timed with the L of the moment):
+  ``theta += (g w + b) dur``; Jacobian row ``h = (dur w, dur, -g dw)`` for (g, b, L), ``dw``
+  the change of w at the segment start (a shift dL of the command time line changes the
+  heading integral by ``-g dw dL``); ``P <- F P F' + Q dur`` with ``F = I + e0 h'``;
+- correct (H = e0, Joseph form), when the estimated speed exceeds ``v_min`` and the commanded
+  v is not ~0: the direction of the estimated velocity, plus pi when v < 0, with a standard
+  deviation ``dir_std`` + ``vel_std / speed`` (+ ``turn_lag_s`` times the turn rate); when
+  enabled and present, a measured heading (``measured_std``);
+- L is learned from the first inlier correction at speed; g and b only after ``lock_updates``
+  consecutive inliers above ``v_learn`` and while L is within ``lag_settle`` of its
+  ``lag_settle_s`` forgotten mean (a lag not yet learned looks like a smaller g: learn it
+  first);
+- at a goal (``lag`` False, the controller's stationary reference) L is neither used nor
+  learned (the three-state filter on ``[theta, g, b]``), and a zero command does not turn the
+  estimate by a bias that is within ``rest_bias_sigma`` standard deviations of 0.
 
 ``s`` is a ratio of exponentially forgotten means, ``mean(|dp|) / mean(|v_cmd|)``, over the
 samples where ``|v_cmd| > v_min`` (a ratio of means, not a regression, so that a lag between
@@ -26,7 +39,8 @@ It cannot work where the velocity carries no heading: at rest and at low speed i
 the corrected omega only (any error in g, b stays as it was), at a reversal of v the direction
 flips and is skipped below ``v_min``, and without turning (omega_cmd ~ constant) g and b are not
 separable (their covariance keeps them at the prior, the sum g * omega + b is still learned).
-Pure: numpy and math only.
+The lag is modelled as a delay: a lag long against the loop's time scales (100 ms here) is
+only approximately one. Pure: math only (numpy for the input arrays).
 """
 from __future__ import annotations
 
@@ -41,20 +55,28 @@ def _wrap(a: float) -> float:
 
 
 class AdaptiveHeading:
-    """EKF on ``[theta, g, b]`` plus a speed-gain ratio (see module docstring)."""
+    """EKF on ``[theta, g, b, L]`` plus a speed-gain ratio (see module docstring)."""
 
     def __init__(self, theta0: float = 0.0, v_min: float = 0.1, dir_std: float = 0.2,
                  vel_std: float = 0.05, q_theta: float = 1e-5, q_gain: float = 1e-4,
                  q_bias: float = 1e-4, gain_std0: float = 0.3, bias_std0: float = 0.3,
                  speed_window_s: float = 2.0, measured_std: float = 0.05,
                  gain_limits: tuple[float, float] = (0.5, 2.0), turn_lag_s: float = 0.05,
-                 v_learn: float = 0.3, lock_updates: int = 50) -> None:
+                 v_learn: float = 0.3, lock_updates: int = 50, lag0: float = 0.0,
+                 lag_std0: float = 0.1, q_lag: float = 1e-5, lag_max: float = 0.3,
+                 lag_settle: float = 0.01, lag_settle_s: float = 2.0,
+                 rest_bias_sigma: float = 2.0) -> None:
         self.theta0 = float(theta0)
         self.v_min = float(v_min)
         self.dir_std = float(dir_std)
         self.vel_std = float(vel_std)
-        self.q = np.diag([q_theta, q_gain, q_bias])
-        self.p0 = np.diag([1e-4, gain_std0 ** 2, bias_std0 ** 2])
+        self.q = (float(q_theta), float(q_gain), float(q_bias), float(q_lag))
+        self.p0 = (1e-4, gain_std0 ** 2, bias_std0 ** 2, lag_std0 ** 2)  # diagonal
+        self.lag0 = min(max(float(lag0), 0.0), float(lag_max))
+        self.lag_max = float(lag_max)
+        self.lag_settle = float(lag_settle)
+        self.lag_settle_s = float(lag_settle_s)
+        self.rest_bias_sigma = float(rest_bias_sigma)
         self.speed_window_s = float(speed_window_s)
         self.measured_std = float(measured_std)
         self.gain_limits = gain_limits
@@ -70,13 +92,15 @@ class AdaptiveHeading:
     def reset(self, theta0: Optional[float] = None) -> None:
         """Back to the prior: heading ``theta0``, g = 1, b = 0, s = 1, no time yet."""
         th = self.theta0 if theta0 is None else float(theta0)
-        self.x = np.array([th, 1.0, 0.0])
-        self.p = self.p0.copy()
+        self.x = [th, 1.0, 0.0, self.lag0]  # [theta, g, b, L]
+        self.p = [[self.p0[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
         self.t = -math.inf
         self._num = self._den = 0.5  # prior weight of s = 1: 0.5 m
         self.s = 1.0
         self._outliers = 0
         self._locked = 0
+        self._w_last = math.nan
+        self._lag_slow = self.lag0
 
     @property
     def theta(self) -> float:
@@ -93,28 +117,76 @@ class AdaptiveHeading:
         """Turn-rate bias b (rad/s)."""
         return float(self.x[2])
 
-    def _predict(self, segments: Iterable[tuple[float, np.ndarray]]) -> None:
+    @property
+    def lag_settled(self) -> bool:
+        """Whether the lag estimate is within ``lag_settle`` of its forgotten mean."""
+        return abs(self.x[3] - self._lag_slow) < self.lag_settle
+
+    @property
+    def lag(self) -> float:
+        """Actuator lag L (s): the commands act as if ``L`` later than sent."""
+        return float(self.x[3])
+
+    def _predict(self, segments: Iterable[tuple[float, np.ndarray]], lag: bool) -> None:
+        """
+        ``theta += (g w + b) dur`` per segment; the Jacobian carries the lag's column.
+
+        The segments are the commands as the controller timed them, already shifted by the lag
+        estimate of the moment. A change of the lag L by dL shifts the command time line by
+        dL, so the heading integral over a step changes by ``-g dw dL``, ``dw`` the change of
+        the turn rate at the step's start: that is the (theta, L) entry of the step's
+        Jacobian. ``lag`` False (at a goal): the commands are not shifted by L (entry 0), the
+        filter is the three-state one on ``[theta, g, b]``, and a zero command does not turn
+        the heading by an insignificant bias (|b| within ``rest_bias_sigma`` std of 0).
+        """
+        x, p, q = self.x, self.p, self.q
+        w_prev = self._w_last
         for dur, vw in segments:
             w = float(vw[1])
             if not (math.isfinite(w) and math.isfinite(dur)) or dur <= 0.0:
                 continue
-            self.x[0] += dur * (self.x[1] * w + self.x[2])
-            f = np.array([[1.0, dur * w, dur], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-            self.p = f @ self.p @ f.T + self.q * dur
+            g = x[1]
+            if (lag or w != 0.0 or vw[0] != 0.0
+                    or x[2] * x[2] > self.rest_bias_sigma ** 2 * p[2][2]):
+                x[0] += dur * (g * w + x[2])
+            dw = w - w_prev if lag and math.isfinite(w_prev) else 0.0
+            w_prev = w
+            # F = I + e0 h', h = (0, dur w, dur, -g dw): P <- F P F' + Q dur, i.e. with
+            # u = P h: P[0][j] += u[j], P[i][0] += u[i], P[0][0] += h' P h (= h' u)
+            h1, h2, h3 = dur * w, dur, -g * dw
+            u = [p[i][1] * h1 + p[i][2] * h2 + p[i][3] * h3 for i in range(4)]
+            hph = u[1] * h1 + u[2] * h2 + u[3] * h3
+            p00 = p[0][0] + 2.0 * u[0] + hph
+            for i in range(1, 4):
+                p[0][i] = p[i][0] = p[i][0] + u[i]
+            p[0][0] = p00
+            for i in range(4):
+                p[i][i] += q[i] * dur
+        self._w_last = w_prev
 
     def _reacquire(self, z: float, std: float) -> None:
         """Take ``z`` as the heading, keep g and b: the heading was lost, not informative."""
         self.x[0] = _wrap(z)
-        self.p[0, :] = 0.0
-        self.p[:, 0] = 0.0
-        self.p[0, 0] = std * std
+        for i in range(4):
+            self.p[0][i] = self.p[i][0] = 0.0
+        self.p[0][0] = std * std
         self._outliers = 0
         self._locked = 0
 
-    def _correct(self, z: float, std: float, learn: bool = True) -> None:
-        innov = _wrap(z - self.x[0])
-        s = self.p[0, 0] + std * std
-        if self.p[0, 0] > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
+    def _correct(self, z: float, std: float, learn: bool = True, lag: bool = True) -> None:
+        """
+        Correct with a heading measurement ``z`` of std ``std`` (H = e0, the Joseph form).
+
+        ``k = P[:, 0] / S`` with ``S = P[0][0] + std^2``, with the entries of the states that
+        are not learned now set to 0 (g, b before the lock and while the lag settles; L
+        when ``lag`` is False); ``x += k innov``; ``P <- (I - k e0') P (I - k e0')' + std^2 k k'``,
+        which for any k is ``P[i][j] - k_i P[0][j] - P[i][0] k_j + k_i k_j S``.
+        """
+        x, p = self.x, self.p
+        innov = _wrap(z - x[0])
+        r = std * std
+        s = p[0][0] + r
+        if p[0][0] > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
             self._reacquire(z, std)
             return
         if abs(innov) > max(self.gate_sigma * math.sqrt(s), self.gate_min_rad):
@@ -125,17 +197,21 @@ class AdaptiveHeading:
         self._outliers = 0
         # learn g and b only after lock_updates consecutive inliers at speed (not at start-up)
         self._locked = min(self._locked + 1, self.lock_updates) if learn else 0
-        k = self.p[:, 0] / s
-        if self._locked < self.lock_updates:  # heading only: g, b keep value and covariance
-            k[1:] = 0.0
-        self.x = self.x + k * innov
-        a = np.eye(3)
-        a[:, 0] -= k
-        self.p = a @ self.p @ a.T + std * std * np.outer(k, k)
-        self.p = 0.5 * (self.p + self.p.T)
+        p0 = [p[i][0] for i in range(4)]
+        k = [v / s for v in p0]
+        if self._locked < self.lock_updates or not self.lag_settled:  # g, b keep their P
+            k[1] = k[2] = 0.0
+        if not lag:
+            k[3] = 0.0
+        for i in range(4):
+            x[i] += k[i] * innov
+        for i in range(4):
+            for j in range(i, 4):
+                p[i][j] = p[j][i] = p[i][j] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s
         lo, hi = self.gain_limits
-        self.x[1] = min(max(self.x[1], lo), hi)
-        self.x[0] = _wrap(self.x[0])
+        x[1] = min(max(x[1], lo), hi)
+        x[3] = min(max(x[3], 0.0), self.lag_max)
+        x[0] = _wrap(x[0])
 
     def theta_at(self, t: float, segments: Iterable[tuple[float, np.ndarray]]) -> float:
         """Heading extrapolated from ``self.t`` to ``t`` over ``segments`` (state unchanged)."""
@@ -150,14 +226,17 @@ class AdaptiveHeading:
 
     def update(self, stamp: float, dp: np.ndarray, v_cmd: float,
                segments: Iterable[tuple[float, np.ndarray]],
-               theta_measured: Optional[float] = None, omega_cmd: float = 0.0) -> None:
+               theta_measured: Optional[float] = None, omega_cmd: float = 0.0,
+               lag: bool = True) -> None:
         """
         Propagate to ``stamp`` over ``segments`` (the commands applied since ``self.t``), correct.
 
         ``dp``: estimated velocity at ``stamp``; ``v_cmd``: commanded v acting at ``stamp``;
         ``theta_measured``: a measured heading to fuse, or None; ``omega_cmd``: the commanded
         omega acting at ``stamp`` (the velocity direction lags the heading by about
-        ``turn_lag_s`` times the turn rate). Non-finite input is ignored.
+        ``turn_lag_s`` times the turn rate); ``lag``: the segments are shifted by the lag
+        estimate (the controller uses it), learn it; False: keep it. Non-finite input is
+        ignored.
         """
         if not math.isfinite(stamp):
             return
@@ -169,8 +248,10 @@ class AdaptiveHeading:
         h = stamp - self.t
         if h <= 0.0:
             return
-        self._predict(segments)
+        self._predict(segments, lag)
         self.t = stamp
+        lam_l = math.exp(-h / self.lag_settle_s)
+        self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * self.x[3]
         speed = math.hypot(float(dp[0]), float(dp[1]))
         ok_v = math.isfinite(speed) and math.isfinite(v_cmd)
         if ok_v and speed > self.v_min and abs(v_cmd) > 0.5 * self.v_min:
@@ -178,15 +259,15 @@ class AdaptiveHeading:
             w = self.x[1] * omega_cmd + self.x[2] if math.isfinite(omega_cmd) else 0.0
             std = math.sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
                             + (self.turn_lag_s * w) ** 2)
-            self._correct(z, std, learn=speed > self.v_learn)
+            self._correct(z, std, learn=speed > self.v_learn, lag=lag)
         if theta_measured is not None and math.isfinite(theta_measured):
-            self._correct(float(theta_measured), self.measured_std)
+            self._correct(float(theta_measured), self.measured_std, lag=lag)
         if ok_v and abs(v_cmd) > self.v_min:
             lam = math.exp(-h / self.speed_window_s)
             self._num = lam * self._num + h * speed
             self._den = lam * self._den + h * abs(v_cmd)
             self.s = min(max(self._num / self._den, self.gain_limits[0]), self.gain_limits[1])
-        if not np.all(np.isfinite(self.x)) or not np.all(np.isfinite(self.p)):
+        if not all(math.isfinite(v) for v in self.x + [e for row in self.p for e in row]):
             th = self.x[0] if math.isfinite(self.x[0]) else self.theta0
             self.reset(th)
             self.t = stamp
