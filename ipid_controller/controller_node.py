@@ -61,7 +61,7 @@ clock at the first step): ``t = (sec - time_origin) + nanosec * 1e-9`` for every
 Parameters: ``CONTROLLER_PARAMS`` and ``REFERENCE_PARAMS`` of ``ipid_controller.core.params``
 plus ``measurement.type`` and ``controller.preset`` (both read-only); ``ipid_controller
 --help`` lists them. A preset gives new defaults, which a parameter file or ``-p`` still
-overrides. A bad value at start-up exits with status 1 and one line naming the parameter; a
+overrides. A bad value at start-up exits with status 2 and one line naming the parameter; a
 bad dynamic update is rejected with the reason; a good one is applied between two steps.
 
 The reference clock starts at the first valid measurement; no valid measurement for
@@ -98,12 +98,16 @@ from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.params import (CONTROLLER_INTERFACE_PARAMS, CONTROLLER_OWN_PARAMS,
                                          CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS)
 from ipid_controller.core.timebase import core_time
-from ipid_controller.node_interfaces import ControllerInterfaces, REFERENCE_STATUSES
+from ipid_controller.node_interfaces import ControllerInterfaces
 from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
                                         declare_specs, one_line_error, PARAMETER_ERRORS,
                                         to_python, usage, wants_help)
 from ipid_controller.supervisor import STOP
 from ipid_controller.ticker import RT_PRIORITY, Ticker, try_realtime
+from ipid_controller.topics import (ALPHA_INDEX, apply_stamp_ns, APPLY_STATUSES, BODY_FRAME,
+                                    ESTIMATE, estimate_values, F_HAT, f_hat_vector,
+                                    MEASUREMENT, measurement_point, ODOM, POSE, REFERENCE,
+                                    reference_point, U, u_vector, WORLD_FRAME)
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -161,25 +165,26 @@ class IpidControllerNode(Node):
         self._missed_reported = 0
         self._next_check = 0.0
 
-        self.pub_u = self.create_publisher(Vector3Stamped, 'ipid/u', 10)
-        self.pub_meas = self.create_publisher(PointStamped, 'ipid/measurement', 10)
-        self.pub_ref = self.create_publisher(PointStamped, 'reference', 10)
-        self.pub_est = self.create_publisher(Odometry, 'ipid/estimate', 10)
-        self.pub_f = self.create_publisher(Vector3Stamped, 'ipid/f_hat', 10)
-        self.pub_alpha = self.create_publisher(Int32, 'ipid/alpha_index', 10)
+        # names, types and fields: ipid_controller.topics (also read by ipid_bag, ipid_run)
+        self.pub_u = self.create_publisher(Vector3Stamped, U, 10)
+        self.pub_meas = self.create_publisher(PointStamped, MEASUREMENT, 10)
+        self.pub_ref = self.create_publisher(PointStamped, REFERENCE, 10)
+        self.pub_est = self.create_publisher(Odometry, ESTIMATE, 10)
+        self.pub_f = self.create_publisher(Vector3Stamped, F_HAT, 10)
+        self.pub_alpha = self.create_publisher(Int32, ALPHA_INDEX, 10)
         # one instance of each message, filled in every step (publish copies it)
         self._m_u, self._m_meas = Vector3Stamped(), PointStamped()
         self._m_ref, self._m_est, self._m_f = PointStamped(), Odometry(), Vector3Stamped()
         self._m_alpha = Int32()
-        self._m_meas.header.frame_id = 'odom'
-        self._m_ref.header.frame_id = 'odom'
-        self._m_est.header.frame_id = 'odom'
-        self._m_est.child_frame_id = 'base_link'
-        self.meas_topic = 'odom' if self.measurement_type == 'odom' else 'pose'
+        self._m_meas.header.frame_id = WORLD_FRAME
+        self._m_ref.header.frame_id = WORLD_FRAME
+        self._m_est.header.frame_id = WORLD_FRAME
+        self._m_est.child_frame_id = BODY_FRAME
+        self.meas_topic = ODOM if self.measurement_type == 'odom' else POSE
         if self.measurement_type == 'odom':
-            self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
+            self.create_subscription(Odometry, ODOM, self._on_odom, qos_profile_sensor_data)
         else:
-            self.create_subscription(Pose2D, 'pose', self._on_pose, qos_profile_sensor_data)
+            self.create_subscription(Pose2D, POSE, self._on_pose, qos_profile_sensor_data)
         self.live = not self._ros_time_active()
         self.timer: Any = None
         self.ticker: Optional[Ticker] = None
@@ -380,39 +385,35 @@ class IpidControllerNode(Node):
         u = self._m_u
         u.header.stamp = now
         vec = u.vector
-        vec.x, vec.y, vec.z = out.xi, out.omega, out.v
+        vec.x, vec.y, vec.z = u_vector(out)
         self.pub_u.publish(u)
         if taken is not None and m is not None and self.step_topics:
             pm = self._m_meas
             pm.header.stamp = taken[1]
-            pm.point.x, pm.point.y, pm.point.z = m.x, m.y, t_now
+            pm.point.x, pm.point.y, pm.point.z = measurement_point(m.x, m.y, t_now)
             self.pub_meas.publish(pm)
-        if out.status not in REFERENCE_STATUSES:  # issue 12: also while stopped
+        if out.status not in APPLY_STATUSES:  # issue 12: also while stopped
             return
         self._n_ok += 1
         every = self.estimates_every
         if every <= 0 or (self._n_ok - 1) % every:
             return
-        sec, nsec = divmod(now_ns + int(round(self.config['delay.command_s'] * 1e9)),
+        sec, nsec = divmod(apply_stamp_ns(now_ns, self.config['delay.command_s']),
                            1_000_000_000)
         stamp = TimeMsg(sec=sec, nanosec=nsec)
         ref = self._m_ref
         ref.header.stamp = stamp
-        ref.point.x, ref.point.y = float(out.ref_p[0]), float(out.ref_p[1])
+        ref.point.x, ref.point.y = reference_point(out)
         self.pub_ref.publish(ref)
         est = self._m_est
         est.header.stamp = stamp
         pose = est.pose.pose
-        pose.position.x = float(out.est_p[0])
-        pose.position.y = float(out.est_p[1])
-        pose.orientation.z = math.sin(0.5 * out.theta_hat)
-        pose.orientation.w = math.cos(0.5 * out.theta_hat)
-        est.twist.twist.linear.x = out.v
-        est.twist.twist.angular.z = out.omega
+        (pose.position.x, pose.position.y, pose.orientation.z, pose.orientation.w,
+         est.twist.twist.linear.x, est.twist.twist.angular.z) = estimate_values(out)
         self.pub_est.publish(est)
         f = self._m_f
         f.header.stamp = stamp
-        f.vector.x, f.vector.y = float(out.f_hat[0]), float(out.f_hat[1])
+        f.vector.x, f.vector.y = f_hat_vector(out)
         self.pub_f.publish(f)
         self._m_alpha.data = int(out.alpha_index)
         self.pub_alpha.publish(self._m_alpha)
@@ -469,7 +470,9 @@ def main(args: Optional[Sequence[str]] = None) -> int:
         print(usage('ipid_controller', __doc__.strip().splitlines()[0], ALL_PARAMS,
                     'topics: pose or odom, path, goal_pose (in); cmd_vel, reference, ipid/u, '
                     'ipid/measurement, ipid/estimate, ipid/f_hat, ipid/alpha_index, '
-                    '/diagnostics (out); services: ~/stop, ~/start'))
+                    '/diagnostics (out); services: ~/stop, ~/start\n'
+                    'exit status: 0 after SIGINT/SIGTERM, 2 for a bad parameter or argument '
+                    'at start-up'))
         return 0
     stop = STOP if STOP.installed else STOP.install()
     if stop.requested:
@@ -483,7 +486,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        return 1
+        return 2  # bad input (the exit-code rule of the README)
     node = None
     code = 0
     try:
@@ -497,7 +500,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
             node.housekeeping()
     except PARAMETER_ERRORS as exc:
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        code = 1
+        code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

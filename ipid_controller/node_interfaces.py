@@ -42,13 +42,14 @@ from ipid_controller.core.params import CONTROLLER_INTERFACE_PARAMS
 from ipid_controller.core.path_reference import check_goal, path_from_poses, PathError
 from ipid_controller.core.references import Point
 from ipid_controller.ros_params import declare_specs
+from ipid_controller.topics import APPLY_STATUSES
 from nav_msgs.msg import Path
 import numpy as np
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 #: Statuses for which the node still publishes ``reference`` (and the estimates).
-REFERENCE_STATUSES = ('ok', 'stopped')
+REFERENCE_STATUSES = APPLY_STATUSES
 _LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
 _THROTTLE_S = 2.0
 

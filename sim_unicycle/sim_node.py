@@ -30,7 +30,8 @@ own on absolute CLOCK_MONOTONIC deadlines (``ipid_controller.ticker``, under SCH
 the system permits it; one line says whether); a tick that wakes late samples the state at
 the time it runs, and ticks missed by up to 10 periods are made up at once, so the rate holds
 on average (more are skipped and reported). Under ``use_sim_time`` the tick is an rcl timer
-on the ROS clock. SIGINT/SIGTERM end the node with exit status 0 at any moment.
+on the ROS clock. SIGINT/SIGTERM end the node with exit status 0 at any moment; a bad
+parameter at start-up (file, ``-p``) ends it with status 2 and one line naming it.
 """
 from __future__ import annotations
 
@@ -329,7 +330,9 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     if wants_help(args):
         print(usage('sim_unicycle', __doc__.strip().splitlines()[0], SIM_PARAMS,
                     'topics: cmd_vel (in), pose, odom, ground_truth, /clock (out); '
-                    'service: reset'))
+                    'service: reset\n'
+                    'exit status: 0 after SIGINT/SIGTERM, 2 for a bad parameter or argument '
+                    'at start-up'))
         return 0
     stop = STOP if STOP.installed else STOP.install()
     if stop.requested:
@@ -343,7 +346,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        return 1
+        return 2  # bad input (the exit-code rule of the README)
     node = None
     code = 0
     try:
@@ -363,7 +366,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
             node.housekeeping()
     except PARAMETER_ERRORS as exc:
         print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        code = 1
+        code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -124,6 +124,7 @@ def test_help(cmd):
     assert 'usage' in res.stdout
     if cmd is not RUN:
         assert 'rate_hz' in res.stdout  # the parameters are listed
+        assert '2 for a bad parameter' in res.stdout  # the exit-code rule
 
 
 BAD_FILES = [
@@ -147,7 +148,7 @@ def test_bad_parameter_file(tmp_path, node, params, name):
     res = subprocess.run(cmd + ['--ros-args', '--params-file', str(path)], env=ENV,
                          capture_output=True, text=True, timeout=30)
     lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
-    assert res.returncode != 0
+    assert res.returncode == 2, lines  # bad input (the README's exit-code rule)
     assert len(lines) == 1, lines
     assert name in lines[0] and 'Traceback' not in lines[0]
 
@@ -159,17 +160,47 @@ def test_malformed_parameter_file(tmp_path, content):
     res = subprocess.run(CTRL + ['--ros-args', '--params-file', str(path)], env=ENV,
                          capture_output=True, text=True, timeout=30)
     lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
-    assert res.returncode != 0 and len(lines) == 1 and str(path) in lines[0], lines
+    assert res.returncode == 2 and len(lines) == 1 and str(path) in lines[0], lines
 
 
 def test_run_bad_input(tmp_path):
     res = subprocess.run(RUN + [str(tmp_path / 'missing.yaml'), '--out', str(tmp_path)],
                          env=ENV, capture_output=True, text=True, timeout=30)
     lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
-    assert res.returncode != 0 and len(lines) == 1 and 'missing.yaml' in lines[0], lines
+    assert res.returncode == 2 and len(lines) == 1 and 'missing.yaml' in lines[0], lines
     res = subprocess.run(RUN + ['--duration', '-1'], env=ENV, capture_output=True, text=True,
                          timeout=30)
-    assert res.returncode != 0 and len(res.stderr.strip().splitlines()) == 1
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_run_never_replaces_an_earlier_run(tmp_path):
+    """Refuse an --out holding results (exit 2) without --force; bad input creates nothing."""
+    out = tmp_path / 'earlier'
+    out.mkdir()
+    (out / 'metrics.json').write_text('{"earlier": true}')
+    res = subprocess.run(RUN + [str(SCENARIO), '--duration', '1', '--out', str(out)], env=ENV,
+                         capture_output=True, text=True, timeout=60)
+    lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+    assert res.returncode == 2 and len(lines) == 1, lines
+    assert str(out) in lines[0] and '--force' in lines[0], lines
+    assert (out / 'metrics.json').read_text() == '{"earlier": true}'
+    assert sorted(p.name for p in out.iterdir()) == ['metrics.json']
+    # bad input: refused before the output folder (nor its parents) is created
+    bad = tmp_path / 'bad.yaml'
+    doc = yaml.safe_load(SCENARIO.read_text())
+    doc['ipid_offline'] = {'ros__parameters': {'duration_s': 'long'}}
+    bad.write_text(yaml.safe_dump(doc))
+    fresh = tmp_path / 'new' / 'run'
+    for args in ([str(bad)], [str(SCENARIO), '--seed', str(2 ** 31 - 2)]):
+        res = subprocess.run(RUN + args + ['--out', str(fresh)], env=ENV, capture_output=True,
+                             text=True, timeout=60)
+        lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+        assert res.returncode == 2 and len(lines) == 1, (args, lines)
+        assert not (tmp_path / 'new').exists(), args
+    # --out onto a file: refused before anything runs
+    res = subprocess.run(RUN + [str(SCENARIO), '--out', str(out / 'metrics.json')], env=ENV,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and 'not a directory' in res.stderr, res.stderr
 
 
 def test_descriptors_from_the_spec_tables():
@@ -258,13 +289,21 @@ def test_live_tracking_matches_offline(tmp_path):
 
     def run(out: Path) -> tuple[dict, str]:
         res = subprocess.run(RUN + [str(scen), '--out', str(out), '--no-record', '--quiet',
-                                    '--domain-id', str(DOMAIN), '--offline-seeds', '5'],
+                                    '--domain-id', str(DOMAIN), '--offline-seeds', '5',
+                                    '--force'],
                              env=ENV, capture_output=True, text=True, timeout=120)
         assert res.returncode == 0, res.stdout + res.stderr
         return json.loads((out / 'metrics.json').read_text()), res.stdout
 
     out = tmp_path / 'run'
+    # an earlier run's results there: --force replaces them (its bag and report would pass
+    # for this run's otherwise)
+    (out / 'bag').mkdir(parents=True)
+    (out / 'bag' / 'stale.mcap').write_bytes(b'')
+    (out / 'report').mkdir()
+    (out / 'metrics.json').write_text('{"stale": true}')
     m, text = run(out)
+    assert 'stale' not in m and not (out / 'report').exists()
     live = m['runs'][0]
     good = live['rmse_m'] <= min(0.04, 1.5 * m['offline_seeds']['mean_rmse_m'])
     starved = live['live']['stalls'] > 0.02 * live['live']['samples']['u']

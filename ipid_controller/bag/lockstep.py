@@ -36,19 +36,21 @@ import os
 import time
 from typing import Any, Callable, Optional
 
+from ipid_controller import topics as node_topics
 from ipid_controller.bag import qos
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
 from ipid_controller.bag.rerun import (compare_commands, Difference, find_recorded_params,
                                        recorded_steps, RecordedSteps, stamp_ns, Tick, TOLERANCE)
 from ipid_controller.bag.rosqos import dict_to_profile
+from ipid_controller.core.timebase import NS
+from ipid_controller.topics import absolute, decode_measurement, decode_u
 
-NS = 1_000_000_000
-ODOM_TOPIC = '/odom'
-POSE_TOPIC = '/pose'
-CLOCK_TOPIC = '/clock'
-U_TOPIC = '/ipid/u'
-MEAS_TOPIC = '/ipid/measurement'
+ODOM_TOPIC = absolute(node_topics.ODOM)
+POSE_TOPIC = absolute(node_topics.POSE)
+CLOCK_TOPIC = node_topics.CLOCK
+U_TOPIC = absolute(node_topics.U)
+MEAS_TOPIC = absolute(node_topics.MEASUREMENT)
 
 
 def timer_period_ns(rate_hz: float) -> int:
@@ -215,11 +217,10 @@ class LockstepPlayer:
 
     # ------------------------------------------------------------------ the controller
     def _on_u(self, msg: Any) -> None:
-        v = msg.vector
-        self._replies[stamp_ns(msg.header.stamp)] = (float(v.x), float(v.y), float(v.z))
+        self._replies[stamp_ns(msg.header.stamp)] = decode_u(msg)
 
     def _on_meas(self, msg: Any) -> None:
-        self._measured[stamp_ns(msg.header.stamp)] = float(msg.point.z)
+        self._measured[stamp_ns(msg.header.stamp)] = decode_measurement(msg)[2]
 
     def _spin(self, executor: Any, cond: Callable[[], bool], timeout_s: float,
               should_stop: Callable[[], bool]) -> bool:
@@ -272,8 +273,8 @@ class LockstepPlayer:
             return self._odom[stamp], False
         msg = Odometry()
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, NS)
-        msg.header.frame_id = 'odom'
-        msg.child_frame_id = 'base_link'
+        msg.header.frame_id = node_topics.WORLD_FRAME
+        msg.child_frame_id = node_topics.BODY_FRAME
         msg.pose.pose.position.x = m.x
         msg.pose.pose.position.y = m.y
         msg.pose.pose.orientation.w = 1.0

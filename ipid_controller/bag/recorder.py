@@ -24,7 +24,8 @@ from typing import Any, Callable, Iterable
 from ipid_controller.bag import qos
 from ipid_controller.bag.errors import BagError, UsageError
 from ipid_controller.bag.rosqos import dict_to_profile, message_class, profile_to_dict
-from ipid_controller.bag.topics import DEFAULT_TOPICS, EXCLUDED_BY_DEFAULT, resolve_topic
+from ipid_controller.bag.topics import (DEFAULT_TOPICS, EXCLUDED_BY_DEFAULT, expected_types,
+                                        resolve_topic)
 from ipid_controller.bag.writer import BagWriter, check_split_options
 from ipid_controller.supervisor import stop_process
 from rclpy.clock import Clock, ClockType
@@ -178,9 +179,9 @@ class BagRecorder:
         typename = types[0]
         if len(types) > 1:
             self._log(f'topic {name} has several types {types}; recording {typename}.')
-        expected = DEFAULT_TOPICS.get(name)
-        if expected and expected != typename:
-            self._log(f'topic {name} is {typename}, not the expected {expected}.')
+        expected = expected_types(name)
+        if expected and typename not in expected:
+            self._log(f'topic {name} is {typename}, not the expected {" or ".join(expected)}.')
         cls = message_class(typename)
         if cls is None:
             self._skip(name, f'message package of {typename} is not installed')

@@ -17,15 +17,22 @@ import os
 from pathlib import Path
 from typing import Any, Optional
 
+from ipid_controller import topics as node_topics
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
 from ipid_controller.bag.rerun import custom_data, SOURCE_KEY
 from ipid_controller.bag.steps import recorded_steps, U_TOPIC
 from ipid_controller.core.metrics import run_metrics
 from ipid_controller.core.timebase import stamp_ns
+from ipid_controller.topics import absolute, decode_reference
 import numpy as np
 
-REQUIRED = ('/ground_truth', '/reference', U_TOPIC)
+GT_TOPIC = absolute(node_topics.GROUND_TRUTH)
+REF_TOPIC = absolute(node_topics.REFERENCE)
+ALPHA_TOPIC = absolute(node_topics.ALPHA_INDEX)
+ODOM_TOPIC = absolute(node_topics.ODOM)
+POSE_TOPIC = absolute(node_topics.POSE)
+REQUIRED = (GT_TOPIC, REF_TOPIC, U_TOPIC)
 DEFAULT_STEADY_FROM_S = 10.0
 GAP_PERIODS = 1.5
 
@@ -86,8 +93,8 @@ def bag_series(reader: BagReader) -> dict[str, Any]:
         msg = (f'{reader.path} has no {", ".join(missing)}: a report needs '
                f'{", ".join(REQUIRED)} (it has {", ".join(sorted(reader.topics)) or "nothing"}).')
         raise BagError(msg)
-    gt = _read(reader, '/ground_truth')
-    ref = _read(reader, '/reference')
+    gt = _read(reader, GT_TOPIC)
+    ref = _read(reader, REF_TOPIC)
     if len(gt) < 2 or len(ref) < 2:
         msg = (f'{reader.path}: {len(gt)} /ground_truth and {len(ref)} /reference messages; '
                'need at least 2 of each (did the controller ever run?).')
@@ -100,7 +107,7 @@ def bag_series(reader: BagReader) -> dict[str, Any]:
     gt_v = np.array([m.twist.twist.linear.x for _, m in gt])[order]
     ref_ns = np.array([stamp_ns(m.header.stamp) for _, m in ref], dtype=np.int64)
     ref_log = np.array([log for log, _ in ref], dtype=np.int64)
-    ref_xy = np.array([(m.point.x, m.point.y) for _, m in ref])
+    ref_xy = np.array([decode_reference(m) for _, m in ref])
     order = np.argsort(ref_ns, kind='stable')
     ref_ns, ref_log, ref_xy = ref_ns[order], ref_log[order], ref_xy[order]
     t0_ns = int(ref_ns[0])
@@ -129,7 +136,7 @@ def bag_series(reader: BagReader) -> dict[str, Any]:
     u_at = np.where(exact[:, None], tick_u[j], math.nan)
 
     alpha = np.zeros(len(ref_ns))
-    alpha_msgs = _read(reader, '/ipid/alpha_index')
+    alpha_msgs = _read(reader, ALPHA_TOPIC)
     if alpha_msgs:
         a_log = np.array([log for log, _ in alpha_msgs], dtype=np.int64)
         a_val = np.array([m.data for _, m in alpha_msgs], dtype=float)
@@ -148,10 +155,10 @@ def bag_series(reader: BagReader) -> dict[str, Any]:
         meas[k >= 0] = m_xy[k[k >= 0]]
 
     noise_t, noise = np.zeros(0), np.zeros((0, 2))
-    topic = next((name for name in ('/odom', '/pose') if name in reader.topics), None)
+    topic = next((name for name in (ODOM_TOPIC, POSE_TOPIC) if name in reader.topics), None)
     meas_times = np.zeros(0)
-    if topic == '/odom':
-        odom = _read(reader, '/odom')
+    if topic == ODOM_TOPIC:
+        odom = _read(reader, ODOM_TOPIC)
         o_ns = np.array([stamp_ns(m.header.stamp) for _, m in odom], dtype=np.int64)
         o_xy = np.array([(m.pose.pose.position.x, m.pose.pose.position.y)
                          for _, m in odom]).reshape(-1, 2)
@@ -159,8 +166,8 @@ def bag_series(reader: BagReader) -> dict[str, Any]:
         hit = gt_ns[same] == o_ns
         noise_t, noise = rel(o_ns[hit]), o_xy[hit] - gt_xy[same[hit]]
         meas_times = o_ns * 1e-9
-    elif topic == '/pose':  # no header: pair with the ground truth received closest
-        pose = _read(reader, '/pose')
+    elif topic == POSE_TOPIC:  # no header: pair with the ground truth received closest
+        pose = _read(reader, POSE_TOPIC)
         p_log = np.array([log for log, _ in pose], dtype=np.int64)
         p_xy = np.array([(m.x, m.y) for _, m in pose]).reshape(-1, 2)
         g_log = np.array([log for log, _ in gt], dtype=np.int64)[np.argsort(

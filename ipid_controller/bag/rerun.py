@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 
+from ipid_controller import topics as node_topics
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader
 from ipid_controller.bag.steps import (apply_delay_ns, APPLY_TOPICS, core_time, MEAS_TOPIC,
@@ -25,20 +26,18 @@ from ipid_controller.bag.steps import (apply_delay_ns, APPLY_TOPICS, core_time, 
 from ipid_controller.core import scenario as pipeline
 from ipid_controller.core.controller import Controller, ControllerConfig, StepOutput
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.timebase import NS
+from ipid_controller.topics import absolute
 import numpy as np
 
 #: Recorded inputs copied as they are into a re-run bag.
-INPUT_TOPICS = ('/pose', '/odom', '/ipid/measurement', '/ground_truth', '/clock')
-#: Outputs the re-run computes and writes (the node's layout).
-OUTPUT_TOPICS = {
-    '/cmd_vel': 'geometry_msgs/msg/Twist',
-    '/ipid/u': 'geometry_msgs/msg/Vector3Stamped',
-    '/reference': 'geometry_msgs/msg/PointStamped',
-    '/ipid/estimate': 'nav_msgs/msg/Odometry',
-    '/ipid/f_hat': 'geometry_msgs/msg/Vector3Stamped',
-    '/ipid/alpha_index': 'std_msgs/msg/Int32',
-}
+INPUT_TOPICS = tuple(absolute(t) for t in (node_topics.POSE, node_topics.ODOM,
+                                           node_topics.MEASUREMENT, node_topics.GROUND_TRUTH,
+                                           node_topics.CLOCK))
+#: Outputs the re-run computes and writes (the node's layout; ``/cmd_vel``: Twist, or
+#: TwistStamped when the recording has it so).
+OUTPUT_TOPICS = {absolute(t): node_topics.TYPES[t]
+                 for t in (node_topics.CMD_VEL, node_topics.U, node_topics.REFERENCE,
+                           node_topics.ESTIMATE, node_topics.F_HAT, node_topics.ALPHA_INDEX)}
 #: ``custom_data`` keys of a re-run bag's metadata.yaml.
 PARAMS_KEY = 'ipid_rerun.params'
 SOURCE_KEY = 'ipid_rerun.source'
@@ -218,36 +217,15 @@ def build_config(flat: Mapping[str, Any], preset: Optional[str] = None,
 
 
 # ---------------------------------------------------------------------- writing
-def _header(ns: int, frame_id: str = '') -> dict[str, Any]:
-    return {'stamp': {'sec': ns // NS, 'nanosec': ns % NS}, 'frame_id': frame_id}
+def output_messages(tick: Tick, out: StepOutput, delay_ns: int,
+                    cmd_type: str = node_topics.TWIST, cmd_frame: str = node_topics.BODY_FRAME
+                    ) -> list[tuple[str, str, dict]]:
+    """
+    Return what the node publishes for one step, as ``(topic, type, fields)``.
 
-
-def output_messages(tick: Tick, out: StepOutput, delay_ns: int) -> list[tuple[str, dict]]:
-    """Return the messages the node publishes for one step, as ``(topic, fields)``."""
-    msgs: list[tuple[str, dict]] = [
-        ('/cmd_vel', {'linear': {'x': out.v}, 'angular': {'z': out.omega}}),
-        ('/ipid/u', {'header': _header(tick.stamp_ns),
-                     'vector': {'x': out.xi, 'y': out.omega, 'z': out.v}}),
-    ]
-    if out.status != 'ok':
-        return msgs
-    ns = tick.stamp_ns + delay_ns
-    theta = out.theta_hat
-    msgs += [
-        ('/reference', {'header': _header(ns, 'odom'),
-                        'point': {'x': float(out.ref_p[0]), 'y': float(out.ref_p[1])}}),
-        ('/ipid/estimate', {
-            'header': _header(ns, 'odom'), 'child_frame_id': 'base_link',
-            'pose': {'pose': {'position': {'x': float(out.est_p[0]),
-                                           'y': float(out.est_p[1])},
-                              'orientation': {'z': math.sin(0.5 * theta),
-                                              'w': math.cos(0.5 * theta)}}},
-            'twist': {'twist': {'linear': {'x': out.v}, 'angular': {'z': out.omega}}}}),
-        ('/ipid/f_hat', {'header': _header(ns),
-                         'vector': {'x': float(out.f_hat[0]), 'y': float(out.f_hat[1])}}),
-        ('/ipid/alpha_index', {'data': int(out.alpha_index)}),
-    ]
-    return msgs
+    ``ipid_controller.topics.step_messages``, the node's layout.
+    """
+    return node_topics.step_messages(tick.stamp_ns, out, delay_ns, cmd_type, cmd_frame)
 
 
 def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[StepOutput],
@@ -279,9 +257,17 @@ def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[S
         entries.append((message.log_time_ns, order, message.topic, message.data,
                         message.publish_time_ns))
         order += 1
+    output_types = dict(OUTPUT_TOPICS)
+    cmd_topic = absolute(node_topics.CMD_VEL)
+    recorded_cmd = reader.topics.get(cmd_topic)
+    if recorded_cmd is not None and recorded_cmd.type in node_topics.CMD_VEL_TYPES:
+        output_types[cmd_topic] = recorded_cmd.type  # as recorded: Twist or TwistStamped
+    cmd_type = output_types[cmd_topic]
+    cmd_frame = str(flat.get('cmd_vel.frame_id', node_topics.BODY_FRAME))
     for tick, out in zip(steps.ticks, outputs):
-        for topic, fields in output_messages(tick, out, delay_ns):
-            data = serialize(fields, OUTPUT_TOPICS[topic])
+        for topic, typename, fields in output_messages(tick, out, delay_ns, cmd_type,
+                                                       cmd_frame):
+            data = serialize(fields, typename)
             entries.append((tick.log_time_ns, order, topic, data, tick.log_time_ns))
             order += 1
     entries.sort()
@@ -292,7 +278,7 @@ def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[S
             info = reader.topics[name]
             writer.add_topic(name, info.type, info.offered_qos_profiles or None,
                              info.type_description_hash or None)
-        for name, typename in OUTPUT_TOPICS.items():
+        for name, typename in output_types.items():
             known = reader.topics.get(name)
             profiles = (known.offered_qos_profiles if known and known.type == typename
                         else None) or [qos.make_profile()]

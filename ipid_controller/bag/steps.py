@@ -18,16 +18,18 @@ from dataclasses import dataclass
 import math
 from typing import Any, Iterable, Optional, Sequence
 
+from ipid_controller import topics as node_topics
 from ipid_controller.bag.errors import BagError
 from ipid_controller.bag.reader import BagReader, decode
 from ipid_controller.core.controller import Measurement
 from ipid_controller.core.timebase import core_time_ns, NS, ns_from_core_time, stamp_ns
+from ipid_controller.topics import absolute, decode_measurement, decode_u
 import numpy as np
 
-U_TOPIC = '/ipid/u'
-MEAS_TOPIC = '/ipid/measurement'
+U_TOPIC = absolute(node_topics.U)
+MEAS_TOPIC = absolute(node_topics.MEASUREMENT)
 #: Outputs stamped with ``t_apply`` = the step time plus ``delay.command_s``.
-APPLY_TOPICS = ('/reference', '/ipid/estimate', '/ipid/f_hat')
+APPLY_TOPICS = tuple(absolute(t) for t in node_topics.APPLY_TOPICS)
 
 
 def core_time(ns: int, time_origin: int) -> float:
@@ -158,8 +160,7 @@ def recorded_steps(reader: BagReader, require_measurements: bool = True) -> Reco
         raise BagError(msg)
     ticks: dict[int, list[Any]] = {}
     for log_ns, ns, msg in u:
-        v = msg.vector
-        ticks.setdefault(ns, [log_ns, (float(v.x), float(v.y), float(v.z)), None])
+        ticks.setdefault(ns, [log_ns, decode_u(msg), None])
     applied = [r for topic in APPLY_TOPICS for r in _stamped(reader, topic)]
     delay = apply_delay_ns(u_log, u_stamp, sorted(applied, key=lambda r: r[0]))
     n_u = len(ticks)
@@ -172,7 +173,7 @@ def recorded_steps(reader: BagReader, require_measurements: bool = True) -> Reco
     logs = np.array([r[0] for r in by_log], dtype=np.int64)
     origins = []
     for log_ns, _ns, msg in meas:
-        z = float(msg.point.z)
+        z = decode_measurement(msg)[2]
         if not math.isfinite(z):
             continue
         whole = math.floor(z)
@@ -188,7 +189,7 @@ def recorded_steps(reader: BagReader, require_measurements: bool = True) -> Reco
     if origin is None:
         origin = int(u_stamp[0] // NS)
     for log_ns, _ns, msg in meas:
-        z = float(msg.point.z)
+        x, y, z = decode_measurement(msg)
         if not math.isfinite(z):
             continue
         ns = ns_from_core_time(z, origin)
@@ -198,8 +199,7 @@ def recorded_steps(reader: BagReader, require_measurements: bool = True) -> Reco
             raise BagError(msg_)
         entry = ticks.setdefault(ns, [log_ns, None, None])
         m_ns = stamp_ns(msg.header.stamp)
-        entry[2] = (Measurement(core_time(m_ns, origin), float(msg.point.x),
-                                float(msg.point.y)), m_ns)
+        entry[2] = (Measurement(core_time(m_ns, origin), x, y), m_ns)
     out = [Tick(ns, e[0], core_time(ns, origin), e[2][0] if e[2] else None, e[1],
                 e[2][1] if e[2] else None) for ns, e in sorted(ticks.items())]
     return RecordedSteps(ticks=out, time_origin=origin, delay_ns=delay,

@@ -1,29 +1,27 @@
 """
-Default topic set of the simulator and the controller, the one place that lists it.
+Default topic set of ``ipid_bag record``: every topic of the simulator and the controller.
 
-The nodes import these names so the recorder and the publishers cannot drift apart.
+Built from ``ipid_controller.topics``, which the nodes use to create their publishers, so the
+recorder and the publishers cannot drift apart.
 """
 from __future__ import annotations
 
 from types import MappingProxyType
 
-#: Topic name (absolute, root namespace) -> ROS 2 message type, recorded by default.
+from ipid_controller import topics as node_topics
+
+#: Topic name (absolute, root namespace) -> ROS 2 message type, recorded by default
+#: (``/cmd_vel``: Twist, or TwistStamped with ``cmd_vel.stamped``; see ``expected_types``).
 DEFAULT_TOPICS: MappingProxyType[str, str] = MappingProxyType({
-    '/cmd_vel': 'geometry_msgs/msg/Twist',
-    '/pose': 'geometry_msgs/msg/Pose2D',
-    '/odom': 'nav_msgs/msg/Odometry',
-    '/ground_truth': 'nav_msgs/msg/Odometry',
-    '/reference': 'geometry_msgs/msg/PointStamped',
-    '/ipid/estimate': 'nav_msgs/msg/Odometry',
-    '/ipid/f_hat': 'geometry_msgs/msg/Vector3Stamped',
-    '/ipid/alpha_index': 'std_msgs/msg/Int32',
-    '/ipid/u': 'geometry_msgs/msg/Vector3Stamped',
-    '/ipid/measurement': 'geometry_msgs/msg/PointStamped',
-    '/clock': 'rosgraph_msgs/msg/Clock',
-})
+    node_topics.absolute(name): typename for name, typename in node_topics.TYPES.items()})
 
 #: Topics never recorded unless asked for by name.
 EXCLUDED_BY_DEFAULT: frozenset[str] = frozenset({'/parameter_events', '/rosout'})
+
+
+def expected_types(name: str) -> tuple[str, ...]:
+    """Return the types a default topic may have (empty for any other topic)."""
+    return node_topics.allowed_types(name) if name in DEFAULT_TOPICS else ()
 
 
 def resolve_topic(name: str, namespace: str = '/') -> str:

@@ -1,0 +1,146 @@
+"""
+One definition of the topics and of the step message layout (``ipid_controller.topics``).
+
+The controller node fills its messages with the functions of ``topics``; ``ipid_bag rerun``
+writes ``topics.step_messages``. These tests publish one step through the node (publishers
+replaced by recorders, no DDS traffic) and compare every field with what a re-run bag holds
+for the same step, after a CDR round trip; and check that the bag tools read back the values.
+"""
+from __future__ import annotations
+
+import math
+import os
+import random
+from types import SimpleNamespace
+
+from ipid_controller import topics
+from ipid_controller.bag.topics import DEFAULT_TOPICS, expected_types
+from ipid_controller.bag.typesupport import deserialize, serialize
+from ipid_controller.core.controller import Measurement, StepOutput
+import numpy as np
+import pytest
+
+DOMAIN = random.SystemRandom().randint(60, 69)
+
+
+def _step(status: str = 'ok') -> StepOutput:
+    return StepOutput(t=1.25, v=0.75, omega=-0.3, xi=0.2, status=status, t_ref=1.2,
+                      ref_p=np.array([1.5, -0.25]), est_p=np.array([1.49, -0.26]),
+                      theta_hat=2.5, f_hat=np.array([0.01, -0.02]), alpha_index=2)
+
+
+def _as_dict(msg) -> dict:
+    """Return a message (rclpy or rosbags) as nested dicts of its fields."""
+    if hasattr(msg, 'get_fields_and_field_types'):
+        names = list(msg.get_fields_and_field_types())
+    elif hasattr(msg, '__dataclass_fields__'):
+        names = [n for n in msg.__dataclass_fields__ if n != '__msgtype__']
+    elif hasattr(msg, 'tolist'):
+        return msg.tolist()  # covariance arrays
+    else:
+        return list(msg) if isinstance(msg, (tuple, list)) else msg
+    return {n: _as_dict(getattr(msg, n)) for n in names}
+
+
+@pytest.mark.parametrize('status', ['ok', 'stopped', 'waiting', 'timeout', 'no_path'])
+def test_step_messages_round_trip_and_decode(status):
+    out = _step(status)
+    step_ns = 1_700_000_123 * 1_000_000_000 + 456_789_000
+    msgs = topics.step_messages(step_ns, out, 2_000_000)
+    names = [m[0] for m in msgs]
+    if status in topics.APPLY_STATUSES:
+        assert names == ['/cmd_vel', '/ipid/u', '/reference', '/ipid/estimate', '/ipid/f_hat',
+                         '/ipid/alpha_index']
+    else:
+        assert names == ['/cmd_vel', '/ipid/u']
+    decoded = {name: deserialize(serialize(fields, typename), typename)
+               for name, typename, fields in msgs}
+    for name, typename, _fields in msgs:
+        assert DEFAULT_TOPICS[name] == typename  # the recorder expects what is written
+    assert topics.decode_u(decoded['/ipid/u']) == (0.2, -0.3, 0.75)
+    assert topics.decode_cmd_vel(decoded['/cmd_vel']) == (0.75, -0.3)
+    u_stamp = decoded['/ipid/u'].header.stamp
+    assert (u_stamp.sec, u_stamp.nanosec) == (1_700_000_123, 456_789_000)
+    if status in topics.APPLY_STATUSES:
+        ref = decoded['/reference']
+        assert (ref.header.stamp.sec, ref.header.stamp.nanosec) == (1_700_000_123, 458_789_000)
+        assert topics.decode_reference(ref) == (1.5, -0.25)
+        x, y, theta, v = topics.decode_odometry(decoded['/ipid/estimate'])
+        assert (x, y, v) == (1.49, -0.26, 0.75) and math.isclose(theta, 2.5, abs_tol=1e-12)
+        assert decoded['/ipid/estimate'].child_frame_id == topics.BODY_FRAME
+        assert decoded['/ipid/alpha_index'].data == 2
+
+
+def test_stamped_cmd_vel_is_stamped_with_the_step_time():
+    msgs = topics.step_messages(5 * 10**9 + 7, _step(), 0, topics.TWIST_STAMPED, 'robot')
+    name, typename, fields = msgs[0]
+    assert (name, typename) == ('/cmd_vel', 'geometry_msgs/msg/TwistStamped')
+    msg = deserialize(serialize(fields, typename), typename)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (5, 7,
+                                                                                     'robot')
+    assert topics.decode_cmd_vel(msg) == (0.75, -0.3)
+    assert set(expected_types('/cmd_vel')) == {'geometry_msgs/msg/Twist',
+                                               'geometry_msgs/msg/TwistStamped'}
+    assert expected_types('/ipid/u') == ('geometry_msgs/msg/Vector3Stamped',)
+    assert expected_types('/chatter') == ()
+
+
+def test_measurement_and_apply_stamp():
+    assert topics.measurement_point(1.0, 2.0, 3.5) == (1.0, 2.0, 3.5)
+    assert topics.apply_stamp_ns(10**9, 0.0125) == 10**9 + 12_500_000
+    assert topics.absolute('ipid/u') == '/ipid/u' and topics.absolute('/clock') == '/clock'
+
+
+def test_the_node_publishes_the_layout_the_rerun_writes(monkeypatch):
+    """The node's ``_publish`` for one step, field by field, against ``step_messages``."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    import rclpy
+    from ipid_controller.controller_node import IpidControllerNode
+    from rclpy.parameter import Parameter
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    node = None
+    try:
+        node = IpidControllerNode(context=context, parameter_overrides=[
+            Parameter('delay.command_s', Parameter.Type.DOUBLE, 0.015)])
+        if node.ticker is not None:
+            node.ticker.stop()  # its steps would publish too
+        if node.timer is not None:
+            node.timer.cancel()
+        sent: dict[str, object] = {}
+
+        def recorder(name):
+            return SimpleNamespace(publish=lambda m: sent.__setitem__(name, _as_dict(m)))
+
+        for attr, name in (('pub_u', topics.U), ('pub_meas', topics.MEASUREMENT),
+                           ('pub_ref', topics.REFERENCE), ('pub_est', topics.ESTIMATE),
+                           ('pub_f', topics.F_HAT), ('pub_alpha', topics.ALPHA_INDEX)):
+            monkeypatch.setattr(node, attr, recorder(name))
+        monkeypatch.setattr(node.interfaces.cmd, 'publish',
+                            lambda v, w, stamp: sent.__setitem__(topics.CMD_VEL, (v, w)))
+        from builtin_interfaces.msg import Time
+        step_ns = 1_700_000_000 * 10**9 + 10_000_000
+        now = Time(sec=1_700_000_000, nanosec=10_000_000)
+        meas_stamp = Time(sec=1_700_000_000, nanosec=5_000_000)
+        out = _step()
+        m = Measurement(0.005, 1.25, -0.5)
+        node._publish(now, step_ns, 0.01, out, (0, meas_stamp, 1.25, -0.5, math.nan), m)
+        expected = {name: _as_dict(deserialize(serialize(fields, typename), typename))
+                    for name, typename, fields in topics.step_messages(step_ns, out,
+                                                                       15_000_000)}
+        assert sent[topics.CMD_VEL] == topics.decode_cmd_vel(
+            SimpleNamespace(linear=SimpleNamespace(x=expected['/cmd_vel']['linear']['x']),
+                            angular=SimpleNamespace(z=expected['/cmd_vel']['angular']['z'])))
+        for name in (topics.U, topics.REFERENCE, topics.ESTIMATE, topics.F_HAT,
+                     topics.ALPHA_INDEX):
+            assert sent[name] == expected[topics.absolute(name)], name
+        meas = sent[topics.MEASUREMENT]
+        assert meas['header']['stamp'] == {'sec': 1_700_000_000, 'nanosec': 5_000_000}
+        assert meas['header']['frame_id'] == topics.WORLD_FRAME
+        assert (meas['point']['x'], meas['point']['y'], meas['point']['z']) == \
+            topics.measurement_point(1.25, -0.5, 0.01)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
