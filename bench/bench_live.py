@@ -45,8 +45,9 @@ transport).
 What mattered to get the live loop to the offline figures (measured while developing):
 
 - The core must not see epoch times: at 1.8e9 s, `t + 1e-12 == t`, and the controller's
-  applied-command lookup (`Controller._applied`, used by the fused heading to flip the
-  velocity direction when v < 0) then returns zero: the heading estimate drifted whenever the
+  applied-command lookup (`Controller.commands.value_at`, an `observer.InputHistory` of the
+  applied (v, omega), used by the fused heading to flip the velocity direction when v < 0)
+  then returns zero: the heading estimate drifted whenever the
   robot reversed and the live loop diverged (RMSE 0.3-10 m). The node now passes times
   relative to an integer `time_origin` (as the offline loop, which starts at 0).
 - Pose2D stamped on receipt carries the executor's scheduling jitter into the estimates: about

@@ -95,26 +95,23 @@ from geometry_msgs.msg import PointStamped, Pose2D, Vector3Stamped
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
 from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.modes import Status
 from ipid_controller.core.params import (CONTROLLER_INTERFACE_PARAMS, CONTROLLER_OWN_PARAMS,
                                          CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS)
 from ipid_controller.core.timebase import core_time
 from ipid_controller.node_interfaces import ControllerInterfaces
-from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
-                                        declare_specs, one_line_error, PARAMETER_ERRORS,
-                                        to_python, usage, wants_help)
-from ipid_controller.supervisor import STOP
-from ipid_controller.ticker import RT_PRIORITY, Ticker, try_realtime
+from ipid_controller.node_main import EXIT_HELP, run_node
+from ipid_controller.ros_params import (check_no_unknown, current_values, declare_specs,
+                                        to_python, usage)
+from ipid_controller.ticker import Ticker
 from ipid_controller.topics import (ALPHA_INDEX, apply_stamp_ns, APPLY_STATUSES, BODY_FRAME,
                                     ESTIMATE, estimate_values, F_HAT, f_hat_vector,
                                     MEASUREMENT, measurement_point, ODOM, POSE, REFERENCE,
                                     reference_point, U, u_vector, WORLD_FRAME)
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from std_msgs.msg import Int32
 
@@ -316,17 +313,17 @@ class IpidControllerNode(Node):
         self._publish(now, now_ns, t_now, out, taken, m)
         if out.status != self._status:
             log = self.get_logger()
-            if out.status == 'timeout':
+            if out.status == Status.TIMEOUT:
                 log.warn(f'no valid measurement for {self.config["timeouts.measurement_s"]:g}'
                          ' s: zero command')
-            elif out.status == 'ok':
+            elif out.status == Status.OK:
                 log.info('measurements received: controlling')
-            elif out.status == 'reset':
+            elif out.status == Status.RESET:
                 log.warn('non-finite command: estimators restarted')
-            elif out.status == 'no_path':  # issue 12
+            elif out.status == Status.NO_PATH:  # issue 12
                 log.info('reference.type path: zero command until a path arrives on path')
             self._status = out.status
-        if not self._waiting_said and self._status != 'ok' and self._latest is None:
+        if not self._waiting_said and self._status != Status.OK and self._latest is None:
             self._waiting_said = True
             self.get_logger().info(f'waiting for a first measurement on {self.meas_topic} '
                                    '(zero command until then)')
@@ -445,79 +442,27 @@ class IpidControllerNode(Node):
             self._pending = config
 
 
-def _make_executor(live: bool) -> Any:
-    """
-    Return the executor of the node: rclpy's EventsExecutor live, else SingleThreadedExecutor.
-
-    The EventsExecutor (C++) costs about a fifth of the CPU of the Python executor for the
-    measurement subscription and the services. Under sim time the rcl step timer on the ROS
-    clock runs on the SingleThreadedExecutor, whose timer semantics ``ipid_bag play
-    --lockstep`` relies on.
-    """
-    if live:
-        try:
-            from rclpy.experimental import EventsExecutor
-        except ImportError:
-            pass
-        else:
-            return EventsExecutor()
-    return SingleThreadedExecutor()
+def _publish_final_zero(node: IpidControllerNode) -> None:
+    """Stop the step thread, then send the final zero command (twice, 50 ms apart)."""
+    if node.ticker is not None:
+        node.ticker.stop()
+    try:
+        node.publish_zero()
+        time.sleep(0.05)
+        node.publish_zero()
+        time.sleep(0.05)
+    except Exception:  # noqa: B902 (context already gone: nothing to send)
+        pass
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the controller node until SIGINT/SIGTERM; return the exit code."""
-    if wants_help(args):
-        print(usage('ipid_controller', __doc__.strip().splitlines()[0], ALL_PARAMS,
-                    'topics: pose or odom, path, goal_pose (in); cmd_vel, reference, ipid/u, '
-                    'ipid/measurement, ipid/estimate, ipid/f_hat, ipid/alpha_index, '
-                    '/diagnostics (out); services: ~/stop, ~/start\n'
-                    'exit status: 0 after SIGINT/SIGTERM, 2 for a bad parameter or argument '
-                    'at start-up'))
-        return 0
-    stop = STOP if STOP.installed else STOP.install()
-    if stop.requested:
-        return 0
-    # the whole process (the threads rclpy and DDS start inherit it) under SCHED_FIFO below
-    # the step thread's priority, when permitted: on a busy machine the thread holding the
-    # GIL or delivering a message is not preempted by ordinary processes
-    try_realtime(RT_PRIORITY - 5)
-    try:
-        check_args(args)
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
-        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        return 2  # bad input (the exit-code rule of the README)
-    node = None
-    code = 0
-    try:
-        node = IpidControllerNode()
-        executor = _make_executor(node.live)
-        executor.add_node(node)
-        # Wake up at least every 0.1 s: under sim time with no /clock nothing else ends the
-        # wait, and the SIGINT/SIGTERM handlers only run between two waits.
-        while rclpy.ok() and not stop.requested:
-            executor.spin_once(timeout_sec=0.1)
-            node.housekeeping()
-    except PARAMETER_ERRORS as exc:
-        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        stop.ignore()
-        if node is not None:
-            if node.ticker is not None:
-                node.ticker.stop()
-            try:
-                node.publish_zero()
-                time.sleep(0.05)
-                node.publish_zero()
-                time.sleep(0.05)
-            except Exception:  # noqa: B902 (context already gone: nothing to send)
-                pass
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    def help_text() -> str:
+        return usage(NODE_NAME, __doc__.strip().splitlines()[0], ALL_PARAMS,
+                     'topics: pose or odom, path, goal_pose (in); cmd_vel, reference, ipid/u, '
+                     'ipid/measurement, ipid/estimate, ipid/f_hat, ipid/alpha_index, '
+                     '/diagnostics (out); services: ~/stop, ~/start\n' + EXIT_HELP)
+    return run_node(NODE_NAME, help_text, IpidControllerNode, args, _publish_final_zero)
 
 
 if __name__ == '__main__':

@@ -175,7 +175,22 @@ def rec_from_bag(bag: Path) -> dict[str, list]:
 
     Receive times are the recorder's (the bag's log times, on its node clock); ``odom`` and
     ``ipid/u`` are received by another process, as the simulator and the controller see them.
+
+    Raises
+    ------
+    RunError
+        If the bag cannot be read (the run failed: the recorder wrote it).
+
     """
+    from ipid_controller.bag.errors import BagError
+
+    try:
+        return _rows(bag)
+    except BagError as exc:
+        raise RunError(f'the bag of the run cannot be read: {exc}') from None
+
+
+def _rows(bag: Path) -> dict[str, list]:
     from ipid_controller.bag.reader import BagReader, decode
 
     gt_topic, odom_topic, ref_topic, u_topic = (

@@ -28,6 +28,7 @@ import math
 from types import MappingProxyType
 from typing import Any
 
+from ipid_controller.core.modes import Status
 from ipid_controller.core.timebase import NS
 
 CMD_VEL = 'cmd_vel'
@@ -65,7 +66,7 @@ TYPES: MappingProxyType[str, str] = MappingProxyType({
 #: The controller's outputs stamped with the apply time (step time + ``delay.command_s``).
 APPLY_TOPICS = (REFERENCE, ESTIMATE, F_HAT)
 #: Statuses in which those (and ``ipid/alpha_index``) are published.
-APPLY_STATUSES = ('ok', 'stopped')
+APPLY_STATUSES = (Status.OK, Status.STOPPED)
 #: Frames of the published messages.
 WORLD_FRAME = 'odom'
 BODY_FRAME = 'base_link'

@@ -53,19 +53,15 @@ from ipid_controller.core.closed_loop import sim_from_params
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.params import SIM_PARAMS
 from ipid_controller.node_interfaces import create_cmd_vel_subscription
-from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
-                                        declare_specs, one_line_error, PARAMETER_ERRORS,
-                                        to_python, usage, wants_help)
-from ipid_controller.supervisor import STOP
-from ipid_controller.ticker import RT_PRIORITY, Ticker, try_realtime
+from ipid_controller.node_main import EXIT_HELP, run_node
+from ipid_controller.ros_params import (check_no_unknown, current_values, declare_specs,
+                                        to_python, usage)
+from ipid_controller.ticker import Ticker
 from nav_msgs.msg import Odometry
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
@@ -327,54 +323,11 @@ class SimUnicycle(Node):
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the simulator node until SIGINT/SIGTERM; return the exit code."""
-    if wants_help(args):
-        print(usage('sim_unicycle', __doc__.strip().splitlines()[0], SIM_PARAMS,
-                    'topics: cmd_vel (in), pose, odom, ground_truth, /clock (out); '
-                    'service: reset\n'
-                    'exit status: 0 after SIGINT/SIGTERM, 2 for a bad parameter or argument '
-                    'at start-up'))
-        return 0
-    stop = STOP if STOP.installed else STOP.install()
-    if stop.requested:
-        return 0
-    # the whole process (the threads rclpy and DDS start inherit it) under SCHED_FIFO below
-    # the step thread's priority, when permitted: on a busy machine the thread holding the
-    # GIL or delivering a message is not preempted by ordinary processes
-    try_realtime(RT_PRIORITY - 5)
-    try:
-        check_args(args)
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
-        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        return 2  # bad input (the exit-code rule of the README)
-    node = None
-    code = 0
-    try:
-        node = SimUnicycle()
-        executor: Any = None
-        if node.live:
-            try:
-                from rclpy.experimental import EventsExecutor
-                executor = EventsExecutor()
-            except ImportError:
-                pass
-        if executor is None:
-            executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not stop.requested:
-            executor.spin_once(timeout_sec=0.1)
-            node.housekeeping()
-    except PARAMETER_ERRORS as exc:
-        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        stop.ignore()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    def help_text() -> str:
+        return usage(NODE_NAME, __doc__.strip().splitlines()[0], SIM_PARAMS,
+                     'topics: cmd_vel (in), pose, odom, ground_truth, /clock (out); '
+                     'service: reset\n' + EXIT_HELP)
+    return run_node(NODE_NAME, help_text, SimUnicycle, args)
 
 
 if __name__ == '__main__':

@@ -10,14 +10,14 @@ Choices of the matrix alpha of the local model ``Y'' = F + alpha u`` (section II
 """
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 import math
 
 import numpy as np
 
 
-class AlphaMode(str, Enum):
-    """How alpha is chosen."""
+class AlphaMode(StrEnum):
+    """``alpha.mode``: how alpha is chosen (a ``str`` equal to its value)."""
 
     SWITCHING = 'switching'
     ROTATION = 'rotation'

@@ -47,6 +47,7 @@ from .alpha import alpha_entries, AlphaMode
 from .differentiators import JacobiDesign
 from .errors import ConfigError
 from .heading import AdaptiveHeading
+from .modes import ControlLaw, EstimatorType, HeadingMode, Status
 from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import (check_known, CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, is_ros_builtin,
                      REFERENCE_PARAMS, unflatten, validate)
@@ -94,9 +95,9 @@ class StepOutput:
     v: float
     omega: float
     xi: float
-    # 'ok', 'waiting' (no measurement yet), 'timeout', 'invalid_time', 'reset', and (issue 12)
-    # 'stopped' (stop() until start()), 'no_path' (reference.type path, no path received yet)
-    status: str
+    # a core.modes.Status (a str: 'ok', 'waiting', 'timeout', 'invalid_time', 'reset',
+    # 'stopped', 'no_path'; each documented there)
+    status: Status
     t_ref: float = 0.0
     ref_p: np.ndarray = field(default_factory=lambda: np.zeros(2))
     ref_dp: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -166,17 +167,18 @@ class ControllerConfig:
         ref_values = validate(ref_flat, REFERENCE_PARAMS)
         for n1, n2 in (('gains.k1', 'gains.k2'), ('gains.static_k1', 'gains.static_k2')):
             k1, k2 = values[n1], values[n2]
-            if values['controller.law'] == 'ipid' and not (k1 > 0 and k2 > 0):
+            if values['controller.law'] == ControlLaw.IPID and not (k1 > 0 and k2 > 0):
                 raise ConfigError(f'gains: s^2 + K2 s + K1 must be Hurwitz (K1 > 0 and K2 > 0),'
                                   f' got {n1}={k1}, {n2}={k2}')
         if values['hold.tolerance_out_m'] < values['hold.tolerance_in_m']:
             raise ConfigError('hold.tolerance_out_m must be >= hold.tolerance_in_m, got '
                               f'{values["hold.tolerance_out_m"]} < '
                               f'{values["hold.tolerance_in_m"]}')
-        if values['heading.use_measured'] and values['heading.mode'] != 'adaptive':
+        if values['heading.use_measured'] and values['heading.mode'] != HeadingMode.ADAPTIVE:
             raise ConfigError('heading.use_measured needs heading.mode adaptive, got '
                               f'heading.mode={values["heading.mode"]!r}')
-        if values['estimator.type'] == 'algebraic':  # designs raise ConfigError naming the value
+        # designs raise ConfigError naming the value
+        if values['estimator.type'] == EstimatorType.ALGEBRAIC:
             ts = 1.0 / values['rate_hz']
             JacobiDesign(1, values['estimator.window_s'], ts, values['estimator.jacobi_alpha'],
                          values['estimator.jacobi_beta'], values['estimator.n_trunc'])
@@ -206,13 +208,13 @@ class Controller:
     def __init__(self, config: ControllerConfig) -> None:
         self._read_config(config)
         c = config.values
-        self.estimator_type = c['estimator.type']
+        self.estimator_type = EstimatorType(c['estimator.type'])
         self.ts = 1.0 / c['rate_hz']
         self.observer = AxisObserver(meas_std=c['observer.meas_std'], q_f=c['observer.q_f'],
                                      q_v=c['observer.q_v'],
                                      gate_sigma=c['observer.gate_sigma'])
         self.algebraic = None
-        if self.estimator_type == 'algebraic':
+        if self.estimator_type == EstimatorType.ALGEBRAIC:
             from .algebraic import AlgebraicEstimator
             self.algebraic = AlgebraicEstimator(
                 ts=self.ts, window_s=c['estimator.window_s'],
@@ -260,11 +262,11 @@ class Controller:
         """Take the settings that apply from the next step on, without touching the state."""
         c = config.values
         self.config = config
-        self.law = c['controller.law']
+        self.law = ControlLaw(c['controller.law'])
         self.use_f = bool(c['controller.use_f'])
         self.k1, self.k2 = c['gains.k1'], c['gains.k2']
         self.alpha_mode = AlphaMode(c['alpha.mode'])
-        self.heading_mode = c['heading.mode']
+        self.heading_mode = HeadingMode(c['heading.mode'])
         self.reference = config.reference
 
     # ------------------------------------------------------------------ state
@@ -349,10 +351,10 @@ class Controller:
         self.last_stamp = m.stamp
         if self.t_start is None:
             self.t_start = m.stamp
-        if self.heading_mode == 'fused':
+        if self.heading_mode == HeadingMode.FUSED:
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             self._heading_update(m.stamp, dp)
-        elif self.heading_mode == 'adaptive':
+        elif self.heading_mode == HeadingMode.ADAPTIVE:
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             hf = self.heading_filter
             segs = self.sent.segments(hf.t, m.stamp) if hf.t > -math.inf else ()
@@ -372,24 +374,24 @@ class Controller:
         """Fuse ``measurement`` (if any) and return the command to send at ``t_now``."""
         if not math.isfinite(t_now) or (self.t_prev is not None and t_now < self.t_prev):
             return StepOutput(t=t_now if math.isfinite(t_now) else 0.0, v=self.v * 0.0,
-                              omega=0.0, xi=0.0, status='invalid_time',
+                              omega=0.0, xi=0.0, status=Status.INVALID_TIME,
                               theta_hat=self.theta)
         accepted = self._ingest(measurement, t_now) if measurement is not None else False
         dt = 0.0 if self.t_prev is None else min(t_now - self.t_prev, 0.2)
         self.t_prev = t_now
         if self.t_start is None:
-            return self._zero(t_now, 'waiting', accepted)
+            return self._zero(t_now, Status.WAITING, accepted)
         if t_now - self.last_stamp > self.config['timeouts.measurement_s']:
             self.timed_out = True
-            return self._zero(t_now, 'timeout', accepted)
+            return self._zero(t_now, Status.TIMEOUT, accepted)
         idle = self._idle_status(t_now)  # issue 12: stopped, or no path yet
         if idle is not None:
             return self._idle(t_now, idle, accepted)
         out = self._control(t_now, dt, accepted)
         if not (math.isfinite(out.v) and math.isfinite(out.omega)):
             self._restart_estimators()
-            return self._zero(t_now, 'reset', accepted)
-        if self.heading_mode == 'adaptive':
+            return self._zero(t_now, Status.RESET, accepted)
+        if self.heading_mode == HeadingMode.ADAPTIVE:
             out = self._compensate(t_now, out)
         return out
 
@@ -417,9 +419,9 @@ class Controller:
         else:
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
             p, dp, f = (px, py), (vx, vy), (fx, fy)
-        if self.heading_mode == 'velocity':
+        if self.heading_mode == HeadingMode.VELOCITY:
             theta = math.atan2(dp[1], dp[0])
-        elif self.heading_mode == 'adaptive':
+        elif self.heading_mode == HeadingMode.ADAPTIVE:
             hf = self.heading_filter
             theta = hf.theta_at(t_apply, self.sent.segments(hf.t, t_apply))
         else:
@@ -449,7 +451,7 @@ class Controller:
             v_new, omega = 0.0, 0.0
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             a, _a_inv, idx = alpha_entries(self.alpha_mode, theta, v_old, c['alpha.v_min'])
-        elif self.law == 'kanayama':
+        elif self.law == ControlLaw.KANAYAMA:
             v_cmd, omega = self._kanayama(p, theta, rp[0:2], rp[2:4], rp[4:6])
             v_new = min(max(v_cmd, -v_max), v_max)
             if dt > 0:
@@ -474,15 +476,16 @@ class Controller:
             v_new = min(max(v_old + xi * dt, -v_max), v_max)
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
         if not (math.isfinite(v_new) and math.isfinite(omega)):
-            return StepOutput(t=t_now, v=math.nan, omega=math.nan, xi=0.0, status='reset')
+            return StepOutput(t=t_now, v=math.nan, omega=math.nan, xi=0.0,
+                              status=Status.RESET)
         self.v = v_new
-        if self.alpha_mode is AlphaMode.LINEARIZING or self.law == 'kanayama':
+        if self.alpha_mode is AlphaMode.LINEARIZING or self.law == ControlLaw.KANAYAMA:
             ct, st = math.cos(theta), math.sin(theta)
             a = (ct, -v_new * st, st, v_new * ct)  # G(theta_hat, v) applied
         self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
         self.f_hat = np.array(f)
-        return _step_output(t_now, float(v_new), float(omega), float(xi), 'ok', t_ref,
+        return _step_output(t_now, float(v_new), float(omega), float(xi), Status.OK, t_ref,
                             np.array(rp[0:2]), np.array(rp[2:4]), np.array(p), np.array(dp),
                             wrap_angle(theta), self.f_hat, idx, accepted)
 
@@ -544,9 +547,9 @@ class Controller:
         if self._origin_next_step:
             self.t_ref0, self._origin_next_step = t_now, False
         if self.stopped:
-            return 'stopped'
+            return Status.STOPPED
         if getattr(self.reference, 'awaiting', False):
-            return 'no_path'
+            return Status.NO_PATH
         return None
 
     def _idle(self, t_now: float, status: str, accepted: bool) -> StepOutput:
@@ -558,7 +561,7 @@ class Controller:
         self.inputs.push_xy(t_apply, 0.0, 0.0)
         self.commands.push_xy(t_apply, 0.0, 0.0)
         self.sent.push_xy(t_apply, 0.0, 0.0)
-        rp = self.reference.evaluate(0.0)[0] if status == 'stopped' else np.zeros(2)
+        rp = self.reference.evaluate(0.0)[0] if status == Status.STOPPED else np.zeros(2)
         return StepOutput(t=t_now, v=0.0, omega=0.0, xi=0.0, status=status, t_ref=0.0,
                           ref_p=np.asarray(rp, dtype=float), est_p=np.array(p),
                           est_dp=np.array(dp), theta_hat=wrap_angle(theta),
