@@ -98,7 +98,7 @@ from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.modes import Status
 from ipid_controller.core.params import (CONTROLLER_INTERFACE_PARAMS, CONTROLLER_OWN_PARAMS,
                                          CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS)
-from ipid_controller.core.timebase import core_time
+from ipid_controller.core.timebase import core_time, NS, stamp_ns
 from ipid_controller.node_interfaces import ControllerInterfaces
 from ipid_controller.node_main import EXIT_HELP, run_node
 from ipid_controller.ros_params import (check_no_unknown, current_values, declare_specs,
@@ -228,7 +228,7 @@ class IpidControllerNode(Node):
         self._offer(msg.header.stamp, p.x, p.y, yaw)
 
     def _offer(self, stamp: Any, x: float, y: float, theta: float = math.nan) -> None:
-        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        ns = stamp_ns(stamp)
         with self._lock:
             prev = self._latest[0] if self._latest is not None else None
             if not (math.isfinite(x) and math.isfinite(y)):
@@ -275,7 +275,7 @@ class IpidControllerNode(Node):
             self.timer = self.create_timer(1.0 / rate_hz, self._tick)
 
     def _on_deadline(self, _deadline_ns: int, now_ns: int) -> None:
-        sec, nsec = divmod(now_ns, 1_000_000_000)
+        sec, nsec = divmod(now_ns, NS)
         self._step(TimeMsg(sec=sec, nanosec=nsec), now_ns)
 
     def _tick(self) -> None:
@@ -395,8 +395,7 @@ class IpidControllerNode(Node):
         every = self.estimates_every
         if every <= 0 or (self._n_ok - 1) % every:
             return
-        sec, nsec = divmod(apply_stamp_ns(now_ns, self.config['delay.command_s']),
-                           1_000_000_000)
+        sec, nsec = divmod(apply_stamp_ns(now_ns, self.config['delay.command_s']), NS)
         stamp = TimeMsg(sec=sec, nanosec=nsec)
         ref = self._m_ref
         ref.header.stamp = stamp

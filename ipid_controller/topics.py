@@ -102,9 +102,14 @@ def measurement_point(x: float, y: float, t_step: float) -> tuple[float, float, 
     return x, y, t_step
 
 
+def command_delay_ns(delay_s: float) -> int:
+    """Return ``delay.command_s`` in ns, as the stamps of the apply-time outputs add it."""
+    return int(round(delay_s * NS))
+
+
 def apply_stamp_ns(step_ns: int, delay_s: float) -> int:
     """Return the stamp (ns) of the apply-time outputs: step time + ``delay.command_s``."""
-    return int(step_ns) + int(round(delay_s * NS))
+    return int(step_ns) + command_delay_ns(delay_s)
 
 
 def reference_point(out: Any) -> tuple[float, float]:

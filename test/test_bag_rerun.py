@@ -133,6 +133,44 @@ def test_rerun_with_other_gains_writes_a_new_bag(live_bag: Path, tmp_path: Path,
     assert digest(live_bag) == before
 
 
+def test_rerun_of_a_stamped_cmd_vel_recording_writes_twist_stamped(
+        live_bag: Path, tmp_path: Path) -> None:
+    """Re-run a run recorded with ``cmd_vel.stamped: true``: /cmd_vel is TwistStamped too."""
+    from ipid_controller.bag.typesupport import serialize
+
+    run = tmp_path / 'run'
+    run.mkdir()
+    (run / SCENARIO.name).write_bytes((live_bag.parent / SCENARIO.name).read_bytes())
+    stamped = run / 'bag'
+    with BagReader(live_bag) as reader, BagWriter(stamped) as writer:
+        for name, info in reader.topics.items():
+            typename = 'geometry_msgs/msg/TwistStamped' if name == '/cmd_vel' else info.type
+            writer.add_topic(name, typename)
+        for message in reader.messages():
+            data = message.data
+            if message.topic == '/cmd_vel':
+                t = decode(message)
+                ns = message.log_time_ns
+                data = serialize({'header': {'stamp': {'sec': ns // 10**9,
+                                                       'nanosec': ns % 10**9},
+                                             'frame_id': 'base_link'},
+                                  'twist': {'linear': {'x': t.linear.x},
+                                            'angular': {'z': t.angular.z}}},
+                                 'geometry_msgs/msg/TwistStamped')
+            writer.write(message.topic, message.log_time_ns, data, message.publish_time_ns)
+    out = tmp_path / 'rerun'
+    assert main(['rerun', str(stamped), '-p', 'gains.k1=50.0', '-o', str(out)]) == 0
+    with BagReader(out) as reader:
+        assert reader.topics['/cmd_vel'].type == 'geometry_msgs/msg/TwistStamped'
+    u = {stamp_ns(m.header.stamp): (m.vector.z, m.vector.y)
+         for _, _, m in read_decoded(out, ['/ipid/u'])}
+    cmd = {stamp_ns(m.header.stamp): (m.twist.linear.x, m.twist.angular.z, m.header.frame_id)
+           for _, _, m in read_decoded(out, ['/cmd_vel'])}
+    # stamped with the step time (the ipid/u stamp), the command of that step
+    assert set(cmd) == set(u) and len(u) > 200
+    assert all(cmd[k][:2] == u[k] and cmd[k][2] == 'base_link' for k in u)
+
+
 @pytest.mark.parametrize('which', ['live', 'rerun'])
 def test_report_writes_metrics_and_figures(live_bag: Path, tmp_path: Path, which: str) -> None:
     bag = live_bag

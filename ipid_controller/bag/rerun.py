@@ -249,7 +249,7 @@ def write_rerun_bag(reader: BagReader, steps: RecordedSteps, outputs: Sequence[S
     from ipid_controller.bag.typesupport import serialize
     from ipid_controller.bag.writer import BagWriter
 
-    delay_ns = int(round(config['delay.command_s'] * 1e9))
+    delay_ns = node_topics.command_delay_ns(config['delay.command_s'])
     entries: list[tuple[int, int, str, bytes, int]] = []
     order = 0
     copied = [t for t in INPUT_TOPICS if t in reader.topics]
