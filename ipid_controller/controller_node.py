@@ -4,7 +4,9 @@
 A thin shell over ``ipid_controller.core.controller.Controller``: messages become a
 ``Measurement``, a timer on the node clock calls ``step``, the ``StepOutput`` becomes messages.
 
-Topics (relative names, so namespaces and remapping work):
+Topics (relative names, so namespaces and remapping work; names, types and the fields of the
+step messages are defined once in ``ipid_controller.topics``, which ``ipid_bag`` and
+``ipid_run`` read them with):
 
 - subscribes the measurement, kept as the latest one received:
 
@@ -27,7 +29,8 @@ Topics (relative names, so namespaces and remapping work):
   are reported (throttled warning). Under sim time it is an rcl timer on the ROS clock
   (rcl puts it on multiples of its period). Topics:
 
-  - ``cmd_vel`` (geometry_msgs/Twist): ``linear.x`` = v, ``angular.z`` = omega;
+  - ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped stamped with the step time with
+    ``cmd_vel.stamped: true``): ``linear.x`` = v, ``angular.z`` = omega;
   - ``ipid/u`` (geometry_msgs/Vector3Stamped): x = xi (m/s^2), y = omega (rad/s),
     z = v (m/s); ``header.stamp`` is the step time ``t_now`` exactly as the controller used it
     (every tick, also while waiting or timed out; with ``ipid/measurement`` turned off by
@@ -36,7 +39,8 @@ Topics (relative names, so namespaces and remapping work):
     this tick (only when one was), ``header.stamp`` = its stamp, x, y = the position (m),
     z = the step time it was passed at, as the core saw it (below), so a re-run from a
     recording can repeat exactly the same ``step`` calls;
-  - while the controller is running (status ``ok``), stamped ``t_apply = t_now +
+  - while the controller is running or stopped (status ``ok`` or ``stopped``:
+    ``topics.APPLY_STATUSES``), stamped ``t_apply = t_now +
     delay.command_s``, the time the command is computed for: ``reference`` (geometry_msgs/
     PointStamped: the reference position), ``ipid/estimate`` (nav_msgs/Odometry: estimated
     position, orientation from the estimated heading, ``twist.linear.x`` = v and

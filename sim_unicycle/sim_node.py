@@ -49,6 +49,7 @@ import time
 from typing import Any, Optional, Sequence
 
 from geometry_msgs.msg import Pose2D, Twist
+from ipid_controller import topics
 from ipid_controller.core.closed_loop import sim_from_params
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.params import SIM_PARAMS
@@ -108,9 +109,9 @@ class SimUnicycle(Node):
         self.n_stale_stops = 0
 
         self._lock = threading.Lock()  # the model: ticks, commands, parameters, reset
-        self.pub_pose = self.create_publisher(Pose2D, 'pose', 10)
-        self.pub_odom = self.create_publisher(Odometry, 'odom', 10)
-        self.pub_truth = self.create_publisher(Odometry, 'ground_truth', 10)
+        self.pub_pose = self.create_publisher(Pose2D, topics.POSE, 10)
+        self.pub_odom = self.create_publisher(Odometry, topics.ODOM, 10)
+        self.pub_truth = self.create_publisher(Odometry, topics.GROUND_TRUTH, 10)
         # one instance of each message, filled in every tick (publish copies it)
         self._m_pose = Pose2D()
         self._m_odom, self._m_truth = self._odometry_template(), self._odometry_template()
@@ -130,7 +131,7 @@ class SimUnicycle(Node):
             if self.get_parameter('use_sim_time').value:
                 self.get_logger().warn('publish_clock is true: the simulator owns time and '
                                        'ignores use_sim_time')
-            self.pub_clock = self.create_publisher(ClockMsg, '/clock', 10)
+            self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, 10)
             self.sim_t = 0.0
             self.model.reset(self.sim_t)
             period_s = 1.0 / (self.rate_hz * self.time_scale)
