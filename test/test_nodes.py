@@ -324,7 +324,18 @@ def test_live_tracking_matches_offline(tmp_path):
     assert live['rmse_m'] <= 0.04, text
     assert live['rmse_m'] <= 1.5 * m['offline_seeds']['mean_rmse_m'], text
     assert m['loop']['transport_s'] > 0.0 and m['loop']['cmd_latency_s'] > 0.0
-    assert m['mean_rmse_m'] == live['rmse_m'] and 'offline' in live and 'live' in live
+    # the RMSE recomputed here from the rows ipid_run kept (live.npz), independently of
+    # run_analysis: the references within [t_start, t_start + 20 s] and the ground truth
+    # interpolated at their stamps, over t >= 6 s
+    rows = np.load(out / 'live.npz')
+    t0, gt, ref = float(rows['t_start']), rows['gt'], rows['ref']
+    gt = gt[np.argsort(gt[:, 0])]
+    ref = ref[(ref[:, 0] >= gt[0, 0]) & (ref[:, 0] <= min(gt[-1, 0], t0 + 20.0 + 1e-9))]
+    err = np.hypot(np.interp(ref[:, 0], gt[:, 0], gt[:, 1]) - ref[:, 1],
+                   np.interp(ref[:, 0], gt[:, 0], gt[:, 2]) - ref[:, 2])
+    steady = ref[:, 0] - t0 >= 6.0
+    assert live['rmse_m'] == pytest.approx(float(np.sqrt(np.mean(err[steady] ** 2))),
+                                           rel=1e-9)
 
 
 def test_run_refuses_a_domain_in_use_and_picks_a_free_one(tmp_path):
