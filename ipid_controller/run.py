@@ -181,6 +181,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except RunError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 1
+    except OSError as exc:  # a full disk while writing the results, say: the run failed
+        print(f'{PROG}: error: {exc.strerror or exc}'
+              + (f': {exc.filename}' if exc.filename else ''), file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         STOP.ignore()
         print(f'{PROG}: interrupted', file=sys.stderr)
