@@ -127,7 +127,9 @@ def _int_in(low: int, high: int):
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the ``ipid_run`` argument parser."""
-    p = _Parser(prog=PROG, description=__doc__.strip().splitlines()[0])
+    p = _Parser(prog=PROG, description=__doc__.strip().splitlines()[0],
+                epilog='exit status: 0 success, 2 bad input (nothing run or written), 1 a failed '
+                       'run, 130 interrupted')
     p.add_argument('scenario', nargs='?', default=None,
                    help=f'scenario file (default: the installed config/{DEFAULT_SCENARIO})')
     p.add_argument('--duration', type=_positive, default=None, metavar='S',
