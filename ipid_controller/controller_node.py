@@ -4,7 +4,9 @@
 A thin shell over ``ipid_controller.core.controller.Controller``: messages become a
 ``Measurement``, a timer on the node clock calls ``step``, the ``StepOutput`` becomes messages.
 
-Topics (relative names, so namespaces and remapping work):
+Topics (relative names, so namespaces and remapping work; names, types and the fields of the
+step messages are defined once in ``ipid_controller.topics``, which ``ipid_bag`` and
+``ipid_run`` read them with):
 
 - subscribes the measurement, kept as the latest one received:
 
@@ -27,7 +29,8 @@ Topics (relative names, so namespaces and remapping work):
   are reported (throttled warning). Under sim time it is an rcl timer on the ROS clock
   (rcl puts it on multiples of its period). Topics:
 
-  - ``cmd_vel`` (geometry_msgs/Twist): ``linear.x`` = v, ``angular.z`` = omega;
+  - ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped stamped with the step time with
+    ``cmd_vel.stamped: true``): ``linear.x`` = v, ``angular.z`` = omega;
   - ``ipid/u`` (geometry_msgs/Vector3Stamped): x = xi (m/s^2), y = omega (rad/s),
     z = v (m/s); ``header.stamp`` is the step time ``t_now`` exactly as the controller used it
     (every tick, also while waiting or timed out; with ``ipid/measurement`` turned off by
@@ -36,7 +39,8 @@ Topics (relative names, so namespaces and remapping work):
     this tick (only when one was), ``header.stamp`` = its stamp, x, y = the position (m),
     z = the step time it was passed at, as the core saw it (below), so a re-run from a
     recording can repeat exactly the same ``step`` calls;
-  - while the controller is running (status ``ok``), stamped ``t_apply = t_now +
+  - while the controller is running or stopped (status ``ok`` or ``stopped``:
+    ``topics.APPLY_STATUSES``), stamped ``t_apply = t_now +
     delay.command_s``, the time the command is computed for: ``reference`` (geometry_msgs/
     PointStamped: the reference position), ``ipid/estimate`` (nav_msgs/Odometry: estimated
     position, orientation from the estimated heading, ``twist.linear.x`` = v and
@@ -61,7 +65,7 @@ clock at the first step): ``t = (sec - time_origin) + nanosec * 1e-9`` for every
 Parameters: ``CONTROLLER_PARAMS`` and ``REFERENCE_PARAMS`` of ``ipid_controller.core.params``
 plus ``measurement.type`` and ``controller.preset`` (both read-only); ``ipid_controller
 --help`` lists them. A preset gives new defaults, which a parameter file or ``-p`` still
-overrides. A bad value at start-up exits with status 1 and one line naming the parameter; a
+overrides. A bad value at start-up exits with status 2 and one line naming the parameter; a
 bad dynamic update is rejected with the reason; a good one is applied between two steps.
 
 The reference clock starts at the first valid measurement; no valid measurement for
@@ -95,22 +99,23 @@ from geometry_msgs.msg import PointStamped, Pose2D, Vector3Stamped
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
 from ipid_controller.core.errors import ConfigError
+from ipid_controller.core.modes import Status
 from ipid_controller.core.params import (CONTROLLER_INTERFACE_PARAMS, CONTROLLER_OWN_PARAMS,
                                          CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS)
-from ipid_controller.core.timebase import core_time
-from ipid_controller.node_interfaces import ControllerInterfaces, REFERENCE_STATUSES
-from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
-                                        declare_specs, one_line_error, PARAMETER_ERRORS,
-                                        to_python, usage, wants_help)
-from ipid_controller.supervisor import STOP
-from ipid_controller.ticker import RT_PRIORITY, Ticker, try_realtime
+from ipid_controller.core.timebase import core_time, NS, stamp_ns
+from ipid_controller.node_interfaces import ControllerInterfaces
+from ipid_controller.node_main import EXIT_HELP, run_node
+from ipid_controller.ros_params import (check_no_unknown, current_values, declare_specs,
+                                        to_python, usage)
+from ipid_controller.ticker import Ticker
+from ipid_controller.topics import (ALPHA_INDEX, apply_stamp_ns, APPLY_STATUSES, BODY_FRAME,
+                                    ESTIMATE, estimate_values, F_HAT, f_hat_vector,
+                                    MEASUREMENT, measurement_point, ODOM, POSE, REFERENCE,
+                                    reference_point, U, u_vector, WORLD_FRAME)
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from std_msgs.msg import Int32
 
@@ -161,25 +166,26 @@ class IpidControllerNode(Node):
         self._missed_reported = 0
         self._next_check = 0.0
 
-        self.pub_u = self.create_publisher(Vector3Stamped, 'ipid/u', 10)
-        self.pub_meas = self.create_publisher(PointStamped, 'ipid/measurement', 10)
-        self.pub_ref = self.create_publisher(PointStamped, 'reference', 10)
-        self.pub_est = self.create_publisher(Odometry, 'ipid/estimate', 10)
-        self.pub_f = self.create_publisher(Vector3Stamped, 'ipid/f_hat', 10)
-        self.pub_alpha = self.create_publisher(Int32, 'ipid/alpha_index', 10)
+        # names, types and fields: ipid_controller.topics (also read by ipid_bag, ipid_run)
+        self.pub_u = self.create_publisher(Vector3Stamped, U, 10)
+        self.pub_meas = self.create_publisher(PointStamped, MEASUREMENT, 10)
+        self.pub_ref = self.create_publisher(PointStamped, REFERENCE, 10)
+        self.pub_est = self.create_publisher(Odometry, ESTIMATE, 10)
+        self.pub_f = self.create_publisher(Vector3Stamped, F_HAT, 10)
+        self.pub_alpha = self.create_publisher(Int32, ALPHA_INDEX, 10)
         # one instance of each message, filled in every step (publish copies it)
         self._m_u, self._m_meas = Vector3Stamped(), PointStamped()
         self._m_ref, self._m_est, self._m_f = PointStamped(), Odometry(), Vector3Stamped()
         self._m_alpha = Int32()
-        self._m_meas.header.frame_id = 'odom'
-        self._m_ref.header.frame_id = 'odom'
-        self._m_est.header.frame_id = 'odom'
-        self._m_est.child_frame_id = 'base_link'
-        self.meas_topic = 'odom' if self.measurement_type == 'odom' else 'pose'
+        self._m_meas.header.frame_id = WORLD_FRAME
+        self._m_ref.header.frame_id = WORLD_FRAME
+        self._m_est.header.frame_id = WORLD_FRAME
+        self._m_est.child_frame_id = BODY_FRAME
+        self.meas_topic = ODOM if self.measurement_type == 'odom' else POSE
         if self.measurement_type == 'odom':
-            self.create_subscription(Odometry, 'odom', self._on_odom, qos_profile_sensor_data)
+            self.create_subscription(Odometry, ODOM, self._on_odom, qos_profile_sensor_data)
         else:
-            self.create_subscription(Pose2D, 'pose', self._on_pose, qos_profile_sensor_data)
+            self.create_subscription(Pose2D, POSE, self._on_pose, qos_profile_sensor_data)
         self.live = not self._ros_time_active()
         self.timer: Any = None
         self.ticker: Optional[Ticker] = None
@@ -226,7 +232,7 @@ class IpidControllerNode(Node):
         self._offer(msg.header.stamp, p.x, p.y, yaw)
 
     def _offer(self, stamp: Any, x: float, y: float, theta: float = math.nan) -> None:
-        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        ns = stamp_ns(stamp)
         with self._lock:
             prev = self._latest[0] if self._latest is not None else None
             if not (math.isfinite(x) and math.isfinite(y)):
@@ -273,7 +279,7 @@ class IpidControllerNode(Node):
             self.timer = self.create_timer(1.0 / rate_hz, self._tick)
 
     def _on_deadline(self, _deadline_ns: int, now_ns: int) -> None:
-        sec, nsec = divmod(now_ns, 1_000_000_000)
+        sec, nsec = divmod(now_ns, NS)
         self._step(TimeMsg(sec=sec, nanosec=nsec), now_ns)
 
     def _tick(self) -> None:
@@ -311,17 +317,17 @@ class IpidControllerNode(Node):
         self._publish(now, now_ns, t_now, out, taken, m)
         if out.status != self._status:
             log = self.get_logger()
-            if out.status == 'timeout':
+            if out.status == Status.TIMEOUT:
                 log.warn(f'no valid measurement for {self.config["timeouts.measurement_s"]:g}'
                          ' s: zero command')
-            elif out.status == 'ok':
+            elif out.status == Status.OK:
                 log.info('measurements received: controlling')
-            elif out.status == 'reset':
+            elif out.status == Status.RESET:
                 log.warn('non-finite command: estimators restarted')
-            elif out.status == 'no_path':  # issue 12
+            elif out.status == Status.NO_PATH:  # issue 12
                 log.info('reference.type path: zero command until a path arrives on path')
             self._status = out.status
-        if not self._waiting_said and self._status != 'ok' and self._latest is None:
+        if not self._waiting_said and self._status != Status.OK and self._latest is None:
             self._waiting_said = True
             self.get_logger().info(f'waiting for a first measurement on {self.meas_topic} '
                                    '(zero command until then)')
@@ -380,39 +386,34 @@ class IpidControllerNode(Node):
         u = self._m_u
         u.header.stamp = now
         vec = u.vector
-        vec.x, vec.y, vec.z = out.xi, out.omega, out.v
+        vec.x, vec.y, vec.z = u_vector(out)
         self.pub_u.publish(u)
         if taken is not None and m is not None and self.step_topics:
             pm = self._m_meas
             pm.header.stamp = taken[1]
-            pm.point.x, pm.point.y, pm.point.z = m.x, m.y, t_now
+            pm.point.x, pm.point.y, pm.point.z = measurement_point(m.x, m.y, t_now)
             self.pub_meas.publish(pm)
-        if out.status not in REFERENCE_STATUSES:  # issue 12: also while stopped
+        if out.status not in APPLY_STATUSES:  # issue 12: also while stopped
             return
         self._n_ok += 1
         every = self.estimates_every
         if every <= 0 or (self._n_ok - 1) % every:
             return
-        sec, nsec = divmod(now_ns + int(round(self.config['delay.command_s'] * 1e9)),
-                           1_000_000_000)
+        sec, nsec = divmod(apply_stamp_ns(now_ns, self.config['delay.command_s']), NS)
         stamp = TimeMsg(sec=sec, nanosec=nsec)
         ref = self._m_ref
         ref.header.stamp = stamp
-        ref.point.x, ref.point.y = float(out.ref_p[0]), float(out.ref_p[1])
+        ref.point.x, ref.point.y = reference_point(out)
         self.pub_ref.publish(ref)
         est = self._m_est
         est.header.stamp = stamp
         pose = est.pose.pose
-        pose.position.x = float(out.est_p[0])
-        pose.position.y = float(out.est_p[1])
-        pose.orientation.z = math.sin(0.5 * out.theta_hat)
-        pose.orientation.w = math.cos(0.5 * out.theta_hat)
-        est.twist.twist.linear.x = out.v
-        est.twist.twist.angular.z = out.omega
+        (pose.position.x, pose.position.y, pose.orientation.z, pose.orientation.w,
+         est.twist.twist.linear.x, est.twist.twist.angular.z) = estimate_values(out)
         self.pub_est.publish(est)
         f = self._m_f
         f.header.stamp = stamp
-        f.vector.x, f.vector.y = float(out.f_hat[0]), float(out.f_hat[1])
+        f.vector.x, f.vector.y = f_hat_vector(out)
         self.pub_f.publish(f)
         self._m_alpha.data = int(out.alpha_index)
         self.pub_alpha.publish(self._m_alpha)
@@ -444,77 +445,27 @@ class IpidControllerNode(Node):
             self._pending = config
 
 
-def _make_executor(live: bool) -> Any:
-    """
-    Return the executor of the node: rclpy's EventsExecutor live, else SingleThreadedExecutor.
-
-    The EventsExecutor (C++) costs about a fifth of the CPU of the Python executor for the
-    measurement subscription and the services. Under sim time the rcl step timer on the ROS
-    clock runs on the SingleThreadedExecutor, whose timer semantics ``ipid_bag play
-    --lockstep`` relies on.
-    """
-    if live:
-        try:
-            from rclpy.experimental import EventsExecutor
-        except ImportError:
-            pass
-        else:
-            return EventsExecutor()
-    return SingleThreadedExecutor()
+def _publish_final_zero(node: IpidControllerNode) -> None:
+    """Stop the step thread, then send the final zero command (twice, 50 ms apart)."""
+    if node.ticker is not None:
+        node.ticker.stop()
+    try:
+        node.publish_zero()
+        time.sleep(0.05)
+        node.publish_zero()
+        time.sleep(0.05)
+    except Exception:  # noqa: B902 (context already gone: nothing to send)
+        pass
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the controller node until SIGINT/SIGTERM; return the exit code."""
-    if wants_help(args):
-        print(usage('ipid_controller', __doc__.strip().splitlines()[0], ALL_PARAMS,
-                    'topics: pose or odom, path, goal_pose (in); cmd_vel, reference, ipid/u, '
-                    'ipid/measurement, ipid/estimate, ipid/f_hat, ipid/alpha_index, '
-                    '/diagnostics (out); services: ~/stop, ~/start'))
-        return 0
-    stop = STOP if STOP.installed else STOP.install()
-    if stop.requested:
-        return 0
-    # the whole process (the threads rclpy and DDS start inherit it) under SCHED_FIFO below
-    # the step thread's priority, when permitted: on a busy machine the thread holding the
-    # GIL or delivering a message is not preempted by ordinary processes
-    try_realtime(RT_PRIORITY - 5)
-    try:
-        check_args(args)
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
-        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        return 1
-    node = None
-    code = 0
-    try:
-        node = IpidControllerNode()
-        executor = _make_executor(node.live)
-        executor.add_node(node)
-        # Wake up at least every 0.1 s: under sim time with no /clock nothing else ends the
-        # wait, and the SIGINT/SIGTERM handlers only run between two waits.
-        while rclpy.ok() and not stop.requested:
-            executor.spin_once(timeout_sec=0.1)
-            node.housekeeping()
-    except PARAMETER_ERRORS as exc:
-        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        stop.ignore()
-        if node is not None:
-            if node.ticker is not None:
-                node.ticker.stop()
-            try:
-                node.publish_zero()
-                time.sleep(0.05)
-                node.publish_zero()
-                time.sleep(0.05)
-            except Exception:  # noqa: B902 (context already gone: nothing to send)
-                pass
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    def help_text() -> str:
+        return usage(NODE_NAME, __doc__.strip().splitlines()[0], ALL_PARAMS,
+                     'topics: pose or odom, path, goal_pose (in); cmd_vel, reference, ipid/u, '
+                     'ipid/measurement, ipid/estimate, ipid/f_hat, ipid/alpha_index, '
+                     '/diagnostics (out); services: ~/stop, ~/start\n' + EXIT_HELP)
+    return run_node(NODE_NAME, help_text, IpidControllerNode, args, _publish_final_zero)
 
 
 if __name__ == '__main__':

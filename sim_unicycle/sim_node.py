@@ -30,7 +30,8 @@ own on absolute CLOCK_MONOTONIC deadlines (``ipid_controller.ticker``, under SCH
 the system permits it; one line says whether); a tick that wakes late samples the state at
 the time it runs, and ticks missed by up to 10 periods are made up at once, so the rate holds
 on average (more are skipped and reported). Under ``use_sim_time`` the tick is an rcl timer
-on the ROS clock. SIGINT/SIGTERM end the node with exit status 0 at any moment.
+on the ROS clock. SIGINT/SIGTERM end the node with exit status 0 at any moment; a bad
+parameter at start-up (file, ``-p``) ends it with status 2 and one line naming it.
 """
 from __future__ import annotations
 
@@ -48,23 +49,20 @@ import time
 from typing import Any, Optional, Sequence
 
 from geometry_msgs.msg import Pose2D, Twist
+from ipid_controller import topics
 from ipid_controller.core.closed_loop import sim_from_params
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.params import SIM_PARAMS
 from ipid_controller.node_interfaces import create_cmd_vel_subscription
-from ipid_controller.ros_params import (check_args, check_no_unknown, current_values,
-                                        declare_specs, one_line_error, PARAMETER_ERRORS,
-                                        to_python, usage, wants_help)
-from ipid_controller.supervisor import STOP
-from ipid_controller.ticker import RT_PRIORITY, Ticker, try_realtime
+from ipid_controller.node_main import EXIT_HELP, run_node
+from ipid_controller.ros_params import (check_no_unknown, current_values, declare_specs,
+                                        to_python, usage)
+from ipid_controller.ticker import Ticker
 from nav_msgs.msg import Odometry
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
@@ -111,9 +109,9 @@ class SimUnicycle(Node):
         self.n_stale_stops = 0
 
         self._lock = threading.Lock()  # the model: ticks, commands, parameters, reset
-        self.pub_pose = self.create_publisher(Pose2D, 'pose', 10)
-        self.pub_odom = self.create_publisher(Odometry, 'odom', 10)
-        self.pub_truth = self.create_publisher(Odometry, 'ground_truth', 10)
+        self.pub_pose = self.create_publisher(Pose2D, topics.POSE, 10)
+        self.pub_odom = self.create_publisher(Odometry, topics.ODOM, 10)
+        self.pub_truth = self.create_publisher(Odometry, topics.GROUND_TRUTH, 10)
         # one instance of each message, filled in every tick (publish copies it)
         self._m_pose = Pose2D()
         self._m_odom, self._m_truth = self._odometry_template(), self._odometry_template()
@@ -133,7 +131,7 @@ class SimUnicycle(Node):
             if self.get_parameter('use_sim_time').value:
                 self.get_logger().warn('publish_clock is true: the simulator owns time and '
                                        'ignores use_sim_time')
-            self.pub_clock = self.create_publisher(ClockMsg, '/clock', 10)
+            self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, 10)
             self.sim_t = 0.0
             self.model.reset(self.sim_t)
             period_s = 1.0 / (self.rate_hz * self.time_scale)
@@ -326,52 +324,11 @@ class SimUnicycle(Node):
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the simulator node until SIGINT/SIGTERM; return the exit code."""
-    if wants_help(args):
-        print(usage('sim_unicycle', __doc__.strip().splitlines()[0], SIM_PARAMS,
-                    'topics: cmd_vel (in), pose, odom, ground_truth, /clock (out); '
-                    'service: reset'))
-        return 0
-    stop = STOP if STOP.installed else STOP.install()
-    if stop.requested:
-        return 0
-    # the whole process (the threads rclpy and DDS start inherit it) under SCHED_FIFO below
-    # the step thread's priority, when permitted: on a busy machine the thread holding the
-    # GIL or delivering a message is not preempted by ordinary processes
-    try_realtime(RT_PRIORITY - 5)
-    try:
-        check_args(args)
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: B902 (bad file, rcl argument parse errors)
-        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        return 1
-    node = None
-    code = 0
-    try:
-        node = SimUnicycle()
-        executor: Any = None
-        if node.live:
-            try:
-                from rclpy.experimental import EventsExecutor
-                executor = EventsExecutor()
-            except ImportError:
-                pass
-        if executor is None:
-            executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not stop.requested:
-            executor.spin_once(timeout_sec=0.1)
-            node.housekeeping()
-    except PARAMETER_ERRORS as exc:
-        print(f'{NODE_NAME}: error: {one_line_error(exc)}', file=sys.stderr)
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        stop.ignore()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    def help_text() -> str:
+        return usage(NODE_NAME, __doc__.strip().splitlines()[0], SIM_PARAMS,
+                     'topics: cmd_vel (in), pose, odom, ground_truth, /clock (out); '
+                     'service: reset\n' + EXIT_HELP)
+    return run_node(NODE_NAME, help_text, SimUnicycle, args)
 
 
 if __name__ == '__main__':
