@@ -426,7 +426,7 @@ class Controller:
         the estimates are not used on the command (as with the compensation), so that a lag
         learned wrongly while turning in place does not move the robot away from its goal.
         """
-        if self.heading_mode == 'adaptive' and not self._static:
+        if self.heading_mode is HeadingMode.ADAPTIVE and not self._static:
             return self.config['delay.command_s'] + self.heading_filter.lag
         return self.config['delay.command_s']
 
