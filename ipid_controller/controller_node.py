@@ -189,12 +189,13 @@ class IpidControllerNode(Node):
         self.live = not self._ros_time_active()
         self.timer: Any = None
         self.ticker: Optional[Ticker] = None
-        self._start_step_timer(self.config['rate_hz'])
         # issue 12: cmd_vel (Twist or TwistStamped), path, goal_pose, ~/stop, ~/start,
-        # /diagnostics. Created after the step timer: their DDS endpoints created before it
-        # delayed it past the grid (median 3.4 ms after the multiple instead of 0.2 ms).
+        # /diagnostics. Before the step starts: its thread steps (and publishes through
+        # these) from its first deadline on; the deadlines are absolute, so the time spent
+        # creating them does not move the step off its grid.
         self.interfaces = ControllerInterfaces(self)
         self.pub_cmd = self.interfaces.cmd.publisher
+        self._start_step_timer(self.config['rate_hz'])
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(
