@@ -15,8 +15,6 @@ Event driven, in the time order a live ROS loop would see things:
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-import heapq
-import math
 from typing import Any, Mapping, Optional
 
 import numpy as np
@@ -24,6 +22,7 @@ import numpy as np
 from .controller import Controller, ControllerConfig, Measurement
 from .errors import ConfigError
 from .params import SIM_PARAMS, validate
+from .schedule import APPLY, ARRIVE, build_schedule, SAMPLE
 from .unicycle import NoiseModel, Unicycle
 
 
@@ -88,28 +87,10 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
     config = ControllerConfig.from_params(controller_params, preset=preset)
     ctrl = Controller(config)
     model, noise, sp = sim_from_params(sim_params, seed=seed)
-    rng = np.random.default_rng(seed + 7919)
     ts_ctrl = 1.0 / config['rate_hz']
     ts_sim = 1.0 / sp['rate_hz']
-    events: list[tuple[float, int, int, Any]] = []
-    seq = 0
-
-    def push(t: float, prio: int, payload: Any) -> None:
-        nonlocal seq
-        heapq.heappush(events, (t, prio, seq, payload))
-        seq += 1
-
-    # priorities at equal times: apply command (0), sample (1), arrive (2), tick (3)
-    n_samples = int(math.floor(duration_s / ts_sim)) + 1
-    for j in range(n_samples):
-        push(j * ts_sim, 1, ('sample', None))
-    t = 0.0
-    while t <= duration_s + 1e-9:
-        push(t, 3, ('tick', None))
-        period = ts_ctrl + abs(rng.normal(0.0, loop.jitter_s)) if loop.jitter_s else ts_ctrl
-        if loop.stall_prob and rng.random() < loop.stall_prob:
-            period += rng.uniform(0.0, loop.stall_max_s)
-        t += period
+    # tick, sample and drop times, noise draws and the event order: shared with the batch engine
+    sched = build_schedule(seed, loop, ts_ctrl, ts_sim, duration_s, noise is not None)
     rows: dict[str, list] = {k: [] for k in (
         't', 'truth', 'meas', 'ref', 'est_p', 'est_dp', 'theta_hat', 'f_hat', 'alpha_index',
         'v', 'omega', 'xi', 'status', 'applied_v')}
@@ -118,19 +99,23 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
     last_meas = np.full(2, np.nan)
     t_start: Optional[float] = None
     reference = config.reference
-    while events:
-        t, _prio, _s, (kind, payload) = heapq.heappop(events)
+    commands: list[tuple[float, float]] = []
+    samples: dict[int, np.ndarray] = {}
+    for t, kind, index in zip(sched.events_t.tolist(), sched.events_kind.tolist(),
+                              sched.events_index.tolist()):
         state = model.advance(t)
-        if kind == 'apply':
-            model.set_command(*payload)
-        elif kind == 'sample':
-            z = noise.sample(state) if noise is not None else state.copy()
+        if kind == APPLY:
+            model.set_command(*commands[index])
+        elif kind == SAMPLE:
+            z = (noise.sample(state, sched.noise_draws[index]) if noise is not None
+                 else state.copy())
             noise_t.append(t)
             noise_v.append(z[:2] - state[:2])
-            if not (loop.drop_prob and rng.random() < loop.drop_prob):
-                push(t + loop.transport_s, 2, ('arrive', z))
-        elif kind == 'arrive':
-            pending = Measurement(t, float(payload[0]), float(payload[1]))
+            if sched.delivered[index]:
+                samples[index] = z
+        elif kind == ARRIVE:
+            z = samples.pop(index)
+            pending = Measurement(t, float(z[0]), float(z[1]))
         else:
             m, pending = pending, None
             if m is not None:
@@ -138,7 +123,7 @@ def run_closed_loop(controller_params: Mapping[str, Any], sim_params: Mapping[st
             out = ctrl.step(t, m)
             if t_start is None and ctrl.t_start is not None:
                 t_start = ctrl.t_start
-            push(t + loop.cmd_latency_s, 0, ('apply', (out.v, out.omega)))
+            commands.append((out.v, out.omega))
             ref_t = 0.0 if t_start is None else t - t_start
             rows['t'].append(t)
             rows['truth'].append(state.copy())

@@ -147,11 +147,11 @@ class NoiseModel:
             power = self._sum_sq / max(self._n, 1)
         return np.sqrt(power / 10.0 ** (self.snr_db / 10.0))
 
-    def sample(self, pose: np.ndarray) -> np.ndarray:
-        """Noisy copy of ``pose = (x, y, theta)``."""
+    def sample(self, pose: np.ndarray, draw: Optional[np.ndarray] = None) -> np.ndarray:
+        """Noisy copy of ``pose = (x, y, theta)`` (``draw``: 3 standard normals to use)."""
         self._sum_sq += pose[:2] ** 2
         self._n += 1
-        n = self.rng.standard_normal(3)
+        n = self.rng.standard_normal(3) if draw is None else draw
         out = np.array(pose, dtype=float)
         out[:2] += n[:2] * self.std()
         out[2] += n[2] * self.theta_std
