@@ -1,0 +1,716 @@
+"""
+Batch engine: the offline closed loop for many runs at once, vectorised over runs.
+
+``run_batch(runs, duration_s)`` returns, for every ``BatchRun`` (controller and simulator
+parameters, seed, ``LoopModel``, preset), the same time series as ``run_closed_loop`` of that
+run, within float rounding (the tests hold every series to 1e-9 of the streaming loop). Runs
+may differ in any value (seeds, gains, ``observer.q_f``, delays, loop model, fault scales,
+limits); runs that differ in structure (law, alpha or heading mode, use of F, goal hold,
+automatic noise estimate, reference) are split into groups, each group run vectorised.
+
+How: each state quantity of the streaming ``Controller`` (observer state and covariance,
+heading, v, goal hold, input histories, noise-variance window, timeout and restart flags) and
+of the ``Unicycle`` is an array over runs, and each tick applies the streaming step's
+arithmetic to all runs at once, with masks where the step branches (waiting, timeout,
+measurement rejected by the gate or invalid, observer restart after ``max_rejects``,
+restart after a non-finite command, goal hold in and out, static reference gains). The events
+between two ticks (command applied, sample, arrival) come from ``schedule.build_schedule``,
+the function the streaming loop uses too, and are handled slot by slot in the same order.
+
+Refused (``BatchUnsupported``, a ``ConfigError``: callers fall back to ``run_closed_loop``):
+``estimator.type: algebraic`` (the paper's differentiators and eq. (19)), heading modes other
+than ``velocity`` and ``fused``, any controller or simulator parameter this engine does not
+know set away from its default (a feature added later), and a ``delay.command_s +
+timeouts.measurement_s`` reaching the input history's horizon (where its pruning would show).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Mapping, Optional, Sequence
+
+import numpy as np
+
+from .alpha import _INVERSES, ALPHA_MATRICES
+from .closed_loop import LoopModel, sim_from_params
+from .controller import ControllerConfig
+from .errors import ConfigError
+from .observer import AxisObserver, InputHistory, NoiseEstimator
+from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, SIM_PARAMS, validate
+from .schedule import APPLY, ARRIVE, build_schedule, SAMPLE, TICK
+
+# the parameters this engine implements; any other set away from its default is refused
+KNOWN_CONTROLLER = frozenset((
+    'rate_hz', 'controller.law', 'controller.use_f', 'gains.k1', 'gains.k2',
+    'gains.static_k1', 'gains.static_k2', 'hold.enabled', 'hold.tolerance_in_m',
+    'hold.tolerance_out_m', 'kanayama.kx', 'kanayama.ky', 'kanayama.ktheta', 'estimator.type',
+    'estimator.window_s', 'estimator.f_window_s', 'estimator.jacobi_alpha',
+    'estimator.jacobi_beta', 'estimator.n_trunc', 'observer.meas_std', 'observer.meas_std_auto',
+    'observer.q_f', 'observer.q_f_static', 'observer.q_v', 'observer.gate_sigma',
+    'heading.mode', 'heading.gain', 'heading.v_min', 'heading.initial', 'alpha.mode',
+    'alpha.v_min', 'limits.v_max', 'limits.omega_max', 'limits.xi_max',
+    'limits.max_abs_position', 'timeouts.measurement_s', 'delay.command_s'))
+KNOWN_SIM = frozenset((
+    'rate_hz', 'initial_pose', 'noise.snr_db', 'noise.signal_power', 'noise.std',
+    'noise.theta_std', 'noise.enabled', 'noise.seed', 'cmd_timeout_s', 'limits.v_max',
+    'limits.omega_max', 'fault.v_scale', 'fault.omega_scale', 'fault.omega_bias',
+    'publish_clock', 'paused', 'time_scale'))
+# structure: runs that differ here are run in separate groups
+STRUCTURE = ('controller.law', 'controller.use_f', 'alpha.mode', 'heading.mode',
+             'hold.enabled', 'observer.meas_std_auto')
+HEADING_MODES = ('fused', 'velocity')
+STATUS = ('ok', 'waiting', 'timeout', 'reset')
+_OK, _WAITING, _TIMEOUT, _RESET = range(4)
+
+
+class BatchUnsupported(ConfigError):
+    """A run uses a feature the batch engine does not implement (use ``run_closed_loop``)."""
+
+
+@dataclass(frozen=True)
+class BatchRun:
+    """One run: the arguments ``run_closed_loop`` takes for it."""
+
+    controller: Mapping[str, Any]
+    sim: Mapping[str, Any]
+    seed: int = 0
+    loop: LoopModel = LoopModel()
+    preset: Optional[str] = None
+
+
+@dataclass
+class _Prepared:
+    config: ControllerConfig
+    sim: dict[str, Any]
+    noise: Any
+    key: tuple
+
+
+def _prepare(run: BatchRun) -> _Prepared:
+    """Validate one run and check that the engine supports it (raises ``BatchUnsupported``)."""
+    config = ControllerConfig.from_params(run.controller, preset=run.preset)
+    _model, noise, sp = sim_from_params(run.sim, seed=run.seed)
+    c = config.values
+    if c['estimator.type'] != 'observer':
+        raise BatchUnsupported(f'batch engine: estimator.type {c["estimator.type"]!r} is not '
+                               'supported (only observer)')
+    if c['heading.mode'] not in HEADING_MODES:
+        raise BatchUnsupported(f'batch engine: heading.mode {c["heading.mode"]!r} is not '
+                               f'supported (only {", ".join(HEADING_MODES)})')
+    for spec in CONTROLLER_PARAMS:
+        if spec.name not in KNOWN_CONTROLLER and c[spec.name] != spec.default:
+            raise BatchUnsupported(f'batch engine: controller parameter {spec.name} is not '
+                                   'supported away from its default')
+    for spec in SIM_PARAMS:
+        if spec.name not in KNOWN_SIM and sp[spec.name] != spec.default:
+            raise BatchUnsupported(f'batch engine: simulator parameter {spec.name} is not '
+                                   'supported away from its default')
+    horizon = InputHistory().horizon_s
+    if c['delay.command_s'] + c['timeouts.measurement_s'] >= horizon:
+        raise BatchUnsupported('batch engine: delay.command_s + timeouts.measurement_s must be '
+                               f'< {horizon} s (the input history horizon)')
+    ref = validate({k: v for k, v in dict(run.controller).items()
+                    if k.startswith('reference.')}, REFERENCE_PARAMS)
+    ref_key = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in ref.items()))
+    key = tuple(c[k] for k in STRUCTURE) + (ref_key,)
+    return _Prepared(config=config, sim=sp, noise=noise, key=key)
+
+
+def check_supported(runs: Sequence[BatchRun]) -> None:
+    """Raise ``BatchUnsupported`` (or ``ConfigError``) if any run cannot go through the engine."""
+    for r in runs:
+        _prepare(r)
+
+
+def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
+              ) -> list[dict[str, np.ndarray]]:
+    """Run every run; return their time series in order (the keys of ``run_closed_loop``)."""
+    if not duration_s > 0:
+        raise ConfigError(f'duration must be > 0, got {duration_s!r}')
+    prepared = [_prepare(r) for r in runs]
+    groups: dict[tuple, list[int]] = {}
+    for i, p in enumerate(prepared):
+        groups.setdefault(p.key, []).append(i)
+    out: list[Optional[dict[str, np.ndarray]]] = [None] * len(runs)
+    for idx in groups.values():
+        res = _Group([runs[i] for i in idx], [prepared[i] for i in idx], duration_s).run()
+        for i, r in zip(idx, res):
+            out[i] = r
+    return out  # type: ignore[return-value]
+
+
+def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``math.atan2`` per element (numpy's arctan2 differs from it in the last bit)."""
+    return np.array(list(map(math.atan2, y.tolist(), x.tolist())))
+
+
+def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``math.hypot`` per element (numpy's hypot differs from it in the last bit)."""
+    return np.array(list(map(math.hypot, x.tolist(), y.tolist())))
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.mod(a + math.pi, 2.0 * math.pi) - math.pi
+
+
+class _Group:
+    """Runs of one structure, vectorised (see module docstring)."""
+
+    def __init__(self, runs: list[BatchRun], prep: list[_Prepared], duration_s: float) -> None:
+        self.n = n = len(runs)
+        self.ar = np.arange(n)
+        c0 = prep[0].config.values
+        self.law = c0['controller.law']
+        self.use_f = bool(c0['controller.use_f'])
+        self.alpha_mode = c0['alpha.mode']
+        self.heading_fused = c0['heading.mode'] == 'fused'
+        self.hold_enabled = bool(c0['hold.enabled'])
+        self.noise_auto = bool(c0['observer.meas_std_auto'])
+        self.reference = prep[0].config.reference
+
+        def col(name: str) -> np.ndarray:
+            return np.array([float(p.config.values[name]) for p in prep])
+
+        def scol(name: str) -> np.ndarray:
+            return np.array([float(p.sim[name]) for p in prep])
+
+        self.k1, self.k2 = col('gains.k1'), col('gains.k2')
+        self.sk1, self.sk2 = col('gains.static_k1'), col('gains.static_k2')
+        self.hold_in, self.hold_out = col('hold.tolerance_in_m'), col('hold.tolerance_out_m')
+        self.kx, self.ky, self.kth = col('kanayama.kx'), col('kanayama.ky'), col('kanayama.ktheta')
+        self.q_f, self.q_f_static, self.q_v = col('observer.q_f'), col('observer.q_f_static'), \
+            col('observer.q_v')
+        self.gate = col('observer.gate_sigma')
+        self.any_qv = bool(np.any(self.q_v != 0.0))
+        self.h_gain, self.h_vmin = col('heading.gain'), col('heading.v_min')
+        self.a_vmin = col('alpha.v_min')
+        self.v_max, self.w_max, self.xi_max = (col('limits.v_max'), col('limits.omega_max'),
+                                               col('limits.xi_max'))
+        self.lim = col('limits.max_abs_position')
+        self.timeout = col('timeouts.measurement_s')
+        self.delay = col('delay.command_s')
+        self.s_vmax, self.s_wmax = scol('limits.v_max'), scol('limits.omega_max')
+        self.v_scale, self.w_scale = scol('fault.v_scale'), scol('fault.omega_scale')
+        self.w_bias = scol('fault.omega_bias')
+        obs = AxisObserver()
+        self.max_rejects = obs.max_rejects
+        ne = NoiseEstimator()
+        self.ne_window, self.ne_min, self.ne_chi2 = ne.window, ne.min_samples, ne.CHI2_1_MEDIAN
+        self.r0 = np.array([np.broadcast_to(np.asarray(p.config.values['observer.meas_std'],
+                                                       dtype=float) ** 2, (2,)) for p in prep])
+        # noise: a fixed std per run, or the causal running power (signal_power not given)
+        std = np.zeros((n, 2))
+        self.causal = np.zeros(n, dtype=bool)
+        self.snr_factor = np.ones(n)
+        for i, p in enumerate(prep):
+            nm = p.noise
+            if nm is None:
+                continue
+            if nm.fixed_std is None and nm.snr_db is not None and nm.signal_power is None:
+                self.causal[i] = True
+                self.snr_factor[i] = 10.0 ** (nm.snr_db / 10.0)
+            else:
+                std[i] = nm.std()
+        self.std = std
+        self.any_causal = bool(self.causal.any())
+        # schedules
+        scheds = [build_schedule(r.seed, r.loop, 1.0 / p.config.values['rate_hz'],
+                                 1.0 / p.sim['rate_hz'], duration_s, p.noise is not None)
+                  for r, p in zip(runs, prep)]
+        self.scheds = scheds
+        self.n_ticks = np.array([len(s.tick_t) for s in scheds])
+        self.k_max = int(self.n_ticks.max())
+        self.j_max = max(len(s.sample_t) for s in scheds)
+        self.tick_t = np.empty((self.k_max, n))
+        for i, s in enumerate(scheds):
+            self.tick_t[:len(s.tick_t), i] = s.tick_t
+            self.tick_t[len(s.tick_t):, i] = s.tick_t[-1]
+        self.draws = np.zeros((n, self.j_max, 3))
+        for i, s in enumerate(scheds):
+            self.draws[i, :len(s.sample_t)] = s.noise_draws
+        self._build_slots()
+        self.pose0 = np.array([p.sim['initial_pose'] for p in prep], dtype=float)
+        self.h_initial = col('heading.initial')
+
+    def _build_slots(self) -> None:
+        """Per interval k (before tick k; k = K: after the last tick) and slot m, the events."""
+        per_run = []
+        m_max = 1
+        for s in self.scheds:
+            is_tick = s.events_kind == TICK
+            interval = np.cumsum(is_tick) - is_tick  # ticks before each event
+            other = ~is_tick
+            iv = interval[other]
+            # slot number within the interval
+            starts = np.searchsorted(iv, iv, side='left')
+            slot = np.arange(len(iv)) - starts
+            per_run.append((iv, slot, s.events_kind[other], s.events_t[other],
+                            s.events_index[other]))
+            if len(slot):
+                m_max = max(m_max, int(slot.max()) + 1)
+        self.m_max = m_max
+        shape = (self.k_max + 1, m_max, self.n)
+        self.slot_kind = np.full(shape, -1, dtype=np.int64)
+        self.slot_t = np.zeros(shape)
+        self.slot_idx = np.zeros(shape, dtype=np.int64)
+        for i, (iv, slot, kind, t, index) in enumerate(per_run):
+            self.slot_kind[iv, slot, i] = kind
+            self.slot_t[iv, slot, i] = t
+            self.slot_idx[iv, slot, i] = index
+        self.slot_count = (self.slot_kind >= 0).any(axis=2).sum(axis=1).tolist()
+        present = {kd: (self.slot_kind == kd).any(axis=2).tolist() for kd in (APPLY, SAMPLE,
+                                                                                ARRIVE)}
+        self.slot_present = present
+        self.slot_all = (self.slot_kind >= 0).all(axis=2).tolist()
+
+    # ---------------------------------------------------------------- state
+    def _reset_state(self) -> None:
+        n = self.n
+        self.t_start = np.full(n, np.nan)
+        self.t_prev = np.zeros(n)
+        self.has_prev = np.zeros(n, dtype=bool)
+        self.last_stamp = np.full(n, -np.inf)
+        self.v = np.zeros(n)
+        self.theta = self.h_initial.copy()
+        self.holding = np.zeros(n, dtype=bool)
+        self.timed_out = np.zeros(n, dtype=bool)
+        self.dropped = np.zeros(n, dtype=np.int64)
+        # observer: z rows p, dp, f (n, 2); covariance entries (n, 2) per axis
+        self.zp = np.zeros((n, 2))
+        self.zd = np.zeros((n, 2))
+        self.zf = np.zeros((n, 2))
+        self.P = np.zeros((n, 2, 3, 3))  # covariance per run and axis
+        self.obs_t = np.full(n, -np.inf)
+        self.init = np.zeros(n, dtype=bool)
+        self.rejects = np.zeros(n, dtype=np.int64)
+        self.r = self.r0.copy()
+        self.qf_cur = self.q_f.copy()
+        # noise-variance estimator: every fused sample since its last reset
+        self.ne_n = np.zeros(n, dtype=np.int64)
+        self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
+        # input histories (position 0: b = 0 since -inf; entry i at position i + 1)
+        cap = self.k_max + 3
+        self.H_t = np.full((n, cap), np.inf)
+        self.H_t[:, 0] = -np.inf
+        self.H_b = np.zeros((n, cap, 2))
+        self.H_c = np.zeros((n, cap, 2))
+        self.h_count = np.zeros(n, dtype=np.int64)
+        self.lo = np.ones(n, dtype=np.int64)
+        # unicycle
+        self.ux, self.uy, self.uth = (self.pose0[:, 0].copy(), self.pose0[:, 1].copy(),
+                                      self.pose0[:, 2].copy())
+        self.ut = np.zeros(n)
+        self.uv = np.zeros(n)
+        self.uw = np.zeros(n)
+        self.cmd_v = np.zeros((n, self.k_max))
+        self.cmd_w = np.zeros((n, self.k_max))
+        self.Z = np.zeros((n, self.j_max, 2))
+        self.noise_rec = np.zeros((n, self.j_max, 2))
+        self.sum_sq = np.zeros((n, 2))
+        self.n_samp = np.zeros(n)
+        self.pend = np.full(n, -1, dtype=np.int64)
+        self.pend_t = np.zeros(n)
+        self.last_meas = np.full((n, 2), np.nan)
+
+    def _restart(self, m: np.ndarray) -> None:
+        """``Controller._restart_estimators`` for the runs in mask ``m``."""
+        if not m.any():
+            return
+        self.init[m] = False
+        self.zp[m] = 0.0
+        self.zd[m] = 0.0
+        self.zf[m] = 0.0
+        self.P[m] = 0.0
+        self.obs_t[m] = -np.inf
+        self.rejects[m] = 0
+        self.ne_n[m] = 0
+        self.H_t[m, 1:] = np.inf
+        self.h_count[m] = 0
+        self.lo[m] = 1
+        self.v[m] = 0.0
+
+    # ---------------------------------------------------------------- unicycle
+    def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
+        dt = t - self.ut
+        adv = dt > 0.0 if m is None else m & (dt > 0.0)
+        if not adv.any():
+            return
+        x, y, th, v, w = self.ux, self.uy, self.uth, self.uv, self.uw
+        small = np.abs(w) < 1e-9
+        ct, st = np.cos(th), np.sin(th)
+        th1 = th + w * dt
+        r = v / np.where(small, 1.0, w)
+        vdt = v * dt
+        xn = np.where(small, x + vdt * ct, x + r * (np.sin(th1) - st))
+        yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
+        thn = np.where(small, th, th1)
+        self.ux = np.where(adv, xn, x)
+        self.uy = np.where(adv, yn, y)
+        self.uth = np.where(adv, thn, th)
+        self.ut = np.where(adv, t, self.ut)
+
+    def _events(self, k: int) -> None:
+        for m in range(self.slot_count[k]):
+            kind = self.slot_kind[k, m]
+            t = self.slot_t[k, m]
+            idx = self.slot_idx[k, m]
+            has = None if self.slot_all[k][m] else kind >= 0
+            self._advance(t, has)
+            if self.slot_present[APPLY][k][m]:
+                a = kind == APPLY
+                ic = np.minimum(idx, self.k_max - 1)
+                self.uv = np.where(a, self.cmd_v[self.ar, ic], self.uv)
+                self.uw = np.where(a, self.cmd_w[self.ar, ic], self.uw)
+            if self.slot_present[SAMPLE][k][m]:
+                s = kind == SAMPLE
+                rows, js = self.ar[s], idx[s]
+                pos = np.stack([self.ux[s], self.uy[s]], axis=1)
+                std = self.std[s]
+                if self.any_causal:
+                    self.sum_sq[s] += pos ** 2
+                    self.n_samp[s] += 1.0
+                    power = self.sum_sq[s] / np.maximum(self.n_samp[s], 1.0)[:, None]
+                    cstd = np.sqrt(power / self.snr_factor[s][:, None])
+                    std = np.where(self.causal[s][:, None], cstd, std)
+                z = pos + self.draws[rows, js, :2] * std
+                self.Z[rows, js] = z
+                self.noise_rec[rows, js] = z - pos
+            if self.slot_present[ARRIVE][k][m]:
+                a = kind == ARRIVE
+                self.pend = np.where(a, idx, self.pend)
+                self.pend_t = np.where(a, t, self.pend_t)
+
+    # ---------------------------------------------------------------- histories
+    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray) -> tuple[list, np.ndarray]:
+        """
+        Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
+
+        ``InputHistory.segments`` for every run: the value acting at ``t0``, then one piece per
+        change inside ``(t0, t1)``; ``h`` is 0 for a run with fewer pieces or not in ``m``.
+        The search pointer only moves forward (``t0`` never decreases between restarts).
+        """
+        ar, H = self.ar, self.H_t
+        lo = self.lo
+        while True:
+            mv = m & (H[ar, lo] <= t0)
+            if not mv.any():
+                break
+            lo = lo + mv
+        self.lo = lo
+        pieces = []
+        start = np.where(m, t0, t1)
+        j = lo - 1
+        jv = j
+        while True:
+            t_next = H[ar, j + 1]
+            end = np.minimum(t_next, t1)
+            present = end > start
+            if not present.any():
+                break
+            pieces.append((np.where(present, end - start, 0.0), j))
+            jv = np.where(t_next <= t1, j + 1, jv)
+            start = np.where(present, end, start)
+            j = j + 1
+        return pieces, jv
+
+    def _propagate(self, pieces: list, with_p: bool, theta: Optional[np.ndarray]):
+        zp, zd, zf = self.zp, self.zd, self.zf
+        P = self.P if with_p else None
+        ar = self.ar
+        for h, j in pieces:
+            b = self.H_b[ar, j]
+            hc = h[:, None]
+            acc = zf + b
+            zp = zp + hc * zd + 0.5 * hc * hc * acc
+            zd = zd + hc * acc
+            if theta is not None:
+                theta = theta + h * self.H_c[ar, j, 1]
+            if P is not None:
+                P = self._cov_step(P, h)
+        return zp, zd, zf, P, theta
+
+    def _cov_step(self, P: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """``a @ P @ a.T + q`` of ``AxisObserver._propagate`` for every run and axis."""
+        n = self.n
+        a = np.zeros((n, 3, 3))
+        a[:, 0, 0] = a[:, 1, 1] = a[:, 2, 2] = 1.0
+        a[:, 0, 1] = a[:, 1, 2] = h
+        a[:, 0, 2] = 0.5 * h * h
+        h2, h3 = h * h, h * h * h
+        q = np.empty((n, 3, 3))
+        q[:, 0, 0] = h2 * h3 / 20.0
+        q[:, 0, 1] = q[:, 1, 0] = h2 * h2 / 8.0
+        q[:, 0, 2] = q[:, 2, 0] = h3 / 6.0
+        q[:, 1, 1] = h3 / 3.0
+        q[:, 1, 2] = q[:, 2, 1] = h2 / 2.0
+        q[:, 2, 2] = h
+        q *= self.qf_cur[:, None, None]
+        if self.any_qv:
+            qv = np.empty((n, 2, 2))
+            qv[:, 0, 0] = h3 / 3.0
+            qv[:, 0, 1] = qv[:, 1, 0] = h2 / 2.0
+            qv[:, 1, 1] = h
+            q[:, :2, :2] += self.q_v[:, None, None] * qv
+        a4 = a[:, None]
+        return a4 @ P @ a4.transpose(0, 1, 3, 2) + q[:, None]
+
+    # ---------------------------------------------------------------- step
+    def _ingest(self, t_now: np.ndarray, has_m: np.ndarray, stamp: np.ndarray,
+                y: np.ndarray) -> None:
+        acc = (has_m & np.isfinite(stamp) & np.isfinite(y).all(axis=1)
+               & (np.abs(y) <= self.lim[:, None]).all(axis=1) & (stamp > self.last_stamp)
+               & (stamp <= t_now + 1.0))
+        self.dropped += has_m & ~acc
+        if not acc.any():
+            return
+        self._restart(acc & self.timed_out)
+        self.timed_out &= ~acc
+        init_m = acc & ~self.init
+        upd = acc & self.init & (stamp > self.obs_t)
+        t0 = np.where(upd, self.obs_t, stamp)
+        pieces, jv = self._pieces(t0, stamp, upd)
+        zp, zd, zf, P, theta_int = self._propagate(
+            pieces, True, self.theta if self.heading_fused else None)
+        s = P[:, :, 0, 0] + self.r
+        innov = y - zp
+        fail = (np.abs(innov) > self.gate[:, None] * np.sqrt(s)).any(axis=1)
+        rej = upd & fail
+        self.rejects += rej
+        reinit = rej & (self.rejects > self.max_rejects)
+        good = upd & ~fail
+        if good.any():
+            k = P[:, :, :, 0] / s[:, :, None]  # (n, axis, state)
+            g = good[:, None]
+            self.zp = np.where(g, zp + k[:, :, 0] * innov, self.zp)
+            self.zd = np.where(g, zd + k[:, :, 1] * innov, self.zd)
+            self.zf = np.where(g, zf + k[:, :, 2] * innov, self.zf)
+            pn = P - k[:, :, :, None] * P[:, :, 0, None, :]
+            pn = 0.5 * (pn + pn.transpose(0, 1, 3, 2))
+            self.P = np.where(good[:, None, None, None], pn, self.P)
+        fresh = init_m | reinit
+        if fresh.any():
+            f2 = fresh[:, None]
+            self.zp = np.where(f2, y, self.zp)
+            self.zd = np.where(f2, 0.0, self.zd)
+            self.zf = np.where(f2, 0.0, self.zf)
+            p0 = np.zeros((self.n, 2, 3, 3))
+            p0[:, :, 0, 0] = self.r
+            p0[:, :, 1, 1] = 0.05 ** 2
+            p0[:, :, 2, 2] = 4.0
+            self.P = np.where(fresh[:, None, None, None], p0, self.P)
+            self.init |= fresh
+        ok = fresh | good
+        self.obs_t = np.where(ok, stamp, self.obs_t)
+        self.rejects = np.where(ok, 0, self.rejects)
+        self.dropped += acc & ~ok
+        if self.noise_auto and ok.any():
+            rows = self.ar[ok]
+            self.ne_seq[rows, self.ne_n[ok]] = y[ok]
+            self.ne_n += ok
+            nn = np.minimum(self.ne_n, self.ne_window)
+            need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
+            if need.any():
+                for cnt in np.unique(self.ne_n[need]).tolist():
+                    sel = need & (self.ne_n == cnt)
+                    w = min(cnt, self.ne_window)
+                    ys = self.ne_seq[self.ar[sel], cnt - w:cnt]
+                    d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
+                    self.r[sel] = np.maximum(np.median(d2 ** 2, axis=1) / self.ne_chi2 / 6.0,
+                                             1e-10)
+        self.last_stamp = np.where(ok, stamp, self.last_stamp)
+        self.t_start = np.where(ok & np.isnan(self.t_start), stamp, self.t_start)
+        if self.heading_fused:
+            normal = good | reinit  # the heading had a time: integrate, then correct
+            th = np.where(normal, theta_int, self.theta)
+            speed = _hypot(self.zd[:, 0], self.zd[:, 1])
+            corr = normal & (speed > self.h_vmin)
+            if corr.any():
+                h = stamp - t0
+                v_app = self.H_c[self.ar, jv, 0]
+                th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
+                                                                             math.pi, 0.0)
+                gain = np.minimum(1.0, self.h_gain * h)
+                th = np.where(corr, th + gain * _wrap(th_vel - th), th)
+            self.theta = np.where(normal, _wrap(th), th)
+
+    def _alpha(self, theta: np.ndarray, v: np.ndarray):
+        """``alpha_matrix`` of the group's mode for every run: (a, a_inv) (n, 2, 2), index."""
+        c, s = np.cos(theta), np.sin(theta)
+        sc = np.where(c < 0.0, -1.0, 1.0)
+        ss = np.where(s < 0.0, -1.0, 1.0)
+        idx = np.where(sc > 0, np.where(ss > 0, 1, 4), np.where(ss > 0, 2, 3))
+        if self.alpha_mode == 'switching':
+            return _ALPHA[idx], _INV[idx], idx, c, s
+        if self.alpha_mode == 'rotation':
+            return _mat(c, -s, s, c), _mat(c, s, -s, c), idx, c, s
+        vmin = self.a_vmin
+        vf = np.where(np.abs(v) >= vmin, v, np.where(v >= 0.0, vmin, -vmin))
+        return _mat(c, -vf * s, s, vf * c), _mat(c, s, -s / vf, c / vf), idx, c, s
+
+    def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
+        t_apply = t_now + self.delay
+        t_ref = t_apply - self.t_start
+        pre = ctl & self.init & (t_apply > self.obs_t)
+        pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
+        th_in = self.theta if self.heading_fused else None
+        p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
+        if not self.heading_fused:
+            theta = _atan2(dp[:, 1], dp[:, 0])
+        rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in self.reference.evaluate(t_ref))
+        static = ~((rdp != 0.0).any(axis=1) | (rddp != 0.0).any(axis=1))
+        self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f), self.qf_cur)
+        d = p - rp
+        err = np.hypot(d[:, 0], d[:, 1])
+        if self.hold_enabled:
+            hold = np.where(~static, False,
+                            np.where(self.holding, ~(err > self.hold_out), err < self.hold_in))
+        else:
+            hold = np.zeros(self.n, dtype=bool)
+        self.holding = np.where(ctl, hold, self.holding)
+        v_old = self.v
+        pos_dt = dt > 0.0
+        sdt = np.where(pos_dt, dt, 1.0)
+        a, a_inv, idx, ct, st = self._alpha(theta, v_old)
+        if self.law == 'kanayama':
+            v_cmd, omega = self._kanayama(p, theta, ct, st, rp, rdp, rddp)
+            v_new = np.minimum(np.maximum(v_cmd, -self.v_max), self.v_max)
+            lim = self.xi_max * dt
+            v_new = np.where(pos_dt, np.minimum(np.maximum(v_new, v_old - lim), v_old + lim),
+                             v_new)
+            omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
+        else:
+            k1 = np.where(static, self.sk1, self.k1)[:, None]
+            k2 = np.where(static, self.sk2, self.k2)[:, None]
+            e = rddp - k2 * (dp - rdp) - k1 * d
+            w = e - f if self.use_f else e - 0.0
+            u = (a_inv @ w[:, :, None])[:, :, 0]  # stacked matmul: the streaming's rounding
+            xi, omega = u[:, 0], u[:, 1]
+            xi = np.minimum(np.maximum(xi, -self.xi_max), self.xi_max)
+            omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
+            v_new = np.minimum(np.maximum(v_old + xi * dt, -self.v_max), self.v_max)
+        v_new = np.where(hold, 0.0, v_new)
+        omega = np.where(hold, 0.0, omega)
+        xi = np.where(pos_dt, (v_new - v_old) / sdt, 0.0)
+        bad = ~(np.isfinite(v_new) & np.isfinite(omega)) | (ctl & ~self.init
+                                                             & ~(t_apply <= self.obs_t))
+        ok = ctl & ~bad
+        if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
+            a = _mat(ct, -v_new * st, st, v_new * ct)
+        b = (a @ np.stack([xi, omega], axis=1)[:, :, None])[:, :, 0]
+        b0, b1 = b[:, 0], b[:, 1]
+        pos = self.h_count + 1
+        rows = self.ar[ok]
+        self.H_t[rows, pos[ok]] = t_apply[ok]
+        self.H_b[rows, pos[ok], 0] = b0[ok]
+        self.H_b[rows, pos[ok], 1] = b1[ok]
+        self.H_c[rows, pos[ok], 0] = v_new[ok]
+        self.H_c[rows, pos[ok], 1] = omega[ok]
+        self.h_count += ok
+        self.v = np.where(ok, v_new, self.v)
+        return ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
+
+    def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
+        v_r = _hypot(rdp[:, 0], rdp[:, 1])
+        th_r = np.where(v_r > 1e-9, _atan2(rdp[:, 1], rdp[:, 0]), theta)
+        vr2 = np.where(v_r > 1e-6, v_r * v_r, 1.0)
+        w_r = np.where(v_r > 1e-6, (rdp[:, 0] * rddp[:, 1] - rdp[:, 1] * rddp[:, 0]) / vr2, 0.0)
+        dx, dy = rp[:, 0] - p[:, 0], rp[:, 1] - p[:, 1]
+        ex, ey = ct * dx + st * dy, -st * dx + ct * dy
+        eth = _wrap(th_r - theta)
+        v = v_r * np.cos(eth) + self.kx * ex
+        omega = w_r + v_r * (self.ky * ey + self.kth * np.sin(eth))
+        return v, omega
+
+    # ---------------------------------------------------------------- run
+    def run(self) -> list[dict[str, np.ndarray]]:
+        with np.errstate(all='ignore'):
+            return self._run()
+
+    def _run(self) -> list[dict[str, np.ndarray]]:
+        self._reset_state()
+        n, K = self.n, self.k_max
+        rec = {k: np.zeros((K, n)) for k in ('v', 'omega', 'xi', 'theta_hat', 'applied_v')}
+        rec2 = {k: np.zeros((K, n, 2)) for k in ('meas', 'ref', 'est_p', 'est_dp', 'f_hat')}
+        truth = np.zeros((K, n, 3))
+        status = np.zeros((K, n), dtype=np.int64)
+        alpha_index = np.zeros((K, n), dtype=np.int64)
+        ar = self.ar
+        for k in range(K + 1):
+            self._events(k)
+            if k == K:
+                break
+            t_now = self.tick_t[k]
+            self._advance(t_now, None)
+            has_m = self.pend >= 0
+            y = self.Z[ar, np.maximum(self.pend, 0)]
+            stamp = self.pend_t
+            self.pend = np.full(n, -1, dtype=np.int64)
+            self.last_meas = np.where(has_m[:, None], y, self.last_meas)
+            self._ingest(t_now, has_m, stamp, y)
+            dt = np.where(self.has_prev, np.minimum(t_now - self.t_prev, 0.2), 0.0)
+            self.has_prev[:] = True
+            self.t_prev = t_now
+            waiting = np.isnan(self.t_start)
+            tout = ~waiting & (t_now - self.last_stamp > self.timeout)
+            self.timed_out |= tout
+            ctl = ~waiting & ~tout
+            ok, reset, v, omega, xi, p, dp, f, theta, idx = self._control(t_now, dt, ctl)
+            self._restart(reset)
+            zero = ~ok
+            self.v = np.where(zero, 0.0, self.v)
+            st = np.where(waiting, _WAITING, np.where(tout, _TIMEOUT,
+                                                      np.where(reset, _RESET, _OK)))
+            status[k] = st
+            v = np.where(ok, v, 0.0)
+            omega = np.where(ok, omega, 0.0)
+            z1 = ok[:, None]
+            rec['v'][k] = v
+            rec['omega'][k] = omega
+            rec['xi'][k] = np.where(ok, xi, 0.0)
+            rec['theta_hat'][k] = np.where(ok, theta, self.theta)
+            rec2['est_p'][k] = np.where(z1, p, 0.0)
+            rec2['est_dp'][k] = np.where(z1, dp, 0.0)
+            rec2['f_hat'][k] = np.where(z1, f, 0.0)
+            alpha_index[k] = np.where(ok, idx, 0)
+            # the command acts from its application time (clipped and scaled by the robot)
+            self.cmd_v[:, k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax),
+                                                         self.s_vmax)
+            self.cmd_w[:, k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
+                                                          self.s_wmax) + self.w_bias)
+            truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
+            rec2['meas'][k] = self.last_meas
+            ref_t = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
+            rec2['ref'][k] = np.asarray(self.reference.position(ref_t), dtype=float).T
+            rec['applied_v'][k] = self.uv
+        out = []
+        names = np.array(STATUS)
+        for i, s in enumerate(self.scheds):
+            kk = len(s.tick_t)
+            jj = len(s.sample_t)
+            res = {'t': s.tick_t.copy(), 'truth': truth[:kk, i].copy()}
+            for key in ('meas', 'ref', 'est_p', 'est_dp'):
+                res[key] = rec2[key][:kk, i].copy()
+            res['theta_hat'] = rec['theta_hat'][:kk, i].copy()
+            res['f_hat'] = rec2['f_hat'][:kk, i].copy()
+            res['alpha_index'] = alpha_index[:kk, i].copy()
+            for key in ('v', 'omega', 'xi'):
+                res[key] = rec[key][:kk, i].copy()
+            res['status'] = names[status[:kk, i]]
+            res['applied_v'] = rec['applied_v'][:kk, i].copy()
+            res['noise_t'] = s.sample_t.copy()
+            res['noise'] = self.noise_rec[i, :jj].copy()
+            res['dropped'] = np.asarray(int(self.dropped[i]))
+            out.append(res)
+        return out
+
+
+def _mat(a00: np.ndarray, a01: np.ndarray, a10: np.ndarray, a11: np.ndarray) -> np.ndarray:
+    """Stack of 2 x 2 matrices (n, 2, 2) from their entries."""
+    return np.stack([np.stack([a00, a01], axis=1), np.stack([a10, a11], axis=1)], axis=1)
+
+
+_ALPHA = np.zeros((5, 2, 2))
+_INV = np.zeros((5, 2, 2))
+for _k, _a in ALPHA_MATRICES.items():
+    _ALPHA[_k] = _a
+    _INV[_k] = _INVERSES[_k]
