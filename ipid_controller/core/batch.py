@@ -149,6 +149,27 @@ def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.array(list(map(math.hypot, x.tolist(), y.tolist())))
 
 
+def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """``math.hypot(x, y) > limit`` per element (``math.hypot`` only where it is close)."""
+    h = np.hypot(x, y)
+    out = h > limit
+    near = np.abs(h - limit) <= 1e-12 * np.maximum(limit, 1e-300)
+    if near.any():
+        out[near] = _hypot(x[near], y[near]) > limit[near]
+    return out
+
+
+def _median(x: np.ndarray) -> np.ndarray:
+    """``np.median(x, axis=1)`` of finite (g, m, 2) data, partitioning along a contiguous axis."""
+    xt = np.ascontiguousarray(x.transpose(0, 2, 1))
+    m = xt.shape[-1]
+    half = m // 2
+    if m % 2:
+        return np.partition(xt, half, axis=-1)[..., half]
+    part = np.partition(xt, (half - 1, half), axis=-1)
+    return (part[..., half - 1] + part[..., half]) / 2.0
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return np.mod(a + math.pi, 2.0 * math.pi) - math.pi
 
@@ -182,11 +203,15 @@ class _Group:
             col('observer.q_v')
         self.gate = col('observer.gate_sigma')
         self.any_qv = bool(np.any(self.q_v != 0.0))
+        self._qvals = np.zeros((n, 6))
+        self._qvvals = np.zeros((n, 3))
         self.h_gain, self.h_vmin = col('heading.gain'), col('heading.v_min')
         self.a_vmin = col('alpha.v_min')
         self.v_max, self.w_max, self.xi_max = (col('limits.v_max'), col('limits.omega_max'),
                                                col('limits.xi_max'))
         self.lim = col('limits.max_abs_position')
+        self.lim2 = self.lim[:, None]
+        self.k1c, self.k2c = self.k1[:, None], self.k2[:, None]
         self.timeout = col('timeouts.measurement_s')
         self.delay = col('delay.command_s')
         self.s_vmax, self.s_wmax = scol('limits.v_max'), scol('limits.omega_max')
@@ -267,8 +292,9 @@ class _Group:
     def _reset_state(self) -> None:
         n = self.n
         self.t_start = np.full(n, np.nan)
+        self._need_start = True
+        self._qf_static_set = False
         self.t_prev = np.zeros(n)
-        self.has_prev = np.zeros(n, dtype=bool)
         self.last_stamp = np.full(n, -np.inf)
         self.v = np.zeros(n)
         self.theta = self.h_initial.copy()
@@ -431,35 +457,34 @@ class _Group:
 
     def _cov_step(self, P: np.ndarray, h: np.ndarray) -> np.ndarray:
         """``a @ P @ a.T + q`` of ``AxisObserver._propagate`` for every run and axis."""
-        n = self.n
-        a = np.zeros((n, 3, 3))
-        a[:, 0, 0] = a[:, 1, 1] = a[:, 2, 2] = 1.0
-        a[:, 0, 1] = a[:, 1, 2] = h
-        a[:, 0, 2] = 0.5 * h * h
+        hh = h[:, None, None]
+        g = 0.5 * h * h
+        # a = I + h E01 + h E12 + g E02 (exact: the other terms add zeros)
+        a = _EYE3 + hh * _E_H + g[:, None, None] * _E_G
         h2, h3 = h * h, h * h * h
-        q = np.empty((n, 3, 3))
-        q[:, 0, 0] = h2 * h3 / 20.0
-        q[:, 0, 1] = q[:, 1, 0] = h2 * h2 / 8.0
-        q[:, 0, 2] = q[:, 2, 0] = h3 / 6.0
-        q[:, 1, 1] = h3 / 3.0
-        q[:, 1, 2] = q[:, 2, 1] = h2 / 2.0
-        q[:, 2, 2] = h
-        q *= self.qf_cur[:, None, None]
+        vals = self._qvals
+        vals[:, 0] = h2 * h3 / 20.0
+        vals[:, 1] = h2 * h2 / 8.0
+        vals[:, 2] = h3 / 6.0
+        vals[:, 3] = h3 / 3.0
+        vals[:, 4] = h2 / 2.0
+        vals[:, 5] = h
+        q = self.qf_cur[:, None, None] * vals[:, _Q_INDEX]
         if self.any_qv:
-            qv = np.empty((n, 2, 2))
-            qv[:, 0, 0] = h3 / 3.0
-            qv[:, 0, 1] = qv[:, 1, 0] = h2 / 2.0
-            qv[:, 1, 1] = h
-            q[:, :2, :2] += self.q_v[:, None, None] * qv
+            vv = self._qvvals
+            vv[:, 0] = h3 / 3.0
+            vv[:, 1] = h2 / 2.0
+            vv[:, 2] = h
+            q[:, :2, :2] += self.q_v[:, None, None] * vv[:, _QV_INDEX]
         a4 = a[:, None]
         return a4 @ P @ a4.transpose(0, 1, 3, 2) + q[:, None]
 
     # ---------------------------------------------------------------- step
     def _ingest(self, t_now: np.ndarray, has_m: np.ndarray, stamp: np.ndarray,
                 y: np.ndarray) -> None:
-        acc = (has_m & np.isfinite(stamp) & np.isfinite(y).all(axis=1)
-               & (np.abs(y) <= self.lim[:, None]).all(axis=1) & (stamp > self.last_stamp)
-               & (stamp <= t_now + 1.0))
+        # Controller._accept: schedule stamps are finite and never after the tick, and a
+        # comparison with NaN is False, so this is finite, within the limit and later
+        acc = has_m & (np.abs(y) <= self.lim2).all(axis=1) & (stamp > self.last_stamp)
         self.dropped += has_m & ~acc
         if not acc.any():
             return
@@ -478,17 +503,25 @@ class _Group:
         self.rejects += rej
         reinit = rej & (self.rejects > self.max_rejects)
         good = upd & ~fail
-        if good.any():
+        n_good = np.count_nonzero(good)
+        full = n_good == self.n  # the usual tick: every run fuses its measurement
+        if n_good:
             k = P[:, :, :, 0] / s[:, :, None]  # (n, axis, state)
-            g = good[:, None]
-            self.zp = np.where(g, zp + k[:, :, 0] * innov, self.zp)
-            self.zd = np.where(g, zd + k[:, :, 1] * innov, self.zd)
-            self.zf = np.where(g, zf + k[:, :, 2] * innov, self.zf)
             pn = P - k[:, :, :, None] * P[:, :, 0, None, :]
             pn = 0.5 * (pn + pn.transpose(0, 1, 3, 2))
-            self.P = np.where(good[:, None, None, None], pn, self.P)
+            if full:
+                self.zp = zp + k[:, :, 0] * innov
+                self.zd = zd + k[:, :, 1] * innov
+                self.zf = zf + k[:, :, 2] * innov
+                self.P = pn
+            else:
+                g = good[:, None]
+                self.zp = np.where(g, zp + k[:, :, 0] * innov, self.zp)
+                self.zd = np.where(g, zd + k[:, :, 1] * innov, self.zd)
+                self.zf = np.where(g, zf + k[:, :, 2] * innov, self.zf)
+                self.P = np.where(good[:, None, None, None], pn, self.P)
         fresh = init_m | reinit
-        if fresh.any():
+        if not full and fresh.any():
             f2 = fresh[:, None]
             self.zp = np.where(f2, y, self.zp)
             self.zd = np.where(f2, 0.0, self.zd)
@@ -499,14 +532,23 @@ class _Group:
             p0[:, :, 2, 2] = 4.0
             self.P = np.where(fresh[:, None, None, None], p0, self.P)
             self.init |= fresh
-        ok = fresh | good
-        self.obs_t = np.where(ok, stamp, self.obs_t)
-        self.rejects = np.where(ok, 0, self.rejects)
-        self.dropped += acc & ~ok
-        if self.noise_auto and ok.any():
-            rows = self.ar[ok]
-            self.ne_seq[rows, self.ne_n[ok]] = y[ok]
-            self.ne_n += ok
+        if full:
+            ok = good
+            self.obs_t = stamp
+            self.rejects[:] = 0
+        else:
+            ok = fresh | good
+            self.obs_t = np.where(ok, stamp, self.obs_t)
+            self.rejects = np.where(ok, 0, self.rejects)
+            self.dropped += acc & ~ok
+        if self.noise_auto and (full or ok.any()):
+            if full:
+                self.ne_seq[self.ar, self.ne_n] = y
+                self.ne_n += 1
+            else:
+                rows = self.ar[ok]
+                self.ne_seq[rows, self.ne_n[ok]] = y[ok]
+                self.ne_n += ok
             nn = np.minimum(self.ne_n, self.ne_window)
             need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
             if need.any():
@@ -515,15 +557,15 @@ class _Group:
                     w = min(cnt, self.ne_window)
                     ys = self.ne_seq[self.ar[sel], cnt - w:cnt]
                     d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
-                    self.r[sel] = np.maximum(np.median(d2 ** 2, axis=1) / self.ne_chi2 / 6.0,
-                                             1e-10)
-        self.last_stamp = np.where(ok, stamp, self.last_stamp)
-        self.t_start = np.where(ok & np.isnan(self.t_start), stamp, self.t_start)
+                    self.r[sel] = np.maximum(_median(d2 ** 2) / self.ne_chi2 / 6.0, 1e-10)
+        self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
+        if self._need_start:
+            self.t_start = np.where(ok & np.isnan(self.t_start), stamp, self.t_start)
+            self._need_start = bool(np.isnan(self.t_start).any())
         if self.heading_fused:
             normal = good | reinit  # the heading had a time: integrate, then correct
-            th = np.where(normal, theta_int, self.theta)
-            speed = _hypot(self.zd[:, 0], self.zd[:, 1])
-            corr = normal & (speed > self.h_vmin)
+            th = theta_int if full else np.where(normal, theta_int, self.theta)
+            corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
             if corr.any():
                 h = stamp - t0
                 v_app = self.H_c[self.ar, jv, 0]
@@ -531,7 +573,7 @@ class _Group:
                                                                              math.pi, 0.0)
                 gain = np.minimum(1.0, self.h_gain * h)
                 th = np.where(corr, th + gain * _wrap(th_vel - th), th)
-            self.theta = np.where(normal, _wrap(th), th)
+            self.theta = _wrap(th) if full else np.where(normal, _wrap(th), th)
 
     def _alpha(self, theta: np.ndarray, v: np.ndarray):
         """``alpha_matrix`` of the group's mode for every run: (a, a_inv) (n, 2, 2), index."""
@@ -547,6 +589,23 @@ class _Group:
         vf = np.where(np.abs(v) >= vmin, v, np.where(v >= 0.0, vmin, -vmin))
         return _mat(c, -vf * s, s, vf * c), _mat(c, s, -s / vf, c / vf), idx, c, s
 
+    def _reference(self, t_ref: np.ndarray):
+        """Reference at ``t_ref`` (n,): p, dp, ddp (n, 2) and stationary (n,)."""
+        k = self._k
+        if self._ref_from is None and not np.isnan(self.t_start).any():
+            # t_start is fixed from now on: evaluate the rest of the run in one call
+            self._ref_from = k
+            t_all = (self.tick_t[k:] + self.delay) - self.t_start
+            ev = [np.asarray(a, dtype=float) for a in self.reference.evaluate(t_all)]
+            self._ref_all = [a.transpose(1, 2, 0) for a in ev]  # (K - k, n, 2)
+            self._ref_static = ~((ev[1] != 0.0).any(axis=0) | (ev[2] != 0.0).any(axis=0))
+        if self._ref_from is not None:
+            i = k - self._ref_from
+            return (self._ref_all[0][i], self._ref_all[1][i], self._ref_all[2][i],
+                    self._ref_static[i])
+        rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in self.reference.evaluate(t_ref))
+        return rp, rdp, rddp, ~((rdp != 0.0).any(axis=1) | (rddp != 0.0).any(axis=1))
+
     def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
         t_apply = t_now + self.delay
         t_ref = t_apply - self.t_start
@@ -556,17 +615,23 @@ class _Group:
         p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
         if not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
-        rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in self.reference.evaluate(t_ref))
-        static = ~((rdp != 0.0).any(axis=1) | (rddp != 0.0).any(axis=1))
-        self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f), self.qf_cur)
+        rp, rdp, rddp, static = self._reference(t_ref)
+        any_static = bool(static.any())
         d = p - rp
-        err = np.hypot(d[:, 0], d[:, 1])
-        if self.hold_enabled:
+        if any_static or self._qf_static_set:
+            self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f),
+                                   self.qf_cur)
+            self._qf_static_set = any_static
+        if self.hold_enabled and any_static:
+            err = np.hypot(d[:, 0], d[:, 1])
             hold = np.where(~static, False,
                             np.where(self.holding, ~(err > self.hold_out), err < self.hold_in))
-        else:
-            hold = np.zeros(self.n, dtype=bool)
-        self.holding = np.where(ctl, hold, self.holding)
+            self.holding = np.where(ctl, hold, self.holding)
+            any_hold = bool(hold.any())
+        else:  # not static: no hold
+            self.holding &= ~ctl
+            hold = self.holding
+            any_hold = False
         v_old = self.v
         pos_dt = dt > 0.0
         sdt = np.where(pos_dt, dt, 1.0)
@@ -579,8 +644,11 @@ class _Group:
                              v_new)
             omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
         else:
-            k1 = np.where(static, self.sk1, self.k1)[:, None]
-            k2 = np.where(static, self.sk2, self.k2)[:, None]
+            if any_static:
+                k1 = np.where(static, self.sk1, self.k1)[:, None]
+                k2 = np.where(static, self.sk2, self.k2)[:, None]
+            else:
+                k1, k2 = self.k1c, self.k2c
             e = rddp - k2 * (dp - rdp) - k1 * d
             w = e - f if self.use_f else e - 0.0
             u = (a_inv @ w[:, :, None])[:, :, 0]  # stacked matmul: the streaming's rounding
@@ -588,26 +656,36 @@ class _Group:
             xi = np.minimum(np.maximum(xi, -self.xi_max), self.xi_max)
             omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
             v_new = np.minimum(np.maximum(v_old + xi * dt, -self.v_max), self.v_max)
-        v_new = np.where(hold, 0.0, v_new)
-        omega = np.where(hold, 0.0, omega)
+        if any_hold:
+            v_new = np.where(hold, 0.0, v_new)
+            omega = np.where(hold, 0.0, omega)
         xi = np.where(pos_dt, (v_new - v_old) / sdt, 0.0)
-        bad = ~(np.isfinite(v_new) & np.isfinite(omega)) | (ctl & ~self.init
-                                                             & ~(t_apply <= self.obs_t))
+        bad = ~np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
+        if np.count_nonzero(self.init) < self.n:  # predicted from an empty observer: NaN
+            bad |= ctl & ~self.init & ~(t_apply <= self.obs_t)
         ok = ctl & ~bad
+        full = np.count_nonzero(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
             a = _mat(ct, -v_new * st, st, v_new * ct)
         b = (a @ np.stack([xi, omega], axis=1)[:, :, None])[:, :, 0]
-        b0, b1 = b[:, 0], b[:, 1]
         pos = self.h_count + 1
-        rows = self.ar[ok]
-        self.H_t[rows, pos[ok]] = t_apply[ok]
-        self.H_b[rows, pos[ok], 0] = b0[ok]
-        self.H_b[rows, pos[ok], 1] = b1[ok]
-        self.H_c[rows, pos[ok], 0] = v_new[ok]
-        self.H_c[rows, pos[ok], 1] = omega[ok]
-        self.h_count += ok
-        self.v = np.where(ok, v_new, self.v)
-        return ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
+        if full:
+            ar = self.ar
+            self.H_t[ar, pos] = t_apply
+            self.H_b[ar, pos] = b
+            self.H_c[ar, pos, 0] = v_new
+            self.H_c[ar, pos, 1] = omega
+            self.h_count = pos
+            self.v = v_new
+        else:
+            rows, pk = self.ar[ok], pos[ok]
+            self.H_t[rows, pk] = t_apply[ok]
+            self.H_b[rows, pk] = b[ok]
+            self.H_c[rows, pk, 0] = v_new[ok]
+            self.H_c[rows, pk, 1] = omega[ok]
+            self.h_count += ok
+            self.v = np.where(ok, v_new, self.v)
+        return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
         v_r = _hypot(rdp[:, 0], rdp[:, 1])
@@ -635,7 +713,11 @@ class _Group:
         status = np.zeros((K, n), dtype=np.int64)
         alpha_index = np.zeros((K, n), dtype=np.int64)
         ar = self.ar
+        ref_t = np.zeros((K, n))
+        self._ref_from = None
+        no_wait = np.zeros(n, dtype=bool)
         for k in range(K + 1):
+            self._k = k
             self._events(k)
             if k == K:
                 break
@@ -644,34 +726,40 @@ class _Group:
             has_m = self.pend >= 0
             y = self.Z[ar, np.maximum(self.pend, 0)]
             stamp = self.pend_t
-            self.pend = np.full(n, -1, dtype=np.int64)
+            self.pend.fill(-1)
             self.last_meas = np.where(has_m[:, None], y, self.last_meas)
             self._ingest(t_now, has_m, stamp, y)
-            dt = np.where(self.has_prev, np.minimum(t_now - self.t_prev, 0.2), 0.0)
-            self.has_prev[:] = True
+            dt = (np.minimum(t_now - self.t_prev, 0.2) if k else np.zeros(n))
             self.t_prev = t_now
-            waiting = np.isnan(self.t_start)
+            waiting = np.isnan(self.t_start) if self._need_start else no_wait
             tout = ~waiting & (t_now - self.last_stamp > self.timeout)
             self.timed_out |= tout
             ctl = ~waiting & ~tout
-            ok, reset, v, omega, xi, p, dp, f, theta, idx = self._control(t_now, dt, ctl)
-            self._restart(reset)
-            zero = ~ok
-            self.v = np.where(zero, 0.0, self.v)
-            st = np.where(waiting, _WAITING, np.where(tout, _TIMEOUT,
-                                                      np.where(reset, _RESET, _OK)))
-            status[k] = st
-            v = np.where(ok, v, 0.0)
-            omega = np.where(ok, omega, 0.0)
-            z1 = ok[:, None]
+            full, ok, reset, v, omega, xi, p, dp, f, theta, idx = self._control(t_now, dt, ctl)
+            if full:  # every run issued a command: no masks
+                rec['xi'][k] = xi
+                rec['theta_hat'][k] = theta
+                rec2['est_p'][k] = p
+                rec2['est_dp'][k] = dp
+                rec2['f_hat'][k] = f
+                alpha_index[k] = idx
+            else:
+                self._restart(reset)
+                zero = ~ok
+                self.v = np.where(zero, 0.0, self.v)
+                status[k] = np.where(waiting, _WAITING, np.where(tout, _TIMEOUT,
+                                                                 np.where(reset, _RESET, _OK)))
+                v = np.where(ok, v, 0.0)
+                omega = np.where(ok, omega, 0.0)
+                z1 = ok[:, None]
+                rec['xi'][k] = np.where(ok, xi, 0.0)
+                rec['theta_hat'][k] = np.where(ok, theta, self.theta)
+                rec2['est_p'][k] = np.where(z1, p, 0.0)
+                rec2['est_dp'][k] = np.where(z1, dp, 0.0)
+                rec2['f_hat'][k] = np.where(z1, f, 0.0)
+                alpha_index[k] = np.where(ok, idx, 0)
             rec['v'][k] = v
             rec['omega'][k] = omega
-            rec['xi'][k] = np.where(ok, xi, 0.0)
-            rec['theta_hat'][k] = np.where(ok, theta, self.theta)
-            rec2['est_p'][k] = np.where(z1, p, 0.0)
-            rec2['est_dp'][k] = np.where(z1, dp, 0.0)
-            rec2['f_hat'][k] = np.where(z1, f, 0.0)
-            alpha_index[k] = np.where(ok, idx, 0)
             # the command acts from its application time (clipped and scaled by the robot)
             self.cmd_v[:, k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax),
                                                          self.s_vmax)
@@ -679,9 +767,9 @@ class _Group:
                                                           self.s_wmax) + self.w_bias)
             truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
-            ref_t = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
-            rec2['ref'][k] = np.asarray(self.reference.position(ref_t), dtype=float).T
+            ref_t[k] = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
             rec['applied_v'][k] = self.uv
+        rec2['ref'] = np.asarray(self.reference.position(ref_t), dtype=float).transpose(1, 2, 0)
         out = []
         names = np.array(STATUS)
         for i, s in enumerate(self.scheds):
@@ -706,7 +794,22 @@ class _Group:
 
 def _mat(a00: np.ndarray, a01: np.ndarray, a10: np.ndarray, a11: np.ndarray) -> np.ndarray:
     """Stack of 2 x 2 matrices (n, 2, 2) from their entries."""
-    return np.stack([np.stack([a00, a01], axis=1), np.stack([a10, a11], axis=1)], axis=1)
+    out = np.empty((len(a00), 2, 2))
+    out[:, 0, 0] = a00
+    out[:, 0, 1] = a01
+    out[:, 1, 0] = a10
+    out[:, 1, 1] = a11
+    return out
+
+
+_EYE3 = np.eye(3)
+_E_H = np.zeros((3, 3))
+_E_H[0, 1] = _E_H[1, 2] = 1.0
+_E_G = np.zeros((3, 3))
+_E_G[0, 2] = 1.0
+# q of AxisObserver._propagate from its six distinct entries, and the q_v block from three
+_Q_INDEX = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+_QV_INDEX = np.array([[0, 1], [1, 2]])
 
 
 _ALPHA = np.zeros((5, 2, 2))
