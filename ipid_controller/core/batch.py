@@ -321,6 +321,7 @@ class _Group:
         self.H_b = np.zeros((n, cap, 2))
         self.H_c = np.zeros((n, cap, 2))
         self.h_count = np.zeros(n, dtype=np.int64)
+        self.j_cap = cap - 2
         self.lo = np.ones(n, dtype=np.int64)
         # unicycle
         self.ux, self.uy, self.uth = (self.pose0[:, 0].copy(), self.pose0[:, 1].copy(),
@@ -436,7 +437,7 @@ class _Group:
             pieces.append((np.where(present, end - start, 0.0), j))
             jv = np.where(t_next <= t1, j + 1, jv)
             start = np.where(present, end, start)
-            j = j + 1
+            j = np.minimum(j + 1, self.j_cap)  # past a run's last change H_t is inf anyway
         return pieces, jv
 
     def _propagate(self, pieces: list, with_p: bool, theta: Optional[np.ndarray]):

@@ -1,0 +1,173 @@
+"""The batch engine against the streaming loop, run by run, and the shared event schedule."""
+from __future__ import annotations
+
+import heapq
+import math
+from pathlib import Path
+
+from ipid_controller.core import batch
+from ipid_controller.core.batch import BatchRun, BatchUnsupported, check_supported, run_batch
+from ipid_controller.core.closed_loop import LoopModel, run_closed_loop
+from ipid_controller.core.scenario import load_scenario
+from ipid_controller.core.schedule import APPLY, ARRIVE, build_schedule, SAMPLE, TICK
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TRACK = load_scenario(ROOT / 'config' / 'paper_tracking.yaml')
+STAB = load_scenario(ROOT / 'config' / 'paper_stabilization.yaml')
+TOL = 1e-9
+SERIES = ('t', 'truth', 'meas', 'ref', 'est_p', 'est_dp', 'theta_hat', 'f_hat', 'v', 'omega',
+          'xi', 'applied_v', 'noise_t', 'noise')
+
+
+def assert_same(stream: dict, got: dict, label: str) -> None:
+    """Every recorded series within TOL, statuses, alpha indices and drop counts equal."""
+    for key in SERIES:
+        a, b = np.asarray(stream[key], dtype=float), np.asarray(got[key], dtype=float)
+        assert a.shape == b.shape, f'{label}: {key} shape {a.shape} != {b.shape}'
+        assert np.array_equal(np.isnan(a), np.isnan(b)), f'{label}: {key} nan pattern'
+        d = float(np.nanmax(np.abs(a - b))) if a.size else 0.0
+        assert d <= TOL, f'{label}: {key} differs by {d:.3g}'
+    for key in ('status', 'alpha_index', 'dropped'):
+        assert np.array_equal(np.asarray(stream[key]), np.asarray(got[key])), f'{label}: {key}'
+
+
+def check_runs(runs: list[BatchRun], duration_s: float = 20.0) -> list[dict]:
+    """Run ``runs`` through both engines and compare each; return the streaming results."""
+    got = run_batch(runs, duration_s)
+    streams = []
+    for r, g in zip(runs, got):
+        s = run_closed_loop(r.controller, r.sim, duration_s, r.seed, r.loop, preset=r.preset)
+        assert_same(s, g, f'{r.preset} seed {r.seed} {r.loop} {dict(r.sim)}')
+        streams.append(s)
+    return streams
+
+
+@pytest.mark.parametrize('preset', [None, 'feedback_linearization', 'kanayama'])
+def test_presets_on_both_scenarios_equal_the_streaming_loop(preset):
+    runs = []
+    for sc in (TRACK, STAB):
+        ctrl = {**sc.controller, 'heading.mode': 'fused', 'delay.command_s': 0.01}
+        for seed in (1, 2):
+            runs.append(BatchRun(ctrl, dict(sc.sim), seed, LoopModel(cmd_latency_s=0.01),
+                                 preset))
+    streams = check_runs(runs)
+    if preset is None:  # the stabilisation runs went through the goal hold (in and out)
+        assert any(np.any(s['v'][-100:] == 0.0) for s in streams[2:])
+
+
+# the fault rows of bench/bench_faults.py: (sim overrides, loop model, controller overrides)
+FAULTS = [
+    ({}, LoopModel(jitter_s=0.002, stall_prob=0.01, stall_max_s=0.1), {}),
+    ({}, LoopModel(drop_prob=0.1), {}),
+    ({}, LoopModel(cmd_latency_s=0.02), {'delay.command_s': 0.0}),
+    ({}, LoopModel(cmd_latency_s=0.02), {'delay.command_s': 0.04}),
+    ({}, LoopModel(transport_s=0.005, cmd_latency_s=0.02), {'delay.command_s': 0.02}),
+    ({'fault.v_scale': 0.7}, LoopModel(), {}),
+    ({'fault.v_scale': 1.3}, LoopModel(), {}),
+    ({'fault.omega_scale': 0.7}, LoopModel(), {}),
+    ({'fault.omega_bias': 0.3}, LoopModel(), {}),
+]
+
+
+def test_fault_rows_equal_the_streaming_loop_in_one_batch():
+    runs = [BatchRun({**TRACK.controller, 'delay.command_s': loop.cmd_latency_s, **over},
+                     {**TRACK.sim, **sim}, 3, loop)
+            for sim, loop, over in FAULTS]
+    runs.append(BatchRun(dict(TRACK.controller), {**TRACK.sim, 'fault.omega_scale': 0.7}, 3,
+                         LoopModel(), 'kanayama'))
+    streams = check_runs(runs)
+    # the branches these rows exist for were taken: stalls, drops, gate rejections, timeouts
+    jitter, drops, omega = streams[0], streams[1], streams[7]
+    assert np.max(np.diff(jitter['t'])) > 0.05
+    assert len(drops['t']) == 2001 and int(drops['dropped']) == 0
+    assert int(omega['dropped']) > 25 and 'timeout' in set(omega['status'].tolist())
+
+
+def test_ablations_and_noise_modes_equal_the_streaming_loop():
+    base = dict(TRACK.controller)
+    runs = [
+        BatchRun({**base, 'heading.mode': 'velocity'}, dict(TRACK.sim), 4),
+        BatchRun({**base, 'alpha.mode': 'switching'}, dict(TRACK.sim), 4),
+        BatchRun({**base, 'alpha.mode': 'rotation', 'observer.q_v': 0.5}, dict(TRACK.sim), 4),
+        BatchRun({**base, 'observer.meas_std_auto': False, 'observer.q_f': 0.01},
+                 dict(TRACK.sim), 4),
+        BatchRun({**STAB.controller, 'hold.enabled': False}, dict(STAB.sim), 4),
+        BatchRun(base, {**TRACK.sim, 'noise.signal_power': [0.0, 0.0]}, 4),  # causal power
+        BatchRun(base, {**TRACK.sim, 'noise.enabled': False}, 4),
+        BatchRun(base, {**TRACK.sim, 'noise.std': [0.05, 0.01], 'limits.v_max': 1.0}, 4),
+    ]
+    check_runs(runs, duration_s=8.0)
+
+
+def test_runs_of_mixed_structure_come_back_in_order():
+    runs = [BatchRun(dict(TRACK.controller), dict(TRACK.sim), s, LoopModel(), p)
+            for s, p in ((1, 'kanayama'), (2, None), (3, 'kanayama'), (4, None))]
+    got = run_batch(runs, 3.0)
+    for r, g in zip(runs, got):
+        s = run_closed_loop(r.controller, r.sim, 3.0, r.seed, r.loop, preset=r.preset)
+        assert_same(s, g, f'{r.preset} {r.seed}')
+
+
+def test_unsupported_configurations_are_refused_with_the_reason(monkeypatch):
+    with pytest.raises(BatchUnsupported, match='estimator.type'):
+        check_supported([BatchRun(dict(TRACK.controller), dict(TRACK.sim), 1, LoopModel(),
+                                  'paper')])
+    with pytest.raises(BatchUnsupported, match='horizon'):
+        check_supported([BatchRun({**TRACK.controller, 'timeouts.measurement_s': 1.995},
+                                  dict(TRACK.sim), 1)])
+    # a parameter the engine does not implement, set away from its default, is refused
+    monkeypatch.setattr(batch, 'KNOWN_CONTROLLER', batch.KNOWN_CONTROLLER - {'observer.q_v'})
+    with pytest.raises(BatchUnsupported, match='observer.q_v'):
+        check_supported([BatchRun({**TRACK.controller, 'observer.q_v': 0.1}, dict(TRACK.sim))])
+    check_supported([BatchRun(dict(TRACK.controller), dict(TRACK.sim))])  # at default: fine
+    monkeypatch.setattr(batch, 'KNOWN_SIM', batch.KNOWN_SIM - {'fault.v_scale'})
+    with pytest.raises(BatchUnsupported, match='fault.v_scale'):
+        check_supported([BatchRun(dict(TRACK.controller), {**TRACK.sim, 'fault.v_scale': 0.5})])
+
+
+def _heap_order(seed: int, loop: LoopModel, ts_ctrl: float, ts_sim: float, duration: float):
+    """Event order of the streaming loop before the schedule was extracted (heap of events)."""
+    rng = np.random.default_rng(seed + 7919)
+    events, seq = [], 0
+
+    def push(t, prio, payload):
+        nonlocal seq
+        heapq.heappush(events, (t, prio, seq, payload))
+        seq += 1
+
+    for j in range(int(math.floor(duration / ts_sim)) + 1):
+        push(j * ts_sim, 1, ('sample', j))
+    t, k = 0.0, 0
+    while t <= duration + 1e-9:
+        push(t, 3, ('tick', k))
+        period = ts_ctrl + abs(rng.normal(0.0, loop.jitter_s)) if loop.jitter_s else ts_ctrl
+        if loop.stall_prob and rng.random() < loop.stall_prob:
+            period += rng.uniform(0.0, loop.stall_max_s)
+        t += period
+        k += 1
+    out = []
+    while events:
+        t, _p, _s, (kind, i) = heapq.heappop(events)
+        out.append((t, kind, i))
+        if kind == 'sample' and not (loop.drop_prob and rng.random() < loop.drop_prob):
+            push(t + loop.transport_s, 2, ('arrive', i))
+        elif kind == 'tick':
+            push(t + loop.cmd_latency_s, 0, ('apply', i))
+    return out
+
+
+@pytest.mark.parametrize('loop', [
+    LoopModel(), LoopModel(cmd_latency_s=0.02, transport_s=0.005),
+    LoopModel(jitter_s=0.002, stall_prob=0.05, stall_max_s=0.1, drop_prob=0.2),
+    LoopModel(transport_s=0.01, cmd_latency_s=0.01)])
+def test_schedule_is_the_event_order_of_the_heap_loop(loop):
+    names = {APPLY: 'apply', SAMPLE: 'sample', ARRIVE: 'arrive', TICK: 'tick'}
+    s = build_schedule(5, loop, 0.01, 0.01, 3.0)
+    got = [(t, names[k], i) for t, k, i in zip(s.events_t.tolist(), s.events_kind.tolist(),
+                                              s.events_index.tolist())]
+    assert got == _heap_order(5, loop, 0.01, 0.01, 3.0)
+    draws = np.random.default_rng(5)
+    assert np.array_equal(s.noise_draws, np.array([draws.standard_normal(3)
+                                                   for _ in s.sample_t]))
