@@ -16,7 +16,8 @@ from pathlib import Path
 import sys
 import time
 
-from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop
+from ipid_controller.core.batch import BatchRun, run_many
+from ipid_controller.core.closed_loop import LoopModel, metrics
 from ipid_controller.core.scenario import load_scenario
 import numpy as np
 
@@ -53,13 +54,16 @@ def main(argv=None) -> int:
     head = '| fault | ' + ' | '.join(c[0] for c in CONTROLLERS) + ' |'
     lines = [head, '|---' * (len(CONTROLLERS) + 1) + '|']
     t0 = time.monotonic()
+    # every run of every cell at once (the batch engine vectorises over them)
+    runs = [BatchRun({**sc.controller, 'delay.command_s': loop.cmd_latency_s, **col_over,
+                      **ctrl_over}, {**sc.sim, **sim_over}, seed, loop, preset)
+            for _label, sim_over, loop, ctrl_over in FAULTS
+            for _name, preset, col_over in CONTROLLERS for seed in range(1, args.seeds + 1)]
+    results = iter(run_many(runs, sc.duration_s, log=lambda why: print(why, file=sys.stderr)))
     for k, (label, sim_over, loop, ctrl_over) in enumerate(FAULTS):
         cells = []
         for _name, preset, col_over in CONTROLLERS:
-            ctrl = {**sc.controller, 'delay.command_s': loop.cmd_latency_s, **col_over,
-                    **ctrl_over}
-            r = [metrics(run_closed_loop(ctrl, {**sc.sim, **sim_over}, sc.duration_s, seed,
-                                         loop, preset=preset), sc.steady_from_s)['rmse_m']
+            r = [metrics(next(results), sc.steady_from_s)['rmse_m']
                  for seed in range(1, args.seeds + 1)]
             cells.append(float(np.mean(r)))
         lines.append(f'| {label} | ' + ' | '.join(f'{c:.4f}' for c in cells) + ' |')

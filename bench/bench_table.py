@@ -23,7 +23,8 @@ from pathlib import Path
 import sys
 import time
 
-from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop
+from ipid_controller.core.batch import BatchRun, run_many
+from ipid_controller.core.closed_loop import LoopModel, metrics
 from ipid_controller.core.scenario import load_scenario
 import numpy as np
 
@@ -45,20 +46,24 @@ LATENCIES_MS = (0.0, 10.0, 20.0)
 TARGET_RMSE, TARGET_FINAL, TARGET_SPEED = 0.03, 0.03, 0.02
 
 
-def run_cell(scenario, preset: str, overrides: dict, latency_ms: float,
-             seeds: int) -> list[dict]:
-    """Metrics of ``seeds`` runs of one scenario with one controller and latency."""
+def cell_runs(scenario, preset: str, overrides: dict, latency_ms: float,
+              seeds: int) -> list[BatchRun]:
+    """The ``seeds`` runs of one scenario with one controller and latency."""
     ctrl = dict(scenario.controller)
     if preset != 'paper':
         ctrl['delay.command_s'] = latency_ms / 1000.0
     ctrl.update(overrides)  # after: the no-compensation row keeps delay.command_s = 0
     loop = LoopModel(cmd_latency_s=latency_ms / 1000.0)
-    out = []
-    for seed in range(1, seeds + 1):
-        res = run_closed_loop(ctrl, scenario.sim, scenario.duration_s, seed, loop,
-                              preset=None if preset == 'default' else preset)
-        out.append(metrics(res, scenario.steady_from_s))
-    return out
+    return [BatchRun(ctrl, scenario.sim, seed, loop, None if preset == 'default' else preset)
+            for seed in range(1, seeds + 1)]
+
+
+def run_cell(scenario, preset: str, overrides: dict, latency_ms: float,
+             seeds: int) -> list[dict]:
+    """Metrics of ``seeds`` runs of one scenario with one controller and latency."""
+    runs = cell_runs(scenario, preset, overrides, latency_ms, seeds)
+    return [metrics(res, scenario.steady_from_s)
+            for res in run_many(runs, scenario.duration_s)]
 
 
 def main(argv=None) -> int:
@@ -72,10 +77,23 @@ def main(argv=None) -> int:
     rows, raw = [], {}
     t0 = time.monotonic()
     n_cells = len(CONTROLLERS) * len(LATENCIES_MS)
+    # every run of every cell at once (the batch engine vectorises over them)
+    cells = [(sc, preset, over, lat) for _label, preset, over in CONTROLLERS
+             for lat in LATENCIES_MS for sc in (track, stab)]
+    done = {}
+    for scenario in (track, stab):
+        mine = [c for c in cells if c[0] is scenario]
+        runs = [r for sc, preset, over, lat in mine
+                for r in cell_runs(sc, preset, over, lat, args.seeds)]
+        results = iter(run_many(runs, scenario.duration_s,
+                                log=lambda why: print(why, file=sys.stderr)))
+        for sc, preset, over, lat in mine:
+            done[id(sc), preset, repr(over), lat] = [metrics(next(results), sc.steady_from_s)
+                                                     for _ in range(args.seeds)]
     for i, (label, preset, over) in enumerate(CONTROLLERS):
         for j, lat in enumerate(LATENCIES_MS):
-            tr = run_cell(track, preset, over, lat, args.seeds)
-            st = run_cell(stab, preset, over, lat, args.seeds)
+            tr = done[id(track), preset, repr(over), lat]
+            st = done[id(stab), preset, repr(over), lat]
             rmse = np.array([m['rmse_m'] for m in tr])
             fin = np.array([m['final_error_m'] for m in st])
             spd = np.array([m['final_speed_mps'] for m in st])

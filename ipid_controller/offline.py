@@ -16,7 +16,8 @@ from typing import Optional
 
 import yaml
 
-from .core.closed_loop import LoopModel, metrics, run_closed_loop, summarize
+from .core.batch import BatchRun, run_many
+from .core.closed_loop import LoopModel, metrics, summarize
 from .core.controller import PRESETS
 from .core.errors import ConfigError
 from .core.scenario import load_scenario
@@ -30,8 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
         'metrics.json and the paper-style figures.')
     p.add_argument('scenario', help='scenario file, e.g. config/paper_tracking.yaml')
     p.add_argument('--seeds', type=int, default=1, help='number of seeds (default 1)')
-    p.add_argument('--seed', type=int, default=None,
-                   help='first seed (default: the scenario noise.seed, else 0)')
+    p.add_argument('--first-seed', '--seed', dest='seed', type=int, default=None,
+                   metavar='S', help='first seed: runs seeds S .. S+N-1 (default: the scenario '
+                   'noise.seed, else 0)')
     p.add_argument('--duration', type=float, default=None,
                    help='run length in s (default: the scenario duration_s, else 20)')
     p.add_argument('--controller', default=None, choices=sorted(PRESETS),
@@ -94,9 +96,12 @@ def _run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     runs = []
     t0 = time.monotonic()
-    for k in range(args.seeds):
+    # every seed at once on the batch engine where it supports the configuration
+    results = run_many([BatchRun(ctrl, sc.sim, first + k, loop_model)
+                        for k in range(args.seeds)], duration,
+                       log=lambda why: print(f'ipid_offline: {why}', file=sys.stderr))
+    for k, res in enumerate(results):
         seed = first + k
-        res = run_closed_loop(ctrl, sc.sim, duration, seed, loop_model)
         m = {'seed': seed, **metrics(res, steady)}
         runs.append(m)
         print(f'[{k + 1}/{args.seeds}] seed {seed}: rmse {m["rmse_m"]:.4f} m, final error '

@@ -27,12 +27,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
 from .alpha import _INVERSES, ALPHA_MATRICES
-from .closed_loop import LoopModel, sim_from_params
+from .closed_loop import LoopModel, run_closed_loop, sim_from_params
 from .controller import ControllerConfig
 from .errors import ConfigError
 from .observer import AxisObserver, InputHistory, NoiseEstimator
@@ -60,6 +60,7 @@ STRUCTURE = ('controller.law', 'controller.use_f', 'alpha.mode', 'heading.mode',
              'hold.enabled', 'observer.meas_std_auto')
 HEADING_MODES = ('fused', 'velocity')
 STATUS = ('ok', 'waiting', 'timeout', 'reset')
+MAX_GROUP = 256  # runs per vectorised group (memory grows linearly with it)
 _OK, _WAITING, _TIMEOUT, _RESET = range(4)
 
 
@@ -132,10 +133,43 @@ def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
     for i, p in enumerate(prepared):
         groups.setdefault(p.key, []).append(i)
     out: list[Optional[dict[str, np.ndarray]]] = [None] * len(runs)
-    for idx in groups.values():
-        res = _Group([runs[i] for i in idx], [prepared[i] for i in idx], duration_s).run()
-        for i, r in zip(idx, res):
-            out[i] = r
+    for idx_all in groups.values():
+        for c in range(0, len(idx_all), MAX_GROUP):
+            idx = idx_all[c:c + MAX_GROUP]
+            res = _Group([runs[i] for i in idx], [prepared[i] for i in idx], duration_s).run()
+            for i, r in zip(idx, res):
+                out[i] = r
+    return out  # type: ignore[return-value]
+
+
+def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
+             log: Optional[Callable[[str], None]] = None) -> list[dict[str, np.ndarray]]:
+    """
+    Run every run: through the batch engine where supported, else ``run_closed_loop``.
+
+    ``log`` (e.g. ``print`` to stderr) is told once per reason why runs fall back to the
+    streaming loop. Results come back in the order of ``runs``.
+    """
+    fast, slow, reasons = [], [], []
+    for i, r in enumerate(runs):
+        try:
+            _prepare(r)
+            fast.append(i)
+        except BatchUnsupported as exc:
+            slow.append(i)
+            if str(exc) not in reasons:
+                reasons.append(str(exc))
+    if log is not None:
+        for why in reasons:
+            n = len(slow)
+            log(f'{why}: {n} run(s) on the streaming loop')
+    out: list[Optional[dict[str, np.ndarray]]] = [None] * len(runs)
+    for i, res in zip(fast, run_batch([runs[i] for i in fast], duration_s) if fast else []):
+        out[i] = res
+    for i in slow:
+        r = runs[i]
+        out[i] = run_closed_loop(r.controller, r.sim, duration_s, r.seed, r.loop,
+                                 preset=r.preset)
     return out  # type: ignore[return-value]
 
 
