@@ -101,6 +101,22 @@ def test_ablations_and_noise_modes_equal_the_streaming_loop():
     check_runs(runs, duration_s=8.0)
 
 
+def test_paper_recipe_and_algebraic_estimators_equal_the_streaming_loop():
+    runs = [BatchRun(dict(sc.controller), dict(sc.sim), 2, LoopModel(cmd_latency_s=0.02),
+                     'paper') for sc in (TRACK, STAB)]
+    runs += [BatchRun({**sc.controller, 'estimator.type': 'algebraic'}, dict(sc.sim), 2,
+                      LoopModel(jitter_s=0.002, stall_prob=0.02, stall_max_s=0.05))
+             for sc in (TRACK, STAB)]
+    streams = check_runs(runs)
+    assert metrics_rmse(streams[0]) > 0.5  # the recipe diverges, and the batch with it
+
+
+def metrics_rmse(res: dict) -> float:
+    """Steady-state tracking RMSE (t >= 10 s)."""
+    ss = res['t'] >= 10.0
+    return float(np.sqrt(np.mean(np.sum((res['truth'][ss, :2] - res['ref'][ss]) ** 2, 1))))
+
+
 def test_runs_of_mixed_structure_come_back_in_order():
     runs = [BatchRun(dict(TRACK.controller), dict(TRACK.sim), s, LoopModel(), p)
             for s, p in ((1, 'kanayama'), (2, None), (3, 'kanayama'), (4, None))]
@@ -111,9 +127,6 @@ def test_runs_of_mixed_structure_come_back_in_order():
 
 
 def test_unsupported_configurations_are_refused_with_the_reason(monkeypatch):
-    with pytest.raises(BatchUnsupported, match='estimator.type'):
-        check_supported([BatchRun(dict(TRACK.controller), dict(TRACK.sim), 1, LoopModel(),
-                                  'paper')])
     with pytest.raises(BatchUnsupported, match='horizon'):
         check_supported([BatchRun({**TRACK.controller, 'timeouts.measurement_s': 1.995},
                                   dict(TRACK.sim), 1)])

@@ -17,11 +17,18 @@ restart after a non-finite command, goal hold in and out, static reference gains
 between two ticks (command applied, sample, arrival) come from ``schedule.build_schedule``,
 the function the streaming loop uses too, and are handled slot by slot in the same order.
 
-Refused (``BatchUnsupported``, a ``ConfigError``: callers fall back to ``run_closed_loop``):
-``estimator.type: algebraic`` (the paper's differentiators and eq. (19)), heading modes other
-than ``velocity`` and ``fused``, any controller or simulator parameter this engine does not
-know set away from its default (a feature added later), and a ``delay.command_s +
-timeouts.measurement_s`` reaching the input history's horizon (where its pruning would show).
+Both estimators are vectorised: the observer (Kalman filter with delay prediction, innovation
+gate and restart, the median-based noise-variance estimate) and the paper's algebraic chain
+(stamped resampling onto the grid, the Jacobi differentiator window, eq. (19)); the products
+the streaming code does with ``@`` are done with stacked ``@`` (the same BLAS kernel per item),
+so the batch runs have so far come out bit-identical to the streaming ones.
+
+Refused (``BatchUnsupported``, a ``ConfigError``; ``run_many`` then runs those runs on
+``run_closed_loop`` and says why): heading modes other than ``velocity`` and ``fused``, any
+controller or simulator parameter this engine does not know set away from its default (a
+feature added after it, e.g. a new heading estimator or actuator lag), and ``delay.command_s +
+timeouts.measurement_s`` reaching the input history's horizon (2 s, where its pruning would
+show).
 """
 from __future__ import annotations
 
@@ -56,9 +63,11 @@ KNOWN_SIM = frozenset((
     'limits.omega_max', 'fault.v_scale', 'fault.omega_scale', 'fault.omega_bias',
     'publish_clock', 'paused', 'time_scale'))
 # structure: runs that differ here are run in separate groups
-STRUCTURE = ('controller.law', 'controller.use_f', 'alpha.mode', 'heading.mode',
+STRUCTURE = ('estimator.type', 'controller.law', 'controller.use_f', 'alpha.mode', 'heading.mode',
              'hold.enabled', 'observer.meas_std_auto')
 HEADING_MODES = ('fused', 'velocity')
+ALGEBRAIC_DESIGN = ('rate_hz', 'estimator.window_s', 'estimator.f_window_s',
+                    'estimator.jacobi_alpha', 'estimator.jacobi_beta', 'estimator.n_trunc')
 STATUS = ('ok', 'waiting', 'timeout', 'reset')
 MAX_GROUP = 256  # runs per vectorised group (memory grows linearly with it)
 _OK, _WAITING, _TIMEOUT, _RESET = range(4)
@@ -92,9 +101,6 @@ def _prepare(run: BatchRun) -> _Prepared:
     config = ControllerConfig.from_params(run.controller, preset=run.preset)
     _model, noise, sp = sim_from_params(run.sim, seed=run.seed)
     c = config.values
-    if c['estimator.type'] != 'observer':
-        raise BatchUnsupported(f'batch engine: estimator.type {c["estimator.type"]!r} is not '
-                               'supported (only observer)')
     if c['heading.mode'] not in HEADING_MODES:
         raise BatchUnsupported(f'batch engine: heading.mode {c["heading.mode"]!r} is not '
                                f'supported (only {", ".join(HEADING_MODES)})')
@@ -114,6 +120,8 @@ def _prepare(run: BatchRun) -> _Prepared:
                     if k.startswith('reference.')}, REFERENCE_PARAMS)
     ref_key = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in ref.items()))
     key = tuple(c[k] for k in STRUCTURE) + (ref_key,)
+    if c['estimator.type'] == 'algebraic':  # the window lengths set the array shapes
+        key += tuple(c[k] for k in ALGEBRAIC_DESIGN)
     return _Prepared(config=config, sim=sp, noise=noise, key=key)
 
 
@@ -222,6 +230,19 @@ class _Group:
         self.hold_enabled = bool(c0['hold.enabled'])
         self.noise_auto = bool(c0['observer.meas_std_auto'])
         self.reference = prep[0].config.reference
+        self.algebraic = c0['estimator.type'] == 'algebraic'
+        if self.algebraic:
+            from .algebraic import AlgebraicEstimator
+            est = AlgebraicEstimator(
+                ts=1.0 / c0['rate_hz'], window_s=c0['estimator.window_s'],
+                f_window_s=c0['estimator.f_window_s'], alpha=c0['estimator.jacobi_alpha'],
+                beta=c0['estimator.jacobi_beta'], n_trunc=c0['estimator.n_trunc'])
+            self.alg_ts = est.ts
+            self.alg_w_rev = est.bank._w_rev  # (1, n1), newest sample last
+            self.alg_n1 = est.bank.n_samples
+            self.alg_wy, self.alg_wu = est.f_est.w_y, est.f_est.w_u
+            self.alg_n2 = est.f_est.n
+            self.alg_fill = est.resampler._max_fill
 
         def col(name: str) -> np.ndarray:
             return np.array([float(p.config.values[name]) for p in prep])
@@ -357,6 +378,20 @@ class _Group:
         self.h_count = np.zeros(n, dtype=np.int64)
         self.j_cap = cap - 2
         self.lo = np.ones(n, dtype=np.int64)
+        if self.algebraic:  # StampedResampler, the dY window and the F window, per run
+            self.rs_has = np.zeros(n, dtype=bool)
+            self.rs_t0 = np.full(n, np.nan)
+            self.rs_index = np.zeros(n, dtype=np.int64)
+            self.rs_last_t = np.full(n, np.nan)
+            self.rs_last = np.zeros((n, 2))
+            self.w_buf = np.zeros((n, 2 * self.alg_n1, 2))
+            self.w_pos = np.zeros(n, dtype=np.int64)
+            self.w_count = np.zeros(n, dtype=np.int64)
+            self.w_off = np.zeros((n, 2))
+            self.f_y = np.zeros((n, self.alg_n2, 2))
+            self.f_u = np.zeros((n, self.alg_n2, 2))
+            self.f_i = np.zeros(n, dtype=np.int64)
+            self.f_count = np.zeros(n, dtype=np.int64)
         # unicycle
         self.ux, self.uy, self.uth = (self.pose0[:, 0].copy(), self.pose0[:, 1].copy(),
                                       self.pose0[:, 2].copy())
@@ -389,6 +424,17 @@ class _Group:
         self.h_count[m] = 0
         self.lo[m] = 1
         self.v[m] = 0.0
+        if self.algebraic:
+            self.rs_has[m] = False
+            self.rs_t0[m] = np.nan
+            self.rs_index[m] = 0
+            self.rs_last_t[m] = np.nan
+            self.w_pos[m] = 0
+            self.w_count[m] = 0
+            self.w_off[m] = 0.0
+            self.f_i[m] = 0
+            self.f_count[m] = 0
+            self.f_u[m] = 0.0
 
     # ---------------------------------------------------------------- unicycle
     def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
@@ -525,6 +571,9 @@ class _Group:
             return
         self._restart(acc & self.timed_out)
         self.timed_out &= ~acc
+        if self.algebraic:
+            self._ingest_algebraic(acc, stamp, y)
+            return
         init_m = acc & ~self.init
         upd = acc & self.init & (stamp > self.obs_t)
         t0 = np.where(upd, self.obs_t, stamp)
@@ -610,6 +659,96 @@ class _Group:
                 th = np.where(corr, th + gain * _wrap(th_vel - th), th)
             self.theta = _wrap(th) if full else np.where(normal, _wrap(th), th)
 
+    def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray) -> None:
+        """``AlgebraicEstimator.update`` and the fused heading for the accepted runs."""
+        ar, ts = self.ar, self.alg_ts
+        # StampedResampler.update: k grid points since the last one, the newest m returned
+        first = acc & ~self.rs_has
+        grid_time = self.rs_t0 + self.rs_index * ts
+        with np.errstate(invalid='ignore'):
+            k = np.floor((stamp - grid_time) / ts + 0.5)
+        k = np.where(np.isfinite(k), k, 0.0).astype(np.int64)
+        later = acc & self.rs_has & (stamp > self.rs_last_t) & (k >= 1)
+        k = np.where(first, 1, np.where(later, k, 0))
+        m = np.minimum(k, self.alg_fill)
+        self.rs_t0 = np.where(first, stamp, self.rs_t0)
+        self.rs_index = np.where(first, 0, self.rs_index + np.where(later, k, 0))
+        last = np.where(first[:, None], y, self.rs_last)
+        t_last = self.rs_t0 + self.rs_index * ts
+        moved = first | later
+        kf = np.maximum(k, 1).astype(float)
+        for g in range(int(m.max()) if moved.any() else 0):
+            sel = moved & (g < m)
+            rows = ar[sel]
+            # grid sample g of m (oldest first): the last sample itself for the newest
+            frac = (k[sel] - m[sel] + 1 + g).astype(float) / kf[sel]
+            sample = last[sel] + frac[:, None] * (y[sel] - last[sel])
+            newest = g == m[sel] - 1
+            sample[newest] = y[sel][newest]
+            tg = t_last[sel] - (m[sel] - 1 - g) * ts
+            # InputHistory.value_at(tg): the last change at or before tg
+            j = self.h_count[sel].copy()
+            while True:
+                back = self.H_t[rows, j] > tg
+                if not back.any():
+                    break
+                j -= back
+            b = self.H_b[rows, j]
+            # DifferentiatorBank.update (one order, two channels) on the ring window
+            n1 = self.alg_n1
+            fresh = self.w_count[rows] == 0
+            if fresh.any():
+                self.w_off[rows[fresh]] = sample[fresh]
+                self.w_buf[rows[fresh]] = 0.0
+            val = sample - self.w_off[rows]
+            pos = self.w_pos[rows]
+            self.w_buf[rows, pos] = val
+            self.w_buf[rows, pos + n1] = val
+            pos = np.where(pos + 1 < n1, pos + 1, 0)
+            self.w_pos[rows] = pos
+            self.w_count[rows] += 1
+            view = self.w_buf[rows[:, None], pos[:, None] + np.arange(n1)]
+            self.zd[rows] = (self.alg_w_rev @ view)[:, 0]
+            # AlgebraicFEstimator.update
+            n2 = self.alg_n2
+            pad = self.f_count[rows] == 0
+            if pad.any():
+                self.f_y[rows[pad]] = sample[pad][:, None, :]
+            fi = self.f_i[rows]
+            self.f_y[rows, fi] = sample
+            self.f_u[rows, fi] = b
+            fi = (fi + 1) % n2
+            self.f_i[rows] = fi
+            self.f_count[rows] += 1
+            idx = (fi[:, None] + np.arange(n2)) % n2
+            self.zf[rows] = (self.alg_wy @ self.f_y[rows[:, None], idx]
+                             - self.alg_wu @ self.f_u[rows[:, None], idx])
+        self.zp = np.where(moved[:, None], y, self.zp)
+        self.rs_last = np.where(moved[:, None], y, self.rs_last)
+        self.rs_last_t = np.where(moved, stamp, self.rs_last_t)
+        self.rs_has |= first
+        # the controller: accepted, so stamped; the fused heading as with the observer
+        self.last_stamp = np.where(acc, stamp, self.last_stamp)
+        if self._need_start:
+            self.t_start = np.where(acc & np.isnan(self.t_start), stamp, self.t_start)
+            self._need_start = bool(np.isnan(self.t_start).any())
+        if self.heading_fused:
+            normal = acc & self.init  # obs_t (the heading's time) was set
+            t0 = np.where(normal, self.obs_t, stamp)
+            pieces, jv = self._pieces(t0, stamp, normal)
+            _zp, _zd, _zf, _P, th = self._propagate(pieces, False, self.theta)
+            th = np.where(normal, th, self.theta)
+            corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
+            if corr.any():
+                v_app = self.H_c[ar, jv, 0]
+                th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
+                                                                         math.pi, 0.0)
+                gain = np.minimum(1.0, self.h_gain * (stamp - t0))
+                th = np.where(corr, th + gain * _wrap(th_vel - th), th)
+            self.theta = np.where(normal, _wrap(th), th)
+        self.obs_t = np.where(acc, stamp, self.obs_t)
+        self.init |= acc
+
     def _alpha(self, theta: np.ndarray, v: np.ndarray):
         """``alpha_matrix`` of the group's mode for every run: (a, a_inv) (n, 2, 2), index."""
         c, s = np.cos(theta), np.sin(theta)
@@ -648,6 +787,8 @@ class _Group:
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
         th_in = self.theta if self.heading_fused else None
         p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
+        if self.algebraic:  # the latest estimates as they are (theta: as propagated)
+            p, dp, f = self.zp, self.zd, self.zf
         if not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
         rp, rdp, rddp, static = self._reference(t_ref)
@@ -696,7 +837,7 @@ class _Group:
             omega = np.where(hold, 0.0, omega)
         xi = np.where(pos_dt, (v_new - v_old) / sdt, 0.0)
         bad = ~np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
-        if np.count_nonzero(self.init) < self.n:  # predicted from an empty observer: NaN
+        if not self.algebraic and np.count_nonzero(self.init) < self.n:  # empty observer: NaN
             bad |= ctl & ~self.init & ~(t_apply <= self.obs_t)
         ok = ctl & ~bad
         full = np.count_nonzero(ok) == self.n

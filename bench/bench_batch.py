@@ -1,0 +1,80 @@
+"""
+Batch engine against the streaming loop: speed (simulated s per CPU s) and largest difference.
+
+For each case, runs ``--seeds`` seeds of a 20 s scenario through ``run_closed_loop`` one by
+one and through ``run_batch`` at once, in this process, and reports the CPU time of each
+(``time.process_time``, so a busy machine inflates both alike), the simulated seconds per CPU
+second, their ratio, the largest absolute difference of v, omega and the true pose between the
+two over all runs and ticks, and both mean RMSEs. Prints the table and writes it to
+bench/results/batch.md.
+
+Usage: python bench/bench_batch.py [--seeds N] [--out bench/results]
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import sys
+import time
+
+from ipid_controller.core.batch import BatchRun, run_batch
+from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop
+from ipid_controller.core.scenario import load_scenario
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+# (label, scenario file, preset, sim overrides, loop model, controller overrides)
+CASES = (
+    ('tracking, default', 'paper_tracking.yaml', None, {}, LoopModel(), {}),
+    ('tracking, Kanayama', 'paper_tracking.yaml', 'kanayama', {}, LoopModel(), {}),
+    ('stabilisation, default, 10 ms latency', 'paper_stabilization.yaml', None, {},
+     LoopModel(cmd_latency_s=0.01), {}),
+    ('tracking, jitter 2 ms + 1 % stalls', 'paper_tracking.yaml', None, {},
+     LoopModel(jitter_s=0.002, stall_prob=0.01, stall_max_s=0.1), {}),
+    ('tracking, robot does 70 % of omega', 'paper_tracking.yaml', None,
+     {'fault.omega_scale': 0.7}, LoopModel(), {}),
+)
+
+
+def main(argv=None) -> int:
+    """Run every case both ways, print and write the table."""
+    p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    p.add_argument('--seeds', type=int, default=40)
+    p.add_argument('--out', default=str(ROOT / 'bench' / 'results'))
+    args = p.parse_args(argv)
+    lines = ['| case | runs | streaming (sim s / CPU s) | batch (sim s / CPU s) | speed-up | '
+             'max abs diff v, omega, pose | mean RMSE streaming (m) | mean RMSE batch (m) |',
+             '|---|---|---|---|---|---|---|---|']
+    for label, fname, preset, sim_over, loop, ctrl_over in CASES:
+        sc = load_scenario(ROOT / 'config' / fname)
+        ctrl = {**sc.controller, 'delay.command_s': loop.cmd_latency_s, **ctrl_over}
+        runs = [BatchRun(ctrl, {**sc.sim, **sim_over}, seed, loop, preset)
+                for seed in range(1, args.seeds + 1)]
+        simulated = args.seeds * sc.duration_s
+        t0 = time.process_time()
+        stream = [run_closed_loop(r.controller, r.sim, sc.duration_s, r.seed, r.loop,
+                                  preset=r.preset) for r in runs]
+        t_stream = time.process_time() - t0
+        t0 = time.process_time()
+        got = run_batch(runs, sc.duration_s)
+        t_batch = time.process_time() - t0
+        diff = max(float(np.max(np.abs(np.asarray(s[k]) - np.asarray(g[k]))))
+                   for s, g in zip(stream, got) for k in ('v', 'omega', 'truth'))
+        rm_s = np.mean([metrics(s, sc.steady_from_s)['rmse_m'] for s in stream])
+        rm_b = np.mean([metrics(g, sc.steady_from_s)['rmse_m'] for g in got])
+        lines.append(f'| {label} | {args.seeds} | {simulated / t_stream:.0f} | '
+                     f'{simulated / t_batch:.0f} | {t_stream / t_batch:.1f} | {diff:.2g} | '
+                     f'{rm_s:.6f} | {rm_b:.6f} |')
+        print(lines[-1], file=sys.stderr)
+    text = (f'Batch engine against the streaming loop, {args.seeds} seeds of 20 s per case, '
+            'CPU time of this process (`python bench/bench_batch.py --seeds '
+            f'{args.seeds}`).\n\n' + '\n'.join(lines) + '\n')
+    print(text)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'batch.md').write_text(text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
