@@ -1,0 +1,398 @@
+"""
+``ipid_tune``: search the controller gains that fit a scenario, a measured loop and faults.
+
+On the batch engine (``core/batch.py``), offline, ROS-free::
+
+    ipid_tune SCENARIO [--seeds N] [--first-seed S] [--loop-from RUN_DIR]
+              [--fault NAME=VALUE ...] [--budget RUNS] [--out DIR] [--force]
+
+What is searched: ``gains.k1``, ``gains.k2``, ``observer.q_f`` and ``delay.command_s`` for a
+moving reference; ``gains.static_k1``, ``gains.static_k2`` and ``delay.command_s`` for a point
+(``reference.type: point``). Gains and q_f are searched on a log scale, the delay linearly.
+
+Rows: the scenario as it is (with the loop model of ``--loop-from``, the ``loop`` of an
+``ipid_run`` metrics.json: latency, jitter, stalls; else the scenario's ``loop.*``), plus one row
+per ``--fault NAME=VALUE``, a simulator ``fault.*`` parameter or a ``loop.*`` key set on top.
+
+Objective (smaller is better), per row over the tuning seeds, then averaged over the rows::
+
+    moving reference: mean(rmse_m) + 0.5 (max(rmse_m) - mean(rmse_m)) + W mean(control_effort)
+    point:            mean(final_error_m) + 0.5 (max - mean) + mean(final_speed_mps)
+                      + W mean(control_effort)
+
+with ``W = --effort-weight`` (default 0.002 m per unit of effort; ``control_effort`` is the RMS
+of xi (m/s^2) and omega (rad/s) over the run, about 4.5 for the paper tracking run).
+
+Search: generation 0 is the scenario's own settings plus random points (log-uniform in the
+bounds); every later generation samples around the best point so far, with a spread that
+shrinks by 0.7 per generation. ``--budget`` counts simulated runs (points x seeds x rows); the
+search stops when the next generation would exceed it. The generator is seeded: the same
+command gives the same result.
+
+Then the chosen point and the scenario's own settings are run on held-out seeds (the
+``--holdout`` seeds after the tuning seeds) for every row.
+
+Writes to ``--out DIR`` (refused if it exists and is not empty, unless ``--force``):
+``tuned.yaml`` (the scenario with the tuned ``ipid_controller`` section, for ``--params-file``
+or ``ipid_offline``), ``tuning.json`` (every evaluated point, the chosen one, the held-out
+results), ``tuning.md`` (the held-out table), ``objective_vs_effort.png`` (every evaluated point,
+the chosen one marked) and ``rows.png`` (per row, default against tuned on the held-out seeds).
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields
+import json
+import math
+from pathlib import Path
+import sys
+import time
+from typing import Any, Optional, Sequence
+
+import numpy as np
+import yaml
+
+from .core.batch import BatchRun, run_many
+from .core.closed_loop import LoopModel, metrics
+from .core.controller import ControllerConfig
+from .core.errors import ConfigError
+from .core.params import SIM_PARAMS, spec_table, validate
+from .core.scenario import load_scenario, Scenario
+
+PROG = 'ipid_tune'
+# name -> (low, high, log scale)
+MOVING_SPACE = {'gains.k1': (1.0, 400.0, True), 'gains.k2': (1.0, 60.0, True),
+                'observer.q_f': (1e-3, 1e3, True), 'delay.command_s': (0.0, 0.1, False)}
+POINT_SPACE = {'gains.static_k1': (0.1, 30.0, True), 'gains.static_k2': (0.2, 30.0, True),
+               'delay.command_s': (0.0, 0.1, False)}
+LOOP_KEYS = tuple(f.name for f in fields(LoopModel))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the command-line interface."""
+    p = argparse.ArgumentParser(
+        prog=PROG, description='Search gains.k1/k2, observer.q_f and delay.command_s (static '
+        'gains for a point) of a scenario on the batch engine; write tuned.yaml.')
+    p.add_argument('scenario', help='scenario file, e.g. config/paper_tracking.yaml')
+    p.add_argument('--seeds', type=int, default=8, help='tuning seeds (default 8)')
+    p.add_argument('--first-seed', type=int, default=1, metavar='S',
+                   help='first tuning seed (default 1); held-out seeds follow the tuning ones')
+    p.add_argument('--holdout', type=int, default=10, help='held-out seeds (default 10)')
+    p.add_argument('--loop-from', default=None, metavar='RUN_DIR',
+                   help='an ipid_run output directory: its metrics.json loop model (latency, '
+                   'jitter, stalls) is the loop tuned for')
+    p.add_argument('--fault', action='append', default=[], metavar='NAME=VALUE',
+                   help='an extra row tuned for, a simulator fault.* parameter or loop.* key, '
+                   'e.g. fault.v_scale=0.7; repeatable')
+    p.add_argument('--budget', type=int, default=1024,
+                   help='simulated runs to spend on the search (points x seeds x rows, '
+                   'default 1024)')
+    p.add_argument('--population', type=int, default=16, help='points per generation')
+    p.add_argument('--effort-weight', type=float, default=0.002,
+                   help='objective weight of the control effort (m per unit, default 0.002)')
+    p.add_argument('--duration', type=float, default=None, help='run length in s (default: '
+                   'the scenario duration_s)')
+    p.add_argument('--out', default=None, help='output directory (default runs/tune-STEM)')
+    p.add_argument('--force', action='store_true', help='write into a non-empty --out')
+    return p
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        plan = _plan(args)
+    except ConfigError as exc:
+        print(f'{PROG}: {exc}', file=sys.stderr)
+        return 2
+    try:
+        return _run(plan)
+    except ConfigError as exc:
+        print(f'{PROG}: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted', file=sys.stderr)
+        return 130
+
+
+# ------------------------------------------------------------------ input
+def _number(text: str, what: str) -> float:
+    try:
+        v = yaml.safe_load(text)
+    except yaml.YAMLError:
+        v = None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(f'{what}: {text!r} is not a number')
+    return float(v)
+
+
+def read_loop(run_dir: str) -> LoopModel:
+    """The loop model an ``ipid_run`` measured (``RUN_DIR/metrics.json`` key ``loop``)."""
+    path = Path(run_dir) / 'metrics.json'
+    if not path.is_file():
+        raise ConfigError(f'--loop-from {run_dir}: no metrics.json there (an ipid_run output '
+                          'directory has one)')
+    try:
+        doc = json.loads(path.read_text(encoding='utf-8'))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f'--loop-from {path}: cannot read ({exc})') from None
+    if not isinstance(doc, dict) or not isinstance(doc.get('loop'), dict):
+        raise ConfigError(f'--loop-from {path}: no "loop" object (the loop model ipid_run '
+                          'writes)')
+    return LoopModel.from_dict(doc['loop'])
+
+
+def _rows(faults: list[str], sim: dict, loop: LoopModel) -> list[tuple[str, dict, LoopModel]]:
+    """(label, simulator parameters, loop model) of the nominal row and each fault row."""
+    rows = [('nominal', dict(sim), loop)]
+    sim_specs = spec_table(SIM_PARAMS)
+    for text in faults:
+        name, sep, value = text.partition('=')
+        name = name.strip()
+        if not sep or not name:
+            raise ConfigError(f'--fault expects NAME=VALUE, got {text!r}')
+        v = _number(value, f'--fault {name}')
+        if name.startswith('loop.') and name[5:] in LOOP_KEYS:
+            row_loop = LoopModel.from_dict({**loop.__dict__, name[5:]: v})
+            rows.append((f'{name}={v:g}', dict(sim), row_loop))
+        elif name.startswith('fault.') and name in sim_specs:
+            row_sim = {**sim, name: v}
+            validate(row_sim, SIM_PARAMS, ignore_unknown=('use_sim_time',))
+            rows.append((f'{name}={v:g}', row_sim, loop))
+        else:
+            known = [n for n in sim_specs if n.startswith('fault.')] + [
+                f'loop.{k}' for k in LOOP_KEYS]
+            raise ConfigError(f'--fault: unknown fault {name!r}; known: {", ".join(known)}')
+    return rows
+
+
+def _plan(args: argparse.Namespace) -> dict[str, Any]:
+    """Check every input before anything is written; return what the run needs."""
+    for name, low in (('--seeds', 1), ('--budget', 1), ('--population', 2), ('--holdout', 1)):
+        value = getattr(args, name[2:].replace('-', '_'))
+        if value < low:
+            raise ConfigError(f'{name} must be >= {low}, got {value}')
+    if args.first_seed < 0:
+        raise ConfigError(f'--first-seed must be >= 0, got {args.first_seed}')
+    if not (args.effort_weight >= 0 and math.isfinite(args.effort_weight)):
+        raise ConfigError(f'--effort-weight must be >= 0, got {args.effort_weight}')
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f'--duration must be > 0, got {args.duration}')
+    sc = load_scenario(args.scenario)
+    config = ControllerConfig.from_params(sc.controller)  # a bad scenario fails here
+    point = config.values and sc.controller.get('reference.type') == 'point'
+    space = POINT_SPACE if point else MOVING_SPACE
+    loop = read_loop(args.loop_from) if args.loop_from else LoopModel.from_dict(sc.loop)
+    rows = _rows(args.fault, dict(sc.sim), loop)
+    per_point = args.seeds * len(rows)
+    if args.budget < per_point:
+        raise ConfigError(f'--budget {args.budget} is below one point ({args.seeds} seeds x '
+                          f'{len(rows)} rows = {per_point} runs)')
+    out = Path(args.out or f'runs/tune-{Path(args.scenario).stem}')
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
+        raise ConfigError(f'{out} exists and is not empty, not overwriting (--force to write '
+                          'into it)')
+    duration = args.duration if args.duration is not None else sc.duration_s
+    return {'args': args, 'scenario': sc, 'point': point, 'space': space, 'loop': loop,
+            'rows': rows, 'out': out, 'duration': duration,
+            'steady': min(sc.steady_from_s, 0.5 * duration),
+            'default': {k: float(config.values[k]) for k in space}}
+
+
+# ------------------------------------------------------------------ search
+def _to_unit(space: dict, point: dict[str, float]) -> np.ndarray:
+    u = []
+    for k, (lo, hi, log) in space.items():
+        v = min(max(point[k], lo), hi)
+        u.append((math.log(v) - math.log(lo)) / (math.log(hi) - math.log(lo)) if log
+                 else (v - lo) / (hi - lo))
+    return np.array(u)
+
+
+def _from_unit(space: dict, u: np.ndarray) -> dict[str, float]:
+    out = {}
+    for (k, (lo, hi, log)), x in zip(space.items(), np.clip(u, 0.0, 1.0)):
+        out[k] = float(math.exp(math.log(lo) + x * (math.log(hi) - math.log(lo))) if log
+                       else lo + x * (hi - lo))
+    return out
+
+
+def _score(ms: list[dict[str, float]], point: bool, w_effort: float) -> dict[str, float]:
+    key = 'final_error_m' if point else 'rmse_m'
+    v = np.array([m[key] for m in ms])
+    effort = float(np.mean([m['control_effort'] for m in ms]))
+    j = float(v.mean() + 0.5 * (v.max() - v.mean()) + w_effort * effort)
+    if point:
+        j += float(np.mean([m['final_speed_mps'] for m in ms]))
+    return {'objective': j, f'mean_{key}': float(v.mean()), f'worst_{key}': float(v.max()),
+            'mean_control_effort': effort}
+
+
+def evaluate(plan: dict, points: list[dict[str, float]], seeds: Sequence[int]
+             ) -> list[dict[str, Any]]:
+    """Run every point on every row and seed at once; return the per-point scores."""
+    sc: Scenario = plan['scenario']
+    runs = [BatchRun({**sc.controller, **pt}, sim, seed, loop)
+            for pt in points for _label, sim, loop in plan['rows'] for seed in seeds]
+    res = iter(run_many(runs, plan['duration'],
+                        log=lambda why: print(f'{PROG}: {why}', file=sys.stderr)))
+    out = []
+    w = plan['args'].effort_weight
+    for pt in points:
+        rows = {}
+        for label, _sim, _loop in plan['rows']:
+            ms = [metrics(next(res), plan['steady']) for _ in seeds]
+            rows[label] = _score(ms, plan['point'], w)
+        j = float(np.mean([r['objective'] for r in rows.values()]))
+        out.append({'params': pt, 'objective': j, 'rows': rows})
+    return out
+
+
+def search(plan: dict) -> list[dict[str, Any]]:
+    """Evaluate generations of points within the budget (see module docstring)."""
+    args, space = plan['args'], plan['space']
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    per_point = args.seeds * len(plan['rows'])
+    n_points = args.budget // per_point
+    rng = np.random.default_rng(20240611)
+    dim = len(space)
+    evaluated: list[dict[str, Any]] = []
+    spread = 0.25
+    gen = 0
+    t0 = time.process_time()
+    while len(evaluated) < n_points:
+        size = min(args.population, n_points - len(evaluated))
+        if gen == 0:
+            units = [_to_unit(space, plan['default'])] + [rng.random(dim)
+                                                          for _ in range(size - 1)]
+        else:
+            best = _to_unit(space, min(evaluated, key=lambda e: e['objective'])['params'])
+            units = [best + spread * rng.standard_normal(dim) for _ in range(size)]
+            spread *= 0.7
+        batch = evaluate(plan, [_from_unit(space, u) for u in units], seeds)
+        for e in batch:
+            e['generation'] = gen
+        evaluated.extend(batch)
+        best = min(evaluated, key=lambda e: e['objective'])
+        print(f'{PROG}: generation {gen}: {len(evaluated)}/{n_points} points '
+              f'({len(evaluated) * per_point} runs), best objective {best["objective"]:.5f} '
+              f'at {_fmt(best["params"])} ({time.process_time() - t0:.0f} CPU s)',
+              file=sys.stderr)
+        gen += 1
+    return evaluated
+
+
+def _fmt(params: dict[str, float]) -> str:
+    return ', '.join(f'{k}={v:.4g}' for k, v in params.items())
+
+
+# ------------------------------------------------------------------ output
+def tuned_yaml(scenario_path: str, params: dict[str, float]) -> str:
+    """The scenario file with ``params`` set in its ``ipid_controller`` section."""
+    doc = yaml.safe_load(Path(scenario_path).read_text(encoding='utf-8')) or {}
+    key = next((k for k in ('ipid_controller', '/ipid_controller') if k in doc),
+               'ipid_controller')
+    section = doc.setdefault(key, {}).setdefault('ros__parameters', {})
+    for name, value in params.items():
+        node = section
+        parts = name.split('.')
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = float(value)
+    head = (f'# {Path(scenario_path).name} with the gains ipid_tune chose ({_fmt(params)}).\n'
+            f'# Use: ipid_offline THIS_FILE, ipid_controller --ros-args --params-file THIS_FILE\n')
+    return head + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
+
+
+def _plots(out: Path, evaluated: list, chosen: dict, default_eval: dict, holdout: dict,
+           point: bool) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    key = 'mean_final_error_m' if point else 'mean_rmse_m'
+    label = 'final error (m)' if point else 'tracking RMSE (m)'
+    f, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    x = [e['rows']['nominal']['mean_control_effort'] for e in evaluated]
+    y = [e['rows']['nominal'][key] for e in evaluated]
+    ax.scatter(x, y, s=10, c=[e['generation'] for e in evaluated], cmap='viridis',
+               label='evaluated (colour: generation)')
+    ax.plot(default_eval['rows']['nominal']['mean_control_effort'],
+            default_eval['rows']['nominal'][key], 'ks', ms=8, label='scenario default')
+    ax.plot(chosen['rows']['nominal']['mean_control_effort'], chosen['rows']['nominal'][key],
+            'r*', ms=14, label='chosen')
+    ax.set_yscale('log')
+    ax.set_xlabel('control effort (RMS of xi and omega)')
+    ax.set_ylabel(f'mean {label}, tuning seeds')
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    f.tight_layout()
+    f.savefig(out / 'objective_vs_effort.png')
+    plt.close(f)
+    f, ax = plt.subplots(figsize=(max(5, 1.6 * len(holdout)), 3.5), dpi=100)
+    labels = list(holdout)
+    pos = np.arange(len(labels))
+    ax.bar(pos - 0.2, [holdout[r]['default'][key] for r in labels], 0.4, label='default')
+    ax.bar(pos + 0.2, [holdout[r]['tuned'][key] for r in labels], 0.4, label='tuned')
+    ax.set_xticks(pos)
+    ax.set_xticklabels(labels, fontsize=7)
+    ax.set_ylabel(f'mean {label}, held-out seeds')
+    ax.legend(fontsize=7)
+    ax.grid(True, axis='y', alpha=0.3)
+    f.tight_layout()
+    f.savefig(out / 'rows.png')
+    plt.close(f)
+
+
+def _run(plan: dict) -> int:
+    args = plan['args']
+    evaluated = search(plan)
+    default_eval = evaluated[0]  # generation 0 starts with the scenario's own settings
+    chosen = min(evaluated, key=lambda e: e['objective'])
+    first_hold = args.first_seed + args.seeds
+    hold_seeds = list(range(first_hold, first_hold + args.holdout))
+    print(f'{PROG}: held-out seeds {hold_seeds[0]}..{hold_seeds[-1]}: default and chosen',
+          file=sys.stderr)
+    d_hold, t_hold = evaluate(plan, [plan['default'], chosen['params']], hold_seeds)
+    holdout = {label: {'default': d_hold['rows'][label], 'tuned': t_hold['rows'][label]}
+               for label, _s, _l in plan['rows']}
+    key = 'mean_final_error_m' if plan['point'] else 'mean_rmse_m'
+    out: Path = plan['out']
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'tuned.yaml').write_text(tuned_yaml(args.scenario, chosen['params']),
+                                    encoding='utf-8')
+    doc = {'scenario': str(args.scenario), 'point': plan['point'],
+           'searched': {k: list(v[:2]) + ['log' if v[2] else 'linear']
+                        for k, v in plan['space'].items()},
+           'loop': plan['loop'].__dict__, 'rows': [r[0] for r in plan['rows']],
+           'faults': list(args.fault), 'tuning_seeds': [args.first_seed, first_hold - 1],
+           'holdout_seeds': [hold_seeds[0], hold_seeds[-1]], 'budget_runs': args.budget,
+           'effort_weight': args.effort_weight, 'duration_s': plan['duration'],
+           'default': default_eval, 'chosen': chosen, 'holdout': holdout,
+           'evaluated': evaluated}
+    (out / 'tuning.json').write_text(json.dumps(doc, indent=1) + '\n', encoding='utf-8')
+    lines = [f'Held-out seeds {hold_seeds[0]}..{hold_seeds[-1]} of {args.scenario} '
+             f'(`{PROG} {" ".join(sys.argv[1:]) if argv_known() else args.scenario}`).', '',
+             '| row | default ' + key + ' | tuned ' + key + ' | default objective | '
+             'tuned objective |', '|---|---|---|---|---|']
+    for label, r in holdout.items():
+        lines.append(f'| {label} | {r["default"][key]:.4f} | {r["tuned"][key]:.4f} | '
+                     f'{r["default"]["objective"]:.4f} | {r["tuned"]["objective"]:.4f} |')
+    lines += ['', '| parameter | default | tuned |', '|---|---|---|']
+    lines += [f'| {k} | {plan["default"][k]:.4g} | {chosen["params"][k]:.4g} |'
+              for k in plan['space']]
+    text = '\n'.join(lines) + '\n'
+    (out / 'tuning.md').write_text(text, encoding='utf-8')
+    _plots(out, evaluated, chosen, default_eval, holdout, plan['point'])
+    print(text)
+    print(f'{PROG}: wrote {out}/tuned.yaml, tuning.json, tuning.md, objective_vs_effort.png, '
+          'rows.png')
+    return 0
+
+
+def argv_known() -> bool:
+    """Tell whether ``sys.argv`` is this program's command line (not a test runner's)."""
+    return Path(sys.argv[0]).name.startswith(PROG)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
