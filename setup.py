@@ -27,6 +27,7 @@ setup(
     entry_points={
         'console_scripts': [
             'ipid_offline = ipid_controller.offline:main',
+            'ipid_tune = ipid_controller.tune:main',
             'ipid_controller = ipid_controller.controller_node:main',
             'sim_unicycle = sim_unicycle.sim_node:main',
             'ipid_run = ipid_controller.run:main',

@@ -99,9 +99,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     try:
         plan = _plan(args)
+        plan['argv'] = argv
     except ConfigError as exc:
         print(f'{PROG}: {exc}', file=sys.stderr)
         return 2
@@ -180,7 +182,7 @@ def _plan(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f'--duration must be > 0, got {args.duration}')
     sc = load_scenario(args.scenario)
     config = ControllerConfig.from_params(sc.controller)  # a bad scenario fails here
-    point = config.values and sc.controller.get('reference.type') == 'point'
+    point = config.reference.__class__.__name__ == 'Point'
     space = POINT_SPACE if point else MOVING_SPACE
     loop = read_loop(args.loop_from) if args.loop_from else LoopModel.from_dict(sc.loop)
     rows = _rows(args.fault, dict(sc.sim), loop)
@@ -210,10 +212,13 @@ def _to_unit(space: dict, point: dict[str, float]) -> np.ndarray:
 
 
 def _from_unit(space: dict, u: np.ndarray) -> dict[str, float]:
+    """Point of the unit cube, rounded (4 significant digits, delays to 0.1 ms) as written."""
     out = {}
     for (k, (lo, hi, log)), x in zip(space.items(), np.clip(u, 0.0, 1.0)):
-        out[k] = float(math.exp(math.log(lo) + x * (math.log(hi) - math.log(lo))) if log
-                       else lo + x * (hi - lo))
+        if log:
+            out[k] = float(f'{math.exp(math.log(lo) + x * (math.log(hi) - math.log(lo))):.4g}')
+        else:
+            out[k] = round(lo + x * (hi - lo), 4)
     return out
 
 
@@ -262,14 +267,15 @@ def search(plan: dict) -> list[dict[str, Any]]:
     t0 = time.process_time()
     while len(evaluated) < n_points:
         size = min(args.population, n_points - len(evaluated))
-        if gen == 0:
-            units = [_to_unit(space, plan['default'])] + [rng.random(dim)
-                                                          for _ in range(size - 1)]
+        if gen == 0:  # the scenario's own settings first (evaluated[0] is the default)
+            points = [dict(plan['default'])] + [_from_unit(space, rng.random(dim))
+                                                for _ in range(size - 1)]
         else:
             best = _to_unit(space, min(evaluated, key=lambda e: e['objective'])['params'])
-            units = [best + spread * rng.standard_normal(dim) for _ in range(size)]
+            points = [_from_unit(space, best + spread * rng.standard_normal(dim))
+                      for _ in range(size)]
             spread *= 0.7
-        batch = evaluate(plan, [_from_unit(space, u) for u in units], seeds)
+        batch = evaluate(plan, points, seeds)
         for e in batch:
             e['generation'] = gen
         evaluated.extend(batch)
@@ -371,7 +377,7 @@ def _run(plan: dict) -> int:
            'evaluated': evaluated}
     (out / 'tuning.json').write_text(json.dumps(doc, indent=1) + '\n', encoding='utf-8')
     lines = [f'Held-out seeds {hold_seeds[0]}..{hold_seeds[-1]} of {args.scenario} '
-             f'(`{PROG} {" ".join(sys.argv[1:]) if argv_known() else args.scenario}`).', '',
+             f'(`{PROG} {" ".join(plan["argv"])}`).', '',
              '| row | default ' + key + ' | tuned ' + key + ' | default objective | '
              'tuned objective |', '|---|---|---|---|---|']
     for label, r in holdout.items():
@@ -387,11 +393,6 @@ def _run(plan: dict) -> int:
     print(f'{PROG}: wrote {out}/tuned.yaml, tuning.json, tuning.md, objective_vs_effort.png, '
           'rows.png')
     return 0
-
-
-def argv_known() -> bool:
-    """Tell whether ``sys.argv`` is this program's command line (not a test runner's)."""
-    return Path(sys.argv[0]).name.startswith(PROG)
 
 
 if __name__ == '__main__':
