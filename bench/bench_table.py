@@ -48,7 +48,7 @@ TARGET_RMSE, TARGET_FINAL, TARGET_SPEED = 0.03, 0.03, 0.02
 
 def cell_runs(scenario, preset: str, overrides: dict, latency_ms: float,
               seeds: int) -> list[BatchRun]:
-    """The ``seeds`` runs of one scenario with one controller and latency."""
+    """Build the ``seeds`` runs of one scenario with one controller and latency."""
     ctrl = dict(scenario.controller)
     if preset != 'paper':
         ctrl['delay.command_s'] = latency_ms / 1000.0

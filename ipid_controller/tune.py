@@ -129,7 +129,7 @@ def _number(text: str, what: str) -> float:
 
 
 def read_loop(run_dir: str) -> LoopModel:
-    """The loop model an ``ipid_run`` measured (``RUN_DIR/metrics.json`` key ``loop``)."""
+    """Read the loop model an ``ipid_run`` measured (``RUN_DIR/metrics.json``, ``loop``)."""
     path = Path(run_dir) / 'metrics.json'
     if not path.is_file():
         raise ConfigError(f'--loop-from {run_dir}: no metrics.json there (an ipid_run output '
@@ -294,7 +294,7 @@ def _fmt(params: dict[str, float]) -> str:
 
 # ------------------------------------------------------------------ output
 def tuned_yaml(scenario_path: str, params: dict[str, float]) -> str:
-    """The scenario file with ``params`` set in its ``ipid_controller`` section."""
+    """Return the scenario file with ``params`` set in its ``ipid_controller`` section."""
     doc = yaml.safe_load(Path(scenario_path).read_text(encoding='utf-8')) or {}
     key = next((k for k in ('ipid_controller', '/ipid_controller') if k in doc),
                'ipid_controller')
@@ -328,7 +328,7 @@ def _plots(out: Path, evaluated: list, chosen: dict, default_eval: dict, holdout
             'r*', ms=14, label='chosen')
     ax.set_yscale('log')
     ax.set_xlabel('control effort (RMS of xi and omega)')
-    ax.set_ylabel(f'mean {label}, tuning seeds')
+    ax.set_ylabel(f'mean {label}, nominal row, tuning seeds', fontsize=8)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     f.tight_layout()

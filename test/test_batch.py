@@ -178,8 +178,9 @@ def _heap_order(seed: int, loop: LoopModel, ts_ctrl: float, ts_sim: float, durat
 def test_schedule_is_the_event_order_of_the_heap_loop(loop):
     names = {APPLY: 'apply', SAMPLE: 'sample', ARRIVE: 'arrive', TICK: 'tick'}
     s = build_schedule(5, loop, 0.01, 0.01, 3.0)
-    got = [(t, names[k], i) for t, k, i in zip(s.events_t.tolist(), s.events_kind.tolist(),
-                                              s.events_index.tolist())]
+    got = [(t, names[k], i) for t, k, i in zip(s.events_t.tolist(),
+                                               s.events_kind.tolist(),
+                                               s.events_index.tolist())]
     assert got == _heap_order(5, loop, 0.01, 0.01, 3.0)
     draws = np.random.default_rng(5)
     assert np.array_equal(s.noise_draws, np.array([draws.standard_normal(3)

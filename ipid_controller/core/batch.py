@@ -338,9 +338,8 @@ class _Group:
             self.slot_t[iv, slot, i] = t
             self.slot_idx[iv, slot, i] = index
         self.slot_count = (self.slot_kind >= 0).any(axis=2).sum(axis=1).tolist()
-        present = {kd: (self.slot_kind == kd).any(axis=2).tolist() for kd in (APPLY, SAMPLE,
-                                                                                ARRIVE)}
-        self.slot_present = present
+        self.slot_present = {kd: (self.slot_kind == kd).any(axis=2).tolist()
+                             for kd in (APPLY, SAMPLE, ARRIVE)}
         self.slot_all = (self.slot_kind >= 0).all(axis=2).tolist()
 
     # ---------------------------------------------------------------- state
@@ -537,7 +536,7 @@ class _Group:
         return zp, zd, zf, P, theta
 
     def _cov_step(self, P: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """``a @ P @ a.T + q`` of ``AxisObserver._propagate`` for every run and axis."""
+        """Propagate the covariance: ``AxisObserver._propagate`` for every run and axis."""
         hh = h[:, None, None]
         g = 0.5 * h * h
         # a = I + h E01 + h E12 + g E02 (exact: the other terms add zeros)
@@ -653,8 +652,8 @@ class _Group:
             if corr.any():
                 h = stamp - t0
                 v_app = self.H_c[self.ar, jv, 0]
-                th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
-                                                                             math.pi, 0.0)
+                flip = np.where(v_app < 0.0, math.pi, 0.0)
+                th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + flip
                 gain = np.minimum(1.0, self.h_gain * h)
                 th = np.where(corr, th + gain * _wrap(th_vel - th), th)
             self.theta = _wrap(th) if full else np.where(normal, _wrap(th), th)
@@ -764,7 +763,7 @@ class _Group:
         return _mat(c, -vf * s, s, vf * c), _mat(c, s, -s / vf, c / vf), idx, c, s
 
     def _reference(self, t_ref: np.ndarray):
-        """Reference at ``t_ref`` (n,): p, dp, ddp (n, 2) and stationary (n,)."""
+        """Evaluate the reference at ``t_ref`` (n,): p, dp, ddp (n, 2) and stationary (n,)."""
         k = self._k
         if self._ref_from is None and not np.isnan(self.t_start).any():
             # t_start is fixed from now on: evaluate the rest of the run in one call

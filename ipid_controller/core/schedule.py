@@ -46,7 +46,7 @@ class Schedule:
 
 def tick_times(loop: Any, ts_ctrl: float, duration_s: float,
                rng: np.random.Generator) -> np.ndarray:
-    """Controller tick times (the jitter and stall draws come from ``rng``, in tick order)."""
+    """Return the tick times (jitter and stall draws from ``rng``, in tick order)."""
     ticks = []
     t = 0.0
     while t <= duration_s + 1e-9:
