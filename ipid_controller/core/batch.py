@@ -341,6 +341,11 @@ class _Group:
         self.slot_present = {kd: (self.slot_kind == kd).any(axis=2).tolist()
                              for kd in (APPLY, SAMPLE, ARRIVE)}
         self.slot_all = (self.slot_kind >= 0).all(axis=2).tolist()
+        first = self.slot_kind[:, :, :1]
+        self.slot_uniform = np.where((self.slot_kind == first).all(axis=2), first[:, :, 0],
+                                     -1).tolist()
+        self._pos = np.zeros((self.n, 2))
+        self._u = np.zeros((self.n, 2, 1))
 
     # ---------------------------------------------------------------- state
     def _reset_state(self) -> None:
@@ -348,6 +353,7 @@ class _Group:
         self.t_start = np.full(n, np.nan)
         self._need_start = True
         self._qf_static_set = False
+        self._any_timed_out = False
         self.t_prev = np.zeros(n)
         self.last_stamp = np.full(n, -np.inf)
         self.v = np.zeros(n)
@@ -456,35 +462,56 @@ class _Group:
         self.ut = np.where(adv, t, self.ut)
 
     def _events(self, k: int) -> None:
+        """Handle the events before tick ``k`` (after the last tick for ``k = K``), by slot."""
+        ar = self.ar
         for m in range(self.slot_count[k]):
             kind = self.slot_kind[k, m]
             t = self.slot_t[k, m]
             idx = self.slot_idx[k, m]
-            has = None if self.slot_all[k][m] else kind >= 0
-            self._advance(t, has)
-            if self.slot_present[APPLY][k][m]:
-                a = kind == APPLY
-                ic = np.minimum(idx, self.k_max - 1)
-                self.uv = np.where(a, self.cmd_v[self.ar, ic], self.uv)
-                self.uw = np.where(a, self.cmd_w[self.ar, ic], self.uw)
-            if self.slot_present[SAMPLE][k][m]:
-                s = kind == SAMPLE
-                rows, js = self.ar[s], idx[s]
-                pos = np.stack([self.ux[s], self.uy[s]], axis=1)
-                std = self.std[s]
-                if self.any_causal:
-                    self.sum_sq[s] += pos ** 2
-                    self.n_samp[s] += 1.0
-                    power = self.sum_sq[s] / np.maximum(self.n_samp[s], 1.0)[:, None]
-                    cstd = np.sqrt(power / self.snr_factor[s][:, None])
-                    std = np.where(self.causal[s][:, None], cstd, std)
-                z = pos + self.draws[rows, js, :2] * std
-                self.Z[rows, js] = z
-                self.noise_rec[rows, js] = z - pos
-            if self.slot_present[ARRIVE][k][m]:
-                a = kind == ARRIVE
-                self.pend = np.where(a, idx, self.pend)
-                self.pend_t = np.where(a, t, self.pend_t)
+            same = self.slot_uniform[k][m]  # the kind every run has in this slot, or -1
+            self._advance(t, None if same >= 0 or self.slot_all[k][m] else kind >= 0)
+            if same == APPLY:
+                self.uv = self.cmd_v[ar, idx]
+                self.uw = self.cmd_w[ar, idx]
+            elif same == ARRIVE:
+                self.pend = idx
+                self.pend_t = t
+            elif same == SAMPLE:
+                self._sample(ar, idx, None)
+            else:
+                if self.slot_present[APPLY][k][m]:
+                    a = kind == APPLY
+                    ic = np.minimum(idx, self.k_max - 1)
+                    self.uv = np.where(a, self.cmd_v[ar, ic], self.uv)
+                    self.uw = np.where(a, self.cmd_w[ar, ic], self.uw)
+                if self.slot_present[SAMPLE][k][m]:
+                    s = kind == SAMPLE
+                    self._sample(ar[s], idx[s], s)
+                if self.slot_present[ARRIVE][k][m]:
+                    a = kind == ARRIVE
+                    self.pend = np.where(a, idx, self.pend)
+                    self.pend_t = np.where(a, t, self.pend_t)
+
+    def _sample(self, rows: np.ndarray, js: np.ndarray, s: Optional[np.ndarray]) -> None:
+        """``NoiseModel.sample`` of the true position for the runs ``rows`` (mask ``s``)."""
+        if s is None:
+            pos = self._pos
+            pos[:, 0] = self.ux
+            pos[:, 1] = self.uy
+            std = self.std
+            s = slice(None)
+        else:
+            pos = np.stack([self.ux[s], self.uy[s]], axis=1)
+            std = self.std[s]
+        if self.any_causal:
+            self.sum_sq[s] += pos ** 2
+            self.n_samp[s] += 1.0
+            power = self.sum_sq[s] / np.maximum(self.n_samp[s], 1.0)[:, None]
+            cstd = np.sqrt(power / self.snr_factor[s][:, None])
+            std = np.where(self.causal[s][:, None], cstd, std)
+        z = pos + self.draws[rows, js, :2] * std
+        self.Z[rows, js] = z
+        self.noise_rec[rows, js] = z - pos
 
     # ---------------------------------------------------------------- histories
     def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray) -> tuple[list, np.ndarray]:
@@ -568,8 +595,10 @@ class _Group:
         self.dropped += has_m & ~acc
         if not acc.any():
             return
-        self._restart(acc & self.timed_out)
-        self.timed_out &= ~acc
+        if self._any_timed_out:  # restart from this measurement after a timeout
+            self._restart(acc & self.timed_out)
+            self.timed_out &= ~acc
+            self._any_timed_out = bool(self.timed_out.any())
         if self.algebraic:
             self._ingest_algebraic(acc, stamp, y)
             return
@@ -842,7 +871,10 @@ class _Group:
         full = np.count_nonzero(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
             a = _mat(ct, -v_new * st, st, v_new * ct)
-        b = (a @ np.stack([xi, omega], axis=1)[:, :, None])[:, :, 0]
+        u = self._u
+        u[:, 0, 0] = xi
+        u[:, 1, 0] = omega
+        b = (a @ u)[:, :, 0]
         pos = self.h_count + 1
         if full:
             ar = self.ar
@@ -891,6 +923,7 @@ class _Group:
         ref_t = np.zeros((K, n))
         self._ref_from = None
         no_wait = np.zeros(n, dtype=bool)
+        no_pend = np.full(n, -1, dtype=np.int64)
         for k in range(K + 1):
             self._k = k
             self._events(k)
@@ -901,14 +934,16 @@ class _Group:
             has_m = self.pend >= 0
             y = self.Z[ar, np.maximum(self.pend, 0)]
             stamp = self.pend_t
-            self.pend.fill(-1)
+            self.pend = no_pend  # never written in place (it may be a view of slot_idx)
             self.last_meas = np.where(has_m[:, None], y, self.last_meas)
             self._ingest(t_now, has_m, stamp, y)
             dt = (np.minimum(t_now - self.t_prev, 0.2) if k else np.zeros(n))
             self.t_prev = t_now
             waiting = np.isnan(self.t_start) if self._need_start else no_wait
             tout = ~waiting & (t_now - self.last_stamp > self.timeout)
-            self.timed_out |= tout
+            if tout.any():
+                self.timed_out |= tout
+                self._any_timed_out = True
             ctl = ~waiting & ~tout
             full, ok, reset, v, omega, xi, p, dp, f, theta, idx = self._control(t_now, dt, ctl)
             if full:  # every run issued a command: no masks
