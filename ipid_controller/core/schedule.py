@@ -47,6 +47,10 @@ class Schedule:
 def tick_times(loop: Any, ts_ctrl: float, duration_s: float,
                rng: np.random.Generator) -> np.ndarray:
     """Return the tick times (jitter and stall draws from ``rng``, in tick order)."""
+    if not loop.jitter_s and not loop.stall_prob:  # t += period, as np.add.accumulate does it
+        n = int(math.floor((duration_s + 1e-9) / ts_ctrl)) + 3
+        t_all = np.cumsum(np.concatenate([[0.0], np.full(n, ts_ctrl)]))
+        return t_all[t_all <= duration_s + 1e-9]
     ticks = []
     t = 0.0
     while t <= duration_s + 1e-9:
