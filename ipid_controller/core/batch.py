@@ -38,7 +38,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
-from .alpha import _INVERSES, ALPHA_MATRICES
+from .alpha import ALPHA_MATRICES
 from .closed_loop import LoopModel, run_closed_loop, sim_from_params
 from .controller import ControllerConfig
 from .errors import ConfigError
@@ -1026,4 +1026,4 @@ _ALPHA = np.zeros((5, 2, 2))
 _INV = np.zeros((5, 2, 2))
 for _k, _a in ALPHA_MATRICES.items():
     _ALPHA[_k] = _a
-    _INV[_k] = _INVERSES[_k]
+    _INV[_k] = np.linalg.inv(_a)  # as alpha.py computes its inverses
