@@ -258,6 +258,7 @@ class _Group:
             col('observer.q_v')
         self.gate = col('observer.gate_sigma')
         self.any_qv = bool(np.any(self.q_v != 0.0))
+        self.gate2 = self.gate[:, None]
         self._qvals = np.zeros((n, 6))
         self._qvvals = np.zeros((n, 3))
         self.h_gain, self.h_vmin = col('heading.gain'), col('heading.v_min')
@@ -354,6 +355,7 @@ class _Group:
         self._need_start = True
         self._qf_static_set = False
         self._any_timed_out = False
+        self._ne_same = True
         self.t_prev = np.zeros(n)
         self.last_stamp = np.full(n, -np.inf)
         self.v = np.zeros(n)
@@ -425,6 +427,7 @@ class _Group:
         self.obs_t[m] = -np.inf
         self.rejects[m] = 0
         self.ne_n[m] = 0
+        self._ne_same = False
         self.H_t[m, 1:] = np.inf
         self.h_count[m] = 0
         self.lo[m] = 1
@@ -531,18 +534,20 @@ class _Group:
             lo = lo + mv
         self.lo = lo
         pieces = []
-        start = np.where(m, t0, t1)
+        # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
+        start = np.where(m, t0, np.inf)
+        t1m = np.where(m, t1, -np.inf)
         j = lo - 1
         jv = j
         while True:
             t_next = H[ar, j + 1]
-            end = np.minimum(t_next, t1)
-            present = end > start
-            if not present.any():
+            end = np.minimum(t_next, t1m)
+            h = np.fmax(end - start, 0.0)
+            if not (h > 0.0).any():
                 break
-            pieces.append((np.where(present, end - start, 0.0), j))
+            pieces.append((h, j))
             jv = np.where(t_next <= t1, j + 1, jv)
-            start = np.where(present, end, start)
+            start = end  # a run past t1 keeps end = t1 = start: h = 0
             j = np.minimum(j + 1, self.j_cap)  # past a run's last change H_t is inf anyway
         return pieces, jv
 
@@ -610,7 +615,7 @@ class _Group:
             pieces, True, self.theta if self.heading_fused else None)
         s = P[:, :, 0, 0] + self.r
         innov = y - zp
-        fail = (np.abs(innov) > self.gate[:, None] * np.sqrt(s)).any(axis=1)
+        fail = (np.abs(innov) > self.gate2 * np.sqrt(s)).any(axis=1)
         rej = upd & fail
         self.rejects += rej
         reinit = rej & (self.rejects > self.max_rejects)
@@ -661,9 +666,16 @@ class _Group:
                 rows = self.ar[ok]
                 self.ne_seq[rows, self.ne_n[ok]] = y[ok]
                 self.ne_n += ok
-            nn = np.minimum(self.ne_n, self.ne_window)
-            need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
-            if need.any():
+            if full and self._ne_same:  # every run has fused as many samples: one count
+                cnt = int(self.ne_n[0])
+                need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
+                need = ok if need else None
+            else:
+                self._ne_same = bool((self.ne_n == self.ne_n[0]).all())
+                nn = np.minimum(self.ne_n, self.ne_window)
+                need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
+                need = need if need.any() else None
+            if need is not None:
                 for cnt in np.unique(self.ne_n[need]).tolist():
                     sel = need & (self.ne_n == cnt)
                     w = min(cnt, self.ne_window)
