@@ -801,7 +801,8 @@ class _Group:
             return _mat(c, -s, s, c), _mat(c, s, -s, c), idx, c, s
         vmin = self.a_vmin
         vf = np.where(np.abs(v) >= vmin, v, np.where(v >= 0.0, vmin, -vmin))
-        return _mat(c, -vf * s, s, vf * c), _mat(c, s, -s / vf, c / vf), idx, c, s
+        # alpha itself is not needed: the applied input goes through G(theta, v_new)
+        return None, _mat(c, s, -s / vf, c / vf), idx, c, s
 
     def _reference(self, t_ref: np.ndarray):
         """Evaluate the reference at ``t_ref`` (n,): p, dp, ddp (n, 2) and stationary (n,)."""
@@ -947,7 +948,10 @@ class _Group:
             y = self.Z[ar, np.maximum(self.pend, 0)]
             stamp = self.pend_t
             self.pend = no_pend  # never written in place (it may be a view of slot_idx)
-            self.last_meas = np.where(has_m[:, None], y, self.last_meas)
+            if np.count_nonzero(has_m) == n:
+                self.last_meas = y
+            else:
+                self.last_meas = np.where(has_m[:, None], y, self.last_meas)
             self._ingest(t_now, has_m, stamp, y)
             dt = (np.minimum(t_now - self.t_prev, 0.2) if k else np.zeros(n))
             self.t_prev = t_now
@@ -989,7 +993,8 @@ class _Group:
                                                           self.s_wmax) + self.w_bias)
             truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
-            ref_t[k] = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
+            ref_t[k] = (np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
+                        if self._need_start else t_now - self.t_start)
             rec['applied_v'][k] = self.uv
         rec2['ref'] = np.asarray(self.reference.position(ref_t), dtype=float).transpose(1, 2, 0)
         out = []
