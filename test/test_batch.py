@@ -185,3 +185,16 @@ def test_schedule_is_the_event_order_of_the_heap_loop(loop):
     draws = np.random.default_rng(5)
     assert np.array_equal(s.noise_draws, np.array([draws.standard_normal(3)
                                                    for _ in s.sample_t]))
+
+
+def test_run_many_sends_refused_runs_to_the_streaming_loop_and_says_why(monkeypatch):
+    monkeypatch.setattr(batch, 'KNOWN_CONTROLLER', batch.KNOWN_CONTROLLER - {'observer.q_v'})
+    runs = [BatchRun({**TRACK.controller, 'observer.q_v': 0.1}, dict(TRACK.sim), 1),
+            BatchRun(dict(TRACK.controller), dict(TRACK.sim), 2),
+            BatchRun({**TRACK.controller, 'observer.q_v': 0.2}, dict(TRACK.sim), 3)]
+    said = []
+    got = batch.run_many(runs, 2.0, log=said.append)
+    assert said == ['batch engine: controller parameter observer.q_v is not supported away '
+                    'from its default: 2 run(s) on the streaming loop']
+    for r, g in zip(runs, got):
+        assert_same(run_closed_loop(r.controller, r.sim, 2.0, r.seed, r.loop), g, str(r.seed))

@@ -136,7 +136,11 @@ def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
     """Run every run; return their time series in order (the keys of ``run_closed_loop``)."""
     if not duration_s > 0:
         raise ConfigError(f'duration must be > 0, got {duration_s!r}')
-    prepared = [_prepare(r) for r in runs]
+    return _run_prepared(runs, [_prepare(r) for r in runs], duration_s)
+
+
+def _run_prepared(runs: Sequence[BatchRun], prepared: list[_Prepared], duration_s: float
+                  ) -> list[dict[str, np.ndarray]]:
     groups: dict[tuple, list[int]] = {}
     for i, p in enumerate(prepared):
         groups.setdefault(p.key, []).append(i)
@@ -158,22 +162,24 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
     ``log`` (e.g. ``print`` to stderr) is told once per reason why runs fall back to the
     streaming loop. Results come back in the order of ``runs``.
     """
-    fast, slow, reasons = [], [], []
+    if not duration_s > 0:
+        raise ConfigError(f'duration must be > 0, got {duration_s!r}')
+    fast, prepared, slow = [], [], []
+    reasons: dict[str, int] = {}
     for i, r in enumerate(runs):
         try:
-            _prepare(r)
+            prepared.append(_prepare(r))
             fast.append(i)
         except BatchUnsupported as exc:
             slow.append(i)
-            if str(exc) not in reasons:
-                reasons.append(str(exc))
+            reasons[str(exc)] = reasons.get(str(exc), 0) + 1
     if log is not None:
-        for why in reasons:
-            n = len(slow)
-            log(f'{why}: {n} run(s) on the streaming loop')
+        for why, count in reasons.items():
+            log(f'{why}: {count} run(s) on the streaming loop')
     out: list[Optional[dict[str, np.ndarray]]] = [None] * len(runs)
-    for i, res in zip(fast, run_batch([runs[i] for i in fast], duration_s) if fast else []):
-        out[i] = res
+    if fast:
+        for i, res in zip(fast, _run_prepared([runs[i] for i in fast], prepared, duration_s)):
+            out[i] = res
     for i in slow:
         r = runs[i]
         out[i] = run_closed_loop(r.controller, r.sim, duration_s, r.seed, r.loop,
