@@ -198,3 +198,26 @@ def test_run_many_sends_refused_runs_to_the_streaming_loop_and_says_why(monkeypa
                     'from its default: 2 run(s) on the streaming loop']
     for r, g in zip(runs, got):
         assert_same(run_closed_loop(r.controller, r.sim, 2.0, r.seed, r.loop), g, str(r.seed))
+
+
+def test_random_configurations_in_one_call_equal_the_streaming_loop():
+    """Seeded random gains, loop models, faults and presets, mixed in one call (grouped)."""
+    rng = np.random.default_rng(13)
+    presets = [None, None, 'feedback_linearization', 'kanayama', 'paper']
+    runs = []
+    for i in range(14):
+        sc = TRACK if rng.random() < 0.6 else STAB
+        ctrl = {**sc.controller, 'gains.k1': float(rng.uniform(4.0, 200.0)),
+                'gains.k2': float(rng.uniform(2.0, 30.0)),
+                'observer.q_f': float(10.0 ** rng.uniform(-3, 2)),
+                'delay.command_s': float(rng.uniform(0.0, 0.05))}
+        loop = LoopModel(transport_s=float(rng.choice([0.0, 0.003])),
+                         cmd_latency_s=float(rng.choice([0.0, 0.01, 0.025])),
+                         jitter_s=float(rng.choice([0.0, 0.001])),
+                         stall_prob=float(rng.choice([0.0, 0.03])), stall_max_s=0.08,
+                         drop_prob=float(rng.choice([0.0, 0.15])))
+        sim = {**sc.sim, 'fault.v_scale': float(rng.uniform(0.6, 1.4)),
+               'fault.omega_bias': float(rng.uniform(-0.3, 0.3))}
+        runs.append(BatchRun(ctrl, sim, int(rng.integers(0, 1000)), loop,
+                             presets[int(rng.integers(len(presets)))]))
+    check_runs(runs, duration_s=4.0)
