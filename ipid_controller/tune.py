@@ -47,7 +47,7 @@ import math
 from pathlib import Path
 import sys
 import time
-from typing import Any, Optional, Sequence
+from typing import Any, NoReturn, Optional, Sequence
 
 import numpy as np
 import yaml
@@ -68,9 +68,17 @@ POINT_SPACE = {'gains.static_k1': (0.1, 30.0, True), 'gains.static_k2': (0.2, 30
 LOOP_KEYS = tuple(f.name for f in fields(LoopModel))
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one line (``ipid_tune: ...``, exit 2), not usage plus message."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f'{PROG}: {message}', file=sys.stderr)
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the command-line interface."""
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog=PROG, description='Search gains.k1/k2, observer.q_f and delay.command_s (static '
         'gains for a point) of a scenario on the batch engine; write tuned.yaml.')
     p.add_argument('scenario', help='scenario file, e.g. config/paper_tracking.yaml')

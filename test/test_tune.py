@@ -79,6 +79,15 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, extr
     assert not out.exists()
 
 
+def test_a_bad_option_value_is_one_line_too(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        tune.main([TRACK, '--seeds', 'many', '--out', str(tmp_path / 'o')])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'many' in err[0] and err[0].startswith('ipid_tune: '), err
+    assert not (tmp_path / 'o').exists()
+
+
 def test_refuses_a_non_empty_out_without_force(tmp_path, capsys):
     out = tmp_path / 'out'
     out.mkdir()
