@@ -1035,11 +1035,19 @@ class _Group:
         if comp.any():
             vs = np.minimum(np.maximum(v / hd.s, -self.v_max), self.v_max)
             ws = np.minimum(np.maximum((w - hd.x[:, 2]) / hd.x[:, 1], -self.w_max), self.w_max)
-            v = np.where(comp, vs, v)
-            w = np.where(comp, ws, w)
-        rows, pk = self.ar[ok], pos[ok]  # sent.push_xy(t_apply, v, w): the same change times
-        self.H_s[rows, pk, 0] = v[ok]
-        self.H_s[rows, pk, 1] = w[ok]
+            if comp.all():
+                v, w = vs, ws
+            else:
+                v = np.where(comp, vs, v)
+                w = np.where(comp, ws, w)
+        # sent.push_xy(t_apply, v, w): the change times of the other histories
+        if ok.all():
+            self.H_s[self.ar, pos, 0] = v
+            self.H_s[self.ar, pos, 1] = w
+        else:
+            rows, pk = self.ar[ok], pos[ok]
+            self.H_s[rows, pk, 0] = v[ok]
+            self.H_s[rows, pk, 1] = w[ok]
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
@@ -1247,8 +1255,12 @@ class _AdaptiveHeadings:
             f[:, 0, 1] = h * w
             f[:, 0, 2] = h
             pn = f @ self.p @ f.transpose(0, 2, 1) + self.q * h[:, None, None]
-            x[:, 0] = np.where(live, th, x[:, 0])
-            self.p = np.where(live[:, None, None], pn, self.p)
+            if live.all():
+                x[:, 0] = th
+                self.p = pn
+            else:
+                x[:, 0] = np.where(live, th, x[:, 0])
+                self.p = np.where(live[:, None, None], pn, self.p)
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
         if not m.any():
@@ -1266,22 +1278,31 @@ class _AdaptiveHeadings:
         innov = _wrap(z - x[:, 0])
         s = p[:, 0, 0] + std * std
         lost = m & (p[:, 0, 0] > self.lost_var)  # e.g. after turning at rest
-        self._reacquire(lost, z, std)
-        rest = m & ~lost
+        if lost.any():
+            self._reacquire(lost, z, std)
+            rest = m & ~lost
+        else:
+            rest = m
         gate = np.maximum(self.gate_sigma * np.sqrt(s), self.gate_min_rad)
         out = rest & (np.abs(innov) > gate)
         if out.any():  # a reversal, a cusp: skip, unless it persists
             self.outliers += out
             self._reacquire(out & (self.outliers >= self.to_reacquire), z, std)
-        inl = rest & ~out
+            inl = rest & ~out
+        else:
+            inl = rest
         if not inl.any():
             return
+        every = bool(inl.all())  # the usual case: no masks
         self.outliers[inl] = 0
-        self.locked = np.where(inl, np.where(learn, np.minimum(self.locked + 1,
-                                                               self.lock_updates), 0),
-                               self.locked)
+        locked = np.minimum(self.locked + 1, self.lock_updates)
+        if not learn.all():
+            locked = np.where(learn, locked, 0)
+        self.locked = locked if every else np.where(inl, locked, self.locked)
         k = p[:, :, 0] / s[:, None]
-        k[:, 1:] = np.where((self.locked < self.lock_updates)[:, None], 0.0, k[:, 1:])
+        unlocked = self.locked < self.lock_updates
+        if unlocked.any():
+            k[:, 1:] = np.where(unlocked[:, None], 0.0, k[:, 1:])
         xn = x + k * innov[:, None]
         a = np.zeros((self.n, 3, 3))
         a[:, 0, 0] = a[:, 1, 1] = a[:, 2, 2] = 1.0
@@ -1291,8 +1312,11 @@ class _AdaptiveHeadings:
         pn = 0.5 * (pn + pn.transpose(0, 2, 1))
         xn[:, 1] = np.minimum(np.maximum(xn[:, 1], self.g_lo), self.g_hi)
         xn[:, 0] = _wrap(xn[:, 0])
-        self.x = np.where(inl[:, None], xn, x)
-        self.p = np.where(inl[:, None, None], pn, p)
+        if every:
+            self.x, self.p = xn, pn
+        else:
+            self.x = np.where(inl[:, None], xn, x)
+            self.p = np.where(inl[:, None, None], pn, p)
 
     def theta_at(self, pieces: list, w_sent: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
@@ -1303,7 +1327,8 @@ class _AdaptiveHeadings:
         for h, j in pieces:
             w = w_sent[ar, j]
             live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
-            th = np.where(live, th + h * (x[:, 1] * w + x[:, 2]), th)
+            nxt = th + h * (x[:, 1] * w + x[:, 2])
+            th = nxt if live.all() else np.where(live, nxt, th)
         return th
 
     def update(self, m: np.ndarray, stamp: np.ndarray, dp: np.ndarray, v_cmd: np.ndarray,
@@ -1338,10 +1363,15 @@ class _AdaptiveHeadings:
         sv = u & ok_v & (np.abs(v_cmd) > self.v_min)
         if sv.any():
             lam = _exp(-h / self.speed_window_s)
-            self.num = np.where(sv, lam * self.num + h * speed, self.num)
-            self.den = np.where(sv, lam * self.den + h * np.abs(v_cmd), self.den)
-            self.s = np.where(sv, np.minimum(np.maximum(self.num / self.den, self.g_lo),
-                                             self.g_hi), self.s)
+            num = lam * self.num + h * speed
+            den = lam * self.den + h * np.abs(v_cmd)
+            s = np.minimum(np.maximum(num / den, self.g_lo), self.g_hi)
+            if sv.all():
+                self.num, self.den, self.s = num, den, s
+            else:
+                self.num = np.where(sv, num, self.num)
+                self.den = np.where(sv, den, self.den)
+                self.s = np.where(sv, s, self.s)
         bad = u & ~(np.isfinite(self.x).all(axis=1) & np.isfinite(self.p).all(axis=(1, 2)))
         if bad.any():
             th = np.where(np.isfinite(self.x[:, 0]), self.x[:, 0], self.theta0)
