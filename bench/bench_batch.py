@@ -8,7 +8,7 @@ second, their ratio, the largest absolute difference of v, omega and the true po
 two over all runs and ticks, and both mean RMSEs. Prints the table and writes it to
 bench/results/batch.md.
 
-Usage: python bench/bench_batch.py [--seeds N] [--out bench/results]
+Usage: python bench/bench_batch.py [--seeds N] [--many N] [--out bench/results]
 """
 from __future__ import annotations
 
@@ -17,22 +17,30 @@ from pathlib import Path
 import sys
 import time
 
-from ipid_controller.core.batch import BatchRun, run_batch
-from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop
+from ipid_controller.core.batch import BatchRun, run_batch, stream_run
+from ipid_controller.core.closed_loop import LoopModel, metrics
 from ipid_controller.core.scenario import load_scenario
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 # (label, scenario file, preset, sim overrides, loop model, controller overrides)
 CASES = (
-    ('tracking, default', 'paper_tracking.yaml', None, {}, LoopModel(), {}),
+    ('tracking, default (adaptive heading)', 'paper_tracking.yaml', None, {}, LoopModel(), {}),
+    ('tracking, default, old fused heading', 'paper_tracking.yaml', None, {}, LoopModel(),
+     {'heading.mode': 'fused'}),
     ('tracking, Kanayama', 'paper_tracking.yaml', 'kanayama', {}, LoopModel(), {}),
+    ('tracking, paper (algebraic estimators)', 'paper_tracking.yaml', 'paper', {},
+     LoopModel(), {}),
     ('stabilisation, default, 10 ms latency', 'paper_stabilization.yaml', None, {},
      LoopModel(cmd_latency_s=0.01), {}),
     ('tracking, jitter 2 ms + 1 % stalls', 'paper_tracking.yaml', None, {},
      LoopModel(jitter_s=0.002, stall_prob=0.01, stall_max_s=0.1), {}),
+    ('tracking, 5 ms transport (sample stamps) + 20 ms latency', 'paper_tracking.yaml', None,
+     {}, LoopModel(transport_s=0.005, cmd_latency_s=0.02), {}),
     ('tracking, robot does 70 % of omega', 'paper_tracking.yaml', None,
      {'fault.omega_scale': 0.7}, LoopModel(), {}),
+    ('tracking, actuator lag 50 ms', 'paper_tracking.yaml', None, {'fault.lag_s': 0.05},
+     LoopModel(), {}),
 )
 
 
@@ -40,6 +48,8 @@ def main(argv=None) -> int:
     """Run every case both ways, print and write the table."""
     p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     p.add_argument('--seeds', type=int, default=40)
+    p.add_argument('--many', type=int, default=200,
+                   help='also time the default case with this many runs in one call (0: no)')
     p.add_argument('--out', default=str(ROOT / 'bench' / 'results'))
     args = p.parse_args(argv)
     lines = ['| case | runs | streaming (sim s / CPU s) | batch (sim s / CPU s) | speed-up | '
@@ -52,8 +62,7 @@ def main(argv=None) -> int:
                 for seed in range(1, args.seeds + 1)]
         simulated = args.seeds * sc.duration_s
         t0 = time.process_time()
-        stream = [run_closed_loop(r.controller, r.sim, sc.duration_s, r.seed, r.loop,
-                                  preset=r.preset) for r in runs]
+        stream = [stream_run(r, sc.duration_s) for r in runs]
         t_stream = time.process_time() - t0
         t0 = time.process_time()
         got = run_batch(runs, sc.duration_s)
@@ -66,9 +75,21 @@ def main(argv=None) -> int:
                      f'{simulated / t_batch:.0f} | {t_stream / t_batch:.1f} | {diff:.2g} | '
                      f'{rm_s:.6f} | {rm_b:.6f} |')
         print(lines[-1], file=sys.stderr)
+    many = ''
+    if args.many:
+        sc = load_scenario(ROOT / 'config' / 'paper_tracking.yaml')
+        runs = [BatchRun(dict(sc.controller), dict(sc.sim), seed)
+                for seed in range(1, args.many + 1)]
+        t0 = time.process_time()
+        run_batch(runs, sc.duration_s)
+        t_many = time.process_time() - t0
+        many = (f'\n{args.many} runs of the default tracking case in one call: '
+                f'{args.many * sc.duration_s / t_many:.0f} simulated s per CPU s '
+                f'({t_many:.1f} CPU s).\n')
+        print(many, file=sys.stderr)
     text = (f'Batch engine against the streaming loop, {args.seeds} seeds of 20 s per case, '
             'CPU time of this process (`python bench/bench_batch.py --seeds '
-            f'{args.seeds}`).\n\n' + '\n'.join(lines) + '\n')
+            f'{args.seeds}`).\n\n' + '\n'.join(lines) + '\n' + many)
     print(text)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -215,6 +215,19 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
     return out  # type: ignore[return-value]
 
 
+def _any(m: np.ndarray) -> bool:
+    """``m.any()`` of a boolean array (``count_nonzero`` is the cheaper call)."""
+    return _count(m) > 0
+
+
+def _all(m: np.ndarray) -> bool:
+    """``m.all()`` of a boolean array."""
+    return _count(m) == m.size
+
+
+_count = np.count_nonzero
+
+
 def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``math.atan2`` per element (numpy's arctan2 differs from it in the last bit)."""
     return np.array(list(map(math.atan2, y.tolist(), x.tolist())))
@@ -230,7 +243,7 @@ def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
     h = np.hypot(x, y)
     out = h > limit
     near = np.abs(h - limit) <= 1e-12 * np.maximum(limit, 1e-300)
-    if near.any():
+    if _any(near):
         out[near] = _hypot(x[near], y[near]) > limit[near]
     return out
 
@@ -313,7 +326,7 @@ class _Group:
         self.w_bias = scol('fault.omega_bias')
         self.lag = scol('fault.lag_s')
         self.lagged = self.lag > 0.0
-        self.any_lag = bool(self.lagged.any())
+        self.any_lag = bool(_any(self.lagged))
         obs = AxisObserver()
         self.max_rejects = obs.max_rejects
         ne = NoiseEstimator()
@@ -336,7 +349,7 @@ class _Group:
         self.std = std
         self.theta_std = np.array([0.0 if p.noise is None else float(p.noise.theta_std)
                                    for p in prep])
-        self.any_causal = bool(self.causal.any())
+        self.any_causal = bool(_any(self.causal))
         self.on_arrival = np.array([p.on_arrival for p in prep])
         # schedules
         scheds = [build_schedule(r.seed, r.loop, 1.0 / p.config.values['rate_hz'],
@@ -395,6 +408,7 @@ class _Group:
         self.slot_uniform = np.where((self.slot_kind == first).all(axis=2), first[:, :, 0],
                                      -1).tolist()
         self._pos = np.zeros((self.n, 2))
+        self._b = np.zeros((self.n, 2))
 
     # ---------------------------------------------------------------- state
     def _reset_state(self) -> None:
@@ -415,7 +429,8 @@ class _Group:
         self.zp = np.zeros((n, 2))
         self.zd = np.zeros((n, 2))
         self.zf = np.zeros((n, 2))
-        self.P = np.zeros((6, n, 2))  # covariance entries P00 P01 P02 P11 P12 P22 per axis
+        # covariance entries P00 P01 P02 P11 P12 P22, each (n, 2): run, axis
+        self.P = tuple(np.zeros((n, 2)) for _ in range(6))
         self.obs_t = np.full(n, -np.inf)
         self.init = np.zeros(n, dtype=bool)
         self.rejects = np.zeros(n, dtype=np.int64)
@@ -469,13 +484,13 @@ class _Group:
 
     def _restart(self, m: np.ndarray) -> None:
         """``Controller._restart_estimators`` for the runs in mask ``m``."""
-        if not m.any():
+        if not _any(m):
             return
         self.init[m] = False
         self.zp[m] = 0.0
         self.zd[m] = 0.0
         self.zf[m] = 0.0
-        self.P[:, m] = 0.0
+        self.P = tuple(np.where(m[:, None], 0.0, e) for e in self.P)
         self.obs_t[m] = -np.inf
         self.rejects[m] = 0
         self.ne_n[m] = 0
@@ -502,11 +517,11 @@ class _Group:
     def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
         dt = t - self.ut
         adv = dt > 0.0 if m is None else m & (dt > 0.0)
-        if not adv.any():
+        if not _any(adv):
             return
         if self.any_lag:
             lagged = adv & self.lagged
-            if lagged.any():
+            if _any(lagged):
                 self._advance_lagged(dt, lagged)
             adv = adv & ~self.lagged
             self.ut = np.where(lagged, t, self.ut)
@@ -620,7 +635,7 @@ class _Group:
         lo = self.lo
         while True:
             mv = m & (H[ar, lo] <= t0)
-            if not mv.any():
+            if not _any(mv):
                 break
             lo = lo + mv
         self.lo = lo
@@ -687,8 +702,8 @@ class _Group:
         m01 = a01 + hc * a11 + c * a12
         m00 = a00 + hc * a01 + c * a02
         m11 = a11 + hc * a12
-        return np.stack((m00 + hc * m01 + c * m02 + q00, m01 + hc * m02 + q01, m02 + q02,
-                         m11 + hc * m12 + q11, m12 + q12, a22 + q22))
+        return (m00 + hc * m01 + c * m02 + q00, m01 + hc * m02 + q01, m02 + q02,
+                m11 + hc * m12 + q11, m12 + q12, a22 + q22)
 
     # ---------------------------------------------------------------- step
     def _ingest(self, t_now: np.ndarray, has_m: np.ndarray, stamp: np.ndarray,
@@ -697,12 +712,12 @@ class _Group:
         # comparison with NaN is False, so this is finite, within the limit and later
         acc = has_m & (np.abs(y) <= self.lim2).all(axis=1) & (stamp > self.last_stamp)
         self.dropped += has_m & ~acc
-        if not acc.any():
+        if not _any(acc):
             return
         if self._any_timed_out:  # restart from this measurement after a timeout
             self._restart(acc & self.timed_out)
             self.timed_out &= ~acc
-            self._any_timed_out = bool(self.timed_out.any())
+            self._any_timed_out = bool(_any(self.timed_out))
         if self.algebraic:
             self._ingest_algebraic(acc, stamp, y, th_m)
             return
@@ -724,8 +739,8 @@ class _Group:
         if n_good:
             a00, a01, a02, a11, a12, a22 = P
             k0, k1, k2 = a00 / s, a01 / s, a02 / s  # (n, axis) each
-            pn = np.stack((a00 - k0 * a00, a01 - k0 * a01, a02 - k0 * a02,
-                           a11 - k1 * a01, a12 - k1 * a02, a22 - k2 * a02))
+            pn = (a00 - k0 * a00, a01 - k0 * a01, a02 - k0 * a02,
+                  a11 - k1 * a01, a12 - k1 * a02, a22 - k2 * a02)
             if full:
                 self.zp = zp + k0 * innov
                 self.zd = zd + k1 * innov
@@ -736,18 +751,15 @@ class _Group:
                 self.zp = np.where(g, zp + k0 * innov, self.zp)
                 self.zd = np.where(g, zd + k1 * innov, self.zd)
                 self.zf = np.where(g, zf + k2 * innov, self.zf)
-                self.P = np.where(good[None, :, None], pn, self.P)
+                self.P = tuple(np.where(g, e, o) for e, o in zip(pn, self.P))
         fresh = init_m | reinit
-        if not full and fresh.any():
+        if not full and _any(fresh):
             f2 = fresh[:, None]
             self.zp = np.where(f2, y, self.zp)
             self.zd = np.where(f2, 0.0, self.zd)
             self.zf = np.where(f2, 0.0, self.zf)
-            p0 = np.zeros((6, self.n, 2))
-            p0[0] = self.r
-            p0[3] = 0.05 ** 2
-            p0[5] = 4.0
-            self.P = np.where(fresh[None, :, None], p0, self.P)
+            p0 = (self.r, 0.0, 0.0, 0.05 ** 2, 0.0, 4.0)
+            self.P = tuple(np.where(f2, e, o) for e, o in zip(p0, self.P))
             self.init |= fresh
         if full:
             ok = good
@@ -758,7 +770,7 @@ class _Group:
             self.obs_t = np.where(ok, stamp, self.obs_t)
             self.rejects = np.where(ok, 0, self.rejects)
             self.dropped += acc & ~ok
-        if self.noise_auto and (full or ok.any()):
+        if self.noise_auto and (full or _any(ok)):
             if full:
                 self.ne_seq[self.ar, self.ne_n] = y
                 self.ne_n += 1
@@ -774,7 +786,7 @@ class _Group:
                 self._ne_same = bool((self.ne_n == self.ne_n[0]).all())
                 nn = np.minimum(self.ne_n, self.ne_window)
                 need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
-                need = need if need.any() else None
+                need = need if _any(need) else None
             if need is not None:
                 for cnt in np.unique(self.ne_n[need]).tolist():
                     sel = need & (self.ne_n == cnt)
@@ -790,7 +802,7 @@ class _Group:
             normal = good | reinit  # the heading had a time: integrate, then correct
             th = theta_int if full else np.where(normal, theta_int, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
-            if corr.any():
+            if _any(corr):
                 h = stamp - t0
                 v_app = self.H_c[self.ar, jv, 0]
                 flip = np.where(v_app < 0.0, math.pi, 0.0)
@@ -829,7 +841,7 @@ class _Group:
         t_last = self.rs_t0 + self.rs_index * ts
         moved = first | later
         kf = np.maximum(k, 1).astype(float)
-        for g in range(int(m.max()) if moved.any() else 0):
+        for g in range(int(m.max()) if _any(moved) else 0):
             sel = moved & (g < m)
             rows = ar[sel]
             # grid sample g of m (oldest first): the last sample itself for the newest
@@ -842,14 +854,14 @@ class _Group:
             j = self.h_count[sel].copy()
             while True:
                 back = self.H_t[rows, j] > tg
-                if not back.any():
+                if not _any(back):
                     break
                 j -= back
             b = self.H_b[rows, j]
             # DifferentiatorBank.update (one order, two channels) on the ring window
             n1 = self.alg_n1
             fresh = self.w_count[rows] == 0
-            if fresh.any():
+            if _any(fresh):
                 self.w_off[rows[fresh]] = sample[fresh]
                 self.w_buf[rows[fresh]] = 0.0
             val = sample - self.w_off[rows]
@@ -864,7 +876,7 @@ class _Group:
             # AlgebraicFEstimator.update
             n2 = self.alg_n2
             pad = self.f_count[rows] == 0
-            if pad.any():
+            if _any(pad):
                 self.f_y[rows[pad]] = sample[pad][:, None, :]
             fi = self.f_i[rows]
             self.f_y[rows, fi] = sample
@@ -891,7 +903,7 @@ class _Group:
             _zp, _zd, _zf, _P, th = self._propagate(pieces, False, self.theta)
             th = np.where(normal, th, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
-            if corr.any():
+            if _any(corr):
                 v_app = self.H_c[ar, jv, 0]
                 th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
                                                                          math.pi, 0.0)
@@ -952,7 +964,7 @@ class _Group:
         elif not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
         rp, rdp, rddp, static = self._reference(t_ref)
-        any_static = bool(static.any())
+        any_static = bool(_any(static))
         d = p - rp
         if any_static or self._qf_static_set:
             self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f),
@@ -963,7 +975,7 @@ class _Group:
             hold = np.where(~static, False,
                             np.where(self.holding, ~(err > self.hold_out), err < self.hold_in))
             self.holding = np.where(ctl, hold, self.holding)
-            any_hold = bool(hold.any())
+            any_hold = bool(_any(hold))
         else:  # not static: no hold
             self.holding &= ~ctl
             hold = self.holding
@@ -1004,8 +1016,9 @@ class _Group:
         full = np.count_nonzero(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
             a = _mat(ct, -v_new * st, st, v_new * ct)
-        b = np.stack((a[:, 0, 0] * xi + a[:, 0, 1] * omega, a[:, 1, 0] * xi + a[:, 1, 1] * omega),
-                     axis=1)
+        b = self._b
+        b[:, 0] = a[:, 0, 0] * xi + a[:, 0, 1] * omega
+        b[:, 1] = a[:, 1, 0] * xi + a[:, 1, 1] * omega
         pos = self.h_count + 1
         if full:
             ar = self.ar
@@ -1032,16 +1045,16 @@ class _Group:
         """``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving."""
         hd = self.hd
         comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
-        if comp.any():
+        if _any(comp):
             vs = np.minimum(np.maximum(v / hd.s, -self.v_max), self.v_max)
             ws = np.minimum(np.maximum((w - hd.x[:, 2]) / hd.x[:, 1], -self.w_max), self.w_max)
-            if comp.all():
+            if _all(comp):
                 v, w = vs, ws
             else:
                 v = np.where(comp, vs, v)
                 w = np.where(comp, ws, w)
         # sent.push_xy(t_apply, v, w): the change times of the other histories
-        if ok.all():
+        if _all(ok):
             self.H_s[self.ar, pos, 0] = v
             self.H_s[self.ar, pos, 1] = w
         else:
@@ -1102,7 +1115,7 @@ class _Group:
             self.t_prev = t_now
             waiting = np.isnan(self.t_start) if self._need_start else no_wait
             tout = ~waiting & (t_now - self.last_stamp > self.timeout)
-            if tout.any():
+            if _any(tout):
                 self.timed_out |= tout
                 self._any_timed_out = True
             ctl = ~waiting & ~tout
@@ -1246,7 +1259,7 @@ class _AdaptiveHeadings:
         for h, j in pieces:
             w = w_sent[ar, j]
             live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
-            if not live.any():
+            if not _any(live):
                 continue
             x = self.x
             th = x[:, 0] + h * (x[:, 1] * w + x[:, 2])
@@ -1255,7 +1268,7 @@ class _AdaptiveHeadings:
             f[:, 0, 1] = h * w
             f[:, 0, 2] = h
             pn = f @ self.p @ f.transpose(0, 2, 1) + self.q * h[:, None, None]
-            if live.all():
+            if _all(live):
                 x[:, 0] = th
                 self.p = pn
             else:
@@ -1263,7 +1276,7 @@ class _AdaptiveHeadings:
                 self.p = np.where(live[:, None, None], pn, self.p)
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
-        if not m.any():
+        if not _any(m):
             return
         self.x[m, 0] = _wrap(z[m])
         self.p[m, 0, :] = 0.0
@@ -1278,30 +1291,30 @@ class _AdaptiveHeadings:
         innov = _wrap(z - x[:, 0])
         s = p[:, 0, 0] + std * std
         lost = m & (p[:, 0, 0] > self.lost_var)  # e.g. after turning at rest
-        if lost.any():
+        if _any(lost):
             self._reacquire(lost, z, std)
             rest = m & ~lost
         else:
             rest = m
         gate = np.maximum(self.gate_sigma * np.sqrt(s), self.gate_min_rad)
         out = rest & (np.abs(innov) > gate)
-        if out.any():  # a reversal, a cusp: skip, unless it persists
+        if _any(out):  # a reversal, a cusp: skip, unless it persists
             self.outliers += out
             self._reacquire(out & (self.outliers >= self.to_reacquire), z, std)
             inl = rest & ~out
         else:
             inl = rest
-        if not inl.any():
+        if not _any(inl):
             return
-        every = bool(inl.all())  # the usual case: no masks
+        every = bool(_all(inl))  # the usual case: no masks
         self.outliers[inl] = 0
         locked = np.minimum(self.locked + 1, self.lock_updates)
-        if not learn.all():
+        if not _all(learn):
             locked = np.where(learn, locked, 0)
         self.locked = locked if every else np.where(inl, locked, self.locked)
         k = p[:, :, 0] / s[:, None]
         unlocked = self.locked < self.lock_updates
-        if unlocked.any():
+        if _any(unlocked):
             k[:, 1:] = np.where(unlocked[:, None], 0.0, k[:, 1:])
         xn = x + k * innov[:, None]
         a = np.zeros((self.n, 3, 3))
@@ -1328,7 +1341,7 @@ class _AdaptiveHeadings:
             w = w_sent[ar, j]
             live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
             nxt = th + h * (x[:, 1] * w + x[:, 2])
-            th = nxt if live.all() else np.where(live, nxt, th)
+            th = nxt if _all(live) else np.where(live, nxt, th)
         return th
 
     def update(self, m: np.ndarray, stamp: np.ndarray, dp: np.ndarray, v_cmd: np.ndarray,
@@ -1337,43 +1350,43 @@ class _AdaptiveHeadings:
         """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
         m = m & np.isfinite(stamp)
         first = m & (self.t == -np.inf)
-        if first.any():
+        if _any(first):
             self.t = np.where(first, stamp, self.t)
             if theta_measured is not None:
                 fin = first & np.isfinite(theta_measured)
                 self.x[fin, 0] = _wrap(theta_measured[fin])
         h = stamp - self.t
         u = m & ~first & (h > 0.0)
-        if not u.any():
+        if not _any(u):
             return
         self._predict(pieces, w_sent, u)
         self.t = np.where(u, stamp, self.t)
         speed = _hypot(dp[:, 0], dp[:, 1])
         ok_v = np.isfinite(speed) & np.isfinite(v_cmd)
         cv = u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
-        if cv.any():
+        if _any(cv):
             z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
             w = np.where(np.isfinite(omega_cmd), self.x[:, 1] * omega_cmd + self.x[:, 2], 0.0)
             std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
             self._correct(cv, z, std, speed > self.v_learn)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
-            if cm.any():
+            if _any(cm):
                 self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool))
         sv = u & ok_v & (np.abs(v_cmd) > self.v_min)
-        if sv.any():
+        if _any(sv):
             lam = _exp(-h / self.speed_window_s)
             num = lam * self.num + h * speed
             den = lam * self.den + h * np.abs(v_cmd)
             s = np.minimum(np.maximum(num / den, self.g_lo), self.g_hi)
-            if sv.all():
+            if _all(sv):
                 self.num, self.den, self.s = num, den, s
             else:
                 self.num = np.where(sv, num, self.num)
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
         bad = u & ~(np.isfinite(self.x).all(axis=1) & np.isfinite(self.p).all(axis=(1, 2)))
-        if bad.any():
+        if _any(bad):
             th = np.where(np.isfinite(self.x[:, 0]), self.x[:, 0], self.theta0)
             self.reset(bad, th)
             self.t = np.where(bad, stamp, self.t)
