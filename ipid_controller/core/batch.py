@@ -147,6 +147,7 @@ def _prepare(run: BatchRun) -> _Prepared:
     key = tuple(c[k] for k in STRUCTURE) + (ref_key,)
     if c['estimator.type'] == 'algebraic':  # the window lengths set the array shapes
         key += tuple(c[k] for k in ALGEBRAIC_DESIGN)
+    key += (sp['fault.lag_s'] > 0.0,)  # lagged runs sub-step their pose: a group of their own
     return _Prepared(config=config, sim=sp, noise=noise, key=key, on_arrival=on_arrival)
 
 
