@@ -18,17 +18,23 @@ between two ticks (command applied, sample, arrival) come from ``schedule.build_
 the function the streaming loop uses too, and are handled slot by slot in the same order.
 
 Both estimators are vectorised: the observer (Kalman filter with delay prediction, innovation
-gate and restart, the median-based noise-variance estimate) and the paper's algebraic chain
-(stamped resampling onto the grid, the Jacobi differentiator window, eq. (19)); the products
-the streaming code does with ``@`` are done with stacked ``@`` (the same BLAS kernel per item),
-so the batch runs have so far come out bit-identical to the streaming ones.
+gate and restart, the median-based noise-variance estimate), written out entry by entry in the
+order of the scalar ``AxisObserver``, and the paper's algebraic chain (stamped resampling onto
+the grid, the Jacobi differentiator window, eq. (19)). The three heading modes: ``velocity``,
+``fused`` and ``adaptive`` (``_AdaptiveHeadings`` mirrors ``heading.AdaptiveHeading`` method
+by method, its ``@`` products as stacked ``@``, the same BLAS kernel per run; with the
+controller's compensation ``v / s``, ``(omega - b) / g`` and the ``sent`` history, and
+``heading.use_measured``). The simulator's faults, actuator lag included (the sub-steps of
+``Unicycle._advance_lagged``). A measurement is stamped with its sample or its arrival time
+as ``run_closed_loop`` stamps it. So far the batch runs have come out bit-identical to the
+streaming ones. When ``heading.py`` or the step changes, mirror it here: ``test_batch.py``
+compares both engines run by run.
 
 Refused (``BatchUnsupported``, a ``ConfigError``; ``run_many`` then runs those runs on
-``run_closed_loop`` and says why): heading modes other than ``velocity`` and ``fused``, any
-controller or simulator parameter this engine does not know set away from its default (a
-feature added after it, e.g. a new heading estimator or actuator lag), and ``delay.command_s +
-timeouts.measurement_s`` reaching the input history's horizon (2 s, where its pruning would
-show).
+``run_closed_loop`` and says why): an injected reference (``BatchRun.reference``) or one
+awaiting a path, any controller or simulator parameter this engine does not know set away
+from its default (a feature added after it), and ``delay.command_s + timeouts.measurement_s``
+reaching the input history's horizon (2 s, where its pruning would show).
 """
 from __future__ import annotations
 
