@@ -90,6 +90,9 @@ def test_fault_rows_equal_the_streaming_loop_in_one_batch():
     # the lag rows: the robot's v trails the command (the lagged integration was used)
     lag = streams[9]
     assert np.max(np.abs(lag['applied_v'][1:] - lag['v'][:-1])) > 0.01
+    # the adaptive heading went through gate rejections, timeouts and restarts (lag 100 ms)
+    lag100 = streams[10]
+    assert int(lag100['dropped']) > 25 and 'timeout' in set(lag100['status'].tolist())
 
 
 def test_default_runs_go_through_the_batch_engine():
@@ -233,10 +236,16 @@ def test_run_many_sends_refused_runs_to_the_streaming_loop_and_says_why(monkeypa
     runs = [BatchRun({**TRACK.controller, 'observer.q_v': 0.1}, dict(TRACK.sim), 1),
             BatchRun(dict(TRACK.controller), dict(TRACK.sim), 2),
             BatchRun({**TRACK.controller, 'observer.q_v': 0.2}, dict(TRACK.sim), 3)]
-    said = []
-    got = batch.run_many(runs, 2.0, log=said.append)
+    said, mapped = [], []
+
+    def map_fn(fn, jobs):  # what a Pool's map gets: only the refused runs
+        mapped.extend(job[0].seed for job in jobs)
+        return [fn(job) for job in jobs]
+
+    got = batch.run_many(runs, 2.0, log=said.append, map_fn=map_fn)
     assert said == ['batch engine: controller parameter observer.q_v is not supported away '
                     'from its default: 2 run(s) on the streaming loop']
+    assert mapped == [1, 3]
     for r, g in zip(runs, got):
         assert_same(run_closed_loop(r.controller, r.sim, 2.0, r.seed, r.loop), g, str(r.seed))
 
