@@ -20,7 +20,8 @@ from pathlib import Path
 import sys
 import time
 
-from ipid_controller.core.closed_loop import LoopModel, metrics, run_closed_loop
+from ipid_controller.core.batch import BatchRun, run_many
+from ipid_controller.core.closed_loop import LoopModel, metrics
 from ipid_controller.core.scenario import load_scenario
 import numpy as np
 
@@ -73,24 +74,23 @@ def _scenario(name: str):
     return _CACHE[name]
 
 
-def run_one(job: tuple) -> tuple:
-    """One run: ``(scenario, fault index, controller index, seed)`` -> (job, metrics)."""
+def batch_run(job: tuple) -> BatchRun:
+    """One run: ``(scenario, fault index, controller index, seed)`` as a ``BatchRun``."""
     scen, i, j, seed = job
     sc = _scenario(scen)
     _label, sim_over, loop, ctrl_over = FAULTS[i]
     _name, preset, col_over = CONTROLLERS[j]
     # told the latency unless the row says otherwise (the paper's preset sets its own 0)
     ctrl = {**sc.controller, 'delay.command_s': loop.cmd_latency_s, **col_over, **ctrl_over}
-    res = run_closed_loop(ctrl, {**sc.sim, **sim_over}, sc.duration_s, seed, loop,
-                          preset=preset)
-    return job, metrics(res, sc.steady_from_s)
+    return BatchRun(ctrl, {**sc.sim, **sim_over}, seed, loop, preset)
 
 
 def main(argv=None) -> int:
     """Run every fault for every controller, print and write the tables."""
     p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     p.add_argument('--seeds', type=int, default=10)
-    p.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
+    p.add_argument('--jobs', type=int, default=1,
+                   help='worker processes for the runs the batch engine refuses (default 1)')
     p.add_argument('--rows', nargs='*', default=None,
                    help='only the faults whose label contains one of these')
     p.add_argument('--out', default=str(ROOT / 'bench' / 'results'))
@@ -104,19 +104,22 @@ def main(argv=None) -> int:
             for j in range(len(CONTROLLERS)) for seed in range(1, args.seeds + 1)]
     t0, c0 = time.monotonic(), time.process_time()
     res: dict = {}
-    if args.jobs > 1:
-        with multiprocessing.Pool(args.jobs) as pool:
-            for n, (job, m) in enumerate(pool.imap_unordered(run_one, jobs, chunksize=4)):
-                res[job] = m
-                if (n + 1) % 50 == 0:
-                    print(f'{n + 1}/{len(jobs)} runs ({time.monotonic() - t0:.0f} s)',
-                          file=sys.stderr)
-    else:
-        for n, job in enumerate(jobs):
-            res[job] = run_one(job)[1]
-            if (n + 1) % 50 == 0:
-                print(f'{n + 1}/{len(jobs)} runs ({time.monotonic() - t0:.0f} s)',
-                      file=sys.stderr)
+    # every run of a scenario at once on the batch engine (vectorised over runs); runs it
+    # refuses go through the streaming loop, in --jobs worker processes if asked
+    pool = multiprocessing.Pool(args.jobs) if args.jobs > 1 else None
+    try:
+        for scen in SCENARIOS:
+            mine = [job for job in jobs if job[0] == scen]
+            sc = _scenario(scen)
+            results = run_many([batch_run(job) for job in mine], sc.duration_s,
+                               log=lambda why: print(why, file=sys.stderr),
+                               map_fn=pool.map if pool is not None else None)
+            for job, r in zip(mine, results):
+                res[job] = metrics(r, sc.steady_from_s)
+            print(f'{scen}: {len(mine)} runs ({time.monotonic() - t0:.0f} s)', file=sys.stderr)
+    finally:
+        if pool is not None:
+            pool.close()
     seeds = range(1, args.seeds + 1)
 
     def cell(scen, i, j, key):

@@ -17,7 +17,8 @@ import sys
 import time
 from typing import Optional
 
-from .core.closed_loop import LoopModel, metrics, run_closed_loop, summarize
+from .core.batch import BatchRun, run_many
+from .core.closed_loop import LoopModel, metrics, summarize
 from .core.controller import PRESETS
 from .core.errors import ConfigError
 from .core.params import MAX_DURATION_S, MAX_SEED
@@ -40,9 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('scenario', help='scenario file, e.g. config/paper_tracking.yaml')
     p.add_argument('--seeds', type=int, default=1,
                    help=f'number of seeds (default 1, at most {MAX_SEEDS})')
-    p.add_argument('--seed', type=int, default=None,
-                   help='first seed, >= 0 (default: the scenario ipid_offline.seed, else '
-                   'sim_unicycle noise.seed, else 0)')
+    p.add_argument('--first-seed', '--seed', dest='seed', type=int, default=None,
+                   metavar='S', help='first seed, >= 0: runs seeds S .. S+N-1 (default: the '
+                   'scenario ipid_offline.seed, else sim_unicycle noise.seed, else 0)')
     p.add_argument('--duration', type=float, default=None,
                    help='run length in s, at most 3600 (default: the scenario duration_s, '
                    'else 20)')
@@ -160,10 +161,12 @@ def _run(args: argparse.Namespace) -> int:
     check_output_dir(out, args.force)
     runs = []
     t0 = time.monotonic()
-    for k in range(args.seeds):
+    # every seed at once on the batch engine where it supports the configuration
+    results = run_many([BatchRun(setup.flat, sc.sim, first + k, loop_model,
+                                 stamp_on_arrival=on_arrival) for k in range(args.seeds)],
+                       duration, log=lambda why: print(f'{PROG}: {why}', file=sys.stderr))
+    for k, res in enumerate(results):
         seed = first + k
-        res = run_closed_loop(setup.flat, sc.sim, duration, seed, loop_model,
-                              stamp_on_arrival=on_arrival)
         m = {'seed': seed, **metrics(res, steady)}
         runs.append(m)
         print(f'[{k + 1}/{args.seeds}] seed {seed}: rmse {m["rmse_m"]:.4f} m, final error '

@@ -1,0 +1,1399 @@
+"""
+Batch engine: the offline closed loop for many runs at once, vectorised over runs.
+
+``run_batch(runs, duration_s)`` returns, for every ``BatchRun`` (controller and simulator
+parameters, seed, ``LoopModel``, preset), the same time series as ``run_closed_loop`` of that
+run, within float rounding (the tests hold every series to 1e-9 of the streaming loop). Runs
+may differ in any value (seeds, gains, ``observer.q_f``, delays, loop model, fault scales,
+limits); runs that differ in structure (law, alpha or heading mode, use of F, goal hold,
+automatic noise estimate, reference) are split into groups, each group run vectorised.
+
+How: each state quantity of the streaming ``Controller`` (observer state and covariance,
+heading, v, goal hold, input histories, noise-variance window, timeout and restart flags) and
+of the ``Unicycle`` is an array over runs, and each tick applies the streaming step's
+arithmetic to all runs at once, with masks where the step branches (waiting, timeout,
+measurement rejected by the gate or invalid, observer restart after ``max_rejects``,
+restart after a non-finite command, goal hold in and out, static reference gains). The events
+between two ticks (command applied, sample, arrival) come from ``schedule.build_schedule``,
+the function the streaming loop uses too, and are handled slot by slot in the same order.
+
+Both estimators are vectorised: the observer (Kalman filter with delay prediction, innovation
+gate and restart, the median-based noise-variance estimate), written out entry by entry in the
+order of the scalar ``AxisObserver``, and the paper's algebraic chain (stamped resampling onto
+the grid, the Jacobi differentiator window, eq. (19)). The three heading modes: ``velocity``,
+``fused`` and ``adaptive`` (``_AdaptiveHeadings`` mirrors ``heading.AdaptiveHeading`` method
+by method, its ``@`` products as stacked ``@``, the same BLAS kernel per run; with the
+controller's compensation ``v / s``, ``(omega - b) / g`` and the ``sent`` history, and
+``heading.use_measured``). The simulator's faults, actuator lag included (the sub-steps of
+``Unicycle._advance_lagged``). A measurement is stamped with its sample or its arrival time
+as ``run_closed_loop`` stamps it. So far the batch runs have come out bit-identical to the
+streaming ones. When ``heading.py`` or the step changes, mirror it here: ``test_batch.py``
+compares both engines run by run.
+
+Refused (``BatchUnsupported``, a ``ConfigError``; ``run_many`` then runs those runs on
+``run_closed_loop`` and says why): an injected reference (``BatchRun.reference``) or one
+awaiting a path, any controller or simulator parameter this engine does not know set away
+from its default (a feature added after it), and ``delay.command_s + timeouts.measurement_s``
+reaching the input history's horizon (2 s, where its pruning would show).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Callable, Mapping, Optional, Sequence
+
+import numpy as np
+
+from .alpha import ALPHA_MATRICES
+from .closed_loop import LoopModel, run_closed_loop, sim_from_params, stamps_on_arrival
+from .controller import Controller, ControllerConfig
+from .errors import ConfigError
+from .heading import AdaptiveHeading
+from .observer import AxisObserver, InputHistory, NoiseEstimator
+from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, SIM_PARAMS, validate
+from .references import Reference
+from .schedule import APPLY, ARRIVE, build_schedule, SAMPLE, TICK
+
+# the parameters this engine implements; any other set away from its default is refused
+KNOWN_CONTROLLER = frozenset((
+    'rate_hz', 'controller.law', 'controller.use_f', 'gains.k1', 'gains.k2',
+    'gains.static_k1', 'gains.static_k2', 'hold.enabled', 'hold.tolerance_in_m',
+    'hold.tolerance_out_m', 'kanayama.kx', 'kanayama.ky', 'kanayama.ktheta', 'estimator.type',
+    'estimator.window_s', 'estimator.f_window_s', 'estimator.jacobi_alpha',
+    'estimator.jacobi_beta', 'estimator.n_trunc', 'observer.meas_std', 'observer.meas_std_auto',
+    'observer.q_f', 'observer.q_f_static', 'observer.q_v', 'observer.gate_sigma',
+    'heading.mode', 'heading.gain', 'heading.v_min', 'heading.initial', 'heading.compensate',
+    'heading.dir_std', 'heading.vel_std', 'heading.q_theta', 'heading.q_gain', 'heading.q_bias',
+    'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s', 'heading.use_measured',
+    'heading.measured_std', 'alpha.mode',
+    'alpha.v_min', 'limits.v_max', 'limits.omega_max', 'limits.xi_max',
+    'limits.max_abs_position', 'timeouts.measurement_s', 'delay.command_s'))
+KNOWN_SIM = frozenset((
+    'rate_hz', 'initial_pose', 'noise.snr_db', 'noise.signal_power', 'noise.std',
+    'noise.theta_std', 'noise.enabled', 'noise.seed', 'cmd_timeout_s', 'limits.v_max',
+    'limits.omega_max', 'fault.v_scale', 'fault.omega_scale', 'fault.omega_bias', 'fault.lag_s',
+    'publish_clock', 'paused', 'time_scale'))
+# structure: runs that differ here are run in separate groups
+STRUCTURE = ('estimator.type', 'controller.law', 'controller.use_f', 'alpha.mode', 'heading.mode',
+             'hold.enabled', 'observer.meas_std_auto', 'heading.use_measured')
+HEADING_MODES = ('fused', 'velocity', 'adaptive')
+ALGEBRAIC_DESIGN = ('rate_hz', 'estimator.window_s', 'estimator.f_window_s',
+                    'estimator.jacobi_alpha', 'estimator.jacobi_beta', 'estimator.n_trunc')
+STATUS = ('ok', 'waiting', 'timeout', 'reset')
+MAX_GROUP = 256  # runs per vectorised group (memory grows linearly with it)
+_OK, _WAITING, _TIMEOUT, _RESET = range(4)
+
+
+class BatchUnsupported(ConfigError):
+    """A run uses a feature the batch engine does not implement (use ``run_closed_loop``)."""
+
+
+@dataclass(frozen=True)
+class BatchRun:
+    """One run: the arguments ``run_closed_loop`` takes for it."""
+
+    controller: Mapping[str, Any]
+    sim: Mapping[str, Any]
+    seed: int = 0
+    loop: LoopModel = LoopModel()
+    preset: Optional[str] = None
+    stamp_on_arrival: Optional[bool] = None  # None: from the sections, as run_closed_loop
+    reference: Optional[Reference] = None  # injected (issue 12): refused, streaming loop
+
+
+def stream_run(run: BatchRun, duration_s: float) -> dict[str, np.ndarray]:
+    """Run ``run`` on the streaming loop (``run_closed_loop``): the fallback of ``run_many``."""
+    return run_closed_loop(run.controller, run.sim, duration_s, run.seed, run.loop,
+                           preset=run.preset, stamp_on_arrival=run.stamp_on_arrival,
+                           reference=run.reference)
+
+
+def _stream_job(job: tuple) -> dict[str, np.ndarray]:
+    return stream_run(*job)
+
+
+@dataclass
+class _Prepared:
+    config: ControllerConfig
+    sim: dict[str, Any]
+    noise: Any
+    key: tuple
+    on_arrival: bool
+
+
+def _prepare(run: BatchRun) -> _Prepared:
+    """Validate one run and check that the engine supports it (raises ``BatchUnsupported``)."""
+    config = ControllerConfig.from_params(run.controller, preset=run.preset)
+    _model, noise, sp = sim_from_params(run.sim, seed=run.seed)
+    on_arrival = (stamps_on_arrival(run.controller, sp['publish_clock'])
+                  if run.stamp_on_arrival is None else bool(run.stamp_on_arrival))
+    c = config.values
+    if run.reference is not None:
+        raise BatchUnsupported('batch engine: an injected reference is not supported')
+    if getattr(config.reference, 'awaiting', False):
+        raise BatchUnsupported('batch engine: a reference awaiting a path is not supported')
+    if c['heading.mode'] not in HEADING_MODES:
+        raise BatchUnsupported(f'batch engine: heading.mode {c["heading.mode"]!r} is not '
+                               f'supported (only {", ".join(HEADING_MODES)})')
+    for spec in CONTROLLER_PARAMS:
+        if spec.name not in KNOWN_CONTROLLER and c[spec.name] != spec.default:
+            raise BatchUnsupported(f'batch engine: controller parameter {spec.name} is not '
+                                   'supported away from its default')
+    for spec in SIM_PARAMS:
+        if spec.name not in KNOWN_SIM and sp[spec.name] != spec.default:
+            raise BatchUnsupported(f'batch engine: simulator parameter {spec.name} is not '
+                                   'supported away from its default')
+    horizon = InputHistory().horizon_s
+    if c['delay.command_s'] + c['timeouts.measurement_s'] >= horizon:
+        raise BatchUnsupported('batch engine: delay.command_s + timeouts.measurement_s must be '
+                               f'< {horizon} s (the input history horizon)')
+    ref = validate({k: v for k, v in dict(run.controller).items()
+                    if k.startswith('reference.')}, REFERENCE_PARAMS)
+    ref_key = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in ref.items()))
+    key = tuple(c[k] for k in STRUCTURE) + (ref_key,)
+    if c['estimator.type'] == 'algebraic':  # the window lengths set the array shapes
+        key += tuple(c[k] for k in ALGEBRAIC_DESIGN)
+    key += (sp['fault.lag_s'] > 0.0,)  # lagged runs sub-step their pose: a group of their own
+    return _Prepared(config=config, sim=sp, noise=noise, key=key, on_arrival=on_arrival)
+
+
+def check_supported(runs: Sequence[BatchRun]) -> None:
+    """Raise ``BatchUnsupported`` (or ``ConfigError``) if any run cannot go through the engine."""
+    for r in runs:
+        _prepare(r)
+
+
+def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
+              ) -> list[dict[str, np.ndarray]]:
+    """Run every run; return their time series in order (the keys of ``run_closed_loop``)."""
+    if not duration_s > 0:
+        raise ConfigError(f'duration must be > 0, got {duration_s!r}')
+    return _run_prepared(runs, [_prepare(r) for r in runs], duration_s)
+
+
+def _run_prepared(runs: Sequence[BatchRun], prepared: list[_Prepared], duration_s: float
+                  ) -> list[dict[str, np.ndarray]]:
+    groups: dict[tuple, list[int]] = {}
+    for i, p in enumerate(prepared):
+        groups.setdefault(p.key, []).append(i)
+    out: list[Optional[dict[str, np.ndarray]]] = [None] * len(runs)
+    for idx_all in groups.values():
+        for c in range(0, len(idx_all), MAX_GROUP):
+            idx = idx_all[c:c + MAX_GROUP]
+            res = _Group([runs[i] for i in idx], [prepared[i] for i in idx], duration_s).run()
+            for i, r in zip(idx, res):
+                out[i] = r
+    return out  # type: ignore[return-value]
+
+
+def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
+             log: Optional[Callable[[str], None]] = None,
+             map_fn: Optional[Callable] = None) -> list[dict[str, np.ndarray]]:
+    """
+    Run every run: through the batch engine where supported, else ``run_closed_loop``.
+
+    ``log`` (e.g. ``print`` to stderr) is told once per reason why runs fall back to the
+    streaming loop. ``map_fn`` (e.g. a ``multiprocessing.Pool``'s ``map``) runs those
+    fallback runs; default: one after the other here. Results come back in the order of
+    ``runs``.
+    """
+    if not duration_s > 0:
+        raise ConfigError(f'duration must be > 0, got {duration_s!r}')
+    fast, prepared, slow = [], [], []
+    reasons: dict[str, int] = {}
+    for i, r in enumerate(runs):
+        try:
+            prepared.append(_prepare(r))
+            fast.append(i)
+        except BatchUnsupported as exc:
+            slow.append(i)
+            reasons[str(exc)] = reasons.get(str(exc), 0) + 1
+    if log is not None:
+        for why, count in reasons.items():
+            log(f'{why}: {count} run(s) on the streaming loop')
+    out: list[Optional[dict[str, np.ndarray]]] = [None] * len(runs)
+    if fast:
+        for i, res in zip(fast, _run_prepared([runs[i] for i in fast], prepared, duration_s)):
+            out[i] = res
+    if slow:
+        mapper = map_fn if map_fn is not None else map
+        for i, res in zip(slow, mapper(_stream_job, [(runs[i], duration_s) for i in slow])):
+            out[i] = res
+    return out  # type: ignore[return-value]
+
+
+def _any(m: np.ndarray) -> bool:
+    """``m.any()`` of a boolean array (``count_nonzero`` is the cheaper call)."""
+    return _count(m) > 0
+
+
+def _all(m: np.ndarray) -> bool:
+    """``m.all()`` of a boolean array."""
+    return _count(m) == m.size
+
+
+_count = np.count_nonzero
+
+
+def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``math.atan2`` per element (numpy's arctan2 differs from it in the last bit)."""
+    return np.array(list(map(math.atan2, y.tolist(), x.tolist())))
+
+
+def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``math.hypot`` per element (numpy's hypot differs from it in the last bit)."""
+    return np.array(list(map(math.hypot, x.tolist(), y.tolist())))
+
+
+def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """``math.hypot(x, y) > limit`` per element (``math.hypot`` only where it is close)."""
+    h = np.hypot(x, y)
+    out = h > limit
+    near = np.abs(h - limit) <= 1e-12 * np.maximum(limit, 1e-300)
+    if _any(near):
+        out[near] = _hypot(x[near], y[near]) > limit[near]
+    return out
+
+
+def _median(x: np.ndarray) -> np.ndarray:
+    """``np.median(x, axis=1)`` of finite (g, m, 2) data, partitioning along a contiguous axis."""
+    xt = np.ascontiguousarray(x.transpose(0, 2, 1))
+    m = xt.shape[-1]
+    half = m // 2
+    if m % 2:
+        return np.partition(xt, half, axis=-1)[..., half]
+    part = np.partition(xt, (half - 1, half), axis=-1)
+    return (part[..., half - 1] + part[..., half]) / 2.0
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.mod(a + math.pi, 2.0 * math.pi) - math.pi
+
+
+class _Group:
+    """Runs of one structure, vectorised (see module docstring)."""
+
+    def __init__(self, runs: list[BatchRun], prep: list[_Prepared], duration_s: float) -> None:
+        self.n = n = len(runs)
+        self.ar = np.arange(n)
+        c0 = prep[0].config.values
+        self.law = c0['controller.law']
+        self.use_f = bool(c0['controller.use_f'])
+        self.alpha_mode = c0['alpha.mode']
+        self.heading_fused = c0['heading.mode'] == 'fused'
+        self.heading_adaptive = c0['heading.mode'] == 'adaptive'
+        self.use_measured = bool(c0['heading.use_measured'])
+        # the adaptive heading filters as the streaming Controller builds them (their settings)
+        self.hd = (_AdaptiveHeadings([Controller(p.config).heading_filter for p in prep])
+                   if self.heading_adaptive else None)
+        self.h_comp = np.array([bool(p.config.values['heading.compensate']) for p in prep])
+        self.hold_enabled = bool(c0['hold.enabled'])
+        self.noise_auto = bool(c0['observer.meas_std_auto'])
+        self.reference = prep[0].config.reference
+        self.algebraic = c0['estimator.type'] == 'algebraic'
+        if self.algebraic:
+            from .algebraic import AlgebraicEstimator
+            est = AlgebraicEstimator(
+                ts=1.0 / c0['rate_hz'], window_s=c0['estimator.window_s'],
+                f_window_s=c0['estimator.f_window_s'], alpha=c0['estimator.jacobi_alpha'],
+                beta=c0['estimator.jacobi_beta'], n_trunc=c0['estimator.n_trunc'])
+            self.alg_ts = est.ts
+            self.alg_w_rev = est.bank._w_rev  # (1, n1), newest sample last
+            self.alg_n1 = est.bank.n_samples
+            self.alg_wy, self.alg_wu = est.f_est.w_y, est.f_est.w_u
+            self.alg_n2 = est.f_est.n
+            self.alg_fill = est.resampler._max_fill
+
+        def col(name: str) -> np.ndarray:
+            return np.array([float(p.config.values[name]) for p in prep])
+
+        def scol(name: str) -> np.ndarray:
+            return np.array([float(p.sim[name]) for p in prep])
+
+        self.k1, self.k2 = col('gains.k1'), col('gains.k2')
+        self.sk1, self.sk2 = col('gains.static_k1'), col('gains.static_k2')
+        self.hold_in, self.hold_out = col('hold.tolerance_in_m'), col('hold.tolerance_out_m')
+        self.kx, self.ky, self.kth = col('kanayama.kx'), col('kanayama.ky'), col('kanayama.ktheta')
+        self.q_f, self.q_f_static, self.q_v = col('observer.q_f'), col('observer.q_f_static'), \
+            col('observer.q_v')
+        self.gate = col('observer.gate_sigma')
+        self.any_qv = bool(np.any(self.q_v != 0.0))
+        self.gate2 = self.gate[:, None]
+        self.h_gain, self.h_vmin = col('heading.gain'), col('heading.v_min')
+        self.a_vmin = col('alpha.v_min')
+        self.v_max, self.w_max, self.xi_max = (col('limits.v_max'), col('limits.omega_max'),
+                                               col('limits.xi_max'))
+        self.lim = col('limits.max_abs_position')
+        self.lim2 = self.lim[:, None]
+        self.k1c, self.k2c = self.k1[:, None], self.k2[:, None]
+        self.timeout = col('timeouts.measurement_s')
+        self.delay = col('delay.command_s')
+        self.s_vmax, self.s_wmax = scol('limits.v_max'), scol('limits.omega_max')
+        self.v_scale, self.w_scale = scol('fault.v_scale'), scol('fault.omega_scale')
+        self.w_bias = scol('fault.omega_bias')
+        self.lag = scol('fault.lag_s')
+        self.lagged = self.lag > 0.0
+        self.any_lag = bool(_any(self.lagged))
+        obs = AxisObserver()
+        self.max_rejects = obs.max_rejects
+        ne = NoiseEstimator()
+        self.ne_window, self.ne_min, self.ne_chi2 = ne.window, ne.min_samples, ne.CHI2_1_MEDIAN
+        self.r0 = np.array([np.broadcast_to(np.asarray(p.config.values['observer.meas_std'],
+                                                       dtype=float) ** 2, (2,)) for p in prep])
+        # noise: a fixed std per run, or the causal running power (signal_power not given)
+        std = np.zeros((n, 2))
+        self.causal = np.zeros(n, dtype=bool)
+        self.snr_factor = np.ones(n)
+        for i, p in enumerate(prep):
+            nm = p.noise
+            if nm is None:
+                continue
+            if nm.fixed_std is None and nm.snr_db is not None and nm.signal_power is None:
+                self.causal[i] = True
+                self.snr_factor[i] = 10.0 ** (nm.snr_db / 10.0)
+            else:
+                std[i] = nm.std()
+        self.std = std
+        self.theta_std = np.array([0.0 if p.noise is None else float(p.noise.theta_std)
+                                   for p in prep])
+        self.any_causal = bool(_any(self.causal))
+        self.on_arrival = np.array([p.on_arrival for p in prep])
+        # schedules
+        scheds = [build_schedule(r.seed, r.loop, 1.0 / p.config.values['rate_hz'],
+                                 1.0 / p.sim['rate_hz'], duration_s, p.noise is not None)
+                  for r, p in zip(runs, prep)]
+        self.scheds = scheds
+        self.n_ticks = np.array([len(s.tick_t) for s in scheds])
+        self.k_max = int(self.n_ticks.max())
+        self.j_max = max(len(s.sample_t) for s in scheds)
+        self.tick_t = np.empty((self.k_max, n))
+        for i, s in enumerate(scheds):
+            self.tick_t[:len(s.tick_t), i] = s.tick_t
+            self.tick_t[len(s.tick_t):, i] = s.tick_t[-1]
+        self.draws = np.zeros((n, self.j_max, 3))
+        for i, s in enumerate(scheds):
+            self.draws[i, :len(s.sample_t)] = s.noise_draws
+        self._build_slots()
+        self.pose0 = np.array([p.sim['initial_pose'] for p in prep], dtype=float)
+        self.h_initial = col('heading.initial')
+
+    def _build_slots(self) -> None:
+        """Per interval k (before tick k; k = K: after the last tick) and slot m, the events."""
+        per_run = []
+        m_max = 1
+        for s in self.scheds:
+            is_tick = s.events_kind == TICK
+            interval = np.cumsum(is_tick) - is_tick  # ticks before each event
+            other = ~is_tick
+            iv = interval[other]
+            # slot number within the interval
+            starts = np.searchsorted(iv, iv, side='left')
+            slot = np.arange(len(iv)) - starts
+            per_run.append((iv, slot, s.events_kind[other], s.events_t[other],
+                            s.events_index[other]))
+            if len(slot):
+                m_max = max(m_max, int(slot.max()) + 1)
+        self.m_max = m_max
+        shape = (self.k_max + 1, m_max, self.n)
+        self.slot_kind = np.full(shape, -1, dtype=np.int64)
+        self.slot_t = np.zeros(shape)
+        self.slot_stamp = np.zeros(shape)  # an arrival's measurement stamp (else slot_t)
+        self.slot_idx = np.zeros(shape, dtype=np.int64)
+        for i, (iv, slot, kind, t, index) in enumerate(per_run):
+            self.slot_kind[iv, slot, i] = kind
+            self.slot_t[iv, slot, i] = t
+            stamp = t
+            if not self.on_arrival[i]:  # stamped with the sample time
+                stamp = np.where(kind == ARRIVE, self.scheds[i].sample_t[index], t)
+            self.slot_stamp[iv, slot, i] = stamp
+            self.slot_idx[iv, slot, i] = index
+        self.slot_count = (self.slot_kind >= 0).any(axis=2).sum(axis=1).tolist()
+        self.slot_present = {kd: (self.slot_kind == kd).any(axis=2).tolist()
+                             for kd in (APPLY, SAMPLE, ARRIVE)}
+        self.slot_all = (self.slot_kind >= 0).all(axis=2).tolist()
+        first = self.slot_kind[:, :, :1]
+        self.slot_uniform = np.where((self.slot_kind == first).all(axis=2), first[:, :, 0],
+                                     -1).tolist()
+        self._pos = np.zeros((self.n, 2))
+        self._b = np.zeros((self.n, 2))
+
+    # ---------------------------------------------------------------- state
+    def _reset_state(self) -> None:
+        n = self.n
+        self.t_start = np.full(n, np.nan)
+        self._need_start = True
+        self._qf_static_set = False
+        self._any_timed_out = False
+        self._ne_same = True
+        self.t_prev = np.zeros(n)
+        self.last_stamp = np.full(n, -np.inf)
+        self.v = np.zeros(n)
+        self.theta = self.h_initial.copy()
+        self.holding = np.zeros(n, dtype=bool)
+        self.timed_out = np.zeros(n, dtype=bool)
+        self.dropped = np.zeros(n, dtype=np.int64)
+        # observer: z rows p, dp, f (n, 2); covariance entries (n, 2) per axis
+        self.zp = np.zeros((n, 2))
+        self.zd = np.zeros((n, 2))
+        self.zf = np.zeros((n, 2))
+        # covariance entries P00 P01 P02 P11 P12 P22, each (n, 2): run, axis
+        self.P = tuple(np.zeros((n, 2)) for _ in range(6))
+        self.obs_t = np.full(n, -np.inf)
+        self.init = np.zeros(n, dtype=bool)
+        self.rejects = np.zeros(n, dtype=np.int64)
+        self.r = self.r0.copy()
+        self.qf_cur = self.q_f.copy()
+        # noise-variance estimator: every fused sample since its last reset
+        self.ne_n = np.zeros(n, dtype=np.int64)
+        self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
+        # input histories (position 0: b = 0 since -inf; entry i at position i + 1)
+        cap = self.k_max + 3
+        self.H_t = np.full((n, cap), np.inf)
+        self.H_t[:, 0] = -np.inf
+        self.H_b = np.zeros((n, cap, 2))
+        self.H_c = np.zeros((n, cap, 2))
+        self.H_s = np.zeros((n, cap, 2))  # sent (v, omega): the adaptive heading's history
+        self.h_count = np.zeros(n, dtype=np.int64)
+        self.j_cap = cap - 2
+        self.lo = np.ones(n, dtype=np.int64)
+        if self.algebraic:  # StampedResampler, the dY window and the F window, per run
+            self.rs_has = np.zeros(n, dtype=bool)
+            self.rs_t0 = np.full(n, np.nan)
+            self.rs_index = np.zeros(n, dtype=np.int64)
+            self.rs_last_t = np.full(n, np.nan)
+            self.rs_last = np.zeros((n, 2))
+            self.w_buf = np.zeros((n, 2 * self.alg_n1, 2))
+            self.w_pos = np.zeros(n, dtype=np.int64)
+            self.w_count = np.zeros(n, dtype=np.int64)
+            self.w_off = np.zeros((n, 2))
+            self.f_y = np.zeros((n, self.alg_n2, 2))
+            self.f_u = np.zeros((n, self.alg_n2, 2))
+            self.f_i = np.zeros(n, dtype=np.int64)
+            self.f_count = np.zeros(n, dtype=np.int64)
+        # unicycle
+        self.ux, self.uy, self.uth = (self.pose0[:, 0].copy(), self.pose0[:, 1].copy(),
+                                      self.pose0[:, 2].copy())
+        self.ut = np.zeros(n)
+        self.uv = np.zeros(n)
+        self.uw = np.zeros(n)
+        self.uv_t = np.zeros(n)  # the command v and omega approach (actuator lag)
+        self.uw_t = np.zeros(n)
+        self.cmd_v = np.zeros((n, self.k_max))
+        self.cmd_w = np.zeros((n, self.k_max))
+        self.Z = np.zeros((n, self.j_max, 2))
+        self.Zth = np.zeros((n, self.j_max))  # the measured heading (heading.use_measured)
+        self.noise_rec = np.zeros((n, self.j_max, 2))
+        self.sum_sq = np.zeros((n, 2))
+        self.n_samp = np.zeros(n)
+        self.pend = np.full(n, -1, dtype=np.int64)
+        self.pend_t = np.zeros(n)
+        self.last_meas = np.full((n, 2), np.nan)
+
+    def _restart(self, m: np.ndarray) -> None:
+        """``Controller._restart_estimators`` for the runs in mask ``m``."""
+        if not _any(m):
+            return
+        self.init[m] = False
+        self.zp[m] = 0.0
+        self.zd[m] = 0.0
+        self.zf[m] = 0.0
+        self.P = tuple(np.where(m[:, None], 0.0, e) for e in self.P)
+        self.obs_t[m] = -np.inf
+        self.rejects[m] = 0
+        self.ne_n[m] = 0
+        self._ne_same = False
+        self.H_t[m, 1:] = np.inf
+        self.h_count[m] = 0
+        self.lo[m] = 1
+        self.v[m] = 0.0
+        if self.hd is not None:
+            self.hd.t[m] = -np.inf  # keeps heading, gains and bias
+        if self.algebraic:
+            self.rs_has[m] = False
+            self.rs_t0[m] = np.nan
+            self.rs_index[m] = 0
+            self.rs_last_t[m] = np.nan
+            self.w_pos[m] = 0
+            self.w_count[m] = 0
+            self.w_off[m] = 0.0
+            self.f_i[m] = 0
+            self.f_count[m] = 0
+            self.f_u[m] = 0.0
+
+    # ---------------------------------------------------------------- unicycle
+    def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
+        dt = t - self.ut
+        adv = dt > 0.0 if m is None else m & (dt > 0.0)
+        if not _any(adv):
+            return
+        if self.any_lag:
+            lagged = adv & self.lagged
+            if _any(lagged):
+                self._advance_lagged(dt, lagged)
+            adv = adv & ~self.lagged
+            self.ut = np.where(lagged, t, self.ut)
+        self.ux, self.uy, self.uth = self._step(adv, self.uv, self.uw, dt)
+        self.ut = np.where(adv, t, self.ut)
+
+    def _step(self, adv: np.ndarray, v: np.ndarray, w: np.ndarray, dt: np.ndarray):
+        """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv``: the pose."""
+        x, y, th = self.ux, self.uy, self.uth
+        small = np.abs(w) < 1e-9
+        ct, st = np.cos(th), np.sin(th)
+        th1 = th + w * dt
+        r = v / np.where(small, 1.0, w)
+        vdt = v * dt
+        xn = np.where(small, x + vdt * ct, x + r * (np.sin(th1) - st))
+        yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
+        thn = np.where(small, th, th1)
+        return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th)
+
+    def _advance_lagged(self, dt: np.ndarray, m: np.ndarray) -> None:
+        """``Unicycle._advance_lagged``: first-order lag of v and omega, pose in sub-steps."""
+        tau = np.where(m, self.lag, 1.0)
+        dtm = np.where(m, dt, 0.0)
+        n_sub = np.maximum(1, np.ceil(dtm / np.minimum(tau / 50.0, 1e-3))).astype(np.int64)
+        h = dtm / n_sub
+        a = _exp(-h / tau)
+        mean_frac = tau * (1.0 - a) / np.where(m, h, 1.0)
+        for i in range(int(n_sub[m].max())):
+            live = m & (i < n_sub)
+            v_mean = self.uv_t + (self.uv - self.uv_t) * mean_frac
+            w_mean = self.uw_t + (self.uw - self.uw_t) * mean_frac
+            self.ux, self.uy, self.uth = self._step(live, v_mean, w_mean, h)
+            self.uv = np.where(live, self.uv_t + (self.uv - self.uv_t) * a, self.uv)
+            self.uw = np.where(live, self.uw_t + (self.uw - self.uw_t) * a, self.uw)
+
+    def _events(self, k: int) -> None:
+        """Handle the events before tick ``k`` (after the last tick for ``k = K``), by slot."""
+        ar = self.ar
+        for m in range(self.slot_count[k]):
+            kind = self.slot_kind[k, m]
+            t = self.slot_t[k, m]
+            stamp = self.slot_stamp[k, m]
+            idx = self.slot_idx[k, m]
+            same = self.slot_uniform[k][m]  # the kind every run has in this slot, or -1
+            self._advance(t, None if same >= 0 or self.slot_all[k][m] else kind >= 0)
+            if same == APPLY:
+                self._apply(self.cmd_v[ar, idx], self.cmd_w[ar, idx], None)
+            elif same == ARRIVE:
+                self.pend = idx
+                self.pend_t = stamp
+            elif same == SAMPLE:
+                self._sample(ar, idx, None)
+            else:
+                if self.slot_present[APPLY][k][m]:
+                    a = kind == APPLY
+                    ic = np.minimum(idx, self.k_max - 1)
+                    self._apply(self.cmd_v[ar, ic], self.cmd_w[ar, ic], a)
+                if self.slot_present[SAMPLE][k][m]:
+                    s = kind == SAMPLE
+                    self._sample(ar[s], idx[s], s)
+                if self.slot_present[ARRIVE][k][m]:
+                    a = kind == ARRIVE
+                    self.pend = np.where(a, idx, self.pend)
+                    self.pend_t = np.where(a, stamp, self.pend_t)
+
+    def _apply(self, v: np.ndarray, w: np.ndarray, m: Optional[np.ndarray]) -> None:
+        """``Unicycle.set_command`` (already clipped and scaled) for the runs in ``m``."""
+        if not self.any_lag:  # v and omega jump to the command
+            self.uv = v if m is None else np.where(m, v, self.uv)
+            self.uw = w if m is None else np.where(m, w, self.uw)
+            return
+        self.uv_t = v if m is None else np.where(m, v, self.uv_t)
+        self.uw_t = w if m is None else np.where(m, w, self.uw_t)
+        now = ~self.lagged if m is None else m & ~self.lagged
+        self.uv = np.where(now, self.uv_t, self.uv)
+        self.uw = np.where(now, self.uw_t, self.uw)
+
+    def _sample(self, rows: np.ndarray, js: np.ndarray, s: Optional[np.ndarray]) -> None:
+        """``NoiseModel.sample`` of the true position for the runs ``rows`` (mask ``s``)."""
+        if s is None:
+            pos = self._pos
+            pos[:, 0] = self.ux
+            pos[:, 1] = self.uy
+            std = self.std
+            s = slice(None)
+        else:
+            pos = np.stack([self.ux[s], self.uy[s]], axis=1)
+            std = self.std[s]
+        if self.any_causal:
+            self.sum_sq[s] += pos ** 2
+            self.n_samp[s] += 1.0
+            power = self.sum_sq[s] / np.maximum(self.n_samp[s], 1.0)[:, None]
+            cstd = np.sqrt(power / self.snr_factor[s][:, None])
+            std = np.where(self.causal[s][:, None], cstd, std)
+        z = pos + self.draws[rows, js, :2] * std
+        self.Z[rows, js] = z
+        if self.use_measured:
+            self.Zth[rows, js] = self.uth[s] + self.draws[rows, js, 2] * self.theta_std[s]
+        self.noise_rec[rows, js] = z - pos
+
+    # ---------------------------------------------------------------- histories
+    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray) -> tuple[list, np.ndarray]:
+        """
+        Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
+
+        ``InputHistory.segments`` for every run: the value acting at ``t0``, then one piece per
+        change inside ``(t0, t1)``; ``h`` is 0 for a run with fewer pieces or not in ``m``.
+        The search pointer only moves forward (``t0`` never decreases between restarts).
+        """
+        ar, H = self.ar, self.H_t
+        lo = self.lo
+        while True:
+            mv = m & (H[ar, lo] <= t0)
+            if not _any(mv):
+                break
+            lo = lo + mv
+        self.lo = lo
+        pieces = []
+        # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
+        start = np.where(m, t0, np.inf)
+        t1m = np.where(m, t1, -np.inf)
+        j = lo - 1
+        jv = j
+        while True:
+            t_next = H[ar, j + 1]
+            end = np.minimum(t_next, t1m)
+            h = np.fmax(end - start, 0.0)
+            if not (h > 0.0).any():
+                break
+            pieces.append((h, j))
+            jv = np.where(t_next <= t1, j + 1, jv)
+            start = end  # a run past t1 keeps end = t1 = start: h = 0
+            j = np.minimum(j + 1, self.j_cap)  # past a run's last change H_t is inf anyway
+        return pieces, jv
+
+    def _propagate(self, pieces: list, with_p: bool, theta: Optional[np.ndarray]):
+        zp, zd, zf = self.zp, self.zd, self.zf
+        P = self.P if with_p else None
+        ar = self.ar
+        for h, j in pieces:
+            b = self.H_b[ar, j]
+            hc = h[:, None]
+            acc = zf + b
+            zp = zp + hc * zd + 0.5 * hc * hc * acc
+            zd = zd + hc * acc
+            if theta is not None:
+                theta = theta + h * self.H_c[ar, j, 1]
+            if P is not None:
+                P = self._cov_step(P, h)
+        return zp, zd, zf, P, theta
+
+    def _cov_step(self, P: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """
+        Propagate the covariance: ``AxisObserver.update_xy``'s ``A P A^T + Q``, written out.
+
+        ``P`` is (6, n, 2): the entries ``P00, P01, P02, P11, P12, P22`` per run and axis; the
+        expressions and their order are the streaming filter's, so the rounding is the same.
+        """
+        a00, a01, a02, a11, a12, a22 = P
+        hc = h[:, None]
+        c = 0.5 * hc * hc
+        h2 = hc * hc
+        h3 = h2 * hc
+        q_f = self.qf_cur[:, None]
+        q00 = q_f * (h2 * h3 / 20.0)
+        q01 = q_f * (h2 * h2 / 8.0)
+        q02 = q_f * (h3 / 6.0)
+        q11 = q_f * (h3 / 3.0)
+        q12 = q_f * (h2 / 2.0)
+        q22 = q_f * hc
+        if self.any_qv:
+            q_v = self.q_v[:, None]
+            q00 = q00 + q_v * (h3 / 3.0)
+            q01 = q01 + q_v * (h2 / 2.0)
+            q11 = q11 + q_v * hc
+        m02 = a02 + hc * a12 + c * a22
+        m12 = a12 + hc * a22
+        m01 = a01 + hc * a11 + c * a12
+        m00 = a00 + hc * a01 + c * a02
+        m11 = a11 + hc * a12
+        return (m00 + hc * m01 + c * m02 + q00, m01 + hc * m02 + q01, m02 + q02,
+                m11 + hc * m12 + q11, m12 + q12, a22 + q22)
+
+    # ---------------------------------------------------------------- step
+    def _ingest(self, t_now: np.ndarray, has_m: np.ndarray, stamp: np.ndarray,
+                y: np.ndarray, th_m: Optional[np.ndarray]) -> None:
+        # Controller._accept: schedule stamps are finite and never after the tick, and a
+        # comparison with NaN is False, so this is finite, within the limit and later
+        acc = has_m & (np.abs(y) <= self.lim2).all(axis=1) & (stamp > self.last_stamp)
+        self.dropped += has_m & ~acc
+        if not _any(acc):
+            return
+        if self._any_timed_out:  # restart from this measurement after a timeout
+            self._restart(acc & self.timed_out)
+            self.timed_out &= ~acc
+            self._any_timed_out = bool(_any(self.timed_out))
+        if self.algebraic:
+            self._ingest_algebraic(acc, stamp, y, th_m)
+            return
+        init_m = acc & ~self.init
+        upd = acc & self.init & (stamp > self.obs_t)
+        t0 = np.where(upd, self.obs_t, stamp)
+        pieces, jv = self._pieces(t0, stamp, upd)
+        zp, zd, zf, P, theta_int = self._propagate(
+            pieces, True, self.theta if self.heading_fused else None)
+        s = P[0] + self.r
+        innov = y - zp
+        fail = (np.abs(innov) > self.gate2 * np.sqrt(s)).any(axis=1)
+        rej = upd & fail
+        self.rejects += rej
+        reinit = rej & (self.rejects > self.max_rejects)
+        good = upd & ~fail
+        n_good = np.count_nonzero(good)
+        full = n_good == self.n  # the usual tick: every run fuses its measurement
+        if n_good:
+            a00, a01, a02, a11, a12, a22 = P
+            k0, k1, k2 = a00 / s, a01 / s, a02 / s  # (n, axis) each
+            pn = (a00 - k0 * a00, a01 - k0 * a01, a02 - k0 * a02,
+                  a11 - k1 * a01, a12 - k1 * a02, a22 - k2 * a02)
+            if full:
+                self.zp = zp + k0 * innov
+                self.zd = zd + k1 * innov
+                self.zf = zf + k2 * innov
+                self.P = pn
+            else:
+                g = good[:, None]
+                self.zp = np.where(g, zp + k0 * innov, self.zp)
+                self.zd = np.where(g, zd + k1 * innov, self.zd)
+                self.zf = np.where(g, zf + k2 * innov, self.zf)
+                self.P = tuple(np.where(g, e, o) for e, o in zip(pn, self.P))
+        fresh = init_m | reinit
+        if not full and _any(fresh):
+            f2 = fresh[:, None]
+            self.zp = np.where(f2, y, self.zp)
+            self.zd = np.where(f2, 0.0, self.zd)
+            self.zf = np.where(f2, 0.0, self.zf)
+            p0 = (self.r, 0.0, 0.0, 0.05 ** 2, 0.0, 4.0)
+            self.P = tuple(np.where(f2, e, o) for e, o in zip(p0, self.P))
+            self.init |= fresh
+        if full:
+            ok = good
+            self.obs_t = stamp
+            self.rejects[:] = 0
+        else:
+            ok = fresh | good
+            self.obs_t = np.where(ok, stamp, self.obs_t)
+            self.rejects = np.where(ok, 0, self.rejects)
+            self.dropped += acc & ~ok
+        if self.noise_auto and (full or _any(ok)):
+            if full:
+                self.ne_seq[self.ar, self.ne_n] = y
+                self.ne_n += 1
+            else:
+                rows = self.ar[ok]
+                self.ne_seq[rows, self.ne_n[ok]] = y[ok]
+                self.ne_n += ok
+            if full and self._ne_same:  # every run has fused as many samples: one count
+                cnt = int(self.ne_n[0])
+                need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
+                need = ok if need else None
+            else:
+                self._ne_same = bool((self.ne_n == self.ne_n[0]).all())
+                nn = np.minimum(self.ne_n, self.ne_window)
+                need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
+                need = need if _any(need) else None
+            if need is not None:
+                for cnt in np.unique(self.ne_n[need]).tolist():
+                    sel = need & (self.ne_n == cnt)
+                    w = min(cnt, self.ne_window)
+                    ys = self.ne_seq[self.ar[sel], cnt - w:cnt]
+                    d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
+                    self.r[sel] = np.maximum(_median(d2 ** 2) / self.ne_chi2 / 6.0, 1e-10)
+        self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
+        if self._need_start:
+            self.t_start = np.where(ok & np.isnan(self.t_start), stamp, self.t_start)
+            self._need_start = bool(np.isnan(self.t_start).any())
+        if self.heading_fused:
+            normal = good | reinit  # the heading had a time: integrate, then correct
+            th = theta_int if full else np.where(normal, theta_int, self.theta)
+            corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
+            if _any(corr):
+                h = stamp - t0
+                v_app = self.H_c[self.ar, jv, 0]
+                flip = np.where(v_app < 0.0, math.pi, 0.0)
+                th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + flip
+                gain = np.minimum(1.0, self.h_gain * h)
+                th = np.where(corr, th + gain * _wrap(th_vel - th), th)
+            self.theta = _wrap(th) if full else np.where(normal, _wrap(th), th)
+        elif self.heading_adaptive:  # Controller._ingest: hf.update over the sent commands
+            jv = np.minimum(jv, self.j_cap)
+            self._heading_update(ok, stamp, pieces, jv, th_m)
+
+    def _heading_update(self, ok: np.ndarray, stamp: np.ndarray, pieces: list, jv: np.ndarray,
+                        th_m: Optional[np.ndarray]) -> None:
+        """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
+        ar = self.ar
+        v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]  # sent.value_at(stamp)
+        self.hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s[:, :, 1], th_m)
+        self.theta = np.where(ok, self.hd.x[:, 0], self.theta)
+
+    def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
+                          th_m: Optional[np.ndarray]) -> None:
+        """``AlgebraicEstimator.update`` and the fused heading for the accepted runs."""
+        ar, ts = self.ar, self.alg_ts
+        # StampedResampler.update: k grid points since the last one, the newest m returned
+        first = acc & ~self.rs_has
+        grid_time = self.rs_t0 + self.rs_index * ts
+        with np.errstate(invalid='ignore'):
+            k = np.floor((stamp - grid_time) / ts + 0.5)
+        k = np.where(np.isfinite(k), k, 0.0).astype(np.int64)
+        later = acc & self.rs_has & (stamp > self.rs_last_t) & (k >= 1)
+        k = np.where(first, 1, np.where(later, k, 0))
+        m = np.minimum(k, self.alg_fill)
+        self.rs_t0 = np.where(first, stamp, self.rs_t0)
+        self.rs_index = np.where(first, 0, self.rs_index + np.where(later, k, 0))
+        last = np.where(first[:, None], y, self.rs_last)
+        t_last = self.rs_t0 + self.rs_index * ts
+        moved = first | later
+        kf = np.maximum(k, 1).astype(float)
+        for g in range(int(m.max()) if _any(moved) else 0):
+            sel = moved & (g < m)
+            rows = ar[sel]
+            # grid sample g of m (oldest first): the last sample itself for the newest
+            frac = (k[sel] - m[sel] + 1 + g).astype(float) / kf[sel]
+            sample = last[sel] + frac[:, None] * (y[sel] - last[sel])
+            newest = g == m[sel] - 1
+            sample[newest] = y[sel][newest]
+            tg = t_last[sel] - (m[sel] - 1 - g) * ts
+            # InputHistory.value_at(tg): the last change at or before tg
+            j = self.h_count[sel].copy()
+            while True:
+                back = self.H_t[rows, j] > tg
+                if not _any(back):
+                    break
+                j -= back
+            b = self.H_b[rows, j]
+            # DifferentiatorBank.update (one order, two channels) on the ring window
+            n1 = self.alg_n1
+            fresh = self.w_count[rows] == 0
+            if _any(fresh):
+                self.w_off[rows[fresh]] = sample[fresh]
+                self.w_buf[rows[fresh]] = 0.0
+            val = sample - self.w_off[rows]
+            pos = self.w_pos[rows]
+            self.w_buf[rows, pos] = val
+            self.w_buf[rows, pos + n1] = val
+            pos = np.where(pos + 1 < n1, pos + 1, 0)
+            self.w_pos[rows] = pos
+            self.w_count[rows] += 1
+            view = self.w_buf[rows[:, None], pos[:, None] + np.arange(n1)]
+            self.zd[rows] = (self.alg_w_rev @ view)[:, 0]
+            # AlgebraicFEstimator.update
+            n2 = self.alg_n2
+            pad = self.f_count[rows] == 0
+            if _any(pad):
+                self.f_y[rows[pad]] = sample[pad][:, None, :]
+            fi = self.f_i[rows]
+            self.f_y[rows, fi] = sample
+            self.f_u[rows, fi] = b
+            fi = (fi + 1) % n2
+            self.f_i[rows] = fi
+            self.f_count[rows] += 1
+            idx = (fi[:, None] + np.arange(n2)) % n2
+            self.zf[rows] = (self.alg_wy @ self.f_y[rows[:, None], idx]
+                             - self.alg_wu @ self.f_u[rows[:, None], idx])
+        self.zp = np.where(moved[:, None], y, self.zp)
+        self.rs_last = np.where(moved[:, None], y, self.rs_last)
+        self.rs_last_t = np.where(moved, stamp, self.rs_last_t)
+        self.rs_has |= first
+        # the controller: accepted, so stamped; the fused heading as with the observer
+        self.last_stamp = np.where(acc, stamp, self.last_stamp)
+        if self._need_start:
+            self.t_start = np.where(acc & np.isnan(self.t_start), stamp, self.t_start)
+            self._need_start = bool(np.isnan(self.t_start).any())
+        if self.heading_fused:
+            normal = acc & self.init  # obs_t (the heading's time) was set
+            t0 = np.where(normal, self.obs_t, stamp)
+            pieces, jv = self._pieces(t0, stamp, normal)
+            _zp, _zd, _zf, _P, th = self._propagate(pieces, False, self.theta)
+            th = np.where(normal, th, self.theta)
+            corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
+            if _any(corr):
+                v_app = self.H_c[ar, jv, 0]
+                th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
+                                                                         math.pi, 0.0)
+                gain = np.minimum(1.0, self.h_gain * (stamp - t0))
+                th = np.where(corr, th + gain * _wrap(th_vel - th), th)
+            self.theta = np.where(normal, _wrap(th), th)
+        elif self.heading_adaptive:
+            normal = acc & self.init  # obs_t (the heading's time) was set
+            t0 = np.where(normal, self.obs_t, stamp)
+            pieces, jv = self._pieces(t0, stamp, normal)
+            self._heading_update(acc, stamp, pieces, np.minimum(jv, self.j_cap), th_m)
+        self.obs_t = np.where(acc, stamp, self.obs_t)
+        self.init |= acc
+
+    def _alpha(self, theta: np.ndarray, v: np.ndarray):
+        """``alpha_matrix`` of the group's mode for every run: (a, a_inv) (n, 2, 2), index."""
+        c, s = np.cos(theta), np.sin(theta)
+        sc = np.where(c < 0.0, -1.0, 1.0)
+        ss = np.where(s < 0.0, -1.0, 1.0)
+        idx = np.where(sc > 0, np.where(ss > 0, 1, 4), np.where(ss > 0, 2, 3))
+        if self.alpha_mode == 'switching':
+            return _ALPHA[idx], _INV[idx], idx, c, s
+        if self.alpha_mode == 'rotation':
+            return _mat(c, -s, s, c), _mat(c, s, -s, c), idx, c, s
+        vmin = self.a_vmin
+        vf = np.where(np.abs(v) >= vmin, v, np.where(v >= 0.0, vmin, -vmin))
+        # alpha itself is not needed: the applied input goes through G(theta, v_new)
+        return None, _mat(c, s, -s / vf, c / vf), idx, c, s
+
+    def _reference(self, t_ref: np.ndarray):
+        """Evaluate the reference at ``t_ref`` (n,): p, dp, ddp (n, 2) and stationary (n,)."""
+        k = self._k
+        if self._ref_from is None and not np.isnan(self.t_start).any():
+            # t_start is fixed from now on: evaluate the rest of the run in one call
+            self._ref_from = k
+            t_all = (self.tick_t[k:] + self.delay) - self.t_start
+            ev = [np.asarray(a, dtype=float) for a in self.reference.evaluate(t_all)]
+            self._ref_all = [a.transpose(1, 2, 0) for a in ev]  # (K - k, n, 2)
+            self._ref_static = ~((ev[1] != 0.0).any(axis=0) | (ev[2] != 0.0).any(axis=0))
+        if self._ref_from is not None:
+            i = k - self._ref_from
+            return (self._ref_all[0][i], self._ref_all[1][i], self._ref_all[2][i],
+                    self._ref_static[i])
+        rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in self.reference.evaluate(t_ref))
+        return rp, rdp, rddp, ~((rdp != 0.0).any(axis=1) | (rddp != 0.0).any(axis=1))
+
+    def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
+        t_apply = t_now + self.delay
+        t_ref = t_apply - self.t_start
+        pre = ctl & self.init & (t_apply > self.obs_t)
+        pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
+        th_in = self.theta if self.heading_fused else None
+        p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
+        if self.algebraic:  # the latest estimates as they are (theta: as propagated)
+            p, dp, f = self.zp, self.zd, self.zf
+        if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
+            theta = self.hd.theta_at(pieces, self.H_s[:, :, 1], pre)
+        elif not self.heading_fused:
+            theta = _atan2(dp[:, 1], dp[:, 0])
+        rp, rdp, rddp, static = self._reference(t_ref)
+        any_static = bool(_any(static))
+        d = p - rp
+        if any_static or self._qf_static_set:
+            self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f),
+                                   self.qf_cur)
+            self._qf_static_set = any_static
+        if self.hold_enabled and any_static:
+            err = np.hypot(d[:, 0], d[:, 1])
+            hold = np.where(~static, False,
+                            np.where(self.holding, ~(err > self.hold_out), err < self.hold_in))
+            self.holding = np.where(ctl, hold, self.holding)
+            any_hold = bool(_any(hold))
+        else:  # not static: no hold
+            self.holding &= ~ctl
+            hold = self.holding
+            any_hold = False
+        v_old = self.v
+        pos_dt = dt > 0.0
+        sdt = np.where(pos_dt, dt, 1.0)
+        a, a_inv, idx, ct, st = self._alpha(theta, v_old)
+        if self.law == 'kanayama':
+            v_cmd, omega = self._kanayama(p, theta, ct, st, rp, rdp, rddp)
+            v_new = np.minimum(np.maximum(v_cmd, -self.v_max), self.v_max)
+            lim = self.xi_max * dt
+            v_new = np.where(pos_dt, np.minimum(np.maximum(v_new, v_old - lim), v_old + lim),
+                             v_new)
+            omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
+        else:
+            if any_static:
+                k1 = np.where(static, self.sk1, self.k1)[:, None]
+                k2 = np.where(static, self.sk2, self.k2)[:, None]
+            else:
+                k1, k2 = self.k1c, self.k2c
+            e = rddp - k2 * (dp - rdp) - k1 * d
+            w = e - f if self.use_f else e - 0.0
+            ex, ey = w[:, 0], w[:, 1]
+            xi = a_inv[:, 0, 0] * ex + a_inv[:, 0, 1] * ey  # as the streaming step writes it
+            omega = a_inv[:, 1, 0] * ex + a_inv[:, 1, 1] * ey
+            xi = np.minimum(np.maximum(xi, -self.xi_max), self.xi_max)
+            omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
+            v_new = np.minimum(np.maximum(v_old + xi * dt, -self.v_max), self.v_max)
+        if any_hold:
+            v_new = np.where(hold, 0.0, v_new)
+            omega = np.where(hold, 0.0, omega)
+        xi = np.where(pos_dt, (v_new - v_old) / sdt, 0.0)
+        bad = ~np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
+        if not self.algebraic and np.count_nonzero(self.init) < self.n:  # empty observer: NaN
+            bad |= ctl & ~self.init & ~(t_apply <= self.obs_t)
+        ok = ctl & ~bad
+        full = np.count_nonzero(ok) == self.n
+        if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
+            a = _mat(ct, -v_new * st, st, v_new * ct)
+        b = self._b
+        b[:, 0] = a[:, 0, 0] * xi + a[:, 0, 1] * omega
+        b[:, 1] = a[:, 1, 0] * xi + a[:, 1, 1] * omega
+        pos = self.h_count + 1
+        if full:
+            ar = self.ar
+            self.H_t[ar, pos] = t_apply
+            self.H_b[ar, pos] = b
+            self.H_c[ar, pos, 0] = v_new
+            self.H_c[ar, pos, 1] = omega
+            self.h_count = pos
+            self.v = v_new
+        else:
+            rows, pk = self.ar[ok], pos[ok]
+            self.H_t[rows, pk] = t_apply[ok]
+            self.H_b[rows, pk] = b[ok]
+            self.H_c[rows, pk, 0] = v_new[ok]
+            self.H_c[rows, pk, 1] = omega[ok]
+            self.h_count += ok
+            self.v = np.where(ok, v_new, self.v)
+        if self.heading_adaptive:
+            v_new, omega = self._compensate(ok, static, t_apply, v_new, omega, pos)
+        return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
+
+    def _compensate(self, ok: np.ndarray, static: np.ndarray, t_apply: np.ndarray,
+                    v: np.ndarray, w: np.ndarray, pos: np.ndarray):
+        """``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving."""
+        hd = self.hd
+        comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
+        if _any(comp):
+            vs = np.minimum(np.maximum(v / hd.s, -self.v_max), self.v_max)
+            ws = np.minimum(np.maximum((w - hd.x[:, 2]) / hd.x[:, 1], -self.w_max), self.w_max)
+            if _all(comp):
+                v, w = vs, ws
+            else:
+                v = np.where(comp, vs, v)
+                w = np.where(comp, ws, w)
+        # sent.push_xy(t_apply, v, w): the change times of the other histories
+        if _all(ok):
+            self.H_s[self.ar, pos, 0] = v
+            self.H_s[self.ar, pos, 1] = w
+        else:
+            rows, pk = self.ar[ok], pos[ok]
+            self.H_s[rows, pk, 0] = v[ok]
+            self.H_s[rows, pk, 1] = w[ok]
+        return v, w
+
+    def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
+        v_r = _hypot(rdp[:, 0], rdp[:, 1])
+        th_r = np.where(v_r > 1e-9, _atan2(rdp[:, 1], rdp[:, 0]), theta)
+        vr2 = np.where(v_r > 1e-6, v_r * v_r, 1.0)
+        w_r = np.where(v_r > 1e-6, (rdp[:, 0] * rddp[:, 1] - rdp[:, 1] * rddp[:, 0]) / vr2, 0.0)
+        dx, dy = rp[:, 0] - p[:, 0], rp[:, 1] - p[:, 1]
+        ex, ey = ct * dx + st * dy, -st * dx + ct * dy
+        eth = _wrap(th_r - theta)
+        v = v_r * np.cos(eth) + self.kx * ex
+        omega = w_r + v_r * (self.ky * ey + self.kth * np.sin(eth))
+        return v, omega
+
+    # ---------------------------------------------------------------- run
+    def run(self) -> list[dict[str, np.ndarray]]:
+        with np.errstate(all='ignore'):
+            return self._run()
+
+    def _run(self) -> list[dict[str, np.ndarray]]:
+        self._reset_state()
+        n, K = self.n, self.k_max
+        rec = {k: np.zeros((K, n)) for k in ('v', 'omega', 'xi', 'theta_hat', 'applied_v')}
+        rec2 = {k: np.zeros((K, n, 2)) for k in ('meas', 'ref', 'est_p', 'est_dp', 'f_hat')}
+        truth = np.zeros((K, n, 3))
+        status = np.zeros((K, n), dtype=np.int64)
+        alpha_index = np.zeros((K, n), dtype=np.int64)
+        ar = self.ar
+        ref_t = np.zeros((K, n))
+        self._ref_from = None
+        no_wait = np.zeros(n, dtype=bool)
+        no_pend = np.full(n, -1, dtype=np.int64)
+        for k in range(K + 1):
+            self._k = k
+            self._events(k)
+            if k == K:
+                break
+            t_now = self.tick_t[k]
+            self._advance(t_now, None)
+            has_m = self.pend >= 0
+            y = self.Z[ar, np.maximum(self.pend, 0)]
+            self.pend_used = self.pend
+            stamp = self.pend_t
+            self.pend = no_pend  # never written in place (it may be a view of slot_idx)
+            if np.count_nonzero(has_m) == n:
+                self.last_meas = y
+            else:
+                self.last_meas = np.where(has_m[:, None], y, self.last_meas)
+            th_m = self.Zth[ar, np.maximum(self.pend_used, 0)] if self.use_measured else None
+            self._ingest(t_now, has_m, stamp, y, th_m)
+            dt = (np.minimum(t_now - self.t_prev, 0.2) if k else np.zeros(n))
+            self.t_prev = t_now
+            waiting = np.isnan(self.t_start) if self._need_start else no_wait
+            tout = ~waiting & (t_now - self.last_stamp > self.timeout)
+            if _any(tout):
+                self.timed_out |= tout
+                self._any_timed_out = True
+            ctl = ~waiting & ~tout
+            full, ok, reset, v, omega, xi, p, dp, f, theta, idx = self._control(t_now, dt, ctl)
+            if full:  # every run issued a command: no masks
+                rec['xi'][k] = xi
+                rec['theta_hat'][k] = theta
+                rec2['est_p'][k] = p
+                rec2['est_dp'][k] = dp
+                rec2['f_hat'][k] = f
+                alpha_index[k] = idx
+            else:
+                self._restart(reset)
+                zero = ~ok
+                self.v = np.where(zero, 0.0, self.v)
+                status[k] = np.where(waiting, _WAITING, np.where(tout, _TIMEOUT,
+                                                                 np.where(reset, _RESET, _OK)))
+                v = np.where(ok, v, 0.0)
+                omega = np.where(ok, omega, 0.0)
+                z1 = ok[:, None]
+                rec['xi'][k] = np.where(ok, xi, 0.0)
+                rec['theta_hat'][k] = np.where(ok, theta, self.theta)
+                rec2['est_p'][k] = np.where(z1, p, 0.0)
+                rec2['est_dp'][k] = np.where(z1, dp, 0.0)
+                rec2['f_hat'][k] = np.where(z1, f, 0.0)
+                alpha_index[k] = np.where(ok, idx, 0)
+            rec['v'][k] = v
+            rec['omega'][k] = omega
+            # the command acts from its application time (clipped and scaled by the robot)
+            self.cmd_v[:, k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax),
+                                                         self.s_vmax)
+            self.cmd_w[:, k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
+                                                          self.s_wmax) + self.w_bias)
+            truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
+            rec2['meas'][k] = self.last_meas
+            ref_t[k] = (np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
+                        if self._need_start else t_now - self.t_start)
+            rec['applied_v'][k] = self.uv
+        rec2['ref'] = np.asarray(self.reference.position(ref_t), dtype=float).transpose(1, 2, 0)
+        out = []
+        names = np.array(STATUS)
+        for i, s in enumerate(self.scheds):
+            kk = len(s.tick_t)
+            jj = len(s.sample_t)
+            res = {'t': s.tick_t.copy(), 'truth': truth[:kk, i].copy()}
+            for key in ('meas', 'ref', 'est_p', 'est_dp'):
+                res[key] = rec2[key][:kk, i].copy()
+            res['theta_hat'] = rec['theta_hat'][:kk, i].copy()
+            res['f_hat'] = rec2['f_hat'][:kk, i].copy()
+            res['alpha_index'] = alpha_index[:kk, i].copy()
+            for key in ('v', 'omega', 'xi'):
+                res[key] = rec[key][:kk, i].copy()
+            res['status'] = names[status[:kk, i]]
+            res['applied_v'] = rec['applied_v'][:kk, i].copy()
+            res['noise_t'] = s.sample_t.copy()
+            res['noise'] = self.noise_rec[i, :jj].copy()
+            res['dropped'] = np.asarray(int(self.dropped[i]))
+            out.append(res)
+        return out
+
+
+def _mat(a00: np.ndarray, a01: np.ndarray, a10: np.ndarray, a11: np.ndarray) -> np.ndarray:
+    """Stack of 2 x 2 matrices (n, 2, 2) from their entries."""
+    out = np.empty((len(a00), 2, 2))
+    out[:, 0, 0] = a00
+    out[:, 0, 1] = a01
+    out[:, 1, 0] = a10
+    out[:, 1, 1] = a11
+    return out
+
+
+_ALPHA = np.zeros((5, 2, 2))
+_INV = np.zeros((5, 2, 2))
+for _k, _a in ALPHA_MATRICES.items():
+    _ALPHA[_k] = _a
+    _INV[_k] = np.linalg.inv(_a)  # as alpha.py computes its inverses
+
+
+def _sq(x: np.ndarray) -> np.ndarray:
+    """``x ** 2`` per element as Python computes it for a float (``pow``)."""
+    return np.array([a ** 2 for a in x.tolist()])
+
+
+def _exp(x: np.ndarray) -> np.ndarray:
+    """``math.exp`` per element (numpy's exp may differ from it in the last bit)."""
+    return np.array(list(map(math.exp, x.tolist())))
+
+
+class _AdaptiveHeadings:
+    """
+    ``heading.AdaptiveHeading`` of every run of a group: the same steps, arrays over runs.
+
+    ``x`` (n, 3) is ``[theta, g, b]``, ``p`` (n, 3, 3) its covariance; each method mirrors the
+    streaming method of the same name, with a mask of the runs it applies to. The matrix
+    products are stacked ``@`` (the streaming ``@`` of each run, the same kernel per item).
+    Input pieces are those of the ``sent`` history: ``(h, position)`` from ``_Group._pieces``
+    and the sent ``(v, omega)`` at those positions.
+    """
+
+    def __init__(self, filters: Sequence[AdaptiveHeading]) -> None:
+        def col(name: str) -> np.ndarray:
+            return np.array([float(getattr(f, name)) for f in filters])
+
+        self.n = n = len(filters)
+        self.theta0 = col('theta0')
+        self.v_min, self.dir_std, self.vel_std = col('v_min'), col('dir_std'), col('vel_std')
+        self.dir_std2 = np.array([f.dir_std ** 2 for f in filters])
+        self.q = np.array([f.q for f in filters])
+        self.p0 = np.array([f.p0 for f in filters])
+        self.speed_window_s, self.measured_std = col('speed_window_s'), col('measured_std')
+        self.g_lo = np.array([float(f.gain_limits[0]) for f in filters])
+        self.g_hi = np.array([float(f.gain_limits[1]) for f in filters])
+        self.turn_lag_s, self.v_learn = col('turn_lag_s'), col('v_learn')
+        self.lost_var, self.gate_sigma = col('lost_var'), col('gate_sigma')
+        self.gate_min_rad = col('gate_min_rad')
+        self.to_reacquire = np.array([int(f.outliers_to_reacquire) for f in filters])
+        self.lock_updates = np.array([int(f.lock_updates) for f in filters])
+        self.x = np.zeros((n, 3))
+        self.p = np.zeros((n, 3, 3))
+        self.t = np.full(n, -np.inf)
+        self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
+        self.outliers = np.zeros(n, dtype=np.int64)
+        self.locked = np.zeros(n, dtype=np.int64)
+        self.reset(np.ones(n, dtype=bool), self.theta0)
+
+    def reset(self, m: np.ndarray, theta0: np.ndarray) -> None:
+        """Reset the runs in ``m`` to the prior (``AdaptiveHeading.reset``)."""
+        self.x[m, 0] = theta0[m]
+        self.x[m, 1] = 1.0
+        self.x[m, 2] = 0.0
+        self.p[m] = self.p0[m]
+        self.t[m] = -np.inf
+        self.num[m] = 0.5
+        self.den[m] = 0.5
+        self.s[m] = 1.0
+        self.outliers[m] = 0
+        self.locked[m] = 0
+
+    def _predict(self, pieces: list, w_sent: np.ndarray, m: np.ndarray) -> None:
+        ar = np.arange(self.n)
+        for h, j in pieces:
+            w = w_sent[ar, j]
+            live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
+            if not _any(live):
+                continue
+            x = self.x
+            th = x[:, 0] + h * (x[:, 1] * w + x[:, 2])
+            f = np.zeros((self.n, 3, 3))
+            f[:, 0, 0] = f[:, 1, 1] = f[:, 2, 2] = 1.0
+            f[:, 0, 1] = h * w
+            f[:, 0, 2] = h
+            pn = f @ self.p @ f.transpose(0, 2, 1) + self.q * h[:, None, None]
+            if _all(live):
+                x[:, 0] = th
+                self.p = pn
+            else:
+                x[:, 0] = np.where(live, th, x[:, 0])
+                self.p = np.where(live[:, None, None], pn, self.p)
+
+    def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
+        if not _any(m):
+            return
+        self.x[m, 0] = _wrap(z[m])
+        self.p[m, 0, :] = 0.0
+        self.p[m, :, 0] = 0.0
+        self.p[m, 0, 0] = std[m] * std[m]
+        self.outliers[m] = 0
+        self.locked[m] = 0
+
+    def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
+                 learn: np.ndarray) -> None:
+        x, p = self.x, self.p
+        innov = _wrap(z - x[:, 0])
+        s = p[:, 0, 0] + std * std
+        lost = m & (p[:, 0, 0] > self.lost_var)  # e.g. after turning at rest
+        if _any(lost):
+            self._reacquire(lost, z, std)
+            rest = m & ~lost
+        else:
+            rest = m
+        gate = np.maximum(self.gate_sigma * np.sqrt(s), self.gate_min_rad)
+        out = rest & (np.abs(innov) > gate)
+        if _any(out):  # a reversal, a cusp: skip, unless it persists
+            self.outliers += out
+            self._reacquire(out & (self.outliers >= self.to_reacquire), z, std)
+            inl = rest & ~out
+        else:
+            inl = rest
+        if not _any(inl):
+            return
+        every = bool(_all(inl))  # the usual case: no masks
+        self.outliers[inl] = 0
+        locked = np.minimum(self.locked + 1, self.lock_updates)
+        if not _all(learn):
+            locked = np.where(learn, locked, 0)
+        self.locked = locked if every else np.where(inl, locked, self.locked)
+        k = p[:, :, 0] / s[:, None]
+        unlocked = self.locked < self.lock_updates
+        if _any(unlocked):
+            k[:, 1:] = np.where(unlocked[:, None], 0.0, k[:, 1:])
+        xn = x + k * innov[:, None]
+        a = np.zeros((self.n, 3, 3))
+        a[:, 0, 0] = a[:, 1, 1] = a[:, 2, 2] = 1.0
+        a[:, :, 0] -= k
+        kk = k[:, :, None] * k[:, None, :]  # np.outer(k, k) per run
+        pn = a @ p @ a.transpose(0, 2, 1) + (std * std)[:, None, None] * kk
+        pn = 0.5 * (pn + pn.transpose(0, 2, 1))
+        xn[:, 1] = np.minimum(np.maximum(xn[:, 1], self.g_lo), self.g_hi)
+        xn[:, 0] = _wrap(xn[:, 0])
+        if every:
+            self.x, self.p = xn, pn
+        else:
+            self.x = np.where(inl[:, None], xn, x)
+            self.p = np.where(inl[:, None, None], pn, p)
+
+    def theta_at(self, pieces: list, w_sent: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
+        x = self.x
+        th = x[:, 0].copy()
+        m = m & (self.t > -np.inf)
+        ar = np.arange(self.n)
+        for h, j in pieces:
+            w = w_sent[ar, j]
+            live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
+            nxt = th + h * (x[:, 1] * w + x[:, 2])
+            th = nxt if _all(live) else np.where(live, nxt, th)
+        return th
+
+    def update(self, m: np.ndarray, stamp: np.ndarray, dp: np.ndarray, v_cmd: np.ndarray,
+               omega_cmd: np.ndarray, pieces: list, w_sent: np.ndarray,
+               theta_measured: Optional[np.ndarray]) -> None:
+        """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
+        m = m & np.isfinite(stamp)
+        first = m & (self.t == -np.inf)
+        if _any(first):
+            self.t = np.where(first, stamp, self.t)
+            if theta_measured is not None:
+                fin = first & np.isfinite(theta_measured)
+                self.x[fin, 0] = _wrap(theta_measured[fin])
+        h = stamp - self.t
+        u = m & ~first & (h > 0.0)
+        if not _any(u):
+            return
+        self._predict(pieces, w_sent, u)
+        self.t = np.where(u, stamp, self.t)
+        speed = _hypot(dp[:, 0], dp[:, 1])
+        ok_v = np.isfinite(speed) & np.isfinite(v_cmd)
+        cv = u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
+        if _any(cv):
+            z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
+            w = np.where(np.isfinite(omega_cmd), self.x[:, 1] * omega_cmd + self.x[:, 2], 0.0)
+            std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
+            self._correct(cv, z, std, speed > self.v_learn)
+        if theta_measured is not None:
+            cm = u & np.isfinite(theta_measured)
+            if _any(cm):
+                self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool))
+        sv = u & ok_v & (np.abs(v_cmd) > self.v_min)
+        if _any(sv):
+            lam = _exp(-h / self.speed_window_s)
+            num = lam * self.num + h * speed
+            den = lam * self.den + h * np.abs(v_cmd)
+            s = np.minimum(np.maximum(num / den, self.g_lo), self.g_hi)
+            if _all(sv):
+                self.num, self.den, self.s = num, den, s
+            else:
+                self.num = np.where(sv, num, self.num)
+                self.den = np.where(sv, den, self.den)
+                self.s = np.where(sv, s, self.s)
+        bad = u & ~(np.isfinite(self.x).all(axis=1) & np.isfinite(self.p).all(axis=(1, 2)))
+        if _any(bad):
+            th = np.where(np.isfinite(self.x[:, 0]), self.x[:, 0], self.theta0)
+            self.reset(bad, th)
+            self.t = np.where(bad, stamp, self.t)
