@@ -65,7 +65,8 @@ KNOWN_CONTROLLER = frozenset((
     'heading.mode', 'heading.gain', 'heading.v_min', 'heading.initial', 'heading.compensate',
     'heading.dir_std', 'heading.vel_std', 'heading.q_theta', 'heading.q_gain', 'heading.q_bias',
     'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s', 'heading.use_measured',
-    'heading.measured_std', 'alpha.mode',
+    'heading.measured_std', 'heading.actuator_lag_s', 'heading.lag_std0', 'heading.q_lag',
+    'alpha.mode',
     'alpha.v_min', 'limits.v_max', 'limits.omega_max', 'limits.xi_max',
     'limits.max_abs_position', 'timeouts.measurement_s', 'delay.command_s'))
 KNOWN_SIM = frozenset((
@@ -144,9 +145,11 @@ def _prepare(run: BatchRun) -> _Prepared:
             raise BatchUnsupported(f'batch engine: simulator parameter {spec.name} is not '
                                    'supported away from its default')
     horizon = InputHistory().horizon_s
-    if c['delay.command_s'] + c['timeouts.measurement_s'] >= horizon:
-        raise BatchUnsupported('batch engine: delay.command_s + timeouts.measurement_s must be '
-                               f'< {horizon} s (the input history horizon)')
+    lag_max = AdaptiveHeading().lag_max if c['heading.mode'] == 'adaptive' else 0.0
+    if c['delay.command_s'] + lag_max + c['timeouts.measurement_s'] >= horizon:
+        raise BatchUnsupported('batch engine: delay.command_s + timeouts.measurement_s (+ the '
+                               f'adaptive heading\'s largest lag, {lag_max} s) must be < '
+                               f'{horizon} s (the input history horizon)')
     ref = validate({k: v for k, v in dict(run.controller).items()
                     if k.startswith('reference.')}, REFERENCE_PARAMS)
     ref_key = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in ref.items()))
@@ -456,6 +459,14 @@ class _Group:
         self.h_count = np.zeros(n, dtype=np.int64)
         self.j_cap = cap - 2
         self.lo = np.ones(n, dtype=np.int64)
+        # the sent history's own change times (``Controller.sent``): pushed at t_now plus the
+        # latency of after the step, which differs from t_apply when the reference starts or
+        # stops moving with a lag estimate; until then (``_sent_split`` False) the same as H_t
+        self.H_st = self.H_t.copy()
+        self.s_count = np.zeros(n, dtype=np.int64)
+        self.lo_s = np.ones(n, dtype=np.int64)
+        self._sent_split = False
+        self.static_prev = np.ones(n, dtype=bool)  # Controller._static (True before a step)
         if self.algebraic:  # StampedResampler, the dY window and the F window, per run
             self.rs_has = np.zeros(n, dtype=bool)
             self.rs_t0 = np.full(n, np.nan)
@@ -505,6 +516,9 @@ class _Group:
         self.H_t[m, 1:] = np.inf
         self.h_count[m] = 0
         self.lo[m] = 1
+        self.H_st[m, 1:] = np.inf
+        self.s_count[m] = 0
+        self.lo_s[m] = 1
         self.v[m] = 0.0
         if self.hd is not None:
             self.hd.t[m] = -np.inf  # keeps heading, gains and bias
@@ -630,22 +644,27 @@ class _Group:
         self.noise_rec[rows, js] = z - pos
 
     # ---------------------------------------------------------------- histories
-    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray) -> tuple[list, np.ndarray]:
+    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray,
+                sent: bool = False) -> tuple[list, np.ndarray]:
         """
         Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
 
         ``InputHistory.segments`` for every run: the value acting at ``t0``, then one piece per
         change inside ``(t0, t1)``; ``h`` is 0 for a run with fewer pieces or not in ``m``.
         The search pointer only moves forward (``t0`` never decreases between restarts).
+        ``sent``: over the sent history's own change times (``H_st``).
         """
-        ar, H = self.ar, self.H_t
-        lo = self.lo
+        ar, H = self.ar, (self.H_st if sent else self.H_t)
+        lo = self.lo_s if sent else self.lo
         while True:
             mv = m & (H[ar, lo] <= t0)
             if not _any(mv):
                 break
             lo = lo + mv
-        self.lo = lo
+        if sent:
+            self.lo_s = lo
+        else:
+            self.lo = lo
         pieces = []
         # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
         start = np.where(m, t0, np.inf)
@@ -824,10 +843,14 @@ class _Group:
     def _heading_update(self, ok: np.ndarray, stamp: np.ndarray, pieces: list, jv: np.ndarray,
                         th_m: Optional[np.ndarray]) -> None:
         """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
-        ar = self.ar
+        ar, hd = self.ar, self.hd
+        if self._sent_split:  # sent.segments(hf.t, stamp) on the sent history's own times
+            known = ok & (hd.t > -np.inf)
+            pieces, jv = self._pieces(np.where(known, hd.t, stamp), stamp, known, sent=True)
+            jv = np.minimum(jv, self.j_cap)
         v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]  # sent.value_at(stamp)
-        self.hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s[:, :, 1], th_m)
-        self.theta = np.where(ok, self.hd.x[:, 0], self.theta)
+        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, ~self.static_prev)
+        self.theta = np.where(ok, hd.x[:, 0], self.theta)
 
     def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
                           th_m: Optional[np.ndarray]) -> None:
@@ -940,25 +963,56 @@ class _Group:
         # alpha itself is not needed: the applied input goes through G(theta, v_new)
         return None, _mat(c, s, -s / vf, c / vf), idx, c, s
 
-    def _reference(self, t_ref: np.ndarray):
-        """Evaluate the reference at ``t_ref`` (n,): p, dp, ddp (n, 2) and stationary (n,)."""
+    def _reference(self, t_ref: np.ndarray, direct: bool = False):
+        """
+        Evaluate the reference at ``t_ref`` (n,): p, dp, ddp (n, 2) and stationary (n,).
+
+        ``direct``: some run looks ahead by a lag estimate, ``t_ref`` is not the precomputed
+        ``tick + delay.command_s`` grid: evaluate it as given.
+        """
         k = self._k
-        if self._ref_from is None and not np.isnan(self.t_start).any():
+        if direct:
+            pass
+        elif self._ref_from is None and not np.isnan(self.t_start).any():
             # t_start is fixed from now on: evaluate the rest of the run in one call
             self._ref_from = k
             t_all = (self.tick_t[k:] + self.delay) - self.t_start
             ev = [np.asarray(a, dtype=float) for a in self.reference.evaluate(t_all)]
             self._ref_all = [a.transpose(1, 2, 0) for a in ev]  # (K - k, n, 2)
             self._ref_static = ~((ev[1] != 0.0).any(axis=0) | (ev[2] != 0.0).any(axis=0))
-        if self._ref_from is not None:
+        if self._ref_from is not None and not direct:
             i = k - self._ref_from
             return (self._ref_all[0][i], self._ref_all[1][i], self._ref_all[2][i],
                     self._ref_static[i])
         rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in self.reference.evaluate(t_ref))
         return rp, rdp, rddp, ~((rdp != 0.0).any(axis=1) | (rddp != 0.0).any(axis=1))
 
+    def _push_pos(self, H: np.ndarray, count: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """
+        Position of a push at ``t`` into the history with change times ``H`` and ``count``.
+
+        ``InputHistory.push_xy``: a push replaces the entries at or after ``t`` (a lag estimate
+        that fell, or dropped when the reference stops); those are set to +inf here.
+        """
+        ar = self.ar
+        pos = count + 1
+        back = H[ar, count] >= t
+        if not _any(back):
+            return pos
+        while _any(back):
+            pos = pos - back
+            back = back & (H[ar, pos - 1] >= t)
+        for r in ar[pos <= count].tolist():
+            H[r, pos[r] + 1:count[r] + 1] = np.inf
+        return pos
+
     def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
-        t_apply = t_now + self.delay
+        lagged = False
+        if self.heading_adaptive:  # Controller._latency: plus the lag while the reference moves
+            t_apply = t_now + np.where(self.static_prev, self.delay, self.delay + self.hd.x[:, 3])
+            lagged = bool(_any(t_apply != t_now + self.delay))
+        else:
+            t_apply = t_now + self.delay
         t_ref = t_apply - self.t_start
         pre = ctl & self.init & (t_apply > self.obs_t)
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
@@ -967,10 +1021,17 @@ class _Group:
         if self.algebraic:  # the latest estimates as they are (theta: as propagated)
             p, dp, f = self.zp, self.zd, self.zf
         if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
-            theta = self.hd.theta_at(pieces, self.H_s[:, :, 1], pre)
+            if self._sent_split:
+                hd = self.hd
+                known = ctl & (hd.t > -np.inf)
+                pieces_s, _j = self._pieces(np.where(known, hd.t, t_apply), t_apply, known,
+                                            sent=True)
+                theta = hd.theta_at(pieces_s, self.H_s, known)
+            else:
+                theta = self.hd.theta_at(pieces, self.H_s, pre)
         elif not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
-        rp, rdp, rddp, static = self._reference(t_ref)
+        rp, rdp, rddp, static = self._reference(t_ref, lagged)
         any_static = bool(_any(static))
         d = p - rp
         if any_static or self._qf_static_set:
@@ -1026,7 +1087,8 @@ class _Group:
         b = self._b
         b[:, 0] = a[:, 0, 0] * xi + a[:, 0, 1] * omega
         b[:, 1] = a[:, 1, 0] * xi + a[:, 1, 1] * omega
-        pos = self.h_count + 1
+        pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t_apply)
+        pos = np.where(ok, pos, self.h_count + 1)
         if full:
             ar = self.ar
             self.H_t[ar, pos] = t_apply
@@ -1041,14 +1103,15 @@ class _Group:
             self.H_b[rows, pk] = b[ok]
             self.H_c[rows, pk, 0] = v_new[ok]
             self.H_c[rows, pk, 1] = omega[ok]
-            self.h_count += ok
+            self.h_count = np.where(ok, pos, self.h_count)
             self.v = np.where(ok, v_new, self.v)
         if self.heading_adaptive:
-            v_new, omega = self._compensate(ok, static, t_apply, v_new, omega, pos)
+            self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
+            v_new, omega = self._compensate(ok, static, t_now, t_apply, v_new, omega)
         return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
 
-    def _compensate(self, ok: np.ndarray, static: np.ndarray, t_apply: np.ndarray,
-                    v: np.ndarray, w: np.ndarray, pos: np.ndarray):
+    def _compensate(self, ok: np.ndarray, static: np.ndarray, t_now: np.ndarray,
+                    t_apply: np.ndarray, v: np.ndarray, w: np.ndarray):
         """``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving."""
         hd = self.hd
         comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
@@ -1060,14 +1123,24 @@ class _Group:
             else:
                 v = np.where(comp, vs, v)
                 w = np.where(comp, ws, w)
-        # sent.push_xy(t_apply, v, w): the change times of the other histories
+        # sent.push_xy(t_now + _latency(), v, w), the latency with this step's _static
+        t_sent = t_now + np.where(static, self.delay, self.delay + hd.x[:, 3])
+        if not self._sent_split and _any(ok & (t_sent != t_apply)):
+            self._sent_split = True  # the histories were the same so far: one pointer
+            self.lo_s = self.lo.copy()
+        count = np.where(ok, self.s_count, 0)
+        pos = np.where(ok, self._push_pos(self.H_st, count, t_sent), self.s_count + 1)
         if _all(ok):
+            self.H_st[self.ar, pos] = t_sent
             self.H_s[self.ar, pos, 0] = v
             self.H_s[self.ar, pos, 1] = w
+            self.s_count = pos
         else:
             rows, pk = self.ar[ok], pos[ok]
+            self.H_st[rows, pk] = t_sent[ok]
             self.H_s[rows, pk, 0] = v[ok]
             self.H_s[rows, pk, 1] = w[ok]
+            self.s_count = np.where(ok, pos, self.s_count)
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
@@ -1215,11 +1288,12 @@ class _AdaptiveHeadings:
     """
     ``heading.AdaptiveHeading`` of every run of a group: the same steps, arrays over runs.
 
-    ``x`` (n, 3) is ``[theta, g, b]``, ``p`` (n, 3, 3) its covariance; each method mirrors the
-    streaming method of the same name, with a mask of the runs it applies to. The matrix
-    products are stacked ``@`` (the streaming ``@`` of each run, the same kernel per item).
-    Input pieces are those of the ``sent`` history: ``(h, position)`` from ``_Group._pieces``
-    and the sent ``(v, omega)`` at those positions.
+    ``x`` (n, 4) is ``[theta, g, b, L]``; the covariance is held as its ten distinct entries
+    ``P[(i, j)]`` (i <= j, each (n,)), updated entry by entry with the scalar filter's
+    expressions in their order (the same rounding). Each method mirrors the streaming method of
+    the same name, with a mask of the runs it applies to and ``lag`` (n,) the controller's
+    ``not _static``. Input pieces are those of the ``sent`` history: ``(h, position)`` from
+    ``_Group._pieces`` and the sent ``(v, omega)`` at those positions.
     """
 
     def __init__(self, filters: Sequence[AdaptiveHeading]) -> None:
@@ -1230,8 +1304,11 @@ class _AdaptiveHeadings:
         self.theta0 = col('theta0')
         self.v_min, self.dir_std, self.vel_std = col('v_min'), col('dir_std'), col('vel_std')
         self.dir_std2 = np.array([f.dir_std ** 2 for f in filters])
-        self.q = np.array([f.q for f in filters])
-        self.p0 = np.array([f.p0 for f in filters])
+        self.q = [np.array([float(f.q[i]) for f in filters]) for i in range(4)]
+        self.p0 = [np.array([float(f.p0[i]) for f in filters]) for i in range(4)]
+        self.lag0, self.lag_max = col('lag0'), col('lag_max')
+        self.lag_settle, self.lag_settle_s = col('lag_settle'), col('lag_settle_s')
+        self.rest2 = np.array([f.rest_bias_sigma ** 2 for f in filters])
         self.speed_window_s, self.measured_std = col('speed_window_s'), col('measured_std')
         self.g_lo = np.array([float(f.gain_limits[0]) for f in filters])
         self.g_hi = np.array([float(f.gain_limits[1]) for f in filters])
@@ -1240,64 +1317,88 @@ class _AdaptiveHeadings:
         self.gate_min_rad = col('gate_min_rad')
         self.to_reacquire = np.array([int(f.outliers_to_reacquire) for f in filters])
         self.lock_updates = np.array([int(f.lock_updates) for f in filters])
-        self.x = np.zeros((n, 3))
-        self.p = np.zeros((n, 3, 3))
+        self.x = np.zeros((n, 4))
+        self.P = {(i, j): np.zeros(n) for i in range(4) for j in range(i, 4)}
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
         self.locked = np.zeros(n, dtype=np.int64)
+        self.w_last = np.full(n, np.nan)
+        self.lag_slow = self.lag0.copy()
         self.reset(np.ones(n, dtype=bool), self.theta0)
+
+    def e(self, i: int, j: int) -> np.ndarray:
+        """Covariance entry ``P[i][j]`` (n,) (symmetric: one array for both)."""
+        return self.P[(i, j) if i <= j else (j, i)]
 
     def reset(self, m: np.ndarray, theta0: np.ndarray) -> None:
         """Reset the runs in ``m`` to the prior (``AdaptiveHeading.reset``)."""
         self.x[m, 0] = theta0[m]
         self.x[m, 1] = 1.0
         self.x[m, 2] = 0.0
-        self.p[m] = self.p0[m]
+        self.x[m, 3] = self.lag0[m]
+        for (i, j), a in self.P.items():
+            a[m] = self.p0[i][m] if i == j else 0.0
         self.t[m] = -np.inf
         self.num[m] = 0.5
         self.den[m] = 0.5
         self.s[m] = 1.0
         self.outliers[m] = 0
         self.locked[m] = 0
+        self.w_last[m] = np.nan
+        self.lag_slow[m] = self.lag0[m]
 
-    def _predict(self, pieces: list, w_sent: np.ndarray, m: np.ndarray) -> None:
+    def _predict(self, pieces: list, sent: np.ndarray, m: np.ndarray, lag: np.ndarray) -> None:
         ar = np.arange(self.n)
+        x, P, q = self.x, self.P, self.q
+        w_prev = self.w_last
+        any_rest = not _all(lag)
         for h, j in pieces:
-            w = w_sent[ar, j]
+            w = sent[ar, j, 1]
             live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
             if not _any(live):
                 continue
-            x = self.x
-            th = x[:, 0] + h * (x[:, 1] * w + x[:, 2])
-            f = np.zeros((self.n, 3, 3))
-            f[:, 0, 0] = f[:, 1, 1] = f[:, 2, 2] = 1.0
-            f[:, 0, 1] = h * w
-            f[:, 0, 2] = h
-            pn = f @ self.p @ f.transpose(0, 2, 1) + self.q * h[:, None, None]
-            if _all(live):
-                x[:, 0] = th
-                self.p = pn
+            every = _all(live)
+            g, b = x[:, 1], x[:, 2]
+            th = x[:, 0] + h * (g * w + b)
+            if any_rest:  # at a goal a zero command does not turn by an insignificant bias
+                vs = sent[ar, j, 0]
+                turn = lag | (w != 0.0) | (vs != 0.0) | (b * b > self.rest2 * P[(2, 2)])
+                x[:, 0] = np.where(live & turn, th, x[:, 0])
             else:
-                x[:, 0] = np.where(live, th, x[:, 0])
-                self.p = np.where(live[:, None, None], pn, self.p)
+                x[:, 0] = th if every else np.where(live, th, x[:, 0])
+            dw = np.where(lag & np.isfinite(w_prev), w - w_prev, 0.0)
+            w_prev = w if every else np.where(live, w, w_prev)
+            h1, h2, h3 = h * w, h, -g * dw
+            e = self.e
+            u = [e(i, 1) * h1 + e(i, 2) * h2 + e(i, 3) * h3 for i in range(4)]
+            hph = u[1] * h1 + u[2] * h2 + u[3] * h3
+            new = {(0, 0): P[(0, 0)] + 2.0 * u[0] + hph}
+            for i in range(1, 4):
+                new[(0, i)] = P[(0, i)] + u[i]
+            for i in range(4):
+                d = new.get((i, i), P[(i, i)])
+                new[(i, i)] = d + q[i] * h
+            for key, val in new.items():
+                P[key] = val if every else np.where(live, val, P[key])
+        self.w_last = w_prev
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
         if not _any(m):
             return
         self.x[m, 0] = _wrap(z[m])
-        self.p[m, 0, :] = 0.0
-        self.p[m, :, 0] = 0.0
-        self.p[m, 0, 0] = std[m] * std[m]
+        for i in range(4):
+            self.P[(0, i)][m] = 0.0
+        self.P[(0, 0)][m] = std[m] * std[m]
         self.outliers[m] = 0
         self.locked[m] = 0
 
     def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
-                 learn: np.ndarray) -> None:
-        x, p = self.x, self.p
+                 learn: np.ndarray, lag: np.ndarray) -> None:
+        x, P = self.x, self.P
         innov = _wrap(z - x[:, 0])
-        s = p[:, 0, 0] + std * std
-        lost = m & (p[:, 0, 0] > self.lost_var)  # e.g. after turning at rest
+        s = P[(0, 0)] + std * std
+        lost = m & (P[(0, 0)] > self.lost_var)  # e.g. after turning at rest
         if _any(lost):
             self._reacquire(lost, z, std)
             rest = m & ~lost
@@ -1319,41 +1420,42 @@ class _AdaptiveHeadings:
         if not _all(learn):
             locked = np.where(learn, locked, 0)
         self.locked = locked if every else np.where(inl, locked, self.locked)
-        k = p[:, :, 0] / s[:, None]
-        unlocked = self.locked < self.lock_updates
-        if _any(unlocked):
-            k[:, 1:] = np.where(unlocked[:, None], 0.0, k[:, 1:])
-        xn = x + k * innov[:, None]
-        a = np.zeros((self.n, 3, 3))
-        a[:, 0, 0] = a[:, 1, 1] = a[:, 2, 2] = 1.0
-        a[:, :, 0] -= k
-        kk = k[:, :, None] * k[:, None, :]  # np.outer(k, k) per run
-        pn = a @ p @ a.transpose(0, 2, 1) + (std * std)[:, None, None] * kk
-        pn = 0.5 * (pn + pn.transpose(0, 2, 1))
-        xn[:, 1] = np.minimum(np.maximum(xn[:, 1], self.g_lo), self.g_hi)
-        xn[:, 0] = _wrap(xn[:, 0])
-        if every:
-            self.x, self.p = xn, pn
-        else:
-            self.x = np.where(inl[:, None], xn, x)
-            self.p = np.where(inl[:, None, None], pn, p)
+        p0 = [self.e(i, 0) for i in range(4)]
+        k = [v / s for v in p0]
+        settled = np.abs(x[:, 3] - self.lag_slow) < self.lag_settle
+        hold = (self.locked < self.lock_updates) | ~settled  # g, b keep their P
+        if _any(hold):
+            k[1] = np.where(hold, 0.0, k[1])
+            k[2] = np.where(hold, 0.0, k[2])
+        if not _all(lag):
+            k[3] = np.where(lag, k[3], 0.0)
+        xn = [x[:, i] + k[i] * innov for i in range(4)]
+        new = {(i, j): P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s
+               for i in range(4) for j in range(i, 4)}
+        xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
+        xn[3] = np.minimum(np.maximum(xn[3], 0.0), self.lag_max)
+        xn[0] = _wrap(xn[0])
+        for i in range(4):
+            x[:, i] = xn[i] if every else np.where(inl, xn[i], x[:, i])
+        for key, val in new.items():
+            P[key] = val if every else np.where(inl, val, P[key])
 
-    def theta_at(self, pieces: list, w_sent: np.ndarray, m: np.ndarray) -> np.ndarray:
+    def theta_at(self, pieces: list, sent: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
         x = self.x
         th = x[:, 0].copy()
         m = m & (self.t > -np.inf)
         ar = np.arange(self.n)
         for h, j in pieces:
-            w = w_sent[ar, j]
+            w = sent[ar, j, 1]
             live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
             nxt = th + h * (x[:, 1] * w + x[:, 2])
             th = nxt if _all(live) else np.where(live, nxt, th)
         return th
 
     def update(self, m: np.ndarray, stamp: np.ndarray, dp: np.ndarray, v_cmd: np.ndarray,
-               omega_cmd: np.ndarray, pieces: list, w_sent: np.ndarray,
-               theta_measured: Optional[np.ndarray]) -> None:
+               omega_cmd: np.ndarray, pieces: list, sent: np.ndarray,
+               theta_measured: Optional[np.ndarray], lag: np.ndarray) -> None:
         """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
         m = m & np.isfinite(stamp)
         first = m & (self.t == -np.inf)
@@ -1366,8 +1468,11 @@ class _AdaptiveHeadings:
         u = m & ~first & (h > 0.0)
         if not _any(u):
             return
-        self._predict(pieces, w_sent, u)
+        self._predict(pieces, sent, u, lag)
         self.t = np.where(u, stamp, self.t)
+        lam_l = _exp(np.where(u, -h / self.lag_settle_s, 0.0))
+        slow = lam_l * self.lag_slow + (1.0 - lam_l) * self.x[:, 3]
+        self.lag_slow = np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
         ok_v = np.isfinite(speed) & np.isfinite(v_cmd)
         cv = u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
@@ -1375,11 +1480,12 @@ class _AdaptiveHeadings:
             z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
             w = np.where(np.isfinite(omega_cmd), self.x[:, 1] * omega_cmd + self.x[:, 2], 0.0)
             std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
-            self._correct(cv, z, std, speed > self.v_learn)
+            self._correct(cv, z, std, speed > self.v_learn, lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
             if _any(cm):
-                self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool))
+                self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
+                              lag)
         sv = u & ok_v & (np.abs(v_cmd) > self.v_min)
         if _any(sv):
             lam = _exp(-h / self.speed_window_s)
@@ -1392,7 +1498,10 @@ class _AdaptiveHeadings:
                 self.num = np.where(sv, num, self.num)
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
-        bad = u & ~(np.isfinite(self.x).all(axis=1) & np.isfinite(self.p).all(axis=(1, 2)))
+        fin = np.isfinite(self.x).all(axis=1)
+        for a in self.P.values():
+            fin &= np.isfinite(a)
+        bad = u & ~fin
         if _any(bad):
             th = np.where(np.isfinite(self.x[:, 0]), self.x[:, 0], self.theta0)
             self.reset(bad, th)
