@@ -90,9 +90,49 @@ def test_fault_rows_equal_the_streaming_loop_in_one_batch():
     # the lag rows: the robot's v trails the command (the lagged integration was used)
     lag = streams[9]
     assert np.max(np.abs(lag['applied_v'][1:] - lag['v'][:-1])) > 0.01
-    # the adaptive heading went through gate rejections, timeouts and restarts (lag 100 ms)
-    lag100 = streams[10]
-    assert int(lag100['dropped']) > 25 and 'timeout' in set(lag100['status'].tolist())
+    # with the lag state the 100 ms row tracks (it diverged before the lag was estimated);
+    # the adaptive heading's rejection/timeout/restart path: test_lag_state_paths_...
+    assert metrics_rmse(streams[10]) < 0.1
+
+
+WAYPOINTS = {**{k: v for k, v in TRACK.controller.items()
+                if not k.startswith(('reference.x', 'reference.y'))},
+             'reference.type': 'waypoints'}
+
+
+def test_lag_state_paths_equal_the_streaming_loop(monkeypatch):
+    """
+    The adaptive heading's lag L where its timing matters, run by run within 1e-9.
+
+    A path that ends (the reference stops: the law's latency drops L, the sent history gets a
+    change time of its own and the histories replace entries, as ``InputHistory.push_xy``), a
+    prior lag (``heading.actuator_lag_s``, its std and random walk: the first command is sent
+    at delay + L, applied at delay), a lag too long for the filter at 100 ms with a stop (gate
+    rejections, timeouts and restarts), and the stabilisation runs (L neither used nor learned,
+    the bias at rest).
+    """
+    popped, split = [], []
+    push_pos = batch._Group._push_pos
+
+    def spy(self, h, count, t):
+        pos = push_pos(self, h, count, t)
+        popped.append(int(np.count_nonzero(pos <= count)))
+        split.append(self._sent_split)
+        return pos
+
+    monkeypatch.setattr(batch._Group, '_push_pos', spy)
+    prior = {**WAYPOINTS, 'heading.actuator_lag_s': 0.05, 'heading.lag_std0': 0.02,
+             'heading.q_lag': 1e-4}
+    runs = [BatchRun(WAYPOINTS, {**TRACK.sim, 'fault.lag_s': 0.1}, 3,
+                     LoopModel(cmd_latency_s=0.01)),
+            BatchRun(prior, {**TRACK.sim, 'fault.lag_s': 0.05}, 4),
+            BatchRun(WAYPOINTS, {**TRACK.sim, 'fault.lag_s': 0.05}, 4, LoopModel(), 'kanayama'),
+            BatchRun(dict(STAB.controller), {**STAB.sim, 'fault.omega_bias': 0.2}, 4),
+            BatchRun(dict(STAB.controller), {**STAB.sim, 'fault.lag_s': 0.1}, 4)]
+    streams = check_runs(runs, duration_s=10.0)
+    assert sum(popped) > 0 and any(split)  # the paths above were taken in the batch
+    assert int(streams[0]['dropped']) > 25 and 'timeout' in set(streams[0]['status'].tolist())
+    assert np.all(streams[1]['v'][-50:] == 0.0) or np.all(np.abs(streams[1]['v'][-50:]) < 0.05)
 
 
 def test_default_runs_go_through_the_batch_engine():

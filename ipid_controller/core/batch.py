@@ -22,19 +22,25 @@ gate and restart, the median-based noise-variance estimate), written out entry b
 order of the scalar ``AxisObserver``, and the paper's algebraic chain (stamped resampling onto
 the grid, the Jacobi differentiator window, eq. (19)). The three heading modes: ``velocity``,
 ``fused`` and ``adaptive`` (``_AdaptiveHeadings`` mirrors ``heading.AdaptiveHeading`` method
-by method, its ``@`` products as stacked ``@``, the same BLAS kernel per run; with the
-controller's compensation ``v / s``, ``(omega - b) / g`` and the ``sent`` history, and
-``heading.use_measured``). The simulator's faults, actuator lag included (the sub-steps of
+by method: the state ``[theta, g, b, L]`` with the actuator lag, its covariance entry by entry
+in the scalar updates' order, the learning order (L first, g and b once L settles), L neither
+used nor learned at a goal, the rest bias; with the controller's latency ``delay.command_s +
+L`` while the reference moves (``t_apply`` per run, the reference looked up there), the
+compensation ``v / s``, ``(omega - b) / g``, the ``sent`` history with its own change times
+(pushed at the latency after the step, which drops L when the reference stops), the entries a
+push at an earlier time replaces, and ``heading.use_measured``). The simulator's faults, actuator lag included (the sub-steps of
 ``Unicycle._advance_lagged``). A measurement is stamped with its sample or its arrival time
-as ``run_closed_loop`` stamps it. So far the batch runs have come out bit-identical to the
-streaming ones. When ``heading.py`` or the step changes, mirror it here: ``test_batch.py``
+as ``run_closed_loop`` stamps it. The reference is evaluated on arrays as the step's scalar
+``evaluate_xy`` computes it (``_evaluate``: the waypoints' cube). So far the batch runs have
+come out bit-identical to the streaming ones, or within a few ulps (1e-14 at a waypoints stop). When ``heading.py`` or the step changes, mirror it here: ``test_batch.py``
 compares both engines run by run.
 
 Refused (``BatchUnsupported``, a ``ConfigError``; ``run_many`` then runs those runs on
 ``run_closed_loop`` and says why): an injected reference (``BatchRun.reference``) or one
 awaiting a path, any controller or simulator parameter this engine does not know set away
 from its default (a feature added after it), and ``delay.command_s + timeouts.measurement_s``
-reaching the input history's horizon (2 s, where its pruning would show).
+(+ the adaptive heading's largest lag, 0.3 s) reaching the input history's horizon (2 s,
+where its pruning would show).
 """
 from __future__ import annotations
 
@@ -51,7 +57,7 @@ from .errors import ConfigError
 from .heading import AdaptiveHeading
 from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, SIM_PARAMS, validate
-from .references import Reference
+from .references import Reference, Waypoints
 from .schedule import APPLY, ARRIVE, build_schedule, SAMPLE, TICK
 
 # the parameters this engine implements; any other set away from its default is refused
@@ -977,14 +983,14 @@ class _Group:
             # t_start is fixed from now on: evaluate the rest of the run in one call
             self._ref_from = k
             t_all = (self.tick_t[k:] + self.delay) - self.t_start
-            ev = [np.asarray(a, dtype=float) for a in self.reference.evaluate(t_all)]
+            ev = [np.asarray(a, dtype=float) for a in _evaluate(self.reference, t_all)]
             self._ref_all = [a.transpose(1, 2, 0) for a in ev]  # (K - k, n, 2)
             self._ref_static = ~((ev[1] != 0.0).any(axis=0) | (ev[2] != 0.0).any(axis=0))
         if self._ref_from is not None and not direct:
             i = k - self._ref_from
             return (self._ref_all[0][i], self._ref_all[1][i], self._ref_all[2][i],
                     self._ref_static[i])
-        rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in self.reference.evaluate(t_ref))
+        rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in _evaluate(self.reference, t_ref))
         return rp, rdp, rddp, ~((rdp != 0.0).any(axis=1) | (rddp != 0.0).any(axis=1))
 
     def _push_pos(self, H: np.ndarray, count: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -1234,7 +1240,7 @@ class _Group:
             ref_t[k] = (np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
                         if self._need_start else t_now - self.t_start)
             rec['applied_v'][k] = self.uv
-        rec2['ref'] = np.asarray(self.reference.position(ref_t), dtype=float).transpose(1, 2, 0)
+        rec2['ref'] = np.asarray(_evaluate(self.reference, ref_t)[0], dtype=float).transpose(1, 2, 0)
         out = []
         names = np.array(STATUS)
         for i, s in enumerate(self.scheds):
@@ -1255,6 +1261,32 @@ class _Group:
             res['dropped'] = np.asarray(int(self.dropped[i]))
             out.append(res)
         return out
+
+
+def _evaluate(ref: Reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    ``ref.evaluate(t)`` on an array, each element as the streaming step's ``evaluate_xy``.
+
+    ``Waypoints.evaluate`` on an array computes ``h ** 3`` with numpy's array power, which
+    differs in the last bit from the scalar ``pow`` of ``evaluate_xy`` (the tracking law and
+    the hold amplify that); here that cube is the scalar ``pow`` of each element, the rest is
+    the same expressions. Other references: ``ref.evaluate``.
+    """
+    if not isinstance(ref, Waypoints):
+        return ref.evaluate(t)
+    t = np.asarray(t, dtype=float)
+    knots = ref._s
+    s = np.clip(ref.speed * t, 0.0, knots[-1])
+    moving = (ref.speed * t < knots[-1]) & (t >= 0.0)
+    idx = np.clip(np.searchsorted(knots, s, side='right') - 1, 0, len(knots) - 2)
+    h = s - knots[idx]
+    h3 = np.array([v ** 3 for v in h.ravel().tolist()]).reshape(h.shape)
+    p, dp, ddp = [], [], []
+    for a, b, c, d in ref._coef:
+        p.append(a[idx] + b[idx] * h + c[idx] * h ** 2 + d[idx] * h3)
+        dp.append((b[idx] + 2 * c[idx] * h + 3 * d[idx] * h ** 2) * ref.speed * moving)
+        ddp.append((2 * c[idx] + 6 * d[idx] * h) * ref.speed ** 2 * moving)
+    return np.stack(p), np.stack(dp), np.stack(ddp)
 
 
 def _mat(a00: np.ndarray, a01: np.ndarray, a10: np.ndarray, a11: np.ndarray) -> np.ndarray:
