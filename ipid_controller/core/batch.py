@@ -28,12 +28,13 @@ used nor learned at a goal, the rest bias; with the controller's latency ``delay
 L`` while the reference moves (``t_apply`` per run, the reference looked up there), the
 compensation ``v / s``, ``(omega - b) / g``, the ``sent`` history with its own change times
 (pushed at the latency after the step, which drops L when the reference stops), the entries a
-push at an earlier time replaces, and ``heading.use_measured``). The simulator's faults, actuator lag included (the sub-steps of
-``Unicycle._advance_lagged``). A measurement is stamped with its sample or its arrival time
-as ``run_closed_loop`` stamps it. The reference is evaluated on arrays as the step's scalar
-``evaluate_xy`` computes it (``_evaluate``: the waypoints' cube). So far the batch runs have
-come out bit-identical to the streaming ones, or within a few ulps (1e-14 at a waypoints stop). When ``heading.py`` or the step changes, mirror it here: ``test_batch.py``
-compares both engines run by run.
+push at an earlier time replaces, and ``heading.use_measured``). The simulator's faults,
+actuator lag included (the sub-steps of ``Unicycle._advance_lagged``). A measurement is
+stamped with its sample or its arrival time as ``run_closed_loop`` stamps it. The reference
+is evaluated on arrays as the step's scalar ``evaluate_xy`` computes it (``_evaluate``: the
+waypoints' cube). So far the batch runs have come out bit-identical to the streaming ones, or
+within a few ulps (1e-14 at a waypoints stop). When ``heading.py`` or the step changes,
+mirror it here: ``test_batch.py`` compares both engines run by run.
 
 Refused (``BatchUnsupported``, a ``ConfigError``; ``run_many`` then runs those runs on
 ``run_closed_loop`` and says why): an injected reference (``BatchRun.reference``) or one
@@ -154,7 +155,7 @@ def _prepare(run: BatchRun) -> _Prepared:
     lag_max = AdaptiveHeading().lag_max if c['heading.mode'] == 'adaptive' else 0.0
     if c['delay.command_s'] + lag_max + c['timeouts.measurement_s'] >= horizon:
         raise BatchUnsupported('batch engine: delay.command_s + timeouts.measurement_s (+ the '
-                               f'adaptive heading\'s largest lag, {lag_max} s) must be < '
+                               f"adaptive heading's largest lag, {lag_max} s) must be < "
                                f'{horizon} s (the input history horizon)')
     ref = validate({k: v for k, v in dict(run.controller).items()
                     if k.startswith('reference.')}, REFERENCE_PARAMS)
@@ -1240,7 +1241,8 @@ class _Group:
             ref_t[k] = (np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
                         if self._need_start else t_now - self.t_start)
             rec['applied_v'][k] = self.uv
-        rec2['ref'] = np.asarray(_evaluate(self.reference, ref_t)[0], dtype=float).transpose(1, 2, 0)
+        rec2['ref'] = np.asarray(_evaluate(self.reference, ref_t)[0],
+                                 dtype=float).transpose(1, 2, 0)
         out = []
         names = np.array(STATUS)
         for i, s in enumerate(self.scheds):
