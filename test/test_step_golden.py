@@ -42,6 +42,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / 'test' / 'data' / 'step_golden.npz'
+GOLDEN_ADAPTIVE = ROOT / 'test' / 'data' / 'step_golden_adaptive.npz'
 TOL = 1e-9
 
 FAULTS = {'transport_s': 0.004, 'cmd_latency_s': 0.02, 'jitter_s': 0.002, 'stall_prob': 0.02,
@@ -71,6 +72,26 @@ CASES = {
     'tracking_default_bad_input': ('paper_tracking', 'default', {}, 8.0, {}, True),
     'tracking_paper_bad_input': ('paper_tracking', 'paper', {}, 8.0, {}, True),
 }
+# issue 9: the adaptive heading (issue 8's default), recorded before its step was made cheaper,
+# in GOLDEN_ADAPTIVE (the measurement's heading kept too); the simulator's faults in SIM_EXTRA
+ADAPTIVE = {'heading.mode': 'adaptive'}
+ADAPTIVE_CASES = {
+    'adaptive_tracking': ('paper_tracking', 'default', ADAPTIVE, 10.0, {}, False),
+    'adaptive_tracking_lag': ('paper_tracking', 'default', ADAPTIVE, 10.0, {}, False),
+    'adaptive_tracking_omega_scale': ('paper_tracking', 'default', ADAPTIVE, 10.0, {}, False),
+    'adaptive_tracking_measured': ('paper_tracking', 'default',
+                                   {**ADAPTIVE, 'heading.use_measured': True}, 10.0, {}, False),
+    'adaptive_stabilization': ('paper_stabilization', 'default', ADAPTIVE, 15.0, {}, False),
+    'adaptive_tracking_faults': ('paper_tracking', 'default',
+                                 {**ADAPTIVE, 'delay.command_s': 0.02}, 10.0, FAULTS, False),
+    'adaptive_kanayama_lag': ('paper_tracking', 'kanayama', ADAPTIVE, 8.0, {}, False),
+    'adaptive_tracking_bad_input': ('paper_tracking', 'default', ADAPTIVE, 8.0, {}, True),
+}
+SIM_EXTRA = {'adaptive_tracking_lag': {'fault.lag_s': 0.05},
+             'adaptive_tracking_omega_scale': {'fault.omega_scale': 0.7},
+             'adaptive_tracking_measured': {'noise.theta_std': 0.02, 'fault.omega_scale': 0.8},
+             'adaptive_kanayama_lag': {'fault.lag_s': 0.05}}
+CASES.update(ADAPTIVE_CASES)
 
 
 def case_params(name: str) -> dict:
@@ -114,6 +135,7 @@ def record_case(name: str) -> dict[str, np.ndarray]:
     scenario, _preset, _extra, duration, loop, bad = CASES[name]
     sc = load_scenario(ROOT / 'config' / f'{scenario}.yaml')
     flat = case_params(name)
+    sim = {**sc.sim, **SIM_EXTRA.get(name, {})}
     calls: list = []
     outs: list = []
     orig = Controller.step
@@ -133,13 +155,13 @@ def record_case(name: str) -> dict[str, np.ndarray]:
 
     Controller.step = step
     try:
-        closed_loop.run_closed_loop(flat, sc.sim, duration, 1, closed_loop.LoopModel(**loop))
+        closed_loop.run_closed_loop(flat, sim, duration, 1, closed_loop.LoopModel(**loop))
     finally:
         Controller.step = orig
     data = {'params': np.array(json.dumps(flat, sort_keys=True)),
             't': np.array([c[0] for c in calls]),
             'has_m': np.array([c[1] is not None for c in calls]),
-            'm': np.array([tuple(c[1][:3]) if c[1] is not None else (0.0, 0.0, 0.0)
+            'm': np.array([tuple(c[1][:4]) if c[1] is not None else (0.0, 0.0, 0.0, math.nan)
                            for c in calls])}
     for f in dataclasses.fields(outs[0]):
         vals = [getattr(o, f.name) for o in outs]
@@ -150,19 +172,21 @@ def record_case(name: str) -> dict[str, np.ndarray]:
     return data
 
 
-def record() -> None:
-    """Write the golden file from the current code."""
+def record(adaptive: bool = False) -> None:
+    """Write the golden file (``adaptive``: the adaptive heading's) from the current code."""
+    path = GOLDEN_ADAPTIVE if adaptive else GOLDEN
+    names = [n for n in CASES if (n in ADAPTIVE_CASES) == adaptive]
     arrays = {}
-    for name in CASES:
+    for name in names:
         for key, val in record_case(name).items():
             arrays[f'{name}/{key}'] = val
-    GOLDEN.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(GOLDEN, **arrays)
-    print(f'wrote {GOLDEN} ({GOLDEN.stat().st_size} bytes, {len(CASES)} cases)')
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+    print(f'wrote {path} ({path.stat().st_size} bytes, {len(names)} cases)')
 
 
 def _load(name: str) -> dict[str, np.ndarray]:
-    with np.load(GOLDEN) as z:
+    with np.load(GOLDEN_ADAPTIVE if name in ADAPTIVE_CASES else GOLDEN) as z:
         return {k.split('/', 1)[1]: z[k] for k in z.files if k.startswith(name + '/')}
 
 
@@ -171,7 +195,7 @@ def replay(g: dict[str, np.ndarray]) -> list:
     ctrl = Controller(ControllerConfig.from_params(json.loads(str(g['params']))))
     outs = []
     for t, has_m, m in zip(g['t'], g['has_m'], g['m']):
-        meas = Measurement(float(m[0]), float(m[1]), float(m[2])) if has_m else None
+        meas = Measurement(*(float(e) for e in m)) if has_m else None
         outs.append(ctrl.step(float(t), meas))
     return outs
 
@@ -241,5 +265,7 @@ def test_alpha_entries_are_alpha_matrix(mode):
 if __name__ == '__main__':
     if sys.argv[1:] == ['--record']:
         record()
+    elif sys.argv[1:] == ['--record-adaptive']:
+        record(adaptive=True)
     else:
         print(__doc__)
