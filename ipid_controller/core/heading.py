@@ -93,7 +93,9 @@ class AdaptiveHeading:
         """Back to the prior: heading ``theta0``, g = 1, b = 0, s = 1, no time yet."""
         th = self.theta0 if theta0 is None else float(theta0)
         self.x = [th, 1.0, 0.0, self.lag0]  # [theta, g, b, L]
-        self.p = [[self.p0[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
+        # P, symmetric, as its upper triangle: P00 P01 P02 P03 P11 P12 P13 P22 P23 P33
+        p0 = self.p0
+        self._p = [p0[0], 0.0, 0.0, 0.0, p0[1], 0.0, 0.0, p0[2], 0.0, p0[3]]
         self.t = -math.inf
         self._num = self._den = 0.5  # prior weight of s = 1: 0.5 m
         self.s = 1.0
@@ -101,6 +103,13 @@ class AdaptiveHeading:
         self._locked = 0
         self._w_last = math.nan
         self._lag_slow = self.lag0
+
+    @property
+    def p(self) -> list[list[float]]:
+        """Covariance of ``[theta, g, b, L]`` as a 4 x 4 nested list (a copy)."""
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
+        return [[p00, p01, p02, p03], [p01, p11, p12, p13], [p02, p12, p22, p23],
+                [p03, p13, p23, p33]]
 
     @property
     def theta(self) -> float:
@@ -139,37 +148,47 @@ class AdaptiveHeading:
         filter is the three-state one on ``[theta, g, b]``, and a zero command does not turn
         the heading by an insignificant bias (|b| within ``rest_bias_sigma`` std of 0).
         """
-        x, p, q = self.x, self.p, self.q
+        x = self.x
+        x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
+        q0, q1, q2, q3 = self.q
+        rb2 = self.rest_bias_sigma ** 2
         w_prev = self._w_last
+        isfinite = math.isfinite
         for dur, vw in segments:
             w = float(vw[1])
-            if not (math.isfinite(w) and math.isfinite(dur)) or dur <= 0.0:
+            if not (isfinite(w) and isfinite(dur)) or dur <= 0.0:
                 continue
-            g = x[1]
-            if (lag or w != 0.0 or vw[0] != 0.0
-                    or x[2] * x[2] > self.rest_bias_sigma ** 2 * p[2][2]):
-                x[0] += dur * (g * w + x[2])
-            dw = w - w_prev if lag and math.isfinite(w_prev) else 0.0
+            if lag or w != 0.0 or vw[0] != 0.0 or b * b > rb2 * p22:
+                x0 += dur * (g * w + b)
+            dw = w - w_prev if lag and isfinite(w_prev) else 0.0
             w_prev = w
             # F = I + e0 h', h = (0, dur w, dur, -g dw): P <- F P F' + Q dur, i.e. with
             # u = P h: P[0][j] += u[j], P[i][0] += u[i], P[0][0] += h' P h (= h' u)
-            h1, h2, h3 = dur * w, dur, -g * dw
-            u = [p[i][1] * h1 + p[i][2] * h2 + p[i][3] * h3 for i in range(4)]
-            hph = u[1] * h1 + u[2] * h2 + u[3] * h3
-            p00 = p[0][0] + 2.0 * u[0] + hph
-            for i in range(1, 4):
-                p[0][i] = p[i][0] = p[i][0] + u[i]
-            p[0][0] = p00
-            for i in range(4):
-                p[i][i] += q[i] * dur
+            h1, h3 = dur * w, -g * dw  # h2 = dur
+            u0 = p01 * h1 + p02 * dur + p03 * h3
+            u1 = p11 * h1 + p12 * dur + p13 * h3
+            u2 = p12 * h1 + p22 * dur + p23 * h3
+            u3 = p13 * h1 + p23 * dur + p33 * h3
+            hph = u1 * h1 + u2 * dur + u3 * h3
+            p00 = p00 + 2.0 * u0 + hph
+            p01 = p01 + u1
+            p02 = p02 + u2
+            p03 = p03 + u3
+            p00 += q0 * dur
+            p11 += q1 * dur
+            p22 += q2 * dur
+            p33 += q3 * dur
+        x[0] = x0
+        self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
         self._w_last = w_prev
 
     def _reacquire(self, z: float, std: float) -> None:
         """Take ``z`` as the heading, keep g and b: the heading was lost, not informative."""
         self.x[0] = _wrap(z)
-        for i in range(4):
-            self.p[0][i] = self.p[i][0] = 0.0
-        self.p[0][0] = std * std
+        p = self._p
+        p[0] = std * std
+        p[1] = p[2] = p[3] = 0.0
         self._outliers = 0
         self._locked = 0
 
@@ -182,11 +201,12 @@ class AdaptiveHeading:
         when ``lag`` is False); ``x += k innov``; ``P <- (I - k e0') P (I - k e0')' + std^2 k k'``,
         which for any k is ``P[i][j] - k_i P[0][j] - P[i][0] k_j + k_i k_j S``.
         """
-        x, p = self.x, self.p
+        x = self.x
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
         innov = _wrap(z - x[0])
         r = std * std
-        s = p[0][0] + r
-        if p[0][0] > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
+        s = p00 + r
+        if p00 > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
             self._reacquire(z, std)
             return
         if abs(innov) > max(self.gate_sigma * math.sqrt(s), self.gate_min_rad):
@@ -197,31 +217,44 @@ class AdaptiveHeading:
         self._outliers = 0
         # learn g and b only after lock_updates consecutive inliers at speed (not at start-up)
         self._locked = min(self._locked + 1, self.lock_updates) if learn else 0
-        p0 = [p[i][0] for i in range(4)]
-        k = [v / s for v in p0]
+        k0, k1, k2, k3 = p00 / s, p01 / s, p02 / s, p03 / s  # k = P[:, 0] / S
         if self._locked < self.lock_updates or not self.lag_settled:  # g, b keep their P
-            k[1] = k[2] = 0.0
+            k1 = k2 = 0.0
         if not lag:
-            k[3] = 0.0
-        for i in range(4):
-            x[i] += k[i] * innov
-        for i in range(4):
-            for j in range(i, 4):
-                p[i][j] = p[j][i] = p[i][j] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s
+            k3 = 0.0
+        x0 = x[0] + k0 * innov
+        x1 = x[1] + k1 * innov
+        x2 = x[2] + k2 * innov
+        x3 = x[3] + k3 * innov
+        # P[i][j] - k_i P0[j] - P0[i] k_j + k_i k_j S, i <= j, P0 = P[:, 0] before
+        self._p = [p00 - k0 * p00 - p00 * k0 + k0 * k0 * s,
+                   p01 - k0 * p01 - p00 * k1 + k0 * k1 * s,
+                   p02 - k0 * p02 - p00 * k2 + k0 * k2 * s,
+                   p03 - k0 * p03 - p00 * k3 + k0 * k3 * s,
+                   p11 - k1 * p01 - p01 * k1 + k1 * k1 * s,
+                   p12 - k1 * p02 - p01 * k2 + k1 * k2 * s,
+                   p13 - k1 * p03 - p01 * k3 + k1 * k3 * s,
+                   p22 - k2 * p02 - p02 * k2 + k2 * k2 * s,
+                   p23 - k2 * p03 - p02 * k3 + k2 * k3 * s,
+                   p33 - k3 * p03 - p03 * k3 + k3 * k3 * s]
         lo, hi = self.gain_limits
-        x[1] = min(max(x[1], lo), hi)
-        x[3] = min(max(x[3], 0.0), self.lag_max)
-        x[0] = _wrap(x[0])
+        x[1] = min(max(x1, lo), hi)
+        x[2] = x2
+        x[3] = min(max(x3, 0.0), self.lag_max)
+        x[0] = _wrap(x0)
 
     def theta_at(self, t: float, segments: Iterable[tuple[float, np.ndarray]]) -> float:
         """Heading extrapolated from ``self.t`` to ``t`` over ``segments`` (state unchanged)."""
-        th = float(self.x[0])
+        x = self.x
+        th = float(x[0])
         if self.t == -math.inf:
             return th
+        g, b = x[1], x[2]
+        isfinite = math.isfinite
         for dur, vw in segments:
             w = float(vw[1])
-            if math.isfinite(w) and math.isfinite(dur) and dur > 0.0:
-                th += dur * (self.x[1] * w + self.x[2])
+            if isfinite(w) and isfinite(dur) and dur > 0.0:
+                th += dur * (g * w + b)
         return th
 
     def update(self, stamp: float, dp: np.ndarray, v_cmd: float,
@@ -238,11 +271,12 @@ class AdaptiveHeading:
         estimate (the controller uses it), learn it; False: keep it. Non-finite input is
         ignored.
         """
-        if not math.isfinite(stamp):
+        isfinite = math.isfinite
+        if not isfinite(stamp):
             return
         if self.t == -math.inf:
             self.t = stamp
-            if theta_measured is not None and math.isfinite(theta_measured):
+            if theta_measured is not None and isfinite(theta_measured):
                 self.x[0] = _wrap(theta_measured)
             return
         h = stamp - self.t
@@ -252,22 +286,26 @@ class AdaptiveHeading:
         self.t = stamp
         lam_l = math.exp(-h / self.lag_settle_s)
         self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * self.x[3]
-        speed = math.hypot(float(dp[0]), float(dp[1]))
-        ok_v = math.isfinite(speed) and math.isfinite(v_cmd)
+        dx, dy = float(dp[0]), float(dp[1])
+        speed = math.hypot(dx, dy)
+        ok_v = isfinite(speed) and isfinite(v_cmd)
         if ok_v and speed > self.v_min and abs(v_cmd) > 0.5 * self.v_min:
-            z = math.atan2(float(dp[1]), float(dp[0])) + (math.pi if v_cmd < 0.0 else 0.0)
-            w = self.x[1] * omega_cmd + self.x[2] if math.isfinite(omega_cmd) else 0.0
+            z = math.atan2(dy, dx) + (math.pi if v_cmd < 0.0 else 0.0)
+            w = self.x[1] * omega_cmd + self.x[2] if isfinite(omega_cmd) else 0.0
             std = math.sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
                             + (self.turn_lag_s * w) ** 2)
             self._correct(z, std, learn=speed > self.v_learn, lag=lag)
-        if theta_measured is not None and math.isfinite(theta_measured):
+        if theta_measured is not None and isfinite(theta_measured):
             self._correct(float(theta_measured), self.measured_std, lag=lag)
         if ok_v and abs(v_cmd) > self.v_min:
             lam = math.exp(-h / self.speed_window_s)
             self._num = lam * self._num + h * speed
             self._den = lam * self._den + h * abs(v_cmd)
             self.s = min(max(self._num / self._den, self.gain_limits[0]), self.gain_limits[1])
-        if not all(math.isfinite(v) for v in self.x + [e for row in self.p for e in row]):
-            th = self.x[0] if math.isfinite(self.x[0]) else self.theta0
+        x = self.x
+        # one sum is finite iff every term is (or it overflowed: then look at each term)
+        if not isfinite(x[0] + x[1] + x[2] + x[3] + sum(self._p)) and not all(
+                isfinite(v) for v in x + self._p):
+            th = x[0] if isfinite(x[0]) else self.theta0
             self.reset(th)
             self.t = stamp
