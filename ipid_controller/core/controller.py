@@ -38,7 +38,7 @@ same estimates), ``kanayama`` (Kanayama et al. 1990 tracking law on the same est
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import math
 from typing import Any, Mapping, NamedTuple, Optional
 
@@ -270,6 +270,20 @@ class Controller:
         self.alpha_mode = AlphaMode(c['alpha.mode'])
         self.heading_mode = c['heading.mode']
         self.reference = config.reference
+        # the values the step reads, read once here (a dict lookup each was a tenth of a step)
+        self._adaptive = self.heading_mode == 'adaptive'
+        self._use_measured = bool(c['heading.use_measured'])
+        self._compensate_on = bool(c['heading.compensate'])
+        self._delay = c['delay.command_s']
+        self._timeout = c['timeouts.measurement_s']
+        self._max_abs = c['limits.max_abs_position']
+        self._v_max, self._w_max = c['limits.v_max'], c['limits.omega_max']
+        self._xi_max = c['limits.xi_max']
+        self._alpha_v_min = c['alpha.v_min']
+        self._static_k = (c['gains.static_k1'], c['gains.static_k2'])
+        self._q_f, self._q_f_static = c['observer.q_f'], c['observer.q_f_static']
+        self._hold = (bool(c['hold.enabled']), c['hold.tolerance_in_m'],
+                      c['hold.tolerance_out_m'])
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -304,8 +318,7 @@ class Controller:
 
     # ------------------------------------------------------------------ input
     def _accept(self, m: Measurement, t_now: float) -> bool:
-        c = self.config.values
-        lim = c['limits.max_abs_position']
+        lim = self._max_abs
         if not (math.isfinite(m.stamp) and math.isfinite(m.x) and math.isfinite(m.y)):
             return False
         if abs(m.x) > lim or abs(m.y) > lim:
@@ -356,13 +369,13 @@ class Controller:
         if self.heading_mode == 'fused':
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             self._heading_update(m.stamp, dp)
-        elif self.heading_mode == 'adaptive':
+        elif self._adaptive:
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             hf = self.heading_filter
-            segs = self.sent.segments(hf.t, m.stamp) if hf.t > -math.inf else ()
-            th_m = m.theta if self.config['heading.use_measured'] else None
+            segs = self.sent.pieces(hf.t, m.stamp) if hf.t > -math.inf else ()
+            th_m = m.theta if self._use_measured else None
             vw = self.sent.value_at(m.stamp)
-            hf.update(m.stamp, dp, float(vw[0]), segs, th_m, float(vw[1]), not self._static)
+            hf.update(m.stamp, dp, vw[0], segs, th_m, vw[1], not self._static)
             self.theta = hf.theta
         return True
 
@@ -383,34 +396,34 @@ class Controller:
         self.t_prev = t_now
         if self.t_start is None:
             return self._zero(t_now, 'waiting', accepted)
-        if t_now - self.last_stamp > self.config['timeouts.measurement_s']:
+        if t_now - self.last_stamp > self._timeout:
             self.timed_out = True
             return self._zero(t_now, 'timeout', accepted)
         idle = self._idle_status(t_now)  # issue 12: stopped, or no path yet
         if idle is not None:
             return self._idle(t_now, idle, accepted)
         out = self._control(t_now, dt, accepted)
-        if not (math.isfinite(out.v) and math.isfinite(out.omega)):
+        if out is None:  # the law's v or omega not finite
             self._restart_estimators()
             return self._zero(t_now, 'reset', accepted)
-        if self.heading_mode == 'adaptive':
-            out = self._compensate(t_now, out)
         return out
 
-    def _compensate(self, t_now: float, out: StepOutput) -> StepOutput:
-        """Command that makes the robot do the law's (v, omega), with the estimated s, g, b."""
-        c = self.config.values
-        v, w = out.v, out.omega
-        moving = not self._static  # at a goal: estimate only (README)
-        if c['heading.compensate'] and moving and (v != 0.0 or w != 0.0):  # a stop stays
+    def _compensate(self, t_now: float, v: float, w: float) -> tuple[float, float]:
+        """
+        Return the command that makes the robot do the law's ``(v, w)`` (estimated s, g, b).
+
+        It is what the robot is sent (the step's v and omega); pushed to ``sent``, timed at
+        ``t_now`` plus the latency of the reference's state after this step.
+        """
+        if self._compensate_on and not self._static and (v != 0.0 or w != 0.0):
+            # moving (at a goal: estimate only, README); a stop stays a stop
             hf = self.heading_filter
-            v_max, w_max = c['limits.v_max'], c['limits.omega_max']
+            x = hf.x
+            v_max, w_max = self._v_max, self._w_max
             v = min(max(v / hf.s, -v_max), v_max)
-            w = min(max((w - hf.bias) / hf.gain, -w_max), w_max)
+            w = min(max((w - x[2]) / x[1], -w_max), w_max)
         self.sent.push_xy(t_now + self._latency(), v, w)
-        if v == out.v and w == out.omega:
-            return out
-        return replace(out, v=float(v), omega=float(w))
+        return v, w
 
     def _latency(self) -> float:
         """
@@ -424,9 +437,9 @@ class Controller:
         the estimates are not used on the command (as with the compensation), so that a lag
         learned wrongly while turning in place does not move the robot away from its goal.
         """
-        if self.heading_mode == 'adaptive' and not self._static:
-            return self.config['delay.command_s'] + self.heading_filter.lag
-        return self.config['delay.command_s']
+        if self._adaptive and not self._static:
+            return self._delay + self.heading_filter.x[3]
+        return self._delay
 
     def _estimate(self, t_apply: float) -> tuple[Pair, Pair, Pair, float]:
         """Position, velocity, F (each ``(x, y)``) and heading estimated at ``t_apply``."""
@@ -439,9 +452,9 @@ class Controller:
             p, dp, f = (px, py), (vx, vy), (fx, fy)
         if self.heading_mode == 'velocity':
             theta = math.atan2(dp[1], dp[0])
-        elif self.heading_mode == 'adaptive':
+        elif self._adaptive:
             hf = self.heading_filter
-            theta = hf.theta_at(t_apply, self.sent.segments(hf.t, t_apply))
+            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
         else:
             theta = self.theta
             if self.theta_t > -math.inf:
@@ -449,8 +462,8 @@ class Controller:
                     theta += dur * vw[1]
         return p, dp, f, theta
 
-    def _control(self, t_now: float, dt: float, accepted: bool) -> StepOutput:
-        c = self.config.values
+    def _control(self, t_now: float, dt: float, accepted: bool) -> Optional[StepOutput]:
+        """Run the law at ``t_now``; None if its v or omega is not finite (nothing changed)."""
         t_apply = t_now + self._latency()
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         p, dp, f, theta = self._estimate(t_apply)
@@ -459,16 +472,17 @@ class Controller:
         fx, fy = f
         rp = self.reference.evaluate_xy(t_ref)
         rpx, rpy, rvx, rvy, rax, ray = rp
-        v_max, w_max, xi_max = c['limits.v_max'], c['limits.omega_max'], c['limits.xi_max']
+        v_max, w_max, xi_max = self._v_max, self._w_max, self._xi_max
         v_old = self.v
         static = not (rvx or rvy or rax or ray)
         self._static = static
-        self.observer.q_f = c['observer.q_f_static'] if static else c['observer.q_f']
+        self.observer.q_f = self._q_f_static if static else self._q_f
         self._update_hold(static, math.hypot(px - rpx, py - rpy))
+        mode = self.alpha_mode  # the alpha computed below
         if self.holding:
             v_new, omega = 0.0, 0.0
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
-            a, _a_inv, idx = alpha_entries(self.alpha_mode, theta, v_old, c['alpha.v_min'])
+            a, _a_inv, idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
         elif self.law == 'kanayama':
             v_cmd, omega = self._kanayama(p, theta, rp[0:2], rp[2:4], rp[4:6])
             v_new = min(max(v_cmd, -v_max), v_max)
@@ -476,17 +490,15 @@ class Controller:
                 v_new = min(max(v_new, v_old - xi_max * dt), v_old + xi_max * dt)
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             omega = min(max(omega, -w_max), w_max)
-            a, _a_inv, idx = alpha_entries(AlphaMode.LINEARIZING, theta, v_new,
-                                           c['alpha.v_min'])
+            mode = AlphaMode.LINEARIZING
+            a, _a_inv, idx = alpha_entries(mode, theta, v_new, self._alpha_v_min)
         else:
-            k1, k2 = ((c['gains.static_k1'], c['gains.static_k2']) if static
-                      else (self.k1, self.k2))
+            k1, k2 = self._static_k if static else (self.k1, self.k2)
             ex = rax - k2 * (vx - rvx) - k1 * (px - rpx)
             ey = ray - k2 * (vy - rvy) - k1 * (py - rpy)
             if self.use_f:
                 ex, ey = ex - fx, ey - fy
-            a, (i00, i01, i10, i11), idx = alpha_entries(self.alpha_mode, theta, v_old,
-                                                         c['alpha.v_min'])
+            a, (i00, i01, i10, i11), idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
             xi = i00 * ex + i01 * ey
             omega = i10 * ex + i11 * ey
             xi = min(max(xi, -xi_max), xi_max)
@@ -494,17 +506,22 @@ class Controller:
             v_new = min(max(v_old + xi * dt, -v_max), v_max)
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
         if not (math.isfinite(v_new) and math.isfinite(omega)):
-            return StepOutput(t=t_now, v=math.nan, omega=math.nan, xi=0.0, status='reset')
+            return None
         self.v = v_new
         if self.alpha_mode is AlphaMode.LINEARIZING or self.law == 'kanayama':
-            ct, st = math.cos(theta), math.sin(theta)
+            if mode is AlphaMode.LINEARIZING:  # a = (cos, ., sin, .) of theta: computed
+                ct, st = a[0], a[2]
+            else:
+                ct, st = math.cos(theta), math.sin(theta)
             a = (ct, -v_new * st, st, v_new * ct)  # G(theta_hat, v) applied
         self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
         self.f_hat = np.array(f)
-        if t_apply != t_now + c['delay.command_s']:  # a lag estimate: the law looked further
-            t_ref = t_now + c['delay.command_s'] - self.reference_origin  # as published
+        if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
+            t_ref = t_now + self._delay - self.reference_origin  # as published
             rp = self.reference.evaluate_xy(t_ref)
+        if self._adaptive:  # the command sent (the law's v, omega compensated)
+            v_new, omega = self._compensate(t_now, v_new, omega)
         return _step_output(t_now, float(v_new), float(omega), float(xi), 'ok', t_ref,
                             np.array(rp[0:2]), np.array(rp[2:4]), np.array(p), np.array(dp),
                             wrap_angle(theta), self.f_hat, idx, accepted)
@@ -589,12 +606,12 @@ class Controller:
 
     def _update_hold(self, static: bool, error_m: float) -> None:
         """Goal hold with hysteresis, only for a stationary reference."""
-        c = self.config.values
-        if not (static and c['hold.enabled']):
+        enabled, tol_in, tol_out = self._hold
+        if not (static and enabled):
             self.holding = False
-        elif self.holding and error_m > c['hold.tolerance_out_m']:
+        elif self.holding and error_m > tol_out:
             self.holding = False
-        elif not self.holding and error_m < c['hold.tolerance_in_m']:
+        elif not self.holding and error_m < tol_in:
             self.holding = True
 
     def _kanayama(self, p: Pair, theta: float, rp: Pair, rdp: Pair,
