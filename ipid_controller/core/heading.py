@@ -50,8 +50,12 @@ from typing import Iterable, Optional
 import numpy as np
 
 
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
 def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    return (a + _PI) % _TWO_PI - _PI
 
 
 class AdaptiveHeading:
@@ -203,7 +207,7 @@ class AdaptiveHeading:
         """
         x = self.x
         p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
-        innov = _wrap(z - x[0])
+        innov = (z - x[0] + _PI) % _TWO_PI - _PI  # _wrap, inline
         r = std * std
         s = p00 + r
         if p00 > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
@@ -218,7 +222,8 @@ class AdaptiveHeading:
         # learn g and b only after lock_updates consecutive inliers at speed (not at start-up)
         self._locked = min(self._locked + 1, self.lock_updates) if learn else 0
         k0, k1, k2, k3 = p00 / s, p01 / s, p02 / s, p03 / s  # k = P[:, 0] / S
-        if self._locked < self.lock_updates or not self.lag_settled:  # g, b keep their P
+        if (self._locked < self.lock_updates  # g, b keep their P; the second: lag_settled
+                or not abs(x[3] - self._lag_slow) < self.lag_settle):
             k1 = k2 = 0.0
         if not lag:
             k3 = 0.0
@@ -241,7 +246,7 @@ class AdaptiveHeading:
         x[1] = min(max(x1, lo), hi)
         x[2] = x2
         x[3] = min(max(x3, 0.0), self.lag_max)
-        x[0] = _wrap(x0)
+        x[0] = (x0 + _PI) % _TWO_PI - _PI  # _wrap
 
     def theta_at(self, t: float, segments: Iterable[tuple[float, np.ndarray]]) -> float:
         """Heading extrapolated from ``self.t`` to ``t`` over ``segments`` (state unchanged)."""
@@ -284,25 +289,26 @@ class AdaptiveHeading:
             return
         self._predict(segments, lag)
         self.t = stamp
+        x = self.x
         lam_l = math.exp(-h / self.lag_settle_s)
-        self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * self.x[3]
-        dx, dy = float(dp[0]), float(dp[1])
-        speed = math.hypot(dx, dy)
+        self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * x[3]
+        dx, dy = dp[0], dp[1]
+        speed = math.hypot(dx, dy)  # a float (and atan2's) for numpy scalars too
         ok_v = isfinite(speed) and isfinite(v_cmd)
-        if ok_v and speed > self.v_min and abs(v_cmd) > 0.5 * self.v_min:
-            z = math.atan2(dy, dx) + (math.pi if v_cmd < 0.0 else 0.0)
-            w = self.x[1] * omega_cmd + self.x[2] if isfinite(omega_cmd) else 0.0
+        v_min = self.v_min
+        if ok_v and speed > v_min and abs(v_cmd) > 0.5 * v_min:
+            z = math.atan2(dy, dx) + (_PI if v_cmd < 0.0 else 0.0)
+            w = x[1] * omega_cmd + x[2] if isfinite(omega_cmd) else 0.0
             std = math.sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
                             + (self.turn_lag_s * w) ** 2)
-            self._correct(z, std, learn=speed > self.v_learn, lag=lag)
+            self._correct(z, std, speed > self.v_learn, lag)
         if theta_measured is not None and isfinite(theta_measured):
             self._correct(float(theta_measured), self.measured_std, lag=lag)
-        if ok_v and abs(v_cmd) > self.v_min:
+        if ok_v and abs(v_cmd) > v_min:
             lam = math.exp(-h / self.speed_window_s)
             self._num = lam * self._num + h * speed
             self._den = lam * self._den + h * abs(v_cmd)
             self.s = min(max(self._num / self._den, self.gain_limits[0]), self.gain_limits[1])
-        x = self.x
         # one sum is finite iff every term is (or it overflowed: then look at each term)
         if not isfinite(x[0] + x[1] + x[2] + x[3] + sum(self._p)) and not all(
                 isfinite(v) for v in x + self._p):
