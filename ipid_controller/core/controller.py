@@ -399,21 +399,23 @@ class Controller:
         if t_now - self.last_stamp > self._timeout:
             self.timed_out = True
             return self._zero(t_now, 'timeout', accepted)
-        idle = self._idle_status(t_now)  # issue 12: stopped, or no path yet
-        if idle is not None:
-            return self._idle(t_now, idle, accepted)
+        if (self._origin_next_step or self.stopped
+                or getattr(self.reference, 'awaiting', False)):
+            idle = self._idle_status(t_now)  # issue 12: stopped, or no path yet
+            if idle is not None:
+                return self._idle(t_now, idle, accepted)
         out = self._control(t_now, dt, accepted)
         if out is None:  # the law's v or omega not finite
             self._restart_estimators()
             return self._zero(t_now, 'reset', accepted)
         return out
 
-    def _compensate(self, t_now: float, v: float, w: float) -> tuple[float, float]:
+    def _compensate(self, t_act: float, v: float, w: float) -> tuple[float, float]:
         """
         Return the command that makes the robot do the law's ``(v, w)`` (estimated s, g, b).
 
-        It is what the robot is sent (the step's v and omega); pushed to ``sent``, timed at
-        ``t_now`` plus the latency of the reference's state after this step.
+        It is what the robot is sent (the step's v and omega); pushed to ``sent`` from
+        ``t_act``: now plus ``_latency()`` with the reference's state of this step.
         """
         if self._compensate_on and not self._static and (v != 0.0 or w != 0.0):
             # moving (at a goal: estimate only, README); a stop stays a stop
@@ -422,7 +424,7 @@ class Controller:
             v_max, w_max = self._v_max, self._w_max
             v = min(max(v / hf.s, -v_max), v_max)
             w = min(max((w - x[2]) / x[1], -w_max), w_max)
-        self.sent.push_xy(t_now + self._latency(), v, w)
+        self.sent.push_xy(t_act, v, w)
         return v, w
 
     def _latency(self) -> float:
@@ -464,7 +466,9 @@ class Controller:
 
     def _control(self, t_now: float, dt: float, accepted: bool) -> Optional[StepOutput]:
         """Run the law at ``t_now``; None if its v or omega is not finite (nothing changed)."""
-        t_apply = t_now + self._latency()
+        latency = self._latency()
+        was_static = self._static
+        t_apply = t_now + latency
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         p, dp, f, theta = self._estimate(t_apply)
         px, py = p
@@ -521,7 +525,8 @@ class Controller:
             t_ref = t_now + self._delay - self.reference_origin  # as published
             rp = self.reference.evaluate_xy(t_ref)
         if self._adaptive:  # the command sent (the law's v, omega compensated)
-            v_new, omega = self._compensate(t_now, v_new, omega)
+            v_new, omega = self._compensate(
+                t_now + (latency if static == was_static else self._latency()), v_new, omega)
         return _step_output(t_now, float(v_new), float(omega), float(xi), 'ok', t_ref,
                             np.array(rp[0:2]), np.array(rp[2:4]), np.array(p), np.array(dp),
                             wrap_angle(theta), self.f_hat, idx, accepted)

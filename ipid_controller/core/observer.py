@@ -32,8 +32,12 @@ class InputHistory:
     """
     The applied input ``b(t)`` as a piecewise-constant signal with change times.
 
-    Values are kept and returned as tuples of floats (``(bx, by)``, or ``(v, omega)``).
+    Values are kept and returned as tuples of floats (``(bx, by)``, or ``(v, omega)``). The
+    change times and values are two lists of which the entries from ``_i0`` on are live (the
+    pruned ones are dropped in bulk, now and then): list indexing is cheaper than a deque's.
     """
+
+    _COMPACT = 256  # drop the pruned entries once there are this many
 
     def __init__(self, horizon_s: float = 2.0) -> None:
         self.horizon_s = horizon_s
@@ -41,8 +45,9 @@ class InputHistory:
 
     def reset(self) -> None:
         """Forget every input: ``b = 0`` everywhere."""
-        self._t: deque[float] = deque()
-        self._b: deque[tuple[float, float]] = deque()
+        self._t: list[float] = []
+        self._b: list[tuple[float, float]] = []
+        self._i0 = 0
 
     def push(self, t_apply: float, b: Sequence[float]) -> None:
         """``b`` acts from ``t_apply`` on (until the next push). Older entries are pruned."""
@@ -50,31 +55,36 @@ class InputHistory:
 
     def push_xy(self, t_apply: float, bx: float, by: float) -> None:
         """Push ``(bx, by)`` from ``t_apply`` on (as ``push``, on two floats)."""
-        ts, bs = self._t, self._b
-        while ts and ts[-1] >= t_apply:  # a later push replaces overlapping ones
+        ts, bs, i0 = self._t, self._b, self._i0
+        while len(ts) > i0 and ts[-1] >= t_apply:  # a later push replaces overlapping ones
             ts.pop()
             bs.pop()
         ts.append(t_apply)
         bs.append((bx, by))
         old = t_apply - self.horizon_s
-        while len(ts) > 2 and ts[1] < old:
-            ts.popleft()
-            bs.popleft()
+        n = len(ts)
+        while n - i0 > 2 and ts[i0 + 1] < old:  # keep the change at or before the horizon
+            i0 += 1
+        if i0 >= self._COMPACT:
+            del ts[:i0]
+            del bs[:i0]
+            i0 = 0
+        self._i0 = i0
 
     def value_at(self, t: float) -> tuple[float, float]:
         """Return the input acting at time ``t`` (zeros before the first push)."""
         ts = self._t
-        for k in range(len(ts) - 1, -1, -1):
+        for k in range(len(ts) - 1, self._i0 - 1, -1):
             if ts[k] <= t:
                 return self._b[k]
         return _ZERO
 
     def pieces(self, t0: float, t1: float) -> list[tuple[float, tuple[float, float]]]:
         """Return the ``(duration, b)`` pieces covering ``[t0, t1]`` (as ``segments``)."""
-        ts, bs = self._t, self._b
+        ts, bs, i0 = self._t, self._b, self._i0
         n = len(ts)
         i = n - 1  # index of the last change at or before t0
-        while i >= 0 and ts[i] > t0:
+        while i >= i0 and ts[i] > t0:
             i -= 1
         out = []
         t = t0
@@ -84,7 +94,7 @@ class InputHistory:
             if end > t1:
                 end = t1
             if end > t:
-                out.append((end - t, bs[i] if i >= 0 else _ZERO))
+                out.append((end - t, bs[i] if i >= i0 else _ZERO))
             t = end
             i = j
         return out
