@@ -110,6 +110,7 @@ class StepOutput:
 
 
 _new_object = object.__new__
+_set_attr = object.__setattr__
 
 
 def _step_output(t: float, v: float, omega: float, xi: float, status: str, t_ref: float,
@@ -123,10 +124,11 @@ def _step_output(t: float, v: float, omega: float, xi: float, status: str, t_ref
     dataclass sets each field through ``object.__setattr__``, which was a tenth of a step.
     """
     out = _new_object(StepOutput)
-    out.__dict__.update(t=t, v=v, omega=omega, xi=xi, status=status, t_ref=t_ref, ref_p=ref_p,
-                        ref_dp=ref_dp, est_p=est_p, est_dp=est_dp, theta_hat=theta_hat,
-                        f_hat=f_hat, alpha_index=alpha_index,
-                        measurement_accepted=measurement_accepted)
+    _set_attr(out, '__dict__', {
+        't': t, 'v': v, 'omega': omega, 'xi': xi, 'status': status, 't_ref': t_ref,
+        'ref_p': ref_p, 'ref_dp': ref_dp, 'est_p': est_p, 'est_dp': est_dp,
+        'theta_hat': theta_hat, 'f_hat': f_hat, 'alpha_index': alpha_index,
+        'measurement_accepted': measurement_accepted})
     return out
 
 
@@ -422,8 +424,12 @@ class Controller:
             hf = self.heading_filter
             x = hf.x
             v_max, w_max = self._v_max, self._w_max
-            v = min(max(v / hf.s, -v_max), v_max)
-            w = min(max((w - x[2]) / x[1], -w_max), w_max)
+            v = v / hf.s
+            v = -v_max if -v_max > v else v  # = min(max(v, lo), hi)
+            v = v_max if v_max < v else v
+            w = (w - x[2]) / x[1]
+            w = -w_max if -w_max > w else w  # = min(max(w, lo), hi)
+            w = w_max if w_max < w else w
         self.sent.push_xy(t_act, v, w)
         return v, w
 
@@ -505,9 +511,13 @@ class Controller:
             a, (i00, i01, i10, i11), idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
             xi = i00 * ex + i01 * ey
             omega = i10 * ex + i11 * ey
-            xi = min(max(xi, -xi_max), xi_max)
-            omega = min(max(omega, -w_max), w_max)
-            v_new = min(max(v_old + xi * dt, -v_max), v_max)
+            xi = -xi_max if -xi_max > xi else xi  # = min(max(xi, -xi_max), xi_max)
+            xi = xi_max if xi_max < xi else xi
+            omega = -w_max if -w_max > omega else omega
+            omega = w_max if w_max < omega else omega
+            v_new = v_old + xi * dt
+            v_new = -v_max if -v_max > v_new else v_new  # = min(max(v_new, lo), hi)
+            v_new = v_max if v_max < v_new else v_new
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
         if not (math.isfinite(v_new) and math.isfinite(omega)):
             return None

@@ -243,9 +243,12 @@ class AdaptiveHeading:
                    p23 - k2 * p03 - p02 * k3 + k2 * k3 * s,
                    p33 - k3 * p03 - p03 * k3 + k3 * k3 * s]
         lo, hi = self.gain_limits
-        x[1] = min(max(x1, lo), hi)
+        x1 = lo if lo > x1 else x1  # min(max(x1, lo), hi), as conditionals (cheaper, the same)
+        x[1] = hi if hi < x1 else x1
         x[2] = x2
-        x[3] = min(max(x3, 0.0), self.lag_max)
+        x3 = 0.0 if 0.0 > x3 else x3  # min(max(x3, 0.0), lag_max)
+        lag_max = self.lag_max
+        x[3] = lag_max if lag_max < x3 else x3
         x[0] = (x0 + _PI) % _TWO_PI - _PI  # _wrap
 
     def theta_at(self, t: float, segments: Iterable[tuple[float, np.ndarray]]) -> float:
@@ -308,7 +311,9 @@ class AdaptiveHeading:
             lam = math.exp(-h / self.speed_window_s)
             self._num = lam * self._num + h * speed
             self._den = lam * self._den + h * abs(v_cmd)
-            self.s = min(max(self._num / self._den, self.gain_limits[0]), self.gain_limits[1])
+            s, (lo, hi) = self._num / self._den, self.gain_limits
+            s = lo if lo > s else s  # min(max(s, lo), hi)
+            self.s = hi if hi < s else s
         # one sum is finite iff every term is (or it overflowed: then look at each term)
         if not isfinite(x[0] + x[1] + x[2] + x[3] + sum(self._p)) and not all(
                 isfinite(v) for v in x + self._p):
