@@ -347,38 +347,43 @@ class Controller:
         self.theta = wrap_angle(self.theta)
 
     def _ingest(self, m: Measurement, t_now: float) -> bool:
-        if not self._accept(m, t_now):
+        stamp, mx, my, m_theta = m
+        isfinite = math.isfinite
+        lim = self._max_abs  # _accept, inline
+        if (not (isfinite(stamp) and isfinite(mx) and isfinite(my)) or abs(mx) > lim
+                or abs(my) > lim or stamp <= self.last_stamp or stamp > t_now + 1.0):
             self.dropped += 1
             return False
         if self.timed_out:
             self._restart_estimators()
             self.timed_out = False
         if self.algebraic is not None:
-            self.algebraic.update(m.stamp, np.array([m.x, m.y]), self.inputs)
+            self.algebraic.update(stamp, np.array([mx, my]), self.inputs)
             ok = True
         else:
-            ok = self.observer.update_xy(m.stamp, m.x, m.y, self.inputs)
+            ok = self.observer.update_xy(stamp, mx, my, self.inputs)
         if not ok:
             self.dropped += 1
             return False
         if self.noise is not None:
-            r = self.noise.update((m.x, m.y))
+            r = self.noise.update((mx, my))
             if r is not None:
                 self.observer.r = r
-        self.last_stamp = m.stamp
+        self.last_stamp = stamp
         if self.t_start is None:
-            self.t_start = m.stamp
-        if self.heading_mode == 'fused':
-            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
-            self._heading_update(m.stamp, dp)
-        elif self._adaptive:
-            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
+            self.t_start = stamp
+        if self._adaptive:
+            dp = self.algebraic.dp if self.algebraic is not None else self.observer.velocity
             hf = self.heading_filter
-            segs = self.sent.pieces(hf.t, m.stamp) if hf.t > -math.inf else ()
-            th_m = m.theta if self._use_measured else None
-            vw = self.sent.value_at(m.stamp)
-            hf.update(m.stamp, dp, vw[0], segs, th_m, vw[1], not self._static)
+            sent = self.sent
+            segs = sent.pieces(hf.t, stamp) if hf.t > -math.inf else ()
+            vw = sent.value_at(stamp)
+            hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
+                      not self._static)
             self.theta = hf.theta
+        elif self.heading_mode == 'fused':
+            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
+            self._heading_update(stamp, dp)
         return True
 
     # ------------------------------------------------------------------ step
@@ -476,10 +481,16 @@ class Controller:
         was_static = self._static
         t_apply = t_now + latency
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
-        p, dp, f, theta = self._estimate(t_apply)
-        px, py = p
-        vx, vy = dp
-        fx, fy = f
+        if self._adaptive and self.algebraic is None:  # _estimate, inline
+            px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
+            p, dp, f = (px, py), (vx, vy), (fx, fy)
+            hf = self.heading_filter
+            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
+        else:
+            p, dp, f, theta = self._estimate(t_apply)
+            px, py = p
+            vx, vy = dp
+            fx, fy = f
         rp = self.reference.evaluate_xy(t_ref)
         rpx, rpy, rvx, rvy, rax, ray = rp
         v_max, w_max, xi_max = self._v_max, self._w_max, self._xi_max
