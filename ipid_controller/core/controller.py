@@ -110,6 +110,9 @@ class StepOutput:
 
 
 _new_object = object.__new__
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_array = np.array  # bound once: the step builds five arrays
 _set_attr = object.__setattr__
 
 
@@ -380,7 +383,7 @@ class Controller:
             vw = sent.value_at(stamp)
             hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
                       not self._static)
-            self.theta = hf.theta
+            self.theta = float(hf.x[0])  # hf.theta
         elif self.heading_mode == 'fused':
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             self._heading_update(stamp, dp)
@@ -498,7 +501,8 @@ class Controller:
         static = not (rvx or rvy or rax or ray)
         self._static = static
         self.observer.q_f = self._q_f_static if static else self._q_f
-        self._update_hold(static, math.hypot(px - rpx, py - rpy))
+        if static or self.holding:  # else _update_hold sets holding False: it is
+            self._update_hold(static, math.hypot(px - rpx, py - rpy))
         mode = self.alpha_mode  # the alpha computed below
         if self.holding:
             v_new, omega = 0.0, 0.0
@@ -541,7 +545,7 @@ class Controller:
             a = (ct, -v_new * st, st, v_new * ct)  # G(theta_hat, v) applied
         self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
-        self.f_hat = np.array(f)
+        self.f_hat = _array(f)
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
             t_ref = t_now + self._delay - self.reference_origin  # as published
             rp = self.reference.evaluate_xy(t_ref)
@@ -549,8 +553,8 @@ class Controller:
             v_new, omega = self._compensate(
                 t_now + (latency if static == was_static else self._latency()), v_new, omega)
         return _step_output(t_now, float(v_new), float(omega), float(xi), 'ok', t_ref,
-                            np.array(rp[0:2]), np.array(rp[2:4]), np.array(p), np.array(dp),
-                            wrap_angle(theta), self.f_hat, idx, accepted)
+                            _array(rp[0:2]), _array(rp[2:4]), _array(p), _array(dp),
+                            (theta + _PI) % _TWO_PI - _PI, self.f_hat, idx, accepted)
 
     # ------------------------------------------------------------------ issue 12: references
     # from topics, stop and start. The node calls these between two steps (never during one).

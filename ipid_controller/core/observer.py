@@ -26,6 +26,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 _ZERO = (0.0, 0.0)
+_INF = math.inf
 
 
 class InputHistory:
@@ -90,7 +91,7 @@ class InputHistory:
         t = t0
         while t < t1:
             j = i + 1
-            end = ts[j] if j < n else math.inf
+            end = ts[j] if j < n else _INF
             if end > t1:
                 end = t1
             if end > t:
