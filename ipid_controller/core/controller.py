@@ -286,6 +286,7 @@ class Controller:
         self._xi_max = c['limits.xi_max']
         self._alpha_v_min = c['alpha.v_min']
         self._static_k = (c['gains.static_k1'], c['gains.static_k2'])
+        self._kanayama_k = (c['kanayama.kx'], c['kanayama.ky'], c['kanayama.ktheta'])
         self._q_f, self._q_f_static = c['observer.q_f'], c['observer.q_f_static']
         self._hold = (bool(c['hold.enabled']), c['hold.tolerance_in_m'],
                       c['hold.tolerance_out_m'])
@@ -376,7 +377,11 @@ class Controller:
         if self.t_start is None:
             self.t_start = stamp
         if self._adaptive:
-            dp = self.algebraic.dp if self.algebraic is not None else self.observer.velocity
+            if self.algebraic is not None:
+                dp = self.algebraic.dp
+            else:
+                obs = self.observer
+                dp = (obs.xs[1], obs.ys[1])  # obs.velocity
             hf = self.heading_filter
             sent = self.sent
             segs = sent.pieces(hf.t, stamp) if hf.t > -math.inf else ()
@@ -646,7 +651,7 @@ class Controller:
 
     def _kanayama(self, p: Pair, theta: float, rp: Pair, rdp: Pair,
                   rddp: Pair) -> tuple[float, float]:
-        c = self.config.values
+        kx, ky, ktheta = self._kanayama_k
         v_r = math.hypot(rdp[0], rdp[1])
         th_r = math.atan2(rdp[1], rdp[0]) if v_r > 1e-9 else theta
         w_r = ((rdp[0] * rddp[1] - rdp[1] * rddp[0]) / (v_r * v_r)) if v_r > 1e-6 else 0.0
@@ -654,6 +659,6 @@ class Controller:
         ct, st = math.cos(theta), math.sin(theta)
         ex, ey = ct * dx + st * dy, -st * dx + ct * dy
         eth = wrap_angle(th_r - theta)
-        v = v_r * math.cos(eth) + c['kanayama.kx'] * ex
-        omega = w_r + v_r * (c['kanayama.ky'] * ey + c['kanayama.ktheta'] * math.sin(eth))
+        v = v_r * math.cos(eth) + kx * ex
+        omega = w_r + v_r * (ky * ey + ktheta * math.sin(eth))
         return v, omega

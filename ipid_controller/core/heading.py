@@ -51,6 +51,7 @@ import numpy as np
 
 
 _PI = math.pi
+_exp, _hypot, _atan2, _sqrt = math.exp, math.hypot, math.atan2, math.sqrt
 _TWO_PI = 2.0 * math.pi
 
 
@@ -213,16 +214,25 @@ class AdaptiveHeading:
         if p00 > self.lost_var:  # e.g. after turning at rest: 2 pi ambiguous
             self._reacquire(z, std)
             return
-        if abs(innov) > max(self.gate_sigma * math.sqrt(s), self.gate_min_rad):
+        gate = self.gate_sigma * _sqrt(s)
+        gate_min = self.gate_min_rad
+        if abs(innov) > (gate_min if gate_min > gate else gate):  # max(gate, gate_min)
             self._outliers += 1  # a reversal, a cusp: skip, unless it persists
             if self._outliers >= self.outliers_to_reacquire:
                 self._reacquire(z, std)
             return
         self._outliers = 0
         # learn g and b only after lock_updates consecutive inliers at speed (not at start-up)
-        self._locked = min(self._locked + 1, self.lock_updates) if learn else 0
+        lock = self.lock_updates
+        if learn:  # min(self._locked + 1, lock_updates) if learn else 0
+            locked = self._locked + 1
+            if lock < locked:
+                locked = lock
+        else:
+            locked = 0
+        self._locked = locked
         k0, k1, k2, k3 = p00 / s, p01 / s, p02 / s, p03 / s  # k = P[:, 0] / S
-        if (self._locked < self.lock_updates  # g, b keep their P; the second: lag_settled
+        if (locked < lock  # g, b keep their P; the second: lag_settled
                 or not abs(x[3] - self._lag_slow) < self.lag_settle):
             k1 = k2 = 0.0
         if not lag:
@@ -293,22 +303,23 @@ class AdaptiveHeading:
         self._predict(segments, lag)
         self.t = stamp
         x = self.x
-        lam_l = math.exp(-h / self.lag_settle_s)
+        lam_l = _exp(-h / self.lag_settle_s)
         self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * x[3]
         dx, dy = dp[0], dp[1]
-        speed = math.hypot(dx, dy)  # a float (and atan2's) for numpy scalars too
+        speed = _hypot(dx, dy)  # a float (and atan2's) for numpy scalars too
         ok_v = isfinite(speed) and isfinite(v_cmd)
         v_min = self.v_min
         if ok_v and speed > v_min and abs(v_cmd) > 0.5 * v_min:
-            z = math.atan2(dy, dx) + (_PI if v_cmd < 0.0 else 0.0)
+            z = _atan2(dy, dx) + (_PI if v_cmd < 0.0 else 0.0)
             w = x[1] * omega_cmd + x[2] if isfinite(omega_cmd) else 0.0
-            std = math.sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
+            std = _sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
                             + (self.turn_lag_s * w) ** 2)
             self._correct(z, std, speed > self.v_learn, lag)
         if theta_measured is not None and isfinite(theta_measured):
             self._correct(float(theta_measured), self.measured_std, lag=lag)
         if ok_v and abs(v_cmd) > v_min:
-            lam = math.exp(-h / self.speed_window_s)
+            sw = self.speed_window_s
+            lam = lam_l if sw == self.lag_settle_s else _exp(-h / sw)  # the same: once
             self._num = lam * self._num + h * speed
             self._den = lam * self._den + h * abs(v_cmd)
             s, (lo, hi) = self._num / self._den, self.gain_limits
