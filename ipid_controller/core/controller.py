@@ -485,8 +485,9 @@ class Controller:
 
     def _control(self, t_now: float, dt: float, accepted: bool) -> Optional[StepOutput]:
         """Run the law at ``t_now``; None if its v or omega is not finite (nothing changed)."""
-        latency = self._latency()
         was_static = self._static
+        latency = (self._delay + self.heading_filter.x[3] if self._adaptive and not was_static
+                   else self._delay)  # _latency()
         t_apply = t_now + latency
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         if self._adaptive and self.algebraic is None:  # _estimate, inline
@@ -515,11 +516,15 @@ class Controller:
             a, _a_inv, idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
         elif self.law == 'kanayama':
             v_cmd, omega = self._kanayama(p, theta, rp[0:2], rp[2:4], rp[4:6])
-            v_new = min(max(v_cmd, -v_max), v_max)
+            v_new = -v_max if -v_max > v_cmd else v_cmd  # = min(max(v_cmd, lo), hi)
+            v_new = v_max if v_max < v_new else v_new
             if dt > 0:
-                v_new = min(max(v_new, v_old - xi_max * dt), v_old + xi_max * dt)
+                lo, hi = v_old - xi_max * dt, v_old + xi_max * dt
+                v_new = lo if lo > v_new else v_new
+                v_new = hi if hi < v_new else v_new
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
-            omega = min(max(omega, -w_max), w_max)
+            omega = -w_max if -w_max > omega else omega
+            omega = w_max if w_max < omega else omega
             mode = AlphaMode.LINEARIZING
             a, _a_inv, idx = alpha_entries(mode, theta, v_new, self._alpha_v_min)
         else:
