@@ -20,8 +20,17 @@ heading from the velocity), and bad input: NaN, inf, huge, out-of-order, duplica
 stamps, a burst of outliers that restarts the filter, a measurement gap past the timeout, and
 step times that are NaN or go backwards.
 
+``test/data/step_golden_adaptive.npz`` holds the same for the adaptive heading (issue 8's
+default, ``ADAPTIVE_CASES``), recorded before its step was made cheaper (issue 9), with the
+measurement's heading: tracking, an actuator lag of 50 ms and a turn-rate gain of 0.7 in the
+simulator (``SIM_EXTRA``), the measured heading fused (``noise.theta_std``), stabilisation (the
+three-state filter at the goal), the loop faults, kanayama with a lag, and the bad input. The
+cheaper step reproduces them bit for bit (the filter does the same operations in the same
+order; see ``core/heading.py``).
+
 Re-record (only on purpose, with the code whose outputs are the contract):
-``PYTHONPATH=. python test/test_step_golden.py --record``.
+``PYTHONPATH=. python test/test_step_golden.py --record`` (``--record-adaptive`` for the
+adaptive cases).
 """
 from __future__ import annotations
 
@@ -161,8 +170,8 @@ def record_case(name: str) -> dict[str, np.ndarray]:
     data = {'params': np.array(json.dumps(flat, sort_keys=True)),
             't': np.array([c[0] for c in calls]),
             'has_m': np.array([c[1] is not None for c in calls]),
-            'm': np.array([tuple(c[1][:4]) if c[1] is not None else (0.0, 0.0, 0.0, math.nan)
-                           for c in calls])}
+            'm': np.array([tuple(c[1][:4]) if c[1] is not None
+                           else (0.0, 0.0, 0.0, math.nan) for c in calls])}
     for f in dataclasses.fields(outs[0]):
         vals = [getattr(o, f.name) for o in outs]
         if f.name == 'status':

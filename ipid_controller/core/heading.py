@@ -41,6 +41,11 @@ flips and is skipped below ``v_min``, and without turning (omega_cmd ~ constant)
 separable (their covariance keeps them at the prior, the sum g * omega + b is still learned).
 The lag is modelled as a delay: a lag long against the loop's time scales (100 ms here) is
 only approximately one. Pure: math only (numpy for the input arrays).
+
+Written out on local floats (issue 9: the step's cost): the covariance, exactly symmetric, is
+kept as its upper triangle ``_p = [P00, P01, P02, P03, P11, P12, P13, P22, P23, P33]`` (``p``
+gives the 4 x 4), and each update is the same sequence of floating-point operations as the
+loops over the 4 x 4 it replaced, so the results are bit-identical.
 """
 from __future__ import annotations
 
@@ -313,7 +318,7 @@ class AdaptiveHeading:
             z = _atan2(dy, dx) + (_PI if v_cmd < 0.0 else 0.0)
             w = x[1] * omega_cmd + x[2] if isfinite(omega_cmd) else 0.0
             std = _sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
-                            + (self.turn_lag_s * w) ** 2)
+                        + (self.turn_lag_s * w) ** 2)
             self._correct(z, std, speed > self.v_learn, lag)
         if theta_measured is not None and isfinite(theta_measured):
             self._correct(float(theta_measured), self.measured_std, lag=lag)
