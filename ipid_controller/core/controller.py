@@ -425,27 +425,6 @@ class Controller:
             return self._zero(t_now, 'reset', accepted)
         return out
 
-    def _compensate(self, t_act: float, v: float, w: float) -> tuple[float, float]:
-        """
-        Return the command that makes the robot do the law's ``(v, w)`` (estimated s, g, b).
-
-        It is what the robot is sent (the step's v and omega); pushed to ``sent`` from
-        ``t_act``: now plus ``_latency()`` with the reference's state of this step.
-        """
-        if self._compensate_on and not self._static and (v != 0.0 or w != 0.0):
-            # moving (at a goal: estimate only, README); a stop stays a stop
-            hf = self.heading_filter
-            x = hf.x
-            v_max, w_max = self._v_max, self._w_max
-            v = v / hf.s
-            v = -v_max if -v_max > v else v  # = min(max(v, lo), hi)
-            v = v_max if v_max < v else v
-            w = (w - x[2]) / x[1]
-            w = -w_max if -w_max > w else w  # = min(max(w, lo), hi)
-            w = w_max if w_max < w else w
-        self.sent.push_xy(t_act, v, w)
-        return v, w
-
     def _latency(self) -> float:
         """
         Time from now until a command acts: ``delay.command_s``, plus the estimated lag.
@@ -533,7 +512,19 @@ class Controller:
             ey = ray - k2 * (vy - rvy) - k1 * (py - rpy)
             if self.use_f:
                 ex, ey = ex - fx, ey - fy
-            a, (i00, i01, i10, i11), idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
+            if mode is AlphaMode.LINEARIZING:  # alpha_entries, inline (the same numbers)
+                ct, st = math.cos(theta), math.sin(theta)
+                if ct < 0.0:
+                    idx = 3 if st < 0.0 else 2
+                else:
+                    idx = 4 if st < 0.0 else 1
+                v_min = self._alpha_v_min
+                vf = v_old if abs(v_old) >= v_min else (v_min if v_old >= 0.0 else -v_min)
+                a = (ct, 0.0, st, 0.0)  # (cos, ., sin, .): G below is built from them
+                i00, i01, i10, i11 = ct, st, -st / vf, ct / vf
+            else:
+                a, (i00, i01, i10, i11), idx = alpha_entries(mode, theta, v_old,
+                                                             self._alpha_v_min)
             xi = i00 * ex + i01 * ey
             omega = i10 * ex + i11 * ey
             xi = -xi_max if -xi_max > xi else xi  # = min(max(xi, -xi_max), xi_max)
@@ -559,9 +550,18 @@ class Controller:
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
             t_ref = t_now + self._delay - self.reference_origin  # as published
             rp = self.reference.evaluate_xy(t_ref)
-        if self._adaptive:  # the command sent (the law's v, omega compensated)
-            v_new, omega = self._compensate(
-                t_now + (latency if static == was_static else self._latency()), v_new, omega)
+        if self._adaptive:  # the command sent: _compensate, inline
+            if self._compensate_on and not static and (v_new != 0.0 or omega != 0.0):
+                # moving (at a goal: estimate only, README); a stop stays a stop
+                x = self.heading_filter.x
+                v_new = v_new / self.heading_filter.s
+                v_new = -v_max if -v_max > v_new else v_new  # = min(max(v, lo), hi)
+                v_new = v_max if v_max < v_new else v_new
+                omega = (omega - x[2]) / x[1]
+                omega = -w_max if -w_max > omega else omega
+                omega = w_max if w_max < omega else omega
+            self.sent.push_xy(t_now + (latency if static == was_static else self._latency()),
+                              v_new, omega)
         return _step_output(t_now, float(v_new), float(omega), float(xi), 'ok', t_ref,
                             _array(rp[0:2]), _array(rp[2:4]), _array(p), _array(dp),
                             (theta + _PI) % _TWO_PI - _PI, self.f_hat, idx, accepted)
