@@ -548,7 +548,8 @@ class Controller:
         self.commands.push_xy(t_apply, v_new, omega)
         self.f_hat = _array(f)
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
-            t_ref = t_now + self._delay - self.reference_origin  # as published
+            t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
+                                           else self.t_ref0)  # as published
             rp = self.reference.evaluate_xy(t_ref)
         if self._adaptive:  # the command sent: _compensate, inline
             if self._compensate_on and not static and (v_new != 0.0 or omega != 0.0):

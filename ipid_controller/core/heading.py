@@ -146,53 +146,6 @@ class AdaptiveHeading:
         """Actuator lag L (s): the commands act as if ``L`` later than sent."""
         return float(self.x[3])
 
-    def _predict(self, segments: Iterable[tuple[float, np.ndarray]], lag: bool) -> None:
-        """
-        ``theta += (g w + b) dur`` per segment; the Jacobian carries the lag's column.
-
-        The segments are the commands as the controller timed them, already shifted by the lag
-        estimate of the moment. A change of the lag L by dL shifts the command time line by
-        dL, so the heading integral over a step changes by ``-g dw dL``, ``dw`` the change of
-        the turn rate at the step's start: that is the (theta, L) entry of the step's
-        Jacobian. ``lag`` False (at a goal): the commands are not shifted by L (entry 0), the
-        filter is the three-state one on ``[theta, g, b]``, and a zero command does not turn
-        the heading by an insignificant bias (|b| within ``rest_bias_sigma`` std of 0).
-        """
-        x = self.x
-        x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
-        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
-        q0, q1, q2, q3 = self.q
-        rb2 = self.rest_bias_sigma ** 2
-        w_prev = self._w_last
-        isfinite = math.isfinite
-        for dur, vw in segments:
-            w = float(vw[1])
-            if not (isfinite(w) and isfinite(dur)) or dur <= 0.0:
-                continue
-            if lag or w != 0.0 or vw[0] != 0.0 or b * b > rb2 * p22:
-                x0 += dur * (g * w + b)
-            dw = w - w_prev if lag and isfinite(w_prev) else 0.0
-            w_prev = w
-            # F = I + e0 h', h = (0, dur w, dur, -g dw): P <- F P F' + Q dur, i.e. with
-            # u = P h: P[0][j] += u[j], P[i][0] += u[i], P[0][0] += h' P h (= h' u)
-            h1, h3 = dur * w, -g * dw  # h2 = dur
-            u0 = p01 * h1 + p02 * dur + p03 * h3
-            u1 = p11 * h1 + p12 * dur + p13 * h3
-            u2 = p12 * h1 + p22 * dur + p23 * h3
-            u3 = p13 * h1 + p23 * dur + p33 * h3
-            hph = u1 * h1 + u2 * dur + u3 * h3
-            p00 = p00 + 2.0 * u0 + hph
-            p01 = p01 + u1
-            p02 = p02 + u2
-            p03 = p03 + u3
-            p00 += q0 * dur
-            p11 += q1 * dur
-            p22 += q2 * dur
-            p33 += q3 * dur
-        x[0] = x0
-        self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
-        self._w_last = w_prev
-
     def _reacquire(self, z: float, std: float) -> None:
         """Take ``z`` as the heading, keep g and b: the heading was lost, not informative."""
         self.x[0] = _wrap(z)
@@ -305,9 +258,49 @@ class AdaptiveHeading:
         h = stamp - self.t
         if h <= 0.0:
             return
-        self._predict(segments, lag)
-        self.t = stamp
+        # predict: theta += (g w + b) dur per segment; the Jacobian carries the lag's column.
+        # The segments are the commands as the controller timed them, already shifted by the
+        # lag estimate of the moment. A change of the lag L by dL shifts the command time line
+        # by dL, so the heading integral over a step changes by -g dw dL, dw the change of the
+        # turn rate at the step's start: the (theta, L) entry of the step's Jacobian. lag False
+        # (at a goal): the commands are not shifted by L (entry 0), the filter is the
+        # three-state one on [theta, g, b], and a zero command does not turn the heading by an
+        # insignificant bias (|b| within rest_bias_sigma std of 0).
         x = self.x
+        x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
+        q0, q1, q2, q3 = self.q
+        rb2 = self.rest_bias_sigma ** 2
+        w_prev = self._w_last
+        isfinite = math.isfinite
+        for dur, vw in segments:
+            w = float(vw[1])
+            if not (isfinite(w) and isfinite(dur)) or dur <= 0.0:
+                continue
+            if lag or w != 0.0 or vw[0] != 0.0 or b * b > rb2 * p22:
+                x0 += dur * (g * w + b)
+            dw = w - w_prev if lag and isfinite(w_prev) else 0.0
+            w_prev = w
+            # F = I + e0 h', h = (0, dur w, dur, -g dw): P <- F P F' + Q dur, i.e. with
+            # u = P h: P[0][j] += u[j], P[i][0] += u[i], P[0][0] += h' P h (= h' u)
+            h1, h3 = dur * w, -g * dw  # h2 = dur
+            u0 = p01 * h1 + p02 * dur + p03 * h3
+            u1 = p11 * h1 + p12 * dur + p13 * h3
+            u2 = p12 * h1 + p22 * dur + p23 * h3
+            u3 = p13 * h1 + p23 * dur + p33 * h3
+            hph = u1 * h1 + u2 * dur + u3 * h3
+            p00 = p00 + 2.0 * u0 + hph
+            p01 = p01 + u1
+            p02 = p02 + u2
+            p03 = p03 + u3
+            p00 += q0 * dur
+            p11 += q1 * dur
+            p22 += q2 * dur
+            p33 += q3 * dur
+        x[0] = x0
+        self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
+        self._w_last = w_prev
+        self.t = stamp  # correct
         lam_l = _exp(-h / self.lag_settle_s)
         self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * x[3]
         dx, dy = dp[0], dp[1]
