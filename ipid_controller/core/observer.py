@@ -26,7 +26,6 @@ from typing import Iterator, Sequence
 import numpy as np
 
 _ZERO = (0.0, 0.0)
-_INF = math.inf
 
 
 class InputHistory:
@@ -87,17 +86,25 @@ class InputHistory:
         i = n - 1  # index of the last change at or before t0
         while i >= i0 and ts[i] > t0:
             i -= 1
+        if not t0 < t1:
+            return []
+        b = bs[i] if i >= i0 else _ZERO  # the value from t0 on
         out = []
         t = t0
-        while t < t1:
-            j = i + 1
-            end = ts[j] if j < n else _INF
+        j = i + 1
+        while j < n:  # the changes after t0: a piece ends at each one up to t1
+            end = ts[j]
             if end > t1:
-                end = t1
+                break
             if end > t:
-                out.append((end - t, bs[i] if i >= i0 else _ZERO))
+                out.append((end - t, b))
             t = end
-            i = j
+            if not t < t1:
+                return out
+            b = bs[j]
+            j += 1
+        if t1 > t:  # the last piece, up to t1
+            out.append((t1 - t, b))
         return out
 
     def segments(self, t0: float, t1: float) -> Iterator[tuple[float, tuple[float, float]]]:
