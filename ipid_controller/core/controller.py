@@ -323,16 +323,6 @@ class Controller:
         self.v = 0.0
 
     # ------------------------------------------------------------------ input
-    def _accept(self, m: Measurement, t_now: float) -> bool:
-        lim = self._max_abs
-        if not (math.isfinite(m.stamp) and math.isfinite(m.x) and math.isfinite(m.y)):
-            return False
-        if abs(m.x) > lim or abs(m.y) > lim:
-            return False
-        if m.stamp <= self.last_stamp or m.stamp > t_now + 1.0:
-            return False
-        return True
-
     def _heading_update(self, stamp: float, dp: np.ndarray) -> None:
         """Fused heading: integrate the applied omega up to ``stamp``, then correct."""
         if self.theta_t == -math.inf:
@@ -353,7 +343,7 @@ class Controller:
     def _ingest(self, m: Measurement, t_now: float) -> bool:
         stamp, mx, my, m_theta = m
         isfinite = math.isfinite
-        lim = self._max_abs  # _accept, inline
+        lim = self._max_abs  # accept: finite, within the limits, later, not in the future
         if (not (isfinite(stamp) and isfinite(mx) and isfinite(my)) or abs(mx) > lim
                 or abs(my) > lim or stamp <= self.last_stamp or stamp > t_now + 1.0):
             self.dropped += 1
@@ -551,7 +541,7 @@ class Controller:
             t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
                                            else self.t_ref0)  # as published
             rp = self.reference.evaluate_xy(t_ref)
-        if self._adaptive:  # the command sent: _compensate, inline
+        if self._adaptive:  # the command sent: the law's, compensated with s, g, b
             if self._compensate_on and not static and (v_new != 0.0 or omega != 0.0):
                 # moving (at a goal: estimate only, README); a stop stays a stop
                 x = self.heading_filter.x
