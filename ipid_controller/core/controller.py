@@ -38,7 +38,7 @@ same estimates), ``kanayama`` (Kanayama et al. 1990 tracking law on the same est
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import math
 from typing import Any, Mapping, NamedTuple, Optional
 
@@ -111,6 +111,10 @@ class StepOutput:
 
 
 _new_object = object.__new__
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_array = np.array  # bound once: the step builds five arrays
+_set_attr = object.__setattr__
 
 
 def _step_output(t: float, v: float, omega: float, xi: float, status: str, t_ref: float,
@@ -124,10 +128,11 @@ def _step_output(t: float, v: float, omega: float, xi: float, status: str, t_ref
     dataclass sets each field through ``object.__setattr__``, which was a tenth of a step.
     """
     out = _new_object(StepOutput)
-    out.__dict__.update(t=t, v=v, omega=omega, xi=xi, status=status, t_ref=t_ref, ref_p=ref_p,
-                        ref_dp=ref_dp, est_p=est_p, est_dp=est_dp, theta_hat=theta_hat,
-                        f_hat=f_hat, alpha_index=alpha_index,
-                        measurement_accepted=measurement_accepted)
+    _set_attr(out, '__dict__', {
+        't': t, 'v': v, 'omega': omega, 'xi': xi, 'status': status, 't_ref': t_ref,
+        'ref_p': ref_p, 'ref_dp': ref_dp, 'est_p': est_p, 'est_dp': est_dp,
+        'theta_hat': theta_hat, 'f_hat': f_hat, 'alpha_index': alpha_index,
+        'measurement_accepted': measurement_accepted})
     return out
 
 
@@ -272,6 +277,21 @@ class Controller:
         self.alpha_mode = AlphaMode(c['alpha.mode'])
         self.heading_mode = HeadingMode(c['heading.mode'])
         self.reference = config.reference
+        # the values the step reads, read once here (a dict lookup each was a tenth of a step)
+        self._adaptive = self.heading_mode == HeadingMode.ADAPTIVE
+        self._use_measured = bool(c['heading.use_measured'])
+        self._compensate_on = bool(c['heading.compensate'])
+        self._delay = c['delay.command_s']
+        self._timeout = c['timeouts.measurement_s']
+        self._max_abs = c['limits.max_abs_position']
+        self._v_max, self._w_max = c['limits.v_max'], c['limits.omega_max']
+        self._xi_max = c['limits.xi_max']
+        self._alpha_v_min = c['alpha.v_min']
+        self._static_k = (c['gains.static_k1'], c['gains.static_k2'])
+        self._kanayama_k = (c['kanayama.kx'], c['kanayama.ky'], c['kanayama.ktheta'])
+        self._q_f, self._q_f_static = c['observer.q_f'], c['observer.q_f_static']
+        self._hold = (bool(c['hold.enabled']), c['hold.tolerance_in_m'],
+                      c['hold.tolerance_out_m'])
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -305,17 +325,6 @@ class Controller:
         self.v = 0.0
 
     # ------------------------------------------------------------------ input
-    def _accept(self, m: Measurement, t_now: float) -> bool:
-        c = self.config.values
-        lim = c['limits.max_abs_position']
-        if not (math.isfinite(m.stamp) and math.isfinite(m.x) and math.isfinite(m.y)):
-            return False
-        if abs(m.x) > lim or abs(m.y) > lim:
-            return False
-        if m.stamp <= self.last_stamp or m.stamp > t_now + 1.0:
-            return False
-        return True
-
     def _heading_update(self, stamp: float, dp: np.ndarray) -> None:
         """Fused heading: integrate the applied omega up to ``stamp``, then correct."""
         if self.theta_t == -math.inf:
@@ -334,38 +343,47 @@ class Controller:
         self.theta = wrap_angle(self.theta)
 
     def _ingest(self, m: Measurement, t_now: float) -> bool:
-        if not self._accept(m, t_now):
+        stamp, mx, my, m_theta = m
+        isfinite = math.isfinite
+        lim = self._max_abs  # accept: finite, within the limits, later, not in the future
+        if (not (isfinite(stamp) and isfinite(mx) and isfinite(my)) or abs(mx) > lim
+                or abs(my) > lim or stamp <= self.last_stamp or stamp > t_now + 1.0):
             self.dropped += 1
             return False
         if self.timed_out:
             self._restart_estimators()
             self.timed_out = False
         if self.algebraic is not None:
-            self.algebraic.update(m.stamp, np.array([m.x, m.y]), self.inputs)
+            self.algebraic.update(stamp, np.array([mx, my]), self.inputs)
             ok = True
         else:
-            ok = self.observer.update_xy(m.stamp, m.x, m.y, self.inputs)
+            ok = self.observer.update_xy(stamp, mx, my, self.inputs)
         if not ok:
             self.dropped += 1
             return False
         if self.noise is not None:
-            r = self.noise.update((m.x, m.y))
+            r = self.noise.update((mx, my))
             if r is not None:
                 self.observer.r = r
-        self.last_stamp = m.stamp
+        self.last_stamp = stamp
         if self.t_start is None:
-            self.t_start = m.stamp
-        if self.heading_mode == HeadingMode.FUSED:
-            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
-            self._heading_update(m.stamp, dp)
-        elif self.heading_mode == HeadingMode.ADAPTIVE:
-            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
+            self.t_start = stamp
+        if self._adaptive:
+            if self.algebraic is not None:
+                dp = self.algebraic.dp
+            else:
+                obs = self.observer
+                dp = (obs.xs[1], obs.ys[1])  # obs.velocity
             hf = self.heading_filter
-            segs = self.sent.segments(hf.t, m.stamp) if hf.t > -math.inf else ()
-            th_m = m.theta if self.config['heading.use_measured'] else None
-            vw = self.sent.value_at(m.stamp)
-            hf.update(m.stamp, dp, float(vw[0]), segs, th_m, float(vw[1]), not self._static)
-            self.theta = hf.theta
+            sent = self.sent
+            segs = sent.pieces(hf.t, stamp) if hf.t > -math.inf else ()
+            vw = sent.value_at(stamp)
+            hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
+                      not self._static)
+            self.theta = float(hf.x[0])  # hf.theta
+        elif self.heading_mode == HeadingMode.FUSED:
+            dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
+            self._heading_update(stamp, dp)
         return True
 
     # ------------------------------------------------------------------ step
@@ -385,34 +403,19 @@ class Controller:
         self.t_prev = t_now
         if self.t_start is None:
             return self._zero(t_now, Status.WAITING, accepted)
-        if t_now - self.last_stamp > self.config['timeouts.measurement_s']:
+        if t_now - self.last_stamp > self._timeout:
             self.timed_out = True
             return self._zero(t_now, Status.TIMEOUT, accepted)
-        idle = self._idle_status(t_now)  # issue 12: stopped, or no path yet
-        if idle is not None:
-            return self._idle(t_now, idle, accepted)
+        if (self._origin_next_step or self.stopped
+                or getattr(self.reference, 'awaiting', False)):
+            idle = self._idle_status(t_now)  # issue 12: stopped, or no path yet
+            if idle is not None:
+                return self._idle(t_now, idle, accepted)
         out = self._control(t_now, dt, accepted)
-        if not (math.isfinite(out.v) and math.isfinite(out.omega)):
+        if out is None:  # the law's v or omega not finite
             self._restart_estimators()
             return self._zero(t_now, Status.RESET, accepted)
-        if self.heading_mode == HeadingMode.ADAPTIVE:
-            out = self._compensate(t_now, out)
         return out
-
-    def _compensate(self, t_now: float, out: StepOutput) -> StepOutput:
-        """Command that makes the robot do the law's (v, omega), with the estimated s, g, b."""
-        c = self.config.values
-        v, w = out.v, out.omega
-        moving = not self._static  # at a goal: estimate only (README)
-        if c['heading.compensate'] and moving and (v != 0.0 or w != 0.0):  # a stop stays
-            hf = self.heading_filter
-            v_max, w_max = c['limits.v_max'], c['limits.omega_max']
-            v = min(max(v / hf.s, -v_max), v_max)
-            w = min(max((w - hf.bias) / hf.gain, -w_max), w_max)
-        self.sent.push_xy(t_now + self._latency(), v, w)
-        if v == out.v and w == out.omega:
-            return out
-        return replace(out, v=float(v), omega=float(w))
 
     def _latency(self) -> float:
         """
@@ -426,9 +429,9 @@ class Controller:
         the estimates are not used on the command (as with the compensation), so that a lag
         learned wrongly while turning in place does not move the robot away from its goal.
         """
-        if self.heading_mode is HeadingMode.ADAPTIVE and not self._static:
-            return self.config['delay.command_s'] + self.heading_filter.lag
-        return self.config['delay.command_s']
+        if self._adaptive and not self._static:
+            return self._delay + self.heading_filter.x[3]
+        return self._delay
 
     def _estimate(self, t_apply: float) -> tuple[Pair, Pair, Pair, float]:
         """Position, velocity, F (each ``(x, y)``) and heading estimated at ``t_apply``."""
@@ -441,9 +444,9 @@ class Controller:
             p, dp, f = (px, py), (vx, vy), (fx, fy)
         if self.heading_mode == HeadingMode.VELOCITY:
             theta = math.atan2(dp[1], dp[0])
-        elif self.heading_mode == HeadingMode.ADAPTIVE:
+        elif self._adaptive:
             hf = self.heading_filter
-            theta = hf.theta_at(t_apply, self.sent.segments(hf.t, t_apply))
+            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
         else:
             theta = self.theta
             if self.theta_t > -math.inf:
@@ -451,66 +454,110 @@ class Controller:
                     theta += dur * vw[1]
         return p, dp, f, theta
 
-    def _control(self, t_now: float, dt: float, accepted: bool) -> StepOutput:
-        c = self.config.values
-        t_apply = t_now + self._latency()
+    def _control(self, t_now: float, dt: float, accepted: bool) -> Optional[StepOutput]:
+        """Run the law at ``t_now``; None if its v or omega is not finite (nothing changed)."""
+        was_static = self._static
+        latency = (self._delay + self.heading_filter.x[3] if self._adaptive and not was_static
+                   else self._delay)  # _latency()
+        t_apply = t_now + latency
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
-        p, dp, f, theta = self._estimate(t_apply)
-        px, py = p
-        vx, vy = dp
-        fx, fy = f
+        if self._adaptive and self.algebraic is None:  # _estimate, inline
+            px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
+            p, dp, f = (px, py), (vx, vy), (fx, fy)
+            hf = self.heading_filter
+            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
+        else:
+            p, dp, f, theta = self._estimate(t_apply)
+            px, py = p
+            vx, vy = dp
+            fx, fy = f
         rp = self.reference.evaluate_xy(t_ref)
         rpx, rpy, rvx, rvy, rax, ray = rp
-        v_max, w_max, xi_max = c['limits.v_max'], c['limits.omega_max'], c['limits.xi_max']
+        v_max, w_max, xi_max = self._v_max, self._w_max, self._xi_max
         v_old = self.v
         static = not (rvx or rvy or rax or ray)
         self._static = static
-        self.observer.q_f = c['observer.q_f_static'] if static else c['observer.q_f']
-        self._update_hold(static, math.hypot(px - rpx, py - rpy))
+        self.observer.q_f = self._q_f_static if static else self._q_f
+        if static or self.holding:  # else _update_hold sets holding False: it is
+            self._update_hold(static, math.hypot(px - rpx, py - rpy))
+        mode = self.alpha_mode  # the alpha computed below
         if self.holding:
             v_new, omega = 0.0, 0.0
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
-            a, _a_inv, idx = alpha_entries(self.alpha_mode, theta, v_old, c['alpha.v_min'])
+            a, _a_inv, idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
         elif self.law == ControlLaw.KANAYAMA:
             v_cmd, omega = self._kanayama(p, theta, rp[0:2], rp[2:4], rp[4:6])
-            v_new = min(max(v_cmd, -v_max), v_max)
+            v_new = -v_max if -v_max > v_cmd else v_cmd  # = min(max(v_cmd, lo), hi)
+            v_new = v_max if v_max < v_new else v_new
             if dt > 0:
-                v_new = min(max(v_new, v_old - xi_max * dt), v_old + xi_max * dt)
+                lo, hi = v_old - xi_max * dt, v_old + xi_max * dt
+                v_new = lo if lo > v_new else v_new
+                v_new = hi if hi < v_new else v_new
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
-            omega = min(max(omega, -w_max), w_max)
-            a, _a_inv, idx = alpha_entries(AlphaMode.LINEARIZING, theta, v_new,
-                                           c['alpha.v_min'])
+            omega = -w_max if -w_max > omega else omega
+            omega = w_max if w_max < omega else omega
+            mode = AlphaMode.LINEARIZING
+            a, _a_inv, idx = alpha_entries(mode, theta, v_new, self._alpha_v_min)
         else:
-            k1, k2 = ((c['gains.static_k1'], c['gains.static_k2']) if static
-                      else (self.k1, self.k2))
+            k1, k2 = self._static_k if static else (self.k1, self.k2)
             ex = rax - k2 * (vx - rvx) - k1 * (px - rpx)
             ey = ray - k2 * (vy - rvy) - k1 * (py - rpy)
             if self.use_f:
                 ex, ey = ex - fx, ey - fy
-            a, (i00, i01, i10, i11), idx = alpha_entries(self.alpha_mode, theta, v_old,
-                                                         c['alpha.v_min'])
+            if mode is AlphaMode.LINEARIZING:  # alpha_entries, inline (the same numbers)
+                ct, st = math.cos(theta), math.sin(theta)
+                if ct < 0.0:
+                    idx = 3 if st < 0.0 else 2
+                else:
+                    idx = 4 if st < 0.0 else 1
+                v_min = self._alpha_v_min
+                vf = v_old if abs(v_old) >= v_min else (v_min if v_old >= 0.0 else -v_min)
+                a = (ct, 0.0, st, 0.0)  # (cos, ., sin, .): G below is built from them
+                i00, i01, i10, i11 = ct, st, -st / vf, ct / vf
+            else:
+                a, (i00, i01, i10, i11), idx = alpha_entries(mode, theta, v_old,
+                                                             self._alpha_v_min)
             xi = i00 * ex + i01 * ey
             omega = i10 * ex + i11 * ey
-            xi = min(max(xi, -xi_max), xi_max)
-            omega = min(max(omega, -w_max), w_max)
-            v_new = min(max(v_old + xi * dt, -v_max), v_max)
+            xi = -xi_max if -xi_max > xi else xi  # = min(max(xi, -xi_max), xi_max)
+            xi = xi_max if xi_max < xi else xi
+            omega = -w_max if -w_max > omega else omega
+            omega = w_max if w_max < omega else omega
+            v_new = v_old + xi * dt
+            v_new = -v_max if -v_max > v_new else v_new  # = min(max(v_new, lo), hi)
+            v_new = v_max if v_max < v_new else v_new
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
         if not (math.isfinite(v_new) and math.isfinite(omega)):
-            return StepOutput(t=t_now, v=math.nan, omega=math.nan, xi=0.0,
-                              status=Status.RESET)
+            return None
         self.v = v_new
         if self.alpha_mode is AlphaMode.LINEARIZING or self.law == ControlLaw.KANAYAMA:
-            ct, st = math.cos(theta), math.sin(theta)
+            if mode is AlphaMode.LINEARIZING:  # a = (cos, ., sin, .) of theta: computed
+                ct, st = a[0], a[2]
+            else:
+                ct, st = math.cos(theta), math.sin(theta)
             a = (ct, -v_new * st, st, v_new * ct)  # G(theta_hat, v) applied
         self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
-        self.f_hat = np.array(f)
-        if t_apply != t_now + c['delay.command_s']:  # a lag estimate: the law looked further
-            t_ref = t_now + c['delay.command_s'] - self.reference_origin  # as published
+        self.f_hat = _array(f)
+        if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
+            t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
+                                           else self.t_ref0)  # as published
             rp = self.reference.evaluate_xy(t_ref)
+        if self._adaptive:  # the command sent: the law's, compensated with s, g, b
+            if self._compensate_on and not static and (v_new != 0.0 or omega != 0.0):
+                # moving (at a goal: estimate only, README); a stop stays a stop
+                x = self.heading_filter.x
+                v_new = v_new / self.heading_filter.s
+                v_new = -v_max if -v_max > v_new else v_new  # = min(max(v, lo), hi)
+                v_new = v_max if v_max < v_new else v_new
+                omega = (omega - x[2]) / x[1]
+                omega = -w_max if -w_max > omega else omega
+                omega = w_max if w_max < omega else omega
+            self.sent.push_xy(t_now + (latency if static == was_static else self._latency()),
+                              v_new, omega)
         return _step_output(t_now, float(v_new), float(omega), float(xi), Status.OK, t_ref,
-                            np.array(rp[0:2]), np.array(rp[2:4]), np.array(p), np.array(dp),
-                            wrap_angle(theta), self.f_hat, idx, accepted)
+                            _array(rp[0:2]), _array(rp[2:4]), _array(p), _array(dp),
+                            (theta + _PI) % _TWO_PI - _PI, self.f_hat, idx, accepted)
 
     # ------------------------------------------------------------------ issue 12: references
     # from topics, stop and start. The node calls these between two steps (never during one).
@@ -592,17 +639,17 @@ class Controller:
 
     def _update_hold(self, static: bool, error_m: float) -> None:
         """Goal hold with hysteresis, only for a stationary reference."""
-        c = self.config.values
-        if not (static and c['hold.enabled']):
+        enabled, tol_in, tol_out = self._hold
+        if not (static and enabled):
             self.holding = False
-        elif self.holding and error_m > c['hold.tolerance_out_m']:
+        elif self.holding and error_m > tol_out:
             self.holding = False
-        elif not self.holding and error_m < c['hold.tolerance_in_m']:
+        elif not self.holding and error_m < tol_in:
             self.holding = True
 
     def _kanayama(self, p: Pair, theta: float, rp: Pair, rdp: Pair,
                   rddp: Pair) -> tuple[float, float]:
-        c = self.config.values
+        kx, ky, ktheta = self._kanayama_k
         v_r = math.hypot(rdp[0], rdp[1])
         th_r = math.atan2(rdp[1], rdp[0]) if v_r > 1e-9 else theta
         w_r = ((rdp[0] * rddp[1] - rdp[1] * rddp[0]) / (v_r * v_r)) if v_r > 1e-6 else 0.0
@@ -610,6 +657,6 @@ class Controller:
         ct, st = math.cos(theta), math.sin(theta)
         ex, ey = ct * dx + st * dy, -st * dx + ct * dy
         eth = wrap_angle(th_r - theta)
-        v = v_r * math.cos(eth) + c['kanayama.kx'] * ex
-        omega = w_r + v_r * (c['kanayama.ky'] * ey + c['kanayama.ktheta'] * math.sin(eth))
+        v = v_r * math.cos(eth) + kx * ex
+        omega = w_r + v_r * (ky * ey + ktheta * math.sin(eth))
         return v, omega
