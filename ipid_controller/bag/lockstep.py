@@ -21,8 +21,8 @@ Why it repeats the live run exactly:
 
 Why this is needed: with the robot out of the loop the i-PID (v integrated from xi, F estimated
 from its own past inputs) does not forget a difference in its inputs: jittering the recorded
-step times by 10 us moves the commands by 1-4 % (RMS) after 20 s, one missing measurement by
-13-38 %, and a plain timed replay is 90-170 % off by 4 s (``bench/bench_replay.py``,
+step times by 10 us moves the commands by 6-16 % (RMS) after 20 s, one missing measurement by
+68-120 %, and a plain timed replay is 120-130 % off over the run (``bench/bench_replay.py``,
 ``bench/results/replay.md``), so a replay with its own timing cannot repeat the live commands.
 
 A Pose2D has no header; under sim time the node stamps it on receipt, so a controller reading
