@@ -124,10 +124,8 @@ def _imports(path: Path, package_root: Path) -> set[str]:
     return found
 
 
-#: Known cycle through an import inside a function, left to the owner of those files (issue 12's
-#: path reference: ``reference_from_dict`` imports ``path_reference``, whose ``AwaitingPath``
-#: subclasses ``references.Reference``). Remove the entry when it is gone.
-KNOWN_LAZY_EDGES = {('ipid_controller.core.references', 'ipid_controller.core.path_reference')}
+#: Imports inside functions that would close a cycle: none (add one here only with a reason).
+KNOWN_LAZY_EDGES: set[tuple[str, str]] = set()
 
 
 def test_no_import_cycle_in_the_package():

@@ -33,7 +33,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .references import Reference
+from .references import AwaitingPath, Reference  # noqa: F401 (AwaitingPath: re-exported)
 
 
 #: Longest timed path accepted (s): beyond it the spline's powers of time overflow.
@@ -46,19 +46,6 @@ MIN_SPACING_M = 1e-6
 
 class PathError(ValueError):
     """A path or goal message that cannot be followed; the message names what is wrong."""
-
-
-@dataclass(frozen=True)
-class AwaitingPath(Reference):
-    """No path yet: the controller commands zero (``Controller`` checks ``awaiting``)."""
-
-    awaiting = True
-
-    def evaluate(self, t):
-        """Return zeros (nothing to track)."""
-        t = np.asarray(t, dtype=float)
-        z = np.zeros((2,) + t.shape)
-        return z, z.copy(), z.copy()
 
 
 def _spline_c2(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -55,6 +55,23 @@ class Reference:
 
 
 @dataclass(frozen=True)
+class AwaitingPath(Reference):
+    """
+    No path yet: the controller commands zero (``Controller`` checks ``awaiting``).
+
+    A ``path_reference.PathReference`` replaces it when a path arrives.
+    """
+
+    awaiting = True
+
+    def evaluate(self, t):
+        """Return zeros (nothing to track)."""
+        t = np.asarray(t, dtype=float)
+        z = np.zeros((2,) + t.shape)
+        return z, z.copy(), z.copy()
+
+
+@dataclass(frozen=True)
 class Sinusoid(Reference):
     """``x = ox + ax sin(wx t + phx)``, ``y = oy + ay sin(wy t + phy)`` (the paper's IV)."""
 
@@ -267,7 +284,6 @@ def reference_from_dict(d: Mapping[str, Any], prefix: str = 'reference') -> Refe
     if kind == 'point':
         return Point(point=_pair(d.get('point', [4.0, 1.0]), f'{prefix}.point'))
     if kind == 'path':  # issue 12: nav_msgs/Path on a topic; zero command until the first one
-        from .path_reference import AwaitingPath
         return AwaitingPath()
     if not isinstance(sub, Mapping):
         raise ConfigError(f'{prefix}.{kind} must be a mapping, got {sub!r}')
