@@ -105,8 +105,8 @@ from ipid_controller.core.params import (CONTROLLER_INTERFACE_PARAMS, CONTROLLER
 from ipid_controller.core.timebase import core_time, NS, stamp_ns
 from ipid_controller.node_interfaces import ControllerInterfaces
 from ipid_controller.node_main import EXIT_HELP, run_node
-from ipid_controller.ros_params import (check_no_unknown, current_values, declare_specs,
-                                        to_python, usage)
+from ipid_controller.ros_params import (check_declared, check_no_unknown, current_values,
+                                        declare_specs, to_python, usage)
 from ipid_controller.ticker import Ticker
 from ipid_controller.topics import (ALPHA_INDEX, apply_stamp_ns, APPLY_STATUSES, BODY_FRAME,
                                     ESTIMATE, estimate_values, F_HAT, f_hat_vector,
@@ -137,6 +137,11 @@ class IpidControllerNode(Node):
         Passed to ``rclpy.node.Node`` (``parameter_overrides``, ``context``, ...).
 
     """
+
+    def _check_undeclared_parameters(self, parameter_list: Any) -> None:
+        """Refuse undeclared parameters by name (``ros_params.check_declared``)."""
+        check_declared(self, parameter_list)
+        super()._check_undeclared_parameters(parameter_list)
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)

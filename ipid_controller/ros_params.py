@@ -256,3 +256,16 @@ def usage(executable: str, summary: str, specs: Iterable[ParamSpec],
     if extra:
         lines += ['', extra]
     return '\n'.join(lines)
+
+
+def check_declared(node: Node, parameter_list: Sequence[Any]) -> None:
+    """
+    Raise ``ParameterNotDeclaredException`` naming every undeclared parameter of the list.
+
+    rclpy's own check (Jazzy) consumes its generator in ``any()`` before listing it, so its
+    reason reads "undeclared parameter(s): []"; the nodes call this first.
+    """
+    missing = [p.name for p in parameter_list
+               if hasattr(p, 'name') and not node.has_parameter(p.name)]
+    if missing:
+        raise ParameterNotDeclaredException(missing)

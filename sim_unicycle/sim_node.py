@@ -55,8 +55,8 @@ from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.params import SIM_PARAMS
 from ipid_controller.node_interfaces import create_cmd_vel_subscription
 from ipid_controller.node_main import EXIT_HELP, run_node
-from ipid_controller.ros_params import (check_no_unknown, current_values, declare_specs,
-                                        to_python, usage)
+from ipid_controller.ros_params import (check_declared, check_no_unknown, current_values,
+                                        declare_specs, to_python, usage)
 from ipid_controller.ticker import Ticker
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -90,6 +90,11 @@ class SimUnicycle(Node):
         Passed to ``rclpy.node.Node`` (``parameter_overrides``, ``context``, ...).
 
     """
+
+    def _check_undeclared_parameters(self, parameter_list: Any) -> None:
+        """Refuse undeclared parameters by name (``ros_params.check_declared``)."""
+        check_declared(self, parameter_list)
+        super()._check_undeclared_parameters(parameter_list)
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
