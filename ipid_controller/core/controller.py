@@ -69,7 +69,9 @@ PRESETS: dict[str, dict[str, Any]] = {
                             'alpha.mode': 'switching', 'heading.mode': 'fused',
                             'delay.command_s': 0.0},
     'feedback_linearization': {'controller.use_f': False, 'alpha.mode': 'linearizing'},
-    'kanayama': {'controller.law': 'kanayama'},
+    # the adaptive heading with its lag held at 0: learned from Kanayama's start-up transients
+    # the lag goes wrong (tracking 0.027 m over 40 seeds, 0.078 m over 20 in bench_table)
+    'kanayama': {'controller.law': 'kanayama', 'heading.lag_std0': 1e-6},
 }
 NODE_NAMES = frozenset(s.name for s in CONTROLLER_NODE_PARAMS)
 
