@@ -23,6 +23,7 @@ from typing import Any, Callable
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseStamped, TwistStamped, Vector3Stamped
 from ipid_controller.bag.recorder import stop_recorder_process as _stop  # any child
+from live_env import ros_env
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 import pytest
@@ -34,9 +35,7 @@ from std_srvs.srv import Trigger
 REPO = FsPath(__file__).resolve().parents[1]
 SCENARIO = REPO / 'config' / 'paper_tracking.yaml'
 DOMAIN = random.SystemRandom().randint(100, 230)
-ENV = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-           PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in os.environ.get(
-               'PYTHONPATH', '').split(os.pathsep) if p]), PYTHONUNBUFFERED='1')
+ENV = ros_env(DOMAIN)
 PY = sys.executable
 SIM = [PY, '-m', 'sim_unicycle.sim_node']
 CTRL = [PY, '-m', 'ipid_controller.controller_node']

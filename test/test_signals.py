@@ -16,14 +16,13 @@ import subprocess
 import sys
 import time
 
+from live_env import pid_alive, ros_env
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / 'config' / 'paper_tracking.yaml'
 DOMAIN = random.SystemRandom().randint(100, 139)
-ENV = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-           PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in os.environ.get(
-               'PYTHONPATH', '').split(os.pathsep) if p]), PYTHONUNBUFFERED='1')
+ENV = ros_env(DOMAIN)
 PY = sys.executable
 NODES = {
     'sim_unicycle': [PY, '-m', 'sim_unicycle.sim_node', '--ros-args', '--params-file',
@@ -31,14 +30,6 @@ NODES = {
     'ipid_controller': [PY, '-m', 'ipid_controller.controller_node', '--ros-args',
                         '--params-file', str(SCENARIO)],
 }
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError, IndexError):
-        return False
-    return state != 'Z'
 
 
 def _children(pid: int) -> list[int]:
@@ -115,7 +106,7 @@ def test_run_stops_cleanly_with_its_children(tmp_path, delay_s, sig):
     code, out, kids = _signal_after(cmd, delay_s, sig)
     assert 'Traceback' not in out, out
     assert code == 130 and 'ipid_run: interrupted' in out, out
-    assert not any(_alive(p) for p in kids), out
+    assert not any(pid_alive(p) for p in kids), out
     for log in (tmp_path / 'run').glob('*.log'):
         assert 'Traceback' not in log.read_text(errors='replace'), log
 
@@ -135,9 +126,9 @@ def test_sigkill_of_run_leaves_no_child(tmp_path):
         proc.kill()
         proc.wait()
         deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and any(_alive(p) for p in kids):
+        while time.monotonic() < deadline and any(pid_alive(p) for p in kids):
             time.sleep(0.05)
-        assert not any(_alive(p) for p in kids)
+        assert not any(pid_alive(p) for p in kids)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -11,19 +11,11 @@ import time
 
 from ipid_controller.supervisor import ChildExited, stop_process, StopSignals, Supervisor
 from ipid_controller.ticker import Ticker
+from live_env import pid_alive
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
-
-
-def _alive(pid: int) -> bool:
-    """Whether ``pid`` runs (a zombie waiting for its reaper does not)."""
-    try:
-        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError, IndexError):
-        return False
-    return state != 'Z'
 
 
 def test_supervisor_start_check_stop(tmp_path):
@@ -38,7 +30,7 @@ def test_supervisor_start_check_stop(tmp_path):
     pid = sup.pids()['sleeper']
     assert os.getpgid(pid) == pid  # a process group of its own: a terminal Ctrl-C spares it
     sup.stop_all()
-    assert not _alive(pid)
+    assert not pid_alive(pid)
     assert sup.names() == ['sleeper', 'failer']
 
 
@@ -68,13 +60,13 @@ def test_children_die_with_a_sigkilled_parent(tmp_path):
     """)
     proc = subprocess.Popen([PY, '-c', parent], stdout=subprocess.PIPE, text=True)
     pids = [int(p) for p in proc.stdout.readline().split()]
-    assert len(pids) == 2 and all(_alive(p) for p in pids)
+    assert len(pids) == 2 and all(pid_alive(p) for p in pids)
     proc.kill()
     proc.wait()
     deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+    while time.monotonic() < deadline and any(pid_alive(p) for p in pids):
         time.sleep(0.05)
-    assert not any(_alive(p) for p in pids)
+    assert not any(pid_alive(p) for p in pids)
 
 
 def test_stop_signals_flag_deferred_and_raising():
