@@ -315,7 +315,7 @@ class SimUnicycle(Node):
         self.model.x0 = np.asarray(p['initial_pose'], dtype=float)
         self.model.v_max = p['limits.v_max']
         self.model.omega_max = p['limits.omega_max']
-        self.model.set_command(self.model.v, self.model.omega)  # re-clip
+        self.model.reapply_command()  # re-clip the last command to the new limits
         self.cmd_timeout_s = p['cmd_timeout_s']
         if bool(p['paused']) != self.paused:
             t = self.now_s()

@@ -86,6 +86,22 @@ def test_unicycle_command_acts_from_its_arrival():
     assert m.v == 0.0
 
 
+def test_unicycle_reapplied_command_is_scaled_once():
+    # the simulator re-applies the last command when its limits change: the faults must act
+    # on the command as sent, once, not on the already scaled (or lagged) velocity
+    m = Unicycle(v_scale=0.7, omega_scale=0.5, omega_bias=0.3, omega_max=1.0)
+    m.set_command(2.0, 4.0)
+    assert (m.v, m.omega) == pytest.approx((1.4, 0.8))
+    m.omega_max = 10.0
+    m.reapply_command()
+    assert (m.v, m.omega) == pytest.approx((1.4, 2.3))
+    lagged = Unicycle(v_scale=0.7, lag_s=0.1)
+    lagged.set_command(1.0, 0.0)
+    lagged.advance(0.05)
+    lagged.reapply_command()
+    assert lagged.v_target == pytest.approx(0.7)
+
+
 def test_noise_from_snr_follows_awgn_measured_definition():
     # awgn(x, 30, 'measured'): noise power = mean(x^2) / 10^(30/10)
     assert snr_to_std(0.5, 30.0) == pytest.approx(math.sqrt(0.5e-3))

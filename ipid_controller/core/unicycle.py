@@ -70,11 +70,14 @@ class Unicycle:
         self.omega = 0.0
         self.v_target = 0.0
         self.omega_target = 0.0
+        self.v_cmd = 0.0
+        self.omega_cmd = 0.0
 
     def set_command(self, v: float, omega: float) -> bool:
         """Apply ``(v, omega)`` from now on (clipped to the limits). Non-finite is ignored."""
         if not (math.isfinite(v) and math.isfinite(omega)):
             return False
+        self.v_cmd, self.omega_cmd = float(v), float(omega)
         v = min(max(float(v), -self.v_max), self.v_max)
         omega = min(max(float(omega), -self.omega_max), self.omega_max)
         v_t = self.v_scale * v
@@ -83,6 +86,10 @@ class Unicycle:
         if self.lag_s == 0.0:
             self.v, self.omega = v_t, w_t
         return True
+
+    def reapply_command(self) -> None:
+        """Apply the last command again, e.g. after the limits changed (faults applied once)."""
+        self.set_command(self.v_cmd, self.omega_cmd)
 
     def advance(self, t: float) -> np.ndarray:
         """Integrate up to time ``t`` (no-op if ``t`` is not later than the state time)."""
