@@ -394,3 +394,15 @@ def test_bad_input_one_line_no_traceback_input_unchanged(tmp_path: Path, kind: s
     assert named in lines[0]
     assert file_hashes(tmp_path) == before
     assert not (tmp_path / 'new').exists()
+
+
+def test_the_command_line_imports_nothing_heavy_before_its_signal_handlers() -> None:
+    # ipid_bag installs its SIGINT/SIGTERM handlers once its module is imported; a Ctrl-C
+    # before that is a KeyboardInterrupt traceback and no bag. Importing numpy, yaml or mcap
+    # on the way took 0.2-0.4 s on a loaded 2-core machine and made an early stop fail there
+    # (test_bag_live.py::test_early_sigint_still_leaves_a_valid_bag, 4 of 5 runs at load 7).
+    code = ('import sys; import ipid_controller.bag.cli; '
+            "print(' '.join(m for m in ('numpy', 'yaml', 'mcap', 'rclpy') if m in sys.modules))")
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).resolve().parents[1]).stdout.strip()
+    assert out == '', f'ipid_controller.bag.cli imports {out} at module level'

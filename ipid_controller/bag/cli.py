@@ -17,8 +17,8 @@ import sys
 from typing import Any, Iterator, NoReturn, Sequence
 
 from ipid_controller.bag.errors import BagError, UsageError
+from ipid_controller.bag.options import COMPRESSIONS, MIN_SPLIT_SIZE
 from ipid_controller.bag.topics import DEFAULT_TOPICS
-from ipid_controller.bag.writer import COMPRESSIONS, MIN_SPLIT_SIZE
 
 
 #: Node name of ``ipid_bag play`` (its service: ``/ipid_bag_player/resume``).

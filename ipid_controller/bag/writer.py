@@ -25,12 +25,9 @@ from ipid_controller.bag import qos, typesupport
 from ipid_controller.bag.errors import BagError, UsageError
 from ipid_controller.bag.metadata import (build_metadata, dump_yaml, FileEntry, METADATA_FILE,
                                           TopicInfo, write_metadata_file)
+from ipid_controller.bag.options import COMPRESSIONS, MIN_SPLIT_SIZE
 
 LIBRARY = 'ipid_controller.bag 0.1.0'
-#: MCAP chunk compressions, as ``--compression`` spells them.
-COMPRESSIONS = ('none', 'zstd', 'lz4')
-#: Smallest split size rosbag2 accepts for MCAP (``get_minimum_split_file_size``).
-MIN_SPLIT_SIZE = 1024
 #: Bytes a message adds to a file besides its data: its record (opcode, length, channel,
 #: sequence, 2 times) and its message index entry (time, offset).
 _MESSAGE_OVERHEAD = 31 + 16

@@ -10,18 +10,11 @@ Choices of the matrix alpha of the local model ``Y'' = F + alpha u`` (section II
 """
 from __future__ import annotations
 
-from enum import StrEnum
 import math
 
 import numpy as np
 
-
-class AlphaMode(StrEnum):
-    """``alpha.mode``: how alpha is chosen (a ``str`` equal to its value)."""
-
-    SWITCHING = 'switching'
-    ROTATION = 'rotation'
-    LINEARIZING = 'linearizing'
+from .modes import AlphaMode
 
 
 ALPHA_MATRICES = {

@@ -4,13 +4,21 @@ The modes and statuses of the controller, as string enums.
 Each member is a ``str`` equal to its value (``Status.OK == 'ok'``, ``str(Status.OK) == 'ok'``),
 so comparisons with plain strings, parameter values, JSON and numpy arrays of statuses keep
 working; the parameter tables (``params.py``) list the same values as choices (checked by the
-tests). ``AlphaMode`` (``alpha.mode``) lives in ``core.alpha`` and is re-exported here.
+tests). ``AlphaMode`` (``alpha.mode``) is defined here and re-exported by ``core.alpha``; this
+module imports nothing heavy (no numpy), so command-line tools can import it before they
+install their signal handlers.
 """
 from __future__ import annotations
 
 from enum import StrEnum
 
-from .alpha import AlphaMode
+
+class AlphaMode(StrEnum):
+    """``alpha.mode``: how alpha is chosen (a ``str`` equal to its value)."""
+
+    SWITCHING = 'switching'
+    ROTATION = 'rotation'
+    LINEARIZING = 'linearizing'
 
 
 class Status(StrEnum):
