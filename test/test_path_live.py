@@ -221,7 +221,8 @@ def test_timed_path_tracks_as_the_parameter_sinusoid_live():
     # float stamps near 1.8e9 s, the fit)
     assert t_pub - 1e-4 <= origin <= t_log + 1e-4, (
         f'tracked sinusoid starts {(origin - t_pub) * 1e3:.1f} ms after the publication, '
-        f'the receipt was logged {(t_log - t_pub) * 1e3:.1f} ms after it')
+        f'the receipt was logged {(t_log - t_pub) * 1e3:.1f} ms after it; ratio with the '
+        f'sinusoid started at the logged receipt {score(run, t_log)["ratio"]:.3f}')
     s = score(run, origin)
     assert s['ref_gap_m'] < 1e-4, s  # the 10 Hz spline is within 4.2e-6 m of the sinusoid
     assert s['samples'] > 0.5 * (DURATION_S - STEADY_FROM_S) * 100.0, s
