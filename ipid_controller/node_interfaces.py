@@ -164,6 +164,9 @@ class ControllerInterfaces:
         return True
 
     def _on_path(self, msg: Path) -> None:
+        # the time origin of a timed path: its receipt, read before the conversion and the
+        # spline, which would delay it (about 3 us a pose: 30 ms for 10000 poses)
+        recv = self.node.get_clock().now().to_msg()
         kind = self.node.get_parameter('reference.type').value
         if kind != 'path':
             self._reject('path', 'type', f'reference.type is {kind!r} (set reference.type '
@@ -183,7 +186,6 @@ class ControllerInterfaces:
         except PathError as exc:
             self._reject('path', 'invalid', str(exc))
             return
-        recv = self.node.get_clock().now().to_msg()
         with self._lock:
             self._requests.append(('reference', ref, recv))
         self.node.get_logger().info(f'path: following {ref.describe()}')

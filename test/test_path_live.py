@@ -24,7 +24,7 @@ the C2 spline (linearly: 5 mm off) fails the window, the 0.1 mm check of the tra
 reference against the sinusoid, and the ratio.
 
 ``live_run`` is also used by ``bench/bench_path.py --live``. No wall-clock rate or latency is
-asserted.
+asserted. In process (no DDS): the receipt is read before the path is converted.
 """
 from __future__ import annotations
 
@@ -228,3 +228,42 @@ def test_timed_path_tracks_as_the_parameter_sinusoid_live():
     assert s['samples'] > 0.5 * (DURATION_S - STEADY_FROM_S) * 100.0, s
     assert abs(s['ratio'] - 1.0) <= RATIO_TOL, s
     assert s['rmse_path_m'] < 0.1, s  # it tracks (0.016-0.022 m idle)
+
+
+def test_receipt_is_read_before_the_path_is_converted(monkeypatch):
+    """
+    Check that the time origin of a path is its receipt, not the end of its conversion.
+
+    In process, no DDS traffic: the node clock read when the path is validated and splined
+    (``path_from_poses``) is not earlier than the receipt queued with it. Read after the
+    conversion, the origin was late by the conversion (about 3 us a pose with the message
+    conversion and the spline: 0.8 ms for these 251 poses, 30 ms for 10000).
+    """
+    from ipid_controller import node_interfaces
+    from ipid_controller.controller_node import IpidControllerNode
+    from rclpy.parameter import Parameter
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=random.SystemRandom().randint(100, 230))
+    try:
+        node = IpidControllerNode(context=context, parameter_overrides=[
+            Parameter('reference.type', Parameter.Type.STRING, 'path')])
+        convert = node_interfaces.path_from_poses
+        seen: list[int] = []
+
+        def recording(*args: Any, **kwargs: Any) -> Any:
+            seen.append(node.get_clock().now().nanoseconds)
+            return convert(*args, **kwargs)
+
+        monkeypatch.setattr(node_interfaces, 'path_from_poses', recording)
+        # the node's step thread would apply (and take) the request
+        monkeypatch.setattr(node.interfaces, 'apply_pending', lambda *_args: None)
+        node.interfaces._on_path(sinusoid_path(1_797_000_000_000_000_000))
+        (kind, ref, recv), = node.interfaces._requests
+        assert kind == 'reference' and ref.timed and len(seen) == 1
+        recv_ns = recv.sec * 1_000_000_000 + recv.nanosec
+        assert recv_ns <= seen[0], (
+            f'receipt read {(recv_ns - seen[0]) * 1e-6:.3f} ms after the conversion began')
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
