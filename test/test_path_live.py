@@ -16,12 +16,17 @@ claim of issue 12 (a timed path within 10 % of the same reference given as param
 
 The receipt time: the origin of the sinusoid fitted to the tracked reference, which must lie
 between the publication of the path and the controller's ``path: following`` log line (the
-receipt is read just before it). The log line's own time cannot be the origin: it comes 1-3 ms
-after the receipt, and the ratio moves by about 3 % per ms of origin (the robot lags the
-reference by about 5 ms, so a later sinusoid fits it better). A path reference off by one
-sample (0.1 s), started at another time than its receipt, or interpolated otherwise than by
-the C2 spline (linearly: 5 mm off) fails the window, the 0.1 mm check of the tracked
-reference against the sinusoid, and the ratio.
+receipt is read before it). The log line's own time cannot be the origin: it comes a few ms
+after the receipt (the conversion, the spline, the logging), and the ratio moves by about
+3 % per ms of origin (the robot lags the reference by about 5 ms, so a sinusoid started
+later fits it better). So the ratio itself is about 1 whenever the tracked reference is the
+sinusoid; what catches a broken path reference is the window and the 0.1 mm check of the
+tracked reference against the sinusoid. Injected locally (not kept), each failed: a pose due
+one sample early or late (fitted origin 87 ms before, 114 ms after the publication; the
+ratio with the sinusoid started at the logged receipt about 0.1), the origin at the first
+pose's stamp (2.2 s off), at the next step (2 ms after the logged receipt) or 20 ms late
+(window); positions interpolated linearly (5.0 mm off the sinusoid: the 0.1 mm check; the
+ratio, 1.057, passed).
 
 ``live_run`` is also used by ``bench/bench_path.py --live``. No wall-clock rate or latency is
 asserted. In process (no DDS): the receipt is read before the path is converted.
