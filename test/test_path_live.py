@@ -22,11 +22,12 @@ after the receipt (the conversion, the spline, the logging), and the ratio moves
 later fits it better). So the ratio itself is about 1 whenever the tracked reference is the
 sinusoid; what catches a broken path reference is the window and the 0.1 mm check of the
 tracked reference against the sinusoid. Injected locally (not kept), each failed: a pose due
-one sample early or late (fitted origin 87 ms before, 114 ms after the publication; the
-ratio with the sinusoid started at the logged receipt about 0.1), the origin at the first
-pose's stamp (2.2 s off), at the next step (2 ms after the logged receipt) or 20 ms late
-(window); positions interpolated linearly (5.0 mm off the sinusoid: the 0.1 mm check; the
-ratio, 1.057, passed).
+one sample early or late (fitted origin 87-91 ms before, 108-114 ms after the publication;
+the ratio with the sinusoid started at the logged receipt 0.12-0.13), the origin at the first
+pose's stamp (3 s off), at the next step (1-2 ms after the logged receipt) or 20 ms late
+(the window); positions interpolated linearly (5.0 mm off the sinusoid: the 0.1 mm check;
+the ratio, 1.05, passed). The receipt read after the conversion (0.8 ms late) passes here;
+the in-process test below fails it.
 
 ``live_run`` is also used by ``bench/bench_path.py --live``. No wall-clock rate or latency is
 asserted. In process (no DDS): the receipt is read before the path is converted.
