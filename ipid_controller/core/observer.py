@@ -18,7 +18,6 @@ with the inputs already issued, which is how the controller compensates the loop
 """
 from __future__ import annotations
 
-from bisect import bisect_left, insort
 from collections import deque
 import math
 from typing import Iterator, Sequence
@@ -211,14 +210,20 @@ class AxisObserver:
             x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
             acc = y2 + uy
             y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+            # (one step over the whole interval would give the same covariance to rounding, but
+            # not bit for bit, and the batch engine's step per piece must stay within 1e-9)
             h2 = h * h
             h3 = h2 * h
-            q00 = q_f * (h2 * h3 / 20.0) + q_v * (h3 / 3.0)
-            q01 = q_f * (h2 * h2 / 8.0) + q_v * (h2 / 2.0)
+            q00 = q_f * (h2 * h3 / 20.0)
+            q01 = q_f * (h2 * h2 / 8.0)
             q02 = q_f * (h3 / 6.0)
-            q11 = q_f * (h3 / 3.0) + q_v * h
+            q11 = q_f * (h3 / 3.0)
             q12 = q_f * (h2 / 2.0)
             q22 = q_f * h
+            if q_v:  # (+ 0.0 * ... adds exactly 0.0: skipped without changing a bit)
+                q00 += q_v * (h3 / 3.0)
+                q01 += q_v * (h2 / 2.0)
+                q11 += q_v * h
             # A P A^T + Q with A = [[1, h, c], [0, 1, h], [0, 0, 1]], per axis
             m02 = a02 + h * a12 + c * a22
             m12 = a12 + h * a22
@@ -294,7 +299,9 @@ class NoiseEstimator:
     The estimate is the median of the squared second differences over the last ``window``
     samples divided by the median of chi-square(1) (0.45494) and by 6, so outliers barely move
     it. Recomputed on every sample for the first 30, then every 10th. The squared differences
-    of the window are kept sorted as they come and go, so a median costs nothing.
+    of the window are kept in two bounded deques (the oldest drops out as a new one comes) and
+    sorted only when an estimate is due (issue 9: keeping them sorted as they came cost more
+    per sample than one sort every 10th; the median is of the same values).
     """
 
     CHI2_1_MEDIAN = 0.45494
@@ -307,38 +314,27 @@ class NoiseEstimator:
     def reset(self) -> None:
         """Forget every sample."""
         self._n = 0
-        self._prev: list[tuple[float, float]] = []  # the last two samples
-        self._fifo: deque[tuple[float, float]] = deque()  # squared differences, oldest first
-        self._sorted: tuple[list[float], list[float]] = ([], [])
+        self._ax = self._ay = self._bx = self._by = 0.0  # the sample before last, the last
+        m = max(self.window - 2, 1)
+        self._dx: deque[float] = deque(maxlen=m)  # squared differences, oldest first
+        self._dy: deque[float] = deque(maxlen=m)
 
     def update(self, y: Sequence[float]) -> np.ndarray | None:
         """Add a sample; return the new variance estimate (2,) when one was computed."""
         yx, yy = float(y[0]), float(y[1])
-        prev = self._prev
-        if len(prev) == 2:
-            (ax, ay), (bx, by) = prev
-            dx = yx - 2.0 * bx + ax
-            dy = yy - 2.0 * by + ay
-            dx, dy = dx * dx, dy * dy
-            sx, sy = self._sorted
-            fifo = self._fifo
-            if len(fifo) == self.window - 2:
-                ox, oy = fifo.popleft()
-                del sx[bisect_left(sx, ox)]
-                del sy[bisect_left(sy, oy)]
-            fifo.append((dx, dy))
-            insort(sx, dx)
-            insort(sy, dy)
-            prev[0] = prev[1]
-            prev[1] = (yx, yy)
-        else:
-            prev.append((yx, yy))
-        self._n += 1
-        n = min(self._n, self.window)
-        if n < self.min_samples or (self._n >= 30 and self._n % 10):
+        n = self._n + 1
+        self._n = n
+        if n > 2:
+            dx = yx - 2.0 * self._bx + self._ax
+            dy = yy - 2.0 * self._by + self._ay
+            self._dx.append(dx * dx)
+            self._dy.append(dy * dy)
+        self._ax, self._ay, self._bx, self._by = self._bx, self._by, yx, yy
+        if (n if n < self.window else self.window) < self.min_samples or (n >= 30 and n % 10):
             return None
-        return np.array([max(_median(s) / self.CHI2_1_MEDIAN / 6.0, 1e-10)
-                         for s in self._sorted])
+        k = self.CHI2_1_MEDIAN
+        return np.array([max(_median(sorted(self._dx)) / k / 6.0, 1e-10),
+                         max(_median(sorted(self._dy)) / k / 6.0, 1e-10)])
 
 
 def _median(s: list[float]) -> float:
