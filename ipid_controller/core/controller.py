@@ -115,7 +115,7 @@ class StepOutput:
 _new_object = object.__new__
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_array = np.array  # bound once: the step builds five arrays
+_array = np.array  # bound once
 _set_attr = object.__setattr__
 
 
@@ -364,7 +364,7 @@ class Controller:
             self.dropped += 1
             return False
         if self.noise is not None:
-            r = self.noise.update((mx, my))
+            r = self.noise.update_xy(mx, my)
             if r is not None:
                 self.observer.r = r
         self.last_stamp = stamp
@@ -401,7 +401,12 @@ class Controller:
                               omega=0.0, xi=0.0, status=Status.INVALID_TIME,
                               theta_hat=self.theta)
         accepted = self._ingest(measurement, t_now) if measurement is not None else False
-        dt = 0.0 if self.t_prev is None else min(t_now - self.t_prev, 0.2)
+        t_prev = self.t_prev
+        if t_prev is None:
+            dt = 0.0
+        else:  # min(t_now - t_prev, 0.2)
+            dt = t_now - t_prev
+            dt = 0.2 if 0.2 < dt else dt
         self.t_prev = t_now
         if self.t_start is None:
             return self._zero(t_now, Status.WAITING, accepted)
@@ -465,7 +470,6 @@ class Controller:
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         if self._adaptive and self.algebraic is None:  # _estimate, inline
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
-            p, dp, f = (px, py), (vx, vy), (fx, fy)
             hf = self.heading_filter
             theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
         else:
@@ -488,7 +492,7 @@ class Controller:
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             a, _a_inv, idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
         elif self.law == ControlLaw.KANAYAMA:
-            v_cmd, omega = self._kanayama(p, theta, rp[0:2], rp[2:4], rp[4:6])
+            v_cmd, omega = self._kanayama((px, py), theta, rp[0:2], rp[2:4], rp[4:6])
             v_new = -v_max if -v_max > v_cmd else v_cmd  # = min(max(v_cmd, lo), hi)
             v_new = v_max if v_max < v_new else v_new
             if dt > 0:
@@ -540,7 +544,6 @@ class Controller:
             a = (ct, -v_new * st, st, v_new * ct)  # G(theta_hat, v) applied
         self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
-        self.f_hat = _array(f)
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
             t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
                                            else self.t_ref0)  # as published
@@ -557,9 +560,12 @@ class Controller:
                 omega = w_max if w_max < omega else omega
             self.sent.push_xy(t_now + (latency if static == was_static else self._latency()),
                               v_new, omega)
+        # the five (2,) arrays as views of one array (issue 9: one numpy call instead of five)
+        buf = _array((rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy))
+        self.f_hat = f_hat = buf[8:10]
         return _step_output(t_now, float(v_new), float(omega), float(xi), Status.OK, t_ref,
-                            _array(rp[0:2]), _array(rp[2:4]), _array(p), _array(dp),
-                            (theta + _PI) % _TWO_PI - _PI, self.f_hat, idx, accepted)
+                            buf[0:2], buf[2:4], buf[4:6], buf[6:8],
+                            (theta + _PI) % _TWO_PI - _PI, f_hat, idx, accepted)
 
     # ------------------------------------------------------------------ issue 12: references
     # from topics, stop and start. The node calls these between two steps (never during one).

@@ -55,14 +55,15 @@ class InputHistory:
     def push_xy(self, t_apply: float, bx: float, by: float) -> None:
         """Push ``(bx, by)`` from ``t_apply`` on (as ``push``, on two floats)."""
         ts, bs, i0 = self._t, self._b, self._i0
-        while len(ts) > i0 and ts[-1] >= t_apply:  # a later push replaces overlapping ones
-            ts.pop()
-            bs.pop()
+        if ts and ts[-1] >= t_apply:  # (a live entry: one always is if ts is not empty)
+            while len(ts) > i0 and ts[-1] >= t_apply:  # a later push replaces overlapping ones
+                ts.pop()
+                bs.pop()
         ts.append(t_apply)
         bs.append((bx, by))
         old = t_apply - self.horizon_s
-        n = len(ts)
-        while n - i0 > 2 and ts[i0 + 1] < old:  # keep the change at or before the horizon
+        n = len(ts) - 2
+        while i0 < n and ts[i0 + 1] < old:  # keep the change at or before the horizon
             i0 += 1
         if i0 >= self._COMPACT:
             del ts[:i0]
@@ -73,9 +74,12 @@ class InputHistory:
     def value_at(self, t: float) -> tuple[float, float]:
         """Return the input acting at time ``t`` (zeros before the first push)."""
         ts = self._t
-        for k in range(len(ts) - 1, self._i0 - 1, -1):
+        k = len(ts) - 1
+        i0 = self._i0
+        while k >= i0:  # from the newest: the time asked for is near the end
             if ts[k] <= t:
                 return self._b[k]
+            k -= 1
         return _ZERO
 
     def pieces(self, t0: float, t1: float) -> list[tuple[float, tuple[float, float]]]:
@@ -321,7 +325,10 @@ class NoiseEstimator:
 
     def update(self, y: Sequence[float]) -> np.ndarray | None:
         """Add a sample; return the new variance estimate (2,) when one was computed."""
-        yx, yy = float(y[0]), float(y[1])
+        return self.update_xy(float(y[0]), float(y[1]))
+
+    def update_xy(self, yx: float, yy: float) -> np.ndarray | None:
+        """Add the sample ``(yx, yy)`` (floats); as ``update``."""
         n = self._n + 1
         self._n = n
         if n > 2:
