@@ -208,7 +208,26 @@ class AxisObserver:
         a00, a01, a02, a11, a12, a22 = self.px
         b00, b01, b02, b11, b12, b22 = self.py
         q_f, q_v = self.q_f, self.q_v
-        for h, (ux, uy) in inputs.pieces(self.t, t):
+        # the pieces of inputs.pieces(self.t, t), walked here without building them (issue 9)
+        t0 = self.t
+        ts, bs, i0 = inputs._t, inputs._b, inputs._i0
+        n = len(ts)
+        j = n - 1  # the last change at or before t0, then the first after it
+        while j >= i0 and ts[j] > t0:
+            j -= 1
+        ux, uy = bs[j] if j >= i0 else _ZERO
+        j += 1
+        while True:
+            last = not (j < n and ts[j] <= t)  # the last piece ends at t, the others at ts[j]
+            end = t if last else ts[j]
+            if not end > t0:
+                if last:
+                    break
+                t0 = end
+                ux, uy = bs[j]
+                j += 1
+                continue
+            h = end - t0
             c = 0.5 * h * h
             acc = x2 + ux
             x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
@@ -251,6 +270,11 @@ class AxisObserver:
             b11 = m11 + h * m12 + q11
             b12 = m12 + q12
             b22 = b22 + q22
+            if last or not end < t:
+                break
+            t0 = end
+            ux, uy = bs[j]
+            j += 1
         sx = a00 + self._rx
         sy = b00 + self._ry
         ix = mx - x0
@@ -279,13 +303,30 @@ class AxisObserver:
         """State extrapolated to ``t``: ``(px, py, vx, vy, fx, fy)`` (no change to the filter)."""
         x0, x1, x2 = self.xs
         y0, y1, y2 = self.ys
-        if t > self.t:
-            for h, (ux, uy) in inputs.pieces(self.t, t):
-                c = 0.5 * h * h
-                acc = x2 + ux
-                x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
-                acc = y2 + uy
-                y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+        t0 = self.t
+        if t > t0:  # over the pieces of inputs.pieces(t0, t), walked as in update_xy
+            ts, bs, i0 = inputs._t, inputs._b, inputs._i0
+            n = len(ts)
+            j = n - 1
+            while j >= i0 and ts[j] > t0:
+                j -= 1
+            ux, uy = bs[j] if j >= i0 else _ZERO
+            j += 1
+            while True:
+                last = not (j < n and ts[j] <= t)
+                end = t if last else ts[j]
+                if end > t0:
+                    h = end - t0
+                    c = 0.5 * h * h
+                    acc = x2 + ux
+                    x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
+                    acc = y2 + uy
+                    y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+                if last or not end < t:
+                    break
+                t0 = end
+                ux, uy = bs[j]
+                j += 1
         return x0, y0, x1, y1, x2, y2
 
     def predict(self, t: float, inputs: InputHistory) -> np.ndarray:

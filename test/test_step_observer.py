@@ -1,0 +1,129 @@
+"""
+The observer's and the noise estimator's cheap paths (issue 9) against plain recomputations.
+
+``AxisObserver.update_xy`` and ``predict_xy`` walk the input history themselves instead of
+building ``InputHistory.pieces``; ``NoiseEstimator`` sorts its window only when an estimate is
+due. Each is compared, bit for bit, with the straightforward version on random histories
+(pushes that replace later ones, pushes at the same time, long gaps, epoch time stamps).
+"""
+from __future__ import annotations
+
+import math
+
+from ipid_controller.core.observer import AxisObserver, InputHistory, NoiseEstimator
+import numpy as np
+import pytest
+
+
+def _propagate(obs: AxisObserver, t: float, inputs: InputHistory):
+    """Return ``update_xy``'s prediction to ``t`` (state, covariances) over ``pieces``."""
+    x0, x1, x2 = obs.xs
+    y0, y1, y2 = obs.ys
+    a = list(obs.px)
+    b = list(obs.py)
+    q_f, q_v = obs.q_f, obs.q_v
+    for h, (ux, uy) in inputs.pieces(obs.t, t):
+        c = 0.5 * h * h
+        acc = x2 + ux
+        x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
+        acc = y2 + uy
+        y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+        h2 = h * h
+        h3 = h2 * h
+        q = (q_f * (h2 * h3 / 20.0) + q_v * (h3 / 3.0), q_f * (h2 * h2 / 8.0) + q_v * (h2 / 2.0),
+             q_f * (h3 / 6.0), q_f * (h3 / 3.0) + q_v * h, q_f * (h2 / 2.0), q_f * h)
+        for p in (a, b):
+            p00, p01, p02, p11, p12, p22 = p
+            m02 = p02 + h * p12 + c * p22
+            m12 = p12 + h * p22
+            m01 = p01 + h * p11 + c * p12
+            m00 = p00 + h * p01 + c * p02
+            m11 = p11 + h * p12
+            p[:] = [m00 + h * m01 + c * m02 + q[0], m01 + h * m02 + q[1], m02 + q[2],
+                    m11 + h * m12 + q[3], m12 + q[4], p22 + q[5]]
+    return (x0, x1, x2), (y0, y1, y2), a, b
+
+
+def _random_history(rng, t0: float) -> tuple[InputHistory, float]:
+    hist = InputHistory()
+    t = t0
+    for _ in range(int(rng.integers(0, 400))):
+        u = rng.random()
+        if u < 0.1:
+            t_push = t - rng.random() * 0.05  # replaces the later pushes
+        elif u < 0.15:
+            t_push = t  # the same time: replaces the last
+        elif u < 0.18:
+            t_push = t + rng.random() * 3.0  # a gap past the horizon
+        else:
+            t_push = t + rng.random() * 0.02
+        hist.push_xy(t_push, float(rng.normal()), float(rng.normal()))
+        t = max(t, t_push)
+    return hist, t
+
+
+@pytest.mark.parametrize('t0', [0.0, 1.8e9])
+@pytest.mark.parametrize('q_v', [0.0, 0.5])
+def test_update_and_predict_walk_the_same_pieces(t0, q_v):
+    rng = np.random.default_rng(int(t0) % 97 + int(10 * q_v))
+    for case in range(300):
+        hist, t_end = _random_history(rng, t0)
+        obs = AxisObserver(meas_std=(0.02, 0.03), q_f=50.0, q_v=q_v, gate_sigma=1e9)
+        t = t0 + rng.random() * 0.5
+        obs.update_xy(t, 0.1, -0.2, hist)  # initialises
+        for _ in range(6):
+            t_pred = t + rng.random() * 0.3 * (1 + 9 * (rng.random() < 0.1))
+            xs, ys, _a, _b = _propagate(obs, t_pred, hist)
+            assert obs.predict_xy(t_pred, hist) == (xs[0], ys[0], xs[1], ys[1], xs[2], ys[2])
+            t_new = t + (rng.random() * 0.05 if rng.random() < 0.9 else rng.random() * 3.0)
+            (x0, x1, x2), (y0, y1, y2), a, b = _propagate(obs, t_new, hist)
+            mx, my = float(rng.normal()), float(rng.normal())
+            assert obs.update_xy(t_new, mx, my, hist), case
+            sx, sy = a[0] + obs._rx, b[0] + obs._ry
+            k = (a[0] / sx, a[1] / sx, a[2] / sx)
+            assert obs.xs == [x0 + k[0] * (mx - x0), x1 + k[1] * (mx - x0),
+                              x2 + k[2] * (mx - x0)], case
+            assert obs.px == [a[0] - k[0] * a[0], a[1] - k[0] * a[1], a[2] - k[0] * a[2],
+                              a[3] - k[1] * a[1], a[4] - k[1] * a[2], a[5] - k[2] * a[2]]
+            k = (b[0] / sy, b[1] / sy, b[2] / sy)
+            assert obs.ys == [y0 + k[0] * (my - y0), y1 + k[1] * (my - y0),
+                              y2 + k[2] * (my - y0)], case
+            assert obs.py[0] == b[0] - k[0] * b[0]
+            t = t_new
+        assert not obs.update_xy(t, 0.0, 0.0, hist)  # not later: rejected, unchanged
+        assert obs.predict_xy(t - 1.0, hist) == (obs.xs[0], obs.ys[0], obs.xs[1], obs.ys[1],
+                                                  obs.xs[2], obs.ys[2])
+
+
+def _noise_reference(samples: np.ndarray, window: int = 200, min_samples: int = 5):
+    out = []
+    d2 = (samples[2:] - 2.0 * samples[1:-1] + samples[:-2]) ** 2
+    for n in range(1, len(samples) + 1):
+        if min(n, window) < min_samples or (n >= 30 and n % 10):
+            out.append(None)
+            continue
+        win = d2[max(0, n - 2 - (window - 2)):n - 2]
+        med = [float(np.median(win[:, i])) for i in range(2)]
+        out.append([max(m / NoiseEstimator.CHI2_1_MEDIAN / 6.0, 1e-10) for m in med])
+    return out
+
+
+def test_noise_estimator_is_the_median_of_its_window():
+    rng = np.random.default_rng(3)
+    t = np.arange(700) * 0.01
+    y = np.stack([np.sin(2 * t), np.cos(0.5 * t)], axis=1)
+    y = y + rng.normal(0.0, [0.02, 0.05], y.shape)
+    y[rng.integers(0, 700, 20)] += 3.0  # outliers
+    est = NoiseEstimator()
+    got = [est.update(row) for row in y]
+    want = _noise_reference(y)
+    assert [g is None for g in got] == [w is None for w in want]
+    for g, w in zip(got, want):
+        if g is not None:
+            assert g.tolist() == w  # bit for bit: the same values, the same median
+    r = got[-1]
+    assert math.isclose(r[0], 0.02 ** 2, rel_tol=0.3) and math.isclose(r[1], 0.05 ** 2,
+                                                                       rel_tol=0.3)
+    est.reset()
+    assert [est.update_xy(float(a), float(b)) is None for a, b in y[:10]] == [
+        w is None for w in want[:10]]
