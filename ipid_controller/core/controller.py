@@ -117,6 +117,13 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _array = np.array  # bound once
 _set_attr = object.__setattr__
+# enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
+# attribute lookup, 0.15 us each, five or six per step (issue 9); the same objects
+_LINEARIZING = AlphaMode.LINEARIZING
+_KANAYAMA = ControlLaw.KANAYAMA
+_OK = Status.OK
+_FUSED = HeadingMode.FUSED
+_VELOCITY = HeadingMode.VELOCITY
 
 
 def _step_output(t: float, v: float, omega: float, xi: float, status: str, t_ref: float,
@@ -383,7 +390,7 @@ class Controller:
             hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
                       not self._static)
             self.theta = float(hf.x[0])  # hf.theta
-        elif self.heading_mode == HeadingMode.FUSED:
+        elif self.heading_mode == _FUSED:
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             self._heading_update(stamp, dp)
         return True
@@ -449,7 +456,7 @@ class Controller:
         else:
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
             p, dp, f = (px, py), (vx, vy), (fx, fy)
-        if self.heading_mode == HeadingMode.VELOCITY:
+        if self.heading_mode == _VELOCITY:
             theta = math.atan2(dp[1], dp[0])
         elif self._adaptive:
             hf = self.heading_filter
@@ -491,7 +498,7 @@ class Controller:
             v_new, omega = 0.0, 0.0
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             a, _a_inv, idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
-        elif self.law == ControlLaw.KANAYAMA:
+        elif self.law == _KANAYAMA:
             v_cmd, omega = self._kanayama((px, py), theta, rp[0:2], rp[2:4], rp[4:6])
             v_new = -v_max if -v_max > v_cmd else v_cmd  # = min(max(v_cmd, lo), hi)
             v_new = v_max if v_max < v_new else v_new
@@ -502,7 +509,7 @@ class Controller:
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             omega = -w_max if -w_max > omega else omega
             omega = w_max if w_max < omega else omega
-            mode = AlphaMode.LINEARIZING
+            mode = _LINEARIZING
             a, _a_inv, idx = alpha_entries(mode, theta, v_new, self._alpha_v_min)
         else:
             k1, k2 = self._static_k if static else (self.k1, self.k2)
@@ -510,7 +517,7 @@ class Controller:
             ey = ray - k2 * (vy - rvy) - k1 * (py - rpy)
             if self.use_f:
                 ex, ey = ex - fx, ey - fy
-            if mode is AlphaMode.LINEARIZING:  # alpha_entries, inline (the same numbers)
+            if mode is _LINEARIZING:  # alpha_entries, inline (the same numbers)
                 ct, st = math.cos(theta), math.sin(theta)
                 if ct < 0.0:
                     idx = 3 if st < 0.0 else 2
@@ -536,8 +543,8 @@ class Controller:
         if not (math.isfinite(v_new) and math.isfinite(omega)):
             return None
         self.v = v_new
-        if self.alpha_mode is AlphaMode.LINEARIZING or self.law == ControlLaw.KANAYAMA:
-            if mode is AlphaMode.LINEARIZING:  # a = (cos, ., sin, .) of theta: computed
+        if self.alpha_mode is _LINEARIZING or self.law == _KANAYAMA:
+            if mode is _LINEARIZING:  # a = (cos, ., sin, .) of theta: computed
                 ct, st = a[0], a[2]
             else:
                 ct, st = math.cos(theta), math.sin(theta)
@@ -563,7 +570,7 @@ class Controller:
         # the five (2,) arrays as views of one array (issue 9: one numpy call instead of five)
         buf = _array((rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy))
         self.f_hat = f_hat = buf[8:10]
-        return _step_output(t_now, float(v_new), float(omega), float(xi), Status.OK, t_ref,
+        return _step_output(t_now, float(v_new), float(omega), float(xi), _OK, t_ref,
                             buf[0:2], buf[2:4], buf[4:6], buf[6:8],
                             (theta + _PI) % _TWO_PI - _PI, f_hat, idx, accepted)
 
