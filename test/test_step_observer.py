@@ -91,8 +91,8 @@ def test_update_and_predict_walk_the_same_pieces(t0, q_v):
             assert obs.py[0] == b[0] - k[0] * b[0]
             t = t_new
         assert not obs.update_xy(t, 0.0, 0.0, hist)  # not later: rejected, unchanged
-        assert obs.predict_xy(t - 1.0, hist) == (obs.xs[0], obs.ys[0], obs.xs[1], obs.ys[1],
-                                                  obs.xs[2], obs.ys[2])
+        now = (obs.xs[0], obs.ys[0], obs.xs[1], obs.ys[1], obs.xs[2], obs.ys[2])
+        assert obs.predict_xy(t - 1.0, hist) == now
 
 
 def _noise_reference(samples: np.ndarray, window: int = 200, min_samples: int = 5):
@@ -122,8 +122,8 @@ def test_noise_estimator_is_the_median_of_its_window():
         if g is not None:
             assert g.tolist() == w  # bit for bit: the same values, the same median
     r = got[-1]
-    assert math.isclose(r[0], 0.02 ** 2, rel_tol=0.3) and math.isclose(r[1], 0.05 ** 2,
-                                                                       rel_tol=0.3)
+    assert math.isclose(r[0], 0.02 ** 2, rel_tol=0.3)
+    assert math.isclose(r[1], 0.05 ** 2, rel_tol=0.3)
     est.reset()
     assert [est.update_xy(float(a), float(b)) is None for a, b in y[:10]] == [
         w is None for w in want[:10]]

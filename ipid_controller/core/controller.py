@@ -126,25 +126,6 @@ _FUSED = HeadingMode.FUSED
 _VELOCITY = HeadingMode.VELOCITY
 
 
-def _step_output(t: float, v: float, omega: float, xi: float, status: str, t_ref: float,
-                 ref_p: np.ndarray, ref_dp: np.ndarray, est_p: np.ndarray, est_dp: np.ndarray,
-                 theta_hat: float, f_hat: np.ndarray, alpha_index: int,
-                 measurement_accepted: bool) -> StepOutput:
-    """
-    Return ``StepOutput(...)`` with every field given, built without the frozen ``__init__``.
-
-    The same object (equal, frozen, same fields); the generated ``__init__`` of a frozen
-    dataclass sets each field through ``object.__setattr__``, which was a tenth of a step.
-    """
-    out = _new_object(StepOutput)
-    _set_attr(out, '__dict__', {
-        't': t, 'v': v, 'omega': omega, 'xi': xi, 'status': status, 't_ref': t_ref,
-        'ref_p': ref_p, 'ref_dp': ref_dp, 'est_p': est_p, 'est_dp': est_dp,
-        'theta_hat': theta_hat, 'f_hat': f_hat, 'alpha_index': alpha_index,
-        'measurement_accepted': measurement_accepted})
-    return out
-
-
 @dataclass(frozen=True)
 class ControllerConfig:
     """Validated controller parameters (see ``params.CONTROLLER_PARAMS``)."""
@@ -548,8 +529,11 @@ class Controller:
                 ct, st = a[0], a[2]
             else:
                 ct, st = math.cos(theta), math.sin(theta)
-            a = (ct, -v_new * st, st, v_new * ct)  # G(theta_hat, v) applied
-        self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
+            # G(theta_hat, v) applied: (ct, -v st; st, v ct) (xi, omega)
+            self.inputs.push_xy(t_apply, ct * xi + -v_new * st * omega,
+                                st * xi + v_new * ct * omega)
+        else:
+            self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
             t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
@@ -570,9 +554,15 @@ class Controller:
         # the five (2,) arrays as views of one array (issue 9: one numpy call instead of five)
         buf = _array((rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy))
         self.f_hat = f_hat = buf[8:10]
-        return _step_output(t_now, float(v_new), float(omega), float(xi), _OK, t_ref,
-                            buf[0:2], buf[2:4], buf[4:6], buf[6:8],
-                            (theta + _PI) % _TWO_PI - _PI, f_hat, idx, accepted)
+        # StepOutput(...) with every field given, built without the frozen __init__ (which sets
+        # each field through object.__setattr__, a tenth of a step): the same object
+        out = _new_object(StepOutput)
+        _set_attr(out, '__dict__', {
+            't': t_now, 'v': float(v_new), 'omega': float(omega), 'xi': float(xi),
+            'status': _OK, 't_ref': t_ref, 'ref_p': buf[0:2], 'ref_dp': buf[2:4],
+            'est_p': buf[4:6], 'est_dp': buf[6:8], 'theta_hat': (theta + _PI) % _TWO_PI - _PI,
+            'f_hat': f_hat, 'alpha_index': idx, 'measurement_accepted': accepted})
+        return out
 
     # ------------------------------------------------------------------ issue 12: references
     # from topics, stop and start. The node calls these between two steps (never during one).
