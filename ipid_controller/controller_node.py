@@ -108,7 +108,7 @@ from ipid_controller.node_main import EXIT_HELP, run_node
 from ipid_controller.ros_params import (check_declared, check_no_unknown, current_values,
                                         declare_specs, to_python, usage)
 from ipid_controller.ticker import Ticker
-from ipid_controller.topics import (ALPHA_INDEX, apply_stamp_ns, APPLY_STATUSES, BODY_FRAME,
+from ipid_controller.topics import (ALPHA_INDEX, APPLY_STATUSES, BODY_FRAME, command_delay_ns,
                                     ESTIMATE, estimate_values, F_HAT, f_hat_vector,
                                     MEASUREMENT, measurement_point, ODOM, POSE, REFERENCE,
                                     reference_point, U, u_vector, WORLD_FRAME)
@@ -182,6 +182,9 @@ class IpidControllerNode(Node):
         self._m_u, self._m_meas = Vector3Stamped(), PointStamped()
         self._m_ref, self._m_est, self._m_f = PointStamped(), Odometry(), Vector3Stamped()
         self._m_alpha = Int32()
+        # the apply-time stamp, one instance refilled each step (publish serialises it at once)
+        self._m_apply_stamp = TimeMsg()
+        self._delay_ns = command_delay_ns(self.config['delay.command_s'])
         self._m_meas.header.frame_id = WORLD_FRAME
         self._m_ref.header.frame_id = WORLD_FRAME
         self._m_est.header.frame_id = WORLD_FRAME
@@ -377,6 +380,7 @@ class IpidControllerNode(Node):
         old_rate = self.config['rate_hz']
         kept = self.controller.reconfigure(config)
         self.config = config
+        self._delay_ns = command_delay_ns(config['delay.command_s'])
         if config['rate_hz'] != old_rate:
             if self.timer is not None:
                 self.timer.cancel()
@@ -405,8 +409,9 @@ class IpidControllerNode(Node):
         every = self.estimates_every
         if every <= 0 or (self._n_ok - 1) % every:
             return
-        sec, nsec = divmod(apply_stamp_ns(now_ns, self.config['delay.command_s']), NS)
-        stamp = TimeMsg(sec=sec, nanosec=nsec)
+        # apply_stamp_ns(now_ns, delay.command_s), the delay's ns computed once per config
+        stamp = self._m_apply_stamp
+        stamp.sec, stamp.nanosec = divmod(now_ns + self._delay_ns, NS)
         ref = self._m_ref
         ref.header.stamp = stamp
         ref.point.x, ref.point.y = reference_point(out)
