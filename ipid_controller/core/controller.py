@@ -117,6 +117,7 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _array = np.array  # bound once
 _set_attr = object.__setattr__
+_isfinite, _cos, _sin = math.isfinite, math.cos, math.sin
 # enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
 # attribute lookup, 0.15 us each, five or six per step (issue 9); the same objects
 _LINEARIZING = AlphaMode.LINEARIZING
@@ -384,7 +385,7 @@ class Controller:
 
     def step(self, t_now: float, measurement: Optional[Measurement] = None) -> StepOutput:
         """Fuse ``measurement`` (if any) and return the command to send at ``t_now``."""
-        if not math.isfinite(t_now) or (self.t_prev is not None and t_now < self.t_prev):
+        if not _isfinite(t_now) or (self.t_prev is not None and t_now < self.t_prev):
             return StepOutput(t=t_now if math.isfinite(t_now) else 0.0, v=self.v * 0.0,
                               omega=0.0, xi=0.0, status=Status.INVALID_TIME,
                               theta_hat=self.theta)
@@ -499,7 +500,7 @@ class Controller:
             if self.use_f:
                 ex, ey = ex - fx, ey - fy
             if mode is _LINEARIZING:  # alpha_entries, inline (the same numbers)
-                ct, st = math.cos(theta), math.sin(theta)
+                ct, st = _cos(theta), _sin(theta)
                 if ct < 0.0:
                     idx = 3 if st < 0.0 else 2
                 else:
@@ -521,7 +522,7 @@ class Controller:
             v_new = -v_max if -v_max > v_new else v_new  # = min(max(v_new, lo), hi)
             v_new = v_max if v_max < v_new else v_new
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
-        if not (math.isfinite(v_new) and math.isfinite(omega)):
+        if not (_isfinite(v_new) and _isfinite(omega)):
             return None
         self.v = v_new
         if self.alpha_mode is _LINEARIZING or self.law == _KANAYAMA:

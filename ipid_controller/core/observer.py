@@ -25,6 +25,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 _ZERO = (0.0, 0.0)
+_sqrt = math.sqrt
 
 
 class InputHistory:
@@ -280,7 +281,7 @@ class AxisObserver:
         ix = mx - x0
         iy = my - y0
         g = self.gate_sigma
-        if abs(ix) > g * math.sqrt(sx) or abs(iy) > g * math.sqrt(sy):
+        if abs(ix) > g * _sqrt(sx) or abs(iy) > g * _sqrt(sy):
             self.rejects += 1
             if self.rejects > self.max_rejects:
                 self._init(t, mx, my)
@@ -378,7 +379,9 @@ class NoiseEstimator:
             self._dx.append(dx * dx)
             self._dy.append(dy * dy)
         self._ax, self._ay, self._bx, self._by = self._bx, self._by, yx, yy
-        if (n if n < self.window else self.window) < self.min_samples or (n >= 30 and n % 10):
+        if n >= 30 and n % 10:  # (the common case first)
+            return None
+        if (n if n < self.window else self.window) < self.min_samples:
             return None
         k = self.CHI2_1_MEDIAN
         return np.array([max(_median(sorted(self._dx)) / k / 6.0, 1e-10),
