@@ -115,27 +115,16 @@ class StepOutput:
 _new_object = object.__new__
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_array = np.array  # bound once: the step builds five arrays
+_array = np.array  # bound once
 _set_attr = object.__setattr__
-
-
-def _step_output(t: float, v: float, omega: float, xi: float, status: str, t_ref: float,
-                 ref_p: np.ndarray, ref_dp: np.ndarray, est_p: np.ndarray, est_dp: np.ndarray,
-                 theta_hat: float, f_hat: np.ndarray, alpha_index: int,
-                 measurement_accepted: bool) -> StepOutput:
-    """
-    Return ``StepOutput(...)`` with every field given, built without the frozen ``__init__``.
-
-    The same object (equal, frozen, same fields); the generated ``__init__`` of a frozen
-    dataclass sets each field through ``object.__setattr__``, which was a tenth of a step.
-    """
-    out = _new_object(StepOutput)
-    _set_attr(out, '__dict__', {
-        't': t, 'v': v, 'omega': omega, 'xi': xi, 'status': status, 't_ref': t_ref,
-        'ref_p': ref_p, 'ref_dp': ref_dp, 'est_p': est_p, 'est_dp': est_dp,
-        'theta_hat': theta_hat, 'f_hat': f_hat, 'alpha_index': alpha_index,
-        'measurement_accepted': measurement_accepted})
-    return out
+_isfinite, _cos, _sin = math.isfinite, math.cos, math.sin
+# enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
+# attribute lookup, 0.15 us each, five or six per step (issue 9); the same objects
+_LINEARIZING = AlphaMode.LINEARIZING
+_KANAYAMA = ControlLaw.KANAYAMA
+_OK = Status.OK
+_FUSED = HeadingMode.FUSED
+_VELOCITY = HeadingMode.VELOCITY
 
 
 @dataclass(frozen=True)
@@ -364,7 +353,7 @@ class Controller:
             self.dropped += 1
             return False
         if self.noise is not None:
-            r = self.noise.update((mx, my))
+            r = self.noise.update_xy(mx, my)
             if r is not None:
                 self.observer.r = r
         self.last_stamp = stamp
@@ -383,7 +372,7 @@ class Controller:
             hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
                       not self._static)
             self.theta = float(hf.x[0])  # hf.theta
-        elif self.heading_mode == HeadingMode.FUSED:
+        elif self.heading_mode == _FUSED:
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
             self._heading_update(stamp, dp)
         return True
@@ -396,12 +385,17 @@ class Controller:
 
     def step(self, t_now: float, measurement: Optional[Measurement] = None) -> StepOutput:
         """Fuse ``measurement`` (if any) and return the command to send at ``t_now``."""
-        if not math.isfinite(t_now) or (self.t_prev is not None and t_now < self.t_prev):
+        if not _isfinite(t_now) or (self.t_prev is not None and t_now < self.t_prev):
             return StepOutput(t=t_now if math.isfinite(t_now) else 0.0, v=self.v * 0.0,
                               omega=0.0, xi=0.0, status=Status.INVALID_TIME,
                               theta_hat=self.theta)
         accepted = self._ingest(measurement, t_now) if measurement is not None else False
-        dt = 0.0 if self.t_prev is None else min(t_now - self.t_prev, 0.2)
+        t_prev = self.t_prev
+        if t_prev is None:
+            dt = 0.0
+        else:  # min(t_now - t_prev, 0.2)
+            dt = t_now - t_prev
+            dt = 0.2 if 0.2 < dt else dt
         self.t_prev = t_now
         if self.t_start is None:
             return self._zero(t_now, Status.WAITING, accepted)
@@ -444,7 +438,7 @@ class Controller:
         else:
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
             p, dp, f = (px, py), (vx, vy), (fx, fy)
-        if self.heading_mode == HeadingMode.VELOCITY:
+        if self.heading_mode == _VELOCITY:
             theta = math.atan2(dp[1], dp[0])
         elif self._adaptive:
             hf = self.heading_filter
@@ -465,7 +459,6 @@ class Controller:
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         if self._adaptive and self.algebraic is None:  # _estimate, inline
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
-            p, dp, f = (px, py), (vx, vy), (fx, fy)
             hf = self.heading_filter
             theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
         else:
@@ -487,8 +480,8 @@ class Controller:
             v_new, omega = 0.0, 0.0
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             a, _a_inv, idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
-        elif self.law == ControlLaw.KANAYAMA:
-            v_cmd, omega = self._kanayama(p, theta, rp[0:2], rp[2:4], rp[4:6])
+        elif self.law == _KANAYAMA:
+            v_cmd, omega = self._kanayama((px, py), theta, rp[0:2], rp[2:4], rp[4:6])
             v_new = -v_max if -v_max > v_cmd else v_cmd  # = min(max(v_cmd, lo), hi)
             v_new = v_max if v_max < v_new else v_new
             if dt > 0:
@@ -498,7 +491,7 @@ class Controller:
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             omega = -w_max if -w_max > omega else omega
             omega = w_max if w_max < omega else omega
-            mode = AlphaMode.LINEARIZING
+            mode = _LINEARIZING
             a, _a_inv, idx = alpha_entries(mode, theta, v_new, self._alpha_v_min)
         else:
             k1, k2 = self._static_k if static else (self.k1, self.k2)
@@ -506,8 +499,8 @@ class Controller:
             ey = ray - k2 * (vy - rvy) - k1 * (py - rpy)
             if self.use_f:
                 ex, ey = ex - fx, ey - fy
-            if mode is AlphaMode.LINEARIZING:  # alpha_entries, inline (the same numbers)
-                ct, st = math.cos(theta), math.sin(theta)
+            if mode is _LINEARIZING:  # alpha_entries, inline (the same numbers)
+                ct, st = _cos(theta), _sin(theta)
                 if ct < 0.0:
                     idx = 3 if st < 0.0 else 2
                 else:
@@ -529,18 +522,20 @@ class Controller:
             v_new = -v_max if -v_max > v_new else v_new  # = min(max(v_new, lo), hi)
             v_new = v_max if v_max < v_new else v_new
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
-        if not (math.isfinite(v_new) and math.isfinite(omega)):
+        if not (_isfinite(v_new) and _isfinite(omega)):
             return None
         self.v = v_new
-        if self.alpha_mode is AlphaMode.LINEARIZING or self.law == ControlLaw.KANAYAMA:
-            if mode is AlphaMode.LINEARIZING:  # a = (cos, ., sin, .) of theta: computed
+        if self.alpha_mode is _LINEARIZING or self.law == _KANAYAMA:
+            if mode is _LINEARIZING:  # a = (cos, ., sin, .) of theta: computed
                 ct, st = a[0], a[2]
             else:
                 ct, st = math.cos(theta), math.sin(theta)
-            a = (ct, -v_new * st, st, v_new * ct)  # G(theta_hat, v) applied
-        self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
+            # G(theta_hat, v) applied: (ct, -v st; st, v ct) (xi, omega)
+            self.inputs.push_xy(t_apply, ct * xi + -v_new * st * omega,
+                                st * xi + v_new * ct * omega)
+        else:
+            self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
         self.commands.push_xy(t_apply, v_new, omega)
-        self.f_hat = _array(f)
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
             t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
                                            else self.t_ref0)  # as published
@@ -557,9 +552,18 @@ class Controller:
                 omega = w_max if w_max < omega else omega
             self.sent.push_xy(t_now + (latency if static == was_static else self._latency()),
                               v_new, omega)
-        return _step_output(t_now, float(v_new), float(omega), float(xi), Status.OK, t_ref,
-                            _array(rp[0:2]), _array(rp[2:4]), _array(p), _array(dp),
-                            (theta + _PI) % _TWO_PI - _PI, self.f_hat, idx, accepted)
+        # the five (2,) arrays as views of one array (issue 9: one numpy call instead of five)
+        buf = _array((rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy))
+        self.f_hat = f_hat = buf[8:10]
+        # StepOutput(...) with every field given, built without the frozen __init__ (which sets
+        # each field through object.__setattr__, a tenth of a step): the same object
+        out = _new_object(StepOutput)
+        _set_attr(out, '__dict__', {
+            't': t_now, 'v': float(v_new), 'omega': float(omega), 'xi': float(xi),
+            'status': _OK, 't_ref': t_ref, 'ref_p': buf[0:2], 'ref_dp': buf[2:4],
+            'est_p': buf[4:6], 'est_dp': buf[6:8], 'theta_hat': (theta + _PI) % _TWO_PI - _PI,
+            'f_hat': f_hat, 'alpha_index': idx, 'measurement_accepted': accepted})
+        return out
 
     # ------------------------------------------------------------------ issue 12: references
     # from topics, stop and start. The node calls these between two steps (never during one).

@@ -18,7 +18,6 @@ with the inputs already issued, which is how the controller compensates the loop
 """
 from __future__ import annotations
 
-from bisect import bisect_left, insort
 from collections import deque
 import math
 from typing import Iterator, Sequence
@@ -26,6 +25,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 _ZERO = (0.0, 0.0)
+_sqrt = math.sqrt
 
 
 class InputHistory:
@@ -56,14 +56,15 @@ class InputHistory:
     def push_xy(self, t_apply: float, bx: float, by: float) -> None:
         """Push ``(bx, by)`` from ``t_apply`` on (as ``push``, on two floats)."""
         ts, bs, i0 = self._t, self._b, self._i0
-        while len(ts) > i0 and ts[-1] >= t_apply:  # a later push replaces overlapping ones
-            ts.pop()
-            bs.pop()
+        if ts and ts[-1] >= t_apply:  # (a live entry: one always is if ts is not empty)
+            while len(ts) > i0 and ts[-1] >= t_apply:  # a later push replaces overlapping ones
+                ts.pop()
+                bs.pop()
         ts.append(t_apply)
         bs.append((bx, by))
         old = t_apply - self.horizon_s
-        n = len(ts)
-        while n - i0 > 2 and ts[i0 + 1] < old:  # keep the change at or before the horizon
+        n = len(ts) - 2
+        while i0 < n and ts[i0 + 1] < old:  # keep the change at or before the horizon
             i0 += 1
         if i0 >= self._COMPACT:
             del ts[:i0]
@@ -74,9 +75,12 @@ class InputHistory:
     def value_at(self, t: float) -> tuple[float, float]:
         """Return the input acting at time ``t`` (zeros before the first push)."""
         ts = self._t
-        for k in range(len(ts) - 1, self._i0 - 1, -1):
+        k = len(ts) - 1
+        i0 = self._i0
+        while k >= i0:  # from the newest: the time asked for is near the end
             if ts[k] <= t:
                 return self._b[k]
+            k -= 1
         return _ZERO
 
     def pieces(self, t0: float, t1: float) -> list[tuple[float, tuple[float, float]]]:
@@ -205,20 +209,45 @@ class AxisObserver:
         a00, a01, a02, a11, a12, a22 = self.px
         b00, b01, b02, b11, b12, b22 = self.py
         q_f, q_v = self.q_f, self.q_v
-        for h, (ux, uy) in inputs.pieces(self.t, t):
+        # the pieces of inputs.pieces(self.t, t), walked here without building them (issue 9)
+        t0 = self.t
+        ts, bs, i0 = inputs._t, inputs._b, inputs._i0
+        n = len(ts)
+        j = n - 1  # the last change at or before t0, then the first after it
+        while j >= i0 and ts[j] > t0:
+            j -= 1
+        ux, uy = bs[j] if j >= i0 else _ZERO
+        j += 1
+        while True:
+            last = not (j < n and ts[j] <= t)  # the last piece ends at t, the others at ts[j]
+            end = t if last else ts[j]
+            if not end > t0:
+                if last:
+                    break
+                t0 = end
+                ux, uy = bs[j]
+                j += 1
+                continue
+            h = end - t0
             c = 0.5 * h * h
             acc = x2 + ux
             x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
             acc = y2 + uy
             y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+            # (one step over the whole interval would give the same covariance to rounding, but
+            # not bit for bit, and the batch engine's step per piece must stay within 1e-9)
             h2 = h * h
             h3 = h2 * h
-            q00 = q_f * (h2 * h3 / 20.0) + q_v * (h3 / 3.0)
-            q01 = q_f * (h2 * h2 / 8.0) + q_v * (h2 / 2.0)
+            q00 = q_f * (h2 * h3 / 20.0)
+            q01 = q_f * (h2 * h2 / 8.0)
             q02 = q_f * (h3 / 6.0)
-            q11 = q_f * (h3 / 3.0) + q_v * h
+            q11 = q_f * (h3 / 3.0)
             q12 = q_f * (h2 / 2.0)
             q22 = q_f * h
+            if q_v:  # (+ 0.0 * ... adds exactly 0.0: skipped without changing a bit)
+                q00 += q_v * (h3 / 3.0)
+                q01 += q_v * (h2 / 2.0)
+                q11 += q_v * h
             # A P A^T + Q with A = [[1, h, c], [0, 1, h], [0, 0, 1]], per axis
             m02 = a02 + h * a12 + c * a22
             m12 = a12 + h * a22
@@ -242,12 +271,17 @@ class AxisObserver:
             b11 = m11 + h * m12 + q11
             b12 = m12 + q12
             b22 = b22 + q22
+            if last or not end < t:
+                break
+            t0 = end
+            ux, uy = bs[j]
+            j += 1
         sx = a00 + self._rx
         sy = b00 + self._ry
         ix = mx - x0
         iy = my - y0
         g = self.gate_sigma
-        if abs(ix) > g * math.sqrt(sx) or abs(iy) > g * math.sqrt(sy):
+        if abs(ix) > g * _sqrt(sx) or abs(iy) > g * _sqrt(sy):
             self.rejects += 1
             if self.rejects > self.max_rejects:
                 self._init(t, mx, my)
@@ -270,13 +304,30 @@ class AxisObserver:
         """State extrapolated to ``t``: ``(px, py, vx, vy, fx, fy)`` (no change to the filter)."""
         x0, x1, x2 = self.xs
         y0, y1, y2 = self.ys
-        if t > self.t:
-            for h, (ux, uy) in inputs.pieces(self.t, t):
-                c = 0.5 * h * h
-                acc = x2 + ux
-                x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
-                acc = y2 + uy
-                y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+        t0 = self.t
+        if t > t0:  # over the pieces of inputs.pieces(t0, t), walked as in update_xy
+            ts, bs, i0 = inputs._t, inputs._b, inputs._i0
+            n = len(ts)
+            j = n - 1
+            while j >= i0 and ts[j] > t0:
+                j -= 1
+            ux, uy = bs[j] if j >= i0 else _ZERO
+            j += 1
+            while True:
+                last = not (j < n and ts[j] <= t)
+                end = t if last else ts[j]
+                if end > t0:
+                    h = end - t0
+                    c = 0.5 * h * h
+                    acc = x2 + ux
+                    x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
+                    acc = y2 + uy
+                    y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+                if last or not end < t:
+                    break
+                t0 = end
+                ux, uy = bs[j]
+                j += 1
         return x0, y0, x1, y1, x2, y2
 
     def predict(self, t: float, inputs: InputHistory) -> np.ndarray:
@@ -294,7 +345,9 @@ class NoiseEstimator:
     The estimate is the median of the squared second differences over the last ``window``
     samples divided by the median of chi-square(1) (0.45494) and by 6, so outliers barely move
     it. Recomputed on every sample for the first 30, then every 10th. The squared differences
-    of the window are kept sorted as they come and go, so a median costs nothing.
+    of the window are kept in two bounded deques (the oldest drops out as a new one comes) and
+    sorted only when an estimate is due (issue 9: keeping them sorted as they came cost more
+    per sample than one sort every 10th; the median is of the same values).
     """
 
     CHI2_1_MEDIAN = 0.45494
@@ -307,38 +360,32 @@ class NoiseEstimator:
     def reset(self) -> None:
         """Forget every sample."""
         self._n = 0
-        self._prev: list[tuple[float, float]] = []  # the last two samples
-        self._fifo: deque[tuple[float, float]] = deque()  # squared differences, oldest first
-        self._sorted: tuple[list[float], list[float]] = ([], [])
+        self._ax = self._ay = self._bx = self._by = 0.0  # the sample before last, the last
+        m = max(self.window - 2, 1)
+        self._dx: deque[float] = deque(maxlen=m)  # squared differences, oldest first
+        self._dy: deque[float] = deque(maxlen=m)
 
     def update(self, y: Sequence[float]) -> np.ndarray | None:
         """Add a sample; return the new variance estimate (2,) when one was computed."""
-        yx, yy = float(y[0]), float(y[1])
-        prev = self._prev
-        if len(prev) == 2:
-            (ax, ay), (bx, by) = prev
-            dx = yx - 2.0 * bx + ax
-            dy = yy - 2.0 * by + ay
-            dx, dy = dx * dx, dy * dy
-            sx, sy = self._sorted
-            fifo = self._fifo
-            if len(fifo) == self.window - 2:
-                ox, oy = fifo.popleft()
-                del sx[bisect_left(sx, ox)]
-                del sy[bisect_left(sy, oy)]
-            fifo.append((dx, dy))
-            insort(sx, dx)
-            insort(sy, dy)
-            prev[0] = prev[1]
-            prev[1] = (yx, yy)
-        else:
-            prev.append((yx, yy))
-        self._n += 1
-        n = min(self._n, self.window)
-        if n < self.min_samples or (self._n >= 30 and self._n % 10):
+        return self.update_xy(float(y[0]), float(y[1]))
+
+    def update_xy(self, yx: float, yy: float) -> np.ndarray | None:
+        """Add the sample ``(yx, yy)`` (floats); as ``update``."""
+        n = self._n + 1
+        self._n = n
+        if n > 2:
+            dx = yx - 2.0 * self._bx + self._ax
+            dy = yy - 2.0 * self._by + self._ay
+            self._dx.append(dx * dx)
+            self._dy.append(dy * dy)
+        self._ax, self._ay, self._bx, self._by = self._bx, self._by, yx, yy
+        if n >= 30 and n % 10:  # (the common case first)
             return None
-        return np.array([max(_median(s) / self.CHI2_1_MEDIAN / 6.0, 1e-10)
-                         for s in self._sorted])
+        if (n if n < self.window else self.window) < self.min_samples:
+            return None
+        k = self.CHI2_1_MEDIAN
+        return np.array([max(_median(sorted(self._dx)) / k / 6.0, 1e-10),
+                         max(_median(sorted(self._dy)) / k / 6.0, 1e-10)])
 
 
 def _median(s: list[float]) -> float:
