@@ -1359,6 +1359,9 @@ class _AdaptiveHeadings:
         self.locked = np.zeros(n, dtype=np.int64)
         self.w_last = np.full(n, np.nan)
         self.lag_slow = self.lag0.copy()
+        self.reverse_hold_s = col('reverse_hold_s')
+        self.v_pos = np.ones(n, dtype=bool)
+        self.rev_t = np.full(n, -np.inf)
         self.reset(np.ones(n, dtype=bool), self.theta0)
 
     def e(self, i: int, j: int) -> np.ndarray:
@@ -1381,6 +1384,8 @@ class _AdaptiveHeadings:
         self.locked[m] = 0
         self.w_last[m] = np.nan
         self.lag_slow[m] = self.lag0[m]
+        self.v_pos[m] = True
+        self.rev_t[m] = -np.inf
 
     def _predict(self, pieces: list, sent: np.ndarray, m: np.ndarray, lag: np.ndarray) -> None:
         ar = np.arange(self.n)
@@ -1509,7 +1514,13 @@ class _AdaptiveHeadings:
         self.lag_slow = np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
         ok_v = np.isfinite(speed) & np.isfinite(v_cmd)
-        cv = u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
+        pos = v_cmd >= 0.0
+        rev = u & (pos != self.v_pos) & np.isfinite(v_cmd)  # a commanded reversal
+        if _any(rev):
+            self.v_pos = np.where(rev, pos, self.v_pos)
+            self.rev_t = np.where(rev, stamp, self.rev_t)
+        cv = (u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
+              & (~lag | (stamp - self.rev_t >= self.reverse_hold_s)))
         if _any(cv):
             z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
             w = np.where(np.isfinite(omega_cmd), self.x[:, 1] * omega_cmd + self.x[:, 2], 0.0)
