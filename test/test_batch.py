@@ -108,7 +108,7 @@ def test_lag_state_paths_equal_the_streaming_loop(monkeypatch):
     change time of its own and the histories replace entries, as ``InputHistory.push_xy``), a
     prior lag (``heading.actuator_lag_s``, its std and random walk: the first command is sent
     at delay + L, applied at delay), a robot the filter cannot follow (100 ms lag and omega x
-    0.4, below the gain limit 0.5) with a stop (gate rejections, timeouts and restarts), and
+    0.3, below the gain limit 0.5) with a stop (gate rejections, timeouts and restarts), and
     the stabilisation runs (L neither used nor learned, the bias at rest).
     """
     popped, split = [], []
@@ -123,7 +123,7 @@ def test_lag_state_paths_equal_the_streaming_loop(monkeypatch):
     monkeypatch.setattr(batch._Group, '_push_pos', spy)
     prior = {**WAYPOINTS, 'heading.actuator_lag_s': 0.05, 'heading.lag_std0': 0.02,
              'heading.q_lag': 1e-4}
-    runs = [BatchRun(WAYPOINTS, {**TRACK.sim, 'fault.lag_s': 0.1, 'fault.omega_scale': 0.4}, 3,
+    runs = [BatchRun(WAYPOINTS, {**TRACK.sim, 'fault.lag_s': 0.1, 'fault.omega_scale': 0.3}, 3,
                      LoopModel(cmd_latency_s=0.01)),
             BatchRun(prior, {**TRACK.sim, 'fault.lag_s': 0.05}, 4),
             BatchRun(WAYPOINTS, {**TRACK.sim, 'fault.lag_s': 0.05}, 4, LoopModel(), 'kanayama'),

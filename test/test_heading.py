@@ -100,6 +100,51 @@ def test_actuator_lag_is_learned_and_predicted_over():
     assert _mean_rmse({'heading.lag_std0': 1e-6, 'heading.q_lag': 0.0}, lagged, (1,)) > 0.1
 
 
+def test_a_commanded_reversal_does_not_flip_the_heading_of_a_robot_still_moving_on():
+    """
+    A lagging robot keeps moving forward for a while after v_cmd turns negative.
+
+    The direction of its velocity plus pi (the reversal) is then a heading off by about pi,
+    inside the gate while the filter is uncertain and turning fast (std 0.5 rad at 10 rad/s):
+    it must not be taken (it was: heading and lag dragged away, 100 ms lag seed 10 lost).
+    """
+    hf = AdaptiveHeading()
+    hf.reset(0.0)
+    dt, t = 0.01, 0.0
+    d = np.array([1.0, 0.0])  # the robot moves along +x
+    for _ in range(20):  # moving forward as commanded
+        t += dt
+        hf.update(t, d, 1.0, [(dt, np.array([1.0, 0.0]))], None, 0.0)
+    hf._p[0] = 0.08  # as uncertain as after a fast turn at start-up
+    hf.x[3] = 0.1  # a lag of 100 ms learned: the direction is not taken for 0.3 s
+    d = np.array([math.cos(0.4), math.sin(0.4)])  # it has turned a little, still forward
+    for _ in range(10):  # commanded backwards and turning fast; the robot has not followed yet
+        t += dt
+        hf.update(t, d, -0.5, [(dt, np.array([-0.5, 0.0]))], None, 10.0)
+    assert abs(hf.theta) < 0.1 and abs(hf.lag - 0.1) < 0.02
+    # just reversed, a direction 0.2 rad off: skipped while moving with a lag; taken without
+    # a lag (no hold: the runs without one as before) and at a goal (lag False)
+    back = -np.array([math.cos(0.2), math.sin(0.2)])
+    for moving, lag, moved in ((True, 0.1, False), (True, 0.0, True), (False, 0.1, True)):
+        hf.reset(0.0)
+        hf.update(0.0, -back, 1.0, (), None, 0.0, moving)
+        hf._p[0], hf.x[3] = 0.08, lag
+        hf.update(0.01, back, -0.5, [(0.01, np.array([-0.5, 0.0]))], None, 0.0, moving)
+        assert (abs(hf.theta) > 0.01) == moved
+
+
+def test_actuator_lag_100ms_loses_no_seed():
+    # the bench row (told 0 latency). Before the reversal hold seed 10 was lost (1.82 m; mean
+    # 0.224 m over seeds 1-10); with it 0.044-0.069 m, mean 0.051 m (the steady state is
+    # limited by the delay model of the lag: README, What does not work)
+    lagged = {'fault.lag_s': 0.1}
+    ctrl = {**TRACK.controller, 'delay.command_s': 0.0}
+    per_seed = [metrics(run_closed_loop(ctrl, {**TRACK.sim, **lagged},
+                                        TRACK.duration_s, seed), TRACK.steady_from_s)['rmse_m']
+                for seed in range(1, 11)]
+    assert max(per_seed) < 0.1 and float(np.mean(per_seed)) < 0.06, per_seed
+
+
 def test_stabilisation_under_omega_x15_ends_at_rest_at_the_goal():
     # before: a bias learned wrongly while turning at the goal turned the held heading away
     # (0.046 m, still moving at 0.062 m/s); now 0.006 m at rest (seeds 1-3)

@@ -1359,7 +1359,7 @@ class _AdaptiveHeadings:
         self.locked = np.zeros(n, dtype=np.int64)
         self.w_last = np.full(n, np.nan)
         self.lag_slow = self.lag0.copy()
-        self.reverse_hold_s = col('reverse_hold_s')
+        self.reverse_hold_lags = col('reverse_hold_lags')
         self.v_pos = np.ones(n, dtype=bool)
         self.rev_t = np.full(n, -np.inf)
         self.reset(np.ones(n, dtype=bool), self.theta0)
@@ -1520,7 +1520,7 @@ class _AdaptiveHeadings:
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
         cv = (u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
-              & (~lag | (stamp - self.rev_t >= self.reverse_hold_s)))
+              & (~lag | (stamp - self.rev_t >= self.reverse_hold_lags * self.x[:, 3])))
         if _any(cv):
             z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
             w = np.where(np.isfinite(omega_cmd), self.x[:, 1] * omega_cmd + self.x[:, 2], 0.0)

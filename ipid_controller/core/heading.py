@@ -21,10 +21,11 @@ this filter, and the law acts on the state L later). The filter, as scalar updat
 - correct (H = e0, Joseph form), when the estimated speed exceeds ``v_min`` and the commanded
   v is not ~0: the direction of the estimated velocity, plus pi when v < 0, with a standard
   deviation ``dir_std`` + ``vel_std / speed`` (+ ``turn_lag_s`` times the turn rate), but
-  not for ``reverse_hold_s`` after the commanded v changed sign while the reference moves (a
-  lagging robot still moves the old way: the direction plus pi is a wrong heading that the
-  gate, wide at a fast turn, lets through and that drags L and the heading away); when
-  enabled and present, a measured heading (``measured_std``);
+  not for ``reverse_hold_lags`` times L after the commanded v changed sign while the
+  reference moves (a robot with a lag L still moves the old way for a few L: the direction
+  plus pi is then a heading off by about pi that the gate, wide at a fast turn, lets
+  through, and it drags the heading and L away); when enabled and present, a measured
+  heading (``measured_std``);
 - L is learned from the first inlier correction at speed; g and b only after ``lock_updates``
   consecutive inliers above ``v_learn`` and while L is within ``lag_settle`` of its
   ``lag_settle_s`` forgotten mean (a lag not yet learned looks like a smaller g: learn it
@@ -78,7 +79,7 @@ class AdaptiveHeading:
                  v_learn: float = 0.3, lock_updates: int = 50, lag0: float = 0.0,
                  lag_std0: float = 0.1, q_lag: float = 1e-5, lag_max: float = 0.3,
                  lag_settle: float = 0.01, lag_settle_s: float = 2.0,
-                 rest_bias_sigma: float = 2.0, reverse_hold_s: float = 0.3) -> None:
+                 rest_bias_sigma: float = 2.0, reverse_hold_lags: float = 3.0) -> None:
         self.theta0 = float(theta0)
         self.v_min = float(v_min)
         self.dir_std = float(dir_std)
@@ -90,7 +91,7 @@ class AdaptiveHeading:
         self.lag_settle = float(lag_settle)
         self.lag_settle_s = float(lag_settle_s)
         self.rest_bias_sigma = float(rest_bias_sigma)
-        self.reverse_hold_s = float(reverse_hold_s)
+        self.reverse_hold_lags = float(reverse_hold_lags)
         self.speed_window_s = float(speed_window_s)
         self.measured_std = float(measured_std)
         self.gain_limits = gain_limits
@@ -318,7 +319,7 @@ class AdaptiveHeading:
             self._v_pos = pos
             self._rev_t = stamp
         if (ok_v and speed > v_min and abs(v_cmd) > 0.5 * v_min
-                and (not lag or stamp - self._rev_t >= self.reverse_hold_s)):
+                and (not lag or stamp - self._rev_t >= self.reverse_hold_lags * x[3])):
             z = _atan2(dy, dx) + (_PI if v_cmd < 0.0 else 0.0)
             w = x[1] * omega_cmd + x[2] if isfinite(omega_cmd) else 0.0
             std = _sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
