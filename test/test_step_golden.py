@@ -26,7 +26,9 @@ measurement's heading: tracking, an actuator lag of 50 ms and a turn-rate gain o
 simulator (``SIM_EXTRA``), the measured heading fused (``noise.theta_std``), stabilisation (the
 three-state filter at the goal), the loop faults, kanayama with a lag, and the bad input. The
 cheaper step reproduces them bit for bit (the filter does the same operations in the same
-order; see ``core/heading.py``).
+order; see ``core/heading.py``). The cases ``adaptive_tracking_omega_scale`` and
+``adaptive_tracking_bad_input`` were re-recorded (those two only) for the adaptive heading's
+reversal hold (issue 8), which changes their outputs on purpose.
 
 Re-record (only on purpose, with the code whose outputs are the contract):
 ``PYTHONPATH=. python test/test_step_golden.py --record`` (``--record-adaptive`` for the
