@@ -15,6 +15,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TRACK = load_scenario(ROOT / 'config' / 'paper_tracking.yaml')
+#: the default gains when the fused-heading fixture was recorded (before the tuned defaults)
+FIXTURE_GAINS = {'gains.k1': 25.0, 'gains.k2': 10.0, 'observer.q_f': 1.0}
 
 
 def _mean_rmse(ctrl_over, sim_over, seeds):
@@ -28,7 +30,8 @@ def test_fused_mode_repeats_the_outputs_recorded_before_issue_8():
     rec = json.loads((ROOT / 'test' / 'data' / 'fused_heading_3s.json').read_text())
     for name, r in rec.items():
         # recorded when the offline loop stamped on arrival (it now stamps the sample time)
-        res = run_closed_loop({**TRACK.controller, **r['ctrl']}, {**TRACK.sim, **r['sim']},
+        res = run_closed_loop({**TRACK.controller, **FIXTURE_GAINS, **r['ctrl']},
+                              {**TRACK.sim, **r['sim']},
                               3.0, 1, LoopModel(**r['loop']), stamp_on_arrival=True)
         for key in ('v', 'omega', 'theta_hat'):
             diff = np.max(np.abs(res[key] - np.array(r[key])))

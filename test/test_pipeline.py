@@ -19,11 +19,13 @@ from ipid_controller.bag.rerun import build_config, params_from_file
 from ipid_controller.controller_node import IpidControllerNode
 from ipid_controller.core.controller import PRESETS
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.params import PRESET_NAMES
+from ipid_controller.core.params import CONTROLLER_PARAMS, PRESET_NAMES, spec_table
 from ipid_controller.core.scenario import load_scenario, parse_override
 import pytest
 import rclpy
 import rclpy.parameter
+
+K1_DEFAULT = spec_table(CONTROLLER_PARAMS)['gains.k1'].default
 
 ROOT = Path(__file__).resolve().parents[1]
 TRACKING = ROOT / 'config' / 'paper_tracking.yaml'
@@ -87,7 +89,7 @@ def test_a_preset_in_the_controller_section_runs_everywhere(tmp_path, capsys):
             assert consumer[name] == value, name
     # a preset named on the command line replaces the file's, under the file's keys
     fl = load_scenario(path).controller_setup('feedback_linearization').config
-    assert fl['controller.use_f'] is False and fl['gains.k2'] == 30.0 and fl['gains.k1'] == 25.0
+    assert fl['controller.use_f'] is False and fl['gains.k2'] == 30.0 and fl['gains.k1'] == K1_DEFAULT
 
 
 @pytest.mark.parametrize('text, value', [
@@ -176,7 +178,7 @@ def test_node_refuses_a_dynamic_integer_as_rclpy_types_it(tmp_path):
         try:
             result, = node.set_parameters([rclpy.parameter.Parameter('gains.k1', value=50)])
             assert not result.successful and 'type' in result.reason.lower()
-            assert node.get_parameter('gains.k1').value == 25.0
+            assert node.get_parameter('gains.k1').value == K1_DEFAULT
         finally:
             node.destroy_node()
     finally:

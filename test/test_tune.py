@@ -24,8 +24,8 @@ def test_tracking_outputs_and_tuned_yaml_reproduce_with_ipid_offline(tmp_path, c
         assert (out / name).is_file(), name
     ev = doc['evaluated']
     assert len(ev) == 16 // 2  # budget / (seeds x rows)
-    assert ev[0]['params'] == {'gains.k1': 25.0, 'gains.k2': 10.0, 'observer.q_f': 1.0,
-                               'delay.command_s': 0.01}  # the scenario's own settings first
+    own = ControllerConfig.from_params(load_scenario(TRACK).controller)
+    assert ev[0]['params'] == {k: own[k] for k in tune.MOVING_SPACE}  # the scenario's own first
     # tuning, validation and held-out seeds are consecutive, disjoint blocks
     assert doc['tuning_seeds'] == [1, 2] and doc['validation_seeds'] == [3, 5]
     assert doc['holdout_seeds'] == [6, 7]
@@ -159,9 +159,21 @@ def test_keeps_the_default_when_the_search_best_does_not_hold(tmp_path, capsys):
     assert {k: config[k] for k in tune.MOVING_SPACE} == doc['default']['params']
 
 
+def _detuned(tmp_path: Path) -> str:
+    """The tracking scenario with the gains the defaults had before they were tuned."""
+    text = Path(TRACK).read_text().replace(
+        '    rate_hz: 100.0\n    reference:',
+        '    rate_hz: 100.0\n    gains: {k1: 25.0, k2: 10.0}\n    observer: {q_f: 1.0}\n'
+        '    reference:')
+    assert 'k1: 25.0' in text
+    path = tmp_path / 'detuned.yaml'
+    path.write_text(text)
+    return str(path)
+
+
 def test_chooses_the_validated_candidate_not_the_search_best(tmp_path):
     out = tmp_path / 'tune'
-    assert tune.main([TRACK, '--seeds', '2', '--population', '8', '--budget', '64',
+    assert tune.main([_detuned(tmp_path), '--seeds', '2', '--population', '8', '--budget', '64',
                       '--duration', '5', '--holdout', '4', '--validation', '6',
                       '--candidates', '3', '--out', str(out)]) == 0
     doc = json.loads((out / 'tuning.json').read_text())

@@ -43,8 +43,8 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('controller.use_f', True, 'Use the estimate of F in eq. (9). false turns the '
               'i-PID into classic feedback linearisation on the same estimates (baseline).',
               'bool'),
-    _f('gains.k1', 25.0, 'K1 of eq. (9) (1/s^2); s^2 + K2 s + K1 must be Hurwitz.', 0.0, 1e6),
-    _f('gains.k2', 10.0, 'K2 of eq. (9) (1/s).', 0.0, 1e4),
+    _f('gains.k1', 90.0, 'K1 of eq. (9) (1/s^2); s^2 + K2 s + K1 must be Hurwitz.', 0.0, 1e6),
+    _f('gains.k2', 22.0, 'K2 of eq. (9) (1/s).', 0.0, 1e4),
     _f('gains.static_k1', 1.0, 'K1 used while the reference is stationary (a point): a lower '
        'bandwidth for a noisy goal where the unicycle cannot move sideways.', 0.0, 1e6),
     _f('gains.static_k2', 2.0, 'K2 used while the reference is stationary.', 0.0, 1e4),
@@ -76,7 +76,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('observer.meas_std_auto', True, 'Estimate the position noise std from the data '
               '(robust second differences of the last 200 samples) instead of '
               'observer.meas_std.', 'bool'),
-    _f('observer.q_f', 1.0, 'Random-walk intensity of F (m^2/s^5): the observer bandwidth; '
+    _f('observer.q_f', 0.5, 'Random-walk intensity of F (m^2/s^5): the observer bandwidth; '
        'larger follows faster what the model does not know (faults), smaller is smoother.',
        1e-9, 1e9),
     _f('observer.q_f_static', 0.01, 'observer.q_f while the reference is stationary (the '
