@@ -89,7 +89,8 @@ def test_a_preset_in_the_controller_section_runs_everywhere(tmp_path, capsys):
             assert consumer[name] == value, name
     # a preset named on the command line replaces the file's, under the file's keys
     fl = load_scenario(path).controller_setup('feedback_linearization').config
-    assert fl['controller.use_f'] is False and fl['gains.k2'] == 30.0 and fl['gains.k1'] == K1_DEFAULT
+    assert fl['controller.use_f'] is False and fl['gains.k2'] == 30.0
+    assert fl['gains.k1'] == K1_DEFAULT
 
 
 @pytest.mark.parametrize('text, value', [

@@ -160,7 +160,7 @@ def test_keeps_the_default_when_the_search_best_does_not_hold(tmp_path, capsys):
 
 
 def _detuned(tmp_path: Path) -> str:
-    """The tracking scenario with the gains the defaults had before they were tuned."""
+    """Write the tracking scenario with the gains the defaults had before they were tuned."""
     text = Path(TRACK).read_text().replace(
         '    rate_hz: 100.0\n    reference:',
         '    rate_hz: 100.0\n    gains: {k1: 25.0, k2: 10.0}\n    observer: {q_f: 1.0}\n'
