@@ -243,6 +243,7 @@ def _all(m: np.ndarray) -> bool:
 
 
 _count = np.count_nonzero
+_AXES = np.arange(2)  # the x and y columns of a flat (run, position, axis) index
 
 
 def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -274,6 +275,21 @@ def _median(x: np.ndarray) -> np.ndarray:
         return np.partition(xt, half, axis=-1)[..., half]
     part = np.partition(xt, (half - 1, half), axis=-1)
     return (part[..., half - 1] + part[..., half]) / 2.0
+
+
+def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int) -> np.ndarray:
+    """
+    ``buf[rows[i], start[i]:start[i] + n]`` stacked, C-contiguous: (len(rows), n, channels).
+
+    ``buf`` (runs, length, channels) holds a ring twice over; ``rows`` are ascending run
+    indices. The same values, in the same layout, as a gather with index arrays, without
+    building those; one slice when every run's window starts at the same place.
+    """
+    s0 = int(start[0])
+    if len(rows) == len(buf) and _all(start == s0):  # every run, in order
+        return np.ascontiguousarray(buf[:, s0:s0 + n])
+    win = np.lib.stride_tricks.sliding_window_view(buf, n, axis=1)  # (runs, L - n + 1, ch, n)
+    return np.ascontiguousarray(win[rows, start].transpose(0, 2, 1))
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -463,6 +479,11 @@ class _Group:
         self.H_b = np.zeros((n, cap, 2))
         self.H_c = np.zeros((n, cap, 2))
         self.H_s = np.zeros((n, cap, 2))  # sent (v, omega): the adaptive heading's history
+        # flat views for gathers by flat index (cheaper than a gather with two index arrays)
+        self._base = self.ar * cap
+        self._Htf = self.H_t.reshape(-1)
+        self._Hbf = self.H_b.reshape(-1)
+        self._Hcf = self.H_c.reshape(-1)
         self.h_count = np.zeros(n, dtype=np.int64)
         self.j_cap = cap - 2
         self.lo = np.ones(n, dtype=np.int64)
@@ -470,6 +491,7 @@ class _Group:
         # latency of after the step, which differs from t_apply when the reference starts or
         # stops moving with a lag estimate; until then (``_sent_split`` False) the same as H_t
         self.H_st = self.H_t.copy()
+        self._Hstf = self.H_st.reshape(-1)
         self.s_count = np.zeros(n, dtype=np.int64)
         self.lo_s = np.ones(n, dtype=np.int64)
         self._sent_split = False
@@ -484,8 +506,10 @@ class _Group:
             self.w_pos = np.zeros(n, dtype=np.int64)
             self.w_count = np.zeros(n, dtype=np.int64)
             self.w_off = np.zeros((n, 2))
-            self.f_y = np.zeros((n, self.alg_n2, 2))
-            self.f_u = np.zeros((n, self.alg_n2, 2))
+            # the F windows as rings stored twice (entry i at i and i + n2): each run's window
+            # is one contiguous slice
+            self.f_y = np.zeros((n, 2 * self.alg_n2, 2))
+            self.f_u = np.zeros((n, 2 * self.alg_n2, 2))
             self.f_i = np.zeros(n, dtype=np.int64)
             self.f_count = np.zeros(n, dtype=np.int64)
         # unicycle
@@ -545,7 +569,8 @@ class _Group:
     def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
         dt = t - self.ut
         adv = dt > 0.0 if m is None else m & (dt > 0.0)
-        if not _any(adv):
+        n_adv = _count(adv)
+        if not n_adv:
             return
         if self.any_lag:
             lagged = adv & self.lagged
@@ -553,37 +578,58 @@ class _Group:
                 self._advance_lagged(dt, lagged)
             adv = adv & ~self.lagged
             self.ut = np.where(lagged, t, self.ut)
-        self.ux, self.uy, self.uth = self._step(adv, self.uv, self.uw, dt)
-        self.ut = np.where(adv, t, self.ut)
+            if not _any(adv):
+                return
+            n_adv = _count(adv)
+        every = n_adv == self.n  # the usual case: every run moves (no masks)
+        self.ux, self.uy, self.uth = self._step(None if every else adv, self.uv, self.uw, dt)
+        self.ut = t if every else np.where(adv, t, self.ut)
 
-    def _step(self, adv: np.ndarray, v: np.ndarray, w: np.ndarray, dt: np.ndarray):
-        """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv``: the pose."""
+    def _step(self, adv: Optional[np.ndarray], v: np.ndarray, w: np.ndarray, dt: np.ndarray):
+        """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all)."""
         x, y, th = self.ux, self.uy, self.uth
         small = np.abs(w) < 1e-9
         ct, st = np.cos(th), np.sin(th)
         th1 = th + w * dt
-        r = v / np.where(small, 1.0, w)
-        vdt = v * dt
-        xn = np.where(small, x + vdt * ct, x + r * (np.sin(th1) - st))
-        yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
-        thn = np.where(small, th, th1)
+        if not _any(small):  # the usual case: the arc of every run (no masks)
+            r = v / w
+            xn = x + r * (np.sin(th1) - st)
+            yn = y - r * (np.cos(th1) - ct)
+            thn = th1
+        else:
+            r = v / np.where(small, 1.0, w)
+            vdt = v * dt
+            xn = np.where(small, x + vdt * ct, x + r * (np.sin(th1) - st))
+            yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
+            thn = np.where(small, th, th1)
+        if adv is None:
+            return xn, yn, thn
         return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th)
 
     def _advance_lagged(self, dt: np.ndarray, m: np.ndarray) -> None:
-        """``Unicycle._advance_lagged``: first-order lag of v and omega, pose in sub-steps."""
+        """
+        ``Unicycle._advance_lagged``: first-order lag of v and omega, pose in sub-steps.
+
+        v and omega are stacked in one (2, n) array so that each operation serves both (the
+        same expressions element by element); the sub-steps of runs that need fewer are masked.
+        """
         tau = np.where(m, self.lag, 1.0)
         dtm = np.where(m, dt, 0.0)
         n_sub = np.maximum(1, np.ceil(dtm / np.minimum(tau / 50.0, 1e-3))).astype(np.int64)
         h = dtm / n_sub
         a = _exp(-h / tau)
         mean_frac = tau * (1.0 - a) / np.where(m, h, 1.0)
-        for i in range(int(n_sub[m].max())):
-            live = m & (i < n_sub)
-            v_mean = self.uv_t + (self.uv - self.uv_t) * mean_frac
-            w_mean = self.uw_t + (self.uw - self.uw_t) * mean_frac
-            self.ux, self.uy, self.uth = self._step(live, v_mean, w_mean, h)
-            self.uv = np.where(live, self.uv_t + (self.uv - self.uv_t) * a, self.uv)
-            self.uw = np.where(live, self.uw_t + (self.uw - self.uw_t) * a, self.uw)
+        n_max = int(n_sub[m].max())
+        uniform = _all(m) and _all(n_sub == n_max)  # no masks in any sub-step
+        vw = np.stack((self.uv, self.uw))
+        vw_t = np.stack((self.uv_t, self.uw_t))
+        for i in range(n_max):
+            live = None if uniform else m & (i < n_sub)
+            vw_mean = vw_t + (vw - vw_t) * mean_frac
+            self.ux, self.uy, self.uth = self._step(live, vw_mean[0], vw_mean[1], h)
+            nxt = vw_t + (vw - vw_t) * a
+            vw = nxt if live is None else np.where(live, nxt, vw)
+        self.uv, self.uw = vw[0].copy(), vw[1].copy()
 
     def _events(self, k: int) -> None:
         """Handle the events before tick ``k`` (after the last tick for ``k = K``), by slot."""
@@ -661,10 +707,10 @@ class _Group:
         The search pointer only moves forward (``t0`` never decreases between restarts).
         ``sent``: over the sent history's own change times (``H_st``).
         """
-        ar, H = self.ar, (self.H_st if sent else self.H_t)
+        H, base = (self._Hstf if sent else self._Htf), self._base
         lo = self.lo_s if sent else self.lo
         while True:
-            mv = m & (H[ar, lo] <= t0)
+            mv = m & (H.take(base + lo) <= t0)
             if not _any(mv):
                 break
             lo = lo + mv
@@ -674,34 +720,39 @@ class _Group:
             self.lo = lo
         pieces = []
         # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
-        start = np.where(m, t0, np.inf)
-        t1m = np.where(m, t1, -np.inf)
+        if _all(m):
+            start, t1m = t0, t1
+        else:
+            start = np.where(m, t0, np.inf)
+            t1m = np.where(m, t1, -np.inf)
         j = lo - 1
         jv = j
+        j_cap = self.j_cap
         while True:
-            t_next = H[ar, j + 1]
+            t_next = H.take(base + (j + 1))
             end = np.minimum(t_next, t1m)
             h = np.fmax(end - start, 0.0)
-            if not (h > 0.0).any():
+            if not _any(h > 0.0):
                 break
             pieces.append((h, j))
             jv = np.where(t_next <= t1, j + 1, jv)
             start = end  # a run past t1 keeps end = t1 = start: h = 0
-            j = np.minimum(j + 1, self.j_cap)  # past a run's last change H_t is inf anyway
+            j = np.minimum(j + 1, j_cap)  # past a run's last change H_t is inf anyway
         return pieces, jv
 
     def _propagate(self, pieces: list, with_p: bool, theta: Optional[np.ndarray]):
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
-        ar = self.ar
+        base, Hbf, Hcf = self._base, self._Hbf, self._Hcf
         for h, j in pieces:
-            b = self.H_b[ar, j]
+            f2 = 2 * (base + j)  # flat index of (run, j, 0) in H_b and H_c
+            b = Hbf.take(f2[:, None] + _AXES)
             hc = h[:, None]
             acc = zf + b
             zp = zp + hc * zd + 0.5 * hc * hc * acc
             zd = zd + hc * acc
             if theta is not None:
-                theta = theta + h * self.H_c[ar, j, 1]
+                theta = theta + h * Hcf.take(f2 + 1)
             if P is not None:
                 P = self._cov_step(P, h)
         return zp, zd, zf, P, theta
@@ -908,7 +959,7 @@ class _Group:
             pos = np.where(pos + 1 < n1, pos + 1, 0)
             self.w_pos[rows] = pos
             self.w_count[rows] += 1
-            view = self.w_buf[rows[:, None], pos[:, None] + np.arange(n1)]
+            view = _windows(self.w_buf, rows, pos, n1)
             self.zd[rows] = (self.alg_w_rev @ view)[:, 0]
             # AlgebraicFEstimator.update
             n2 = self.alg_n2
@@ -917,13 +968,14 @@ class _Group:
                 self.f_y[rows[pad]] = sample[pad][:, None, :]
             fi = self.f_i[rows]
             self.f_y[rows, fi] = sample
+            self.f_y[rows, fi + n2] = sample
             self.f_u[rows, fi] = b
+            self.f_u[rows, fi + n2] = b
             fi = (fi + 1) % n2
             self.f_i[rows] = fi
             self.f_count[rows] += 1
-            idx = (fi[:, None] + np.arange(n2)) % n2
-            self.zf[rows] = (self.alg_wy @ self.f_y[rows[:, None], idx]
-                             - self.alg_wu @ self.f_u[rows[:, None], idx])
+            self.zf[rows] = (self.alg_wy @ _windows(self.f_y, rows, fi, n2)
+                             - self.alg_wu @ _windows(self.f_u, rows, fi, n2))
         self.zp = np.where(moved[:, None], y, self.zp)
         self.rs_last = np.where(moved[:, None], y, self.rs_last)
         self.rs_last_t = np.where(moved, stamp, self.rs_last_t)
