@@ -404,9 +404,14 @@ class _Group:
         self.h_initial = col('heading.initial')
 
     def _build_slots(self) -> None:
-        """Per interval k (before tick k; k = K: after the last tick) and slot m, the events."""
+        """
+        Per interval k (before tick k; k = K: after the last tick) and slot m, the events.
+
+        Stored compactly: interval k has as many slots as its busiest run has events, slot m
+        of interval k is row ``slot_off[k] + m`` of the (rows, n) arrays.
+        """
         per_run = []
-        m_max = 1
+        counts = np.zeros(self.k_max + 1, dtype=np.int64)
         for s in self.scheds:
             is_tick = s.events_kind == TICK
             interval = np.cumsum(is_tick) - is_tick  # ticks before each event
@@ -417,28 +422,30 @@ class _Group:
             slot = np.arange(len(iv)) - starts
             per_run.append((iv, slot, s.events_kind[other], s.events_t[other],
                             s.events_index[other]))
-            if len(slot):
-                m_max = max(m_max, int(slot.max()) + 1)
-        self.m_max = m_max
-        shape = (self.k_max + 1, m_max, self.n)
+            if len(iv):
+                np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
+        self.slot_off = np.concatenate([[0], np.cumsum(counts)]).tolist()
+        shape = (self.slot_off[-1], self.n)
         self.slot_kind = np.full(shape, -1, dtype=np.int64)
         self.slot_t = np.zeros(shape)
         self.slot_stamp = np.zeros(shape)  # an arrival's measurement stamp (else slot_t)
         self.slot_idx = np.zeros(shape, dtype=np.int64)
+        off = np.asarray(self.slot_off[:-1], dtype=np.int64)
         for i, (iv, slot, kind, t, index) in enumerate(per_run):
-            self.slot_kind[iv, slot, i] = kind
-            self.slot_t[iv, slot, i] = t
+            row = off[iv] + slot
+            self.slot_kind[row, i] = kind
+            self.slot_t[row, i] = t
             stamp = t
             if not self.on_arrival[i]:  # stamped with the sample time
                 stamp = np.where(kind == ARRIVE, self.scheds[i].sample_t[index], t)
-            self.slot_stamp[iv, slot, i] = stamp
-            self.slot_idx[iv, slot, i] = index
-        self.slot_count = (self.slot_kind >= 0).any(axis=2).sum(axis=1).tolist()
-        self.slot_present = {kd: (self.slot_kind == kd).any(axis=2).tolist()
+            self.slot_stamp[row, i] = stamp
+            self.slot_idx[row, i] = index
+        self.slot_count = counts.tolist()
+        self.slot_present = {kd: (self.slot_kind == kd).any(axis=1).tolist()
                              for kd in (APPLY, SAMPLE, ARRIVE)}
-        self.slot_all = (self.slot_kind >= 0).all(axis=2).tolist()
-        first = self.slot_kind[:, :, :1]
-        self.slot_uniform = np.where((self.slot_kind == first).all(axis=2), first[:, :, 0],
+        self.slot_all = (self.slot_kind >= 0).all(axis=1).tolist()
+        first = self.slot_kind[:, :1]
+        self.slot_uniform = np.where((self.slot_kind == first).all(axis=1), first[:, 0],
                                      -1).tolist()
         self._pos = np.zeros((self.n, 2))
         self._b = np.zeros((self.n, 2))
@@ -634,13 +641,14 @@ class _Group:
     def _events(self, k: int) -> None:
         """Handle the events before tick ``k`` (after the last tick for ``k = K``), by slot."""
         ar = self.ar
-        for m in range(self.slot_count[k]):
-            kind = self.slot_kind[k, m]
-            t = self.slot_t[k, m]
-            stamp = self.slot_stamp[k, m]
-            idx = self.slot_idx[k, m]
-            same = self.slot_uniform[k][m]  # the kind every run has in this slot, or -1
-            self._advance(t, None if same >= 0 or self.slot_all[k][m] else kind >= 0)
+        r0 = self.slot_off[k]
+        for r in range(r0, r0 + self.slot_count[k]):  # the rows of this interval's slots
+            kind = self.slot_kind[r]
+            t = self.slot_t[r]
+            stamp = self.slot_stamp[r]
+            idx = self.slot_idx[r]
+            same = self.slot_uniform[r]  # the kind every run has in this slot, or -1
+            self._advance(t, None if same >= 0 or self.slot_all[r] else kind >= 0)
             if same == APPLY:
                 self._apply(self.cmd_v[ar, idx], self.cmd_w[ar, idx], None)
             elif same == ARRIVE:
@@ -649,14 +657,14 @@ class _Group:
             elif same == SAMPLE:
                 self._sample(ar, idx, None)
             else:
-                if self.slot_present[APPLY][k][m]:
+                if self.slot_present[APPLY][r]:
                     a = kind == APPLY
                     ic = np.minimum(idx, self.k_max - 1)
                     self._apply(self.cmd_v[ar, ic], self.cmd_w[ar, ic], a)
-                if self.slot_present[SAMPLE][k][m]:
+                if self.slot_present[SAMPLE][r]:
                     s = kind == SAMPLE
                     self._sample(ar[s], idx[s], s)
-                if self.slot_present[ARRIVE][k][m]:
+                if self.slot_present[ARRIVE][r]:
                     a = kind == ARRIVE
                     self.pend = np.where(a, idx, self.pend)
                     self.pend_t = np.where(a, stamp, self.pend_t)
