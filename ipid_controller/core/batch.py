@@ -89,6 +89,7 @@ ALGEBRAIC_DESIGN = ('rate_hz', 'estimator.window_s', 'estimator.f_window_s',
                     'estimator.jacobi_alpha', 'estimator.jacobi_beta', 'estimator.n_trunc')
 STATUS = ('ok', 'waiting', 'timeout', 'reset')
 MAX_GROUP = 256  # runs per vectorised group (memory grows linearly with it)
+CK_MIN = 6  # pieces in one propagation from which the observer resumes from checkpoints
 _OK, _WAITING, _TIMEOUT, _RESET = range(4)
 
 
@@ -503,6 +504,14 @@ class _Group:
         self.lo_s = np.ones(n, dtype=np.int64)
         self._sent_split = False
         self.static_prev = np.ones(n, dtype=bool)  # Controller._static (True before a step)
+        # the observer's propagation checkpoint (see _propagate_resumed)
+        self.ck_n = np.zeros(n, dtype=np.int64)
+        self.ck_obs = np.full(n, np.nan)
+        self.ck_lo = np.zeros(n, dtype=np.int64)
+        self.ck_qf = np.full(n, np.nan)
+        self.ck_z = (np.zeros((n, 2)), np.zeros((n, 2)))
+        self.ck_P = tuple(np.zeros((n, 2)) for _ in range(6))
+        self.ck_th = np.zeros(n)
         if self.algebraic:  # StampedResampler, the dY window and the F window, per run
             self.rs_has = np.zeros(n, dtype=bool)
             self.rs_t0 = np.full(n, np.nan)
@@ -557,6 +566,7 @@ class _Group:
         self.H_st[m, 1:] = np.inf
         self.s_count[m] = 0
         self.lo_s[m] = 1
+        self.ck_n[m] = 0
         self.v[m] = 0.0
         if self.hd is not None:
             self.hd.t[m] = -np.inf  # keeps heading, gains and bias
@@ -765,6 +775,76 @@ class _Group:
                 P = self._cov_step(P, h)
         return zp, zd, zf, P, theta
 
+    def _propagate_resumed(self, pieces: list, m: np.ndarray, with_p: bool,
+                           theta: Optional[np.ndarray], jv: Optional[np.ndarray]):
+        """
+        ``_propagate`` over the pieces from ``obs_t`` of the runs ``m``, each resumed from its
+        checkpoint: the same operations on the same values, the pieces already folded skipped.
+
+        While a run's observer rejects measurements its state, ``obs_t`` and the history up to
+        its last measurement stay as they are, so every tick propagates it again over the
+        same complete pieces (those that end at a change time, not at the tick) before the
+        new ones; the group waits for its longest streak. The state after the complete pieces
+        is kept (``ck_*``, saved when propagating with the covariance, ``jv`` given) with the
+        ``obs_t``, search pointer and ``q_f`` it was computed from, and used while those are
+        unchanged: pushes land at ``t_now + latency`` or later, after every complete piece, so
+        those pieces cannot change meanwhile. A skipped piece is propagated with h = 0 for
+        that run (no change) when another run needs it; one nobody needs is not computed.
+        """
+        lo = self.lo
+        ok = m & (self.ck_n > 0) & (self.ck_obs == self.obs_t) & (self.ck_lo == lo)
+        if with_p:
+            ok &= self.ck_qf == self.qf_cur
+        zp, zd, zf = self.zp, self.zd, self.zf
+        P = self.P if with_p else None
+        any_skip = _any(ok)
+        if any_skip:
+            skip = np.where(ok, self.ck_n, 0)
+            o2 = ok[:, None]
+            zp = np.where(o2, self.ck_z[0], zp)
+            zd = np.where(o2, self.ck_z[1], zd)
+            if P is not None:
+                P = tuple(np.where(o2, c, e) for c, e in zip(self.ck_P, P))
+            if theta is not None:
+                theta = np.where(ok, self.ck_th, theta)
+        ncomp = None
+        if jv is not None and with_p:  # complete pieces per run; checkpoint streaks (>= 3)
+            ncomp = np.where(m, jv - lo + 1, 0)
+            ncomp = np.where(ncomp >= 3, ncomp, 0)
+            if not _any(ncomp):
+                ncomp = None
+        base, Hbf, Hcf = self._base, self._Hbf, self._Hcf
+        for i, (h, j) in enumerate(pieces):
+            if any_skip:
+                live = skip <= i
+                if not _any(live & (h > 0.0)):
+                    continue  # every run that has this piece has folded it already
+                if not _all(live):
+                    h = np.where(live, h, 0.0)
+            f2 = 2 * (base + j)  # flat index of (run, j, 0) in H_b and H_c
+            b = Hbf.take(f2[:, None] + _AXES)
+            hc = h[:, None]
+            acc = zf + b
+            zp = zp + hc * zd + 0.5 * hc * hc * acc
+            zd = zd + hc * acc
+            if theta is not None:
+                theta = theta + h * Hcf.take(f2 + 1)
+            if P is not None:
+                P = self._cov_step(P, h)
+            if ncomp is not None:
+                sv = ncomp == i + 1
+                if _any(sv):
+                    s2 = sv[:, None]
+                    self.ck_z = (np.where(s2, zp, self.ck_z[0]), np.where(s2, zd, self.ck_z[1]))
+                    self.ck_P = tuple(np.where(s2, e, c) for e, c in zip(P, self.ck_P))
+                    if theta is not None:
+                        self.ck_th = np.where(sv, theta, self.ck_th)
+                    self.ck_n = np.where(sv, i + 1, self.ck_n)
+                    self.ck_obs = np.where(sv, self.obs_t, self.ck_obs)
+                    self.ck_lo = np.where(sv, lo, self.ck_lo)
+                    self.ck_qf = np.where(sv, self.qf_cur, self.ck_qf)
+        return zp, zd, zf, P, theta
+
     def _cov_step(self, P: np.ndarray, h: np.ndarray) -> np.ndarray:
         """
         Propagate the covariance: ``AxisObserver.update_xy``'s ``A P A^T + Q``, written out.
@@ -817,8 +897,11 @@ class _Group:
         upd = acc & self.init & (stamp > self.obs_t)
         t0 = np.where(upd, self.obs_t, stamp)
         pieces, jv = self._pieces(t0, stamp, upd)
-        zp, zd, zf, P, theta_int = self._propagate(
-            pieces, True, self.theta if self.heading_fused else None)
+        th_in = self.theta if self.heading_fused else None
+        if len(pieces) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
+            zp, zd, zf, P, theta_int = self._propagate_resumed(pieces, upd, True, th_in, jv)
+        else:
+            zp, zd, zf, P, theta_int = self._propagate(pieces, True, th_in)
         s = P[0] + self.r
         innov = y - zp
         fail = (np.abs(innov) > self.gate2 * np.sqrt(s)).any(axis=1)
@@ -1084,7 +1167,10 @@ class _Group:
         pre = ctl & self.init & (t_apply > self.obs_t)
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
         th_in = self.theta if self.heading_fused else None
-        p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
+        if len(pieces) >= CK_MIN and not self.algebraic:
+            p, dp, f, _P, theta = self._propagate_resumed(pieces, pre, False, th_in, None)
+        else:
+            p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
         if self.algebraic:  # the latest estimates as they are (theta: as propagated)
             p, dp, f = self.zp, self.zd, self.zf
         if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
