@@ -311,3 +311,76 @@ def test_random_configurations_in_one_call_equal_the_streaming_loop():
         runs.append(BatchRun(ctrl, sim, int(rng.integers(0, 1000)), loop,
                              presets[int(rng.integers(len(presets)))]))
     check_runs(runs, duration_s=4.0)
+
+
+def _series_equal(a: dict, b: dict) -> bool:
+    """Every series of two batch results bit for bit (NaN where NaN)."""
+    return all(np.array_equal(a[k], b[k], equal_nan=np.asarray(a[k]).dtype.kind == 'f')
+               for k in a)
+
+
+def test_streak_checkpoints_change_nothing(monkeypatch):
+    """
+    Rejection streaks resumed from checkpoints: the same series as propagating every piece.
+
+    The omega x 0.6 and actuator lag rows reject measurements for many ticks in a row; the
+    batch then resumes those runs from their checkpoint (``_propagate_resumed``). Run once as
+    is and once with the checkpoints off (every propagation over every piece): bit-identical,
+    and the first equals the streaming loop within 1e-9.
+    """
+    skipped = []
+    resumed = batch._Group._propagate_resumed
+
+    def spy(self, pieces, m, with_p, theta, jv):
+        ok = m & (self.ck_n > 0) & (self.ck_obs == self.obs_t) & (self.ck_lo == self.lo)
+        skipped.append(int(self.ck_n[ok].max()) if np.any(ok) else 0)
+        return resumed(self, pieces, m, with_p, theta, jv)
+
+    monkeypatch.setattr(batch._Group, '_propagate_resumed', spy)
+    runs = [BatchRun({**TRACK.controller, **over}, {**TRACK.sim, **sim}, seed)
+            for seed in (1, 2)
+            for sim, over in (({'fault.omega_scale': 0.6}, {'heading.mode': 'fused'}),
+                              ({'fault.omega_scale': 0.6}, {}), ({}, {}))]
+    runs += [BatchRun(dict(TRACK.controller), {**TRACK.sim, 'fault.lag_s': 0.1}, 5)]
+    got = run_batch(runs, 8.0)
+    assert max(skipped) >= 5  # a streak long enough was resumed: pieces were skipped
+    for r, g in zip(runs, got):
+        assert_same(batch.stream_run(r, 8.0), g, f'seed {r.seed} {dict(r.sim)}')
+    monkeypatch.setattr(batch, 'CK_MIN', 10 ** 9)  # checkpoints off
+    skipped.clear()
+    without = run_batch(runs, 8.0)
+    assert not skipped
+    for a, b in zip(got, without):
+        assert _series_equal(a, b)
+
+
+def test_uniform_and_mixed_lag_sub_steps_equal_the_streaming_loop():
+    """
+    Actuator lag: a group whose runs all sub-step alike (one unmasked loop) and a mixed one.
+
+    Three seeds of one lag and loop model share every event time: every sub-step of the group
+    is taken by every run (the unmasked path). Lags of 30 and 100 ms with another latency
+    and jitter sub-step differently (masked). Both equal the streaming loop run by run.
+    """
+    sim = {**TRACK.sim, 'fault.lag_s': 0.05}
+    uniform = [BatchRun(dict(TRACK.controller), sim, seed) for seed in (1, 2, 3)]
+    scheds = [build_schedule(r.seed, r.loop, 0.01, 0.01, 5.0) for r in uniform]
+    assert all(np.array_equal(s.events_t, scheds[0].events_t) for s in scheds)
+    check_runs(uniform, duration_s=5.0)
+    mixed = [BatchRun({**TRACK.controller, 'delay.command_s': 0.01},
+                      {**TRACK.sim, 'fault.lag_s': 0.03}, 1, LoopModel(cmd_latency_s=0.01)),
+             BatchRun(dict(TRACK.controller), {**TRACK.sim, 'fault.lag_s': 0.1}, 2,
+                      LoopModel(jitter_s=0.002)),
+             BatchRun(dict(TRACK.controller), sim, 3)]
+    check_runs(mixed, duration_s=5.0)
+
+
+def test_windows_are_the_gathered_windows():
+    """``_windows`` (one slice, or a sliding view) equals a gather with index arrays."""
+    rng = np.random.default_rng(3)
+    buf = rng.standard_normal((5, 2 * 7, 2))
+    for rows, start in ((np.arange(5), np.full(5, 3)), (np.arange(5), np.array([0, 6, 2, 2, 5])),
+                        (np.array([1, 3]), np.array([4, 4]))):
+        want = buf[rows[:, None], start[:, None] + np.arange(7)]
+        got = batch._windows(buf, rows, start, 7)
+        assert got.flags.c_contiguous and np.array_equal(got, want)

@@ -962,11 +962,12 @@ class _Group:
                 nn = np.minimum(self.ne_n, self.ne_window)
                 need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
                 need = need if _any(need) else None
-            if need is not None:
-                for cnt in np.unique(self.ne_n[need]).tolist():
-                    sel = need & (self.ne_n == cnt)
-                    w = min(cnt, self.ne_window)
-                    ys = self.ne_seq[self.ar[sel], cnt - w:cnt]
+            if need is not None:  # one median call per window length (each run its own)
+                wn = np.minimum(self.ne_n, self.ne_window)
+                for w in np.unique(wn[need]).tolist():
+                    sel = need & (wn == w)
+                    rows = self.ar[sel]
+                    ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w)
                     d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
                     self.r[sel] = np.maximum(_median(d2 ** 2) / self.ne_chi2 / 6.0, 1e-10)
         self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
