@@ -8,21 +8,33 @@ second, their ratio, the largest absolute difference of v, omega and the true po
 two over all runs and ticks, and both mean RMSEs. Prints the table and writes it to
 bench/results/batch.md.
 
-Usage: python bench/bench_batch.py [--seeds N] [--many N] [--out bench/results]
+Also runs ``ipid_offline config/paper_tracking.yaml --seeds N --no-figures`` as a child
+process (``--offline N``, the issue's figure) and reports its CPU time, start-up included
+(``getrusage`` of the children), and its simulated seconds per CPU second.
+
+Usage: python bench/bench_batch.py [--seeds N] [--many N] [--offline N] [--out bench/results]
 """
 from __future__ import annotations
 
 import argparse
+import json
+import os
 from pathlib import Path
+import resource
+import subprocess
 import sys
+import tempfile
 import time
 
+import ipid_controller
 from ipid_controller.core.batch import BatchRun, run_batch, stream_run
 from ipid_controller.core.closed_loop import LoopModel, metrics
 from ipid_controller.core.scenario import load_scenario
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+# the child runs the same ipid_controller as this process (installed, or the source tree)
+PACKAGE_ROOT = str(Path(ipid_controller.__file__).resolve().parents[1])
 # (label, scenario file, preset, sim overrides, loop model, controller overrides)
 CASES = (
     ('tracking, default (adaptive heading)', 'paper_tracking.yaml', None, {}, LoopModel(), {}),
@@ -50,6 +62,8 @@ def main(argv=None) -> int:
     p.add_argument('--seeds', type=int, default=40)
     p.add_argument('--many', type=int, default=200,
                    help='also time the default case with this many runs in one call (0: no)')
+    p.add_argument('--offline', type=int, default=40,
+                   help='also time ipid_offline --seeds N --no-figures as a process (0: no)')
     p.add_argument('--out', default=str(ROOT / 'bench' / 'results'))
     args = p.parse_args(argv)
     lines = ['| case | runs | streaming (sim s / CPU s) | batch (sim s / CPU s) | speed-up | '
@@ -87,6 +101,10 @@ def main(argv=None) -> int:
                 f'{args.many * sc.duration_s / t_many:.0f} simulated s per CPU s '
                 f'({t_many:.1f} CPU s).\n')
         print(many, file=sys.stderr)
+    if args.offline:
+        line = offline_process(args.offline)
+        print(line, file=sys.stderr)
+        many += line
     text = (f'Batch engine against the streaming loop, {args.seeds} seeds of 20 s per case, '
             'CPU time of this process (`python bench/bench_batch.py --seeds '
             f'{args.seeds}`).\n\n' + '\n'.join(lines) + '\n' + many)
@@ -95,6 +113,24 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / 'batch.md').write_text(text)
     return 0
+
+
+def offline_process(seeds: int) -> str:
+    """Run ``ipid_offline`` on the tracking scenario as a child; its CPU time and rate."""
+    with tempfile.TemporaryDirectory() as tmp:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run([sys.executable, '-m', 'ipid_controller.offline',
+                        str(ROOT / 'config' / 'paper_tracking.yaml'), '--seeds', str(seeds),
+                        '--no-figures', '--out', tmp, '--force'], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       env={**os.environ, 'PYTHONPATH': PACKAGE_ROOT})
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        summary = json.loads((Path(tmp) / 'metrics.json').read_text())
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    simulated = seeds * summary['duration_s']
+    return (f'\n`ipid_offline config/paper_tracking.yaml --seeds {seeds} --no-figures` as a '
+            f'process: {cpu:.2f} CPU s including start-up, {simulated / cpu:.0f} simulated s '
+            f'per CPU s, mean RMSE {summary["mean_rmse_m"]:.6f} m.\n')
 
 
 if __name__ == '__main__':

@@ -88,7 +88,7 @@ HEADING_MODES = ('fused', 'velocity', 'adaptive')
 ALGEBRAIC_DESIGN = ('rate_hz', 'estimator.window_s', 'estimator.f_window_s',
                     'estimator.jacobi_alpha', 'estimator.jacobi_beta', 'estimator.n_trunc')
 STATUS = ('ok', 'waiting', 'timeout', 'reset')
-MAX_GROUP = 256  # runs per vectorised group (memory grows linearly with it)
+MAX_GROUP = 512  # runs per vectorised group (memory grows linearly: about 0.5 GB at 360)
 CK_MIN = 6  # pieces in one propagation from which the observer resumes from checkpoints
 _OK, _WAITING, _TIMEOUT, _RESET = range(4)
 
