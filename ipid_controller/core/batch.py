@@ -778,13 +778,14 @@ class _Group:
     def _propagate_resumed(self, pieces: list, m: np.ndarray, with_p: bool,
                            theta: Optional[np.ndarray], jv: Optional[np.ndarray]):
         """
-        ``_propagate`` over the pieces from ``obs_t`` of the runs ``m``, each resumed from its
-        checkpoint: the same operations on the same values, the pieces already folded skipped.
+        Run ``_propagate`` for the runs ``m``, each resumed from its checkpoint.
 
-        While a run's observer rejects measurements its state, ``obs_t`` and the history up to
-        its last measurement stay as they are, so every tick propagates it again over the
-        same complete pieces (those that end at a change time, not at the tick) before the
-        new ones; the group waits for its longest streak. The state after the complete pieces
+        The same operations on the same values as ``_propagate`` over the pieces from
+        ``obs_t``, the pieces already folded skipped. While a run's observer rejects
+        measurements its state, ``obs_t`` and the history up to its last measurement stay as
+        they are, so every tick propagates it again over the same complete pieces (those that
+        end at a change time, not at the tick) before the new ones; the group waits for its
+        longest streak. The state after the complete pieces
         is kept (``ck_*``, saved when propagating with the covariance, ``jv`` given) with the
         ``obs_t``, search pointer and ``q_f`` it was computed from, and used while those are
         unchanged: pushes land at ``t_now + latency`` or later, after every complete piece, so
