@@ -88,7 +88,8 @@ HEADING_MODES = ('fused', 'velocity', 'adaptive')
 ALGEBRAIC_DESIGN = ('rate_hz', 'estimator.window_s', 'estimator.f_window_s',
                     'estimator.jacobi_alpha', 'estimator.jacobi_beta', 'estimator.n_trunc')
 STATUS = ('ok', 'waiting', 'timeout', 'reset')
-MAX_GROUP = 256  # runs per vectorised group (memory grows linearly with it)
+MAX_GROUP = 512  # runs per vectorised group (memory grows linearly: about 0.5 GB at 360)
+CK_MIN = 6  # pieces in one propagation from which the observer resumes from checkpoints
 _OK, _WAITING, _TIMEOUT, _RESET = range(4)
 
 
@@ -243,6 +244,7 @@ def _all(m: np.ndarray) -> bool:
 
 
 _count = np.count_nonzero
+_AXES = np.arange(2)  # the x and y columns of a flat (run, position, axis) index
 
 
 def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -274,6 +276,21 @@ def _median(x: np.ndarray) -> np.ndarray:
         return np.partition(xt, half, axis=-1)[..., half]
     part = np.partition(xt, (half - 1, half), axis=-1)
     return (part[..., half - 1] + part[..., half]) / 2.0
+
+
+def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int) -> np.ndarray:
+    """
+    ``buf[rows[i], start[i]:start[i] + n]`` stacked, C-contiguous: (len(rows), n, channels).
+
+    ``buf`` (runs, length, channels) holds a ring twice over; ``rows`` are ascending run
+    indices. The same values, in the same layout, as a gather with index arrays, without
+    building those; one slice when every run's window starts at the same place.
+    """
+    s0 = int(start[0])
+    if len(rows) == len(buf) and _all(start == s0):  # every run, in order
+        return np.ascontiguousarray(buf[:, s0:s0 + n])
+    win = np.lib.stride_tricks.sliding_window_view(buf, n, axis=1)  # (runs, L - n + 1, ch, n)
+    return np.ascontiguousarray(win[rows, start].transpose(0, 2, 1))
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -388,9 +405,14 @@ class _Group:
         self.h_initial = col('heading.initial')
 
     def _build_slots(self) -> None:
-        """Per interval k (before tick k; k = K: after the last tick) and slot m, the events."""
+        """
+        Per interval k (before tick k; k = K: after the last tick) and slot m, the events.
+
+        Stored compactly: interval k has as many slots as its busiest run has events, slot m
+        of interval k is row ``slot_off[k] + m`` of the (rows, n) arrays.
+        """
         per_run = []
-        m_max = 1
+        counts = np.zeros(self.k_max + 1, dtype=np.int64)
         for s in self.scheds:
             is_tick = s.events_kind == TICK
             interval = np.cumsum(is_tick) - is_tick  # ticks before each event
@@ -401,28 +423,30 @@ class _Group:
             slot = np.arange(len(iv)) - starts
             per_run.append((iv, slot, s.events_kind[other], s.events_t[other],
                             s.events_index[other]))
-            if len(slot):
-                m_max = max(m_max, int(slot.max()) + 1)
-        self.m_max = m_max
-        shape = (self.k_max + 1, m_max, self.n)
+            if len(iv):
+                np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
+        self.slot_off = np.concatenate([[0], np.cumsum(counts)]).tolist()
+        shape = (self.slot_off[-1], self.n)
         self.slot_kind = np.full(shape, -1, dtype=np.int64)
         self.slot_t = np.zeros(shape)
         self.slot_stamp = np.zeros(shape)  # an arrival's measurement stamp (else slot_t)
         self.slot_idx = np.zeros(shape, dtype=np.int64)
+        off = np.asarray(self.slot_off[:-1], dtype=np.int64)
         for i, (iv, slot, kind, t, index) in enumerate(per_run):
-            self.slot_kind[iv, slot, i] = kind
-            self.slot_t[iv, slot, i] = t
+            row = off[iv] + slot
+            self.slot_kind[row, i] = kind
+            self.slot_t[row, i] = t
             stamp = t
             if not self.on_arrival[i]:  # stamped with the sample time
                 stamp = np.where(kind == ARRIVE, self.scheds[i].sample_t[index], t)
-            self.slot_stamp[iv, slot, i] = stamp
-            self.slot_idx[iv, slot, i] = index
-        self.slot_count = (self.slot_kind >= 0).any(axis=2).sum(axis=1).tolist()
-        self.slot_present = {kd: (self.slot_kind == kd).any(axis=2).tolist()
+            self.slot_stamp[row, i] = stamp
+            self.slot_idx[row, i] = index
+        self.slot_count = counts.tolist()
+        self.slot_present = {kd: (self.slot_kind == kd).any(axis=1).tolist()
                              for kd in (APPLY, SAMPLE, ARRIVE)}
-        self.slot_all = (self.slot_kind >= 0).all(axis=2).tolist()
-        first = self.slot_kind[:, :, :1]
-        self.slot_uniform = np.where((self.slot_kind == first).all(axis=2), first[:, :, 0],
+        self.slot_all = (self.slot_kind >= 0).all(axis=1).tolist()
+        first = self.slot_kind[:, :1]
+        self.slot_uniform = np.where((self.slot_kind == first).all(axis=1), first[:, 0],
                                      -1).tolist()
         self._pos = np.zeros((self.n, 2))
         self._b = np.zeros((self.n, 2))
@@ -463,6 +487,11 @@ class _Group:
         self.H_b = np.zeros((n, cap, 2))
         self.H_c = np.zeros((n, cap, 2))
         self.H_s = np.zeros((n, cap, 2))  # sent (v, omega): the adaptive heading's history
+        # flat views for gathers by flat index (cheaper than a gather with two index arrays)
+        self._base = self.ar * cap
+        self._Htf = self.H_t.reshape(-1)
+        self._Hbf = self.H_b.reshape(-1)
+        self._Hcf = self.H_c.reshape(-1)
         self.h_count = np.zeros(n, dtype=np.int64)
         self.j_cap = cap - 2
         self.lo = np.ones(n, dtype=np.int64)
@@ -470,10 +499,19 @@ class _Group:
         # latency of after the step, which differs from t_apply when the reference starts or
         # stops moving with a lag estimate; until then (``_sent_split`` False) the same as H_t
         self.H_st = self.H_t.copy()
+        self._Hstf = self.H_st.reshape(-1)
         self.s_count = np.zeros(n, dtype=np.int64)
         self.lo_s = np.ones(n, dtype=np.int64)
         self._sent_split = False
         self.static_prev = np.ones(n, dtype=bool)  # Controller._static (True before a step)
+        # the observer's propagation checkpoint (see _propagate_resumed)
+        self.ck_n = np.zeros(n, dtype=np.int64)
+        self.ck_obs = np.full(n, np.nan)
+        self.ck_lo = np.zeros(n, dtype=np.int64)
+        self.ck_qf = np.full(n, np.nan)
+        self.ck_z = (np.zeros((n, 2)), np.zeros((n, 2)))
+        self.ck_P = tuple(np.zeros((n, 2)) for _ in range(6))
+        self.ck_th = np.zeros(n)
         if self.algebraic:  # StampedResampler, the dY window and the F window, per run
             self.rs_has = np.zeros(n, dtype=bool)
             self.rs_t0 = np.full(n, np.nan)
@@ -484,8 +522,10 @@ class _Group:
             self.w_pos = np.zeros(n, dtype=np.int64)
             self.w_count = np.zeros(n, dtype=np.int64)
             self.w_off = np.zeros((n, 2))
-            self.f_y = np.zeros((n, self.alg_n2, 2))
-            self.f_u = np.zeros((n, self.alg_n2, 2))
+            # the F windows as rings stored twice (entry i at i and i + n2): each run's window
+            # is one contiguous slice
+            self.f_y = np.zeros((n, 2 * self.alg_n2, 2))
+            self.f_u = np.zeros((n, 2 * self.alg_n2, 2))
             self.f_i = np.zeros(n, dtype=np.int64)
             self.f_count = np.zeros(n, dtype=np.int64)
         # unicycle
@@ -526,6 +566,7 @@ class _Group:
         self.H_st[m, 1:] = np.inf
         self.s_count[m] = 0
         self.lo_s[m] = 1
+        self.ck_n[m] = 0
         self.v[m] = 0.0
         if self.hd is not None:
             self.hd.t[m] = -np.inf  # keeps heading, gains and bias
@@ -545,7 +586,8 @@ class _Group:
     def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
         dt = t - self.ut
         adv = dt > 0.0 if m is None else m & (dt > 0.0)
-        if not _any(adv):
+        n_adv = _count(adv)
+        if not n_adv:
             return
         if self.any_lag:
             lagged = adv & self.lagged
@@ -553,48 +595,70 @@ class _Group:
                 self._advance_lagged(dt, lagged)
             adv = adv & ~self.lagged
             self.ut = np.where(lagged, t, self.ut)
-        self.ux, self.uy, self.uth = self._step(adv, self.uv, self.uw, dt)
-        self.ut = np.where(adv, t, self.ut)
+            if not _any(adv):
+                return
+            n_adv = _count(adv)
+        every = n_adv == self.n  # the usual case: every run moves (no masks)
+        self.ux, self.uy, self.uth = self._step(None if every else adv, self.uv, self.uw, dt)
+        self.ut = t if every else np.where(adv, t, self.ut)
 
-    def _step(self, adv: np.ndarray, v: np.ndarray, w: np.ndarray, dt: np.ndarray):
-        """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv``: the pose."""
+    def _step(self, adv: Optional[np.ndarray], v: np.ndarray, w: np.ndarray, dt: np.ndarray):
+        """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all)."""
         x, y, th = self.ux, self.uy, self.uth
         small = np.abs(w) < 1e-9
         ct, st = np.cos(th), np.sin(th)
         th1 = th + w * dt
-        r = v / np.where(small, 1.0, w)
-        vdt = v * dt
-        xn = np.where(small, x + vdt * ct, x + r * (np.sin(th1) - st))
-        yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
-        thn = np.where(small, th, th1)
+        if not _any(small):  # the usual case: the arc of every run (no masks)
+            r = v / w
+            xn = x + r * (np.sin(th1) - st)
+            yn = y - r * (np.cos(th1) - ct)
+            thn = th1
+        else:
+            r = v / np.where(small, 1.0, w)
+            vdt = v * dt
+            xn = np.where(small, x + vdt * ct, x + r * (np.sin(th1) - st))
+            yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
+            thn = np.where(small, th, th1)
+        if adv is None:
+            return xn, yn, thn
         return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th)
 
     def _advance_lagged(self, dt: np.ndarray, m: np.ndarray) -> None:
-        """``Unicycle._advance_lagged``: first-order lag of v and omega, pose in sub-steps."""
+        """
+        ``Unicycle._advance_lagged``: first-order lag of v and omega, pose in sub-steps.
+
+        v and omega are stacked in one (2, n) array so that each operation serves both (the
+        same expressions element by element); the sub-steps of runs that need fewer are masked.
+        """
         tau = np.where(m, self.lag, 1.0)
         dtm = np.where(m, dt, 0.0)
         n_sub = np.maximum(1, np.ceil(dtm / np.minimum(tau / 50.0, 1e-3))).astype(np.int64)
         h = dtm / n_sub
         a = _exp(-h / tau)
         mean_frac = tau * (1.0 - a) / np.where(m, h, 1.0)
-        for i in range(int(n_sub[m].max())):
-            live = m & (i < n_sub)
-            v_mean = self.uv_t + (self.uv - self.uv_t) * mean_frac
-            w_mean = self.uw_t + (self.uw - self.uw_t) * mean_frac
-            self.ux, self.uy, self.uth = self._step(live, v_mean, w_mean, h)
-            self.uv = np.where(live, self.uv_t + (self.uv - self.uv_t) * a, self.uv)
-            self.uw = np.where(live, self.uw_t + (self.uw - self.uw_t) * a, self.uw)
+        n_max = int(n_sub[m].max())
+        uniform = _all(m) and _all(n_sub == n_max)  # no masks in any sub-step
+        vw = np.stack((self.uv, self.uw))
+        vw_t = np.stack((self.uv_t, self.uw_t))
+        for i in range(n_max):
+            live = None if uniform else m & (i < n_sub)
+            vw_mean = vw_t + (vw - vw_t) * mean_frac
+            self.ux, self.uy, self.uth = self._step(live, vw_mean[0], vw_mean[1], h)
+            nxt = vw_t + (vw - vw_t) * a
+            vw = nxt if live is None else np.where(live, nxt, vw)
+        self.uv, self.uw = vw[0].copy(), vw[1].copy()
 
     def _events(self, k: int) -> None:
         """Handle the events before tick ``k`` (after the last tick for ``k = K``), by slot."""
         ar = self.ar
-        for m in range(self.slot_count[k]):
-            kind = self.slot_kind[k, m]
-            t = self.slot_t[k, m]
-            stamp = self.slot_stamp[k, m]
-            idx = self.slot_idx[k, m]
-            same = self.slot_uniform[k][m]  # the kind every run has in this slot, or -1
-            self._advance(t, None if same >= 0 or self.slot_all[k][m] else kind >= 0)
+        r0 = self.slot_off[k]
+        for r in range(r0, r0 + self.slot_count[k]):  # the rows of this interval's slots
+            kind = self.slot_kind[r]
+            t = self.slot_t[r]
+            stamp = self.slot_stamp[r]
+            idx = self.slot_idx[r]
+            same = self.slot_uniform[r]  # the kind every run has in this slot, or -1
+            self._advance(t, None if same >= 0 or self.slot_all[r] else kind >= 0)
             if same == APPLY:
                 self._apply(self.cmd_v[ar, idx], self.cmd_w[ar, idx], None)
             elif same == ARRIVE:
@@ -603,14 +667,14 @@ class _Group:
             elif same == SAMPLE:
                 self._sample(ar, idx, None)
             else:
-                if self.slot_present[APPLY][k][m]:
+                if self.slot_present[APPLY][r]:
                     a = kind == APPLY
                     ic = np.minimum(idx, self.k_max - 1)
                     self._apply(self.cmd_v[ar, ic], self.cmd_w[ar, ic], a)
-                if self.slot_present[SAMPLE][k][m]:
+                if self.slot_present[SAMPLE][r]:
                     s = kind == SAMPLE
                     self._sample(ar[s], idx[s], s)
-                if self.slot_present[ARRIVE][k][m]:
+                if self.slot_present[ARRIVE][r]:
                     a = kind == ARRIVE
                     self.pend = np.where(a, idx, self.pend)
                     self.pend_t = np.where(a, stamp, self.pend_t)
@@ -661,10 +725,10 @@ class _Group:
         The search pointer only moves forward (``t0`` never decreases between restarts).
         ``sent``: over the sent history's own change times (``H_st``).
         """
-        ar, H = self.ar, (self.H_st if sent else self.H_t)
+        H, base = (self._Hstf if sent else self._Htf), self._base
         lo = self.lo_s if sent else self.lo
         while True:
-            mv = m & (H[ar, lo] <= t0)
+            mv = m & (H.take(base + lo) <= t0)
             if not _any(mv):
                 break
             lo = lo + mv
@@ -674,36 +738,112 @@ class _Group:
             self.lo = lo
         pieces = []
         # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
-        start = np.where(m, t0, np.inf)
-        t1m = np.where(m, t1, -np.inf)
+        if _all(m):
+            start, t1m = t0, t1
+        else:
+            start = np.where(m, t0, np.inf)
+            t1m = np.where(m, t1, -np.inf)
         j = lo - 1
         jv = j
+        j_cap = self.j_cap
         while True:
-            t_next = H[ar, j + 1]
+            t_next = H.take(base + (j + 1))
             end = np.minimum(t_next, t1m)
             h = np.fmax(end - start, 0.0)
-            if not (h > 0.0).any():
+            if not _any(h > 0.0):
                 break
             pieces.append((h, j))
             jv = np.where(t_next <= t1, j + 1, jv)
             start = end  # a run past t1 keeps end = t1 = start: h = 0
-            j = np.minimum(j + 1, self.j_cap)  # past a run's last change H_t is inf anyway
+            j = np.minimum(j + 1, j_cap)  # past a run's last change H_t is inf anyway
         return pieces, jv
 
     def _propagate(self, pieces: list, with_p: bool, theta: Optional[np.ndarray]):
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
-        ar = self.ar
+        base, Hbf, Hcf = self._base, self._Hbf, self._Hcf
         for h, j in pieces:
-            b = self.H_b[ar, j]
+            f2 = 2 * (base + j)  # flat index of (run, j, 0) in H_b and H_c
+            b = Hbf.take(f2[:, None] + _AXES)
             hc = h[:, None]
             acc = zf + b
             zp = zp + hc * zd + 0.5 * hc * hc * acc
             zd = zd + hc * acc
             if theta is not None:
-                theta = theta + h * self.H_c[ar, j, 1]
+                theta = theta + h * Hcf.take(f2 + 1)
             if P is not None:
                 P = self._cov_step(P, h)
+        return zp, zd, zf, P, theta
+
+    def _propagate_resumed(self, pieces: list, m: np.ndarray, with_p: bool,
+                           theta: Optional[np.ndarray], jv: Optional[np.ndarray]):
+        """
+        Run ``_propagate`` for the runs ``m``, each resumed from its checkpoint.
+
+        The same operations on the same values as ``_propagate`` over the pieces from
+        ``obs_t``, the pieces already folded skipped. While a run's observer rejects
+        measurements its state, ``obs_t`` and the history up to its last measurement stay as
+        they are, so every tick propagates it again over the same complete pieces (those that
+        end at a change time, not at the tick) before the new ones; the group waits for its
+        longest streak. The state after the complete pieces
+        is kept (``ck_*``, saved when propagating with the covariance, ``jv`` given) with the
+        ``obs_t``, search pointer and ``q_f`` it was computed from, and used while those are
+        unchanged: pushes land at ``t_now + latency`` or later, after every complete piece, so
+        those pieces cannot change meanwhile. A skipped piece is propagated with h = 0 for
+        that run (no change) when another run needs it; one nobody needs is not computed.
+        """
+        lo = self.lo
+        ok = m & (self.ck_n > 0) & (self.ck_obs == self.obs_t) & (self.ck_lo == lo)
+        if with_p:
+            ok &= self.ck_qf == self.qf_cur
+        zp, zd, zf = self.zp, self.zd, self.zf
+        P = self.P if with_p else None
+        any_skip = _any(ok)
+        if any_skip:
+            skip = np.where(ok, self.ck_n, 0)
+            o2 = ok[:, None]
+            zp = np.where(o2, self.ck_z[0], zp)
+            zd = np.where(o2, self.ck_z[1], zd)
+            if P is not None:
+                P = tuple(np.where(o2, c, e) for c, e in zip(self.ck_P, P))
+            if theta is not None:
+                theta = np.where(ok, self.ck_th, theta)
+        ncomp = None
+        if jv is not None and with_p:  # complete pieces per run; checkpoint streaks (>= 3)
+            ncomp = np.where(m, jv - lo + 1, 0)
+            ncomp = np.where(ncomp >= 3, ncomp, 0)
+            if not _any(ncomp):
+                ncomp = None
+        base, Hbf, Hcf = self._base, self._Hbf, self._Hcf
+        for i, (h, j) in enumerate(pieces):
+            if any_skip:
+                live = skip <= i
+                if not _any(live & (h > 0.0)):
+                    continue  # every run that has this piece has folded it already
+                if not _all(live):
+                    h = np.where(live, h, 0.0)
+            f2 = 2 * (base + j)  # flat index of (run, j, 0) in H_b and H_c
+            b = Hbf.take(f2[:, None] + _AXES)
+            hc = h[:, None]
+            acc = zf + b
+            zp = zp + hc * zd + 0.5 * hc * hc * acc
+            zd = zd + hc * acc
+            if theta is not None:
+                theta = theta + h * Hcf.take(f2 + 1)
+            if P is not None:
+                P = self._cov_step(P, h)
+            if ncomp is not None:
+                sv = ncomp == i + 1
+                if _any(sv):
+                    s2 = sv[:, None]
+                    self.ck_z = (np.where(s2, zp, self.ck_z[0]), np.where(s2, zd, self.ck_z[1]))
+                    self.ck_P = tuple(np.where(s2, e, c) for e, c in zip(P, self.ck_P))
+                    if theta is not None:
+                        self.ck_th = np.where(sv, theta, self.ck_th)
+                    self.ck_n = np.where(sv, i + 1, self.ck_n)
+                    self.ck_obs = np.where(sv, self.obs_t, self.ck_obs)
+                    self.ck_lo = np.where(sv, lo, self.ck_lo)
+                    self.ck_qf = np.where(sv, self.qf_cur, self.ck_qf)
         return zp, zd, zf, P, theta
 
     def _cov_step(self, P: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -758,8 +898,11 @@ class _Group:
         upd = acc & self.init & (stamp > self.obs_t)
         t0 = np.where(upd, self.obs_t, stamp)
         pieces, jv = self._pieces(t0, stamp, upd)
-        zp, zd, zf, P, theta_int = self._propagate(
-            pieces, True, self.theta if self.heading_fused else None)
+        th_in = self.theta if self.heading_fused else None
+        if len(pieces) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
+            zp, zd, zf, P, theta_int = self._propagate_resumed(pieces, upd, True, th_in, jv)
+        else:
+            zp, zd, zf, P, theta_int = self._propagate(pieces, True, th_in)
         s = P[0] + self.r
         innov = y - zp
         fail = (np.abs(innov) > self.gate2 * np.sqrt(s)).any(axis=1)
@@ -820,11 +963,12 @@ class _Group:
                 nn = np.minimum(self.ne_n, self.ne_window)
                 need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
                 need = need if _any(need) else None
-            if need is not None:
-                for cnt in np.unique(self.ne_n[need]).tolist():
-                    sel = need & (self.ne_n == cnt)
-                    w = min(cnt, self.ne_window)
-                    ys = self.ne_seq[self.ar[sel], cnt - w:cnt]
+            if need is not None:  # one median call per window length (each run its own)
+                wn = np.minimum(self.ne_n, self.ne_window)
+                for w in np.unique(wn[need]).tolist():
+                    sel = need & (wn == w)
+                    rows = self.ar[sel]
+                    ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w)
                     d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
                     self.r[sel] = np.maximum(_median(d2 ** 2) / self.ne_chi2 / 6.0, 1e-10)
         self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
@@ -908,7 +1052,7 @@ class _Group:
             pos = np.where(pos + 1 < n1, pos + 1, 0)
             self.w_pos[rows] = pos
             self.w_count[rows] += 1
-            view = self.w_buf[rows[:, None], pos[:, None] + np.arange(n1)]
+            view = _windows(self.w_buf, rows, pos, n1)
             self.zd[rows] = (self.alg_w_rev @ view)[:, 0]
             # AlgebraicFEstimator.update
             n2 = self.alg_n2
@@ -917,13 +1061,14 @@ class _Group:
                 self.f_y[rows[pad]] = sample[pad][:, None, :]
             fi = self.f_i[rows]
             self.f_y[rows, fi] = sample
+            self.f_y[rows, fi + n2] = sample
             self.f_u[rows, fi] = b
+            self.f_u[rows, fi + n2] = b
             fi = (fi + 1) % n2
             self.f_i[rows] = fi
             self.f_count[rows] += 1
-            idx = (fi[:, None] + np.arange(n2)) % n2
-            self.zf[rows] = (self.alg_wy @ self.f_y[rows[:, None], idx]
-                             - self.alg_wu @ self.f_u[rows[:, None], idx])
+            self.zf[rows] = (self.alg_wy @ _windows(self.f_y, rows, fi, n2)
+                             - self.alg_wu @ _windows(self.f_u, rows, fi, n2))
         self.zp = np.where(moved[:, None], y, self.zp)
         self.rs_last = np.where(moved[:, None], y, self.rs_last)
         self.rs_last_t = np.where(moved, stamp, self.rs_last_t)
@@ -1024,7 +1169,10 @@ class _Group:
         pre = ctl & self.init & (t_apply > self.obs_t)
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
         th_in = self.theta if self.heading_fused else None
-        p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
+        if len(pieces) >= CK_MIN and not self.algebraic:
+            p, dp, f, _P, theta = self._propagate_resumed(pieces, pre, False, th_in, None)
+        else:
+            p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
         if self.algebraic:  # the latest estimates as they are (theta: as propagated)
             p, dp, f = self.zp, self.zd, self.zf
         if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
