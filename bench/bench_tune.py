@@ -9,6 +9,7 @@ in this process (CPU seconds of the run), then evaluates on ``--extra`` further 
 before it validated its candidates). Prints the table and writes it to bench/results/tune.md.
 
 Usage: python bench/bench_tune.py [--seeds N] [--extra N] [--rows SUBSTRING ...]
+                                  [--scenario FILE] [--results FILE]
 """
 from __future__ import annotations
 
@@ -35,15 +36,30 @@ def main() -> int:
     p.add_argument('--extra', type=int, default=40, help='extra evaluation seeds (default 40)')
     p.add_argument('--rows', nargs='*', default=None, help='only the fault rows containing one '
                    'of these substrings ("none": no fault row)')
+    p.add_argument('--scenario', default=SCENARIO, help='scenario to tune (default %(default)s)')
+    p.add_argument('--results', default=str(ROOT / 'bench' / 'results' / 'tune.md'),
+                   help='table file (default %(default)s)')
     args = p.parse_args()
+    scenario = str(Path(args.scenario).resolve())
+    if not Path(scenario).is_file():
+        print(f'bench_tune: no scenario file {args.scenario!r}', file=sys.stderr)
+        return 2
     sets = [f for f in ROWS if args.rows is None
             or any(s in (f[0] if f else 'none') for s in args.rows)]
     import matplotlib  # imported once, outside the timed runs
     matplotlib.use('Agg')
     import matplotlib.pyplot  # noqa: F401
     extra = list(range(100, 100 + args.extra))
-    lines = [f'`python bench/bench_tune.py --seeds {args.seeds} --extra {args.extra}`: '
-             f'`ipid_tune {Path(SCENARIO).relative_to(ROOT)} --seeds {args.seeds} [--fault F]`; '
+    try:
+        shown = Path(scenario).relative_to(ROOT)
+    except ValueError:
+        shown = Path(scenario)
+    command = ' '.join(['python bench/bench_tune.py', f'--seeds {args.seeds}',
+                        f'--extra {args.extra}']
+                       + ([f'--scenario {shown}'] if scenario != SCENARIO else [])
+                       + ([f'--rows {" ".join(args.rows)}'] if args.rows is not None else []))
+    lines = [f'`{command}`: '
+             f'`ipid_tune {shown} --seeds {args.seeds} [--fault F]`; '
              'mean tracking RMSE (m) of the default, of the gains ipid_tune chose and of the '
              "search's best point on the tuning seeds (the previous rule), on the held-out "
              f'seeds ipid_tune reports and on {args.extra} further seeds '
@@ -55,7 +71,7 @@ def main() -> int:
         for faults in sets:
             name = faults[0] if faults else 'none'
             out = Path(tmp) / name
-            argv = [SCENARIO, '--seeds', str(args.seeds), '--out', str(out)]
+            argv = [scenario, '--seeds', str(args.seeds), '--out', str(out)]
             for f in faults:
                 argv += ['--fault', f]
             t0 = time.process_time()
@@ -89,9 +105,9 @@ def main() -> int:
               'files).']
     text = '\n'.join(lines) + '\n'
     print(text)
-    res = ROOT / 'bench' / 'results'
-    res.mkdir(parents=True, exist_ok=True)
-    (res / 'tune.md').write_text(text, encoding='utf-8')
+    results = Path(args.results)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(text, encoding='utf-8')
     return 0
 
 
