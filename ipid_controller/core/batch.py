@@ -761,19 +761,23 @@ class _Group:
     def _propagate(self, pieces: list, with_p: bool, theta: Optional[np.ndarray]):
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
-        base, Hbf, Hcf = self._base, self._Hbf, self._Hcf
         for h, j in pieces:
-            f2 = 2 * (base + j)  # flat index of (run, j, 0) in H_b and H_c
-            b = Hbf.take(f2[:, None] + _AXES)
-            hc = h[:, None]
-            acc = zf + b
-            zp = zp + hc * zd + 0.5 * hc * hc * acc
-            zd = zd + hc * acc
-            if theta is not None:
-                theta = theta + h * Hcf.take(f2 + 1)
-            if P is not None:
-                P = self._cov_step(P, h)
+            zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, j)
         return zp, zd, zf, P, theta
+
+    def _piece(self, zp, zd, zf, P, theta, h: np.ndarray, j: np.ndarray):
+        """Propagate the observer (and the heading) over one input piece of length ``h``."""
+        f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
+        b = self._Hbf.take(f2[:, None] + _AXES)
+        hc = h[:, None]
+        acc = zf + b
+        zp = zp + hc * zd + 0.5 * hc * hc * acc
+        zd = zd + hc * acc
+        if theta is not None:
+            theta = theta + h * self._Hcf.take(f2 + 1)
+        if P is not None:
+            P = self._cov_step(P, h)
+        return zp, zd, P, theta
 
     def _propagate_resumed(self, pieces: list, m: np.ndarray, with_p: bool,
                            theta: Optional[np.ndarray], jv: Optional[np.ndarray]):
@@ -814,7 +818,6 @@ class _Group:
             ncomp = np.where(ncomp >= 3, ncomp, 0)
             if not _any(ncomp):
                 ncomp = None
-        base, Hbf, Hcf = self._base, self._Hbf, self._Hcf
         for i, (h, j) in enumerate(pieces):
             if any_skip:
                 live = skip <= i
@@ -822,16 +825,7 @@ class _Group:
                     continue  # every run that has this piece has folded it already
                 if not _all(live):
                     h = np.where(live, h, 0.0)
-            f2 = 2 * (base + j)  # flat index of (run, j, 0) in H_b and H_c
-            b = Hbf.take(f2[:, None] + _AXES)
-            hc = h[:, None]
-            acc = zf + b
-            zp = zp + hc * zd + 0.5 * hc * hc * acc
-            zd = zd + hc * acc
-            if theta is not None:
-                theta = theta + h * Hcf.take(f2 + 1)
-            if P is not None:
-                P = self._cov_step(P, h)
+            zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, j)
             if ncomp is not None:
                 sv = ncomp == i + 1
                 if _any(sv):
