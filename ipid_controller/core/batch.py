@@ -164,7 +164,6 @@ def _prepare(run: BatchRun) -> _Prepared:
     key = tuple(c[k] for k in STRUCTURE) + (ref_key,)
     if c['estimator.type'] == 'algebraic':  # the window lengths set the array shapes
         key += tuple(c[k] for k in ALGEBRAIC_DESIGN)
-    key += (sp['fault.lag_s'] > 0.0,)  # lagged runs sub-step their pose: a group of their own
     return _Prepared(config=config, sim=sp, noise=noise, key=key, on_arrival=on_arrival)
 
 
@@ -604,49 +603,39 @@ class _Group:
 
     def _step(self, adv: Optional[np.ndarray], v: np.ndarray, w: np.ndarray, dt: np.ndarray):
         """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all)."""
-        x, y, th = self.ux, self.uy, self.uth
-        small = np.abs(w) < 1e-9
-        ct, st = np.cos(th), np.sin(th)
-        th1 = th + w * dt
-        if not _any(small):  # the usual case: the arc of every run (no masks)
-            r = v / w
-            xn = x + r * (np.sin(th1) - st)
-            yn = y - r * (np.cos(th1) - ct)
-            thn = th1
-        else:
-            r = v / np.where(small, 1.0, w)
-            vdt = v * dt
-            xn = np.where(small, x + vdt * ct, x + r * (np.sin(th1) - st))
-            yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
-            thn = np.where(small, th, th1)
-        if adv is None:
-            return xn, yn, thn
-        return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th)
+        return _unicycle_step(self.ux, self.uy, self.uth, adv, v, w, dt)
 
     def _advance_lagged(self, dt: np.ndarray, m: np.ndarray) -> None:
         """
         ``Unicycle._advance_lagged``: first-order lag of v and omega, pose in sub-steps.
 
-        v and omega are stacked in one (2, n) array so that each operation serves both (the
-        same expressions element by element); the sub-steps of runs that need fewer are masked.
+        Only the runs in ``m`` are gathered and sub-stepped (a group may mix lagged runs with
+        runs without a lag); v and omega are stacked in one (2, r) array so that each operation
+        serves both (the same expressions element by element); the sub-steps of runs that need
+        fewer are masked.
         """
-        tau = np.where(m, self.lag, 1.0)
-        dtm = np.where(m, dt, 0.0)
+        rows = np.flatnonzero(m)
+        tau = self.lag[rows]
+        dtm = dt[rows]
         n_sub = np.maximum(1, np.ceil(dtm / np.minimum(tau / 50.0, 1e-3))).astype(np.int64)
         h = dtm / n_sub
         a = _exp(-h / tau)
-        mean_frac = tau * (1.0 - a) / np.where(m, h, 1.0)
-        n_max = int(n_sub[m].max())
-        uniform = _all(m) and _all(n_sub == n_max)  # no masks in any sub-step
-        vw = np.stack((self.uv, self.uw))
-        vw_t = np.stack((self.uv_t, self.uw_t))
+        mean_frac = tau * (1.0 - a) / h
+        n_max = int(n_sub.max())
+        uniform = _all(n_sub == n_max)  # no masks in any sub-step
+        x, y, th = self.ux[rows], self.uy[rows], self.uth[rows]
+        vw = np.stack((self.uv[rows], self.uw[rows]))
+        vw_t = np.stack((self.uv_t[rows], self.uw_t[rows]))
         for i in range(n_max):
-            live = None if uniform else m & (i < n_sub)
+            live = None if uniform else i < n_sub
             vw_mean = vw_t + (vw - vw_t) * mean_frac
-            self.ux, self.uy, self.uth = self._step(live, vw_mean[0], vw_mean[1], h)
+            x, y, th = _unicycle_step(x, y, th, live, vw_mean[0], vw_mean[1], h)
             nxt = vw_t + (vw - vw_t) * a
             vw = nxt if live is None else np.where(live, nxt, vw)
-        self.uv, self.uw = vw[0].copy(), vw[1].copy()
+        for name, val in (('ux', x), ('uy', y), ('uth', th), ('uv', vw[0]), ('uw', vw[1])):
+            arr = getattr(self, name).copy()  # never written in place (may be shared)
+            arr[rows] = val
+            setattr(self, name, arr)
 
     def _events(self, k: int) -> None:
         """Handle the events before tick ``k`` (after the last tick for ``k = K``), by slot."""
@@ -1431,6 +1420,28 @@ def _evaluate(ref: Reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
         dp.append((b[idx] + 2 * c[idx] * h + 3 * d[idx] * h ** 2) * ref.speed * moving)
         ddp.append((2 * c[idx] + 6 * d[idx] * h) * ref.speed ** 2 * moving)
     return np.stack(p), np.stack(dp), np.stack(ddp)
+
+
+def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[np.ndarray],
+                   v: np.ndarray, w: np.ndarray, dt: np.ndarray):
+    """``unicycle_step`` of the poses ``(x, y, th)`` over ``dt``, for the runs in ``adv``."""
+    small = np.abs(w) < 1e-9
+    ct, st = np.cos(th), np.sin(th)
+    th1 = th + w * dt
+    if not _any(small):  # the usual case: the arc of every run (no masks)
+        r = v / w
+        xn = x + r * (np.sin(th1) - st)
+        yn = y - r * (np.cos(th1) - ct)
+        thn = th1
+    else:
+        r = v / np.where(small, 1.0, w)
+        vdt = v * dt
+        xn = np.where(small, x + vdt * ct, x + r * (np.sin(th1) - st))
+        yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
+        thn = np.where(small, th, th1)
+    if adv is None:
+        return xn, yn, thn
+    return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th)
 
 
 def _mat(a00: np.ndarray, a01: np.ndarray, a10: np.ndarray, a11: np.ndarray) -> np.ndarray:
