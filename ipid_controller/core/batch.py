@@ -244,6 +244,12 @@ def _all(m: np.ndarray) -> bool:
 
 _count = np.count_nonzero
 _AXES = np.arange(2)  # the x and y columns of a flat (run, position, axis) index
+# the covariance step's terms as rows of (6, n, 2) arrays (see _Group._cov_step)
+_Q_DIV = np.array([20.0, 8.0, 6.0, 3.0, 2.0, 1.0])[:, None, None]
+_QV_AT = [0, 1, 3]
+_M_H, _M_C = [1, 3, 4, 4, 5], [2, 4, 5]
+_N_H = [1, 2, 6, 4, 6, 6]
+_K_K, _K_P = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
 
 
 def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -469,8 +475,8 @@ class _Group:
         self.zp = np.zeros((n, 2))
         self.zd = np.zeros((n, 2))
         self.zf = np.zeros((n, 2))
-        # covariance entries P00 P01 P02 P11 P12 P22, each (n, 2): run, axis
-        self.P = tuple(np.zeros((n, 2)) for _ in range(6))
+        # covariance entries P00 P01 P02 P11 P12 P22: (6, n, 2), entry, run, axis
+        self.P = np.zeros((6, n, 2))
         self.obs_t = np.full(n, -np.inf)
         self.init = np.zeros(n, dtype=bool)
         self.rejects = np.zeros(n, dtype=np.int64)
@@ -509,7 +515,7 @@ class _Group:
         self.ck_lo = np.zeros(n, dtype=np.int64)
         self.ck_qf = np.full(n, np.nan)
         self.ck_z = (np.zeros((n, 2)), np.zeros((n, 2)))
-        self.ck_P = tuple(np.zeros((n, 2)) for _ in range(6))
+        self.ck_P = np.zeros((6, n, 2))
         self.ck_th = np.zeros(n)
         if self.algebraic:  # StampedResampler, the dY window and the F window, per run
             self.rs_has = np.zeros(n, dtype=bool)
@@ -554,7 +560,7 @@ class _Group:
         self.zp[m] = 0.0
         self.zd[m] = 0.0
         self.zf[m] = 0.0
-        self.P = tuple(np.where(m[:, None], 0.0, e) for e in self.P)
+        self.P = np.where(m[:, None], 0.0, self.P)
         self.obs_t[m] = -np.inf
         self.rejects[m] = 0
         self.ne_n[m] = 0
@@ -798,7 +804,7 @@ class _Group:
             zp = np.where(o2, self.ck_z[0], zp)
             zd = np.where(o2, self.ck_z[1], zd)
             if P is not None:
-                P = tuple(np.where(o2, c, e) for c, e in zip(self.ck_P, P))
+                P = np.where(o2, self.ck_P, P)
             if theta is not None:
                 theta = np.where(ok, self.ck_th, theta)
         ncomp = None
@@ -820,7 +826,7 @@ class _Group:
                 if _any(sv):
                     s2 = sv[:, None]
                     self.ck_z = (np.where(s2, zp, self.ck_z[0]), np.where(s2, zd, self.ck_z[1]))
-                    self.ck_P = tuple(np.where(s2, e, c) for e, c in zip(P, self.ck_P))
+                    self.ck_P = np.where(s2, P, self.ck_P)
                     if theta is not None:
                         self.ck_th = np.where(sv, theta, self.ck_th)
                     self.ck_n = np.where(sv, i + 1, self.ck_n)
@@ -835,31 +841,31 @@ class _Group:
 
         ``P`` is (6, n, 2): the entries ``P00, P01, P02, P11, P12, P22`` per run and axis; the
         expressions and their order are the streaming filter's, so the rounding is the same.
+        The entries are computed together, one operation per term: a term an entry lacks is
+        a product with 0 (adding +0.0 changes no value).
         """
-        a00, a01, a02, a11, a12, a22 = P
         hc = h[:, None]
         c = 0.5 * hc * hc
         h2 = hc * hc
         h3 = h2 * hc
-        q_f = self.qf_cur[:, None]
-        q00 = q_f * (h2 * h3 / 20.0)
-        q01 = q_f * (h2 * h2 / 8.0)
-        q02 = q_f * (h3 / 6.0)
-        q11 = q_f * (h3 / 3.0)
-        q12 = q_f * (h2 / 2.0)
-        q22 = q_f * hc
-        if self.any_qv:
-            q_v = self.q_v[:, None]
-            q00 = q00 + q_v * (h3 / 3.0)
-            q01 = q01 + q_v * (h2 / 2.0)
-            q11 = q11 + q_v * hc
-        m02 = a02 + hc * a12 + c * a22
-        m12 = a12 + hc * a22
-        m01 = a01 + hc * a11 + c * a12
-        m00 = a00 + hc * a01 + c * a02
-        m11 = a11 + hc * a12
-        return (m00 + hc * m01 + c * m02 + q00, m01 + hc * m02 + q01, m02 + q02,
-                m11 + hc * m12 + q11, m12 + q12, a22 + q22)
+        # q_f * (h^5 / 20, h^4 / 8, h^3 / 6, h^3 / 3, h^2 / 2, h), each h power as written
+        q = self.qf_cur[:, None] * (np.stack((h2 * h3, h2 * h2, h3, h3, h2, hc)) / _Q_DIV)
+        if self.any_qv:  # q00 + q_v * (h3 / 3), q01 + q_v * (h2 / 2), q11 + q_v * h
+            qv = self.q_v[:, None] * np.stack((h3 / 3.0, h2 / 2.0, hc))
+            q[_QV_AT] += qv
+        # m00 = a00 + h a01 + c a02, m01 = a01 + h a11 + c a12, m02 = a02 + h a12 + c a22,
+        # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row
+        m = np.empty((7,) + P.shape[1:])
+        m[:5] = P[:5] + hc * P[_M_H]
+        m[:3] += c * P[_M_C]
+        m[5] = P[5]
+        m[6] = 0.0
+        # m00 + h m01 + c m02 + q00, m01 + h m02 + q01, m02 + q02, m11 + h m12 + q11,
+        # m12 + q12, a22 + q22
+        out = m[:6] + hc * m[_N_H]
+        out[0] += c * m[2]
+        out += q
+        return out
 
     # ---------------------------------------------------------------- step
     def _ingest(self, t_now: np.ndarray, has_m: np.ndarray, stamp: np.ndarray,
@@ -896,10 +902,10 @@ class _Group:
         n_good = np.count_nonzero(good)
         full = n_good == self.n  # the usual tick: every run fuses its measurement
         if n_good:
-            a00, a01, a02, a11, a12, a22 = P
-            k0, k1, k2 = a00 / s, a01 / s, a02 / s  # (n, axis) each
-            pn = (a00 - k0 * a00, a01 - k0 * a01, a02 - k0 * a02,
-                  a11 - k1 * a01, a12 - k1 * a02, a22 - k2 * a02)
+            kk = P[:3] / s  # k0, k1, k2 (n, axis) each
+            k0, k1, k2 = kk
+            # a00 - k0 a00, a01 - k0 a01, a02 - k0 a02, a11 - k1 a01, a12 - k1 a02, a22 - k2 a02
+            pn = P - kk[_K_K] * P[_K_P]
             if full:
                 self.zp = zp + k0 * innov
                 self.zd = zd + k1 * innov
@@ -910,15 +916,16 @@ class _Group:
                 self.zp = np.where(g, zp + k0 * innov, self.zp)
                 self.zd = np.where(g, zd + k1 * innov, self.zd)
                 self.zf = np.where(g, zf + k2 * innov, self.zf)
-                self.P = tuple(np.where(g, e, o) for e, o in zip(pn, self.P))
+                self.P = np.where(g, pn, self.P)
         fresh = init_m | reinit
         if not full and _any(fresh):
             f2 = fresh[:, None]
             self.zp = np.where(f2, y, self.zp)
             self.zd = np.where(f2, 0.0, self.zd)
             self.zf = np.where(f2, 0.0, self.zf)
-            p0 = (self.r, 0.0, 0.0, 0.05 ** 2, 0.0, 4.0)
-            self.P = tuple(np.where(f2, e, o) for e, o in zip(p0, self.P))
+            p0 = np.zeros_like(self.P)
+            p0[0], p0[3], p0[5] = self.r, 0.05 ** 2, 4.0
+            self.P = np.where(f2, p0, self.P)
             self.init |= fresh
         if full:
             ok = good
