@@ -242,14 +242,38 @@ def _all(m: np.ndarray) -> bool:
     return _count(m) == m.size
 
 
-_count = np.count_nonzero
+try:  # the C function itself (np.count_nonzero wraps it in Python: a third of its cost)
+    from numpy._core.multiarray import count_nonzero as _count
+except ImportError:  # pragma: no cover - numpy < 2
+    _count = np.count_nonzero
 _AXES = np.arange(2)  # the x and y columns of a flat (run, position, axis) index
 # the covariance step's terms as rows of (6, n, 2) arrays (see _Group._cov_step)
 _Q_DIV = np.array([20.0, 8.0, 6.0, 3.0, 2.0, 1.0])[:, None, None]
-_QV_AT = [0, 1, 3]
-_M_H, _M_C = [1, 3, 4, 4, 5], [2, 4, 5]
-_N_H = [1, 2, 6, 4, 6, 6]
-_K_K, _K_P = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
+_QV_AT = np.array([0, 1, 3])
+_M_H, _M_C = np.array([1, 3, 4, 4, 5]), np.array([2, 4, 5])
+_N_H = np.array([1, 2, 6, 4, 6, 6])
+_K_K, _K_P = np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2])
+
+
+_WIN_N = 6  # pieces computed at once by _Group._pieces
+_WIN = np.arange(_WIN_N)[:, None]
+
+
+class _Pieces(list):
+    """
+    The pieces ``(h, j)`` of ``_Group._pieces`` (a list of pairs of (n,) arrays).
+
+    Also as two (pieces, n) arrays ``h`` and ``j`` whose rows are the pairs (views of them).
+    """
+
+    def __init__(self, hs: list, js: list) -> None:
+        if len(hs) == 1:
+            self.h, self.j = hs[0], js[0]
+        elif hs:
+            self.h, self.j = np.concatenate(hs), np.concatenate(js)
+        else:
+            self.h = self.j = np.zeros((0, 0))
+        super().__init__(zip(self.h, self.j))
 
 
 def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -630,8 +654,8 @@ class _Group:
         n_max = int(n_sub.max())
         uniform = _all(n_sub == n_max)  # no masks in any sub-step
         x, y, th = self.ux[rows], self.uy[rows], self.uth[rows]
-        vw = np.stack((self.uv[rows], self.uw[rows]))
-        vw_t = np.stack((self.uv_t[rows], self.uw_t[rows]))
+        vw = np.array((self.uv[rows], self.uw[rows]))
+        vw_t = np.array((self.uv_t[rows], self.uw_t[rows]))
         for i in range(n_max):
             live = None if uniform else i < n_sub
             vw_mean = vw_t + (vw - vw_t) * mean_frac
@@ -711,16 +735,18 @@ class _Group:
 
     # ---------------------------------------------------------------- histories
     def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray,
-                sent: bool = False) -> tuple[list, np.ndarray]:
+                sent: bool = False) -> tuple[_Pieces, np.ndarray]:
         """
         Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
 
         ``InputHistory.segments`` for every run: the value acting at ``t0``, then one piece per
         change inside ``(t0, t1)``; ``h`` is 0 for a run with fewer pieces or not in ``m``.
         The search pointer only moves forward (``t0`` never decreases between restarts).
-        ``sent``: over the sent history's own change times (``H_st``).
+        ``sent``: over the sent history's own change times (``H_st``). The pieces are
+        computed ``_WIN`` at a time (rows of (W, n) arrays; the change times of a run ascend,
+        so the pieces that count are the leading rows).
         """
-        H, base = (self._Hstf if sent else self._Htf), self._base
+        H, base = (self._Htf if not sent else self._Hstf), self._base
         lo = self.lo_s if sent else self.lo
         while True:
             mv = m & (H.take(base + lo) <= t0)
@@ -731,47 +757,73 @@ class _Group:
             self.lo_s = lo
         else:
             self.lo = lo
-        pieces = []
         # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
         if _all(m):
             start, t1m = t0, t1
         else:
             start = np.where(m, t0, np.inf)
             t1m = np.where(m, t1, -np.inf)
-        j = lo - 1
-        jv = j
-        j_cap = self.j_cap
+        j0 = lo - 1
+        hs, js = [], []
+        cnt = 0
         while True:
-            t_next = H.take(base + (j + 1))
+            j = np.minimum(j0 + _WIN, self.j_cap)  # past a run's last change H_t is inf anyway
+            t_next = H.take(base + (j + 1))  # (W, n)
             end = np.minimum(t_next, t1m)
-            h = np.fmax(end - start, 0.0)
-            if not _any(h > 0.0):
+            st = np.empty_like(end)
+            st[0] = start
+            st[1:] = end[:-1]  # a run past t1 keeps end = t1 = start: h = 0
+            h = np.fmax(end - st, 0.0)
+            n_live = _count(h.any(axis=1))  # the pieces with some h > 0: the leading rows
+            if n_live:
+                hs.append(h[:n_live])
+                js.append(j[:n_live])
+                cnt = cnt + (t_next[:n_live] <= t1).sum(axis=0)
+            if n_live < _WIN_N:
                 break
-            pieces.append((h, j))
-            jv = np.where(t_next <= t1, j + 1, jv)
-            start = end  # a run past t1 keeps end = t1 = start: h = 0
-            j = np.minimum(j + 1, j_cap)  # past a run's last change H_t is inf anyway
-        return pieces, jv
+            start, j0 = end[-1], j0 + _WIN_N
+        pieces = _Pieces(hs, js)
+        return pieces, (lo - 1) + cnt
 
-    def _propagate(self, pieces: list, with_p: bool, theta: Optional[np.ndarray]):
+    def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray]):
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
-        for h, j in pieces:
-            zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, j)
+        if not pieces:
+            return zp, zd, zf, P, theta
+        # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
+        f2 = 2 * (self._base + pieces.j)  # flat index of (run, j, 0) in H_b and H_c
+        b = self._Hbf.take(f2[:, :, None] + _AXES)
+        w = self._Hcf.take(f2 + 1) if theta is not None else None
+        hp = self._h_powers(pieces.h) if P is not None else None
+        for i, (h, _j) in enumerate(pieces):
+            zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, None, b[i],
+                                           None if w is None else w[i],
+                                           None if hp is None else (hp[0][i], hp[1][i],
+                                                                    hp[2][i]))
         return zp, zd, zf, P, theta
 
-    def _piece(self, zp, zd, zf, P, theta, h: np.ndarray, j: np.ndarray):
-        """Propagate the observer (and the heading) over one input piece of length ``h``."""
-        f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
-        b = self._Hbf.take(f2[:, None] + _AXES)
+    def _piece(self, zp, zd, zf, P, theta, h: np.ndarray, j: Optional[np.ndarray],
+               b: Optional[np.ndarray] = None, w: Optional[np.ndarray] = None,
+               hp: Optional[tuple] = None):
+        """
+        Propagate the observer (and the heading) over one input piece of length ``h``.
+
+        ``b``, ``w`` (the input and the turn rate at position ``j``) and ``hp`` (the powers of
+        ``h``) as gathered beforehand for every piece (``_propagate``), else from ``j``.
+        """
+        if b is None:
+            f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
+            b = self._Hbf.take(f2[:, None] + _AXES)
+            if theta is not None:
+                w = self._Hcf.take(f2 + 1)
         hc = h[:, None]
         acc = zf + b
         zp = zp + hc * zd + 0.5 * hc * hc * acc
         zd = zd + hc * acc
         if theta is not None:
-            theta = theta + h * self._Hcf.take(f2 + 1)
+            theta = theta + h * w
         if P is not None:
-            P = self._cov_step(P, h)
+            P = self._cov_step(P, h, hp)
         return zp, zd, P, theta
 
     def _propagate_resumed(self, pieces: list, m: np.ndarray, with_p: bool,
@@ -835,7 +887,24 @@ class _Group:
                     self.ck_qf = np.where(sv, self.qf_cur, self.ck_qf)
         return zp, zd, zf, P, theta
 
-    def _cov_step(self, P: np.ndarray, h: np.ndarray) -> np.ndarray:
+    def _h_powers(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``h`` as a column, ``c = h^2 / 2`` and the process noise ``Q`` of a step ``h``."""
+        hc = h[..., None]
+        c = 0.5 * hc * hc
+        h2 = hc * hc
+        h3 = h2 * hc
+        # q_f * (h^5 / 20, h^4 / 8, h^3 / 6, h^3 / 3, h^2 / 2, h), each h power as written
+        div = _Q_DIV if h.ndim == 1 else _Q_DIV[:, None]
+        q = self.qf_cur[:, None] * (np.array((h2 * h3, h2 * h2, h3, h3, h2, hc)) / div)
+        if self.any_qv:  # q00 + q_v * (h3 / 3), q01 + q_v * (h2 / 2), q11 + q_v * h
+            qv = self.q_v[:, None] * np.array((h3 / 3.0, h2 / 2.0, hc))
+            q[_QV_AT] += qv
+        if h.ndim == 2:  # pieces first: (pieces, 6, n, 1)
+            q = q.swapaxes(0, 1)
+        return hc, c, q
+
+    def _cov_step(self, P: np.ndarray, h: np.ndarray, hp: Optional[tuple] = None
+                  ) -> np.ndarray:
         """
         Propagate the covariance: ``AxisObserver.update_xy``'s ``A P A^T + Q``, written out.
 
@@ -844,25 +913,17 @@ class _Group:
         The entries are computed together, one operation per term: a term an entry lacks is
         a product with 0 (adding +0.0 changes no value).
         """
-        hc = h[:, None]
-        c = 0.5 * hc * hc
-        h2 = hc * hc
-        h3 = h2 * hc
-        # q_f * (h^5 / 20, h^4 / 8, h^3 / 6, h^3 / 3, h^2 / 2, h), each h power as written
-        q = self.qf_cur[:, None] * (np.stack((h2 * h3, h2 * h2, h3, h3, h2, hc)) / _Q_DIV)
-        if self.any_qv:  # q00 + q_v * (h3 / 3), q01 + q_v * (h2 / 2), q11 + q_v * h
-            qv = self.q_v[:, None] * np.stack((h3 / 3.0, h2 / 2.0, hc))
-            q[_QV_AT] += qv
+        hc, c, q = self._h_powers(h) if hp is None else hp
         # m00 = a00 + h a01 + c a02, m01 = a01 + h a11 + c a12, m02 = a02 + h a12 + c a22,
         # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row
         m = np.empty((7,) + P.shape[1:])
-        m[:5] = P[:5] + hc * P[_M_H]
-        m[:3] += c * P[_M_C]
+        m[:5] = P[:5] + hc * P.take(_M_H, axis=0)
+        m[:3] += c * P.take(_M_C, axis=0)
         m[5] = P[5]
         m[6] = 0.0
         # m00 + h m01 + c m02 + q00, m01 + h m02 + q01, m02 + q02, m11 + h m12 + q11,
         # m12 + q12, a22 + q22
-        out = m[:6] + hc * m[_N_H]
+        out = m[:6] + hc * m.take(_N_H, axis=0)
         out[0] += c * m[2]
         out += q
         return out
@@ -899,13 +960,13 @@ class _Group:
         self.rejects += rej
         reinit = rej & (self.rejects > self.max_rejects)
         good = upd & ~fail
-        n_good = np.count_nonzero(good)
+        n_good = _count(good)
         full = n_good == self.n  # the usual tick: every run fuses its measurement
         if n_good:
             kk = P[:3] / s  # k0, k1, k2 (n, axis) each
             k0, k1, k2 = kk
             # a00 - k0 a00, a01 - k0 a01, a02 - k0 a02, a11 - k1 a01, a12 - k1 a02, a22 - k2 a02
-            pn = P - kk[_K_K] * P[_K_P]
+            pn = P - kk.take(_K_K, axis=0) * P.take(_K_P, axis=0)
             if full:
                 self.zp = zp + k0 * innov
                 self.zd = zd + k1 * innov
@@ -1223,10 +1284,10 @@ class _Group:
             omega = np.where(hold, 0.0, omega)
         xi = np.where(pos_dt, (v_new - v_old) / sdt, 0.0)
         bad = ~np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
-        if not self.algebraic and np.count_nonzero(self.init) < self.n:  # empty observer: NaN
+        if not self.algebraic and _count(self.init) < self.n:  # empty observer: NaN
             bad |= ctl & ~self.init & ~(t_apply <= self.obs_t)
         ok = ctl & ~bad
-        full = np.count_nonzero(ok) == self.n
+        full = _count(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
             a = _mat(ct, -v_new * st, st, v_new * ct)
         b = self._b
@@ -1330,7 +1391,7 @@ class _Group:
             self.pend_used = self.pend
             stamp = self.pend_t
             self.pend = no_pend  # never written in place (it may be a view of slot_idx)
-            if np.count_nonzero(has_m) == n:
+            if _count(has_m) == n:
                 self.last_meas = y
             else:
                 self.last_meas = np.where(has_m[:, None], y, self.last_meas)
