@@ -1529,6 +1529,11 @@ for _k, _a in ALPHA_MATRICES.items():
     _INV[_k] = np.linalg.inv(_a)  # as alpha.py computes its inverses
 
 
+# the covariance entries (i, j), i <= j, of _AdaptiveHeadings in their order, and i and j
+_PKEYS = tuple((i, j) for i in range(4) for j in range(i, 4))
+_PI, _PJ = np.array([i for i, _ in _PKEYS]), np.array([j for _, j in _PKEYS])
+
+
 def _sq(x: np.ndarray) -> np.ndarray:
     """``x ** 2`` per element as Python computes it for a float (``pow``)."""
     return np.array([a ** 2 for a in x.tolist()])
@@ -1609,12 +1614,14 @@ class _AdaptiveHeadings:
         self.rev_t[m] = -np.inf
 
     def _predict(self, pieces: list, sent: np.ndarray, m: np.ndarray, lag: np.ndarray) -> None:
-        ar = np.arange(self.n)
+        sf, fb = sent.reshape(-1), np.arange(self.n) * sent.shape[1]  # sent[ar, j] by flat index
         x, P, q = self.x, self.P, self.q
         w_prev = self.w_last
         any_rest = not _all(lag)
+        e = self.e
         for h, j in pieces:
-            w = sent[ar, j, 1]
+            f2 = 2 * (fb + j)
+            w = sf.take(f2 + 1)
             live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
             if not _any(live):
                 continue
@@ -1622,7 +1629,7 @@ class _AdaptiveHeadings:
             g, b = x[:, 1], x[:, 2]
             th = x[:, 0] + h * (g * w + b)
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
-                vs = sent[ar, j, 0]
+                vs = sf.take(f2)
                 turn = lag | (w != 0.0) | (vs != 0.0) | (b * b > self.rest2 * P[(2, 2)])
                 x[:, 0] = np.where(live & turn, th, x[:, 0])
             else:
@@ -1630,8 +1637,10 @@ class _AdaptiveHeadings:
             dw = np.where(lag & np.isfinite(w_prev), w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
             h1, h2, h3 = h * w, h, -g * dw
-            e = self.e
-            u = [e(i, 1) * h1 + e(i, 2) * h2 + e(i, 3) * h3 for i in range(4)]
+            # u[i] = e(i, 1) * h1 + e(i, 2) * h2 + e(i, 3) * h3, the four rows at once
+            u = (np.array([e(i, 1) for i in range(4)]) * h1
+                 + np.array([e(i, 2) for i in range(4)]) * h2
+                 + np.array([e(i, 3) for i in range(4)]) * h3)
             hph = u[1] * h1 + u[2] * h2 + u[3] * h3
             new = {(0, 0): P[(0, 0)] + 2.0 * u[0] + hph}
             for i in range(1, 4):
@@ -1690,8 +1699,12 @@ class _AdaptiveHeadings:
         if not _all(lag):
             k[3] = np.where(lag, k[3], 0.0)
         xn = [x[:, i] + k[i] * innov for i in range(4)]
-        new = {(i, j): P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s
-               for i in range(4) for j in range(i, 4)}
+        # P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten entries at once
+        ka, pa = np.array(k), np.array(p0)
+        ki, kj, pi, pj = (ka.take(_PI, axis=0), ka.take(_PJ, axis=0), pa.take(_PI, axis=0),
+                          pa.take(_PJ, axis=0))
+        new = dict(zip(_PKEYS, np.array([P[key] for key in _PKEYS]) - ki * pj - pi * kj
+                       + ki * kj * s))
         xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
         xn[3] = np.minimum(np.maximum(xn[3], 0.0), self.lag_max)
         xn[0] = _wrap(xn[0])
@@ -1705,9 +1718,9 @@ class _AdaptiveHeadings:
         x = self.x
         th = x[:, 0].copy()
         m = m & (self.t > -np.inf)
-        ar = np.arange(self.n)
+        sf, fb = sent.reshape(-1), np.arange(self.n) * sent.shape[1]  # sent[ar, j] by flat index
         for h, j in pieces:
-            w = sent[ar, j, 1]
+            w = sf.take(2 * (fb + j) + 1)
             live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
             nxt = th + h * (x[:, 1] * w + x[:, 2])
             th = nxt if _all(live) else np.where(live, nxt, th)
@@ -1764,9 +1777,8 @@ class _AdaptiveHeadings:
                 self.num = np.where(sv, num, self.num)
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
-        fin = np.isfinite(self.x).all(axis=1)
-        for a in self.P.values():
-            fin &= np.isfinite(a)
+        fin = np.isfinite(self.x).all(axis=1) & np.isfinite(np.array(list(self.P.values()))).all(
+            axis=0)
         bad = u & ~fin
         if _any(bad):
             th = np.where(np.isfinite(self.x[:, 0]), self.x[:, 0], self.theta0)
