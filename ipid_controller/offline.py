@@ -17,12 +17,17 @@ import sys
 import time
 from typing import Optional
 
-from .core.batch import BatchRun, run_many
-from .core.closed_loop import LoopModel, metrics, summarize
-from .core.controller import PRESETS
-from .core.errors import ConfigError
-from .core.params import MAX_DURATION_S, MAX_SEED
-from .core.scenario import load_scenario, parse_overrides
+# Before numpy is first imported (by .core): its BLAS would start a thread per core, which
+# costs start-up CPU time (about 0.1 CPU s of a 2 s run here) and serves nothing, the runs
+# are vectorised over small arrays. A value the user set is kept.
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+from .core.batch import BatchRun, run_many  # noqa: E402
+from .core.closed_loop import LoopModel, metrics, summarize  # noqa: E402
+from .core.controller import PRESETS  # noqa: E402
+from .core.errors import ConfigError  # noqa: E402
+from .core.params import MAX_DURATION_S, MAX_SEED  # noqa: E402
+from .core.scenario import load_scenario, parse_overrides  # noqa: E402
 
 PROG = 'ipid_offline'
 MAX_SEEDS = 1000
