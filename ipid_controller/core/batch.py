@@ -4,9 +4,10 @@ Batch engine: the offline closed loop for many runs at once, vectorised over run
 ``run_batch(runs, duration_s)`` returns, for every ``BatchRun`` (controller and simulator
 parameters, seed, ``LoopModel``, preset), the same time series as ``run_closed_loop`` of that
 run, within float rounding (the tests hold every series to 1e-9 of the streaming loop). Runs
-may differ in any value (seeds, gains, ``observer.q_f``, delays, loop model, fault scales,
-limits); runs that differ in structure (law, alpha or heading mode, use of F, goal hold,
-automatic noise estimate, reference) are split into groups, each group run vectorised.
+may differ in any value (seeds, gains, ``observer.q_f``, delays, loop model, fault scales
+and the actuator lag, limits, use of F); runs that differ in structure (law, alpha or
+heading mode, goal hold, automatic noise estimate, reference) are split into groups, each
+group run vectorised.
 
 How: each state quantity of the streaming ``Controller`` (observer state and covariance,
 heading, v, goal hold, input histories, noise-variance window, timeout and restart flags) and
@@ -82,13 +83,13 @@ KNOWN_SIM = frozenset((
     'limits.omega_max', 'fault.v_scale', 'fault.omega_scale', 'fault.omega_bias', 'fault.lag_s',
     'publish_clock', 'paused', 'time_scale'))
 # structure: runs that differ here are run in separate groups
-STRUCTURE = ('estimator.type', 'controller.law', 'controller.use_f', 'alpha.mode', 'heading.mode',
+STRUCTURE = ('estimator.type', 'controller.law', 'alpha.mode', 'heading.mode',
              'hold.enabled', 'observer.meas_std_auto', 'heading.use_measured')
 HEADING_MODES = ('fused', 'velocity', 'adaptive')
 ALGEBRAIC_DESIGN = ('rate_hz', 'estimator.window_s', 'estimator.f_window_s',
                     'estimator.jacobi_alpha', 'estimator.jacobi_beta', 'estimator.n_trunc')
 STATUS = ('ok', 'waiting', 'timeout', 'reset')
-MAX_GROUP = 512  # runs per vectorised group (memory grows linearly: about 0.5 GB at 360)
+MAX_GROUP = 640  # runs per vectorised group (memory grows linearly: about 0.5 GB at 360)
 CK_MIN = 6  # pieces in one propagation from which the observer resumes from checkpoints
 _OK, _WAITING, _TIMEOUT, _RESET = range(4)
 
@@ -187,10 +188,12 @@ def _run_prepared(runs: Sequence[BatchRun], prepared: list[_Prepared], duration_
     for i, p in enumerate(prepared):
         groups.setdefault(p.key, []).append(i)
     out: list[Optional[dict[str, np.ndarray]]] = [None] * len(runs)
+    schedules: dict[tuple, Any] = {}  # runs of one seed and loop model share their schedule
     for idx_all in groups.values():
         for c in range(0, len(idx_all), MAX_GROUP):
             idx = idx_all[c:c + MAX_GROUP]
-            res = _Group([runs[i] for i in idx], [prepared[i] for i in idx], duration_s).run()
+            res = _Group([runs[i] for i in idx], [prepared[i] for i in idx], duration_s,
+                         schedules).run()
             for i, r in zip(idx, res):
                 out[i] = r
     return out  # type: ignore[return-value]
@@ -329,12 +332,15 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 class _Group:
     """Runs of one structure, vectorised (see module docstring)."""
 
-    def __init__(self, runs: list[BatchRun], prep: list[_Prepared], duration_s: float) -> None:
+    def __init__(self, runs: list[BatchRun], prep: list[_Prepared], duration_s: float,
+                 schedules: Optional[dict] = None) -> None:
         self.n = n = len(runs)
         self.ar = np.arange(n)
         c0 = prep[0].config.values
         self.law = c0['controller.law']
-        self.use_f = bool(c0['controller.use_f'])
+        # use of F: per run (the law subtracts F or 0.0), one branch when the group agrees
+        use_f = np.array([bool(p.config.values['controller.use_f']) for p in prep])
+        self.use_f = bool(use_f.all()) if use_f.all() or not use_f.any() else use_f[:, None]
         self.alpha_mode = c0['alpha.mode']
         self.heading_fused = c0['heading.mode'] == 'fused'
         self.heading_adaptive = c0['heading.mode'] == 'adaptive'
@@ -414,10 +420,15 @@ class _Group:
                                    for p in prep])
         self.any_causal = bool(_any(self.causal))
         self.on_arrival = np.array([p.on_arrival for p in prep])
-        # schedules
-        scheds = [build_schedule(r.seed, r.loop, 1.0 / p.config.values['rate_hz'],
-                                 1.0 / p.sim['rate_hz'], duration_s, p.noise is not None)
-                  for r, p in zip(runs, prep)]
+        # schedules (built once per seed, loop model and rates: read only here)
+        cache = {} if schedules is None else schedules
+        scheds = []
+        for r, p in zip(runs, prep):
+            args = (r.seed, r.loop, 1.0 / p.config.values['rate_hz'], 1.0 / p.sim['rate_hz'],
+                    duration_s, p.noise is not None)
+            if args not in cache:
+                cache[args] = build_schedule(*args)
+            scheds.append(cache[args])
         self.scheds = scheds
         self.n_ticks = np.array([len(s.tick_t) for s in scheds])
         self.k_max = int(self.n_ticks.max())
@@ -1272,7 +1283,10 @@ class _Group:
             else:
                 k1, k2 = self.k1c, self.k2c
             e = rddp - k2 * (dp - rdp) - k1 * d
-            w = e - f if self.use_f else e - 0.0
+            if isinstance(self.use_f, bool):
+                w = e - f if self.use_f else e - 0.0
+            else:  # runs with and without F in one group
+                w = e - np.where(self.use_f, f, 0.0)
             ex, ey = w[:, 0], w[:, 1]
             xi = a_inv[:, 0, 0] * ex + a_inv[:, 0, 1] * ey  # as the streaming step writes it
             omega = a_inv[:, 1, 0] * ex + a_inv[:, 1, 1] * ey
