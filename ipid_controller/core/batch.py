@@ -281,12 +281,12 @@ class _Pieces(list):
 
 def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``math.atan2`` per element (numpy's arctan2 differs from it in the last bit)."""
-    return np.array(list(map(math.atan2, y.tolist(), x.tolist())))
+    return np.fromiter(map(math.atan2, y.tolist(), x.tolist()), float, len(y))
 
 
 def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``math.hypot`` per element (numpy's hypot differs from it in the last bit)."""
-    return np.array(list(map(math.hypot, x.tolist(), y.tolist())))
+    return np.fromiter(map(math.hypot, x.tolist(), y.tolist()), float, len(x))
 
 
 def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
@@ -1550,12 +1550,12 @@ _PI, _PJ = np.array([i for i, _ in _PKEYS]), np.array([j for _, j in _PKEYS])
 
 def _sq(x: np.ndarray) -> np.ndarray:
     """``x ** 2`` per element as Python computes it for a float (``pow``)."""
-    return np.array([a ** 2 for a in x.tolist()])
+    return np.fromiter([a ** 2 for a in x.tolist()], float, len(x))
 
 
 def _exp(x: np.ndarray) -> np.ndarray:
     """``math.exp`` per element (numpy's exp may differ from it in the last bit)."""
-    return np.array(list(map(math.exp, x.tolist())))
+    return np.fromiter(map(math.exp, x.tolist()), float, len(x))
 
 
 class _AdaptiveHeadings:
