@@ -310,18 +310,25 @@ def _median(x: np.ndarray) -> np.ndarray:
     return (part[..., half - 1] + part[..., half]) / 2.0
 
 
-def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int) -> np.ndarray:
+def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
+             views: Optional[dict] = None) -> np.ndarray:
     """
     ``buf[rows[i], start[i]:start[i] + n]`` stacked, C-contiguous: (len(rows), n, channels).
 
     ``buf`` (runs, length, channels) holds a ring twice over; ``rows`` are ascending run
     indices. The same values, in the same layout, as a gather with index arrays, without
-    building those; one slice when every run's window starts at the same place.
+    building those; one slice when every run's window starts at the same place. ``views``:
+    a cache of the sliding-window views of ``buf`` (a buffer the caller keeps and writes only
+    in place: the view stays valid), keyed by ``n``.
     """
     s0 = int(start[0])
     if len(rows) == len(buf) and _all(start == s0):  # every run, in order
         return np.ascontiguousarray(buf[:, s0:s0 + n])
-    win = np.lib.stride_tricks.sliding_window_view(buf, n, axis=1)  # (runs, L - n + 1, ch, n)
+    win = None if views is None else views.get(n)
+    if win is None:
+        win = np.lib.stride_tricks.sliding_window_view(buf, n, axis=1)  # (runs, L-n+1, ch, n)
+        if views is not None:
+            views[n] = win
     return np.ascontiguousarray(win[rows, start].transpose(0, 2, 1))
 
 
@@ -520,6 +527,8 @@ class _Group:
         # noise-variance estimator: every fused sample since its last reset
         self.ne_n = np.zeros(n, dtype=np.int64)
         self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
+        # sliding-window views of the buffers above and below (written in place only)
+        self._views: dict[str, dict] = {'ne': {}, 'w': {}, 'fy': {}, 'fu': {}}
         # input histories (position 0: b = 0 since -inf; entry i at position i + 1)
         cap = self.k_max + 3
         self.H_t = np.full((n, cap), np.inf)
@@ -1030,7 +1039,7 @@ class _Group:
                 for w in np.unique(wn[need]).tolist():
                     sel = need & (wn == w)
                     rows = self.ar[sel]
-                    ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w)
+                    ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w, self._views['ne'])
                     d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
                     self.r[sel] = np.maximum(_median(d2 ** 2) / self.ne_chi2 / 6.0, 1e-10)
         self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
@@ -1114,7 +1123,7 @@ class _Group:
             pos = np.where(pos + 1 < n1, pos + 1, 0)
             self.w_pos[rows] = pos
             self.w_count[rows] += 1
-            view = _windows(self.w_buf, rows, pos, n1)
+            view = _windows(self.w_buf, rows, pos, n1, self._views['w'])
             self.zd[rows] = (self.alg_w_rev @ view)[:, 0]
             # AlgebraicFEstimator.update
             n2 = self.alg_n2
@@ -1129,8 +1138,9 @@ class _Group:
             fi = (fi + 1) % n2
             self.f_i[rows] = fi
             self.f_count[rows] += 1
-            self.zf[rows] = (self.alg_wy @ _windows(self.f_y, rows, fi, n2)
-                             - self.alg_wu @ _windows(self.f_u, rows, fi, n2))
+            self.zf[rows] = (self.alg_wy @ _windows(self.f_y, rows, fi, n2, self._views['fy'])
+                             - self.alg_wu @ _windows(self.f_u, rows, fi, n2,
+                                                      self._views['fu']))
         self.zp = np.where(moved[:, None], y, self.zp)
         self.rs_last = np.where(moved[:, None], y, self.rs_last)
         self.rs_last_t = np.where(moved, stamp, self.rs_last_t)
