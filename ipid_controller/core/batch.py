@@ -739,7 +739,9 @@ class _Group:
             std = self.std
             s = slice(None)
         else:
-            pos = np.stack([self.ux[s], self.uy[s]], axis=1)
+            pos = np.empty((len(rows), 2))
+            pos[:, 0] = self.ux[s]
+            pos[:, 1] = self.uy[s]
             std = self.std[s]
         if self.any_causal:
             self.sum_sq[s] += pos ** 2
