@@ -653,7 +653,7 @@ class _Group:
 
     def _step(self, adv: Optional[np.ndarray], v: np.ndarray, w: np.ndarray, dt: np.ndarray):
         """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all)."""
-        return _unicycle_step(self.ux, self.uy, self.uth, adv, v, w, dt)
+        return _unicycle_step(self.ux, self.uy, self.uth, adv, v, w, dt)[:3]
 
     def _advance_lagged(self, dt: np.ndarray, m: np.ndarray) -> None:
         """
@@ -676,11 +676,13 @@ class _Group:
         x, y, th = self.ux[rows], self.uy[rows], self.uth[rows]
         vw = np.array((self.uv[rows], self.uw[rows]))
         vw_t = np.array((self.uv_t[rows], self.uw_t[rows]))
+        cs = None  # cos and sin of th when the sub-step before computed them
         for i in range(n_max):
             live = None if uniform else i < n_sub
-            vw_mean = vw_t + (vw - vw_t) * mean_frac
-            x, y, th = _unicycle_step(x, y, th, live, vw_mean[0], vw_mean[1], h)
-            nxt = vw_t + (vw - vw_t) * a
+            d = vw - vw_t
+            vw_mean = vw_t + d * mean_frac
+            x, y, th, cs = _unicycle_step(x, y, th, live, vw_mean[0], vw_mean[1], h, cs)
+            nxt = vw_t + d * a
             vw = nxt if live is None else np.where(live, nxt, vw)
         for name, val in (('ux', x), ('uy', y), ('uth', th), ('uv', vw[0]), ('uw', vw[1])):
             arr = getattr(self, name).copy()  # never written in place (may be shared)
@@ -1517,16 +1519,24 @@ def _evaluate(ref: Reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
 
 
 def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[np.ndarray],
-                   v: np.ndarray, w: np.ndarray, dt: np.ndarray):
-    """``unicycle_step`` of the poses ``(x, y, th)`` over ``dt``, for the runs in ``adv``."""
+                   v: np.ndarray, w: np.ndarray, dt: np.ndarray, cs: Optional[tuple] = None):
+    """
+    ``unicycle_step`` of the poses ``(x, y, th)`` over ``dt``, for the runs in ``adv``.
+
+    Returns the new poses and, when every run took the arc, ``(cos, sin)`` of the new
+    heading (else None): ``cs`` of the next step from the same poses.
+    """
     small = np.abs(w) < 1e-9
-    ct, st = np.cos(th), np.sin(th)
+    ct, st = (np.cos(th), np.sin(th)) if cs is None else cs
     th1 = th + w * dt
     if not _any(small):  # the usual case: the arc of every run (no masks)
         r = v / w
-        xn = x + r * (np.sin(th1) - st)
-        yn = y - r * (np.cos(th1) - ct)
+        s1, c1 = np.sin(th1), np.cos(th1)
+        xn = x + r * (s1 - st)
+        yn = y - r * (c1 - ct)
         thn = th1
+        if adv is None:
+            return xn, yn, thn, (c1, s1)
     else:
         r = v / np.where(small, 1.0, w)
         vdt = v * dt
@@ -1534,8 +1544,8 @@ def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[n
         yn = np.where(small, y + vdt * st, y - r * (np.cos(th1) - ct))
         thn = np.where(small, th, th1)
     if adv is None:
-        return xn, yn, thn
-    return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th)
+        return xn, yn, thn, None
+    return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th), None
 
 
 def _mat(a00: np.ndarray, a01: np.ndarray, a10: np.ndarray, a11: np.ndarray) -> np.ndarray:
