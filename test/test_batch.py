@@ -384,3 +384,36 @@ def test_windows_are_the_gathered_windows():
         want = buf[rows[:, None], start[:, None] + np.arange(7)]
         got = batch._windows(buf, rows, start, 7)
         assert got.flags.c_contiguous and np.array_equal(got, want)
+
+
+def test_lag_and_use_of_f_are_values_one_group_equals_the_streaming_loop(monkeypatch):
+    """
+    Runs with and without an actuator lag and with and without F share one group.
+
+    The lagged run's sub-steps gather only that run; the feedback-linearisation preset differs
+    from the default only by ``controller.use_f``. A 100 ms latency makes more input pieces than
+    one window of ``_pieces`` holds. Each run equals the streaming loop within 1e-9.
+    """
+    groups, longest = [], []
+    init, pieces = batch._Group.__init__, batch._Group._pieces
+
+    def spy_init(self, runs, *args, **kwargs):
+        groups.append(len(runs))
+        init(self, runs, *args, **kwargs)
+
+    def spy_pieces(self, *args, **kwargs):
+        out = pieces(self, *args, **kwargs)
+        longest.append(len(out[0]))
+        return out
+
+    monkeypatch.setattr(batch._Group, '__init__', spy_init)
+    monkeypatch.setattr(batch._Group, '_pieces', spy_pieces)
+    ctrl = dict(TRACK.controller)
+    runs = [BatchRun(ctrl, dict(TRACK.sim), 1),
+            BatchRun(ctrl, {**TRACK.sim, 'fault.lag_s': 0.05}, 2),
+            BatchRun(ctrl, dict(TRACK.sim), 3, preset='feedback_linearization'),
+            BatchRun({**ctrl, 'delay.command_s': 0.1}, dict(TRACK.sim), 4,
+                     LoopModel(cmd_latency_s=0.1))]
+    check_runs(runs, duration_s=6.0)
+    assert groups == [4]
+    assert max(longest) > batch._WIN_N  # a propagation over more than one window of pieces
