@@ -4,13 +4,14 @@ Live-loop bench: ``ipid_run`` over DDS beside N CPU hogs; rate, timing, CPU, liv
 Usage::
 
     python bench/bench_live.py [SCENARIO] [--hogs 0 2] [--runs 3] [--duration 20]
-        [--offline-seeds 5] [--repo DIR]
+        [--offline-seeds 5] [--repo DIR] [--domains LO HI]
 
 For each hog count N, N CPU-bound processes (``while True: pass``) run beside ``ipid_run``
 (recording, as ``make run`` does) for ``--runs`` runs with seeds ``SEED + i``, each in its own
-random ROS_DOMAIN_ID (140-229). The CPU share of every process of the run (CPU-seconds per
-wall-second, utime + stime from ``/proc/<pid>/stat``) is measured from the first progress
-line (t = 1 s) to the last but one, i.e. over the live phase. ``--repo DIR`` runs another
+random ROS_DOMAIN_ID (140-229; ``--domains LO HI`` another range). The CPU share of every
+process of the run (CPU-seconds per wall-second, utime + stime from ``/proc/<pid>/stat``) is
+measured from the first progress line (t = 1 s) to the last but one, i.e. over the live
+phase. ``--repo DIR`` runs another
 checkout's ``ipid_run`` (to compare before and after). The table goes to stdout and to
 ``bench/results/live.md`` (``--results`` another file), each run's output (metrics.json, logs,
 bag) under ``runs/bench_live/``.
@@ -98,9 +99,9 @@ def _family(pid: int) -> dict[str, int]:
 
 
 def run_once(scenario: Path, duration: float, seed: int, offline_seeds: int, out: Path,
-             repo: Path) -> dict:
+             repo: Path, domains: tuple[int, int] = (140, 229)) -> dict:
     """One ``ipid_run``; return its metrics.json plus ``cpu`` (share per process)."""
-    domain = random.SystemRandom().randint(140, 229)
+    domain = random.SystemRandom().randint(*domains)
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
                PYTHONPATH=os.pathsep.join([str(repo)] + [
                    p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]))
@@ -180,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--offline-seeds', type=int, default=5)
     p.add_argument('--repo', default=str(REPO), help='checkout whose ipid_run to run')
     p.add_argument('--results', default=str(RESULTS / 'live.md'), help='table file')
+    p.add_argument('--domains', type=int, nargs=2, default=[140, 229], metavar=('LO', 'HI'),
+                   help='range of the random ROS_DOMAIN_ID of each run (default 140 229)')
     args = p.parse_args(argv)
     scenario = Path(args.scenario).resolve()
     repo = Path(args.repo).resolve()
@@ -191,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
             for i in range(args.runs):
                 out = runs_dir / f'hogs{n_hogs}_run{i + 1}'
                 row = run_once(scenario, args.duration, args.seed + i, args.offline_seeds,
-                               out, repo)
+                               out, repo, tuple(args.domains))
                 row['hogs'], row['run'] = n_hogs, i + 1
                 rows.append(row)
                 cpu = row['cpu'].get('total', float('nan'))

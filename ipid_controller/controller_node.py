@@ -94,15 +94,15 @@ import threading
 import time
 from typing import Any, Optional, Sequence
 
-from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PointStamped, Pose2D, Vector3Stamped
+from ipid_controller import cdr
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.modes import Status
 from ipid_controller.core.params import (CONTROLLER_INTERFACE_PARAMS, CONTROLLER_OWN_PARAMS,
                                          CONTROLLER_PARAMS, ParamSpec, REFERENCE_PARAMS)
-from ipid_controller.core.timebase import core_time, NS, stamp_ns
+from ipid_controller.core.timebase import core_time, core_time_ns, NS, stamp_ns
 from ipid_controller.node_interfaces import ControllerInterfaces
 from ipid_controller.node_main import EXIT_HELP, run_node
 from ipid_controller.ros_params import (check_declared, check_no_unknown, current_values,
@@ -116,7 +116,6 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from rclpy.time import Time
 from std_msgs.msg import Int32
 
 NODE_NAME = 'ipid_controller'
@@ -158,7 +157,7 @@ class IpidControllerNode(Node):
         self.controller = Controller(self.config)
 
         self._lock = threading.Lock()
-        self._latest: Optional[tuple[int, Any, float, float, float]] = None
+        self._latest: Optional[tuple[int, float, float, float]] = None
         self._fresh = False
         self._pending: Optional[ControllerConfig] = None
         self.time_origin: Optional[int] = None
@@ -178,23 +177,24 @@ class IpidControllerNode(Node):
         self.pub_est = self.create_publisher(Odometry, ESTIMATE, 10)
         self.pub_f = self.create_publisher(Vector3Stamped, F_HAT, 10)
         self.pub_alpha = self.create_publisher(Int32, ALPHA_INDEX, 10)
-        # one instance of each message, filled in every step (publish copies it)
-        self._m_u, self._m_meas = Vector3Stamped(), PointStamped()
-        self._m_ref, self._m_est, self._m_f = PointStamped(), Odometry(), Vector3Stamped()
-        self._m_alpha = Int32()
-        # the apply-time stamp, one instance refilled each step (publish serialises it at once)
-        self._m_apply_stamp = TimeMsg()
+        # published serialized (ipid_controller.cdr): one buffer per topic, the constant
+        # fields (frame ids, the estimate's zero covariances) written once, the others packed
+        # into it every step; half the CPU of filling and publishing message objects
+        self._cdr_u, self._cdr_f = cdr.Vector3Stamped(), cdr.Vector3Stamped()
+        self._cdr_meas = cdr.PointStamped(WORLD_FRAME)
+        self._cdr_ref = cdr.PointStamped(WORLD_FRAME)
+        self._cdr_est = cdr.Odometry(WORLD_FRAME, BODY_FRAME)
+        self._cdr_alpha = cdr.Int32()
         self._delay_ns = command_delay_ns(self.config['delay.command_s'])
-        self._m_meas.header.frame_id = WORLD_FRAME
-        self._m_ref.header.frame_id = WORLD_FRAME
-        self._m_est.header.frame_id = WORLD_FRAME
-        self._m_est.child_frame_id = BODY_FRAME
         self.meas_topic = ODOM if self.measurement_type == 'odom' else POSE
         if self.measurement_type == 'odom':
             self.create_subscription(Odometry, ODOM, self._on_odom, qos_profile_sensor_data)
         else:
             self.create_subscription(Pose2D, POSE, self._on_pose, qos_profile_sensor_data)
         self.live = not self._ros_time_active()
+        # whether the clock runs on /clock, read once here and again when use_sim_time is set
+        # (reading it costs about 25 us a measurement in the node)
+        self._sim_time = not self.live
         self.timer: Any = None
         self.ticker: Optional[Ticker] = None
         # issue 12: cmd_vel (Twist or TwistStamped), path, goal_pose, ~/stop, ~/start,
@@ -219,14 +219,17 @@ class IpidControllerNode(Node):
 
     # ------------------------------------------------------------------ measurements
     def _on_pose(self, msg: Pose2D, info: Any = None) -> None:
-        now = self.get_clock().now()
-        stamp = now
-        if self.pose_stamp == 'source' and info is not None and not self._ros_time_active():
+        if self._sim_time:
+            self._offer(self.get_clock().now().nanoseconds, msg.x, msg.y, msg.theta)
+            return
+        # the node clock is the system clock (CLOCK_REALTIME), as time.time_ns reads it
+        stamp = now = time.time_ns()
+        if self.pose_stamp == 'source' and info is not None:
             src = info.get('source_timestamp') if isinstance(info, dict) else None
             # the publisher's write time, on the same (system) clock: the sample time
-            if src and now.nanoseconds - 1_000_000_000 < src <= now.nanoseconds:
-                stamp = Time(nanoseconds=src, clock_type=now.clock_type)
-        self._offer(stamp.to_msg(), msg.x, msg.y, msg.theta)
+            if src and now - 1_000_000_000 < src <= now:
+                stamp = src
+        self._offer(stamp, msg.x, msg.y, msg.theta)
 
     def _ros_time_active(self) -> bool:
         clock = self.get_clock()
@@ -238,10 +241,9 @@ class IpidControllerNode(Node):
         yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
         if msg.header.frame_id:  # issue 12: paths and goals must be in this frame
             self.interfaces.measurement_frame = msg.header.frame_id
-        self._offer(msg.header.stamp, p.x, p.y, yaw)
+        self._offer(stamp_ns(msg.header.stamp), p.x, p.y, yaw)
 
-    def _offer(self, stamp: Any, x: float, y: float, theta: float = math.nan) -> None:
-        ns = stamp_ns(stamp)
+    def _offer(self, ns: int, x: float, y: float, theta: float = math.nan) -> None:
         with self._lock:
             prev = self._latest[0] if self._latest is not None else None
             if not (math.isfinite(x) and math.isfinite(y)):
@@ -250,7 +252,7 @@ class IpidControllerNode(Node):
                 reason = (f'out-of-order measurement (stamp {ns * 1e-9:.6f} <= '
                           f'{prev * 1e-9:.6f})')
             else:
-                self._latest = (ns, stamp, x, y, float(theta))
+                self._latest = (ns, x, y, float(theta))
                 self._fresh = True
                 return
             self.n_dropped += 1
@@ -288,27 +290,29 @@ class IpidControllerNode(Node):
             self.timer = self.create_timer(1.0 / rate_hz, self._tick)
 
     def _on_deadline(self, _deadline_ns: int, now_ns: int) -> None:
-        sec, nsec = divmod(now_ns, NS)
-        self._step(TimeMsg(sec=sec, nanosec=nsec), now_ns)
+        self._step(now_ns)
 
     def _tick(self) -> None:
-        now = self.get_clock().now()
-        if now.nanoseconds == 0:
+        now_ns = self.get_clock().now().nanoseconds
+        if now_ns == 0:
             return  # use_sim_time and no /clock yet
-        self._step(now.to_msg(), now.nanoseconds)
+        self._step(now_ns)
 
-    def _step(self, now: Any, now_ns: int) -> None:
-        if self.time_origin is None or (now.sec - self.time_origin) < self._t_prev_sec:
+    def _step(self, now_ns: int) -> None:
+        """One step at the node-clock time ``now_ns`` (ns): measurement in, messages out."""
+        sec = now_ns // NS
+        if self.time_origin is None or (sec - self.time_origin) < self._t_prev_sec:
             if self.time_origin is not None:
                 self.get_logger().warn('time jumped back: restarting the controller')
                 self.controller = Controller(self.config)
                 with self._lock:
                     self._latest, self._fresh = None, False
-            self.time_origin = int(now.sec)
+            self.time_origin = sec
             self._t_prev_sec = 0
             self.get_logger().info(f'time origin {self.time_origin} s')
-        t_now = self.core_time(now)
-        self._t_prev_sec = now.sec - self.time_origin
+        origin = self.time_origin
+        t_now = core_time_ns(now_ns, origin)
+        self._t_prev_sec = sec - origin
         with self._lock:
             pending, self._pending = self._pending, None
             taken = self._latest if self._fresh else None
@@ -318,12 +322,12 @@ class IpidControllerNode(Node):
         self.interfaces.apply_pending(self.controller, self.core_time)  # issue 12
         m = None
         if taken is not None:
-            _ns, stamp, x, y, theta = taken
-            m = Measurement(self.core_time(stamp), x, y, theta)
+            m = Measurement(core_time_ns(taken[0], origin), taken[1], taken[2], taken[3])
         out = self.controller.step(t_now, m)
         self.n_steps += 1
-        self.interfaces.record_step(now, t_now, out, None if m is None else m.stamp)  # issue 12
-        self._publish(now, now_ns, t_now, out, taken, m)
+        self.interfaces.record_step(now_ns, t_now, out,
+                                    None if m is None else m.stamp)  # issue 12
+        self._publish(now_ns, t_now, out, None if taken is None else taken[0], m)
         if out.status != self._status:
             log = self.get_logger()
             if out.status == Status.TIMEOUT:
@@ -390,19 +394,14 @@ class IpidControllerNode(Node):
         self.get_logger().info('parameters applied'
                                + ('' if kept else ' (estimators restarted)'))
 
-    def _publish(self, now: Any, now_ns: int, t_now: float, out: StepOutput,
-                 taken: Optional[tuple], m: Optional[Measurement]) -> None:
-        self.interfaces.cmd.publish(out.v, out.omega, now)  # issue 12: maybe stamped
-        u = self._m_u
-        u.header.stamp = now
-        vec = u.vector
-        vec.x, vec.y, vec.z = u_vector(out)
-        self.pub_u.publish(u)
-        if taken is not None and m is not None and self.step_topics:
-            pm = self._m_meas
-            pm.header.stamp = taken[1]
-            pm.point.x, pm.point.y, pm.point.z = measurement_point(m.x, m.y, t_now)
-            self.pub_meas.publish(pm)
+    def _publish(self, now_ns: int, t_now: float, out: StepOutput,
+                 measurement_ns: Optional[int], m: Optional[Measurement]) -> None:
+        """Publish one step's messages: step time ``now_ns``, the measurement's stamp."""
+        self.interfaces.cmd.publish(out.v, out.omega, now_ns)  # issue 12: maybe stamped
+        self.pub_u.publish(self._cdr_u.pack(now_ns, *u_vector(out)))
+        if m is not None and self.step_topics:
+            self.pub_meas.publish(self._cdr_meas.pack(measurement_ns,
+                                                      *measurement_point(m.x, m.y, t_now)))
         if out.status not in APPLY_STATUSES:  # issue 12: also while stopped
             return
         self._n_ok += 1
@@ -410,28 +409,15 @@ class IpidControllerNode(Node):
         if every <= 0 or (self._n_ok - 1) % every:
             return
         # apply_stamp_ns(now_ns, delay.command_s), the delay's ns computed once per config
-        stamp = self._m_apply_stamp
-        stamp.sec, stamp.nanosec = divmod(now_ns + self._delay_ns, NS)
-        ref = self._m_ref
-        ref.header.stamp = stamp
-        ref.point.x, ref.point.y = reference_point(out)
-        self.pub_ref.publish(ref)
-        est = self._m_est
-        est.header.stamp = stamp
-        pose = est.pose.pose
-        (pose.position.x, pose.position.y, pose.orientation.z, pose.orientation.w,
-         est.twist.twist.linear.x, est.twist.twist.angular.z) = estimate_values(out)
-        self.pub_est.publish(est)
-        f = self._m_f
-        f.header.stamp = stamp
-        f.vector.x, f.vector.y = f_hat_vector(out)
-        self.pub_f.publish(f)
-        self._m_alpha.data = int(out.alpha_index)
-        self.pub_alpha.publish(self._m_alpha)
+        apply_ns = now_ns + self._delay_ns
+        self.pub_ref.publish(self._cdr_ref.pack(apply_ns, *reference_point(out)))
+        self.pub_est.publish(self._cdr_est.pack(apply_ns, *estimate_values(out)))
+        self.pub_f.publish(self._cdr_f.pack(apply_ns, *f_hat_vector(out)))
+        self.pub_alpha.publish(self._cdr_alpha.pack(int(out.alpha_index)))
 
     def publish_zero(self) -> None:
         """Publish a zero command (used at shutdown)."""
-        self.interfaces.cmd.publish(0.0, 0.0, self.get_clock().now().to_msg())  # issue 12
+        self.interfaces.cmd.publish(0.0, 0.0, self.get_clock().now().nanoseconds)  # issue 12
 
     # ------------------------------------------------------------------ parameters
     def _merged(self, params: Sequence[Any]) -> dict[str, Any]:
@@ -449,6 +435,8 @@ class IpidControllerNode(Node):
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, params: Sequence[Any]) -> None:
+        if any(p.name == 'use_sim_time' for p in params):
+            self._sim_time = self._ros_time_active()  # the TimeSource has switched it
         if not any(p.name in CORE_NAMES for p in params):
             return
         config = ControllerConfig.from_params(self._merged([]))

@@ -36,6 +36,7 @@ from typing import Any, Callable, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from ipid_controller import cdr
 from ipid_controller.core.controller import Controller, StepOutput
 from ipid_controller.core.diagnostics import LoopReport, LoopStats
 from ipid_controller.core.params import CONTROLLER_INTERFACE_PARAMS
@@ -77,19 +78,18 @@ class CmdVelPublisher:
         self.frame_id = frame_id
         self.publisher = node.create_publisher(TwistStamped if self.stamped else Twist, topic,
                                                qos)
-        self._msg = TwistStamped() if self.stamped else Twist()
-        if self.stamped:
-            self._msg.header.frame_id = frame_id
+        # published serialized (ipid_controller.cdr), the frame id written once
+        self._stamped_cdr = cdr.TwistStamped(frame_id)
+        self._twist_cdr = cdr.Twist()
+        #: The last command published (v, omega).
+        self.last = (0.0, 0.0)
 
-    def publish(self, v: float, omega: float, stamp: Any = None) -> None:
-        """Publish ``linear.x = v``, ``angular.z = omega``; ``stamp`` for a stamped command."""
-        msg = self._msg  # one message, refilled (no allocation per step)
-        twist = msg.twist if self.stamped else msg
-        twist.linear.x = float(v)
-        twist.angular.z = float(omega)
-        if self.stamped and stamp is not None:
-            msg.header.stamp = stamp
-        self.publisher.publish(msg)
+    def publish(self, v: float, omega: float, stamp_ns: int = 0) -> None:
+        """Publish ``linear.x = v``, ``angular.z = omega``; ``stamp_ns`` stamps a TwistStamped."""
+        v, omega = float(v), float(omega)
+        self.last = (v, omega)
+        self.publisher.publish(self._stamped_cdr.pack(stamp_ns, v, omega) if self.stamped
+                               else self._twist_cdr.pack(v, omega))
 
 
 def create_cmd_vel_subscription(node: Node, stamped: bool, callback: Callable[[Twist], None],
@@ -226,6 +226,8 @@ class ControllerInterfaces:
     # ------------------------------------------------------------------ the node's step
     def apply_pending(self, controller: Controller, core_time: Callable[[Any], float]) -> None:
         """Apply the queued requests to ``controller`` (call between two steps)."""
+        if not self._requests:  # the usual case, without the lock (a list's truth is atomic)
+            return
         with self._lock:
             requests, self._requests = self._requests, []
         for req in requests:
@@ -236,11 +238,11 @@ class ControllerInterfaces:
             else:
                 controller.start()
 
-    def record_step(self, now: Any, t_now: float, out: StepOutput,
+    def record_step(self, now_ns: int, t_now: float, out: StepOutput,
                     measurement_stamp: Optional[float]) -> None:
-        """Count one step: ``now`` the step's stamp, the measurement's core-time stamp."""
+        """Count one step: its stamp (ns), core time and output, the measurement's core time."""
         age = None if measurement_stamp is None else t_now - measurement_stamp
-        self.stats.step(_stamp_ns(now) * 1e-9, out.status, age)
+        self.stats.step(now_ns * 1e-9, out.status, age)
 
     def publish_diagnostics(self) -> None:
         """Publish the loop's status on /diagnostics (the diagnostics timer calls it)."""

@@ -21,6 +21,7 @@ from ipid_controller.ticker import RT_PRIORITY, try_realtime
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 #: Exit status for a bad argument or parameter at start-up.
 EXIT_BAD_INPUT = 2
@@ -45,6 +46,21 @@ def make_executor(live: bool) -> Any:
         else:
             return EventsExecutor()
     return SingleThreadedExecutor()
+
+
+def spinner(executor: Any) -> Callable[[float], None]:
+    """
+    Return ``spin(timeout_s)``: serve the executor's events for up to ``timeout_s``, then return.
+
+    The EventsExecutor serves every event of ``timeout_s`` in C++ (``spin_until_future_complete``
+    of a future that never completes), so Python runs no loop per message (the controller's
+    100 Hz measurement, the simulator's commands); the SingleThreadedExecutor returns after
+    each callback (``spin_once``), as ``ipid_bag play --lockstep`` was checked with.
+    """
+    if isinstance(executor, SingleThreadedExecutor):
+        return lambda timeout_s: executor.spin_once(timeout_sec=timeout_s)
+    never = Future()
+    return lambda timeout_s: executor.spin_until_future_complete(never, timeout_sec=timeout_s)
 
 
 def run_node(name: str, help_text: Callable[[], str], make_node: Callable[[], Any],
@@ -91,8 +107,9 @@ def run_node(name: str, help_text: Callable[[], str], make_node: Callable[[], An
         node = make_node()
         executor = make_executor(node.live)
         executor.add_node(node)
+        spin = spinner(executor)
         while rclpy.ok() and not stop.requested:
-            executor.spin_once(timeout_sec=0.1)
+            spin(0.1)
             node.housekeeping()
     except PARAMETER_ERRORS as exc:
         print(f'{name}: error: {one_line_error(exc)}', file=sys.stderr)

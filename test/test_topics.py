@@ -111,28 +111,25 @@ def test_the_node_publishes_the_layout_the_rerun_writes(monkeypatch):
         sent: dict[str, object] = {}
 
         def recorder(name):
-            return SimpleNamespace(publish=lambda m: sent.__setitem__(name, _as_dict(m)))
+            # the node publishes serialized messages (ipid_controller.cdr): read them with
+            # the bag tools' own CDR reader (rosbags), as a recorder would
+            return SimpleNamespace(publish=lambda m: sent.__setitem__(
+                name, _as_dict(deserialize(m, topics.TYPES[name]))))
 
         for attr, name in (('pub_u', topics.U), ('pub_meas', topics.MEASUREMENT),
                            ('pub_ref', topics.REFERENCE), ('pub_est', topics.ESTIMATE),
                            ('pub_f', topics.F_HAT), ('pub_alpha', topics.ALPHA_INDEX)):
             monkeypatch.setattr(node, attr, recorder(name))
-        monkeypatch.setattr(node.interfaces.cmd, 'publish',
-                            lambda v, w, stamp: sent.__setitem__(topics.CMD_VEL, (v, w)))
-        from builtin_interfaces.msg import Time
+        monkeypatch.setattr(node.interfaces.cmd, 'publisher', recorder(topics.CMD_VEL))
         step_ns = 1_700_000_000 * 10**9 + 10_000_000
-        now = Time(sec=1_700_000_000, nanosec=10_000_000)
-        meas_stamp = Time(sec=1_700_000_000, nanosec=5_000_000)
+        meas_ns = 1_700_000_000 * 10**9 + 5_000_000
         out = _step()
         m = Measurement(0.005, 1.25, -0.5)
-        node._publish(now, step_ns, 0.01, out, (0, meas_stamp, 1.25, -0.5, math.nan), m)
+        node._publish(step_ns, 0.01, out, meas_ns, m)
         expected = {name: _as_dict(deserialize(serialize(fields, typename), typename))
                     for name, typename, fields in topics.step_messages(step_ns, out,
                                                                        15_000_000)}
-        assert sent[topics.CMD_VEL] == topics.decode_cmd_vel(
-            SimpleNamespace(linear=SimpleNamespace(x=expected['/cmd_vel']['linear']['x']),
-                            angular=SimpleNamespace(z=expected['/cmd_vel']['angular']['z'])))
-        for name in (topics.U, topics.REFERENCE, topics.ESTIMATE, topics.F_HAT,
+        for name in (topics.CMD_VEL, topics.U, topics.REFERENCE, topics.ESTIMATE, topics.F_HAT,
                      topics.ALPHA_INDEX):
             assert sent[name] == expected[topics.absolute(name)], name
         meas = sent[topics.MEASUREMENT]
