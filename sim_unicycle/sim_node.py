@@ -49,7 +49,7 @@ import time
 from typing import Any, Optional, Sequence
 
 from geometry_msgs.msg import Pose2D, Twist
-from ipid_controller import topics
+from ipid_controller import cdr, topics
 from ipid_controller.core.closed_loop import sim_from_params
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.params import SIM_PARAMS
@@ -63,7 +63,6 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
 
@@ -76,8 +75,8 @@ def _yaw_quaternion(theta: float) -> tuple[float, float]:
     return math.sin(0.5 * theta), math.cos(0.5 * theta)
 
 
-def _stamp(t_s: float) -> Any:
-    return Time(nanoseconds=int(round(t_s * 1e9))).to_msg()
+def _stamp_ns(t_s: float) -> int:
+    return int(round(t_s * 1e9))
 
 
 class SimUnicycle(Node):
@@ -117,12 +116,13 @@ class SimUnicycle(Node):
         self.pub_pose = self.create_publisher(Pose2D, topics.POSE, 10)
         self.pub_odom = self.create_publisher(Odometry, topics.ODOM, 10)
         self.pub_truth = self.create_publisher(Odometry, topics.GROUND_TRUTH, 10)
-        # one instance of each message, filled in every tick (publish copies it)
-        self._m_pose = Pose2D()
-        self._m_odom, self._m_truth = self._odometry_template(), self._odometry_template()
-        self._m_truth.pose.covariance = [0.0] * 36
+        # published serialized (ipid_controller.cdr): one buffer per topic, the constant
+        # fields (frame ids, the truth's zero covariance) written once
+        self._cdr_pose = cdr.Pose2D()
+        self._cdr_odom = cdr.Odometry(topics.WORLD_FRAME, topics.BODY_FRAME)
+        self._cdr_truth = cdr.Odometry(topics.WORLD_FRAME, topics.BODY_FRAME)
         self._cov_std: Optional[tuple[float, float, float]] = None
-        self._m_clock = ClockMsg()
+        self._cdr_clock = cdr.Clock()
         # best effort: a lost command is superseded 10 ms later, whereas a reliable reader
         # holds every later command until the lost one is resent (~0.2 s measured)
         # issue 12: Twist or, with cmd_vel.stamped, TwistStamped
@@ -222,8 +222,7 @@ class SimUnicycle(Node):
         with self._lock:
             if self.own_clock:
                 self.sim_t += 1.0 / self.rate_hz
-                self._m_clock.clock = _stamp(self.sim_t)
-                self.pub_clock.publish(self._m_clock)
+                self.pub_clock.publish(self._cdr_clock.pack(_stamp_ns(self.sim_t)))
             t = self.now_s()
             stale = (self.cmd_timeout_s > 0.0 and self.last_cmd_t is not None
                      and t - self.last_cmd_t > self.cmd_timeout_s
@@ -242,41 +241,21 @@ class SimUnicycle(Node):
 
     def _publish(self, t: float, state: np.ndarray, z: np.ndarray, v: float,
                  omega: float) -> None:
-        pose = self._m_pose
-        pose.x, pose.y, pose.theta = float(z[0]), float(z[1]), float(z[2])
-        self.pub_pose.publish(pose)
-        stamp = _stamp(t)
+        zx, zy, zt = float(z[0]), float(z[1]), float(z[2])
+        self.pub_pose.publish(self._cdr_pose.pack(zx, zy, zt))
+        ns = _stamp_ns(t)
         std = self._noise_std()
         theta_std = self.noise.theta_std if self.noise is not None else 0.0
         key = (float(std[0]), float(std[1]), float(theta_std))
         if key != self._cov_std:  # the std changes only with a measured signal power
             cov = [0.0] * 36
             cov[0], cov[7], cov[35] = key[0] ** 2, key[1] ** 2, key[2] ** 2
-            self._m_odom.pose.covariance = cov
+            self._cdr_odom.set_pose_covariance(cov)
             self._cov_std = key
-        self.pub_odom.publish(self._fill(self._m_odom, stamp, z, v, omega))
-        self.pub_truth.publish(self._fill(self._m_truth, stamp, state, v, omega))
-
-    @staticmethod
-    def _odometry_template() -> Odometry:
-        msg = Odometry()
-        msg.header.frame_id = 'odom'
-        msg.child_frame_id = 'base_link'
-        return msg
-
-    @staticmethod
-    def _fill(msg: Odometry, stamp: Any, pose: np.ndarray, v: float, omega: float
-              ) -> Odometry:
-        msg.header.stamp = stamp
-        p = msg.pose.pose
-        p.position.x = float(pose[0])
-        p.position.y = float(pose[1])
-        qz, qw = _yaw_quaternion(float(pose[2]))
-        p.orientation.z = qz
-        p.orientation.w = qw
-        msg.twist.twist.linear.x = v
-        msg.twist.twist.angular.z = omega
-        return msg
+        self.pub_odom.publish(self._cdr_odom.pack(ns, zx, zy, *_yaw_quaternion(zt), v, omega))
+        sx, sy, st = float(state[0]), float(state[1]), float(state[2])
+        self.pub_truth.publish(self._cdr_truth.pack(ns, sx, sy, *_yaw_quaternion(st), v,
+                                                    omega))
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
