@@ -65,11 +65,6 @@ class _Layout:
         return at
 
 
-def _stamp(ns: int) -> tuple[int, int]:
-    sec, nsec = divmod(int(ns), NS)
-    return sec, nsec
-
-
 class Twist:
     """geometry_msgs/Twist: ``pack(v, omega)`` -> ``linear.x = v``, ``angular.z = omega``."""
 
@@ -100,7 +95,7 @@ class TwistStamped:
     def pack(self, stamp_ns: int, v: float, omega: float) -> bytes:
         """Return the serialized message."""
         buf = self._buf
-        _STAMP.pack_into(buf, self._stamp, *_stamp(stamp_ns))
+        _STAMP.pack_into(buf, self._stamp, *divmod(stamp_ns, NS))
         _D1.pack_into(buf, self._lin, v)
         _D1.pack_into(buf, self._ang, omega)
         return bytes(buf)
@@ -122,7 +117,7 @@ class Vector3Stamped:
     def pack(self, stamp_ns: int, x: float, y: float, z: float = 0.0) -> bytes:
         """Return the serialized message."""
         buf = self._buf
-        _STAMP.pack_into(buf, self._stamp, *_stamp(stamp_ns))
+        _STAMP.pack_into(buf, self._stamp, *divmod(stamp_ns, NS))
         _D3.pack_into(buf, self._xyz, x, y, z)
         return bytes(buf)
 
@@ -165,7 +160,7 @@ class Odometry:
              omega: float) -> bytes:
         """Return the serialized message."""
         buf = self._buf
-        _STAMP.pack_into(buf, self._stamp, *_stamp(stamp_ns))
+        _STAMP.pack_into(buf, self._stamp, *divmod(stamp_ns, NS))
         _D2.pack_into(buf, self._xy, x, y)
         _D2.pack_into(buf, self._q, qz, qw)
         _D1.pack_into(buf, self._v, v)
@@ -211,7 +206,7 @@ class Clock:
 
     def pack(self, stamp_ns: int) -> bytes:
         """Return the serialized message."""
-        _STAMP.pack_into(self._buf, self._stamp, *_stamp(stamp_ns))
+        _STAMP.pack_into(self._buf, self._stamp, *divmod(stamp_ns, NS))
         return bytes(self._buf)
 
 

@@ -53,6 +53,11 @@ step messages are defined once in ``ipid_controller.topics``, which ``ipid_bag``
   ``ipid/measurement`` every step (keep ``publish.step_topics`` true), and ``report`` and
   ``ipid_run`` need ``reference`` (its RMSE is over the published references).
 
+  The step's messages are published serialized (``ipid_controller.cdr``: one CDR buffer per
+  topic, its constant fields written once, the others packed into it each step), which a
+  subscriber cannot tell from the message objects and which costs about half their CPU
+  (``bench/bench_node_tick.py``).
+
 It warns (throttled) when another node publishes ``cmd_vel`` or the measurement topic has more
 than one publisher (a stray simulator or controller on the same domain), and says once that it
 is waiting for a first measurement.

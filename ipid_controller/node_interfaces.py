@@ -6,6 +6,7 @@ For the controller node, ``ControllerInterfaces(node)`` creates:
 - ``cmd_vel``: ``CmdVelPublisher``, geometry_msgs/Twist or, with ``cmd_vel.stamped: true``,
   geometry_msgs/TwistStamped (``header.stamp`` = the step time, ``header.frame_id`` =
   ``cmd_vel.frame_id``), as nav2_util's ``TwistPublisher`` does for ``enable_stamped_cmd_vel``;
+  published serialized (``ipid_controller.cdr``);
 - subscription ``path`` (nav_msgs/Path): with ``reference.type: path`` each valid path becomes
   the reference (``ipid_controller.core.path_reference``: timed if the pose stamps strictly
   increase, else at ``reference.path.speed_mps`` along its arc length), its time origin the

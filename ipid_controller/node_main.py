@@ -3,9 +3,10 @@ The ``main`` of both nodes: start-up, the spin loop, the exit codes, a quiet end
 
 ``run_node`` is what ``ipid_controller`` and ``sim_unicycle`` do between their command line and
 their exit: the SIGINT/SIGTERM handlers (``supervisor.STOP``) first, the process under
-SCHED_FIFO when permitted, the arguments and parameters checked, the node spun (waking at least
-every 0.1 s: under sim time with no ``/clock`` nothing else ends a wait, and the handlers only
-run between two waits), then the node's own last words (``on_exit``) and the shutdown. Exit
+SCHED_FIFO when permitted, the arguments and parameters checked, the node spun (``spinner``:
+returning to Python at least every 0.1 s, for the node's ``housekeeping`` and because under sim
+time with no ``/clock`` nothing else ends a wait and the handlers only run between two waits),
+then the node's own last words (``on_exit``) and the shutdown. Exit
 status: 0 after SIGINT/SIGTERM; 2 for a bad argument or parameter at start-up (one line naming
 it, no traceback), as every executable of the package for bad input.
 """

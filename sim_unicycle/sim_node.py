@@ -12,7 +12,8 @@ Topics (relative names, so namespaces and remapping work):
 - publishes at ``rate_hz``: ``pose`` (geometry_msgs/Pose2D, the noisy measurement), ``odom``
   (nav_msgs/Odometry, frame ``odom``, child ``base_link``, stamped with the sample time: the same
   noisy pose with its covariance from the noise std, twist = the applied command) and
-  ``ground_truth`` (nav_msgs/Odometry: the true state, twist = the applied v and omega).
+  ``ground_truth`` (nav_msgs/Odometry: the true state, twist = the applied v and omega),
+  published serialized (``ipid_controller.cdr``: constant fields written once).
 - ``publish_clock: true``: the simulator owns time. It publishes ``/clock`` and advances the
   simulated time by ``1 / rate_hz`` per wall tick of ``1 / (rate_hz * time_scale)`` s, so
   ``time_scale > 1`` runs faster than real time (start the controller with
