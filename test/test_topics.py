@@ -141,3 +141,36 @@ def test_the_node_publishes_the_layout_the_rerun_writes(monkeypatch):
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_pose_stamps_follow_use_sim_time():
+    """Source stamps live; the ROS clock once use_sim_time is set at run time."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    import time
+
+    from geometry_msgs.msg import Pose2D
+    from ipid_controller.controller_node import IpidControllerNode
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    node = None
+    try:
+        node = IpidControllerNode(context=context)
+        if node.ticker is not None:
+            node.ticker.stop()
+        src = time.time_ns() - 2_000_000
+        node._on_pose(Pose2D(x=1.0, y=2.0, theta=0.5), {'source_timestamp': src})
+        assert node._latest == (src, 1.0, 2.0, 0.5)
+        before = time.time_ns()
+        node._on_pose(Pose2D(x=1.5, y=2.0, theta=0.5), {'source_timestamp': before + 10**10})
+        assert before <= node._latest[0] <= time.time_ns()  # a future source: receipt time
+        assert node.set_parameters([Parameter('use_sim_time', value=True)])[0].successful
+        node._latest = None
+        node._on_pose(Pose2D(x=3.0, y=4.0, theta=0.0), {'source_timestamp': src + 1})
+        assert node._latest == (0, 3.0, 4.0, 0.0)  # the ROS clock, no /clock yet
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
