@@ -3,9 +3,10 @@ The ``main`` of both nodes: start-up, the spin loop, the exit codes, a quiet end
 
 ``run_node`` is what ``ipid_controller`` and ``sim_unicycle`` do between their command line and
 their exit: the SIGINT/SIGTERM handlers (``supervisor.STOP``) first, the process under
-SCHED_FIFO when permitted, the arguments and parameters checked, the node spun (waking at least
-every 0.1 s: under sim time with no ``/clock`` nothing else ends a wait, and the handlers only
-run between two waits), then the node's own last words (``on_exit``) and the shutdown. Exit
+SCHED_FIFO when permitted, the arguments and parameters checked, the node spun (``spinner``:
+returning to Python at least every 0.1 s, for the node's ``housekeeping`` and because under sim
+time with no ``/clock`` nothing else ends a wait and the handlers only run between two waits),
+then the node's own last words (``on_exit``) and the shutdown. Exit
 status: 0 after SIGINT/SIGTERM; 2 for a bad argument or parameter at start-up (one line naming
 it, no traceback), as every executable of the package for bad input.
 """
@@ -21,6 +22,7 @@ from ipid_controller.ticker import RT_PRIORITY, try_realtime
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 #: Exit status for a bad argument or parameter at start-up.
 EXIT_BAD_INPUT = 2
@@ -45,6 +47,21 @@ def make_executor(live: bool) -> Any:
         else:
             return EventsExecutor()
     return SingleThreadedExecutor()
+
+
+def spinner(executor: Any) -> Callable[[float], None]:
+    """
+    Return ``spin(timeout_s)``: serve the executor's events for up to ``timeout_s``, then return.
+
+    The EventsExecutor serves every event of ``timeout_s`` in C++ (``spin_until_future_complete``
+    of a future that never completes), so Python runs no loop per message (the controller's
+    100 Hz measurement, the simulator's commands); the SingleThreadedExecutor returns after
+    each callback (``spin_once``), as ``ipid_bag play --lockstep`` was checked with.
+    """
+    if isinstance(executor, SingleThreadedExecutor):
+        return lambda timeout_s: executor.spin_once(timeout_sec=timeout_s)
+    never = Future()
+    return lambda timeout_s: executor.spin_until_future_complete(never, timeout_sec=timeout_s)
 
 
 def run_node(name: str, help_text: Callable[[], str], make_node: Callable[[], Any],
@@ -91,8 +108,9 @@ def run_node(name: str, help_text: Callable[[], str], make_node: Callable[[], An
         node = make_node()
         executor = make_executor(node.live)
         executor.add_node(node)
+        spin = spinner(executor)
         while rclpy.ok() and not stop.requested:
-            executor.spin_once(timeout_sec=0.1)
+            spin(0.1)
             node.housekeeping()
     except PARAMETER_ERRORS as exc:
         print(f'{name}: error: {one_line_error(exc)}', file=sys.stderr)
