@@ -7,7 +7,7 @@ from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loo
                                               sim_from_params)
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
 from ipid_controller.core.errors import ConfigError
-from ipid_controller.core.heading import AdaptiveHeading
+from ipid_controller.core.heading import AdaptiveHeading, LagIdentifier
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.unicycle import Unicycle, unicycle_step
 import numpy as np
@@ -100,7 +100,41 @@ def test_actuator_lag_is_learned_and_predicted_over():
     lagged = {'fault.lag_s': 0.05}
     assert _mean_rmse({}, lagged, range(1, 4)) <= 0.03
     # the same filter with its lag held at 0 loses the robot
-    assert _mean_rmse({'heading.lag_std0': 1e-6, 'heading.q_lag': 0.0}, lagged, (1,)) > 0.1
+    held = {'heading.lag_source': 'heading', 'heading.lag_std0': 1e-6, 'heading.q_lag': 0.0}
+    assert _mean_rmse(held, lagged, (1,)) > 0.1
+
+
+def test_a_100ms_lag_is_tracked_with_the_lag_from_the_speed():
+    # issue 8's last row: the previous release (the lag learned by the heading filter from
+    # the velocity direction, the commands delayed by it) ended 0.053 m here (seeds 1-3; 0.053
+    # m over 10 seeds in bench_faults) against the 0.04 m target; with the lag from the speed
+    # (LagIdentifier) and the commands through a first-order lag, 0.032 m. The first-order
+    # model with the heading filter's lag (lag_source heading) is lost (0.27 m): its L drifts
+    lagged = {'fault.lag_s': 0.1}
+    assert _mean_rmse({}, lagged, range(1, 4)) <= 0.036
+    assert _mean_rmse({'heading.lag_source': 'heading'}, lagged, range(1, 4)) > 0.04
+
+
+def test_the_lag_identifier_finds_the_time_constant_of_a_lagged_robot():
+    """Open loop: a lagged unicycle driven by a varying v; the fit finds its time constant."""
+    for tau in (0.0, 0.05, 0.1, 0.2):
+        robot = Unicycle(lag_s=tau)
+        lid = LagIdentifier()
+        rng = np.random.default_rng(3)
+        dt, t, pieces = 0.01, 0.0, []
+        for k in range(800):
+            v = 1.0 + 0.5 * math.sin(3.0 * t) + 0.1 * rng.standard_normal()
+            w = 1.5 * math.sin(0.7 * t)
+            robot.set_command(v, w)
+            t += dt
+            p = robot.advance(t)
+            z = p[:2] + 0.02 * rng.standard_normal(2)
+            lid.update(t, float(z[0]), float(z[1]), [(dt, (v, w))], True)
+        assert lid.lag is not None and abs(lid.lag - tau) < 0.015, (tau, lid.lag)
+    lid = LagIdentifier()  # at a goal (not moving) it does not estimate
+    for k in range(50):
+        lid.update(0.01 * k, 0.0, 0.0, [(0.01, (0.0, 0.0))], False)
+    assert lid.lag is None
 
 
 def test_a_commanded_reversal_does_not_flip_the_heading_of_a_robot_still_moving_on():
@@ -231,7 +265,10 @@ def test_no_lag_keeps_the_exact_step():
 def test_the_published_reference_is_at_the_stamped_time_when_a_lag_is_estimated():
     # the node stamps ref_p with t + delay.command_s; the law looks delay + L ahead: a report
     # comparing the ground truth with the published reference must not see L * speed
-    cfg = ControllerConfig.from_params({**TRACK.controller, 'heading.actuator_lag_s': 0.05})
+    # (the lag held at 50 ms: these measurements do not follow the commands)
+    cfg = ControllerConfig.from_params({**TRACK.controller, 'heading.actuator_lag_s': 0.05,
+                                        'heading.lag_source': 'heading',
+                                        'heading.lag_std0': 1e-6, 'heading.q_lag': 0.0})
     ctrl = Controller(cfg)
     delay = cfg['delay.command_s']
     for k in range(50):

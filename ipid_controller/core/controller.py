@@ -47,9 +47,9 @@ import numpy as np
 from .alpha import alpha_entries, AlphaMode
 from .differentiators import JacobiDesign
 from .errors import ConfigError
-from .heading import AdaptiveHeading
+from .heading import AdaptiveHeading, LagIdentifier
 from .modes import ControlLaw, EstimatorType, HeadingMode, Status
-from .observer import AxisObserver, InputHistory, NoiseEstimator
+from .observer import AxisObserver, InputHistory, lag_push, NoiseEstimator
 from .params import (check_known, CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, is_ros_builtin,
                      REFERENCE_PARAMS, unflatten, validate)
 from .references import Reference, reference_from_dict
@@ -71,7 +71,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     'feedback_linearization': {'controller.use_f': False, 'alpha.mode': 'linearizing'},
     # the adaptive heading with its lag held at 0: learned from Kanayama's start-up transients
     # the lag goes wrong (tracking 0.027 m over 40 seeds, 0.078 m over 20 in bench_table)
-    'kanayama': {'controller.law': 'kanayama', 'heading.lag_std0': 1e-6},
+    'kanayama': {'controller.law': 'kanayama', 'heading.lag_std0': 1e-6,
+                 'heading.lag_source': 'heading'},
 }
 NODE_NAMES = frozenset(s.name for s in CONTROLLER_NODE_PARAMS)
 
@@ -228,14 +229,15 @@ class Controller:
             speed_window_s=c['heading.speed_window_s'], measured_std=c['heading.measured_std'],
             lag0=c['heading.actuator_lag_s'], lag_std0=c['heading.lag_std0'],
             q_lag=c['heading.q_lag'])
-        self.sent = InputHistory()  # (v, omega) sent to the robot (adaptive heading)
+        self.sent = InputHistory()  # (v, omega) sent to the robot (adaptive heading), lagged
+        self.lag_id = LagIdentifier(c['heading.lag_samples'], c['heading.lag_forget_s'])
         self.reset()
 
     _STATEFUL_PREFIXES = ('estimator.', 'observer.', 'rate_hz', 'heading.initial',
                           'heading.dir_std', 'heading.vel_std', 'heading.q_',
                           'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s',
                           'heading.measured_std', 'heading.v_min', 'heading.actuator_lag_s',
-                          'heading.lag_std0')
+                          'heading.lag_std0', 'heading.lag_samples', 'heading.lag_forget_s')
 
     def reconfigure(self, config: ControllerConfig) -> bool:
         """
@@ -272,6 +274,7 @@ class Controller:
         self._adaptive = self.heading_mode == HeadingMode.ADAPTIVE
         self._use_measured = bool(c['heading.use_measured'])
         self._compensate_on = bool(c['heading.compensate'])
+        self._lag_speed = c['heading.lag_source'] == 'speed'
         self._delay = c['delay.command_s']
         self._timeout = c['timeouts.measurement_s']
         self._max_abs = c['limits.max_abs_position']
@@ -311,6 +314,10 @@ class Controller:
         self.inputs.reset()
         self.commands.reset()
         self.sent.reset()
+        self.lag_id.reset()
+        # the first-order lag of the inputs pushed (observer, sent): lag_push's states
+        self._lag_in = [-math.inf, 0.0, 0.0, 0.0, 0.0]
+        self._lag_sent = [-math.inf, 0.0, 0.0, 0.0, 0.0]
         self.heading_filter.t = -math.inf  # keeps heading, gains and bias
         self.theta_t = -math.inf
         self.v = 0.0
@@ -369,8 +376,17 @@ class Controller:
             sent = self.sent
             segs = sent.pieces(hf.t, stamp) if hf.t > -math.inf else ()
             vw = sent.value_at(stamp)
+            lid = self.lag_id
+            if self._lag_speed:  # L from the speed (LagIdentifier), over the commands as sent
+                lid.update(stamp, mx, my,
+                           self.commands.pieces(lid.t, stamp) if lid.t > -math.inf else (),
+                           not self._static)
+                if lid.lag is not None:
+                    hf.x[3] = lid.lag
             hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
                       not self._static)
+            if self._lag_speed and lid.lag is not None:  # (not the heading filter's own)
+                hf.x[3] = lid.lag
             self.theta = float(hf.x[0])  # hf.theta
         elif self.heading_mode == _FUSED:
             dp = (self.algebraic.dp if self.algebraic is not None else self.observer.velocity)
@@ -456,6 +472,7 @@ class Controller:
         latency = (self._delay + self.heading_filter.x[3] if self._adaptive and not was_static
                    else self._delay)  # _latency()
         t_apply = t_now + latency
+        t0 = t_now + self._delay  # when the command is applied: pushed there, lagged by L
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         if self._adaptive and self.algebraic is None:  # _estimate, inline
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
@@ -531,11 +548,12 @@ class Controller:
             else:
                 ct, st = math.cos(theta), math.sin(theta)
             # G(theta_hat, v) applied: (ct, -v st; st, v ct) (xi, omega)
-            self.inputs.push_xy(t_apply, ct * xi + -v_new * st * omega,
-                                st * xi + v_new * ct * omega)
+            bx, by = ct * xi + -v_new * st * omega, st * xi + v_new * ct * omega
         else:
-            self.inputs.push_xy(t_apply, a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega)
-        self.commands.push_xy(t_apply, v_new, omega)
+            bx, by = a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega
+        tau = latency - self._delay  # the lag L while moving (0 at a goal, or not adaptive)
+        bx, by = lag_push(self._lag_in, t0, bx, by, tau, self.ts)
+        self.inputs.push_xy(t0, bx, by)
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
             t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
                                            else self.t_ref0)  # as published
@@ -550,8 +568,11 @@ class Controller:
                 omega = (omega - x[2]) / x[1]
                 omega = -w_max if -w_max > omega else omega
                 omega = w_max if w_max < omega else omega
-            self.sent.push_xy(t_now + (latency if static == was_static else self._latency()),
-                              v_new, omega)
+            self.commands.push_xy(t0, v_new, omega)  # as sent (the lag identifier's)
+            sv, sw = lag_push(self._lag_sent, t0, v_new, omega, tau, self.ts)
+            self.sent.push_xy(t0, sv, sw)
+        else:
+            self.commands.push_xy(t0, v_new, omega)
         # the five (2,) arrays as views of one array (issue 9: one numpy call instead of five)
         buf = _array((rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy))
         self.f_hat = f_hat = buf[8:10]
@@ -637,6 +658,8 @@ class Controller:
         self.inputs.push_xy(t_apply, 0.0, 0.0)
         self.commands.push_xy(t_apply, 0.0, 0.0)
         self.sent.push_xy(t_apply, 0.0, 0.0)
+        lag_push(self._lag_in, t_apply, 0.0, 0.0, 0.0, self.ts)  # the lags restart from rest
+        lag_push(self._lag_sent, t_apply, 0.0, 0.0, 0.0, self.ts)
         rp = self.reference.evaluate(0.0)[0] if status == Status.STOPPED else np.zeros(2)
         return StepOutput(t=t_now, v=0.0, omega=0.0, xi=0.0, status=status, t_ref=0.0,
                           ref_p=np.asarray(rp, dtype=float), est_p=np.array(p),

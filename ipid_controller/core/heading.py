@@ -341,3 +341,100 @@ class AdaptiveHeading:
             th = x[0] if isfinite(x[0]) else self.theta0
             self.reset(th)
             self.t = stamp
+
+
+#: The time constants (s) the lag identifier compares: 0 to ``lag_max`` (0.3 s) by 0.02 s.
+LAG_TAUS = tuple(0.02 * i for i in range(16))
+
+
+class LagIdentifier:
+    """
+    First-order actuator lag from the speed: which lag makes the sent v explain the motion.
+
+    Issue 8 (a lag of 100 ms): the heading filter learns L from the direction of the estimated
+    velocity, but that velocity comes from the observer, which integrates the commands through
+    the same L, so a wrong L is nearly self-consistent and the heading filter's L drifts (and
+    an L learned too small in the start-up transient is ruinous). This estimate uses the
+    measured positions and the sent v only. For every candidate time constant ``tau`` in
+    ``LAG_TAUS`` the sent v (as sent, unshifted) is passed through the first-order lag
+    (exactly, per piece) and integrated; the path length the model gives over the last
+    ``samples`` measurements, ``D_tau = |C_tau(t) - C_tau(t_k)|``, is compared with the
+    measured chord ``D = |p(t) - p(t_k)|`` by a least-squares fit ``D ~ s_tau D_tau`` (the
+    scale free: it is the speed gain) with sums forgotten over ``forget_s``; the lag is the
+    ``tau`` of the least residual, refined by the parabola through it and its neighbours.
+    Only while the reference moves (``moving``). A chord is shorter than the path by the
+    turn over the window (0.5 % at 2 rad/s over 0.2 s) and the noise on it lengthens it on
+    average (0.03 m on 0.2-0.4 m): both small at the default 20 samples (0.2 s at 100 Hz).
+    It needs the speed to change (a constant speed carries no lag); the start-up transient
+    and the tracking of a curved reference make it change. Pure floats.
+    """
+
+    def __init__(self, samples: int = 20, forget_s: float = 5.0) -> None:
+        self.samples = int(samples)
+        self.forget_s = float(forget_s)
+        self.taus = LAG_TAUS
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample and the estimate."""
+        n = len(self.taus)
+        self._y = [0.0] * n  # the lagged v per tau, at self.t
+        self._c = [0.0] * n  # its integral per tau
+        self.t = -math.inf
+        self._hist: list[tuple[float, float, list[float]]] = []  # (x, y, integrals), oldest first
+        self._sxy = [0.0] * n
+        self._syy = [0.0] * n
+        self._sxx = 0.0
+        self.lag: Optional[float] = None
+
+    def update(self, stamp: float, mx: float, my: float,
+               segments: Iterable[tuple[float, tuple[float, float]]], moving: bool) -> None:
+        """Integrate the sent v over ``segments`` (from ``self.t`` to ``stamp``), fit the chord."""
+        taus, ys, cs = self.taus, self._y, self._c
+        n = len(taus)
+        if self.t > -math.inf:
+            for dur, vw in segments:
+                u = vw[0]
+                cs[0] += u * dur  # tau = 0
+                ys[0] = u
+                for i in range(1, n):
+                    tau = taus[i]
+                    y0 = ys[i]
+                    a = _exp(-dur / tau)
+                    cs[i] += u * dur + (y0 - u) * tau * (1.0 - a)
+                    ys[i] = u + (y0 - u) * a
+            dt = stamp - self.t
+        else:
+            dt = 0.0
+        self.t = stamp
+        hist = self._hist
+        hist.append((mx, my, list(cs)))
+        if len(hist) > self.samples + 1:
+            del hist[0]
+        if len(hist) <= self.samples or not moving:
+            return
+        x0, y0, c0 = hist[0]
+        d = _hypot(mx - x0, my - y0)
+        lam = _exp(-dt / self.forget_s)
+        self._sxx = sxx = lam * self._sxx + d * d
+        sxy, syy = self._sxy, self._syy
+        best, bi = math.inf, -1
+        res = [math.inf] * n
+        for i in range(n):
+            dc = abs(cs[i] - c0[i])
+            sxy[i] = lam * sxy[i] + d * dc
+            syy[i] = lam * syy[i] + dc * dc
+            if syy[i] > 0.0:
+                r = sxx - sxy[i] * sxy[i] / syy[i]
+                res[i] = r
+                if r < best:
+                    best, bi = r, i
+        if bi < 0:
+            return
+        lag = taus[bi]
+        if 0 < bi < n - 1:  # the parabola's vertex through the least residual and its neighbours
+            r0, r2 = res[bi - 1], res[bi + 1]
+            den = r0 - 2.0 * best + r2
+            if den > 0.0:
+                lag += 0.5 * (r0 - r2) / den * (taus[1] - taus[0])
+        self.lag = lag

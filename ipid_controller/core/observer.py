@@ -116,6 +116,32 @@ class InputHistory:
         return iter(self.pieces(t0, t1))
 
 
+def lag_push(state: list, t: float, ux: float, uy: float, tau: float, h: float
+             ) -> tuple[float, float]:
+    """
+    Push ``(ux, uy)`` at ``t`` through a first-order lag of time constant ``tau``.
+
+    ``state`` is ``[t_last, yx, yy, ux_last, uy_last]``: the lagged value at the last push and
+    the input pushed then (a list, updated here). Returns the value to push into an
+    ``InputHistory`` at ``t``: the mean of the lagged input over the next ``h`` (the nominal
+    tick) if ``(ux, uy)`` is held, ``u + (y(t) - u) tau (1 - exp(-h / tau)) / h``, with
+    ``y(t)`` the lagged value at ``t`` (exact for the piecewise-constant input pushed so far).
+    ``tau`` <= 0 (or the first push): ``(ux, uy)`` itself, and the lag starts from it.
+    """
+    t_last = state[0]
+    if tau <= 0.0 or t_last == -math.inf:
+        state[0], state[1], state[2], state[3], state[4] = t, ux, uy, ux, uy
+        return ux, uy
+    yx, yy, px, py = state[1], state[2], state[3], state[4]
+    if t > t_last:
+        a = math.exp(-(t - t_last) / tau)
+        yx = px + (yx - px) * a
+        yy = py + (yy - py) * a
+    state[0], state[1], state[2], state[3], state[4] = t, yx, yy, ux, uy
+    m = tau * (1.0 - math.exp(-h / tau)) / h
+    return ux + (yx - ux) * m, uy + (yy - uy) * m
+
+
 class AxisObserver:
     """
     Kalman filter on ``[p, p', F]`` for both axes at once (see module docstring).

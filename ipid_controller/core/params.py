@@ -117,6 +117,16 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
        'keep heading.actuator_lag_s.', 1e-6, 1.0),
     _f('heading.q_lag', 1e-5, 'Adaptive heading: random walk of the actuator lag (s^2/s).',
        0.0, 1.0),
+    ParamSpec('heading.lag_source', 'speed', 'Adaptive heading: where the actuator lag L comes '
+              'from: speed (the time constant that makes the sent v explain the measured path '
+              'length, core/heading.py LagIdentifier) or heading (learned by the heading '
+              'filter from the velocity direction, as before issue 8\'s lag row; with '
+              'heading.lag_std0 1e-6 it stays heading.actuator_lag_s).', 'str',
+              choices=('speed', 'heading')),
+    ParamSpec('heading.lag_samples', 20, 'Lag from the speed: measurements per chord (20 at '
+              '100 Hz: 0.2 s).', 'int', 2, 1000),
+    _f('heading.lag_forget_s', 5.0, 'Lag from the speed: forgetting time (s) of its fit.',
+       0.1, 1000.0),
     _f('heading.speed_window_s', 2.0, 'Adaptive heading: forgetting time (s) of the speed-gain '
        'estimate |dY| / |v|.', 0.01, 1000.0),
     ParamSpec('heading.use_measured', False, 'Adaptive heading: fuse the heading carried by the '
