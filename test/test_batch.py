@@ -104,10 +104,10 @@ def test_lag_state_paths_equal_the_streaming_loop(monkeypatch):
     """
     The adaptive heading's lag L where its timing matters, run by run within 1e-9.
 
-    A path that ends (the reference stops: the law's latency drops L, the sent history gets a
-    change time of its own and the histories replace entries, as ``InputHistory.push_xy``), a
-    prior lag (``heading.actuator_lag_s``, its std and random walk: the first command is sent
-    at delay + L, applied at delay), a robot the filter cannot follow (100 ms lag and omega x
+    A path that ends (the reference stops: the law's latency drops L; since the lag from the
+    speed the inputs are pushed at delay.command_s through a first-order lag of L, not at
+    delay + L, so the sent history keeps the change times of the others and no push replaces
+    an entry), a prior lag (``heading.actuator_lag_s``, its std and random walk), a robot the filter cannot follow (100 ms lag and omega x
     0.3, below the gain limit 0.5) with a stop (gate rejections, timeouts and restarts), and
     the stabilisation runs (L neither used nor learned, the bias at rest).
     """
@@ -130,7 +130,7 @@ def test_lag_state_paths_equal_the_streaming_loop(monkeypatch):
             BatchRun(dict(STAB.controller), {**STAB.sim, 'fault.omega_bias': 0.2}, 4),
             BatchRun(dict(STAB.controller), {**STAB.sim, 'fault.lag_s': 0.1}, 4)]
     streams = check_runs(runs, duration_s=10.0)
-    assert sum(popped) > 0 and any(split)  # the paths above were taken in the batch
+    assert popped and sum(popped) == 0 and not any(split)  # pushes at t_now + delay only
     assert int(streams[0]['dropped']) > 25 and 'timeout' in set(streams[0]['status'].tolist())
     assert np.all(streams[1]['v'][-50:] == 0.0) or np.all(np.abs(streams[1]['v'][-50:]) < 0.05)
 

@@ -55,7 +55,7 @@ from .alpha import ALPHA_MATRICES
 from .closed_loop import LoopModel, run_closed_loop, sim_from_params, stamps_on_arrival
 from .controller import Controller, ControllerConfig
 from .errors import ConfigError
-from .heading import AdaptiveHeading
+from .heading import AdaptiveHeading, LAG_TAUS
 from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, SIM_PARAMS, validate
 from .references import Reference, Waypoints
@@ -73,7 +73,7 @@ KNOWN_CONTROLLER = frozenset((
     'heading.dir_std', 'heading.vel_std', 'heading.q_theta', 'heading.q_gain', 'heading.q_bias',
     'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s', 'heading.use_measured',
     'heading.measured_std', 'heading.actuator_lag_s', 'heading.lag_std0', 'heading.q_lag',
-    'alpha.mode',
+    'heading.lag_source', 'heading.lag_samples', 'heading.lag_forget_s', 'alpha.mode',
     'alpha.v_min', 'limits.v_max', 'limits.omega_max', 'limits.xi_max',
     'limits.max_abs_position', 'timeouts.measurement_s', 'delay.command_s'))
 KNOWN_SIM = frozenset((
@@ -83,7 +83,8 @@ KNOWN_SIM = frozenset((
     'publish_clock', 'paused', 'time_scale'))
 # structure: runs that differ here are run in separate groups
 STRUCTURE = ('estimator.type', 'controller.law', 'controller.use_f', 'alpha.mode', 'heading.mode',
-             'hold.enabled', 'observer.meas_std_auto', 'heading.use_measured')
+             'hold.enabled', 'observer.meas_std_auto', 'heading.use_measured',
+             'heading.lag_samples')
 HEADING_MODES = ('fused', 'velocity', 'adaptive')
 ALGEBRAIC_DESIGN = ('rate_hz', 'estimator.window_s', 'estimator.f_window_s',
                     'estimator.jacobi_alpha', 'estimator.jacobi_beta', 'estimator.n_trunc')
@@ -314,6 +315,14 @@ class _Group:
         self.hd = (_AdaptiveHeadings([Controller(p.config).heading_filter for p in prep])
                    if self.heading_adaptive else None)
         self.h_comp = np.array([bool(p.config.values['heading.compensate']) for p in prep])
+        # the lag from the speed (Controller.lag_id, heading.LagIdentifier) and the lags pushed
+        self.lag_speed = np.array([p.config.values['heading.lag_source'] == 'speed'
+                                   for p in prep])
+        self.lid = (_LagIdentifiers(int(c0['heading.lag_samples']),
+                                    np.array([float(p.config.values['heading.lag_forget_s'])
+                                              for p in prep]), n)
+                    if self.heading_adaptive else None)
+        self.ts = np.array([1.0 / p.config.values['rate_hz'] for p in prep])
         self.hold_enabled = bool(c0['hold.enabled'])
         self.noise_auto = bool(c0['observer.meas_std_auto'])
         self.reference = prep[0].config.reference
@@ -504,6 +513,11 @@ class _Group:
         self.lo_s = np.ones(n, dtype=np.int64)
         self._sent_split = False
         self.static_prev = np.ones(n, dtype=bool)  # Controller._static (True before a step)
+        # lag_push's states of the observer's inputs and of the sent commands (Controller)
+        self.lg_in = _lag_state(n)
+        self.lg_sent = _lag_state(n)
+        if self.lid is not None:
+            self.lid.reset(np.ones(n, dtype=bool))
         # the observer's propagation checkpoint (see _propagate_resumed)
         self.ck_n = np.zeros(n, dtype=np.int64)
         self.ck_obs = np.full(n, np.nan)
@@ -570,6 +584,11 @@ class _Group:
         self.v[m] = 0.0
         if self.hd is not None:
             self.hd.t[m] = -np.inf  # keeps heading, gains and bias
+            self.lid.reset(m)
+        for st in (self.lg_in, self.lg_sent):
+            st[0][m] = -np.inf
+            for a in st[1:]:
+                a[m] = 0.0
         if self.algebraic:
             self.rs_has[m] = False
             self.rs_t0[m] = np.nan
@@ -983,10 +1002,10 @@ class _Group:
             self.theta = _wrap(th) if full else np.where(normal, _wrap(th), th)
         elif self.heading_adaptive:  # Controller._ingest: hf.update over the sent commands
             jv = np.minimum(jv, self.j_cap)
-            self._heading_update(ok, stamp, pieces, jv, th_m)
+            self._heading_update(ok, stamp, pieces, jv, th_m, y)
 
     def _heading_update(self, ok: np.ndarray, stamp: np.ndarray, pieces: list, jv: np.ndarray,
-                        th_m: Optional[np.ndarray]) -> None:
+                        th_m: Optional[np.ndarray], y: np.ndarray) -> None:
         """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
         ar, hd = self.ar, self.hd
         if self._sent_split:  # sent.segments(hf.t, stamp) on the sent history's own times
@@ -994,7 +1013,16 @@ class _Group:
             pieces, jv = self._pieces(np.where(known, hd.t, stamp), stamp, known, sent=True)
             jv = np.minimum(jv, self.j_cap)
         v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]  # sent.value_at(stamp)
+        # the lag from the speed, over the commands as sent (H_c: the same change times)
+        lid = self.lid
+        use = ok & self.lag_speed
+        if _any(use):
+            lid.update(use, stamp, y, pieces, self.H_c, ~self.static_prev)
+            use = use & ~np.isnan(lid.lag)
+            hd.x[:, 3] = np.where(use, lid.lag, hd.x[:, 3])
         hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, ~self.static_prev)
+        if _any(use):
+            hd.x[:, 3] = np.where(use, lid.lag, hd.x[:, 3])
         self.theta = np.where(ok, hd.x[:, 0], self.theta)
 
     def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
@@ -1090,7 +1118,7 @@ class _Group:
             normal = acc & self.init  # obs_t (the heading's time) was set
             t0 = np.where(normal, self.obs_t, stamp)
             pieces, jv = self._pieces(t0, stamp, normal)
-            self._heading_update(acc, stamp, pieces, np.minimum(jv, self.j_cap), th_m)
+            self._heading_update(acc, stamp, pieces, np.minimum(jv, self.j_cap), th_m, y)
         self.obs_t = np.where(acc, stamp, self.obs_t)
         self.init |= acc
 
@@ -1155,10 +1183,14 @@ class _Group:
     def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
         lagged = False
         if self.heading_adaptive:  # Controller._latency: plus the lag while the reference moves
-            t_apply = t_now + np.where(self.static_prev, self.delay, self.delay + self.hd.x[:, 3])
+            lat = np.where(self.static_prev, self.delay, self.delay + self.hd.x[:, 3])
+            t_apply = t_now + lat
             lagged = bool(_any(t_apply != t_now + self.delay))
+            tau = lat - self.delay  # the lag the inputs pushed go through (0 at a goal)
         else:
             t_apply = t_now + self.delay
+            tau = None
+        t0 = t_now + self.delay  # the inputs are pushed there (lagged by tau)
         t_ref = t_apply - self.t_start
         pre = ctl & self.init & (t_apply > self.obs_t)
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
@@ -1236,11 +1268,13 @@ class _Group:
         b = self._b
         b[:, 0] = a[:, 0, 0] * xi + a[:, 0, 1] * omega
         b[:, 1] = a[:, 1, 0] * xi + a[:, 1, 1] * omega
-        pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t_apply)
+        if tau is not None:
+            b[:, 0], b[:, 1] = _lag_push(self.lg_in, ok, t0, b[:, 0], b[:, 1], tau, self.ts)
+        pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
         pos = np.where(ok, pos, self.h_count + 1)
         if full:
             ar = self.ar
-            self.H_t[ar, pos] = t_apply
+            self.H_t[ar, pos] = t0
             self.H_b[ar, pos] = b
             self.H_c[ar, pos, 0] = v_new
             self.H_c[ar, pos, 1] = omega
@@ -1248,7 +1282,7 @@ class _Group:
             self.v = v_new
         else:
             rows, pk = self.ar[ok], pos[ok]
-            self.H_t[rows, pk] = t_apply[ok]
+            self.H_t[rows, pk] = t0[ok]
             self.H_b[rows, pk] = b[ok]
             self.H_c[rows, pk, 0] = v_new[ok]
             self.H_c[rows, pk, 1] = omega[ok]
@@ -1256,12 +1290,15 @@ class _Group:
             self.v = np.where(ok, v_new, self.v)
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
-            v_new, omega = self._compensate(ok, static, t_now, t_apply, v_new, omega)
+            v_new, omega = self._compensate(ok, static, t_now, t0, v_new, omega, tau)
         return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
 
     def _compensate(self, ok: np.ndarray, static: np.ndarray, t_now: np.ndarray,
-                    t_apply: np.ndarray, v: np.ndarray, w: np.ndarray):
-        """``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving."""
+                    t_apply: np.ndarray, v: np.ndarray, w: np.ndarray, tau: np.ndarray):
+        """``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving.
+
+        ``t_apply``: the time of the input histories' push; ``tau``: the lag of the sent one.
+        """
         hd = self.hd
         comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
         if _any(comp):
@@ -1272,8 +1309,13 @@ class _Group:
             else:
                 v = np.where(comp, vs, v)
                 w = np.where(comp, ws, w)
-        # sent.push_xy(t_now + _latency(), v, w), the latency with this step's _static
-        t_sent = t_now + np.where(static, self.delay, self.delay + hd.x[:, 3])
+        # commands.push_xy(t0, v, w) as sent (H_c: at the position _control pushed), and
+        # sent.push_xy(t0, lag_push(v, w)): the same time, so _sent_split stays False
+        rows = self.ar[ok]
+        self.H_c[rows, self.h_count[ok], 0] = v[ok]
+        self.H_c[rows, self.h_count[ok], 1] = w[ok]
+        sv, sw = _lag_push(self.lg_sent, ok, t_apply, v, w, tau, self.ts)
+        t_sent = t_now + self.delay
         if not self._sent_split and _any(ok & (t_sent != t_apply)):
             self._sent_split = True  # the histories were the same so far: one pointer
             self.lo_s = self.lo.copy()
@@ -1281,14 +1323,14 @@ class _Group:
         pos = np.where(ok, self._push_pos(self.H_st, count, t_sent), self.s_count + 1)
         if _all(ok):
             self.H_st[self.ar, pos] = t_sent
-            self.H_s[self.ar, pos, 0] = v
-            self.H_s[self.ar, pos, 1] = w
+            self.H_s[self.ar, pos, 0] = sv
+            self.H_s[self.ar, pos, 1] = sw
             self.s_count = pos
         else:
             rows, pk = self.ar[ok], pos[ok]
             self.H_st[rows, pk] = t_sent[ok]
-            self.H_s[rows, pk, 0] = v[ok]
-            self.H_s[rows, pk, 1] = w[ok]
+            self.H_s[rows, pk, 0] = sv[ok]
+            self.H_s[rows, pk, 1] = sw[ok]
             self.s_count = np.where(ok, pos, self.s_count)
         return v, w
 
@@ -1458,6 +1500,132 @@ def _sq(x: np.ndarray) -> np.ndarray:
 def _exp(x: np.ndarray) -> np.ndarray:
     """``math.exp`` per element (numpy's exp may differ from it in the last bit)."""
     return np.array(list(map(math.exp, x.tolist())))
+
+
+def _lag_state(n: int) -> list:
+    """``observer.lag_push``'s state for ``n`` runs: ``[t_last, yx, yy, ux, uy]`` arrays."""
+    return [np.full(n, -np.inf), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)]
+
+
+def _lag_push(st: list, m: np.ndarray, t: np.ndarray, ux: np.ndarray, uy: np.ndarray,
+              tau: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``observer.lag_push`` for the runs in ``m`` (the others: ``(ux, uy)``, state kept)."""
+    t_last, yx, yy, px, py = st
+    lagged = m & (tau > 0.0) & (t_last != -np.inf)
+    safe = np.where(lagged, tau, 1.0)
+    adv = lagged & (t > t_last)
+    if _any(adv):
+        a = _exp(np.where(adv, -(t - t_last) / safe, 0.0))
+        yx = np.where(adv, px + (yx - px) * a, yx)
+        yy = np.where(adv, py + (yy - py) * a, yy)
+    yx = np.where(lagged, yx, ux)  # a run not lagged starts from its input
+    yy = np.where(lagged, yy, uy)
+    st[0] = np.where(m, t, t_last)
+    st[1] = np.where(m, yx, st[1])
+    st[2] = np.where(m, yy, st[2])
+    st[3] = np.where(m, ux, px)
+    st[4] = np.where(m, uy, py)
+    if not _any(lagged):
+        return ux, uy
+    f = safe * (1.0 - _exp(np.where(lagged, -h / safe, 0.0))) / h
+    return np.where(lagged, ux + (yx - ux) * f, ux), np.where(lagged, uy + (yy - uy) * f, uy)
+
+
+class _LagIdentifiers:
+    """
+    ``heading.LagIdentifier`` of every run of a group, arrays over runs (the same steps).
+
+    ``y``, ``c`` (n, T): the lagged v and its integral per candidate ``tau`` (``LAG_TAUS``);
+    the last ``samples + 1`` measurements and integrals in a ring (entry i at i % (K + 1));
+    ``lag`` NaN where the streaming estimate is None.
+    """
+
+    def __init__(self, samples: int, forget_s: np.ndarray, n: int) -> None:
+        self.k = samples
+        self.forget_s = forget_s
+        self.taus = np.array(LAG_TAUS)
+        nt = len(LAG_TAUS)
+        self.y, self.c = np.zeros((n, nt)), np.zeros((n, nt))
+        self.t = np.full(n, -np.inf)
+        self.hp = np.zeros((n, samples + 1, 2))
+        self.hc = np.zeros((n, samples + 1, nt))
+        self.cnt = np.zeros(n, dtype=np.int64)
+        self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
+        self.sxx = np.zeros(n)
+        self.lag = np.full(n, np.nan)
+
+    def reset(self, m: np.ndarray) -> None:
+        """``reset`` for the runs in ``m``."""
+        for a in (self.y, self.c, self.sxy, self.syy):
+            a[m] = 0.0
+        self.t[m] = -np.inf
+        self.cnt[m] = 0
+        self.sxx[m] = 0.0
+        self.lag[m] = np.nan
+
+    def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: list,
+               hist: np.ndarray, moving: np.ndarray) -> None:
+        """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[:, j, 0]``)."""
+        n = len(m)
+        ar = np.arange(n)
+        known = m & (self.t > -np.inf)
+        taus = self.taus[1:]
+        for h, j in pieces:
+            live = known & (h > 0.0)
+            if not _any(live):
+                continue
+            u = hist[ar, j, 0]
+            lv = ar[live]
+            hl, ul = h[live], u[live]
+            c, y = self.c[lv], self.y[lv]
+            c[:, 0] += ul * hl
+            y[:, 0] = ul
+            a = _exp((-hl[:, None] / taus[None, :]).reshape(-1)).reshape(len(lv), -1)
+            y0 = y[:, 1:]
+            uc = ul[:, None]
+            c[:, 1:] += uc * hl[:, None] + (y0 - uc) * taus[None, :] * (1.0 - a)
+            y[:, 1:] = uc + (y0 - uc) * a
+            self.c[lv], self.y[lv] = c, y
+        dt = np.where(known, stamp - self.t, 0.0)
+        self.t = np.where(m, stamp, self.t)
+        k1 = self.k + 1
+        rows = ar[m]
+        slot = self.cnt[m] % k1
+        self.hp[rows, slot] = pos[m]
+        self.hc[rows, slot] = self.c[m]
+        self.cnt = self.cnt + m
+        fit = m & (self.cnt > self.k) & moving
+        if not _any(fit):
+            return
+        rows = ar[fit]
+        old = (self.cnt[fit] - 1 - self.k) % k1
+        p0, c0 = self.hp[rows, old], self.hc[rows, old]
+        d = _hypot(pos[fit, 0] - p0[:, 0], pos[fit, 1] - p0[:, 1])
+        lam = _exp(-dt[fit] / self.forget_s[fit])
+        sxx = lam * self.sxx[fit] + d * d
+        self.sxx[fit] = sxx
+        dc = np.abs(self.c[fit] - c0)
+        sxy = lam[:, None] * self.sxy[fit] + d[:, None] * dc
+        syy = lam[:, None] * self.syy[fit] + dc * dc
+        self.sxy[fit], self.syy[fit] = sxy, syy
+        pos_y = syy > 0.0
+        res = np.where(pos_y, sxx[:, None] - sxy * sxy / np.where(pos_y, syy, 1.0), np.inf)
+        bi = np.argmin(res, axis=1)  # the first least (as the streaming strict <)
+        best = res[np.arange(len(rows)), bi]
+        has = np.isfinite(best)
+        lag = self.taus[bi]
+        nt = len(self.taus)
+        inner = has & (bi > 0) & (bi < nt - 1)
+        if _any(inner):
+            ri = np.arange(len(rows))
+            r0 = res[ri, np.maximum(bi - 1, 0)]
+            r2 = res[ri, np.minimum(bi + 1, nt - 1)]
+            den = r0 - 2.0 * best + r2
+            ok = inner & (den > 0.0)
+            off = np.where(ok, 0.5 * (r0 - r2) / np.where(ok, den, 1.0)
+                           * (self.taus[1] - self.taus[0]), 0.0)
+            lag = np.where(ok, lag + off, lag)
+        self.lag[rows] = np.where(has, lag, self.lag[rows])
 
 
 class _AdaptiveHeadings:
