@@ -73,7 +73,8 @@ KNOWN_CONTROLLER = frozenset((
     'heading.dir_std', 'heading.vel_std', 'heading.q_theta', 'heading.q_gain', 'heading.q_bias',
     'heading.gain_std0', 'heading.bias_std0', 'heading.speed_window_s', 'heading.use_measured',
     'heading.measured_std', 'heading.actuator_lag_s', 'heading.lag_std0', 'heading.q_lag',
-    'heading.lag_source', 'heading.lag_samples', 'heading.lag_forget_s', 'alpha.mode',
+    'heading.lag_source', 'heading.lag_samples', 'heading.lag_forget_s',
+    'heading.lag_turn_max', 'alpha.mode',
     'alpha.v_min', 'limits.v_max', 'limits.omega_max', 'limits.xi_max',
     'limits.max_abs_position', 'timeouts.measurement_s', 'delay.command_s'))
 KNOWN_SIM = frozenset((
@@ -323,6 +324,8 @@ class _Group:
                                               for p in prep]), n)
                     if self.heading_adaptive else None)
         self.ts = np.array([1.0 / p.config.values['rate_hz'] for p in prep])
+        self.lag_turn = np.array([float(p.config.values['heading.lag_turn_max'])
+                                  for p in prep])
         self.hold_enabled = bool(c0['hold.enabled'])
         self.noise_auto = bool(c0['observer.meas_std_auto'])
         self.reference = prep[0].config.reference
@@ -1017,7 +1020,8 @@ class _Group:
         lid = self.lid
         use = ok & self.lag_speed
         if _any(use):
-            lid.update(use, stamp, y, pieces, self.H_c, ~self.static_prev)
+            lid.update(use, stamp, y, pieces, self.H_c,
+                       ~self.static_prev & (np.abs(w_cmd) < self.lag_turn))
             use = use & ~np.isnan(lid.lag)
             hd.x[:, 3] = np.where(use, lid.lag, hd.x[:, 3])
         hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, ~self.static_prev)

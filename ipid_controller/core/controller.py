@@ -69,10 +69,10 @@ PRESETS: dict[str, dict[str, Any]] = {
                             'alpha.mode': 'switching', 'heading.mode': 'fused',
                             'delay.command_s': 0.0},
     'feedback_linearization': {'controller.use_f': False, 'alpha.mode': 'linearizing'},
-    # the adaptive heading with its lag held at 0: learned from Kanayama's start-up transients
-    # the lag goes wrong (tracking 0.027 m over 40 seeds, 0.078 m over 20 in bench_table)
-    'kanayama': {'controller.law': 'kanayama', 'heading.lag_std0': 1e-6,
-                 'heading.lag_source': 'heading'},
+    # the lag from the speed (heading.lag_source speed) as the default's; the heading filter's
+    # own lag went wrong from Kanayama's start-up transients (it was held at 0 here: then 0.72
+    # m at a 100 ms lag in bench_faults, 0.033 m with the lag from the speed)
+    'kanayama': {'controller.law': 'kanayama'},
 }
 NODE_NAMES = frozenset(s.name for s in CONTROLLER_NODE_PARAMS)
 
@@ -275,6 +275,7 @@ class Controller:
         self._use_measured = bool(c['heading.use_measured'])
         self._compensate_on = bool(c['heading.compensate'])
         self._lag_speed = c['heading.lag_source'] == 'speed'
+        self._lag_turn_max = c['heading.lag_turn_max']
         self._delay = c['delay.command_s']
         self._timeout = c['timeouts.measurement_s']
         self._max_abs = c['limits.max_abs_position']
@@ -377,10 +378,13 @@ class Controller:
             segs = sent.pieces(hf.t, stamp) if hf.t > -math.inf else ()
             vw = sent.value_at(stamp)
             lid = self.lag_id
-            if self._lag_speed:  # L from the speed (LagIdentifier), over the commands as sent
+            # L from the speed (LagIdentifier), over the commands as sent; a chord only while
+            # the reference moves and the robot turns slower than heading.lag_turn_max (the
+            # chord of a fast turn is shorter than the path: at 10 rad/s over 0.2 s by 16 %)
+            if self._lag_speed:
                 lid.update(stamp, mx, my,
                            self.commands.pieces(lid.t, stamp) if lid.t > -math.inf else (),
-                           not self._static)
+                           not self._static and abs(vw[1]) < self._lag_turn_max)
                 if lid.lag is not None:
                     hf.x[3] = lid.lag
             hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],

@@ -127,6 +127,9 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
               '100 Hz: 0.2 s).', 'int', 2, 1000),
     _f('heading.lag_forget_s', 5.0, 'Lag from the speed: forgetting time (s) of its fit.',
        0.1, 1000.0),
+    _f('heading.lag_turn_max', 2.5, 'Lag from the speed: no chord while the sent turn rate '
+       'exceeds this (rad/s): the chord of a turn is shorter than the path (by 1 % at 0.5 rad '
+       'over the chord).', 0.01, 1000.0),
     _f('heading.speed_window_s', 2.0, 'Adaptive heading: forgetting time (s) of the speed-gain '
        'estimate |dY| / |v|.', 0.01, 1000.0),
     ParamSpec('heading.use_measured', False, 'Adaptive heading: fuse the heading carried by the '
