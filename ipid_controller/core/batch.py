@@ -55,7 +55,7 @@ from .alpha import ALPHA_MATRICES
 from .closed_loop import LoopModel, run_closed_loop, sim_from_params, stamps_on_arrival
 from .controller import Controller, ControllerConfig
 from .errors import ConfigError
-from .heading import AdaptiveHeading, LAG_TAUS
+from .heading import AdaptiveHeading, LAG_TAUS, LagIdentifier
 from .observer import AxisObserver, InputHistory, NoiseEstimator
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, SIM_PARAMS, validate
 from .references import Reference, Waypoints
@@ -1557,6 +1557,7 @@ class _LagIdentifiers:
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
         self.lag = np.full(n, np.nan)
+        self.fits = np.zeros(n, dtype=np.int64)
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
@@ -1566,6 +1567,7 @@ class _LagIdentifiers:
         self.cnt[m] = 0
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
+        self.fits[m] = 0
 
     def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: list,
                hist: np.ndarray, moving: np.ndarray) -> None:
@@ -1629,7 +1631,9 @@ class _LagIdentifiers:
             off = np.where(ok, 0.5 * (r0 - r2) / np.where(ok, den, 1.0)
                            * (self.taus[1] - self.taus[0]), 0.0)
             lag = np.where(ok, lag + off, lag)
-        self.lag[rows] = np.where(has, lag, self.lag[rows])
+        fits = self.fits[rows] + has
+        self.fits[rows] = fits
+        self.lag[rows] = np.where(has & (fits >= LagIdentifier.MIN_FITS), lag, self.lag[rows])
 
 
 class _AdaptiveHeadings:

@@ -362,12 +362,17 @@ class LagIdentifier:
     measured chord ``D = |p(t) - p(t_k)|`` by a least-squares fit ``D ~ s_tau D_tau`` (the
     scale free: it is the speed gain) with sums forgotten over ``forget_s``; the lag is the
     ``tau`` of the least residual, refined by the parabola through it and its neighbours.
-    Only while the reference moves (``moving``). A chord is shorter than the path by the
+    Only while the reference moves (``moving``), and given after ``MIN_FITS`` chords. A chord is shorter than the path by the
     turn over the window (0.5 % at 2 rad/s over 0.2 s) and the noise on it lengthens it on
     average (0.03 m on 0.2-0.4 m): both small at the default 20 samples (0.2 s at 100 Hz).
     It needs the speed to change (a constant speed carries no lag); the start-up transient
     and the tracking of a curved reference make it change. Pure floats.
     """
+
+    #: chords fitted before the estimate is given (the first few can put it at either end of
+    #: ``LAG_TAUS``: 0.3 s from the first 5 chords of a start-up, a robot with no lag lost;
+    #: 10 to 30 are the same on issue 8's rows; 50 is too late for a 100 ms lag's start-up)
+    MIN_FITS = 20
 
     def __init__(self, samples: int = 20, forget_s: float = 5.0) -> None:
         self.samples = int(samples)
@@ -386,6 +391,7 @@ class LagIdentifier:
         self._syy = [0.0] * n
         self._sxx = 0.0
         self.lag: Optional[float] = None
+        self._fits = 0  # chords fitted since the reset
 
     def update(self, stamp: float, mx: float, my: float,
                segments: Iterable[tuple[float, tuple[float, float]]], moving: bool) -> None:
@@ -437,4 +443,6 @@ class LagIdentifier:
             den = r0 - 2.0 * best + r2
             if den > 0.0:
                 lag += 0.5 * (r0 - r2) / den * (taus[1] - taus[0])
-        self.lag = lag
+        self._fits += 1
+        if self._fits >= self.MIN_FITS:
+            self.lag = lag
