@@ -26,10 +26,11 @@ by method: the state ``[theta, g, b, L]`` with the actuator lag, its covariance 
 in the scalar updates' order, the learning order (L first, g and b once L settles), L neither
 used nor learned at a goal, the rest bias; with the controller's latency ``delay.command_s +
 L`` while the reference moves (``t_apply`` per run, the reference looked up there), the
-compensation ``v / s``, ``(omega - b) / g``, the ``sent`` history with its own change times
-(pushed at the latency after the step, which drops L when the reference stops), the entries a
-push at an earlier time replaces, and ``heading.use_measured``). The simulator's faults,
-actuator lag included (the sub-steps of ``Unicycle._advance_lagged``). A measurement is
+compensation ``v / s``, ``(omega - b) / g``, the ``sent`` history (since issue 8's lag row
+every push is at ``t_now + delay.command_s``, so it keeps the other histories' change times:
+the code for times of its own is kept), the inputs through the first-order lag of L
+(``_lag_push``), the lag from the speed (``_LagIdentifiers``), and ``heading.use_measured``).
+The simulator's faults, actuator lag included (the sub-steps of ``Unicycle._advance_lagged``). A measurement is
 stamped with its sample or its arrival time as ``run_closed_loop`` stamps it. The reference
 is evaluated on arrays as the step's scalar ``evaluate_xy`` computes it (``_evaluate``: the
 waypoints' cube). So far the batch runs have come out bit-identical to the streaming ones, or
@@ -1299,7 +1300,8 @@ class _Group:
 
     def _compensate(self, ok: np.ndarray, static: np.ndarray, t_now: np.ndarray,
                     t_apply: np.ndarray, v: np.ndarray, w: np.ndarray, tau: np.ndarray):
-        """``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving.
+        """
+        ``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving.
 
         ``t_apply``: the time of the input histories' push; ``tau``: the lag of the sent one.
         """

@@ -29,7 +29,10 @@ Per step:
 Heading (``heading.mode``): ``adaptive`` (default, ``heading.AdaptiveHeading``: heading,
 turn-rate gain g and bias b, actuator lag L, speed gain s estimated online; while the
 reference moves the command sent is ``(v / s, (omega - b) / g)``, so the robot does what the
-law asked, and L is added to ``delay.command_s`` as the latency predicted over; with
+law asked, L is added to ``delay.command_s`` as the latency predicted over, and the inputs the
+observer and the heading integrate are the commands through a first-order lag of L (pushed at
+``delay.command_s``: ``observer.lag_push``), L from the speed (``heading.LagIdentifier``,
+``heading.lag_source``); with
 ``heading.use_measured`` the measurement's heading is fused too), ``fused`` (the integrated
 commanded omega corrected towards the velocity direction; unchanged) or ``velocity``.
 

@@ -9,12 +9,18 @@ drifts away between corrections. This filter assumes instead that the robot turn
     omega_true(t) = g * omega_cmd(t - L) + b   (g: turn-rate gain, b: bias, L: actuator lag)
 
 with g, b, L unknown and slow, and moves at ``v_true = s * v_cmd`` (s: speed gain), and
-estimates ``[theta, g, b, L]`` with an extended Kalman filter. A first-order actuator lag of
-time constant tau is, at the frequencies the loop tracks, a delay of tau: the controller adds
-L to the latency it predicts over (the commands are timed L later, for the observer and for
-this filter, and the law acts on the state L later). The filter, as scalar updates:
+estimates ``[theta, g, b, L]`` with an extended Kalman filter. Since issue 8's lag row the
+controller models the actuator lag as what it is, a first-order lag of time constant L: the
+commands this filter integrates (the ``sent`` history) and the observer's inputs are the sent
+commands through that lag (``observer.lag_push``), applied when sent, and the law acts on the
+state L later (the lead the lag needs); with ``heading.lag_source: speed`` (default) L itself
+comes from ``LagIdentifier`` (the speed), written over this filter's L at every update
+(its covariance entries still carry the lag's uncertainty). The pure delay of before (the
+commands timed L later) gave 0.040 m at a 100 ms lag with L, g and b held at the truth, the
+first-order lag 0.030 m; learned here the first-order lag's L drifts (0.27 m), from the speed
+0.032 m. The filter, as scalar updates:
 
-- predict, per command segment ``(dur, w)`` (timed with the L of the moment):
+- predict, per command segment ``(dur, w)`` (lagged with the L of the moment):
   ``theta += (g w + b) dur``; Jacobian row ``h = (dur w, dur, -g dw)`` for (g, b, L), ``dw``
   the change of w at the segment start (a shift dL of the command time line changes the
   heading integral by ``-g dw dL``); ``P <- F P F' + Q dur`` with ``F = I + e0 h'``;
@@ -43,8 +49,8 @@ It cannot work where the velocity carries no heading: at rest and at low speed i
 the corrected omega only (any error in g, b stays as it was), at a reversal of v the direction
 flips and is skipped below ``v_min``, and without turning (omega_cmd ~ constant) g and b are not
 separable (their covariance keeps them at the prior, the sum g * omega + b is still learned).
-The lag is modelled as a delay: a lag long against the loop's time scales (100 ms here) is
-only approximately one. Pure: math only (numpy for the input arrays).
+The Jacobian's lag column is that of a delay (a shift of the lagged command), a first-order
+approximation of the lag's. Pure: math only (numpy for the input arrays).
 
 Written out on local floats (issue 9: the step's cost): the covariance, exactly symmetric, is
 kept as its upper triangle ``_p = [P00, P01, P02, P03, P11, P12, P13, P22, P23, P33]`` (``p``
@@ -362,11 +368,13 @@ class LagIdentifier:
     measured chord ``D = |p(t) - p(t_k)|`` by a least-squares fit ``D ~ s_tau D_tau`` (the
     scale free: it is the speed gain) with sums forgotten over ``forget_s``; the lag is the
     ``tau`` of the least residual, refined by the parabola through it and its neighbours.
-    Only while the reference moves (``moving``), and given after ``MIN_FITS`` chords. A chord is shorter than the path by the
-    turn over the window (0.5 % at 2 rad/s over 0.2 s) and the noise on it lengthens it on
-    average (0.03 m on 0.2-0.4 m): both small at the default 20 samples (0.2 s at 100 Hz).
-    It needs the speed to change (a constant speed carries no lag); the start-up transient
-    and the tracking of a curved reference make it change. Pure floats.
+    A chord is fitted only while the reference moves and the robot turns slowly (``moving``,
+    the controller's: ``heading.lag_turn_max``); the estimate is given after ``MIN_FITS``
+    chords. A chord is shorter than the path by the turn over it (1 % at 0.5 rad) and the
+    noise on it lengthens it on average (0.03 m on 0.2-0.6 m): both small at the default 20
+    samples (0.2 s at 100 Hz). It needs the speed to change (a constant speed carries no lag);
+    the start-up transient and the tracking of a curved reference make it change; it assumes
+    the same lag on v and omega (the simulator's ``fault.lag_s``). Pure floats.
     """
 
     #: chords fitted before the estimate is given (the first few can put it at either end of
