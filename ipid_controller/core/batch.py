@@ -30,12 +30,12 @@ compensation ``v / s``, ``(omega - b) / g``, the ``sent`` history (since issue 8
 every push is at ``t_now + delay.command_s``, so it keeps the other histories' change times:
 the code for times of its own is kept), the inputs through the first-order lag of L
 (``_lag_push``), the lag from the speed (``_LagIdentifiers``), and ``heading.use_measured``).
-The simulator's faults, actuator lag included (the sub-steps of
-``Unicycle._advance_lagged``). A measurement is stamped with its sample or its arrival time as
-``run_closed_loop`` stamps it. The reference is evaluated on arrays as the step's scalar ``evaluate_xy`` computes it (``_evaluate``: the
-waypoints' cube). So far the batch runs have come out bit-identical to the streaming ones, or
-within a few ulps (1e-14 at a waypoints stop). When ``heading.py`` or the step changes,
-mirror it here: ``test_batch.py`` compares both engines run by run.
+The simulator's faults, actuator lag included (the sub-steps of ``Unicycle._advance_lagged``).
+A measurement is stamped with its sample or its arrival time as ``run_closed_loop`` stamps it.
+The reference is evaluated on arrays as the step's scalar ``evaluate_xy`` computes it
+(``_evaluate``: the waypoints' cube). So far the batch runs have come out bit-identical to the
+streaming ones, or within a few ulps (1e-14 at a waypoints stop). When ``heading.py`` or the
+step changes, mirror it here: ``test_batch.py`` compares both engines run by run.
 
 Refused (``BatchUnsupported``, a ``ConfigError``; ``run_many`` then runs those runs on
 ``run_closed_loop`` and says why): an injected reference (``BatchRun.reference``) or one

@@ -120,7 +120,7 @@ CONTROLLER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('heading.lag_source', 'speed', 'Adaptive heading: where the actuator lag L comes '
               'from: speed (the time constant that makes the sent v explain the measured path '
               'length, core/heading.py LagIdentifier) or heading (learned by the heading '
-              'filter from the velocity direction, as before issue 8\'s lag row; with '
+              'filter from the velocity direction, as before the lag row of issue 8; with '
               'heading.lag_std0 1e-6 it stays heading.actuator_lag_s).', 'str',
               choices=('speed', 'heading')),
     ParamSpec('heading.lag_samples', 20, 'Lag from the speed: measurements per chord (20 at '
