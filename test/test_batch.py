@@ -105,11 +105,12 @@ def test_lag_state_paths_equal_the_streaming_loop(monkeypatch):
     The adaptive heading's lag L where its timing matters, run by run within 1e-9.
 
     A path that ends (the reference stops: the law's latency drops L; since the lag from the
-    speed the inputs are pushed at delay.command_s through a first-order lag of L, not at
-    delay + L, so the sent history keeps the change times of the others and no push replaces
-    an entry), a prior lag (``heading.actuator_lag_s``, its std and random walk), a robot
-    the filter cannot follow (100 ms lag and omega x 0.3, below the gain limit 0.5) with a stop (gate rejections, timeouts and restarts), and
-    the stabilisation runs (L neither used nor learned, the bias at rest).
+    speed the inputs are pushed at delay.command_s through a first-order lag of L, not at delay
+    + L, so the sent history keeps the change times of the others and no push replaces an
+    entry), a prior lag (``heading.actuator_lag_s``, its std and random walk), a robot the
+    filter cannot follow (100 ms lag and omega x 0.3, below the gain limit 0.5) with a stop
+    (gate rejections, timeouts and restarts), and the stabilisation runs (L neither used nor
+    learned, the bias at rest).
     """
     popped, split = [], []
     push_pos = batch._Group._push_pos

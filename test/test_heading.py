@@ -121,8 +121,8 @@ def test_the_lag_identifier_finds_the_time_constant_of_a_lagged_robot():
         robot = Unicycle(lag_s=tau)
         lid = LagIdentifier()
         rng = np.random.default_rng(3)
-        dt, t, pieces = 0.01, 0.0, []
-        for k in range(800):
+        dt, t = 0.01, 0.0
+        for _ in range(800):
             v = 1.0 + 0.5 * math.sin(3.0 * t) + 0.1 * rng.standard_normal()
             w = 1.5 * math.sin(0.7 * t)
             robot.set_command(v, w)
