@@ -28,7 +28,10 @@ three-state filter at the goal), the loop faults, kanayama with a lag, and the b
 cheaper step reproduces them bit for bit (the filter does the same operations in the same
 order; see ``core/heading.py``). The cases ``adaptive_tracking_omega_scale`` and
 ``adaptive_tracking_bad_input`` were re-recorded (those two only) for the adaptive heading's
-reversal hold (issue 8), which changes their outputs on purpose.
+reversal hold (issue 8), which changes their outputs on purpose; then all of them (the moving
+ones change, the stabilisation case is the same) for the lag from the speed and the commands
+through a first-order lag (issue 8's 100 ms lag row), which change the adaptive step's
+inputs and its lag on purpose.
 
 Re-record (only on purpose, with the code whose outputs are the contract):
 ``PYTHONPATH=. python test/test_step_golden.py --record`` (``--record-adaptive`` for the
