@@ -139,8 +139,10 @@ def test_select_needs_a_win_beyond_the_margin_on_every_row():
 
 
 def test_keeps_the_default_when_the_search_best_does_not_hold(tmp_path, capsys):
-    # 2 tuning seeds of 5 s: the search's best point is not the default but is worse than
-    # it on the validation seeds; the old rule (the search minimum) wrote it as tuned.yaml
+    # 2 tuning seeds of 5 s: the search's best point is not the default but does not beat it
+    # on every row of the validation seeds by the margin; the old rule (the search minimum)
+    # wrote it as tuned.yaml. (Until issue 8's lag row its validation mean was above the
+    # default's; since, it is 0.0304 against 0.0335 m, better but not by the margin per row.)
     out = tmp_path / 'tune'
     assert tune.main([TRACK, *QUICK, '--budget', '32', '--validation', '4', '--out',
                       str(out)]) == 0
@@ -149,7 +151,7 @@ def test_keeps_the_default_when_the_search_best_does_not_hold(tmp_path, capsys):
     best = min(doc['evaluated'], key=lambda e: e['objective'])
     first = doc['validation']['candidates'][0]
     assert best['params'] != doc['default']['params'] and first['params'] == best['params']
-    assert first['objective'] > doc['validation']['default']['objective']  # it overfits
+    assert not first['accepted']  # it does not hold on the validation seeds
     assert doc['kept_default'] and doc['chosen']['params'] == doc['default']['params']
     assert 'keeping the default gains' in err
     assert 'the default gains are kept' in (out / 'tuning.md').read_text()
