@@ -9,12 +9,18 @@ drifts away between corrections. This filter assumes instead that the robot turn
     omega_true(t) = g * omega_cmd(t - L) + b   (g: turn-rate gain, b: bias, L: actuator lag)
 
 with g, b, L unknown and slow, and moves at ``v_true = s * v_cmd`` (s: speed gain), and
-estimates ``[theta, g, b, L]`` with an extended Kalman filter. A first-order actuator lag of
-time constant tau is, at the frequencies the loop tracks, a delay of tau: the controller adds
-L to the latency it predicts over (the commands are timed L later, for the observer and for
-this filter, and the law acts on the state L later). The filter, as scalar updates:
+estimates ``[theta, g, b, L]`` with an extended Kalman filter. Since issue 8's lag row the
+controller models the actuator lag as what it is, a first-order lag of time constant L: the
+commands this filter integrates (the ``sent`` history) and the observer's inputs are the sent
+commands through that lag (``observer.lag_push``), applied when sent, and the law acts on the
+state L later (the lead the lag needs); with ``heading.lag_source: speed`` (default) L itself
+comes from ``LagIdentifier`` (the speed), written over this filter's L at every update
+(its covariance entries still carry the lag's uncertainty). The pure delay of before (the
+commands timed L later) gave 0.040 m at a 100 ms lag with L, g and b held at the truth, the
+first-order lag 0.030 m; learned here the first-order lag's L drifts (0.27 m), from the speed
+0.032 m. The filter, as scalar updates:
 
-- predict, per command segment ``(dur, w)`` (timed with the L of the moment):
+- predict, per command segment ``(dur, w)`` (lagged with the L of the moment):
   ``theta += (g w + b) dur``; Jacobian row ``h = (dur w, dur, -g dw)`` for (g, b, L), ``dw``
   the change of w at the segment start (a shift dL of the command time line changes the
   heading integral by ``-g dw dL``); ``P <- F P F' + Q dur`` with ``F = I + e0 h'``;
@@ -43,8 +49,8 @@ It cannot work where the velocity carries no heading: at rest and at low speed i
 the corrected omega only (any error in g, b stays as it was), at a reversal of v the direction
 flips and is skipped below ``v_min``, and without turning (omega_cmd ~ constant) g and b are not
 separable (their covariance keeps them at the prior, the sum g * omega + b is still learned).
-The lag is modelled as a delay: a lag long against the loop's time scales (100 ms here) is
-only approximately one. Pure: math only (numpy for the input arrays).
+The Jacobian's lag column is that of a delay (a shift of the lagged command), a first-order
+approximation of the lag's. Pure: math only (numpy for the input arrays).
 
 Written out on local floats (issue 9: the step's cost): the covariance, exactly symmetric, is
 kept as its upper triangle ``_p = [P00, P01, P02, P03, P11, P12, P13, P22, P23, P33]`` (``p``
@@ -341,3 +347,110 @@ class AdaptiveHeading:
             th = x[0] if isfinite(x[0]) else self.theta0
             self.reset(th)
             self.t = stamp
+
+
+#: The time constants (s) the lag identifier compares: 0 to ``lag_max`` (0.3 s) by 0.02 s.
+LAG_TAUS = tuple(0.02 * i for i in range(16))
+
+
+class LagIdentifier:
+    """
+    First-order actuator lag from the speed: which lag makes the sent v explain the motion.
+
+    Issue 8 (a lag of 100 ms): the heading filter learns L from the direction of the estimated
+    velocity, but that velocity comes from the observer, which integrates the commands through
+    the same L, so a wrong L is nearly self-consistent and the heading filter's L drifts (and
+    an L learned too small in the start-up transient is ruinous). This estimate uses the
+    measured positions and the sent v only. For every candidate time constant ``tau`` in
+    ``LAG_TAUS`` the sent v (as sent, unshifted) is passed through the first-order lag
+    (exactly, per piece) and integrated; the path length the model gives over the last
+    ``samples`` measurements, ``D_tau = |C_tau(t) - C_tau(t_k)|``, is compared with the
+    measured chord ``D = |p(t) - p(t_k)|`` by a least-squares fit ``D ~ s_tau D_tau`` (the
+    scale free: it is the speed gain) with sums forgotten over ``forget_s``; the lag is the
+    ``tau`` of the least residual, refined by the parabola through it and its neighbours.
+    A chord is fitted only while the reference moves and the robot turns slowly (``moving``,
+    the controller's: ``heading.lag_turn_max``); the estimate is given after ``MIN_FITS``
+    chords. A chord is shorter than the path by the turn over it (1 % at 0.5 rad) and the
+    noise on it lengthens it on average (0.03 m on 0.2-0.6 m): both small at the default 20
+    samples (0.2 s at 100 Hz). It needs the speed to change (a constant speed carries no lag);
+    the start-up transient and the tracking of a curved reference make it change; it assumes
+    the same lag on v and omega (the simulator's ``fault.lag_s``). Pure floats.
+    """
+
+    #: chords fitted before the estimate is given (the first few can put it at either end of
+    #: ``LAG_TAUS``: 0.3 s from the first 5 chords of a start-up, a robot with no lag lost;
+    #: 10 to 30 are the same on issue 8's rows; 50 is too late for a 100 ms lag's start-up)
+    MIN_FITS = 20
+
+    def __init__(self, samples: int = 20, forget_s: float = 5.0) -> None:
+        self.samples = int(samples)
+        self.forget_s = float(forget_s)
+        self.taus = LAG_TAUS
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample and the estimate."""
+        n = len(self.taus)
+        self._y = [0.0] * n  # the lagged v per tau, at self.t
+        self._c = [0.0] * n  # its integral per tau
+        self.t = -math.inf
+        self._hist: list[tuple[float, float, list[float]]] = []  # (x, y, integrals), oldest first
+        self._sxy = [0.0] * n
+        self._syy = [0.0] * n
+        self._sxx = 0.0
+        self.lag: Optional[float] = None
+        self._fits = 0  # chords fitted since the reset
+
+    def update(self, stamp: float, mx: float, my: float,
+               segments: Iterable[tuple[float, tuple[float, float]]], moving: bool) -> None:
+        """Integrate the sent v over ``segments`` (from ``self.t`` to ``stamp``), fit the chord."""
+        taus, ys, cs = self.taus, self._y, self._c
+        n = len(taus)
+        if self.t > -math.inf:
+            for dur, vw in segments:
+                u = vw[0]
+                cs[0] += u * dur  # tau = 0
+                ys[0] = u
+                for i in range(1, n):
+                    tau = taus[i]
+                    y0 = ys[i]
+                    a = _exp(-dur / tau)
+                    cs[i] += u * dur + (y0 - u) * tau * (1.0 - a)
+                    ys[i] = u + (y0 - u) * a
+            dt = stamp - self.t
+        else:
+            dt = 0.0
+        self.t = stamp
+        hist = self._hist
+        hist.append((mx, my, list(cs)))
+        if len(hist) > self.samples + 1:
+            del hist[0]
+        if len(hist) <= self.samples or not moving:
+            return
+        x0, y0, c0 = hist[0]
+        d = _hypot(mx - x0, my - y0)
+        lam = _exp(-dt / self.forget_s)
+        self._sxx = sxx = lam * self._sxx + d * d
+        sxy, syy = self._sxy, self._syy
+        best, bi = math.inf, -1
+        res = [math.inf] * n
+        for i in range(n):
+            dc = abs(cs[i] - c0[i])
+            sxy[i] = lam * sxy[i] + d * dc
+            syy[i] = lam * syy[i] + dc * dc
+            if syy[i] > 0.0:
+                r = sxx - sxy[i] * sxy[i] / syy[i]
+                res[i] = r
+                if r < best:
+                    best, bi = r, i
+        if bi < 0:
+            return
+        lag = taus[bi]
+        if 0 < bi < n - 1:  # the parabola's vertex through the least residual and its neighbours
+            r0, r2 = res[bi - 1], res[bi + 1]
+            den = r0 - 2.0 * best + r2
+            if den > 0.0:
+                lag += 0.5 * (r0 - r2) / den * (taus[1] - taus[0])
+        self._fits += 1
+        if self._fits >= self.MIN_FITS:
+            self.lag = lag
