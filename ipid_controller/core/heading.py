@@ -400,6 +400,24 @@ class LagIdentifier:
         self._sxx = 0.0
         self.lag: Optional[float] = None
         self._fits = 0  # chords fitted since the reset
+        self._decay: dict[float, list[tuple[float, float, float]]] = {}
+
+    def _decays(self, dur: float) -> list[tuple[float, float, float]]:
+        """``(tau, a, 1 - a)`` with ``a = exp(-dur / tau)`` for the taus after 0, cached by dur.
+
+        The loop steps on a grid, so a few durations recur (issue 9: the exponentials were
+        most of this filter's cost); the cache is cleared past 64 entries (a jittery clock).
+        """
+        out = self._decay.get(dur)
+        if out is None:
+            if len(self._decay) >= 64:
+                self._decay.clear()
+            out = []
+            for tau in self.taus[1:]:
+                a = _exp(-dur / tau)
+                out.append((tau, a, 1.0 - a))
+            self._decay[dur] = out
+        return out
 
     def update(self, stamp: float, mx: float, my: float,
                segments: Iterable[tuple[float, tuple[float, float]]], moving: bool) -> None:
@@ -409,20 +427,23 @@ class LagIdentifier:
         if self.t > -math.inf:
             for dur, vw in segments:
                 u = vw[0]
-                cs[0] += u * dur  # tau = 0
+                ud = u * dur
+                cs[0] += ud  # tau = 0
                 ys[0] = u
-                for i in range(1, n):
-                    tau = taus[i]
-                    y0 = ys[i]
-                    a = _exp(-dur / tau)
-                    cs[i] += u * dur + (y0 - u) * tau * (1.0 - a)
-                    ys[i] = u + (y0 - u) * a
+                # per tau > 0, the exact first-order lag over the piece (same operations as
+                # ``c += u dur + (y - u) tau (1 - a)``, ``y = u + (y - u) a``)
+                i = 1
+                for tau, a, om in self._decays(dur):
+                    e = ys[i] - u
+                    cs[i] += ud + e * tau * om
+                    ys[i] = u + e * a
+                    i += 1
             dt = stamp - self.t
         else:
             dt = 0.0
         self.t = stamp
         hist = self._hist
-        hist.append((mx, my, list(cs)))
+        hist.append((mx, my, cs[:]))
         if len(hist) > self.samples + 1:
             del hist[0]
         if len(hist) <= self.samples or not moving:
@@ -436,10 +457,12 @@ class LagIdentifier:
         res = [math.inf] * n
         for i in range(n):
             dc = abs(cs[i] - c0[i])
-            sxy[i] = lam * sxy[i] + d * dc
-            syy[i] = lam * syy[i] + dc * dc
-            if syy[i] > 0.0:
-                r = sxx - sxy[i] * sxy[i] / syy[i]
+            a = lam * sxy[i] + d * dc
+            b = lam * syy[i] + dc * dc
+            sxy[i] = a
+            syy[i] = b
+            if b > 0.0:
+                r = sxx - a * a / b
                 res[i] = r
                 if r < best:
                     best, bi = r, i
