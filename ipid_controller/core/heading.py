@@ -403,11 +403,9 @@ class LagIdentifier:
         self._decay: dict[float, list[tuple[float, float, float]]] = {}
 
     def _decays(self, dur: float) -> list[tuple[float, float, float]]:
-        """``(tau, a, 1 - a)`` with ``a = exp(-dur / tau)`` for the taus after 0, cached by dur.
-
-        The loop steps on a grid, so a few durations recur (issue 9: the exponentials were
-        most of this filter's cost); the cache is cleared past 64 entries (a jittery clock).
-        """
+        """Return ``(tau, a, 1 - a)``, ``a = exp(-dur / tau)``, per tau > 0, cached by dur."""
+        # the loop steps on a grid, so a few durations recur (issue 9: the exponentials were
+        # most of this filter's cost); the cache is cleared past 64 entries (a jittery clock)
         out = self._decay.get(dur)
         if out is None:
             if len(self._decay) >= 64:
