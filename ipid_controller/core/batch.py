@@ -1661,9 +1661,10 @@ class _LagIdentifiers:
     """
     ``heading.LagIdentifier`` of every run of a group, arrays over runs (the same steps).
 
-    ``y``, ``c`` (n, T): the lagged v and its integral per candidate ``tau`` (``LAG_TAUS``);
-    the last ``samples + 1`` measurements and integrals in a ring (entry i at i % (K + 1));
-    ``lag`` NaN where the streaming estimate is None.
+    ``u`` (n,): the integral of the sent v; ``y`` (n, T): the lagged v per candidate ``tau``
+    (``LAG_TAUS``; column 0, tau = 0, unused: 0), whose integral is ``u - tau y`` up to a
+    constant; the last ``samples + 1`` measurements, ``u`` and ``y`` in a ring (entry i at
+    i % (K + 1)); ``lag`` NaN where the streaming estimate is None.
     """
 
     def __init__(self, samples: int, forget_s: np.ndarray, n: int) -> None:
@@ -1671,10 +1672,11 @@ class _LagIdentifiers:
         self.forget_s = forget_s
         self.taus = np.array(LAG_TAUS)
         nt = len(LAG_TAUS)
-        self.y, self.c = np.zeros((n, nt)), np.zeros((n, nt))
+        self.u, self.y = np.zeros(n), np.zeros((n, nt))
         self.t = np.full(n, -np.inf)
         self.hp = np.zeros((n, samples + 1, 2))
-        self.hc = np.zeros((n, samples + 1, nt))
+        self.hu = np.zeros((n, samples + 1))
+        self.hy = np.zeros((n, samples + 1, nt))
         self.cnt = np.zeros(n, dtype=np.int64)
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
@@ -1683,7 +1685,7 @@ class _LagIdentifiers:
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
-        for a in (self.y, self.c, self.sxy, self.syy):
+        for a in (self.u, self.y, self.sxy, self.syy):
             a[m] = 0.0
         self.t[m] = -np.inf
         self.cnt[m] = 0
@@ -1705,34 +1707,38 @@ class _LagIdentifiers:
             u = hist[ar, j, 0]
             lv = ar[live]
             hl, ul = h[live], u[live]
-            c, y = self.c[lv], self.y[lv]
-            c[:, 0] += ul * hl
-            y[:, 0] = ul
-            a = _exp((-hl[:, None] / taus[None, :]).reshape(-1)).reshape(len(lv), -1)
-            y0 = y[:, 1:]
-            uc = ul[:, None]
-            c[:, 1:] += uc * hl[:, None] + (y0 - uc) * taus[None, :] * (1.0 - a)
-            y[:, 1:] = uc + (y0 - uc) * a
-            self.c[lv], self.y[lv] = c, y
+            self.u[lv] += ul * hl
+            # the lag over the duration rounded to 1e-12 s below 1000 s (LagIdentifier._lag's)
+            hq = np.where(hl < 1e3, np.rint(hl * 1e12) / 1e12, hl)
+            ok = hq > 0.0
+            if not _any(ok):
+                continue
+            lv, hq, uc = lv[ok], hq[ok], ul[ok][:, None]
+            y = self.y[lv]
+            a = _exp((-hq[:, None] / taus[None, :]).reshape(-1)).reshape(len(lv), -1)
+            y[:, 1:] = uc + (y[:, 1:] - uc) * a
+            self.y[lv] = y
         dt = np.where(known, stamp - self.t, 0.0)
         self.t = np.where(m, stamp, self.t)
         k1 = self.k + 1
         rows = ar[m]
         slot = self.cnt[m] % k1
         self.hp[rows, slot] = pos[m]
-        self.hc[rows, slot] = self.c[m]
+        self.hu[rows, slot] = self.u[m]
+        self.hy[rows, slot] = self.y[m]
         self.cnt = self.cnt + m
         fit = m & (self.cnt > self.k) & moving
         if not _any(fit):
             return
         rows = ar[fit]
         old = (self.cnt[fit] - 1 - self.k) % k1
-        p0, c0 = self.hp[rows, old], self.hc[rows, old]
+        p0, u0, y0 = self.hp[rows, old], self.hu[rows, old], self.hy[rows, old]
         d = _hypot(pos[fit, 0] - p0[:, 0], pos[fit, 1] - p0[:, 1])
         lam = _exp(-dt[fit] / self.forget_s[fit])
         sxx = lam * self.sxx[fit] + d * d
         self.sxx[fit] = sxx
-        dc = np.abs(self.c[fit] - c0)
+        # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
+        dc = np.abs((self.u[fit] - u0)[:, None] - self.taus[None, :] * (self.y[fit] - y0))
         sxy = lam[:, None] * self.sxy[fit] + d[:, None] * dc
         syy = lam[:, None] * self.syy[fit] + dc * dc
         self.sxy[fit], self.syy[fit] = sxy, syy

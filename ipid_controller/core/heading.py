@@ -353,6 +353,10 @@ class AdaptiveHeading:
 LAG_TAUS = tuple(0.02 * i for i in range(16))
 
 
+#: ``(x + _RINT) - _RINT`` rounds x to an integer, half to even (as ``np.rint``), |x| < 2**51
+_RINT = 6755399441055744.0
+
+
 class LagIdentifier:
     """
     First-order actuator lag from the speed: which lag makes the sent v explain the motion.
@@ -386,77 +390,104 @@ class LagIdentifier:
         self.samples = int(samples)
         self.forget_s = float(forget_s)
         self.taus = LAG_TAUS
+        self._taus1 = LAG_TAUS[1:]
+        self._dtau = LAG_TAUS[1] - LAG_TAUS[0]
         self.reset()
 
     def reset(self) -> None:
         """Forget every sample and the estimate."""
         n = len(self.taus)
-        self._y = [0.0] * n  # the lagged v per tau, at self.t
-        self._c = [0.0] * n  # its integral per tau
+        self._u = 0.0  # the integral of the sent v (the tau = 0 integral), at self.t
+        self._y = [0.0] * (n - 1)  # the lagged v per tau after 0, at self.t
         self.t = -math.inf
-        self._hist: list[tuple[float, float, list[float]]] = []  # (x, y, integrals), oldest first
+        self._hist: list[tuple[float, float, float, list[float]]] = []  # (x, y, U, lagged v)
         self._sxy = [0.0] * n
         self._syy = [0.0] * n
         self._sxx = 0.0
         self.lag: Optional[float] = None
         self._fits = 0  # chords fitted since the reset
-        self._decay: dict[float, list[tuple[float, float, float]]] = {}
+        self._last = (-1.0, [])  # the last rounded duration and its decays
+        self._decay: dict[float, list[float]] = {}
 
-    def _decays(self, dur: float) -> list[tuple[float, float, float]]:
-        """``(tau, a, 1 - a)`` with ``a = exp(-dur / tau)`` for the taus after 0, cached by dur.
-
-        The loop steps on a grid, so a few durations recur (issue 9: the exponentials were
-        most of this filter's cost); the cache is cleared past 64 entries (a jittery clock).
+    def _decays(self, q: float) -> list[float]:
         """
-        out = self._decay.get(dur)
+        Return ``exp(-q / tau)`` for the taus after 0, cached by ``q``.
+
+        The loop steps on a grid, so a few rounded durations recur (issue 9: the exponentials
+        were most of this filter's cost); a jittery clock clears the cache past 64 entries.
+        """
+        out = self._decay.get(q)
         if out is None:
             if len(self._decay) >= 64:
                 self._decay.clear()
-            out = []
-            for tau in self.taus[1:]:
-                a = _exp(-dur / tau)
-                out.append((tau, a, 1.0 - a))
-            self._decay[dur] = out
+            out = self._decay[q] = [_exp(-q / tau) for tau in self._taus1]
+        self._last = q, out
         return out
+
+    def _lag(self, segments: Iterable[tuple[float, tuple[float, float]]]) -> None:
+        """
+        Integrate the sent v over ``segments``: the integral and, per tau, the lagged v.
+
+        The integral of the lagged v is not kept: for ``y' = (u - y) / tau`` it is
+        ``U - tau y`` up to a constant (``U`` the integral of ``u``), so a chord's is
+        ``dU - tau dy``. For the lag (not for ``U``) a piece's duration is rounded to 1e-12 s
+        (below 1000 s; the loop's clock gives 1e-15 s pieces and jitter of that size): that
+        moves a chord's integral by at most ``|u - y| 5e-13`` m (not summed: ``U`` is exact
+        and ``y`` forgets). The batch engine rounds the same (``np.rint``: the same bits).
+        """
+        u_sum = self._u
+        ys = None
+        for dur, vw in segments:
+            u = vw[0]
+            u_sum += u * dur
+            q = dur * 1e12
+            if q > 0.5:  # (else rounded to 0)
+                q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
+                q1, dec = self._last
+                if q != q1:
+                    dec = self._decays(q)
+                ys = [u + (y - u) * a for y, a in zip(self._y if ys is None else ys, dec)]
+        self._u = u_sum
+        if ys is not None:
+            self._y = ys
 
     def update(self, stamp: float, mx: float, my: float,
                segments: Iterable[tuple[float, tuple[float, float]]], moving: bool) -> None:
         """Integrate the sent v over ``segments`` (from ``self.t`` to ``stamp``), fit the chord."""
-        taus, ys, cs = self.taus, self._y, self._c
-        n = len(taus)
         if self.t > -math.inf:
-            for dur, vw in segments:
-                u = vw[0]
-                ud = u * dur
-                cs[0] += ud  # tau = 0
-                ys[0] = u
-                # per tau > 0, the exact first-order lag over the piece (same operations as
-                # ``c += u dur + (y - u) tau (1 - a)``, ``y = u + (y - u) a``)
-                i = 1
-                for tau, a, om in self._decays(dur):
-                    e = ys[i] - u
-                    cs[i] += ud + e * tau * om
-                    ys[i] = u + e * a
-                    i += 1
+            self._lag(segments)
             dt = stamp - self.t
         else:
             dt = 0.0
         self.t = stamp
         hist = self._hist
-        hist.append((mx, my, cs[:]))
+        u_sum, ys = self._u, self._y
+        hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
         if len(hist) > self.samples + 1:
             del hist[0]
         if len(hist) <= self.samples or not moving:
             return
-        x0, y0, c0 = hist[0]
+        x0, y0, u0, ys0 = hist[0]
         d = _hypot(mx - x0, my - y0)
         lam = _exp(-dt / self.forget_s)
         self._sxx = sxx = lam * self._sxx + d * d
         sxy, syy = self._sxy, self._syy
-        best, bi = math.inf, -1
+        du = u_sum - u0
+        dc = abs(du)  # tau = 0
+        a = lam * sxy[0] + d * dc
+        b = lam * syy[0] + dc * dc
+        sxy[0] = a
+        syy[0] = b
+        n = len(sxy)
         res = [math.inf] * n
-        for i in range(n):
-            dc = abs(cs[i] - c0[i])
+        best, bi = math.inf, -1
+        if b > 0.0:
+            r = res[0] = sxx - a * a / b
+            if r < best:
+                best, bi = r, 0
+        i = 1
+        for tau, y, y1 in zip(self._taus1, ys, ys0):  # one loop: cheaper than comprehensions
+            dc = abs(du - tau * (y - y1))  # the chord of the tau's integral, U - tau y
             a = lam * sxy[i] + d * dc
             b = lam * syy[i] + dc * dc
             sxy[i] = a
@@ -466,14 +497,15 @@ class LagIdentifier:
                 res[i] = r
                 if r < best:
                     best, bi = r, i
+            i += 1
         if bi < 0:
             return
-        lag = taus[bi]
+        lag = self.taus[bi]
         if 0 < bi < n - 1:  # the parabola's vertex through the least residual and its neighbours
             r0, r2 = res[bi - 1], res[bi + 1]
             den = r0 - 2.0 * best + r2
             if den > 0.0:
-                lag += 0.5 * (r0 - r2) / den * (taus[1] - taus[0])
+                lag += 0.5 * (r0 - r2) / den * self._dtau
         self._fits += 1
         if self._fits >= self.MIN_FITS:
             self.lag = lag
