@@ -424,9 +424,10 @@ class LagIdentifier:
         self._last = q, out
         return out
 
-    def _lag(self, segments: Iterable[tuple[float, tuple[float, float]]]) -> None:
+    def update(self, stamp: float, mx: float, my: float,
+               segments: Iterable[tuple[float, tuple[float, float]]], moving: bool) -> None:
         """
-        Integrate the sent v over ``segments``: the integral and, per tau, the lagged v.
+        Integrate the sent v over ``segments`` (from ``self.t`` to ``stamp``), fit the chord.
 
         The integral of the lagged v is not kept: for ``y' = (u - y) / tau`` it is
         ``U - tau y`` up to a constant (``U`` the integral of ``u``), so a chord's is
@@ -435,33 +436,24 @@ class LagIdentifier:
         moves a chord's integral by at most ``|u - y| 5e-13`` m (not summed: ``U`` is exact
         and ``y`` forgets). The batch engine rounds the same (``np.rint``: the same bits).
         """
-        u_sum = self._u
-        ys = None
-        for dur, vw in segments:
-            u = vw[0]
-            u_sum += u * dur
-            q = dur * 1e12
-            if q > 0.5:  # (else rounded to 0)
-                q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
-                q1, dec = self._last
-                if q != q1:
-                    dec = self._decays(q)
-                ys = [u + (y - u) * a for y, a in zip(self._y if ys is None else ys, dec)]
-        self._u = u_sum
-        if ys is not None:
-            self._y = ys
-
-    def update(self, stamp: float, mx: float, my: float,
-               segments: Iterable[tuple[float, tuple[float, float]]], moving: bool) -> None:
-        """Integrate the sent v over ``segments`` (from ``self.t`` to ``stamp``), fit the chord."""
+        u_sum, ys = self._u, self._y
         if self.t > -math.inf:
-            self._lag(segments)
+            for dur, vw in segments:
+                u = vw[0]
+                u_sum += u * dur
+                q = dur * 1e12
+                if q > 0.5:  # (else rounded to 0)
+                    q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
+                    q1, dec = self._last
+                    if q != q1:
+                        dec = self._decays(q)
+                    ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
+            self._u, self._y = u_sum, ys
             dt = stamp - self.t
         else:
             dt = 0.0
         self.t = stamp
         hist = self._hist
-        u_sum, ys = self._u, self._y
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
         if len(hist) > self.samples + 1:
             del hist[0]
