@@ -472,7 +472,9 @@ def test_rate_nan_timeout_gains_and_shutdown(probe):
         k = len(probe.cmd)
         assert probe.spin(3.0, lambda: any(c[1] != 0.0 for c in probe.cmd[k:])), \
             'no restart after the measurements came back'
-        probe.spin(1.0)
+        # 2 s for the restart's catch-up transient to decay before the 'before' window (after
+        # 1 s its xi could still be near what k1 = 1e5 gives: failed once beside other work)
+        probe.spin(2.0)
 
         # dynamic gain change: a valid gains.k1 is applied and changes the behaviour
         n0 = len(probe.u)
