@@ -1105,11 +1105,11 @@ class _Group:
             lid.update(use, stamp, y, pieces, self.H_c,
                        ~self.static_prev & (np.abs(w_cmd) < self.lag_turn))
             use = use & ~np.isnan(lid.lag)
-            hd.x[:, 3] = np.where(use, lid.lag, hd.x[:, 3])
+            hd.x[3] = np.where(use, lid.lag, hd.x[3])
         hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, ~self.static_prev)
         if _any(use):
-            hd.x[:, 3] = np.where(use, lid.lag, hd.x[:, 3])
-        self.theta = np.where(ok, hd.x[:, 0], self.theta)
+            hd.x[3] = np.where(use, lid.lag, hd.x[3])
+        self.theta = np.where(ok, hd.x[0], self.theta)
 
     def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
                           th_m: Optional[np.ndarray]) -> None:
@@ -1270,7 +1270,7 @@ class _Group:
     def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
         lagged = False
         if self.heading_adaptive:  # Controller._latency: plus the lag while the reference moves
-            lat = np.where(self.static_prev, self.delay, self.delay + self.hd.x[:, 3])
+            lat = np.where(self.static_prev, self.delay, self.delay + self.hd.x[3])
             t_apply = t_now + lat
             lagged = bool(_any(t_apply != t_now + self.delay))
             tau = lat - self.delay  # the lag the inputs pushed go through (0 at a goal)
@@ -1394,7 +1394,7 @@ class _Group:
         comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
         if _any(comp):
             vs = np.minimum(np.maximum(v / hd.s, -self.v_max), self.v_max)
-            ws = np.minimum(np.maximum((w - hd.x[:, 2]) / hd.x[:, 1], -self.w_max), self.w_max)
+            ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], -self.w_max), self.w_max)
             if _all(comp):
                 v, w = vs, ws
             else:
@@ -1616,6 +1616,11 @@ for _k, _a in ALPHA_MATRICES.items():
 # the covariance entries (i, j), i <= j, of _AdaptiveHeadings in their order, and i and j
 _PKEYS = tuple((i, j) for i in range(4) for j in range(i, 4))
 _PI, _PJ = np.array([i for i, _ in _PKEYS]), np.array([j for _, j in _PKEYS])
+_P_ROW = {key: r for r, key in enumerate(_PKEYS)}
+_P_DIAG = np.array([_P_ROW[(i, i)] for i in range(4)])  # P00 P11 P22 P33
+# the rows P[i][1], P[i][2], P[i][3] for i = 0 .. 3 (_AdaptiveHeadings._predict's u = P h)
+_U_A, _U_B, _U_C = (np.array([_P_ROW[(min(i, c), max(i, c))] for i in range(4)])
+                    for c in (1, 2, 3))
 
 
 def _sq(x: np.ndarray) -> np.ndarray:
@@ -1768,9 +1773,10 @@ class _AdaptiveHeadings:
     """
     ``heading.AdaptiveHeading`` of every run of a group: the same steps, arrays over runs.
 
-    ``x`` (n, 4) is ``[theta, g, b, L]``; the covariance is held as its ten distinct entries
-    ``P[(i, j)]`` (i <= j, each (n,)), updated entry by entry with the scalar filter's
-    expressions in their order (the same rounding). Each method mirrors the streaming method of
+    ``x`` (4, n) is ``[theta, g, b, L]``; the covariance ``P`` (10, n) holds its ten distinct
+    entries in the scalar filter's order (``P00 P01 P02 P03 P11 P12 P13 P22 P23 P33``), each
+    step computing all of them at once with the scalar filter's expressions, element by
+    element in their order (the same rounding). Each method mirrors the streaming method of
     the same name, with a mask of the runs it applies to and ``lag`` (n,) the controller's
     ``not _static``. Input pieces are those of the ``sent`` history: ``(h, position)`` from
     ``_Group._pieces`` and the sent ``(v, omega)`` at those positions.
@@ -1784,12 +1790,14 @@ class _AdaptiveHeadings:
         self.theta0 = col('theta0')
         self.v_min, self.dir_std, self.vel_std = col('v_min'), col('dir_std'), col('vel_std')
         self.dir_std2 = np.array([f.dir_std ** 2 for f in filters])
-        self.q = [np.array([float(f.q[i]) for f in filters]) for i in range(4)]
-        self.p0 = [np.array([float(f.p0[i]) for f in filters]) for i in range(4)]
+        self.q = np.array([[float(f.q[i]) for f in filters] for i in range(4)])  # (4, n)
+        self.p_prior = np.zeros((10, n))  # the prior covariance (diagonal)
+        self.p_prior[_P_DIAG] = [[float(f.p0[i]) for f in filters] for i in range(4)]
         self.lag0, self.lag_max = col('lag0'), col('lag_max')
         self.lag_settle, self.lag_settle_s = col('lag_settle'), col('lag_settle_s')
         self.rest2 = np.array([f.rest_bias_sigma ** 2 for f in filters])
         self.speed_window_s, self.measured_std = col('speed_window_s'), col('measured_std')
+        self.same_window = bool(np.all(self.speed_window_s == self.lag_settle_s))
         self.g_lo = np.array([float(f.gain_limits[0]) for f in filters])
         self.g_hi = np.array([float(f.gain_limits[1]) for f in filters])
         self.turn_lag_s, self.v_learn = col('turn_lag_s'), col('v_learn')
@@ -1797,8 +1805,8 @@ class _AdaptiveHeadings:
         self.gate_min_rad = col('gate_min_rad')
         self.to_reacquire = np.array([int(f.outliers_to_reacquire) for f in filters])
         self.lock_updates = np.array([int(f.lock_updates) for f in filters])
-        self.x = np.zeros((n, 4))
-        self.P = {(i, j): np.zeros(n) for i in range(4) for j in range(i, 4)}
+        self.x = np.zeros((4, n))
+        self.P = np.zeros((10, n))
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
@@ -1811,17 +1819,16 @@ class _AdaptiveHeadings:
         self.reset(np.ones(n, dtype=bool), self.theta0)
 
     def e(self, i: int, j: int) -> np.ndarray:
-        """Covariance entry ``P[i][j]`` (n,) (symmetric: one array for both)."""
-        return self.P[(i, j) if i <= j else (j, i)]
+        """Covariance entry ``P[i][j]`` (n,) (symmetric: one row for both)."""
+        return self.P[_P_ROW[(i, j) if i <= j else (j, i)]]
 
     def reset(self, m: np.ndarray, theta0: np.ndarray) -> None:
         """Reset the runs in ``m`` to the prior (``AdaptiveHeading.reset``)."""
-        self.x[m, 0] = theta0[m]
-        self.x[m, 1] = 1.0
-        self.x[m, 2] = 0.0
-        self.x[m, 3] = self.lag0[m]
-        for (i, j), a in self.P.items():
-            a[m] = self.p0[i][m] if i == j else 0.0
+        self.x[0, m] = theta0[m]
+        self.x[1, m] = 1.0
+        self.x[2, m] = 0.0
+        self.x[3, m] = self.lag0[m]
+        self.P[:, m] = self.p_prior[:, m]
         self.t[m] = -np.inf
         self.num[m] = 0.5
         self.den[m] = 0.5
@@ -1835,10 +1842,10 @@ class _AdaptiveHeadings:
 
     def _predict(self, pieces: list, sent: np.ndarray, m: np.ndarray, lag: np.ndarray) -> None:
         sf, fb = sent.reshape(-1), np.arange(self.n) * sent.shape[1]  # sent[ar, j] by flat index
-        x, P, q = self.x, self.P, self.q
+        x, P = self.x, self.P
         w_prev = self.w_last
         any_rest = not _all(lag)
-        e = self.e
+        all_lag = not any_rest
         for h, j in pieces:
             f2 = 2 * (fb + j)
             w = sf.take(f2 + 1)
@@ -1846,48 +1853,55 @@ class _AdaptiveHeadings:
             if not _any(live):
                 continue
             every = _all(live)
-            g, b = x[:, 1], x[:, 2]
-            th = x[:, 0] + h * (g * w + b)
+            g, b = x[1], x[2]
+            th = x[0] + h * (g * w + b)
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
                 vs = sf.take(f2)
-                turn = lag | (w != 0.0) | (vs != 0.0) | (b * b > self.rest2 * P[(2, 2)])
-                x[:, 0] = np.where(live & turn, th, x[:, 0])
+                turn = lag | (w != 0.0) | (vs != 0.0) | (b * b > self.rest2 * P[7])
+                x[0] = np.where(live & turn, th, x[0])
             else:
-                x[:, 0] = th if every else np.where(live, th, x[:, 0])
-            dw = np.where(lag & np.isfinite(w_prev), w - w_prev, 0.0)
+                x[0] = th if every else np.where(live, th, x[0])
+            fin_prev = np.isfinite(w_prev)
+            if all_lag and _all(fin_prev):
+                dw = w - w_prev
+            else:
+                dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
-            h1, h2, h3 = h * w, h, -g * dw
-            # u[i] = e(i, 1) * h1 + e(i, 2) * h2 + e(i, 3) * h3, the four rows at once
-            u = (np.array([e(i, 1) for i in range(4)]) * h1
-                 + np.array([e(i, 2) for i in range(4)]) * h2
-                 + np.array([e(i, 3) for i in range(4)]) * h3)
-            hph = u[1] * h1 + u[2] * h2 + u[3] * h3
-            new = {(0, 0): P[(0, 0)] + 2.0 * u[0] + hph}
-            for i in range(1, 4):
-                new[(0, i)] = P[(0, i)] + u[i]
-            for i in range(4):
-                d = new.get((i, i), P[(i, i)])
-                new[(i, i)] = d + q[i] * h
-            for key, val in new.items():
-                P[key] = val if every else np.where(live, val, P[key])
+            h3 = -g * dw
+            h1 = h * w
+            # u[i] = P[i][1] h1 + P[i][2] h + P[i][3] h3, the four rows at once
+            u = P.take(_U_A, axis=0) * h1
+            u += P.take(_U_B, axis=0) * h
+            u += P.take(_U_C, axis=0) * h3
+            hph = u[1] * h1
+            hph += u[2] * h
+            hph += u[3] * h3
+            new = P.copy()
+            new[0] += 2.0 * u[0]
+            new[0] += hph
+            new[1:4] += u[1:]
+            new[_P_DIAG] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
+            if every:
+                P[...] = new
+            else:
+                P[...] = np.where(live, new, P)
         self.w_last = w_prev
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
         if not _any(m):
             return
-        self.x[m, 0] = _wrap(z[m])
-        for i in range(4):
-            self.P[(0, i)][m] = 0.0
-        self.P[(0, 0)][m] = std[m] * std[m]
+        self.x[0, m] = _wrap(z[m])
+        self.P[0:4, m] = 0.0
+        self.P[0, m] = std[m] * std[m]
         self.outliers[m] = 0
         self.locked[m] = 0
 
     def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
                  learn: np.ndarray, lag: np.ndarray) -> None:
         x, P = self.x, self.P
-        innov = _wrap(z - x[:, 0])
-        s = P[(0, 0)] + std * std
-        lost = m & (P[(0, 0)] > self.lost_var)  # e.g. after turning at rest
+        innov = _wrap(z - x[0])
+        s = P[0] + std * std
+        lost = m & (P[0] > self.lost_var)  # e.g. after turning at rest
         if _any(lost):
             self._reacquire(lost, z, std)
             rest = m & ~lost
@@ -1904,45 +1918,50 @@ class _AdaptiveHeadings:
         if not _any(inl):
             return
         every = bool(_all(inl))  # the usual case: no masks
-        self.outliers[inl] = 0
+        if every:
+            self.outliers[:] = 0
+        else:
+            self.outliers[inl] = 0
         locked = np.minimum(self.locked + 1, self.lock_updates)
         if not _all(learn):
             locked = np.where(learn, locked, 0)
         self.locked = locked if every else np.where(inl, locked, self.locked)
-        p0 = [self.e(i, 0) for i in range(4)]
-        k = [v / s for v in p0]
-        settled = np.abs(x[:, 3] - self.lag_slow) < self.lag_settle
+        p0 = P[0:4]  # P[:, 0]
+        k = p0 / s
+        settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         hold = (self.locked < self.lock_updates) | ~settled  # g, b keep their P
         if _any(hold):
-            k[1] = np.where(hold, 0.0, k[1])
-            k[2] = np.where(hold, 0.0, k[2])
+            k[1:3] = np.where(hold, 0.0, k[1:3])
         if not _all(lag):
             k[3] = np.where(lag, k[3], 0.0)
-        xn = [x[:, i] + k[i] * innov for i in range(4)]
+        xn = x + k * innov
         # P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten entries at once
-        ka, pa = np.array(k), np.array(p0)
-        ki, kj, pi, pj = (ka.take(_PI, axis=0), ka.take(_PJ, axis=0), pa.take(_PI, axis=0),
-                          pa.take(_PJ, axis=0))
-        new = dict(zip(_PKEYS, np.array([P[key] for key in _PKEYS]) - ki * pj - pi * kj
-                       + ki * kj * s))
+        ki, kj = k.take(_PI, axis=0), k.take(_PJ, axis=0)
+        new = P - ki * p0.take(_PJ, axis=0)
+        new -= p0.take(_PI, axis=0) * kj
+        ki *= kj
+        ki *= s
+        new += ki
         xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
         xn[3] = np.minimum(np.maximum(xn[3], 0.0), self.lag_max)
         xn[0] = _wrap(xn[0])
-        for i in range(4):
-            x[:, i] = xn[i] if every else np.where(inl, xn[i], x[:, i])
-        for key, val in new.items():
-            P[key] = val if every else np.where(inl, val, P[key])
+        if every:
+            x[...] = xn
+            P[...] = new
+        else:
+            x[...] = np.where(inl, xn, x)
+            P[...] = np.where(inl, new, P)
 
     def theta_at(self, pieces: list, sent: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
         x = self.x
-        th = x[:, 0].copy()
+        th = x[0].copy()
         m = m & (self.t > -np.inf)
         sf, fb = sent.reshape(-1), np.arange(self.n) * sent.shape[1]  # sent[ar, j] by flat index
         for h, j in pieces:
             w = sf.take(2 * (fb + j) + 1)
             live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
-            nxt = th + h * (x[:, 1] * w + x[:, 2])
+            nxt = th + h * (x[1] * w + x[2])
             th = nxt if _all(live) else np.where(live, nxt, th)
         return th
 
@@ -1956,16 +1975,19 @@ class _AdaptiveHeadings:
             self.t = np.where(first, stamp, self.t)
             if theta_measured is not None:
                 fin = first & np.isfinite(theta_measured)
-                self.x[fin, 0] = _wrap(theta_measured[fin])
+                self.x[0, fin] = _wrap(theta_measured[fin])
         h = stamp - self.t
         u = m & ~first & (h > 0.0)
         if not _any(u):
             return
+        every = _all(u)
         self._predict(pieces, sent, u, lag)
-        self.t = np.where(u, stamp, self.t)
-        lam_l = _exp(np.where(u, -h / self.lag_settle_s, 0.0))
-        slow = lam_l * self.lag_slow + (1.0 - lam_l) * self.x[:, 3]
-        self.lag_slow = np.where(u, slow, self.lag_slow)
+        x = self.x
+        self.t = stamp if every else np.where(u, stamp, self.t)
+        lam_l = _exp(-h / self.lag_settle_s if every
+                     else np.where(u, -h / self.lag_settle_s, 0.0))
+        slow = lam_l * self.lag_slow + (1.0 - lam_l) * x[3]
+        self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
         ok_v = np.isfinite(speed) & np.isfinite(v_cmd)
         pos = v_cmd >= 0.0
@@ -1974,10 +1996,10 @@ class _AdaptiveHeadings:
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
         cv = (u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
-              & (~lag | (stamp - self.rev_t >= self.reverse_hold_lags * self.x[:, 3])))
+              & (~lag | (stamp - self.rev_t >= self.reverse_hold_lags * x[3])))
         if _any(cv):
             z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
-            w = np.where(np.isfinite(omega_cmd), self.x[:, 1] * omega_cmd + self.x[:, 2], 0.0)
+            w = np.where(np.isfinite(omega_cmd), x[1] * omega_cmd + x[2], 0.0)
             std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
             self._correct(cv, z, std, speed > self.v_learn, lag)
         if theta_measured is not None:
@@ -1987,7 +2009,10 @@ class _AdaptiveHeadings:
                               lag)
         sv = u & ok_v & (np.abs(v_cmd) > self.v_min)
         if _any(sv):
-            lam = _exp(-h / self.speed_window_s)
+            # the streaming filter's lam_l where the windows are equal (the same value)
+            lam = lam_l if self.same_window else np.where(
+                self.speed_window_s == self.lag_settle_s, lam_l,
+                _exp(-h / self.speed_window_s))
             num = lam * self.num + h * speed
             den = lam * self.den + h * np.abs(v_cmd)
             s = np.minimum(np.maximum(num / den, self.g_lo), self.g_hi)
@@ -1997,10 +2022,13 @@ class _AdaptiveHeadings:
                 self.num = np.where(sv, num, self.num)
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
-        fin = np.isfinite(self.x).all(axis=1) & np.isfinite(np.array(list(self.P.values()))).all(
-            axis=0)
+        # one sum is finite iff every term is (or it overflowed: then look at each term)
+        tot = x.sum(axis=0) + self.P.sum(axis=0)
+        if _all(np.isfinite(tot) | ~u):
+            return
+        fin = np.isfinite(x).all(axis=0) & np.isfinite(self.P).all(axis=0)
         bad = u & ~fin
         if _any(bad):
-            th = np.where(np.isfinite(self.x[:, 0]), self.x[:, 0], self.theta0)
+            th = np.where(np.isfinite(x[0]), x[0], self.theta0)
             self.reset(bad, th)
             self.t = np.where(bad, stamp, self.t)
