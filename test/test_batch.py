@@ -112,13 +112,12 @@ def test_lag_state_paths_equal_the_streaming_loop(monkeypatch):
     (gate rejections, timeouts and restarts), and the stabilisation runs (L neither used nor
     learned, the bias at rest).
     """
-    popped, split = [], []
+    popped = []
     push_pos = batch._Group._push_pos
 
     def spy(self, h, count, t):
         pos = push_pos(self, h, count, t)
         popped.append(int(np.count_nonzero(pos <= count)))
-        split.append(self._sent_split)
         return pos
 
     monkeypatch.setattr(batch._Group, '_push_pos', spy)
@@ -131,7 +130,7 @@ def test_lag_state_paths_equal_the_streaming_loop(monkeypatch):
             BatchRun(dict(STAB.controller), {**STAB.sim, 'fault.omega_bias': 0.2}, 4),
             BatchRun(dict(STAB.controller), {**STAB.sim, 'fault.lag_s': 0.1}, 4)]
     streams = check_runs(runs, duration_s=10.0)
-    assert popped and sum(popped) == 0 and not any(split)  # pushes at t_now + delay only
+    assert popped and sum(popped) == 0  # pushes at t_now + delay only: appended
     assert int(streams[0]['dropped']) > 25 and 'timeout' in set(streams[0]['status'].tolist())
     assert np.all(streams[1]['v'][-50:] == 0.0) or np.all(np.abs(streams[1]['v'][-50:]) < 0.05)
 

@@ -28,8 +28,8 @@ in the scalar updates' order, the learning order (L first, g and b once L settle
 used nor learned at a goal, the rest bias; with the controller's latency ``delay.command_s +
 L`` while the reference moves (``t_apply`` per run, the reference looked up there), the
 compensation ``v / s``, ``(omega - b) / g``, the ``sent`` history (since issue 8's lag row
-every push is at ``t_now + delay.command_s``, so it keeps the other histories' change times:
-the code for times of its own is kept), the inputs through the first-order lag of L
+every push is at ``t_now + delay.command_s``, so it keeps the other histories' change times,
+``H_t``), the inputs through the first-order lag of L
 (``_lag_push``), the lag from the speed (``_LagIdentifiers``), and ``heading.use_measured``).
 The simulator's faults, actuator lag included (the sub-steps of ``Unicycle._advance_lagged``).
 A measurement is stamped with its sample or its arrival time as ``run_closed_loop`` stamps it.
@@ -557,14 +557,6 @@ class _Group:
         self.h_count = np.zeros(n, dtype=np.int64)
         self.j_cap = cap - 2
         self.lo = np.ones(n, dtype=np.int64)
-        # the sent history's own change times (``Controller.sent``): pushed at t_now plus the
-        # latency of after the step, which differs from t_apply when the reference starts or
-        # stops moving with a lag estimate; until then (``_sent_split`` False) the same as H_t
-        self.H_st = self.H_t.copy()
-        self._Hstf = self.H_st.reshape(-1)
-        self.s_count = np.zeros(n, dtype=np.int64)
-        self.lo_s = np.ones(n, dtype=np.int64)
-        self._sent_split = False
         self.static_prev = np.ones(n, dtype=bool)  # Controller._static (True before a step)
         # lag_push's states of the observer's inputs and of the sent commands (Controller)
         self.lg_in = _lag_state(n)
@@ -630,9 +622,6 @@ class _Group:
         self.H_t[m, 1:] = np.inf
         self.h_count[m] = 0
         self.lo[m] = 1
-        self.H_st[m, 1:] = np.inf
-        self.s_count[m] = 0
-        self.lo_s[m] = 1
         self.ck_n[m] = 0
         self.v[m] = 0.0
         if self.hd is not None:
@@ -781,29 +770,26 @@ class _Group:
         self.noise_rec[rows, js] = z - pos
 
     # ---------------------------------------------------------------- histories
-    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray,
-                sent: bool = False) -> tuple[_Pieces, np.ndarray]:
+    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray
+                ) -> tuple[_Pieces, np.ndarray]:
         """
         Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
 
         ``InputHistory.segments`` for every run: the value acting at ``t0``, then one piece per
         change inside ``(t0, t1)``; ``h`` is 0 for a run with fewer pieces or not in ``m``.
         The search pointer only moves forward (``t0`` never decreases between restarts).
-        ``sent``: over the sent history's own change times (``H_st``). The pieces are
+        The pieces are
         computed ``_WIN`` at a time (rows of (W, n) arrays; the change times of a run ascend,
         so the pieces that count are the leading rows).
         """
-        H, base = (self._Htf if not sent else self._Hstf), self._base
-        lo = self.lo_s if sent else self.lo
+        H, base = self._Htf, self._base
+        lo = self.lo
         while True:
             mv = m & (H.take(base + lo) <= t0)
             if not _any(mv):
                 break
             lo = lo + mv
-        if sent:
-            self.lo_s = lo
-        else:
-            self.lo = lo
+        self.lo = lo
         # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
         if _all(m):
             start, t1m = t0, t1
@@ -1093,10 +1079,6 @@ class _Group:
                         th_m: Optional[np.ndarray], y: np.ndarray) -> None:
         """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
         ar, hd = self.ar, self.hd
-        if self._sent_split:  # sent.segments(hf.t, stamp) on the sent history's own times
-            known = ok & (hd.t > -np.inf)
-            pieces, jv = self._pieces(np.where(known, hd.t, stamp), stamp, known, sent=True)
-            jv = np.minimum(jv, self.j_cap)
         v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]  # sent.value_at(stamp)
         # the lag from the speed, over the commands as sent (H_c: the same change times)
         lid = self.lid
@@ -1289,14 +1271,7 @@ class _Group:
         if self.algebraic:  # the latest estimates as they are (theta: as propagated)
             p, dp, f = self.zp, self.zd, self.zf
         if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
-            if self._sent_split:
-                hd = self.hd
-                known = ctl & (hd.t > -np.inf)
-                pieces_s, _j = self._pieces(np.where(known, hd.t, t_apply), t_apply, known,
-                                            sent=True)
-                theta = hd.theta_at(pieces_s, self.H_s, known)
-            else:
-                theta = self.hd.theta_at(pieces, self.H_s, pre)
+            theta = self.hd.theta_at(pieces, self.H_s, pre)
         elif not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
         rp, rdp, rddp, static = self._reference(t_ref, lagged)
@@ -1362,29 +1337,32 @@ class _Group:
             b[:, 0], b[:, 1] = _lag_push(self.lg_in, ok, t0, b[:, 0], b[:, 1], tau, self.ts)
         pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
         pos = np.where(ok, pos, self.h_count + 1)
+        # the commands (H_c): as sent, by _compensate with the adaptive heading
         if full:
             ar = self.ar
             self.H_t[ar, pos] = t0
             self.H_b[ar, pos] = b
-            self.H_c[ar, pos, 0] = v_new
-            self.H_c[ar, pos, 1] = omega
+            if not self.heading_adaptive:
+                self.H_c[ar, pos, 0] = v_new
+                self.H_c[ar, pos, 1] = omega
             self.h_count = pos
             self.v = v_new
         else:
             rows, pk = self.ar[ok], pos[ok]
             self.H_t[rows, pk] = t0[ok]
             self.H_b[rows, pk] = b[ok]
-            self.H_c[rows, pk, 0] = v_new[ok]
-            self.H_c[rows, pk, 1] = omega[ok]
+            if not self.heading_adaptive:
+                self.H_c[rows, pk, 0] = v_new[ok]
+                self.H_c[rows, pk, 1] = omega[ok]
             self.h_count = np.where(ok, pos, self.h_count)
             self.v = np.where(ok, v_new, self.v)
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
-            v_new, omega = self._compensate(ok, static, t_now, t0, v_new, omega, tau)
+            v_new, omega = self._compensate(ok, static, t0, v_new, omega, tau)
         return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
 
-    def _compensate(self, ok: np.ndarray, static: np.ndarray, t_now: np.ndarray,
-                    t_apply: np.ndarray, v: np.ndarray, w: np.ndarray, tau: np.ndarray):
+    def _compensate(self, ok: np.ndarray, static: np.ndarray, t_apply: np.ndarray,
+                    v: np.ndarray, w: np.ndarray, tau: np.ndarray):
         """
         ``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving.
 
@@ -1400,29 +1378,22 @@ class _Group:
             else:
                 v = np.where(comp, vs, v)
                 w = np.where(comp, ws, w)
-        # commands.push_xy(t0, v, w) as sent (H_c: at the position _control pushed), and
-        # sent.push_xy(t0, lag_push(v, w)): the same time, so _sent_split stays False
-        rows = self.ar[ok]
-        self.H_c[rows, self.h_count[ok], 0] = v[ok]
-        self.H_c[rows, self.h_count[ok], 1] = w[ok]
+        # commands.push_xy(t0, v, w) as sent and sent.push_xy(t0, lag_push(v, w)): the
+        # Controller pushes all three histories at t0, so H_c and H_s share H_t's change
+        # times: at the position _control pushed
         sv, sw = _lag_push(self.lg_sent, ok, t_apply, v, w, tau, self.ts)
-        t_sent = t_now + self.delay
-        if not self._sent_split and _any(ok & (t_sent != t_apply)):
-            self._sent_split = True  # the histories were the same so far: one pointer
-            self.lo_s = self.lo.copy()
-        count = np.where(ok, self.s_count, 0)
-        pos = np.where(ok, self._push_pos(self.H_st, count, t_sent), self.s_count + 1)
         if _all(ok):
-            self.H_st[self.ar, pos] = t_sent
-            self.H_s[self.ar, pos, 0] = sv
-            self.H_s[self.ar, pos, 1] = sw
-            self.s_count = pos
+            ar, pk = self.ar, self.h_count
+            self.H_c[ar, pk, 0] = v
+            self.H_c[ar, pk, 1] = w
+            self.H_s[ar, pk, 0] = sv
+            self.H_s[ar, pk, 1] = sw
         else:
-            rows, pk = self.ar[ok], pos[ok]
-            self.H_st[rows, pk] = t_sent[ok]
+            rows, pk = self.ar[ok], self.h_count[ok]
+            self.H_c[rows, pk, 0] = v[ok]
+            self.H_c[rows, pk, 1] = w[ok]
             self.H_s[rows, pk, 0] = sv[ok]
             self.H_s[rows, pk, 1] = sw[ok]
-            self.s_count = np.where(ok, pos, self.s_count)
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
