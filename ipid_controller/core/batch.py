@@ -134,8 +134,23 @@ class _Prepared:
     on_arrival: bool
 
 
-def _prepare(run: BatchRun) -> _Prepared:
-    """Validate one run and check that the engine supports it (raises ``BatchUnsupported``)."""
+def _prepare(run: BatchRun, cache: Optional[dict] = None) -> _Prepared:
+    """
+    Validate one run and check that the engine supports it (raises ``BatchUnsupported``).
+
+    ``cache`` (a dict kept over one call's runs): runs given the same section objects, preset
+    and stamping share one ``_Prepared`` (validated once; nothing in it depends on the seed,
+    ``noise`` is read for its parameters only, the draws come from the schedule).
+    """
+    if cache is not None:
+        key = (id(run.controller), id(run.sim), run.preset, run.stamp_on_arrival,
+               run.reference is None)
+        hit = cache.get(key)
+        if hit is not None and hit[0] is run.controller and hit[1] is run.sim:
+            return hit[2]
+        out = _prepare(run)
+        cache[key] = (run.controller, run.sim, out)
+        return out
     config = ControllerConfig.from_params(run.controller, preset=run.preset)
     _model, noise, sp = sim_from_params(run.sim, seed=run.seed)
     on_arrival = (stamps_on_arrival(run.controller, sp['publish_clock'])
@@ -173,8 +188,9 @@ def _prepare(run: BatchRun) -> _Prepared:
 
 def check_supported(runs: Sequence[BatchRun]) -> None:
     """Raise ``BatchUnsupported`` (or ``ConfigError``) if any run cannot go through the engine."""
+    cache: dict = {}
     for r in runs:
-        _prepare(r)
+        _prepare(r, cache)
 
 
 def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
@@ -182,7 +198,8 @@ def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
     """Run every run; return their time series in order (the keys of ``run_closed_loop``)."""
     if not duration_s > 0:
         raise ConfigError(f'duration must be > 0, got {duration_s!r}')
-    return _run_prepared(runs, [_prepare(r) for r in runs], duration_s)
+    cache: dict = {}
+    return _run_prepared(runs, [_prepare(r, cache) for r in runs], duration_s)
 
 
 def _run_prepared(runs: Sequence[BatchRun], prepared: list[_Prepared], duration_s: float
@@ -217,9 +234,10 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
         raise ConfigError(f'duration must be > 0, got {duration_s!r}')
     fast, prepared, slow = [], [], []
     reasons: dict[str, int] = {}
+    cache: dict = {}
     for i, r in enumerate(runs):
         try:
-            prepared.append(_prepare(r))
+            prepared.append(_prepare(r, cache))
             fast.append(i)
         except BatchUnsupported as exc:
             slow.append(i)
@@ -356,7 +374,11 @@ class _Group:
         self.heading_adaptive = c0['heading.mode'] == 'adaptive'
         self.use_measured = bool(c0['heading.use_measured'])
         # the adaptive heading filters as the streaming Controller builds them (their settings)
-        self.hd = (_AdaptiveHeadings([Controller(p.config).heading_filter for p in prep])
+        filters: dict[int, Any] = {}  # one Controller per config object (runs share them)
+        for p in prep:
+            if self.heading_adaptive and id(p.config) not in filters:
+                filters[id(p.config)] = Controller(p.config).heading_filter
+        self.hd = (_AdaptiveHeadings([filters[id(p.config)] for p in prep])
                    if self.heading_adaptive else None)
         self.h_comp = np.array([bool(p.config.values['heading.compensate']) for p in prep])
         # the lag from the speed (Controller.lag_id, heading.LagIdentifier) and the lags pushed
@@ -473,7 +495,17 @@ class _Group:
         """
         per_run = []
         counts = np.zeros(self.k_max + 1, dtype=np.int64)
-        for s in self.scheds:
+        # runs of other seeds mostly have the same events (only the noise differs): once each
+        layouts: dict[tuple, tuple] = {}
+        for i, s in enumerate(self.scheds):
+            key = (bool(self.on_arrival[i]), hash(s.events_t.tobytes()),
+                   hash(s.events_kind.tobytes()), hash(s.events_index.tobytes()),
+                   hash(s.sample_t.tobytes()))
+            hit = layouts.get(key)
+            if hit is not None and all(np.array_equal(a, b) for a, b in zip(hit[0], (
+                    s.events_t, s.events_kind, s.events_index, s.sample_t))):
+                per_run.append(hit[1])
+                continue
             is_tick = s.events_kind == TICK
             interval = np.cumsum(is_tick) - is_tick  # ticks before each event
             other = ~is_tick
@@ -481,8 +513,13 @@ class _Group:
             # slot number within the interval
             starts = np.searchsorted(iv, iv, side='left')
             slot = np.arange(len(iv)) - starts
-            per_run.append((iv, slot, s.events_kind[other], s.events_t[other],
-                            s.events_index[other]))
+            kind, t, index = s.events_kind[other], s.events_t[other], s.events_index[other]
+            stamp = t
+            if not self.on_arrival[i]:  # stamped with the sample time
+                stamp = np.where(kind == ARRIVE, s.sample_t[index], t)
+            per_run.append((iv, slot, kind, t, index, stamp))
+            layouts[key] = ((s.events_t, s.events_kind, s.events_index, s.sample_t),
+                            per_run[-1])
             if len(iv):
                 np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
         self.slot_off = np.concatenate([[0], np.cumsum(counts)]).tolist()
@@ -492,13 +529,13 @@ class _Group:
         self.slot_stamp = np.zeros(shape)  # an arrival's measurement stamp (else slot_t)
         self.slot_idx = np.zeros(shape, dtype=np.int64)
         off = np.asarray(self.slot_off[:-1], dtype=np.int64)
-        for i, (iv, slot, kind, t, index) in enumerate(per_run):
-            row = off[iv] + slot
+        rows: dict[int, np.ndarray] = {}
+        for i, (iv, slot, kind, t, index, stamp) in enumerate(per_run):
+            row = rows.get(id(iv))
+            if row is None:
+                row = rows[id(iv)] = off[iv] + slot
             self.slot_kind[row, i] = kind
             self.slot_t[row, i] = t
-            stamp = t
-            if not self.on_arrival[i]:  # stamped with the sample time
-                stamp = np.where(kind == ARRIVE, self.scheds[i].sample_t[index], t)
             self.slot_stamp[row, i] = stamp
             self.slot_idx[row, i] = index
         self.slot_count = counts.tolist()
@@ -1049,7 +1086,7 @@ class _Group:
                 need = need if _any(need) else None
             if need is not None:  # one median call per window length (each run its own)
                 wn = np.minimum(self.ne_n, self.ne_window)
-                for w in np.unique(wn[need]).tolist():
+                for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
                     sel = need & (wn == w)
                     rows = self.ar[sel]
                     ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w, self._views['ne'])
