@@ -517,7 +517,12 @@ class _Group:
             stamp = t
             if not self.on_arrival[i]:  # stamped with the sample time
                 stamp = np.where(kind == ARRIVE, s.sample_t[index], t)
-            per_run.append((iv, slot, kind, t, index, stamp))
+            # the unicycle moves at an event iff its time is past every earlier one (its clock
+            # is their running maximum, from 0): known before the run
+            t_ev = s.events_t
+            clock = np.maximum(np.concatenate(([0.0], np.maximum.accumulate(t_ev)[:-1])), 0.0)
+            moves = t_ev > clock
+            per_run.append((iv, slot, kind, t, index, stamp, moves[other], moves[is_tick]))
             layouts[key] = ((s.events_t, s.events_kind, s.events_index, s.sample_t),
                             per_run[-1])
             if len(iv):
@@ -529,8 +534,10 @@ class _Group:
         self.slot_stamp = np.zeros(shape)  # an arrival's measurement stamp (else slot_t)
         self.slot_idx = np.zeros(shape, dtype=np.int64)
         off = np.asarray(self.slot_off[:-1], dtype=np.int64)
+        slot_moves = np.zeros(shape, dtype=bool)
+        tick_moves = np.zeros((self.k_max + 1, self.n), dtype=bool)
         rows: dict[int, np.ndarray] = {}
-        for i, (iv, slot, kind, t, index, stamp) in enumerate(per_run):
+        for i, (iv, slot, kind, t, index, stamp, mv, mv_tick) in enumerate(per_run):
             row = rows.get(id(iv))
             if row is None:
                 row = rows[id(iv)] = off[iv] + slot
@@ -538,6 +545,14 @@ class _Group:
             self.slot_t[row, i] = t
             self.slot_stamp[row, i] = stamp
             self.slot_idx[row, i] = index
+            slot_moves[row, i] = mv
+            tick_moves[:len(mv_tick), i] = mv_tick
+        # whether any run's unicycle moves at a slot, at a tick (else _advance is not called)
+        self.slot_moves = slot_moves.any(axis=1).tolist()
+        self.tick_moves = tick_moves.any(axis=1).tolist()
+        # the tick index every run's slot refers to, or -1 (an APPLY: one row of cmd)
+        self.slot_idx_same = np.where((self.slot_idx == self.slot_idx[:, :1]).all(axis=1),
+                                      self.slot_idx[:, 0], -1).tolist()
         self.slot_count = counts.tolist()
         self.slot_present = {kd: (self.slot_kind == kd).any(axis=1).tolist()
                              for kd in (APPLY, SAMPLE, ARRIVE)}
@@ -632,8 +647,8 @@ class _Group:
         self.uw = np.zeros(n)
         self.uv_t = np.zeros(n)  # the command v and omega approach (actuator lag)
         self.uw_t = np.zeros(n)
-        self.cmd_v = np.zeros((n, self.k_max))
-        self.cmd_w = np.zeros((n, self.k_max))
+        self.cmd_v = np.zeros((self.k_max, n))  # the commands as applied, per tick
+        self.cmd_w = np.zeros((self.k_max, n))
         self.Z = np.zeros((n, self.j_max, 2))
         self.Zth = np.zeros((n, self.j_max))  # the measured heading (heading.use_measured)
         self.noise_rec = np.zeros((n, self.j_max, 2))
@@ -748,9 +763,14 @@ class _Group:
             stamp = self.slot_stamp[r]
             idx = self.slot_idx[r]
             same = self.slot_uniform[r]  # the kind every run has in this slot, or -1
-            self._advance(t, None if same >= 0 or self.slot_all[r] else kind >= 0)
+            if self.slot_moves[r]:
+                self._advance(t, None if same >= 0 or self.slot_all[r] else kind >= 0)
             if same == APPLY:
-                self._apply(self.cmd_v[ar, idx], self.cmd_w[ar, idx], None)
+                i0 = self.slot_idx_same[r]
+                if i0 >= 0:
+                    self._apply(self.cmd_v[i0], self.cmd_w[i0], None)
+                else:
+                    self._apply(self.cmd_v[idx, ar], self.cmd_w[idx, ar], None)
             elif same == ARRIVE:
                 self.pend = idx
                 self.pend_t = stamp
@@ -760,7 +780,7 @@ class _Group:
                 if self.slot_present[APPLY][r]:
                     a = kind == APPLY
                     ic = np.minimum(idx, self.k_max - 1)
-                    self._apply(self.cmd_v[ar, ic], self.cmd_w[ar, ic], a)
+                    self._apply(self.cmd_v[ic, ar], self.cmd_w[ic, ar], a)
                 if self.slot_present[SAMPLE][r]:
                     s = kind == SAMPLE
                     self._sample(ar[s], idx[s], s)
@@ -1463,13 +1483,18 @@ class _Group:
         self._ref_from = None
         no_wait = np.zeros(n, dtype=bool)
         no_pend = np.full(n, -1, dtype=np.int64)
+        # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
+        dts = np.zeros((K, n))
+        dts[1:] = np.minimum(self.tick_t[1:] - self.tick_t[:-1], 0.2)
+        k_ref = K  # from this tick on t_start is fixed (ref_t filled in at the end)
         for k in range(K + 1):
             self._k = k
             self._events(k)
             if k == K:
                 break
             t_now = self.tick_t[k]
-            self._advance(t_now, None)
+            if self.tick_moves[k]:
+                self._advance(t_now, None)
             has_m = self.pend >= 0
             y = self.Z[ar, np.maximum(self.pend, 0)]
             self.pend_used = self.pend
@@ -1481,8 +1506,7 @@ class _Group:
                 self.last_meas = np.where(has_m[:, None], y, self.last_meas)
             th_m = self.Zth[ar, np.maximum(self.pend_used, 0)] if self.use_measured else None
             self._ingest(t_now, has_m, stamp, y, th_m)
-            dt = (np.minimum(t_now - self.t_prev, 0.2) if k else np.zeros(n))
-            self.t_prev = t_now
+            dt = dts[k]
             waiting = np.isnan(self.t_start) if self._need_start else no_wait
             tout = ~waiting & (t_now - self.last_stamp > self.timeout)
             if _any(tout):
@@ -1515,15 +1539,18 @@ class _Group:
             rec['v'][k] = v
             rec['omega'][k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
-            self.cmd_v[:, k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax),
+            self.cmd_v[k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax),
                                                          self.s_vmax)
-            self.cmd_w[:, k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
+            self.cmd_w[k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
                                                           self.s_wmax) + self.w_bias)
             truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
-            ref_t[k] = (np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
-                        if self._need_start else t_now - self.t_start)
+            if self._need_start:
+                ref_t[k] = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
+            elif k_ref == K:
+                k_ref = k
             rec['applied_v'][k] = self.uv
+        ref_t[k_ref:] = self.tick_t[k_ref:K] - self.t_start
         rec2['ref'] = np.asarray(_evaluate(self.reference, ref_t)[0],
                                  dtype=float).transpose(1, 2, 0)
         out = []
