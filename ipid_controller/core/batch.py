@@ -1654,8 +1654,7 @@ _PI, _PJ = np.array([i for i, _ in _PKEYS]), np.array([j for _, j in _PKEYS])
 _P_ROW = {key: r for r, key in enumerate(_PKEYS)}
 _P_DIAG = np.array([_P_ROW[(i, i)] for i in range(4)])  # P00 P11 P22 P33
 # the rows P[i][1], P[i][2], P[i][3] for i = 0 .. 3 (_AdaptiveHeadings._predict's u = P h)
-_U_A, _U_B, _U_C = (np.array([_P_ROW[(min(i, c), max(i, c))] for i in range(4)])
-                    for c in (1, 2, 3))
+_U_ABC = np.array([_P_ROW[(min(i, c), max(i, c))] for c in (1, 2, 3) for i in range(4)])
 
 
 def _sq(x: np.ndarray) -> np.ndarray:
@@ -1875,24 +1874,36 @@ class _AdaptiveHeadings:
         self.v_pos[m] = True
         self.rev_t[m] = -np.inf
 
-    def _predict(self, pieces: list, sent: np.ndarray, m: np.ndarray, lag: np.ndarray) -> None:
-        sf, fb = sent.reshape(-1), np.arange(self.n) * sent.shape[1]  # sent[ar, j] by flat index
+    def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
+        """The sent omega (and v) of every piece, and the pieces that count: (pieces, n) each."""
+        f2 = 2 * (np.arange(self.n) * sent.shape[1] + pieces.j)  # sent[ar, j, 0] by flat index
+        sf = sent.reshape(-1)
+        w = sf.take(f2 + 1)
+        h = pieces.h
+        live = np.isfinite(w)
+        live &= h > 0.0  # (h is finite)
+        live &= m
+        return w, (sf.take(f2) if vs else None), live, np.count_nonzero(live, axis=1).tolist()
+
+    def _predict(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, lag: np.ndarray
+                 ) -> None:
+        if not pieces:
+            return
         x, P = self.x, self.P
         w_prev = self.w_last
         any_rest = not _all(lag)
         all_lag = not any_rest
-        for h, j in pieces:
-            f2 = 2 * (fb + j)
-            w = sf.take(f2 + 1)
-            live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
-            if not _any(live):
+        n = self.n
+        ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
+        for i, cnt in enumerate(counts):
+            if not cnt:
                 continue
-            every = _all(live)
+            every = cnt == n
+            h, w, live = pieces.h[i], ws[i], lives[i]
             g, b = x[1], x[2]
             th = x[0] + h * (g * w + b)
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
-                vs = sf.take(f2)
-                turn = lag | (w != 0.0) | (vs != 0.0) | (b * b > self.rest2 * P[7])
+                turn = lag | (w != 0.0) | (vss[i] != 0.0) | (b * b > self.rest2 * P[7])
                 x[0] = np.where(live & turn, th, x[0])
             else:
                 x[0] = th if every else np.where(live, th, x[0])
@@ -1902,23 +1913,21 @@ class _AdaptiveHeadings:
             else:
                 dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
-            h3 = -g * dw
-            h1 = h * w
-            # u[i] = P[i][1] h1 + P[i][2] h + P[i][3] h3, the four rows at once
-            u = P.take(_U_A, axis=0) * h1
-            u += P.take(_U_B, axis=0) * h
-            u += P.take(_U_C, axis=0) * h3
-            hph = u[1] * h1
-            hph += u[2] * h
-            hph += u[3] * h3
-            new = P.copy()
+            # F = I + e0 h', h = (0, h w, h, -g dw): u = P h, the four rows at once
+            hv = np.array((h * w, h, -g * dw))
+            t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
+            t *= hv[:, None]
+            u = t[0] + t[1]
+            u += t[2]
+            t2 = u[1:] * hv
+            hph = t2[0] + t2[1]
+            hph += t2[2]
+            new = P if every else P.copy()
             new[0] += 2.0 * u[0]
             new[0] += hph
             new[1:4] += u[1:]
             new[_P_DIAG] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
-            if every:
-                P[...] = new
-            else:
+            if not every:
                 P[...] = np.where(live, new, P)
         self.w_last = w_prev
 
@@ -1991,13 +2000,14 @@ class _AdaptiveHeadings:
         """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
         x = self.x
         th = x[0].copy()
-        m = m & (self.t > -np.inf)
-        sf, fb = sent.reshape(-1), np.arange(self.n) * sent.shape[1]  # sent[ar, j] by flat index
-        for h, j in pieces:
-            w = sf.take(2 * (fb + j) + 1)
-            live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
-            nxt = th + h * (x[1] * w + x[2])
-            th = nxt if _all(live) else np.where(live, nxt, th)
+        if not pieces:
+            return th
+        ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
+        g, b = x[1], x[2]
+        for i, cnt in enumerate(counts):
+            if cnt:
+                nxt = th + pieces.h[i] * (g * ws[i] + b)
+                th = nxt if cnt == self.n else np.where(lives[i], nxt, th)
         return th
 
     def update(self, m: np.ndarray, stamp: np.ndarray, dp: np.ndarray, v_cmd: np.ndarray,
