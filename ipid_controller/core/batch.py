@@ -1249,19 +1249,22 @@ class _Group:
         self.init |= acc
 
     def _alpha(self, theta: np.ndarray, v: np.ndarray):
-        """``alpha_matrix`` of the group's mode for every run: (a, a_inv) (n, 2, 2), index."""
+        """
+        ``alpha_matrix`` of the group's mode for every run: a, a_inv, index, cos, sin.
+
+        ``a`` and ``a_inv`` as their entries ``(m00, m01, m10, m11)``, each (n,).
+        """
         c, s = np.cos(theta), np.sin(theta)
-        sc = np.where(c < 0.0, -1.0, 1.0)
-        ss = np.where(s < 0.0, -1.0, 1.0)
-        idx = np.where(sc > 0, np.where(ss > 0, 1, 4), np.where(ss > 0, 2, 3))
+        idx = _QUADRANT.take(2 * (c < 0.0) + (s < 0.0))  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
         if self.alpha_mode == 'switching':
-            return _ALPHA[idx], _INV[idx], idx, c, s
+            return (tuple(e.take(idx) for e in _ALPHA_E), tuple(e.take(idx) for e in _INV_E),
+                    idx, c, s)
         if self.alpha_mode == 'rotation':
-            return _mat(c, -s, s, c), _mat(c, s, -s, c), idx, c, s
+            return (c, -s, s, c), (c, s, -s, c), idx, c, s
         vmin = self.a_vmin
         vf = np.where(np.abs(v) >= vmin, v, np.where(v >= 0.0, vmin, -vmin))
         # alpha itself is not needed: the applied input goes through G(theta, v_new)
-        return None, _mat(c, s, -s / vf, c / vf), idx, c, s
+        return None, (c, s, -s / vf, c / vf), idx, c, s
 
     def _reference(self, t_ref: np.ndarray, direct: bool = False):
         """
@@ -1371,8 +1374,8 @@ class _Group:
             else:  # runs with and without F in one group
                 w = e - np.where(self.use_f, f, 0.0)
             ex, ey = w[:, 0], w[:, 1]
-            xi = a_inv[:, 0, 0] * ex + a_inv[:, 0, 1] * ey  # as the streaming step writes it
-            omega = a_inv[:, 1, 0] * ex + a_inv[:, 1, 1] * ey
+            xi = a_inv[0] * ex + a_inv[1] * ey  # as the streaming step writes it
+            omega = a_inv[2] * ex + a_inv[3] * ey
             xi = np.minimum(np.maximum(xi, -self.xi_max), self.xi_max)
             omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
             v_new = np.minimum(np.maximum(v_old + xi * dt, -self.v_max), self.v_max)
@@ -1386,10 +1389,10 @@ class _Group:
         ok = ctl & ~bad
         full = _count(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
-            a = _mat(ct, -v_new * st, st, v_new * ct)
+            a = (ct, -v_new * st, st, v_new * ct)
         b = self._b
-        b[:, 0] = a[:, 0, 0] * xi + a[:, 0, 1] * omega
-        b[:, 1] = a[:, 1, 0] * xi + a[:, 1, 1] * omega
+        b[:, 0] = a[0] * xi + a[1] * omega
+        b[:, 1] = a[2] * xi + a[3] * omega
         if tau is not None:
             b[:, 0], b[:, 1] = _lag_push(self.lg_in, ok, t0, b[:, 0], b[:, 1], tau, self.ts)
         pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
@@ -1631,21 +1634,15 @@ def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[n
     return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th), None
 
 
-def _mat(a00: np.ndarray, a01: np.ndarray, a10: np.ndarray, a11: np.ndarray) -> np.ndarray:
-    """Stack of 2 x 2 matrices (n, 2, 2) from their entries."""
-    out = np.empty((len(a00), 2, 2))
-    out[:, 0, 0] = a00
-    out[:, 0, 1] = a01
-    out[:, 1, 0] = a10
-    out[:, 1, 1] = a11
-    return out
-
-
 _ALPHA = np.zeros((5, 2, 2))
 _INV = np.zeros((5, 2, 2))
 for _k, _a in ALPHA_MATRICES.items():
     _ALPHA[_k] = _a
     _INV[_k] = np.linalg.inv(_a)  # as alpha.py computes its inverses
+# their entries m00, m01, m10, m11 as (5,) arrays, by index; the index by quadrant
+_ALPHA_E = tuple(np.ascontiguousarray(_ALPHA[:, i, j]) for i in (0, 1) for j in (0, 1))
+_INV_E = tuple(np.ascontiguousarray(_INV[:, i, j]) for i in (0, 1) for j in (0, 1))
+_QUADRANT = np.array([1, 4, 2, 3])  # by 2 (cos < 0) + (sin < 0)
 
 
 # the covariance entries (i, j), i <= j, of _AdaptiveHeadings in their order, and i and j
