@@ -283,12 +283,15 @@ _WIN_N = 6  # pieces computed at once by _Group._pieces
 _WIN = np.arange(_WIN_N)[:, None]
 
 
-class _Pieces(list):
+class _Pieces:
     """
-    The pieces ``(h, j)`` of ``_Group._pieces`` (a list of pairs of (n,) arrays).
+    The pieces ``(h, j)`` of ``_Group._pieces``: a sequence of pairs of (n,) arrays.
 
-    Also as two (pieces, n) arrays ``h`` and ``j`` whose rows are the pairs (views of them).
+    Held as two (pieces, n) arrays ``h`` and ``j`` whose rows are the pairs (the pairs are
+    made only when iterated or indexed).
     """
+
+    __slots__ = ('h', 'j')
 
     def __init__(self, hs: list, js: list) -> None:
         if len(hs) == 1:
@@ -297,7 +300,15 @@ class _Pieces(list):
             self.h, self.j = np.concatenate(hs), np.concatenate(js)
         else:
             self.h = self.j = np.zeros((0, 0))
-        super().__init__(zip(self.h, self.j))
+
+    def __len__(self) -> int:
+        return len(self.h)
+
+    def __iter__(self):
+        return zip(self.h, self.j)
+
+    def __getitem__(self, i: int) -> tuple:
+        return self.h[i], self.j[i]
 
 
 def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -882,14 +893,26 @@ class _Group:
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
         f2 = 2 * (self._base + pieces.j)  # flat index of (run, j, 0) in H_b and H_c
-        b = self._Hbf.take(f2[:, :, None] + _AXES)
+        acc = self._Hbf.take(f2[:, :, None] + _AXES)  # the inputs b, then zf + b
+        acc += zf
+        hs = pieces.h
+        if P is not None:
+            hp = self._h_powers(hs)
+            hc, c = hp[0], hp[1]
+        else:
+            hc = hs[..., None]
+            c = 0.5 * hc * hc
+        # _piece's zp + h zd + (0.5 h h) acc and zd + h acc, the terms without the state at once
+        c_acc = c * acc
+        h_acc = hc * acc
         w = self._Hcf.take(f2 + 1) if theta is not None else None
-        hp = self._h_powers(pieces.h) if P is not None else None
-        for i, (h, _j) in enumerate(pieces):
-            zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, None, b[i],
-                                           None if w is None else w[i],
-                                           None if hp is None else (hp[0][i], hp[1][i],
-                                                                    hp[2][i]))
+        for i in range(len(hs)):
+            zp = zp + hc[i] * zd + c_acc[i]
+            zd = zd + h_acc[i]
+            if theta is not None:
+                theta = theta + hs[i] * w[i]
+            if P is not None:
+                P = self._cov_step(P, hs[i], (hc[i], c[i], hp[2][i]))
         return zp, zd, zf, P, theta
 
     def _piece(self, zp, zd, zf, P, theta, h: np.ndarray, j: Optional[np.ndarray],
