@@ -1843,6 +1843,7 @@ class _AdaptiveHeadings:
         self.n = n = len(filters)
         self.theta0 = col('theta0')
         self.v_min, self.dir_std, self.vel_std = col('v_min'), col('dir_std'), col('vel_std')
+        self.half_v_min = 0.5 * self.v_min
         self.dir_std2 = np.array([f.dir_std ** 2 for f in filters])
         self.q = np.array([[float(f.q[i]) for f in filters] for i in range(4)])  # (4, n)
         self.p_prior = np.zeros((10, n))  # the prior covariance (diagonal)
@@ -2054,13 +2055,14 @@ class _AdaptiveHeadings:
         slow = lam_l * self.lag_slow + (1.0 - lam_l) * x[3]
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
-        ok_v = np.isfinite(speed) & np.isfinite(v_cmd)
+        fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
+        moving = u & np.isfinite(speed) & fin_v  # u and ok_v
         pos = v_cmd >= 0.0
-        rev = u & (pos != self.v_pos) & np.isfinite(v_cmd)  # a commanded reversal
+        rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
         if _any(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
-        cv = (u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
+        cv = (moving & (speed > self.v_min) & (abs_v > self.half_v_min)
               & (~lag | (stamp - self.rev_t >= self.reverse_hold_lags * x[3])))
         if _any(cv):
             z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
@@ -2072,14 +2074,14 @@ class _AdaptiveHeadings:
             if _any(cm):
                 self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
                               lag)
-        sv = u & ok_v & (np.abs(v_cmd) > self.v_min)
+        sv = moving & (abs_v > self.v_min)
         if _any(sv):
             # the streaming filter's lam_l where the windows are equal (the same value)
             lam = lam_l if self.same_window else np.where(
                 self.speed_window_s == self.lag_settle_s, lam_l,
                 _exp(-h / self.speed_window_s))
             num = lam * self.num + h * speed
-            den = lam * self.den + h * np.abs(v_cmd)
+            den = lam * self.den + h * abs_v
             s = np.minimum(np.maximum(num / den, self.g_lo), self.g_hi)
             if _all(sv):
                 self.num, self.den, self.s = num, den, s
