@@ -1565,10 +1565,9 @@ class _Group:
             rec['v'][k] = v
             rec['omega'][k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
-            self.cmd_v[k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax),
-                                                         self.s_vmax)
+            self.cmd_v[k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax), self.s_vmax)
             self.cmd_w[k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
-                                                          self.s_wmax) + self.w_bias)
+                                                       self.s_wmax) + self.w_bias)
             truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
             if self._need_start:
@@ -1896,7 +1895,7 @@ class _AdaptiveHeadings:
         self.rev_t[m] = -np.inf
 
     def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
-        """The sent omega (and v) of every piece, and the pieces that count: (pieces, n) each."""
+        """Gather the sent omega (and v) of every piece, and the pieces that count (pieces, n)."""
         f2 = 2 * (np.arange(self.n) * sent.shape[1] + pieces.j)  # sent[ar, j, 0] by flat index
         sf = sent.reshape(-1)
         w = sf.take(f2 + 1)
