@@ -48,6 +48,7 @@ where its pruning would show).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import repeat
 import math
 from typing import Any, Callable, Mapping, Optional, Sequence
 
@@ -1668,17 +1669,27 @@ _QUADRANT = np.array([1, 4, 2, 3])  # by 2 (cos < 0) + (sin < 0)
 
 
 # the covariance entries (i, j), i <= j, of _AdaptiveHeadings in their order, and i and j
-_PKEYS = tuple((i, j) for i in range(4) for j in range(i, 4))
+# (the rows of _AdaptiveHeadings.P: P11 P22 P33 P00 P01 P02 P03 P12 P13 P23, so that the
+# diagonal, rows 0-3 (the process noise), and the first column, rows 3-6, are slices)
+_PKEYS = ((1, 1), (2, 2), (3, 3), (0, 0), (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
 _PI, _PJ = np.array([i for i, _ in _PKEYS]), np.array([j for _, j in _PKEYS])
 _P_ROW = {key: r for r, key in enumerate(_PKEYS)}
 _P_DIAG = np.array([_P_ROW[(i, i)] for i in range(4)])  # P00 P11 P22 P33
+_P00, _P22 = _P_ROW[(0, 0)], _P_ROW[(2, 2)]
+_P_D = slice(0, 4)  # the diagonal rows: states 1, 2, 3, 0
+_P_C0 = slice(3, 7)  # the first column: P00 P01 P02 P03
+_P_C01 = slice(4, 7)  # P01 P02 P03
+_D_STATE = [1, 2, 3, 0]  # the state of each diagonal row
 # the rows P[i][1], P[i][2], P[i][3] for i = 0 .. 3 (_AdaptiveHeadings._predict's u = P h)
 _U_ABC = np.array([_P_ROW[(min(i, c), max(i, c))] for c in (1, 2, 3) for i in range(4)])
 
 
+_TWOS = repeat(2)
+
+
 def _sq(x: np.ndarray) -> np.ndarray:
     """``x ** 2`` per element as Python computes it for a float (``pow``)."""
-    return np.fromiter([a ** 2 for a in x.tolist()], float, len(x))
+    return np.fromiter(map(pow, x.tolist(), _TWOS), float, len(x))  # pow(a, 2) is a ** 2
 
 
 def _exp(x: np.ndarray) -> np.ndarray:
@@ -1827,9 +1838,8 @@ class _AdaptiveHeadings:
     ``heading.AdaptiveHeading`` of every run of a group: the same steps, arrays over runs.
 
     ``x`` (4, n) is ``[theta, g, b, L]``; the covariance ``P`` (10, n) holds its ten distinct
-    entries in the scalar filter's order (``P00 P01 P02 P03 P11 P12 P13 P22 P23 P33``), each
-    step computing all of them at once with the scalar filter's expressions, element by
-    element in their order (the same rounding). Each method mirrors the streaming method of
+    entries (rows in ``_PKEYS``' order), each step computing all of them at once with the
+    scalar filter's expressions, element by element in their order (the same rounding). Each method mirrors the streaming method of
     the same name, with a mask of the runs it applies to and ``lag`` (n,) the controller's
     ``not _static``. Input pieces are those of the ``sent`` history: ``(h, position)`` from
     ``_Group._pieces`` and the sent ``(v, omega)`` at those positions.
@@ -1844,7 +1854,8 @@ class _AdaptiveHeadings:
         self.v_min, self.dir_std, self.vel_std = col('v_min'), col('dir_std'), col('vel_std')
         self.half_v_min = 0.5 * self.v_min
         self.dir_std2 = np.array([f.dir_std ** 2 for f in filters])
-        self.q = np.array([[float(f.q[i]) for f in filters] for i in range(4)])  # (4, n)
+        # the process noise of the diagonal rows (4, n)
+        self.q = np.array([[float(f.q[i]) for f in filters] for i in _D_STATE])
         self.p_prior = np.zeros((10, n))  # the prior covariance (diagonal)
         self.p_prior[_P_DIAG] = [[float(f.p0[i]) for f in filters] for i in range(4)]
         self.lag0, self.lag_max = col('lag0'), col('lag_max')
@@ -1861,6 +1872,8 @@ class _AdaptiveHeadings:
         self.lock_updates = np.array([int(f.lock_updates) for f in filters])
         self.x = np.zeros((4, n))
         self.P = np.zeros((10, n))
+        self._hv = np.zeros((3, n))
+        self._fb = None  # (history length, flat offsets of the runs' rows) for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
@@ -1896,14 +1909,18 @@ class _AdaptiveHeadings:
 
     def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
         """Gather the sent omega (and v) of every piece, and the pieces that count (pieces, n)."""
-        f2 = 2 * (np.arange(self.n) * sent.shape[1] + pieces.j)  # sent[ar, j, 0] by flat index
+        if self._fb is None or self._fb[0] != sent.shape[1]:
+            self._fb = sent.shape[1], 2 * sent.shape[1] * np.arange(self.n)
+        f2 = self._fb[1] + 2 * pieces.j  # sent[ar, j, 0] by flat index
         sf = sent.reshape(-1)
         w = sf.take(f2 + 1)
         h = pieces.h
         live = np.isfinite(w)
         live &= h > 0.0  # (h is finite)
         live &= m
-        return w, (sf.take(f2) if vs else None), live, np.count_nonzero(live, axis=1).tolist()
+        counts = ([self.n] * len(live) if _count(live) == live.size
+                  else live.sum(axis=1).tolist())
+        return w, (sf.take(f2) if vs else None), live, counts
 
     def _predict(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, lag: np.ndarray
                  ) -> None:
@@ -1923,7 +1940,7 @@ class _AdaptiveHeadings:
             g, b = x[1], x[2]
             th = x[0] + h * (g * w + b)
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
-                turn = lag | (w != 0.0) | (vss[i] != 0.0) | (b * b > self.rest2 * P[7])
+                turn = lag | (w != 0.0) | (vss[i] != 0.0) | (b * b > self.rest2 * P[_P22])
                 x[0] = np.where(live & turn, th, x[0])
             else:
                 x[0] = th if every else np.where(live, th, x[0])
@@ -1934,7 +1951,10 @@ class _AdaptiveHeadings:
                 dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
             # F = I + e0 h', h = (0, h w, h, -g dw): u = P h, the four rows at once
-            hv = np.array((h * w, h, -g * dw))
+            hv = self._hv  # h' without its 0: (h w, h, -g dw)
+            np.multiply(h, w, out=hv[0])
+            hv[1] = h
+            np.multiply(-g, dw, out=hv[2])
             t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
             t *= hv[:, None]
             u = t[0] + t[1]
@@ -1943,10 +1963,10 @@ class _AdaptiveHeadings:
             hph = t2[0] + t2[1]
             hph += t2[2]
             new = P if every else P.copy()
-            new[0] += 2.0 * u[0]
-            new[0] += hph
-            new[1:4] += u[1:]
-            new[_P_DIAG] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
+            new[_P00] += 2.0 * u[0]
+            new[_P00] += hph
+            new[_P_C01] += u[1:]
+            new[_P_D] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
             if not every:
                 P[...] = np.where(live, new, P)
         self.w_last = w_prev
@@ -1955,8 +1975,8 @@ class _AdaptiveHeadings:
         if not _any(m):
             return
         self.x[0, m] = _wrap(z[m])
-        self.P[0:4, m] = 0.0
-        self.P[0, m] = std[m] * std[m]
+        self.P[_P_C0, m] = 0.0
+        self.P[_P00, m] = std[m] * std[m]
         self.outliers[m] = 0
         self.locked[m] = 0
 
@@ -1964,8 +1984,8 @@ class _AdaptiveHeadings:
                  learn: np.ndarray, lag: np.ndarray) -> None:
         x, P = self.x, self.P
         innov = _wrap(z - x[0])
-        s = P[0] + std * std
-        lost = m & (P[0] > self.lost_var)  # e.g. after turning at rest
+        s = P[_P00] + std * std
+        lost = m & (P[_P00] > self.lost_var)  # e.g. after turning at rest
         if _any(lost):
             self._reacquire(lost, z, std)
             rest = m & ~lost
@@ -1990,7 +2010,7 @@ class _AdaptiveHeadings:
         if not _all(learn):
             locked = np.where(learn, locked, 0)
         self.locked = locked if every else np.where(inl, locked, self.locked)
-        p0 = P[0:4]  # P[:, 0]
+        p0 = P[_P_C0]  # P[:, 0]
         k = p0 / s
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         hold = (self.locked < self.lock_updates) | ~settled  # g, b keep their P
