@@ -257,6 +257,10 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
     return out  # type: ignore[return-value]
 
 
+# reductions along an axis as the ufuncs' own (ndarray.any/all/sum wrap them in Python)
+_or_rows, _and_rows, _add_rows = np.logical_or.reduce, np.logical_and.reduce, np.add.reduce
+
+
 def _any(m: np.ndarray) -> bool:
     """``m.any()`` of a boolean array (``count_nonzero`` is the cheaper call)."""
     return _count(m) > 0
@@ -876,11 +880,11 @@ class _Group:
             st[0] = start
             st[1:] = end[:-1]  # a run past t1 keeps end = t1 = start: h = 0
             h = np.fmax(end - st, 0.0)
-            n_live = _count(h.any(axis=1))  # the pieces with some h > 0: the leading rows
+            n_live = _count(_or_rows(h > 0.0, 1))  # the pieces with some h > 0: leading rows
             if n_live:
                 hs.append(h[:n_live])
                 js.append(j[:n_live])
-                cnt = cnt + (t_next[:n_live] <= t1).sum(axis=0)
+                cnt = cnt + _add_rows(t_next[:n_live] <= t1, 0, np.int64)
             if n_live < _WIN_N:
                 break
             start, j0 = end[-1], j0 + _WIN_N
@@ -1047,7 +1051,7 @@ class _Group:
                 y: np.ndarray, th_m: Optional[np.ndarray]) -> None:
         # Controller._accept: schedule stamps are finite and never after the tick, and a
         # comparison with NaN is False, so this is finite, within the limit and later
-        acc = has_m & (np.abs(y) <= self.lim2).all(axis=1) & (stamp > self.last_stamp)
+        acc = has_m & _and_rows(np.abs(y) <= self.lim2, 1) & (stamp > self.last_stamp)
         self.dropped += has_m & ~acc
         if not _any(acc):
             return
@@ -1069,7 +1073,7 @@ class _Group:
             zp, zd, zf, P, theta_int = self._propagate(pieces, True, th_in)
         s = P[0] + self.r
         innov = y - zp
-        fail = (np.abs(innov) > self.gate2 * np.sqrt(s)).any(axis=1)
+        fail = _or_rows(np.abs(innov) > self.gate2 * np.sqrt(s), 1)
         rej = upd & fail
         self.rejects += rej
         reinit = rej & (self.rejects > self.max_rejects)
@@ -1124,7 +1128,7 @@ class _Group:
                 need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
                 need = ok if need else None
             else:
-                self._ne_same = bool((self.ne_n == self.ne_n[0]).all())
+                self._ne_same = _all(self.ne_n == self.ne_n[0])
                 nn = np.minimum(self.ne_n, self.ne_window)
                 need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
                 need = need if _any(need) else None
@@ -1312,7 +1316,7 @@ class _Group:
             return (self._ref_all[0][i], self._ref_all[1][i], self._ref_all[2][i],
                     self._ref_static[i])
         rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in _evaluate(self.reference, t_ref))
-        return rp, rdp, rddp, ~((rdp != 0.0).any(axis=1) | (rddp != 0.0).any(axis=1))
+        return rp, rdp, rddp, ~(_or_rows(rdp != 0.0, 1) | _or_rows(rddp != 0.0, 1))
 
     def _push_pos(self, H: np.ndarray, count: np.ndarray, t: np.ndarray) -> np.ndarray:
         """
@@ -1919,7 +1923,7 @@ class _AdaptiveHeadings:
         live &= h > 0.0  # (h is finite)
         live &= m
         counts = ([self.n] * len(live) if _count(live) == live.size
-                  else live.sum(axis=1).tolist())
+                  else _add_rows(live, 1, np.int64).tolist())
         return w, (sf.take(f2) if vs else None), live, counts
 
     def _predict(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, lag: np.ndarray
@@ -2109,7 +2113,7 @@ class _AdaptiveHeadings:
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
         # one sum is finite iff every term is (or it overflowed: then look at each term)
-        tot = x.sum(axis=0) + self.P.sum(axis=0)
+        tot = _add_rows(x, 0) + _add_rows(self.P, 0)
         if _all(np.isfinite(tot) | ~u):
             return
         fin = np.isfinite(x).all(axis=0) & np.isfinite(self.P).all(axis=0)
