@@ -671,6 +671,9 @@ class _Group:
         self.sum_sq = np.zeros((n, 2))
         self.n_samp = np.zeros(n)
         self.pend = np.full(n, -1, dtype=np.int64)
+        self.pend_j0 = -1
+        # x, y noise of every sample (the draws times the std) where the std is fixed
+        self.noise_xy = None if self.any_causal else self.draws[:, :, :2] * self.std[:, None]
         self.pend_t = np.zeros(n)
         self.last_meas = np.full((n, 2), np.nan)
 
@@ -789,9 +792,10 @@ class _Group:
                     self._apply(self.cmd_v[idx, ar], self.cmd_w[idx, ar], None)
             elif same == ARRIVE:
                 self.pend = idx
+                self.pend_j0 = self.slot_idx_same[r]
                 self.pend_t = stamp
             elif same == SAMPLE:
-                self._sample(ar, idx, None)
+                self._sample(ar, idx, None, self.slot_idx_same[r])
             else:
                 if self.slot_present[APPLY][r]:
                     a = kind == APPLY
@@ -801,6 +805,7 @@ class _Group:
                     s = kind == SAMPLE
                     self._sample(ar[s], idx[s], s)
                 if self.slot_present[ARRIVE][r]:
+                    self.pend_j0 = -1
                     a = kind == ARRIVE
                     self.pend = np.where(a, idx, self.pend)
                     self.pend_t = np.where(a, stamp, self.pend_t)
@@ -817,8 +822,23 @@ class _Group:
         self.uv = np.where(now, self.uv_t, self.uv)
         self.uw = np.where(now, self.uw_t, self.uw)
 
-    def _sample(self, rows: np.ndarray, js: np.ndarray, s: Optional[np.ndarray]) -> None:
-        """``NoiseModel.sample`` of the true position for the runs ``rows`` (mask ``s``)."""
+    def _sample(self, rows: np.ndarray, js: np.ndarray, s: Optional[np.ndarray],
+                j0: int = -1) -> None:
+        """
+        ``NoiseModel.sample`` of the true position for the runs ``rows`` (mask ``s``).
+
+        ``j0`` >= 0: every run takes its sample ``j0`` (columns, no gathers).
+        """
+        if j0 >= 0 and s is None and self.noise_xy is not None:
+            pos = self._pos
+            pos[:, 0] = self.ux
+            pos[:, 1] = self.uy
+            z = pos + self.noise_xy[:, j0]  # the draws times the std, computed up front
+            self.Z[:, j0] = z
+            if self.use_measured:
+                self.Zth[:, j0] = self.uth + self.draws[:, j0, 2] * self.theta_std
+            self.noise_rec[:, j0] = z - pos
+            return
         if s is None:
             pos = self._pos
             pos[:, 0] = self.ux
@@ -1527,7 +1547,9 @@ class _Group:
             if self.tick_moves[k]:
                 self._advance(t_now, None)
             has_m = self.pend >= 0
-            y = self.Z[ar, np.maximum(self.pend, 0)]
+            j0 = self.pend_j0  # every run's measurement is its sample j0 (a column of Z)
+            y = self.Z[:, j0] if j0 >= 0 else self.Z[ar, np.maximum(self.pend, 0)]
+            self.pend_j0 = -1
             self.pend_used = self.pend
             stamp = self.pend_t
             self.pend = no_pend  # never written in place (it may be a view of slot_idx)
