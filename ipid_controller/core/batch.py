@@ -1865,10 +1865,11 @@ class _AdaptiveHeadings:
 
     ``x`` (4, n) is ``[theta, g, b, L]``; the covariance ``P`` (10, n) holds its ten distinct
     entries (rows in ``_PKEYS``' order), each step computing all of them at once with the
-    scalar filter's expressions, element by element in their order (the same rounding). Each method mirrors the streaming method of
-    the same name, with a mask of the runs it applies to and ``lag`` (n,) the controller's
-    ``not _static``. Input pieces are those of the ``sent`` history: ``(h, position)`` from
-    ``_Group._pieces`` and the sent ``(v, omega)`` at those positions.
+    scalar filter's expressions, element by element in their order (the same rounding). Each
+    method mirrors the streaming method of the same name, with a mask of the runs it applies
+    to and ``lag`` (n,) the controller's ``not _static``. Input pieces are those of the
+    ``sent`` history: ``(h, position)`` from ``_Group._pieces`` and the sent ``(v, omega)`` at
+    those positions.
     """
 
     def __init__(self, filters: Sequence[AdaptiveHeading]) -> None:
