@@ -940,20 +940,16 @@ class _Group:
                 P = self._cov_step(P, hs[i], (hc[i], c[i], hp[2][i]))
         return zp, zd, zf, P, theta
 
-    def _piece(self, zp, zd, zf, P, theta, h: np.ndarray, j: Optional[np.ndarray],
-               b: Optional[np.ndarray] = None, w: Optional[np.ndarray] = None,
-               hp: Optional[tuple] = None):
+    def _piece(self, zp, zd, zf, P, theta, h: np.ndarray, j: np.ndarray):
         """
         Propagate the observer (and the heading) over one input piece of length ``h``.
 
-        ``b``, ``w`` (the input and the turn rate at position ``j``) and ``hp`` (the powers of
-        ``h``) as gathered beforehand for every piece (``_propagate``), else from ``j``.
+        The input and the turn rate at position ``j``; the same expressions as ``_propagate``
+        (which computes the terms without the state for every piece at once).
         """
-        if b is None:
-            f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
-            b = self._Hbf.take(f2[:, None] + _AXES)
-            if theta is not None:
-                w = self._Hcf.take(f2 + 1)
+        f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
+        b = self._Hbf.take(f2[:, None] + _AXES)
+        w = self._Hcf.take(f2 + 1) if theta is not None else None
         hc = h[:, None]
         acc = zf + b
         zp = zp + hc * zd + 0.5 * hc * hc * acc
@@ -961,7 +957,7 @@ class _Group:
         if theta is not None:
             theta = theta + h * w
         if P is not None:
-            P = self._cov_step(P, h, hp)
+            P = self._cov_step(P, h)
         return zp, zd, P, theta
 
     def _propagate_resumed(self, pieces: list, m: np.ndarray, with_p: bool,
