@@ -28,8 +28,8 @@ in the scalar updates' order, the learning order (L first, g and b once L settle
 used nor learned at a goal, the rest bias; with the controller's latency ``delay.command_s +
 L`` while the reference moves (``t_apply`` per run, the reference looked up there), the
 compensation ``v / s``, ``(omega - b) / g``, the ``sent`` history (since issue 8's lag row
-every push is at ``t_now + delay.command_s``, so it keeps the other histories' change times:
-the code for times of its own is kept), the inputs through the first-order lag of L
+every push is at ``t_now + delay.command_s``, so it keeps the other histories' change times,
+``H_t``), the inputs through the first-order lag of L
 (``_lag_push``), the lag from the speed (``_LagIdentifiers``), and ``heading.use_measured``).
 The simulator's faults, actuator lag included (the sub-steps of ``Unicycle._advance_lagged``).
 A measurement is stamped with its sample or its arrival time as ``run_closed_loop`` stamps it.
@@ -48,6 +48,7 @@ where its pruning would show).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import repeat
 import math
 from typing import Any, Callable, Mapping, Optional, Sequence
 
@@ -134,8 +135,23 @@ class _Prepared:
     on_arrival: bool
 
 
-def _prepare(run: BatchRun) -> _Prepared:
-    """Validate one run and check that the engine supports it (raises ``BatchUnsupported``)."""
+def _prepare(run: BatchRun, cache: Optional[dict] = None) -> _Prepared:
+    """
+    Validate one run and check that the engine supports it (raises ``BatchUnsupported``).
+
+    ``cache`` (a dict kept over one call's runs): runs given the same section objects, preset
+    and stamping share one ``_Prepared`` (validated once; nothing in it depends on the seed,
+    ``noise`` is read for its parameters only, the draws come from the schedule).
+    """
+    if cache is not None:
+        key = (id(run.controller), id(run.sim), run.preset, run.stamp_on_arrival,
+               run.reference is None)
+        hit = cache.get(key)
+        if hit is not None and hit[0] is run.controller and hit[1] is run.sim:
+            return hit[2]
+        out = _prepare(run)
+        cache[key] = (run.controller, run.sim, out)
+        return out
     config = ControllerConfig.from_params(run.controller, preset=run.preset)
     _model, noise, sp = sim_from_params(run.sim, seed=run.seed)
     on_arrival = (stamps_on_arrival(run.controller, sp['publish_clock'])
@@ -173,8 +189,9 @@ def _prepare(run: BatchRun) -> _Prepared:
 
 def check_supported(runs: Sequence[BatchRun]) -> None:
     """Raise ``BatchUnsupported`` (or ``ConfigError``) if any run cannot go through the engine."""
+    cache: dict = {}
     for r in runs:
-        _prepare(r)
+        _prepare(r, cache)
 
 
 def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
@@ -182,7 +199,8 @@ def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
     """Run every run; return their time series in order (the keys of ``run_closed_loop``)."""
     if not duration_s > 0:
         raise ConfigError(f'duration must be > 0, got {duration_s!r}')
-    return _run_prepared(runs, [_prepare(r) for r in runs], duration_s)
+    cache: dict = {}
+    return _run_prepared(runs, [_prepare(r, cache) for r in runs], duration_s)
 
 
 def _run_prepared(runs: Sequence[BatchRun], prepared: list[_Prepared], duration_s: float
@@ -217,9 +235,10 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
         raise ConfigError(f'duration must be > 0, got {duration_s!r}')
     fast, prepared, slow = [], [], []
     reasons: dict[str, int] = {}
+    cache: dict = {}
     for i, r in enumerate(runs):
         try:
-            prepared.append(_prepare(r))
+            prepared.append(_prepare(r, cache))
             fast.append(i)
         except BatchUnsupported as exc:
             slow.append(i)
@@ -236,6 +255,10 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
         for i, res in zip(slow, mapper(_stream_job, [(runs[i], duration_s) for i in slow])):
             out[i] = res
     return out  # type: ignore[return-value]
+
+
+# reductions along an axis as the ufuncs' own (ndarray.any/all/sum wrap them in Python)
+_or_rows, _and_rows, _add_rows = np.logical_or.reduce, np.logical_and.reduce, np.add.reduce
 
 
 def _any(m: np.ndarray) -> bool:
@@ -265,12 +288,15 @@ _WIN_N = 6  # pieces computed at once by _Group._pieces
 _WIN = np.arange(_WIN_N)[:, None]
 
 
-class _Pieces(list):
+class _Pieces:
     """
-    The pieces ``(h, j)`` of ``_Group._pieces`` (a list of pairs of (n,) arrays).
+    The pieces ``(h, j)`` of ``_Group._pieces``: a sequence of pairs of (n,) arrays.
 
-    Also as two (pieces, n) arrays ``h`` and ``j`` whose rows are the pairs (views of them).
+    Held as two (pieces, n) arrays ``h`` and ``j`` whose rows are the pairs (the pairs are
+    made only when iterated or indexed).
     """
+
+    __slots__ = ('h', 'j')
 
     def __init__(self, hs: list, js: list) -> None:
         if len(hs) == 1:
@@ -279,7 +305,15 @@ class _Pieces(list):
             self.h, self.j = np.concatenate(hs), np.concatenate(js)
         else:
             self.h = self.j = np.zeros((0, 0))
-        super().__init__(zip(self.h, self.j))
+
+    def __len__(self) -> int:
+        return len(self.h)
+
+    def __iter__(self):
+        return zip(self.h, self.j)
+
+    def __getitem__(self, i: int) -> tuple:
+        return self.h[i], self.j[i]
 
 
 def _atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -356,7 +390,11 @@ class _Group:
         self.heading_adaptive = c0['heading.mode'] == 'adaptive'
         self.use_measured = bool(c0['heading.use_measured'])
         # the adaptive heading filters as the streaming Controller builds them (their settings)
-        self.hd = (_AdaptiveHeadings([Controller(p.config).heading_filter for p in prep])
+        filters: dict[int, Any] = {}  # one Controller per config object (runs share them)
+        for p in prep:
+            if self.heading_adaptive and id(p.config) not in filters:
+                filters[id(p.config)] = Controller(p.config).heading_filter
+        self.hd = (_AdaptiveHeadings([filters[id(p.config)] for p in prep])
                    if self.heading_adaptive else None)
         self.h_comp = np.array([bool(p.config.values['heading.compensate']) for p in prep])
         # the lag from the speed (Controller.lag_id, heading.LagIdentifier) and the lags pushed
@@ -473,7 +511,17 @@ class _Group:
         """
         per_run = []
         counts = np.zeros(self.k_max + 1, dtype=np.int64)
-        for s in self.scheds:
+        # runs of other seeds mostly have the same events (only the noise differs): once each
+        layouts: dict[tuple, tuple] = {}
+        for i, s in enumerate(self.scheds):
+            key = (bool(self.on_arrival[i]), hash(s.events_t.tobytes()),
+                   hash(s.events_kind.tobytes()), hash(s.events_index.tobytes()),
+                   hash(s.sample_t.tobytes()))
+            hit = layouts.get(key)
+            if hit is not None and all(np.array_equal(a, b) for a, b in zip(hit[0], (
+                    s.events_t, s.events_kind, s.events_index, s.sample_t))):
+                per_run.append(hit[1])
+                continue
             is_tick = s.events_kind == TICK
             interval = np.cumsum(is_tick) - is_tick  # ticks before each event
             other = ~is_tick
@@ -481,8 +529,18 @@ class _Group:
             # slot number within the interval
             starts = np.searchsorted(iv, iv, side='left')
             slot = np.arange(len(iv)) - starts
-            per_run.append((iv, slot, s.events_kind[other], s.events_t[other],
-                            s.events_index[other]))
+            kind, t, index = s.events_kind[other], s.events_t[other], s.events_index[other]
+            stamp = t
+            if not self.on_arrival[i]:  # stamped with the sample time
+                stamp = np.where(kind == ARRIVE, s.sample_t[index], t)
+            # the unicycle moves at an event iff its time is past every earlier one (its clock
+            # is their running maximum, from 0): known before the run
+            t_ev = s.events_t
+            clock = np.maximum(np.concatenate(([0.0], np.maximum.accumulate(t_ev)[:-1])), 0.0)
+            moves = t_ev > clock
+            per_run.append((iv, slot, kind, t, index, stamp, moves[other], moves[is_tick]))
+            layouts[key] = ((s.events_t, s.events_kind, s.events_index, s.sample_t),
+                            per_run[-1])
             if len(iv):
                 np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
         self.slot_off = np.concatenate([[0], np.cumsum(counts)]).tolist()
@@ -492,15 +550,25 @@ class _Group:
         self.slot_stamp = np.zeros(shape)  # an arrival's measurement stamp (else slot_t)
         self.slot_idx = np.zeros(shape, dtype=np.int64)
         off = np.asarray(self.slot_off[:-1], dtype=np.int64)
-        for i, (iv, slot, kind, t, index) in enumerate(per_run):
-            row = off[iv] + slot
+        slot_moves = np.zeros(shape, dtype=bool)
+        tick_moves = np.zeros((self.k_max + 1, self.n), dtype=bool)
+        rows: dict[int, np.ndarray] = {}
+        for i, (iv, slot, kind, t, index, stamp, mv, mv_tick) in enumerate(per_run):
+            row = rows.get(id(iv))
+            if row is None:
+                row = rows[id(iv)] = off[iv] + slot
             self.slot_kind[row, i] = kind
             self.slot_t[row, i] = t
-            stamp = t
-            if not self.on_arrival[i]:  # stamped with the sample time
-                stamp = np.where(kind == ARRIVE, self.scheds[i].sample_t[index], t)
             self.slot_stamp[row, i] = stamp
             self.slot_idx[row, i] = index
+            slot_moves[row, i] = mv
+            tick_moves[:len(mv_tick), i] = mv_tick
+        # whether any run's unicycle moves at a slot, at a tick (else _advance is not called)
+        self.slot_moves = slot_moves.any(axis=1).tolist()
+        self.tick_moves = tick_moves.any(axis=1).tolist()
+        # the tick index every run's slot refers to, or -1 (an APPLY: one row of cmd)
+        self.slot_idx_same = np.where((self.slot_idx == self.slot_idx[:, :1]).all(axis=1),
+                                      self.slot_idx[:, 0], -1).tolist()
         self.slot_count = counts.tolist()
         self.slot_present = {kd: (self.slot_kind == kd).any(axis=1).tolist()
                              for kd in (APPLY, SAMPLE, ARRIVE)}
@@ -557,14 +625,6 @@ class _Group:
         self.h_count = np.zeros(n, dtype=np.int64)
         self.j_cap = cap - 2
         self.lo = np.ones(n, dtype=np.int64)
-        # the sent history's own change times (``Controller.sent``): pushed at t_now plus the
-        # latency of after the step, which differs from t_apply when the reference starts or
-        # stops moving with a lag estimate; until then (``_sent_split`` False) the same as H_t
-        self.H_st = self.H_t.copy()
-        self._Hstf = self.H_st.reshape(-1)
-        self.s_count = np.zeros(n, dtype=np.int64)
-        self.lo_s = np.ones(n, dtype=np.int64)
-        self._sent_split = False
         self.static_prev = np.ones(n, dtype=bool)  # Controller._static (True before a step)
         # lag_push's states of the observer's inputs and of the sent commands (Controller)
         self.lg_in = _lag_state(n)
@@ -603,14 +663,17 @@ class _Group:
         self.uw = np.zeros(n)
         self.uv_t = np.zeros(n)  # the command v and omega approach (actuator lag)
         self.uw_t = np.zeros(n)
-        self.cmd_v = np.zeros((n, self.k_max))
-        self.cmd_w = np.zeros((n, self.k_max))
+        self.cmd_v = np.zeros((self.k_max, n))  # the commands as applied, per tick
+        self.cmd_w = np.zeros((self.k_max, n))
         self.Z = np.zeros((n, self.j_max, 2))
         self.Zth = np.zeros((n, self.j_max))  # the measured heading (heading.use_measured)
         self.noise_rec = np.zeros((n, self.j_max, 2))
         self.sum_sq = np.zeros((n, 2))
         self.n_samp = np.zeros(n)
         self.pend = np.full(n, -1, dtype=np.int64)
+        self.pend_j0 = -1
+        # x, y noise of every sample (the draws times the std) where the std is fixed
+        self.noise_xy = None if self.any_causal else self.draws[:, :, :2] * self.std[:, None]
         self.pend_t = np.zeros(n)
         self.last_meas = np.full((n, 2), np.nan)
 
@@ -630,9 +693,6 @@ class _Group:
         self.H_t[m, 1:] = np.inf
         self.h_count[m] = 0
         self.lo[m] = 1
-        self.H_st[m, 1:] = np.inf
-        self.s_count[m] = 0
-        self.lo_s[m] = 1
         self.ck_n[m] = 0
         self.v[m] = 0.0
         if self.hd is not None:
@@ -722,23 +782,30 @@ class _Group:
             stamp = self.slot_stamp[r]
             idx = self.slot_idx[r]
             same = self.slot_uniform[r]  # the kind every run has in this slot, or -1
-            self._advance(t, None if same >= 0 or self.slot_all[r] else kind >= 0)
+            if self.slot_moves[r]:
+                self._advance(t, None if same >= 0 or self.slot_all[r] else kind >= 0)
             if same == APPLY:
-                self._apply(self.cmd_v[ar, idx], self.cmd_w[ar, idx], None)
+                i0 = self.slot_idx_same[r]
+                if i0 >= 0:
+                    self._apply(self.cmd_v[i0], self.cmd_w[i0], None)
+                else:
+                    self._apply(self.cmd_v[idx, ar], self.cmd_w[idx, ar], None)
             elif same == ARRIVE:
                 self.pend = idx
+                self.pend_j0 = self.slot_idx_same[r]
                 self.pend_t = stamp
             elif same == SAMPLE:
-                self._sample(ar, idx, None)
+                self._sample(ar, idx, None, self.slot_idx_same[r])
             else:
                 if self.slot_present[APPLY][r]:
                     a = kind == APPLY
                     ic = np.minimum(idx, self.k_max - 1)
-                    self._apply(self.cmd_v[ar, ic], self.cmd_w[ar, ic], a)
+                    self._apply(self.cmd_v[ic, ar], self.cmd_w[ic, ar], a)
                 if self.slot_present[SAMPLE][r]:
                     s = kind == SAMPLE
                     self._sample(ar[s], idx[s], s)
                 if self.slot_present[ARRIVE][r]:
+                    self.pend_j0 = -1
                     a = kind == ARRIVE
                     self.pend = np.where(a, idx, self.pend)
                     self.pend_t = np.where(a, stamp, self.pend_t)
@@ -755,8 +822,23 @@ class _Group:
         self.uv = np.where(now, self.uv_t, self.uv)
         self.uw = np.where(now, self.uw_t, self.uw)
 
-    def _sample(self, rows: np.ndarray, js: np.ndarray, s: Optional[np.ndarray]) -> None:
-        """``NoiseModel.sample`` of the true position for the runs ``rows`` (mask ``s``)."""
+    def _sample(self, rows: np.ndarray, js: np.ndarray, s: Optional[np.ndarray],
+                j0: int = -1) -> None:
+        """
+        ``NoiseModel.sample`` of the true position for the runs ``rows`` (mask ``s``).
+
+        ``j0`` >= 0: every run takes its sample ``j0`` (columns, no gathers).
+        """
+        if j0 >= 0 and s is None and self.noise_xy is not None:
+            pos = self._pos
+            pos[:, 0] = self.ux
+            pos[:, 1] = self.uy
+            z = pos + self.noise_xy[:, j0]  # the draws times the std, computed up front
+            self.Z[:, j0] = z
+            if self.use_measured:
+                self.Zth[:, j0] = self.uth + self.draws[:, j0, 2] * self.theta_std
+            self.noise_rec[:, j0] = z - pos
+            return
         if s is None:
             pos = self._pos
             pos[:, 0] = self.ux
@@ -781,29 +863,26 @@ class _Group:
         self.noise_rec[rows, js] = z - pos
 
     # ---------------------------------------------------------------- histories
-    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray,
-                sent: bool = False) -> tuple[_Pieces, np.ndarray]:
+    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray
+                ) -> tuple[_Pieces, np.ndarray]:
         """
         Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
 
         ``InputHistory.segments`` for every run: the value acting at ``t0``, then one piece per
         change inside ``(t0, t1)``; ``h`` is 0 for a run with fewer pieces or not in ``m``.
         The search pointer only moves forward (``t0`` never decreases between restarts).
-        ``sent``: over the sent history's own change times (``H_st``). The pieces are
+        The pieces are
         computed ``_WIN`` at a time (rows of (W, n) arrays; the change times of a run ascend,
         so the pieces that count are the leading rows).
         """
-        H, base = (self._Htf if not sent else self._Hstf), self._base
-        lo = self.lo_s if sent else self.lo
+        H, base = self._Htf, self._base
+        lo = self.lo
         while True:
             mv = m & (H.take(base + lo) <= t0)
             if not _any(mv):
                 break
             lo = lo + mv
-        if sent:
-            self.lo_s = lo
-        else:
-            self.lo = lo
+        self.lo = lo
         # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
         if _all(m):
             start, t1m = t0, t1
@@ -821,11 +900,11 @@ class _Group:
             st[0] = start
             st[1:] = end[:-1]  # a run past t1 keeps end = t1 = start: h = 0
             h = np.fmax(end - st, 0.0)
-            n_live = _count(h.any(axis=1))  # the pieces with some h > 0: the leading rows
+            n_live = _count(_or_rows(h > 0.0, 1))  # the pieces with some h > 0: leading rows
             if n_live:
                 hs.append(h[:n_live])
                 js.append(j[:n_live])
-                cnt = cnt + (t_next[:n_live] <= t1).sum(axis=0)
+                cnt = cnt + _add_rows(t_next[:n_live] <= t1, 0, np.int64)
             if n_live < _WIN_N:
                 break
             start, j0 = end[-1], j0 + _WIN_N
@@ -839,30 +918,38 @@ class _Group:
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
         f2 = 2 * (self._base + pieces.j)  # flat index of (run, j, 0) in H_b and H_c
-        b = self._Hbf.take(f2[:, :, None] + _AXES)
+        acc = self._Hbf.take(f2[:, :, None] + _AXES)  # the inputs b, then zf + b
+        acc += zf
+        hs = pieces.h
+        if P is not None:
+            hp = self._h_powers(hs)
+            hc, c = hp[0], hp[1]
+        else:
+            hc = hs[..., None]
+            c = 0.5 * hc * hc
+        # _piece's zp + h zd + (0.5 h h) acc and zd + h acc, the terms without the state at once
+        c_acc = c * acc
+        h_acc = hc * acc
         w = self._Hcf.take(f2 + 1) if theta is not None else None
-        hp = self._h_powers(pieces.h) if P is not None else None
-        for i, (h, _j) in enumerate(pieces):
-            zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, None, b[i],
-                                           None if w is None else w[i],
-                                           None if hp is None else (hp[0][i], hp[1][i],
-                                                                    hp[2][i]))
+        for i in range(len(hs)):
+            zp = zp + hc[i] * zd + c_acc[i]
+            zd = zd + h_acc[i]
+            if theta is not None:
+                theta = theta + hs[i] * w[i]
+            if P is not None:
+                P = self._cov_step(P, hs[i], (hc[i], c[i], hp[2][i]))
         return zp, zd, zf, P, theta
 
-    def _piece(self, zp, zd, zf, P, theta, h: np.ndarray, j: Optional[np.ndarray],
-               b: Optional[np.ndarray] = None, w: Optional[np.ndarray] = None,
-               hp: Optional[tuple] = None):
+    def _piece(self, zp, zd, zf, P, theta, h: np.ndarray, j: np.ndarray):
         """
         Propagate the observer (and the heading) over one input piece of length ``h``.
 
-        ``b``, ``w`` (the input and the turn rate at position ``j``) and ``hp`` (the powers of
-        ``h``) as gathered beforehand for every piece (``_propagate``), else from ``j``.
+        The input and the turn rate at position ``j``; the same expressions as ``_propagate``
+        (which computes the terms without the state for every piece at once).
         """
-        if b is None:
-            f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
-            b = self._Hbf.take(f2[:, None] + _AXES)
-            if theta is not None:
-                w = self._Hcf.take(f2 + 1)
+        f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
+        b = self._Hbf.take(f2[:, None] + _AXES)
+        w = self._Hcf.take(f2 + 1) if theta is not None else None
         hc = h[:, None]
         acc = zf + b
         zp = zp + hc * zd + 0.5 * hc * hc * acc
@@ -870,7 +957,7 @@ class _Group:
         if theta is not None:
             theta = theta + h * w
         if P is not None:
-            P = self._cov_step(P, h, hp)
+            P = self._cov_step(P, h)
         return zp, zd, P, theta
 
     def _propagate_resumed(self, pieces: list, m: np.ndarray, with_p: bool,
@@ -980,7 +1067,7 @@ class _Group:
                 y: np.ndarray, th_m: Optional[np.ndarray]) -> None:
         # Controller._accept: schedule stamps are finite and never after the tick, and a
         # comparison with NaN is False, so this is finite, within the limit and later
-        acc = has_m & (np.abs(y) <= self.lim2).all(axis=1) & (stamp > self.last_stamp)
+        acc = has_m & _and_rows(np.abs(y) <= self.lim2, 1) & (stamp > self.last_stamp)
         self.dropped += has_m & ~acc
         if not _any(acc):
             return
@@ -1002,7 +1089,7 @@ class _Group:
             zp, zd, zf, P, theta_int = self._propagate(pieces, True, th_in)
         s = P[0] + self.r
         innov = y - zp
-        fail = (np.abs(innov) > self.gate2 * np.sqrt(s)).any(axis=1)
+        fail = _or_rows(np.abs(innov) > self.gate2 * np.sqrt(s), 1)
         rej = upd & fail
         self.rejects += rej
         reinit = rej & (self.rejects > self.max_rejects)
@@ -1057,13 +1144,13 @@ class _Group:
                 need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
                 need = ok if need else None
             else:
-                self._ne_same = bool((self.ne_n == self.ne_n[0]).all())
+                self._ne_same = _all(self.ne_n == self.ne_n[0])
                 nn = np.minimum(self.ne_n, self.ne_window)
                 need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
                 need = need if _any(need) else None
             if need is not None:  # one median call per window length (each run its own)
                 wn = np.minimum(self.ne_n, self.ne_window)
-                for w in np.unique(wn[need]).tolist():
+                for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
                     sel = need & (wn == w)
                     rows = self.ar[sel]
                     ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w, self._views['ne'])
@@ -1093,10 +1180,6 @@ class _Group:
                         th_m: Optional[np.ndarray], y: np.ndarray) -> None:
         """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
         ar, hd = self.ar, self.hd
-        if self._sent_split:  # sent.segments(hf.t, stamp) on the sent history's own times
-            known = ok & (hd.t > -np.inf)
-            pieces, jv = self._pieces(np.where(known, hd.t, stamp), stamp, known, sent=True)
-            jv = np.minimum(jv, self.j_cap)
         v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]  # sent.value_at(stamp)
         # the lag from the speed, over the commands as sent (H_c: the same change times)
         lid = self.lid
@@ -1105,11 +1188,11 @@ class _Group:
             lid.update(use, stamp, y, pieces, self.H_c,
                        ~self.static_prev & (np.abs(w_cmd) < self.lag_turn))
             use = use & ~np.isnan(lid.lag)
-            hd.x[:, 3] = np.where(use, lid.lag, hd.x[:, 3])
+            hd.x[3] = np.where(use, lid.lag, hd.x[3])
         hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, ~self.static_prev)
         if _any(use):
-            hd.x[:, 3] = np.where(use, lid.lag, hd.x[:, 3])
-        self.theta = np.where(ok, hd.x[:, 0], self.theta)
+            hd.x[3] = np.where(use, lid.lag, hd.x[3])
+        self.theta = np.where(ok, hd.x[0], self.theta)
 
     def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
                           th_m: Optional[np.ndarray]) -> None:
@@ -1210,19 +1293,22 @@ class _Group:
         self.init |= acc
 
     def _alpha(self, theta: np.ndarray, v: np.ndarray):
-        """``alpha_matrix`` of the group's mode for every run: (a, a_inv) (n, 2, 2), index."""
+        """
+        ``alpha_matrix`` of the group's mode for every run: a, a_inv, index, cos, sin.
+
+        ``a`` and ``a_inv`` as their entries ``(m00, m01, m10, m11)``, each (n,).
+        """
         c, s = np.cos(theta), np.sin(theta)
-        sc = np.where(c < 0.0, -1.0, 1.0)
-        ss = np.where(s < 0.0, -1.0, 1.0)
-        idx = np.where(sc > 0, np.where(ss > 0, 1, 4), np.where(ss > 0, 2, 3))
+        idx = _QUADRANT.take(2 * (c < 0.0) + (s < 0.0))  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
         if self.alpha_mode == 'switching':
-            return _ALPHA[idx], _INV[idx], idx, c, s
+            return (tuple(e.take(idx) for e in _ALPHA_E), tuple(e.take(idx) for e in _INV_E),
+                    idx, c, s)
         if self.alpha_mode == 'rotation':
-            return _mat(c, -s, s, c), _mat(c, s, -s, c), idx, c, s
+            return (c, -s, s, c), (c, s, -s, c), idx, c, s
         vmin = self.a_vmin
         vf = np.where(np.abs(v) >= vmin, v, np.where(v >= 0.0, vmin, -vmin))
         # alpha itself is not needed: the applied input goes through G(theta, v_new)
-        return None, _mat(c, s, -s / vf, c / vf), idx, c, s
+        return None, (c, s, -s / vf, c / vf), idx, c, s
 
     def _reference(self, t_ref: np.ndarray, direct: bool = False):
         """
@@ -1246,7 +1332,7 @@ class _Group:
             return (self._ref_all[0][i], self._ref_all[1][i], self._ref_all[2][i],
                     self._ref_static[i])
         rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in _evaluate(self.reference, t_ref))
-        return rp, rdp, rddp, ~((rdp != 0.0).any(axis=1) | (rddp != 0.0).any(axis=1))
+        return rp, rdp, rddp, ~(_or_rows(rdp != 0.0, 1) | _or_rows(rddp != 0.0, 1))
 
     def _push_pos(self, H: np.ndarray, count: np.ndarray, t: np.ndarray) -> np.ndarray:
         """
@@ -1270,7 +1356,7 @@ class _Group:
     def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
         lagged = False
         if self.heading_adaptive:  # Controller._latency: plus the lag while the reference moves
-            lat = np.where(self.static_prev, self.delay, self.delay + self.hd.x[:, 3])
+            lat = np.where(self.static_prev, self.delay, self.delay + self.hd.x[3])
             t_apply = t_now + lat
             lagged = bool(_any(t_apply != t_now + self.delay))
             tau = lat - self.delay  # the lag the inputs pushed go through (0 at a goal)
@@ -1289,14 +1375,7 @@ class _Group:
         if self.algebraic:  # the latest estimates as they are (theta: as propagated)
             p, dp, f = self.zp, self.zd, self.zf
         if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
-            if self._sent_split:
-                hd = self.hd
-                known = ctl & (hd.t > -np.inf)
-                pieces_s, _j = self._pieces(np.where(known, hd.t, t_apply), t_apply, known,
-                                            sent=True)
-                theta = hd.theta_at(pieces_s, self.H_s, known)
-            else:
-                theta = self.hd.theta_at(pieces, self.H_s, pre)
+            theta = self.hd.theta_at(pieces, self.H_s, pre)
         elif not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
         rp, rdp, rddp, static = self._reference(t_ref, lagged)
@@ -1339,8 +1418,8 @@ class _Group:
             else:  # runs with and without F in one group
                 w = e - np.where(self.use_f, f, 0.0)
             ex, ey = w[:, 0], w[:, 1]
-            xi = a_inv[:, 0, 0] * ex + a_inv[:, 0, 1] * ey  # as the streaming step writes it
-            omega = a_inv[:, 1, 0] * ex + a_inv[:, 1, 1] * ey
+            xi = a_inv[0] * ex + a_inv[1] * ey  # as the streaming step writes it
+            omega = a_inv[2] * ex + a_inv[3] * ey
             xi = np.minimum(np.maximum(xi, -self.xi_max), self.xi_max)
             omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
             v_new = np.minimum(np.maximum(v_old + xi * dt, -self.v_max), self.v_max)
@@ -1354,37 +1433,40 @@ class _Group:
         ok = ctl & ~bad
         full = _count(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
-            a = _mat(ct, -v_new * st, st, v_new * ct)
+            a = (ct, -v_new * st, st, v_new * ct)
         b = self._b
-        b[:, 0] = a[:, 0, 0] * xi + a[:, 0, 1] * omega
-        b[:, 1] = a[:, 1, 0] * xi + a[:, 1, 1] * omega
+        b[:, 0] = a[0] * xi + a[1] * omega
+        b[:, 1] = a[2] * xi + a[3] * omega
         if tau is not None:
             b[:, 0], b[:, 1] = _lag_push(self.lg_in, ok, t0, b[:, 0], b[:, 1], tau, self.ts)
         pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
         pos = np.where(ok, pos, self.h_count + 1)
+        # the commands (H_c): as sent, by _compensate with the adaptive heading
         if full:
             ar = self.ar
             self.H_t[ar, pos] = t0
             self.H_b[ar, pos] = b
-            self.H_c[ar, pos, 0] = v_new
-            self.H_c[ar, pos, 1] = omega
+            if not self.heading_adaptive:
+                self.H_c[ar, pos, 0] = v_new
+                self.H_c[ar, pos, 1] = omega
             self.h_count = pos
             self.v = v_new
         else:
             rows, pk = self.ar[ok], pos[ok]
             self.H_t[rows, pk] = t0[ok]
             self.H_b[rows, pk] = b[ok]
-            self.H_c[rows, pk, 0] = v_new[ok]
-            self.H_c[rows, pk, 1] = omega[ok]
+            if not self.heading_adaptive:
+                self.H_c[rows, pk, 0] = v_new[ok]
+                self.H_c[rows, pk, 1] = omega[ok]
             self.h_count = np.where(ok, pos, self.h_count)
             self.v = np.where(ok, v_new, self.v)
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
-            v_new, omega = self._compensate(ok, static, t_now, t0, v_new, omega, tau)
+            v_new, omega = self._compensate(ok, static, t0, v_new, omega, tau)
         return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
 
-    def _compensate(self, ok: np.ndarray, static: np.ndarray, t_now: np.ndarray,
-                    t_apply: np.ndarray, v: np.ndarray, w: np.ndarray, tau: np.ndarray):
+    def _compensate(self, ok: np.ndarray, static: np.ndarray, t_apply: np.ndarray,
+                    v: np.ndarray, w: np.ndarray, tau: np.ndarray):
         """
         ``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving.
 
@@ -1394,35 +1476,28 @@ class _Group:
         comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
         if _any(comp):
             vs = np.minimum(np.maximum(v / hd.s, -self.v_max), self.v_max)
-            ws = np.minimum(np.maximum((w - hd.x[:, 2]) / hd.x[:, 1], -self.w_max), self.w_max)
+            ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], -self.w_max), self.w_max)
             if _all(comp):
                 v, w = vs, ws
             else:
                 v = np.where(comp, vs, v)
                 w = np.where(comp, ws, w)
-        # commands.push_xy(t0, v, w) as sent (H_c: at the position _control pushed), and
-        # sent.push_xy(t0, lag_push(v, w)): the same time, so _sent_split stays False
-        rows = self.ar[ok]
-        self.H_c[rows, self.h_count[ok], 0] = v[ok]
-        self.H_c[rows, self.h_count[ok], 1] = w[ok]
+        # commands.push_xy(t0, v, w) as sent and sent.push_xy(t0, lag_push(v, w)): the
+        # Controller pushes all three histories at t0, so H_c and H_s share H_t's change
+        # times: at the position _control pushed
         sv, sw = _lag_push(self.lg_sent, ok, t_apply, v, w, tau, self.ts)
-        t_sent = t_now + self.delay
-        if not self._sent_split and _any(ok & (t_sent != t_apply)):
-            self._sent_split = True  # the histories were the same so far: one pointer
-            self.lo_s = self.lo.copy()
-        count = np.where(ok, self.s_count, 0)
-        pos = np.where(ok, self._push_pos(self.H_st, count, t_sent), self.s_count + 1)
         if _all(ok):
-            self.H_st[self.ar, pos] = t_sent
-            self.H_s[self.ar, pos, 0] = sv
-            self.H_s[self.ar, pos, 1] = sw
-            self.s_count = pos
+            ar, pk = self.ar, self.h_count
+            self.H_c[ar, pk, 0] = v
+            self.H_c[ar, pk, 1] = w
+            self.H_s[ar, pk, 0] = sv
+            self.H_s[ar, pk, 1] = sw
         else:
-            rows, pk = self.ar[ok], pos[ok]
-            self.H_st[rows, pk] = t_sent[ok]
+            rows, pk = self.ar[ok], self.h_count[ok]
+            self.H_c[rows, pk, 0] = v[ok]
+            self.H_c[rows, pk, 1] = w[ok]
             self.H_s[rows, pk, 0] = sv[ok]
             self.H_s[rows, pk, 1] = sw[ok]
-            self.s_count = np.where(ok, pos, self.s_count)
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
@@ -1455,15 +1530,22 @@ class _Group:
         self._ref_from = None
         no_wait = np.zeros(n, dtype=bool)
         no_pend = np.full(n, -1, dtype=np.int64)
+        # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
+        dts = np.zeros((K, n))
+        dts[1:] = np.minimum(self.tick_t[1:] - self.tick_t[:-1], 0.2)
+        k_ref = K  # from this tick on t_start is fixed (ref_t filled in at the end)
         for k in range(K + 1):
             self._k = k
             self._events(k)
             if k == K:
                 break
             t_now = self.tick_t[k]
-            self._advance(t_now, None)
+            if self.tick_moves[k]:
+                self._advance(t_now, None)
             has_m = self.pend >= 0
-            y = self.Z[ar, np.maximum(self.pend, 0)]
+            j0 = self.pend_j0  # every run's measurement is its sample j0 (a column of Z)
+            y = self.Z[:, j0] if j0 >= 0 else self.Z[ar, np.maximum(self.pend, 0)]
+            self.pend_j0 = -1
             self.pend_used = self.pend
             stamp = self.pend_t
             self.pend = no_pend  # never written in place (it may be a view of slot_idx)
@@ -1473,8 +1555,7 @@ class _Group:
                 self.last_meas = np.where(has_m[:, None], y, self.last_meas)
             th_m = self.Zth[ar, np.maximum(self.pend_used, 0)] if self.use_measured else None
             self._ingest(t_now, has_m, stamp, y, th_m)
-            dt = (np.minimum(t_now - self.t_prev, 0.2) if k else np.zeros(n))
-            self.t_prev = t_now
+            dt = dts[k]
             waiting = np.isnan(self.t_start) if self._need_start else no_wait
             tout = ~waiting & (t_now - self.last_stamp > self.timeout)
             if _any(tout):
@@ -1507,15 +1588,17 @@ class _Group:
             rec['v'][k] = v
             rec['omega'][k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
-            self.cmd_v[:, k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax),
-                                                         self.s_vmax)
-            self.cmd_w[:, k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
-                                                          self.s_wmax) + self.w_bias)
+            self.cmd_v[k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax), self.s_vmax)
+            self.cmd_w[k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
+                                                       self.s_wmax) + self.w_bias)
             truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
-            ref_t[k] = (np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
-                        if self._need_start else t_now - self.t_start)
+            if self._need_start:
+                ref_t[k] = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
+            elif k_ref == K:
+                k_ref = k
             rec['applied_v'][k] = self.uv
+        ref_t[k_ref:] = self.tick_t[k_ref:K] - self.t_start
         rec2['ref'] = np.asarray(_evaluate(self.reference, ref_t)[0],
                                  dtype=float).transpose(1, 2, 0)
         out = []
@@ -1596,31 +1679,39 @@ def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[n
     return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th), None
 
 
-def _mat(a00: np.ndarray, a01: np.ndarray, a10: np.ndarray, a11: np.ndarray) -> np.ndarray:
-    """Stack of 2 x 2 matrices (n, 2, 2) from their entries."""
-    out = np.empty((len(a00), 2, 2))
-    out[:, 0, 0] = a00
-    out[:, 0, 1] = a01
-    out[:, 1, 0] = a10
-    out[:, 1, 1] = a11
-    return out
-
-
 _ALPHA = np.zeros((5, 2, 2))
 _INV = np.zeros((5, 2, 2))
 for _k, _a in ALPHA_MATRICES.items():
     _ALPHA[_k] = _a
     _INV[_k] = np.linalg.inv(_a)  # as alpha.py computes its inverses
+# their entries m00, m01, m10, m11 as (5,) arrays, by index; the index by quadrant
+_ALPHA_E = tuple(np.ascontiguousarray(_ALPHA[:, i, j]) for i in (0, 1) for j in (0, 1))
+_INV_E = tuple(np.ascontiguousarray(_INV[:, i, j]) for i in (0, 1) for j in (0, 1))
+_QUADRANT = np.array([1, 4, 2, 3])  # by 2 (cos < 0) + (sin < 0)
 
 
 # the covariance entries (i, j), i <= j, of _AdaptiveHeadings in their order, and i and j
-_PKEYS = tuple((i, j) for i in range(4) for j in range(i, 4))
+# (the rows of _AdaptiveHeadings.P: P11 P22 P33 P00 P01 P02 P03 P12 P13 P23, so that the
+# diagonal, rows 0-3 (the process noise), and the first column, rows 3-6, are slices)
+_PKEYS = ((1, 1), (2, 2), (3, 3), (0, 0), (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
 _PI, _PJ = np.array([i for i, _ in _PKEYS]), np.array([j for _, j in _PKEYS])
+_P_ROW = {key: r for r, key in enumerate(_PKEYS)}
+_P_DIAG = np.array([_P_ROW[(i, i)] for i in range(4)])  # P00 P11 P22 P33
+_P00, _P22 = _P_ROW[(0, 0)], _P_ROW[(2, 2)]
+_P_D = slice(0, 4)  # the diagonal rows: states 1, 2, 3, 0
+_P_C0 = slice(3, 7)  # the first column: P00 P01 P02 P03
+_P_C01 = slice(4, 7)  # P01 P02 P03
+_D_STATE = [1, 2, 3, 0]  # the state of each diagonal row
+# the rows P[i][1], P[i][2], P[i][3] for i = 0 .. 3 (_AdaptiveHeadings._predict's u = P h)
+_U_ABC = np.array([_P_ROW[(min(i, c), max(i, c))] for c in (1, 2, 3) for i in range(4)])
+
+
+_TWOS = repeat(2)
 
 
 def _sq(x: np.ndarray) -> np.ndarray:
     """``x ** 2`` per element as Python computes it for a float (``pow``)."""
-    return np.fromiter([a ** 2 for a in x.tolist()], float, len(x))
+    return np.fromiter(map(pow, x.tolist(), _TWOS), float, len(x))  # pow(a, 2) is a ** 2
 
 
 def _exp(x: np.ndarray) -> np.ndarray:
@@ -1768,12 +1859,13 @@ class _AdaptiveHeadings:
     """
     ``heading.AdaptiveHeading`` of every run of a group: the same steps, arrays over runs.
 
-    ``x`` (n, 4) is ``[theta, g, b, L]``; the covariance is held as its ten distinct entries
-    ``P[(i, j)]`` (i <= j, each (n,)), updated entry by entry with the scalar filter's
-    expressions in their order (the same rounding). Each method mirrors the streaming method of
-    the same name, with a mask of the runs it applies to and ``lag`` (n,) the controller's
-    ``not _static``. Input pieces are those of the ``sent`` history: ``(h, position)`` from
-    ``_Group._pieces`` and the sent ``(v, omega)`` at those positions.
+    ``x`` (4, n) is ``[theta, g, b, L]``; the covariance ``P`` (10, n) holds its ten distinct
+    entries (rows in ``_PKEYS``' order), each step computing all of them at once with the
+    scalar filter's expressions, element by element in their order (the same rounding). Each
+    method mirrors the streaming method of the same name, with a mask of the runs it applies
+    to and ``lag`` (n,) the controller's ``not _static``. Input pieces are those of the
+    ``sent`` history: ``(h, position)`` from ``_Group._pieces`` and the sent ``(v, omega)`` at
+    those positions.
     """
 
     def __init__(self, filters: Sequence[AdaptiveHeading]) -> None:
@@ -1783,13 +1875,17 @@ class _AdaptiveHeadings:
         self.n = n = len(filters)
         self.theta0 = col('theta0')
         self.v_min, self.dir_std, self.vel_std = col('v_min'), col('dir_std'), col('vel_std')
+        self.half_v_min = 0.5 * self.v_min
         self.dir_std2 = np.array([f.dir_std ** 2 for f in filters])
-        self.q = [np.array([float(f.q[i]) for f in filters]) for i in range(4)]
-        self.p0 = [np.array([float(f.p0[i]) for f in filters]) for i in range(4)]
+        # the process noise of the diagonal rows (4, n)
+        self.q = np.array([[float(f.q[i]) for f in filters] for i in _D_STATE])
+        self.p_prior = np.zeros((10, n))  # the prior covariance (diagonal)
+        self.p_prior[_P_DIAG] = [[float(f.p0[i]) for f in filters] for i in range(4)]
         self.lag0, self.lag_max = col('lag0'), col('lag_max')
         self.lag_settle, self.lag_settle_s = col('lag_settle'), col('lag_settle_s')
         self.rest2 = np.array([f.rest_bias_sigma ** 2 for f in filters])
         self.speed_window_s, self.measured_std = col('speed_window_s'), col('measured_std')
+        self.same_window = bool(np.all(self.speed_window_s == self.lag_settle_s))
         self.g_lo = np.array([float(f.gain_limits[0]) for f in filters])
         self.g_hi = np.array([float(f.gain_limits[1]) for f in filters])
         self.turn_lag_s, self.v_learn = col('turn_lag_s'), col('v_learn')
@@ -1797,8 +1893,10 @@ class _AdaptiveHeadings:
         self.gate_min_rad = col('gate_min_rad')
         self.to_reacquire = np.array([int(f.outliers_to_reacquire) for f in filters])
         self.lock_updates = np.array([int(f.lock_updates) for f in filters])
-        self.x = np.zeros((n, 4))
-        self.P = {(i, j): np.zeros(n) for i in range(4) for j in range(i, 4)}
+        self.x = np.zeros((4, n))
+        self.P = np.zeros((10, n))
+        self._hv = np.zeros((3, n))
+        self._fb = None  # (history length, flat offsets of the runs' rows) for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
@@ -1811,17 +1909,16 @@ class _AdaptiveHeadings:
         self.reset(np.ones(n, dtype=bool), self.theta0)
 
     def e(self, i: int, j: int) -> np.ndarray:
-        """Covariance entry ``P[i][j]`` (n,) (symmetric: one array for both)."""
-        return self.P[(i, j) if i <= j else (j, i)]
+        """Covariance entry ``P[i][j]`` (n,) (symmetric: one row for both)."""
+        return self.P[_P_ROW[(i, j) if i <= j else (j, i)]]
 
     def reset(self, m: np.ndarray, theta0: np.ndarray) -> None:
         """Reset the runs in ``m`` to the prior (``AdaptiveHeading.reset``)."""
-        self.x[m, 0] = theta0[m]
-        self.x[m, 1] = 1.0
-        self.x[m, 2] = 0.0
-        self.x[m, 3] = self.lag0[m]
-        for (i, j), a in self.P.items():
-            a[m] = self.p0[i][m] if i == j else 0.0
+        self.x[0, m] = theta0[m]
+        self.x[1, m] = 1.0
+        self.x[2, m] = 0.0
+        self.x[3, m] = self.lag0[m]
+        self.P[:, m] = self.p_prior[:, m]
         self.t[m] = -np.inf
         self.num[m] = 0.5
         self.den[m] = 0.5
@@ -1833,61 +1930,85 @@ class _AdaptiveHeadings:
         self.v_pos[m] = True
         self.rev_t[m] = -np.inf
 
-    def _predict(self, pieces: list, sent: np.ndarray, m: np.ndarray, lag: np.ndarray) -> None:
-        sf, fb = sent.reshape(-1), np.arange(self.n) * sent.shape[1]  # sent[ar, j] by flat index
-        x, P, q = self.x, self.P, self.q
+    def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
+        """Gather the sent omega (and v) of every piece, and the pieces that count (pieces, n)."""
+        if self._fb is None or self._fb[0] != sent.shape[1]:
+            self._fb = sent.shape[1], 2 * sent.shape[1] * np.arange(self.n)
+        f2 = self._fb[1] + 2 * pieces.j  # sent[ar, j, 0] by flat index
+        sf = sent.reshape(-1)
+        w = sf.take(f2 + 1)
+        h = pieces.h
+        live = np.isfinite(w)
+        live &= h > 0.0  # (h is finite)
+        live &= m
+        counts = ([self.n] * len(live) if _count(live) == live.size
+                  else _add_rows(live, 1, np.int64).tolist())
+        return w, (sf.take(f2) if vs else None), live, counts
+
+    def _predict(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, lag: np.ndarray
+                 ) -> None:
+        if not pieces:
+            return
+        x, P = self.x, self.P
         w_prev = self.w_last
         any_rest = not _all(lag)
-        e = self.e
-        for h, j in pieces:
-            f2 = 2 * (fb + j)
-            w = sf.take(f2 + 1)
-            live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
-            if not _any(live):
+        all_lag = not any_rest
+        n = self.n
+        ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
+        for i, cnt in enumerate(counts):
+            if not cnt:
                 continue
-            every = _all(live)
-            g, b = x[:, 1], x[:, 2]
-            th = x[:, 0] + h * (g * w + b)
+            every = cnt == n
+            h, w, live = pieces.h[i], ws[i], lives[i]
+            g, b = x[1], x[2]
+            th = x[0] + h * (g * w + b)
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
-                vs = sf.take(f2)
-                turn = lag | (w != 0.0) | (vs != 0.0) | (b * b > self.rest2 * P[(2, 2)])
-                x[:, 0] = np.where(live & turn, th, x[:, 0])
+                turn = lag | (w != 0.0) | (vss[i] != 0.0) | (b * b > self.rest2 * P[_P22])
+                x[0] = np.where(live & turn, th, x[0])
             else:
-                x[:, 0] = th if every else np.where(live, th, x[:, 0])
-            dw = np.where(lag & np.isfinite(w_prev), w - w_prev, 0.0)
+                x[0] = th if every else np.where(live, th, x[0])
+            fin_prev = np.isfinite(w_prev)
+            if all_lag and _all(fin_prev):
+                dw = w - w_prev
+            else:
+                dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
-            h1, h2, h3 = h * w, h, -g * dw
-            # u[i] = e(i, 1) * h1 + e(i, 2) * h2 + e(i, 3) * h3, the four rows at once
-            u = (np.array([e(i, 1) for i in range(4)]) * h1
-                 + np.array([e(i, 2) for i in range(4)]) * h2
-                 + np.array([e(i, 3) for i in range(4)]) * h3)
-            hph = u[1] * h1 + u[2] * h2 + u[3] * h3
-            new = {(0, 0): P[(0, 0)] + 2.0 * u[0] + hph}
-            for i in range(1, 4):
-                new[(0, i)] = P[(0, i)] + u[i]
-            for i in range(4):
-                d = new.get((i, i), P[(i, i)])
-                new[(i, i)] = d + q[i] * h
-            for key, val in new.items():
-                P[key] = val if every else np.where(live, val, P[key])
+            # F = I + e0 h', h = (0, h w, h, -g dw): u = P h, the four rows at once
+            hv = self._hv  # h' without its 0: (h w, h, -g dw)
+            np.multiply(h, w, out=hv[0])
+            hv[1] = h
+            np.multiply(-g, dw, out=hv[2])
+            t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
+            t *= hv[:, None]
+            u = t[0] + t[1]
+            u += t[2]
+            t2 = u[1:] * hv
+            hph = t2[0] + t2[1]
+            hph += t2[2]
+            new = P if every else P.copy()
+            new[_P00] += 2.0 * u[0]
+            new[_P00] += hph
+            new[_P_C01] += u[1:]
+            new[_P_D] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
+            if not every:
+                P[...] = np.where(live, new, P)
         self.w_last = w_prev
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
         if not _any(m):
             return
-        self.x[m, 0] = _wrap(z[m])
-        for i in range(4):
-            self.P[(0, i)][m] = 0.0
-        self.P[(0, 0)][m] = std[m] * std[m]
+        self.x[0, m] = _wrap(z[m])
+        self.P[_P_C0, m] = 0.0
+        self.P[_P00, m] = std[m] * std[m]
         self.outliers[m] = 0
         self.locked[m] = 0
 
     def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
                  learn: np.ndarray, lag: np.ndarray) -> None:
         x, P = self.x, self.P
-        innov = _wrap(z - x[:, 0])
-        s = P[(0, 0)] + std * std
-        lost = m & (P[(0, 0)] > self.lost_var)  # e.g. after turning at rest
+        innov = _wrap(z - x[0])
+        s = P[_P00] + std * std
+        lost = m & (P[_P00] > self.lost_var)  # e.g. after turning at rest
         if _any(lost):
             self._reacquire(lost, z, std)
             rest = m & ~lost
@@ -1904,46 +2025,52 @@ class _AdaptiveHeadings:
         if not _any(inl):
             return
         every = bool(_all(inl))  # the usual case: no masks
-        self.outliers[inl] = 0
+        if every:
+            self.outliers[:] = 0
+        else:
+            self.outliers[inl] = 0
         locked = np.minimum(self.locked + 1, self.lock_updates)
         if not _all(learn):
             locked = np.where(learn, locked, 0)
         self.locked = locked if every else np.where(inl, locked, self.locked)
-        p0 = [self.e(i, 0) for i in range(4)]
-        k = [v / s for v in p0]
-        settled = np.abs(x[:, 3] - self.lag_slow) < self.lag_settle
+        p0 = P[_P_C0]  # P[:, 0]
+        k = p0 / s
+        settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         hold = (self.locked < self.lock_updates) | ~settled  # g, b keep their P
         if _any(hold):
-            k[1] = np.where(hold, 0.0, k[1])
-            k[2] = np.where(hold, 0.0, k[2])
+            k[1:3] = np.where(hold, 0.0, k[1:3])
         if not _all(lag):
             k[3] = np.where(lag, k[3], 0.0)
-        xn = [x[:, i] + k[i] * innov for i in range(4)]
+        xn = x + k * innov
         # P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten entries at once
-        ka, pa = np.array(k), np.array(p0)
-        ki, kj, pi, pj = (ka.take(_PI, axis=0), ka.take(_PJ, axis=0), pa.take(_PI, axis=0),
-                          pa.take(_PJ, axis=0))
-        new = dict(zip(_PKEYS, np.array([P[key] for key in _PKEYS]) - ki * pj - pi * kj
-                       + ki * kj * s))
+        ki, kj = k.take(_PI, axis=0), k.take(_PJ, axis=0)
+        new = P - ki * p0.take(_PJ, axis=0)
+        new -= p0.take(_PI, axis=0) * kj
+        ki *= kj
+        ki *= s
+        new += ki
         xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
         xn[3] = np.minimum(np.maximum(xn[3], 0.0), self.lag_max)
         xn[0] = _wrap(xn[0])
-        for i in range(4):
-            x[:, i] = xn[i] if every else np.where(inl, xn[i], x[:, i])
-        for key, val in new.items():
-            P[key] = val if every else np.where(inl, val, P[key])
+        if every:
+            x[...] = xn
+            P[...] = new
+        else:
+            x[...] = np.where(inl, xn, x)
+            P[...] = np.where(inl, new, P)
 
     def theta_at(self, pieces: list, sent: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
         x = self.x
-        th = x[:, 0].copy()
-        m = m & (self.t > -np.inf)
-        sf, fb = sent.reshape(-1), np.arange(self.n) * sent.shape[1]  # sent[ar, j] by flat index
-        for h, j in pieces:
-            w = sf.take(2 * (fb + j) + 1)
-            live = m & np.isfinite(w) & np.isfinite(h) & (h > 0.0)
-            nxt = th + h * (x[:, 1] * w + x[:, 2])
-            th = nxt if _all(live) else np.where(live, nxt, th)
+        th = x[0].copy()
+        if not pieces:
+            return th
+        ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
+        g, b = x[1], x[2]
+        for i, cnt in enumerate(counts):
+            if cnt:
+                nxt = th + pieces.h[i] * (g * ws[i] + b)
+                th = nxt if cnt == self.n else np.where(lives[i], nxt, th)
         return th
 
     def update(self, m: np.ndarray, stamp: np.ndarray, dp: np.ndarray, v_cmd: np.ndarray,
@@ -1956,28 +2083,32 @@ class _AdaptiveHeadings:
             self.t = np.where(first, stamp, self.t)
             if theta_measured is not None:
                 fin = first & np.isfinite(theta_measured)
-                self.x[fin, 0] = _wrap(theta_measured[fin])
+                self.x[0, fin] = _wrap(theta_measured[fin])
         h = stamp - self.t
         u = m & ~first & (h > 0.0)
         if not _any(u):
             return
+        every = _all(u)
         self._predict(pieces, sent, u, lag)
-        self.t = np.where(u, stamp, self.t)
-        lam_l = _exp(np.where(u, -h / self.lag_settle_s, 0.0))
-        slow = lam_l * self.lag_slow + (1.0 - lam_l) * self.x[:, 3]
-        self.lag_slow = np.where(u, slow, self.lag_slow)
+        x = self.x
+        self.t = stamp if every else np.where(u, stamp, self.t)
+        lam_l = _exp(-h / self.lag_settle_s if every
+                     else np.where(u, -h / self.lag_settle_s, 0.0))
+        slow = lam_l * self.lag_slow + (1.0 - lam_l) * x[3]
+        self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
-        ok_v = np.isfinite(speed) & np.isfinite(v_cmd)
+        fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
+        moving = u & np.isfinite(speed) & fin_v  # u and ok_v
         pos = v_cmd >= 0.0
-        rev = u & (pos != self.v_pos) & np.isfinite(v_cmd)  # a commanded reversal
+        rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
         if _any(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
-        cv = (u & ok_v & (speed > self.v_min) & (np.abs(v_cmd) > 0.5 * self.v_min)
-              & (~lag | (stamp - self.rev_t >= self.reverse_hold_lags * self.x[:, 3])))
+        cv = (moving & (speed > self.v_min) & (abs_v > self.half_v_min)
+              & (~lag | (stamp - self.rev_t >= self.reverse_hold_lags * x[3])))
         if _any(cv):
             z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
-            w = np.where(np.isfinite(omega_cmd), self.x[:, 1] * omega_cmd + self.x[:, 2], 0.0)
+            w = np.where(np.isfinite(omega_cmd), x[1] * omega_cmd + x[2], 0.0)
             std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
             self._correct(cv, z, std, speed > self.v_learn, lag)
         if theta_measured is not None:
@@ -1985,11 +2116,14 @@ class _AdaptiveHeadings:
             if _any(cm):
                 self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
                               lag)
-        sv = u & ok_v & (np.abs(v_cmd) > self.v_min)
+        sv = moving & (abs_v > self.v_min)
         if _any(sv):
-            lam = _exp(-h / self.speed_window_s)
+            # the streaming filter's lam_l where the windows are equal (the same value)
+            lam = lam_l if self.same_window else np.where(
+                self.speed_window_s == self.lag_settle_s, lam_l,
+                _exp(-h / self.speed_window_s))
             num = lam * self.num + h * speed
-            den = lam * self.den + h * np.abs(v_cmd)
+            den = lam * self.den + h * abs_v
             s = np.minimum(np.maximum(num / den, self.g_lo), self.g_hi)
             if _all(sv):
                 self.num, self.den, self.s = num, den, s
@@ -1997,10 +2131,13 @@ class _AdaptiveHeadings:
                 self.num = np.where(sv, num, self.num)
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
-        fin = np.isfinite(self.x).all(axis=1) & np.isfinite(np.array(list(self.P.values()))).all(
-            axis=0)
+        # one sum is finite iff every term is (or it overflowed: then look at each term)
+        tot = _add_rows(x, 0) + _add_rows(self.P, 0)
+        if _all(np.isfinite(tot) | ~u):
+            return
+        fin = np.isfinite(x).all(axis=0) & np.isfinite(self.P).all(axis=0)
         bad = u & ~fin
         if _any(bad):
-            th = np.where(np.isfinite(self.x[:, 0]), self.x[:, 0], self.theta0)
+            th = np.where(np.isfinite(x[0]), x[0], self.theta0)
             self.reset(bad, th)
             self.t = np.where(bad, stamp, self.t)
