@@ -1682,6 +1682,8 @@ class _LagIdentifiers:
         self.sxx = np.zeros(n)
         self.lag = np.full(n, np.nan)
         self.fits = np.zeros(n, dtype=np.int64)
+        self.n_fit = np.zeros(n, dtype=np.int64)  # measurements that could give a chord
+        self.t_fit = np.zeros(n)  # their time since the last fit
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
@@ -1692,6 +1694,8 @@ class _LagIdentifiers:
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
         self.fits[m] = 0
+        self.n_fit[m] = 0
+        self.t_fit[m] = 0.0
 
     def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: list,
                hist: np.ndarray, moving: np.ndarray) -> None:
@@ -1730,11 +1734,18 @@ class _LagIdentifiers:
         fit = m & (self.cnt > self.k) & moving
         if not _any(fit):
             return
+        # a chord every FIT_EVERY-th such measurement, forgotten over their time since the last
+        self.n_fit = self.n_fit + fit
+        t_fit = np.where(fit, self.t_fit + dt, self.t_fit)
+        fit = fit & (self.n_fit % LagIdentifier.FIT_EVERY == 0)
+        self.t_fit = np.where(fit, 0.0, t_fit)
+        if not _any(fit):
+            return
         rows = ar[fit]
         old = (self.cnt[fit] - 1 - self.k) % k1
         p0, u0, y0 = self.hp[rows, old], self.hu[rows, old], self.hy[rows, old]
         d = _hypot(pos[fit, 0] - p0[:, 0], pos[fit, 1] - p0[:, 1])
-        lam = _exp(-dt[fit] / self.forget_s[fit])
+        lam = _exp(-t_fit[fit] / self.forget_s[fit])
         sxx = lam * self.sxx[fit] + d * d
         self.sxx[fit] = sxx
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)

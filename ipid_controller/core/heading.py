@@ -373,18 +373,26 @@ class LagIdentifier:
     scale free: it is the speed gain) with sums forgotten over ``forget_s``; the lag is the
     ``tau`` of the least residual, refined by the parabola through it and its neighbours.
     A chord is fitted only while the reference moves and the robot turns slowly (``moving``,
-    the controller's: ``heading.lag_turn_max``); the estimate is given after ``MIN_FITS``
-    chords. A chord is shorter than the path by the turn over it (1 % at 0.5 rad) and the
-    noise on it lengthens it on average (0.03 m on 0.2-0.6 m): both small at the default 20
-    samples (0.2 s at 100 Hz). It needs the speed to change (a constant speed carries no lag);
-    the start-up transient and the tracking of a curved reference make it change; it assumes
-    the same lag on v and omega (the simulator's ``fault.lag_s``). Pure floats.
+    the controller's: ``heading.lag_turn_max``), at every ``FIT_EVERY``-th such measurement
+    (the sums forgotten over the time of those measurements since the last fit); the
+    estimate is given after ``MIN_FITS`` chords. A chord is shorter than the path by the turn
+    over it (1 % at 0.5 rad) and the noise on it lengthens it on average (0.03 m on 0.2-0.6
+    m): both small at the default 20 samples (0.2 s at 100 Hz). It needs the speed to change
+    (a constant speed carries no lag); the start-up transient and the tracking of a curved
+    reference make it change; it assumes the same lag on v and omega (the simulator's
+    ``fault.lag_s``). Pure floats.
     """
+
+    #: a chord is fitted at every FIT_EVERY-th measurement that may give one (issue 9: a fit
+    #: of the 16 taus per measurement was about 2 us of the step; every 4th keeps the default's
+    #: fault rows within their seed noise and follows a lag that changes as fast, h9step)
+    FIT_EVERY = 4
 
     #: chords fitted before the estimate is given (the first few can put it at either end of
     #: ``LAG_TAUS``: 0.3 s from the first 5 chords of a start-up, a robot with no lag lost;
-    #: 10 to 30 are the same on issue 8's rows; 50 is too late for a 100 ms lag's start-up)
-    MIN_FITS = 20
+    #: 10 to 30 are the same on issue 8's rows; 50 is too late for a 100 ms lag's start-up),
+    #: fitted every measurement; every FIT_EVERY-th: after as many measurements, 20
+    MIN_FITS = 20 // FIT_EVERY
 
     def __init__(self, samples: int = 20, forget_s: float = 5.0) -> None:
         self.samples = int(samples)
@@ -406,6 +414,8 @@ class LagIdentifier:
         self._sxx = 0.0
         self.lag: Optional[float] = None
         self._fits = 0  # chords fitted since the reset
+        self._n = 0  # measurements that could give a chord since the reset
+        self._t_fit = 0.0  # their time since the last fit (forgotten at the next)
         self._last = (-1.0, [])  # the last rounded duration and its decays
         self._decay: dict[float, list[float]] = {}
 
@@ -459,9 +469,15 @@ class LagIdentifier:
             del hist[0]
         if len(hist) <= self.samples or not moving:
             return
+        n = self._n = self._n + 1
+        t_fit = self._t_fit + dt
+        if n % self.FIT_EVERY:
+            self._t_fit = t_fit
+            return
+        self._t_fit = 0.0
         x0, y0, u0, ys0 = hist[0]
         d = _hypot(mx - x0, my - y0)
-        lam = _exp(-dt / self.forget_s)
+        lam = _exp(-t_fit / self.forget_s)
         self._sxx = sxx = lam * self._sxx + d * d
         sxy, syy = self._sxy, self._syy
         du = u_sum - u0

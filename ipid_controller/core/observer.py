@@ -18,6 +18,7 @@ with the inputs already issued, which is how the controller compensates the loop
 """
 from __future__ import annotations
 
+from bisect import bisect_left, bisect_right
 from collections import deque
 import math
 from typing import Iterator, Sequence
@@ -26,6 +27,9 @@ import numpy as np
 
 _ZERO = (0.0, 0.0)
 _sqrt = math.sqrt
+# the change times increase: the last change at or before t is at bisect_right(...) - 1 (the
+# C search costs less than walking back in Python; the same index, also for a NaN t)
+_bisect_right, _bisect_left = bisect_right, bisect_left
 
 
 class InputHistory:
@@ -62,10 +66,10 @@ class InputHistory:
                 bs.pop()
         ts.append(t_apply)
         bs.append((bx, by))
-        old = t_apply - self.horizon_s
         n = len(ts) - 2
-        while i0 < n and ts[i0 + 1] < old:  # keep the change at or before the horizon
-            i0 += 1
+        if i0 < n:  # keep the change at or before the horizon: the last before t - horizon
+            k = _bisect_left(ts, t_apply - self.horizon_s, i0 + 1) - 1
+            i0 = n if n < k else k
         if i0 >= self._COMPACT:
             del ts[:i0]
             del bs[:i0]
@@ -87,9 +91,7 @@ class InputHistory:
         """Return the ``(duration, b)`` pieces covering ``[t0, t1]`` (as ``segments``)."""
         ts, bs, i0 = self._t, self._b, self._i0
         n = len(ts)
-        i = n - 1  # index of the last change at or before t0
-        while i >= i0 and ts[i] > t0:
-            i -= 1
+        i = _bisect_right(ts, t0, i0) - 1  # index of the last change at or before t0
         if not t0 < t1:
             return []
         b = bs[i] if i >= i0 else _ZERO  # the value from t0 on
@@ -239,9 +241,7 @@ class AxisObserver:
         t0 = self.t
         ts, bs, i0 = inputs._t, inputs._b, inputs._i0
         n = len(ts)
-        j = n - 1  # the last change at or before t0, then the first after it
-        while j >= i0 and ts[j] > t0:
-            j -= 1
+        j = _bisect_right(ts, t0, i0) - 1  # the last change at or before t0, then the next
         ux, uy = bs[j] if j >= i0 else _ZERO
         j += 1
         while True:
@@ -334,9 +334,7 @@ class AxisObserver:
         if t > t0:  # over the pieces of inputs.pieces(t0, t), walked as in update_xy
             ts, bs, i0 = inputs._t, inputs._b, inputs._i0
             n = len(ts)
-            j = n - 1
-            while j >= i0 and ts[j] > t0:
-                j -= 1
+            j = _bisect_right(ts, t0, i0) - 1
             ux, uy = bs[j] if j >= i0 else _ZERO
             j += 1
             while True:
