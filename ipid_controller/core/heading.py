@@ -59,6 +59,7 @@ loops over the 4 x 4 it replaced, so the results are bit-identical.
 """
 from __future__ import annotations
 
+from bisect import bisect_right as _bisect_right
 import math
 from typing import Iterable, Optional
 
@@ -244,6 +245,42 @@ class AdaptiveHeading:
             w = float(vw[1])
             if isfinite(w) and isfinite(dur) and dur > 0.0:
                 th += dur * (g * w + b)
+        return th
+
+    def theta_at_history(self, t: float, hist) -> float:
+        """
+        Return ``theta_at(t, hist.pieces(self.t, t))``, walking ``hist`` without the pieces.
+
+        ``hist``: an ``observer.InputHistory`` of ``(v, omega)``. The same pieces in the same
+        order, so the same sum (issue 9: building the pieces and a second call cost more).
+        """
+        x = self.x
+        th = float(x[0])
+        t0 = self.t
+        if t0 == -math.inf or not t0 < t:
+            return th
+        g, b = x[1], x[2]
+        ts, bs, i0 = hist._t, hist._b, hist._i0
+        n = len(ts)
+        j = _bisect_right(ts, t0, i0)  # the first change after t0
+        w = float(bs[j - 1][1]) if j > i0 else 0.0  # the value from t0 on
+        isfinite = math.isfinite
+        while j < n:  # the changes after t0: a piece ends at each one up to t
+            end = ts[j]
+            if end > t:
+                break
+            if end > t0:
+                dur = end - t0
+                if isfinite(w) and isfinite(dur):
+                    th += dur * (g * w + b)
+            t0 = end
+            if not t0 < t:
+                return th
+            w = float(bs[j][1])
+            j += 1
+        dur = t - t0  # the last piece, up to t (> 0)
+        if isfinite(w) and isfinite(dur):
+            th += dur * (g * w + b)
         return th
 
     def update(self, stamp: float, dp: np.ndarray, v_cmd: float,
@@ -459,9 +496,48 @@ class LagIdentifier:
                         dec = self._decays(q)
                     ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
             self._u, self._y = u_sum, ys
-            dt = stamp - self.t
-        else:
-            dt = 0.0
+        self._chord(stamp, mx, my, moving, u_sum, ys)
+
+    def update_history(self, stamp: float, mx: float, my: float, hist,
+                       moving: bool) -> None:
+        """
+        Return ``update(stamp, mx, my, hist.pieces(self.t, stamp), moving)``, walking ``hist``.
+
+        ``hist``: an ``observer.InputHistory`` of the sent ``(v, omega)``; the same pieces in
+        the same order, so the same bits (issue 9: building the pieces cost more).
+        """
+        u_sum, ys = self._u, self._y
+        t0 = self.t
+        if t0 > -math.inf and t0 < stamp:
+            ts, bs, i0 = hist._t, hist._b, hist._i0
+            n = len(ts)
+            j = _bisect_right(ts, t0, i0)  # the first change after t0
+            u = bs[j - 1][0] if j > i0 else 0.0  # the value from t0 on
+            while True:  # the pieces up to each change after t0, then up to stamp
+                last = not (j < n and ts[j] <= stamp)
+                end = stamp if last else ts[j]
+                if end > t0:
+                    dur = end - t0
+                    u_sum += u * dur
+                    q = dur * 1e12
+                    if q > 0.5:  # (else rounded to 0)
+                        q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
+                        q1, dec = self._last
+                        if q != q1:
+                            dec = self._decays(q)
+                        ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
+                if last or not end < stamp:
+                    break
+                t0 = end
+                u = bs[j][0]
+                j += 1
+            self._u, self._y = u_sum, ys
+        self._chord(stamp, mx, my, moving, u_sum, ys)
+
+    def _chord(self, stamp: float, mx: float, my: float, moving: bool, u_sum: float,
+               ys: list[float]) -> None:
+        """Keep the measurement at ``stamp`` with the integrals there; fit a chord if due."""
+        dt = stamp - self.t if self.t > -math.inf else 0.0
         self.t = stamp
         hist = self._hist
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
