@@ -142,7 +142,7 @@ def test_the_lag_identifier_follows_a_lag_that_changes_mid_run():
     """
     Issue 9: fitted every FIT_EVERY-th measurement, it still tracks a lag that steps 50 -> 150 ms.
 
-    Within about 9 s, as when it fitted every measurement (8.4-9.3 s): it is not frozen.
+    Within about 10 s, as when it fitted every measurement (8.4-9.3 s): it is not frozen.
     """
     for seed in (1, 2, 3):
         robot = Unicycle(lag_s=0.05)

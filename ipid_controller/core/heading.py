@@ -411,8 +411,14 @@ class LagIdentifier:
     ``tau`` of the least residual, refined by the parabola through it and its neighbours.
     A chord is fitted only while the reference moves and the robot turns slowly (``moving``,
     the controller's: ``heading.lag_turn_max``), at every ``FIT_EVERY``-th such measurement
-    (the sums forgotten over the time of those measurements since the last fit); the
-    estimate is given after ``MIN_FITS`` chords. A chord is shorter than the path by the turn
+    (the sums forgotten over the time of those measurements since the last fit), between the
+    sums of the last ``FIT_EVERY`` measurements and of the ``FIT_EVERY`` measurements
+    ``samples`` before them (positions, and the model's integrals alike), so that every
+    measurement is at a chord's end once, as when a chord ended at every measurement (issue
+    9: a chord of single measurements every 4th measurement averaged a fourth of the
+    position noise: the 20 ms latency row 0.0158 -> 0.0168 m, the tuning test's candidate
+    lost its margin); the estimate is given after ``MIN_FITS`` chords. A chord is shorter
+    than the path by the turn
     over it (1 % at 0.5 rad) and the noise on it lengthens it on average (0.03 m on 0.2-0.6
     m): both small at the default 20 samples (0.2 s at 100 Hz). It needs the speed to change
     (a constant speed carries no lag); the start-up transient and the tracking of a curved
@@ -420,9 +426,10 @@ class LagIdentifier:
     ``fault.lag_s``). Pure floats.
     """
 
-    #: a chord is fitted at every FIT_EVERY-th measurement that may give one (issue 9: a fit
-    #: of the 16 taus per measurement was about 2 us of the step; every 4th keeps the default's
-    #: fault rows within their seed noise and follows a lag that changes as fast, h9step)
+    #: a chord is fitted at every FIT_EVERY-th measurement that may give one, between sums of
+    #: FIT_EVERY measurements (issue 9: a fit of the 16 taus per measurement was about 2 us of
+    #: the step; so the default's fault rows stay within their seed noise or improve, and a
+    #: lag stepping 50 -> 150 ms is followed within 8.5-10 s, 8.4-9.3 s before)
     FIT_EVERY = 4
 
     #: chords fitted before the estimate is given (the first few can put it at either end of
@@ -541,17 +548,33 @@ class LagIdentifier:
         self.t = stamp
         hist = self._hist
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
-        if len(hist) > self.samples + 1:
+        w = self.FIT_EVERY
+        if len(hist) > self.samples + w:
             del hist[0]
-        if len(hist) <= self.samples or not moving:
+        if len(hist) < self.samples + w or not moving:
             return
         n = self._n = self._n + 1
         t_fit = self._t_fit + dt
-        if n % self.FIT_EVERY:
+        if n % w:
             self._t_fit = t_fit
             return
         self._t_fit = 0.0
+        # the chord between the sums of the last w measurements and of the w ``samples``
+        # before them (each measurement at a chord's ends once, as when every one was fitted;
+        # sums, not means: the scale is free), the integrals summed alike
+        mx, my, u_sum, ys = hist[-w]
         x0, y0, u0, ys0 = hist[0]
+        for k in range(1, w):
+            px, py, pu, pys = hist[k - w]
+            mx += px
+            my += py
+            u_sum += pu
+            ys = [a + b for a, b in zip(ys, pys)]
+            px, py, pu, pys = hist[k]
+            x0 += px
+            y0 += py
+            u0 += pu
+            ys0 = [a + b for a, b in zip(ys0, pys)]
         d = _hypot(mx - x0, my - y0)
         lam = _exp(-t_fit / self.forget_s)
         self._sxx = sxx = lam * self._sxx + d * d
