@@ -164,6 +164,30 @@ def test_the_lag_identifier_follows_a_lag_that_changes_mid_run():
         assert all(abs(e - 0.15) < 0.015 for e in est[3300:]), seed  # from 13 s after
 
 
+class _NoKeptSums(LagIdentifier):
+    """The identifier summing both windows of every chord again (its kept sums never found)."""
+
+    _sums = property(lambda self: {}, lambda self, value: None)
+
+
+def test_the_kept_window_sums_give_the_bits_of_summing_again():
+    rng = np.random.default_rng(1)
+    for case in range(60):
+        samples = int(rng.integers(2, 30))
+        a, b = LagIdentifier(samples=samples), _NoKeptSums(samples=samples)
+        t = 0.0
+        for k in range(300):
+            dt = 0.01 + 0.002 * rng.random()
+            t += dt
+            seg = [(dt, (float(rng.normal()), 0.0))]
+            moving = bool(rng.random() < (0.3 if case % 3 == 0 else 0.9))  # gaps: not found
+            mx, my = float(rng.normal()), float(rng.normal())
+            a.update(t, mx, my, seg, moving)
+            b.update(t, mx, my, seg, moving)
+            assert (a._sxy, a._syy, a._sxx, a.lag) == (b._sxy, b._syy, b._sxx, b.lag), (case, k)
+        assert len(a._sums) <= 9
+
+
 def _random_history(rng, n: int) -> InputHistory:
     hist = InputHistory()
     t = 0.0

@@ -390,6 +390,18 @@ class AdaptiveHeading:
 LAG_TAUS = tuple(0.02 * i for i in range(16))
 
 
+def _window_sums(hist: list, i: int, w: int) -> tuple[float, float, float, list[float]]:
+    """Sum x, y, U and the lagged v's of ``hist[i:i + w]``, left to right (as the batch)."""
+    x, y, u, ys = hist[i]
+    for k in range(i + 1, i + w):
+        px, py, pu, pys = hist[k]
+        x += px
+        y += py
+        u += pu
+        ys = [a + b for a, b in zip(ys, pys)]
+    return x, y, u, ys
+
+
 #: ``(x + _RINT) - _RINT`` rounds x to an integer, half to even (as ``np.rint``), |x| < 2**51
 _RINT = 6755399441055744.0
 
@@ -459,6 +471,8 @@ class LagIdentifier:
         self.lag: Optional[float] = None
         self._fits = 0  # chords fitted since the reset
         self._n = 0  # measurements that could give a chord since the reset
+        self._stored = 0  # measurements kept since the reset (hist[-1] is number _stored - 1)
+        self._sums: dict[int, tuple] = {}  # window sums by the number of their first one
         self._t_fit = 0.0  # their time since the last fit (forgotten at the next)
         self._last = (-1.0, [])  # the last rounded duration and its decays
         self._decay: dict[float, list[float]] = {}
@@ -548,6 +562,7 @@ class LagIdentifier:
         self.t = stamp
         hist = self._hist
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
+        self._stored += 1
         w = self.FIT_EVERY
         if len(hist) > self.samples + w:
             del hist[0]
@@ -562,19 +577,19 @@ class LagIdentifier:
         # the chord between the sums of the last w measurements and of the w ``samples``
         # before them (each measurement at a chord's ends once, as when every one was fitted;
         # sums, not means: the scale is free), the integrals summed alike
-        mx, my, u_sum, ys = hist[-w]
-        x0, y0, u0, ys0 = hist[0]
-        for k in range(1, w):
-            px, py, pu, pys = hist[k - w]
-            mx += px
-            my += py
-            u_sum += pu
-            ys = [a + b for a, b in zip(ys, pys)]
-            px, py, pu, pys = hist[k]
-            x0 += px
-            y0 += py
-            u0 += pu
-            ys0 = [a + b for a, b in zip(ys0, pys)]
+        # (an end's sums are kept for when they are the start, ``samples`` later; the same
+        # values as summed again)
+        m = self._stored
+        sums = self._sums
+        start = sums.pop(m - len(hist), None)
+        if start is None:
+            start = _window_sums(hist, 0, w)
+        x0, y0, u0, ys0 = start
+        end = sums[m - w] = _window_sums(hist, len(hist) - w, w)
+        mx, my, u_sum, ys = end
+        if len(sums) > 8:  # ends that never became a start (the robot stopped meanwhile)
+            for k in [k for k in sums if k < m - len(hist)]:
+                del sums[k]
         d = _hypot(mx - x0, my - y0)
         lam = _exp(-t_fit / self.forget_s)
         self._sxx = sxx = lam * self._sxx + d * d
