@@ -8,7 +8,6 @@ from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loo
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.heading import AdaptiveHeading, LagIdentifier
-from ipid_controller.core.observer import InputHistory
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.unicycle import Unicycle, unicycle_step
 import numpy as np
@@ -136,92 +135,6 @@ def test_the_lag_identifier_finds_the_time_constant_of_a_lagged_robot():
     for k in range(50):
         lid.update(0.01 * k, 0.0, 0.0, [(0.01, (0.0, 0.0))], False)
     assert lid.lag is None
-
-
-def test_the_lag_identifier_follows_a_lag_that_changes_mid_run():
-    """
-    Issue 9: fitted every FIT_EVERY-th measurement, it still tracks a lag that steps 50 -> 150 ms.
-
-    Within about 10 s, as when it fitted every measurement (8.4-9.3 s): it is not frozen.
-    """
-    for seed in (1, 2, 3):
-        robot = Unicycle(lag_s=0.05)
-        lid = LagIdentifier()
-        rng = np.random.default_rng(seed)
-        dt, t = 0.01, 0.0
-        est = []
-        for _ in range(4000):
-            robot.lag_s = 0.15 if t >= 20.0 else 0.05
-            v = 1.0 + 0.5 * math.sin(3.0 * t) + 0.1 * rng.standard_normal()
-            w = 1.5 * math.sin(0.7 * t)
-            robot.set_command(v, w)
-            t += dt
-            p = robot.advance(t)
-            z = p[:2] + 0.02 * rng.standard_normal(2)
-            lid.update(t, float(z[0]), float(z[1]), [(dt, (v, w))], True)
-            est.append(lid.lag)
-        assert abs(est[1999] - 0.05) < 0.015, (seed, est[1999])
-        assert all(abs(e - 0.15) < 0.015 for e in est[3300:]), seed  # from 13 s after
-
-
-class _NoKeptSums(LagIdentifier):
-    """The identifier summing both windows of every chord again (its kept sums never found)."""
-
-    _sums = property(lambda self: {}, lambda self, value: None)
-
-
-def test_the_kept_window_sums_give_the_bits_of_summing_again():
-    rng = np.random.default_rng(1)
-    for case in range(60):
-        samples = int(rng.integers(2, 30))
-        a, b = LagIdentifier(samples=samples), _NoKeptSums(samples=samples)
-        t = 0.0
-        for k in range(300):
-            dt = 0.01 + 0.002 * rng.random()
-            t += dt
-            seg = [(dt, (float(rng.normal()), 0.0))]
-            moving = bool(rng.random() < (0.3 if case % 3 == 0 else 0.9))  # gaps: not found
-            mx, my = float(rng.normal()), float(rng.normal())
-            a.update(t, mx, my, seg, moving)
-            b.update(t, mx, my, seg, moving)
-            assert (a._sxy, a._syy, a._sxx, a.lag) == (b._sxy, b._syy, b._sxx, b.lag), (case, k)
-        assert len(a._sums) <= 9
-
-
-def _random_history(rng, n: int) -> InputHistory:
-    hist = InputHistory()
-    t = 0.0
-    for _ in range(n):
-        u = rng.random()
-        t_push = t - rng.random() * 0.03 if u < 0.1 else t + (u < 0.15) * rng.random() * 0.02
-        hist.push_xy(t_push, float(rng.normal()), float(rng.normal()))
-        t = max(t, t_push)
-    return hist
-
-
-def test_the_history_walks_give_the_bits_of_the_pieces():
-    """``theta_at_history`` and ``update_history`` (issue 9) against the same over pieces."""
-    rng = np.random.default_rng(5)
-    for case in range(200):
-        hist = _random_history(rng, int(rng.integers(0, 120)))
-        t_end = hist._t[-1] if hist._t else 0.0
-        hf = AdaptiveHeading()
-        hf.x = [float(rng.normal()), 1.0 + 0.2 * float(rng.normal()), float(rng.normal()), 0.0]
-        hf.t = -math.inf if case % 10 == 0 else float(rng.random() * t_end)
-        for t in (hf.t - 0.01, hf.t, hf.t + 1e-13, hf.t + 0.003, t_end, t_end + 0.5):
-            ref = hf.theta_at(t, hist.pieces(hf.t, t))
-            assert hf.theta_at_history(t, hist) == ref, (case, t)
-        a, b = LagIdentifier(samples=5), LagIdentifier(samples=5)
-        stamps = np.sort(rng.random(40)) * (t_end + 0.1)
-        stamps[::7] += 1e-13  # next to a change
-        for k, st in enumerate(stamps):
-            moving = bool(k % 5)
-            mx, my = float(rng.normal()), float(rng.normal())
-            a.update(float(st), mx, my, hist.pieces(a.t, float(st)) if a.t > -math.inf else (),
-                     moving)
-            b.update_history(float(st), mx, my, hist, moving)
-            assert (a._u, a._y, a._sxy, a._syy, a._sxx, a.lag, a.t) == (
-                b._u, b._y, b._sxy, b._syy, b._sxx, b.lag, b.t), (case, k)
 
 
 def test_a_commanded_reversal_does_not_flip_the_heading_of_a_robot_still_moving_on():

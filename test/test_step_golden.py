@@ -31,10 +31,7 @@ order; see ``core/heading.py``). The cases ``adaptive_tracking_omega_scale`` and
 reversal hold (issue 8), which changes their outputs on purpose; then all of them (the moving
 ones change, the stabilisation case is the same) for the lag from the speed and the commands
 through a first-order lag (issue 8's 100 ms lag row), which change the adaptive step's
-inputs and its lag on purpose; and all of them again for the lag from the speed fitting a chord
-at every 4th measurement, between sums of 4 measurements (issue 9: the step's cost): the seven
-moving cases change (the lag estimate, then the closed loop they were recorded from), the
-stabilisation case is bit-identical.
+inputs and its lag on purpose.
 
 Re-record (only on purpose, with the code whose outputs are the contract):
 ``PYTHONPATH=. python test/test_step_golden.py --record`` (``--record-adaptive`` for the

@@ -174,12 +174,9 @@ def _detuned(tmp_path: Path) -> str:
 
 
 def test_chooses_the_validated_candidate_not_the_search_best(tmp_path):
-    # 12 validation seeds: with 6 the one candidate that validates won by 2.2 standard errors,
-    # and by 1.4 after issue 9's lag identifier (chords every 4th measurement) reshuffled the
-    # seed noise of these 5 s runs (mean RMSE the same); with 12, by 3.4 and 2.9
     out = tmp_path / 'tune'
     assert tune.main([_detuned(tmp_path), '--seeds', '2', '--population', '8', '--budget', '64',
-                      '--duration', '5', '--holdout', '4', '--validation', '12',
+                      '--duration', '5', '--holdout', '4', '--validation', '6',
                       '--candidates', '3', '--out', str(out)]) == 0
     doc = json.loads((out / 'tuning.json').read_text())
     val = doc['validation']

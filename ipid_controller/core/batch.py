@@ -1765,17 +1765,14 @@ class _LagIdentifiers:
         nt = len(LAG_TAUS)
         self.u, self.y = np.zeros(n), np.zeros((n, nt))
         self.t = np.full(n, -np.inf)
-        w = LagIdentifier.FIT_EVERY
-        self.hp = np.zeros((n, samples + w, 2))
-        self.hu = np.zeros((n, samples + w))
-        self.hy = np.zeros((n, samples + w, nt))
+        self.hp = np.zeros((n, samples + 1, 2))
+        self.hu = np.zeros((n, samples + 1))
+        self.hy = np.zeros((n, samples + 1, nt))
         self.cnt = np.zeros(n, dtype=np.int64)
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
         self.lag = np.full(n, np.nan)
         self.fits = np.zeros(n, dtype=np.int64)
-        self.n_fit = np.zeros(n, dtype=np.int64)  # measurements that could give a chord
-        self.t_fit = np.zeros(n)  # their time since the last fit
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
@@ -1786,8 +1783,6 @@ class _LagIdentifiers:
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
         self.fits[m] = 0
-        self.n_fit[m] = 0
-        self.t_fit[m] = 0.0
 
     def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: list,
                hist: np.ndarray, moving: np.ndarray) -> None:
@@ -1816,41 +1811,25 @@ class _LagIdentifiers:
             self.y[lv] = y
         dt = np.where(known, stamp - self.t, 0.0)
         self.t = np.where(m, stamp, self.t)
-        w = LagIdentifier.FIT_EVERY
-        k1 = self.k + w
+        k1 = self.k + 1
         rows = ar[m]
         slot = self.cnt[m] % k1
         self.hp[rows, slot] = pos[m]
         self.hu[rows, slot] = self.u[m]
         self.hy[rows, slot] = self.y[m]
         self.cnt = self.cnt + m
-        fit = m & (self.cnt >= k1) & moving
-        if not _any(fit):
-            return
-        # a chord every FIT_EVERY-th such measurement, forgotten over their time since the last
-        self.n_fit = self.n_fit + fit
-        t_fit = np.where(fit, self.t_fit + dt, self.t_fit)
-        fit = fit & (self.n_fit % w == 0)
-        self.t_fit = np.where(fit, 0.0, t_fit)
+        fit = m & (self.cnt > self.k) & moving
         if not _any(fit):
             return
         rows = ar[fit]
-        # between the sums of the last w measurements and of the w samples before them, the
-        # streaming order: oldest first
-        c = self.cnt[fit]
-        se, ss = (c - w) % k1, (c - k1) % k1
-        pe, ue, ye = self.hp[rows, se], self.hu[rows, se], self.hy[rows, se]
-        p0, u0, y0 = self.hp[rows, ss], self.hu[rows, ss], self.hy[rows, ss]
-        for i in range(1, w):
-            se, ss = (c - w + i) % k1, (c - k1 + i) % k1
-            pe, ue, ye = pe + self.hp[rows, se], ue + self.hu[rows, se], ye + self.hy[rows, se]
-            p0, u0, y0 = p0 + self.hp[rows, ss], u0 + self.hu[rows, ss], y0 + self.hy[rows, ss]
-        d = _hypot(pe[:, 0] - p0[:, 0], pe[:, 1] - p0[:, 1])
-        lam = _exp(-t_fit[fit] / self.forget_s[fit])
+        old = (self.cnt[fit] - 1 - self.k) % k1
+        p0, u0, y0 = self.hp[rows, old], self.hu[rows, old], self.hy[rows, old]
+        d = _hypot(pos[fit, 0] - p0[:, 0], pos[fit, 1] - p0[:, 1])
+        lam = _exp(-dt[fit] / self.forget_s[fit])
         sxx = lam * self.sxx[fit] + d * d
         self.sxx[fit] = sxx
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
-        dc = np.abs((ue - u0)[:, None] - self.taus[None, :] * (ye - y0))
+        dc = np.abs((self.u[fit] - u0)[:, None] - self.taus[None, :] * (self.y[fit] - y0))
         sxy = lam[:, None] * self.sxy[fit] + d[:, None] * dc
         syy = lam[:, None] * self.syy[fit] + dc * dc
         self.sxy[fit], self.syy[fit] = sxy, syy

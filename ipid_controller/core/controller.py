@@ -385,8 +385,9 @@ class Controller:
             # the reference moves and the robot turns slower than heading.lag_turn_max (the
             # chord of a fast turn is shorter than the path: at 10 rad/s over 0.2 s by 16 %)
             if self._lag_speed:
-                lid.update_history(stamp, mx, my, self.commands,
-                                   not self._static and abs(vw[1]) < self._lag_turn_max)
+                lid.update(stamp, mx, my,
+                           self.commands.pieces(lid.t, stamp) if lid.t > -math.inf else (),
+                           not self._static and abs(vw[1]) < self._lag_turn_max)
                 if lid.lag is not None:
                     hf.x[3] = lid.lag
             hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
@@ -464,7 +465,7 @@ class Controller:
             theta = math.atan2(dp[1], dp[0])
         elif self._adaptive:
             hf = self.heading_filter
-            theta = hf.theta_at_history(t_apply, self.sent)
+            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
         else:
             theta = self.theta
             if self.theta_t > -math.inf:
@@ -482,7 +483,8 @@ class Controller:
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         if self._adaptive and self.algebraic is None:  # _estimate, inline
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
-            theta = self.heading_filter.theta_at_history(t_apply, self.sent)
+            hf = self.heading_filter
+            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
         else:
             p, dp, f, theta = self._estimate(t_apply)
             px, py = p

@@ -59,7 +59,6 @@ loops over the 4 x 4 it replaced, so the results are bit-identical.
 """
 from __future__ import annotations
 
-from bisect import bisect_right as _bisect_right
 import math
 from typing import Iterable, Optional
 
@@ -247,42 +246,6 @@ class AdaptiveHeading:
                 th += dur * (g * w + b)
         return th
 
-    def theta_at_history(self, t: float, hist) -> float:
-        """
-        Return ``theta_at(t, hist.pieces(self.t, t))``, walking ``hist`` without the pieces.
-
-        ``hist``: an ``observer.InputHistory`` of ``(v, omega)``. The same pieces in the same
-        order, so the same sum (issue 9: building the pieces and a second call cost more).
-        """
-        x = self.x
-        th = float(x[0])
-        t0 = self.t
-        if t0 == -math.inf or not t0 < t:
-            return th
-        g, b = x[1], x[2]
-        ts, bs, i0 = hist._t, hist._b, hist._i0
-        n = len(ts)
-        j = _bisect_right(ts, t0, i0)  # the first change after t0
-        w = float(bs[j - 1][1]) if j > i0 else 0.0  # the value from t0 on
-        isfinite = math.isfinite
-        while j < n:  # the changes after t0: a piece ends at each one up to t
-            end = ts[j]
-            if end > t:
-                break
-            if end > t0:
-                dur = end - t0
-                if isfinite(w) and isfinite(dur):
-                    th += dur * (g * w + b)
-            t0 = end
-            if not t0 < t:
-                return th
-            w = float(bs[j][1])
-            j += 1
-        dur = t - t0  # the last piece, up to t (> 0)
-        if isfinite(w) and isfinite(dur):
-            th += dur * (g * w + b)
-        return th
-
     def update(self, stamp: float, dp: np.ndarray, v_cmd: float,
                segments: Iterable[tuple[float, np.ndarray]],
                theta_measured: Optional[float] = None, omega_cmd: float = 0.0,
@@ -390,18 +353,6 @@ class AdaptiveHeading:
 LAG_TAUS = tuple(0.02 * i for i in range(16))
 
 
-def _window_sums(hist: list, i: int, w: int) -> tuple[float, float, float, list[float]]:
-    """Sum x, y, U and the lagged v's of ``hist[i:i + w]``, left to right (as the batch)."""
-    x, y, u, ys = hist[i]
-    for k in range(i + 1, i + w):
-        px, py, pu, pys = hist[k]
-        x += px
-        y += py
-        u += pu
-        ys = [a + b for a, b in zip(ys, pys)]
-    return x, y, u, ys
-
-
 #: ``(x + _RINT) - _RINT`` rounds x to an integer, half to even (as ``np.rint``), |x| < 2**51
 _RINT = 6755399441055744.0
 
@@ -422,33 +373,18 @@ class LagIdentifier:
     scale free: it is the speed gain) with sums forgotten over ``forget_s``; the lag is the
     ``tau`` of the least residual, refined by the parabola through it and its neighbours.
     A chord is fitted only while the reference moves and the robot turns slowly (``moving``,
-    the controller's: ``heading.lag_turn_max``), at every ``FIT_EVERY``-th such measurement
-    (the sums forgotten over the time of those measurements since the last fit), between the
-    sums of the last ``FIT_EVERY`` measurements and of the ``FIT_EVERY`` measurements
-    ``samples`` before them (positions, and the model's integrals alike), so that every
-    measurement is at a chord's end once, as when a chord ended at every measurement (issue
-    9: a chord of single measurements every 4th measurement averaged a fourth of the
-    position noise: the 20 ms latency row 0.0158 -> 0.0168 m, the tuning test's candidate
-    lost its margin); the estimate is given after ``MIN_FITS`` chords. A chord is shorter
-    than the path by the turn
-    over it (1 % at 0.5 rad) and the noise on it lengthens it on average (0.03 m on 0.2-0.6
-    m): both small at the default 20 samples (0.2 s at 100 Hz). It needs the speed to change
-    (a constant speed carries no lag); the start-up transient and the tracking of a curved
-    reference make it change; it assumes the same lag on v and omega (the simulator's
-    ``fault.lag_s``). Pure floats.
+    the controller's: ``heading.lag_turn_max``); the estimate is given after ``MIN_FITS``
+    chords. A chord is shorter than the path by the turn over it (1 % at 0.5 rad) and the
+    noise on it lengthens it on average (0.03 m on 0.2-0.6 m): both small at the default 20
+    samples (0.2 s at 100 Hz). It needs the speed to change (a constant speed carries no lag);
+    the start-up transient and the tracking of a curved reference make it change; it assumes
+    the same lag on v and omega (the simulator's ``fault.lag_s``). Pure floats.
     """
-
-    #: a chord is fitted at every FIT_EVERY-th measurement that may give one, between sums of
-    #: FIT_EVERY measurements (issue 9: a fit of the 16 taus per measurement was about 2 us of
-    #: the step; so the default's fault rows stay within their seed noise or improve, and a
-    #: lag stepping 50 -> 150 ms is followed within 8.5-10 s, 8.4-9.3 s before)
-    FIT_EVERY = 4
 
     #: chords fitted before the estimate is given (the first few can put it at either end of
     #: ``LAG_TAUS``: 0.3 s from the first 5 chords of a start-up, a robot with no lag lost;
-    #: 10 to 30 are the same on issue 8's rows; 50 is too late for a 100 ms lag's start-up),
-    #: fitted every measurement; every FIT_EVERY-th: after as many measurements, 20
-    MIN_FITS = 20 // FIT_EVERY
+    #: 10 to 30 are the same on issue 8's rows; 50 is too late for a 100 ms lag's start-up)
+    MIN_FITS = 20
 
     def __init__(self, samples: int = 20, forget_s: float = 5.0) -> None:
         self.samples = int(samples)
@@ -470,10 +406,6 @@ class LagIdentifier:
         self._sxx = 0.0
         self.lag: Optional[float] = None
         self._fits = 0  # chords fitted since the reset
-        self._n = 0  # measurements that could give a chord since the reset
-        self._stored = 0  # measurements kept since the reset (hist[-1] is number _stored - 1)
-        self._sums: dict[int, tuple] = {}  # window sums by the number of their first one
-        self._t_fit = 0.0  # their time since the last fit (forgotten at the next)
         self._last = (-1.0, [])  # the last rounded duration and its decays
         self._decay: dict[float, list[float]] = {}
 
@@ -517,81 +449,19 @@ class LagIdentifier:
                         dec = self._decays(q)
                     ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
             self._u, self._y = u_sum, ys
-        self._chord(stamp, mx, my, moving, u_sum, ys)
-
-    def update_history(self, stamp: float, mx: float, my: float, hist,
-                       moving: bool) -> None:
-        """
-        Return ``update(stamp, mx, my, hist.pieces(self.t, stamp), moving)``, walking ``hist``.
-
-        ``hist``: an ``observer.InputHistory`` of the sent ``(v, omega)``; the same pieces in
-        the same order, so the same bits (issue 9: building the pieces cost more).
-        """
-        u_sum, ys = self._u, self._y
-        t0 = self.t
-        if t0 > -math.inf and t0 < stamp:
-            ts, bs, i0 = hist._t, hist._b, hist._i0
-            n = len(ts)
-            j = _bisect_right(ts, t0, i0)  # the first change after t0
-            u = bs[j - 1][0] if j > i0 else 0.0  # the value from t0 on
-            while True:  # the pieces up to each change after t0, then up to stamp
-                last = not (j < n and ts[j] <= stamp)
-                end = stamp if last else ts[j]
-                if end > t0:
-                    dur = end - t0
-                    u_sum += u * dur
-                    q = dur * 1e12
-                    if q > 0.5:  # (else rounded to 0)
-                        q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
-                        q1, dec = self._last
-                        if q != q1:
-                            dec = self._decays(q)
-                        ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
-                if last or not end < stamp:
-                    break
-                t0 = end
-                u = bs[j][0]
-                j += 1
-            self._u, self._y = u_sum, ys
-        self._chord(stamp, mx, my, moving, u_sum, ys)
-
-    def _chord(self, stamp: float, mx: float, my: float, moving: bool, u_sum: float,
-               ys: list[float]) -> None:
-        """Keep the measurement at ``stamp`` with the integrals there; fit a chord if due."""
-        dt = stamp - self.t if self.t > -math.inf else 0.0
+            dt = stamp - self.t
+        else:
+            dt = 0.0
         self.t = stamp
         hist = self._hist
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
-        self._stored += 1
-        w = self.FIT_EVERY
-        if len(hist) > self.samples + w:
+        if len(hist) > self.samples + 1:
             del hist[0]
-        if len(hist) < self.samples + w or not moving:
+        if len(hist) <= self.samples or not moving:
             return
-        n = self._n = self._n + 1
-        t_fit = self._t_fit + dt
-        if n % w:
-            self._t_fit = t_fit
-            return
-        self._t_fit = 0.0
-        # the chord between the sums of the last w measurements and of the w ``samples``
-        # before them (each measurement at a chord's ends once, as when every one was fitted;
-        # sums, not means: the scale is free), the integrals summed alike
-        # (an end's sums are kept for when they are the start, ``samples`` later; the same
-        # values as summed again)
-        m = self._stored
-        sums = self._sums
-        start = sums.pop(m - len(hist), None)
-        if start is None:
-            start = _window_sums(hist, 0, w)
-        x0, y0, u0, ys0 = start
-        end = sums[m - w] = _window_sums(hist, len(hist) - w, w)
-        mx, my, u_sum, ys = end
-        if len(sums) > 8:  # ends that never became a start (the robot stopped meanwhile)
-            for k in [k for k in sums if k < m - len(hist)]:
-                del sums[k]
+        x0, y0, u0, ys0 = hist[0]
         d = _hypot(mx - x0, my - y0)
-        lam = _exp(-t_fit / self.forget_s)
+        lam = _exp(-dt / self.forget_s)
         self._sxx = sxx = lam * self._sxx + d * d
         sxy, syy = self._sxy, self._syy
         du = u_sum - u0

@@ -18,7 +18,6 @@ with the inputs already issued, which is how the controller compensates the loop
 """
 from __future__ import annotations
 
-from bisect import bisect_left, bisect_right
 from collections import deque
 import math
 from typing import Iterator, Sequence
@@ -27,9 +26,6 @@ import numpy as np
 
 _ZERO = (0.0, 0.0)
 _sqrt = math.sqrt
-# the change times increase: the last change at or before t is at bisect_right(...) - 1 (the
-# C search costs less than walking back in Python; the same index, also for a NaN t)
-_bisect_right, _bisect_left = bisect_right, bisect_left
 
 
 class InputHistory:
@@ -66,10 +62,10 @@ class InputHistory:
                 bs.pop()
         ts.append(t_apply)
         bs.append((bx, by))
+        old = t_apply - self.horizon_s
         n = len(ts) - 2
-        if i0 < n:  # keep the change at or before the horizon: the last before t - horizon
-            k = _bisect_left(ts, t_apply - self.horizon_s, i0 + 1) - 1
-            i0 = n if n < k else k
+        while i0 < n and ts[i0 + 1] < old:  # keep the change at or before the horizon
+            i0 += 1
         if i0 >= self._COMPACT:
             del ts[:i0]
             del bs[:i0]
@@ -91,7 +87,9 @@ class InputHistory:
         """Return the ``(duration, b)`` pieces covering ``[t0, t1]`` (as ``segments``)."""
         ts, bs, i0 = self._t, self._b, self._i0
         n = len(ts)
-        i = _bisect_right(ts, t0, i0) - 1  # index of the last change at or before t0
+        i = n - 1  # index of the last change at or before t0
+        while i >= i0 and ts[i] > t0:
+            i -= 1
         if not t0 < t1:
             return []
         b = bs[i] if i >= i0 else _ZERO  # the value from t0 on
@@ -241,7 +239,9 @@ class AxisObserver:
         t0 = self.t
         ts, bs, i0 = inputs._t, inputs._b, inputs._i0
         n = len(ts)
-        j = _bisect_right(ts, t0, i0) - 1  # the last change at or before t0, then the next
+        j = n - 1  # the last change at or before t0, then the first after it
+        while j >= i0 and ts[j] > t0:
+            j -= 1
         ux, uy = bs[j] if j >= i0 else _ZERO
         j += 1
         while True:
@@ -334,7 +334,9 @@ class AxisObserver:
         if t > t0:  # over the pieces of inputs.pieces(t0, t), walked as in update_xy
             ts, bs, i0 = inputs._t, inputs._b, inputs._i0
             n = len(ts)
-            j = _bisect_right(ts, t0, i0) - 1
+            j = n - 1
+            while j >= i0 and ts[j] > t0:
+                j -= 1
             ux, uy = bs[j] if j >= i0 else _ZERO
             j += 1
             while True:
