@@ -137,6 +137,33 @@ def test_the_lag_identifier_finds_the_time_constant_of_a_lagged_robot():
     assert lid.lag is None
 
 
+def test_the_lag_identifier_follows_a_lag_that_changes_mid_run():
+    """
+    A lag that steps from 50 to 150 ms at 20 s is followed within about 10 s (8.4-9.3 s).
+
+    Open loop as above; an identifier frozen once stable (issue 9's probe, 0.248 of the step
+    baseline) stays at 50 ms and fails the last assertion.
+    """
+    for seed in (1, 2, 3):
+        robot = Unicycle(lag_s=0.05)
+        lid = LagIdentifier()
+        rng = np.random.default_rng(seed)
+        dt, t = 0.01, 0.0
+        est = []
+        for _ in range(4000):
+            robot.lag_s = 0.15 if t >= 20.0 else 0.05
+            v = 1.0 + 0.5 * math.sin(3.0 * t) + 0.1 * rng.standard_normal()
+            w = 1.5 * math.sin(0.7 * t)
+            robot.set_command(v, w)
+            t += dt
+            p = robot.advance(t)
+            z = p[:2] + 0.02 * rng.standard_normal(2)
+            lid.update(t, float(z[0]), float(z[1]), [(dt, (v, w))], True)
+            est.append(lid.lag)
+        assert abs(est[1999] - 0.05) < 0.015, (seed, est[1999])
+        assert all(abs(e - 0.15) < 0.015 for e in est[3300:]), seed  # from 13 s after
+
+
 def test_a_commanded_reversal_does_not_flip_the_heading_of_a_robot_still_moving_on():
     """
     A lagging robot keeps moving forward for a while after v_cmd turns negative.
