@@ -1748,111 +1748,227 @@ def _lag_push(st: list, m: np.ndarray, t: np.ndarray, ux: np.ndarray, uy: np.nda
     return np.where(lagged, ux + (yx - ux) * f, ux), np.where(lagged, uy + (yy - uy) * f, uy)
 
 
+_PM1 = np.array([-1, 1])  # a residual's neighbours
+
+
 class _LagIdentifiers:
     """
     ``heading.LagIdentifier`` of every run of a group, arrays over runs (the same steps).
 
-    ``u`` (n,): the integral of the sent v; ``y`` (n, T): the lagged v per candidate ``tau``
-    (``LAG_TAUS``; column 0, tau = 0, unused: 0), whose integral is ``u - tau y`` up to a
-    constant; the last ``samples + 1`` measurements, ``u`` and ``y`` in a ring (entry i at
-    i % (K + 1)); ``lag`` NaN where the streaming estimate is None.
+    ``cur`` (n, 3 + T): per run the last measurement ``(x, y)``, the integral ``U`` of the
+    sent v and the lagged v per candidate ``tau`` (``LAG_TAUS``; column 3, tau = 0, unused:
+    0), whose integral is ``U - tau y`` up to a constant; ``ring`` the last ``samples + 1``
+    rows of ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``, ``nxt`` the entry
+    written next, the oldest (a chord is one row minus another); ``lag`` NaN where the
+    streaming estimate is None. The decays of a piece duration that all runs share (the
+    loop's grid) are cached by it, as the streaming identifier caches them.
     """
 
     def __init__(self, samples: int, forget_s: np.ndarray, n: int) -> None:
         self.k = samples
         self.forget_s = forget_s
+        self.forget0 = float(forget_s[0]) if _all(forget_s == forget_s[0]) else None
         self.taus = np.array(LAG_TAUS)
-        nt = len(LAG_TAUS)
-        self.u, self.y = np.zeros(n), np.zeros((n, nt))
+        self.taus1 = self.taus[1:]
+        self.dtau = self.taus[1] - self.taus[0]
+        self.nt = nt = len(LAG_TAUS)
+        self.n = n
+        self.ar = np.arange(n)
+        self.row0 = nt * self.ar  # the flat index of a run's row of residuals
+        self.cur = np.zeros((n, 3 + nt))
+        self.cur_u, self.cur_y = self.cur[:, 2], self.cur[:, 4:]  # views: U, y after tau 0
+        self.ring = np.zeros((n * (samples + 1), 3 + nt))
+        self.base = (samples + 1) * self.ar
+        self.nxt = self.base.copy()
         self.t = np.full(n, -np.inf)
-        self.hp = np.zeros((n, samples + 1, 2))
-        self.hu = np.zeros((n, samples + 1))
-        self.hy = np.zeros((n, samples + 1, nt))
         self.cnt = np.zeros(n, dtype=np.int64)
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
         self.lag = np.full(n, np.nan)
         self.fits = np.zeros(n, dtype=np.int64)
+        self._decay: dict[float, np.ndarray] = {}
+        self._fb = None  # (history length, flat offsets of the runs' rows in it)
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
-        for a in (self.u, self.y, self.sxy, self.syy):
-            a[m] = 0.0
+        self.cur[m, 2:] = 0.0
+        self.sxy[m] = 0.0
+        self.syy[m] = 0.0
         self.t[m] = -np.inf
         self.cnt[m] = 0
+        self.nxt[m] = self.base[m]
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
         self.fits[m] = 0
 
-    def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: list,
+    def _decays(self, q: float) -> np.ndarray:
+        """``exp(-q / tau)`` for the taus after 0 (``LagIdentifier._decays``), cached by ``q``."""
+        out = self._decay.get(q)
+        if out is None:
+            if len(self._decay) >= 64:  # a jittery clock (as the streaming identifier)
+                self._decay.clear()
+            out = self._decay[q] = _exp(-q / self.taus1)
+        return out
+
+    def _integrate(self, known: np.ndarray, pieces: _Pieces, hist: np.ndarray) -> None:
+        """Integrate v and the lagged v's of the runs ``known`` over ``pieces``."""
+        if self._fb is None or self._fb[0] != hist.shape[1]:
+            self._fb = hist.shape[1], 2 * hist.shape[1] * self.ar
+        hs = pieces.h
+        us = hist.reshape(-1).take(self._fb[1] + 2 * pieces.j)  # v at [:, j, 0], (pieces, n)
+        live = hs > 0.0
+        if not _all(known):
+            live &= known
+        if _count(live) == live.size:  # every run, every piece (the usual tick)
+            uh = us * hs
+            # the lag over the duration rounded to 1e-12 s below 1000 s (LagIdentifier's)
+            hq = np.rint(hs * 1e12)
+            hq /= 1e12
+            if not _all(hs < 1e3):
+                hq = np.where(hs < 1e3, hq, hs)
+            q0 = hq[:, 0]
+            same = _and_rows(hq == q0[:, None], 1).tolist()
+            u, y = self.cur_u, self.cur_y
+            for i, q in enumerate(q0.tolist()):
+                u += uh[i]
+                if same[i]:
+                    if not q > 0.0:
+                        continue
+                    a = self._decays(q)
+                    uc = us[i][:, None]
+                    y -= uc
+                    y *= a
+                    y += uc
+                else:
+                    self._lagged(self.ar, hq[i], us[i])
+            return
+        for h, u, lv in zip(hs, us, live):
+            lv = self.ar[lv]
+            if not len(lv):
+                continue
+            hl, ul = h[lv], u[lv]
+            self.cur[lv, 2] += ul * hl
+            hq = np.where(hl < 1e3, np.rint(hl * 1e12) / 1e12, hl)
+            self._lagged(lv, hq, ul)
+
+    def _lagged(self, lv: np.ndarray, hq: np.ndarray, ul: np.ndarray) -> None:
+        """Step the lagged v's of the runs ``lv`` over a piece of rounded durations ``hq``."""
+        ok = hq > 0.0
+        if not _all(ok):
+            if not _any(ok):
+                return
+            lv, hq, ul = lv[ok], hq[ok], ul[ok]
+        uc = ul[:, None]
+        a = _exp((-hq[:, None] / self.taus1).reshape(-1)).reshape(len(lv), -1)
+        y = self.cur[lv, 4:]
+        y -= uc
+        y *= a
+        y += uc
+        self.cur[lv, 4:] = y
+
+    def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: _Pieces,
                hist: np.ndarray, moving: np.ndarray) -> None:
         """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[:, j, 0]``)."""
-        n = len(m)
-        ar = np.arange(n)
-        known = m & (self.t > -np.inf)
-        taus = self.taus[1:]
-        for h, j in pieces:
-            live = known & (h > 0.0)
-            if not _any(live):
-                continue
-            u = hist[ar, j, 0]
-            lv = ar[live]
-            hl, ul = h[live], u[live]
-            self.u[lv] += ul * hl
-            # the lag over the duration rounded to 1e-12 s below 1000 s (LagIdentifier._lag's)
-            hq = np.where(hl < 1e3, np.rint(hl * 1e12) / 1e12, hl)
-            ok = hq > 0.0
-            if not _any(ok):
-                continue
-            lv, hq, uc = lv[ok], hq[ok], ul[ok][:, None]
-            y = self.y[lv]
-            a = _exp((-hq[:, None] / taus[None, :]).reshape(-1)).reshape(len(lv), -1)
-            y[:, 1:] = uc + (y[:, 1:] - uc) * a
-            self.y[lv] = y
-        dt = np.where(known, stamp - self.t, 0.0)
-        self.t = np.where(m, stamp, self.t)
+        known = self.t > -np.inf
+        every = _all(m)
+        if not every:
+            known &= m
+        if len(pieces) and _any(known):
+            self._integrate(known, pieces, hist)
         k1 = self.k + 1
-        rows = ar[m]
-        slot = self.cnt[m] % k1
-        self.hp[rows, slot] = pos[m]
-        self.hu[rows, slot] = self.u[m]
-        self.hy[rows, slot] = self.y[m]
-        self.cnt = self.cnt + m
-        fit = m & (self.cnt > self.k) & moving
-        if not _any(fit):
+        cur, ring = self.cur, self.ring
+        if every:
+            dt = stamp - self.t
+            if not _all(known):
+                dt = np.where(known, dt, 0.0)
+            self.t = stamp.copy()
+            cur[:, :2] = pos
+            ring[self.nxt] = cur
+            self.cnt += 1
+        else:
+            dt = np.where(known, stamp - self.t, 0.0)
+            self.t = np.where(m, stamp, self.t)
+            rows = self.ar[m]
+            cur[rows, :2] = pos[rows]
+            ring[self.nxt[rows]] = cur[rows]
+            self.cnt += m
+        self.nxt = self.cnt % k1
+        self.nxt += self.base  # the entry written next: the oldest, a chord's start
+        fit = self.cnt > self.k
+        fit &= moving
+        if not every:
+            fit &= m
+        n_fit = _count(fit)
+        if not n_fit:
             return
-        rows = ar[fit]
-        old = (self.cnt[fit] - 1 - self.k) % k1
-        p0, u0, y0 = self.hp[rows, old], self.hu[rows, old], self.hy[rows, old]
-        d = _hypot(pos[fit, 0] - p0[:, 0], pos[fit, 1] - p0[:, 1])
-        lam = _exp(-dt[fit] / self.forget_s[fit])
-        sxx = lam * self.sxx[fit] + d * d
-        self.sxx[fit] = sxx
+        # every run's chord at once (those not fitted: their sums and lag kept below)
+        every = n_fit == self.n
+        if not every:
+            dt = np.where(fit, dt, 0.0)
+        dif = cur - ring.take(self.nxt, axis=0)  # the chords: x, y, U and the lagged v's
+        d = _hypot(dif[:, 0], dif[:, 1])
+        dt0 = dt[0]
+        if self.forget0 is not None and _all(dt == dt0):  # one tick for all: one exp
+            lam = math.exp(-float(dt0) / self.forget0)
+            lam_c = lam
+        else:
+            lam = _exp(-dt / self.forget_s)
+            lam_c = lam[:, None]
+        sxx = lam * self.sxx
+        sxx += d * d
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
-        dc = np.abs((self.u[fit] - u0)[:, None] - self.taus[None, :] * (self.y[fit] - y0))
-        sxy = lam[:, None] * self.sxy[fit] + d[:, None] * dc
-        syy = lam[:, None] * self.syy[fit] + dc * dc
-        self.sxy[fit], self.syy[fit] = sxy, syy
+        dc = self.taus * dif[:, 3:]
+        np.subtract(dif[:, 2:3], dc, out=dc)
+        np.abs(dc, out=dc)
+        sxy = lam_c * self.sxy
+        sxy += d[:, None] * dc
+        dc *= dc
+        syy = lam_c * self.syy
+        syy += dc
+        if every:
+            self.sxx, self.sxy, self.syy = sxx, sxy, syy
+        else:
+            np.copyto(self.sxx, sxx, where=fit)
+            fit_c = fit[:, None]
+            np.copyto(self.sxy, sxy, where=fit_c)
+            np.copyto(self.syy, syy, where=fit_c)
+        # the residuals (run.run ignores the floating-point errors)
+        res = sxy * sxy
+        res /= syy
+        np.subtract(sxx[:, None], res, out=res)
         pos_y = syy > 0.0
-        res = np.where(pos_y, sxx[:, None] - sxy * sxy / np.where(pos_y, syy, 1.0), np.inf)
-        bi = np.argmin(res, axis=1)  # the first least (as the streaming strict <)
-        best = res[np.arange(len(rows)), bi]
+        if not _all(pos_y):
+            res[~pos_y] = np.inf
+        bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
+        nt = self.nt
+        flat = res.reshape(-1)
+        fi = self.row0 + bi
+        best = flat.take(fi)
         has = np.isfinite(best)
-        lag = self.taus[bi]
-        nt = len(self.taus)
-        inner = has & (bi > 0) & (bi < nt - 1)
+        lag = self.taus.take(bi)
+        # the parabola's vertex through the least residual and its neighbours
+        inner = (bi > 0) & (bi < nt - 1)
+        inner &= has
         if _any(inner):
-            ri = np.arange(len(rows))
-            r0 = res[ri, np.maximum(bi - 1, 0)]
-            r2 = res[ri, np.minimum(bi + 1, nt - 1)]
+            r02 = flat.take(fi[:, None] + _PM1, mode='clip')  # (not inner: not used)
+            r0, r2 = r02[:, 0], r02[:, 1]
             den = r0 - 2.0 * best + r2
-            ok = inner & (den > 0.0)
-            off = np.where(ok, 0.5 * (r0 - r2) / np.where(ok, den, 1.0)
-                           * (self.taus[1] - self.taus[0]), 0.0)
-            lag = np.where(ok, lag + off, lag)
-        fits = self.fits[rows] + has
-        self.fits[rows] = fits
-        self.lag[rows] = np.where(has & (fits >= LagIdentifier.MIN_FITS), lag, self.lag[rows])
+            inner &= den > 0.0
+            off = r0 - r2
+            off *= 0.5
+            off /= den
+            off *= self.dtau
+            off += lag
+            lag = np.where(inner, off, lag)
+        fits = self.fits + has
+        give = fits >= LagIdentifier.MIN_FITS
+        give &= has
+        if not every:
+            np.copyto(self.fits, fits, where=fit)
+            give &= fit
+        else:
+            self.fits = fits
+        np.copyto(self.lag, lag, where=give)
 
 
 class _AdaptiveHeadings:
