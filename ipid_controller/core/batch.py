@@ -627,6 +627,7 @@ class _Group:
         self.lo = np.ones(n, dtype=np.int64)
         self.static_prev = np.ones(n, dtype=bool)  # Controller._static (True before a step)
         # lag_push's states of the observer's inputs and of the sent commands (Controller)
+        self.lg_t = np.full(n, -np.inf)  # the time of their last push (the same for both)
         self.lg_in = _lag_state(n)
         self.lg_sent = _lag_state(n)
         if self.lid is not None:
@@ -698,9 +699,9 @@ class _Group:
         if self.hd is not None:
             self.hd.t[m] = -np.inf  # keeps heading, gains and bias
             self.lid.reset(m)
+        self.lg_t[m] = -np.inf
         for st in (self.lg_in, self.lg_sent):
-            st[0][m] = -np.inf
-            for a in st[1:]:
+            for a in st:
                 a[m] = 0.0
         if self.algebraic:
             self.rs_has[m] = False
@@ -1437,8 +1438,10 @@ class _Group:
         b = self._b
         b[:, 0] = a[0] * xi + a[1] * omega
         b[:, 1] = a[2] * xi + a[3] * omega
-        if tau is not None:
-            b[:, 0], b[:, 1] = _lag_push(self.lg_in, ok, t0, b[:, 0], b[:, 1], tau, self.ts)
+        if tau is not None:  # (the sent commands' push, in _compensate, shares lag)
+            lag = _lag_coef(self.lg_t, ok, t0, tau, self.ts)
+            self.lg_t = t0.copy() if full else np.where(ok, t0, self.lg_t)
+            b = _lag_push(self.lg_in, ok, b, lag)
         pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
         pos = np.where(ok, pos, self.h_count + 1)
         # the commands (H_c): as sent, by _compensate with the adaptive heading
@@ -1462,15 +1465,15 @@ class _Group:
             self.v = np.where(ok, v_new, self.v)
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
-            v_new, omega = self._compensate(ok, static, t0, v_new, omega, tau)
+            v_new, omega = self._compensate(ok, static, v_new, omega, lag)
         return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
 
-    def _compensate(self, ok: np.ndarray, static: np.ndarray, t_apply: np.ndarray,
-                    v: np.ndarray, w: np.ndarray, tau: np.ndarray):
+    def _compensate(self, ok: np.ndarray, static: np.ndarray, v: np.ndarray, w: np.ndarray,
+                    lag: tuple):
         """
         ``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving.
 
-        ``t_apply``: the time of the input histories' push; ``tau``: the lag of the sent one.
+        ``lag``: ``_lag_coef``'s of the input histories' push (the sent one's: the same).
         """
         hd = self.hd
         comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
@@ -1485,19 +1488,18 @@ class _Group:
         # commands.push_xy(t0, v, w) as sent and sent.push_xy(t0, lag_push(v, w)): the
         # Controller pushes all three histories at t0, so H_c and H_s share H_t's change
         # times: at the position _control pushed
-        sv, sw = _lag_push(self.lg_sent, ok, t_apply, v, w, tau, self.ts)
+        vw = np.empty((self.n, 2))
+        vw[:, 0] = v
+        vw[:, 1] = w
+        svw = _lag_push(self.lg_sent, ok, vw, lag)
         if _all(ok):
             ar, pk = self.ar, self.h_count
-            self.H_c[ar, pk, 0] = v
-            self.H_c[ar, pk, 1] = w
-            self.H_s[ar, pk, 0] = sv
-            self.H_s[ar, pk, 1] = sw
+            self.H_c[ar, pk] = vw
+            self.H_s[ar, pk] = svw
         else:
             rows, pk = self.ar[ok], self.h_count[ok]
-            self.H_c[rows, pk, 0] = v[ok]
-            self.H_c[rows, pk, 1] = w[ok]
-            self.H_s[rows, pk, 0] = sv[ok]
-            self.H_s[rows, pk, 1] = sw[ok]
+            self.H_c[rows, pk] = vw[ok]
+            self.H_s[rows, pk] = svw[ok]
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
@@ -1720,32 +1722,79 @@ def _exp(x: np.ndarray) -> np.ndarray:
 
 
 def _lag_state(n: int) -> list:
-    """``observer.lag_push``'s state for ``n`` runs: ``[t_last, yx, yy, ux, uy]`` arrays."""
-    return [np.full(n, -np.inf), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)]
+    """``observer.lag_push``'s state for ``n`` runs but the time: ``[y, u]``, (n, 2) arrays."""
+    return [np.zeros((n, 2)), np.zeros((n, 2))]
 
 
-def _lag_push(st: list, m: np.ndarray, t: np.ndarray, ux: np.ndarray, uy: np.ndarray,
-              tau: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``observer.lag_push`` for the runs in ``m`` (the others: ``(ux, uy)``, state kept)."""
-    t_last, yx, yy, px, py = st
-    lagged = m & (tau > 0.0) & (t_last != -np.inf)
+def _lag_coef(t_last: np.ndarray, m: np.ndarray, t: np.ndarray, tau: np.ndarray,
+              h: np.ndarray) -> tuple:
+    """
+    ``observer.lag_push``'s decays for the runs in ``m``, pushing at ``t`` after ``t_last``.
+
+    The Controller pushes the observer's inputs and the sent commands at the same times
+    through the same lag: their ``t_last`` is one array (the caller's, updated after this
+    call) and the two exponentials of a push are computed once for both ``_lag_push``
+    calls. Returns ``(every, lagged, adv, a, f)``: ``every`` all runs in ``m``; ``lagged``
+    the runs lagged (None: all, False: none), ``adv`` those advanced (None: all lagged),
+    ``a`` and ``f`` (n, 1): the decay since ``t_last`` and the mean over the next ``h``.
+    """
+    every = _all(m)
+    lagged = tau > 0.0
+    lagged &= t_last != -np.inf
+    if not every:
+        lagged &= m
+    n_lag = _count(lagged)
+    if not n_lag:
+        return every, False, None, None, None
+    if n_lag == len(lagged):
+        adv = t > t_last
+        if _all(adv):
+            a = _exp(-(t - t_last) / tau)
+            adv = None
+        else:
+            a = _exp(np.where(adv, -(t - t_last) / tau, 0.0))
+        f = tau * (1.0 - _exp(-h / tau)) / h
+        return every, None, adv, a[:, None], f[:, None]
     safe = np.where(lagged, tau, 1.0)
     adv = lagged & (t > t_last)
-    if _any(adv):
-        a = _exp(np.where(adv, -(t - t_last) / safe, 0.0))
-        yx = np.where(adv, px + (yx - px) * a, yx)
-        yy = np.where(adv, py + (yy - py) * a, yy)
-    yx = np.where(lagged, yx, ux)  # a run not lagged starts from its input
-    yy = np.where(lagged, yy, uy)
-    st[0] = np.where(m, t, t_last)
-    st[1] = np.where(m, yx, st[1])
-    st[2] = np.where(m, yy, st[2])
-    st[3] = np.where(m, ux, px)
-    st[4] = np.where(m, uy, py)
-    if not _any(lagged):
-        return ux, uy
+    a = _exp(np.where(adv, -(t - t_last) / safe, 0.0))
     f = safe * (1.0 - _exp(np.where(lagged, -h / safe, 0.0))) / h
-    return np.where(lagged, ux + (yx - ux) * f, ux), np.where(lagged, uy + (yy - uy) * f, uy)
+    return every, lagged, adv, a[:, None], f[:, None]
+
+
+def _lag_push(st: list, m: np.ndarray, u: np.ndarray, c: tuple) -> np.ndarray:
+    """
+    ``observer.lag_push`` of ``u`` (n, 2) for the runs in ``m`` (the others: ``u``).
+
+    ``c``: ``_lag_coef``'s for this push; ``st`` the history's ``_lag_state`` (updated).
+    """
+    every, lagged, adv, a, f = c
+    y0, p0 = st
+    if lagged is False:  # no run lagged: the inputs themselves, the lags start from them
+        if every:
+            st[0], st[1] = u.copy(), u.copy()
+        else:
+            mc = m[:, None]
+            st[0], st[1] = np.where(mc, u, y0), np.where(mc, u, p0)
+        return u
+    y = y0 - p0
+    y *= a
+    y += p0  # p + (y - p) a
+    if adv is not None:
+        y = np.where(adv[:, None], y, y0)
+    if lagged is not None:
+        y = np.where(lagged[:, None], y, u)  # a run not lagged starts from its input
+    out = y - u
+    out *= f
+    out += u  # u + (y - u) f
+    if lagged is not None:
+        out = np.where(lagged[:, None], out, u)
+    if every:
+        st[0], st[1] = y, u.copy()
+    else:
+        mc = m[:, None]
+        st[0], st[1] = np.where(mc, y, y0), np.where(mc, u, p0)
+    return out
 
 
 _PM1 = np.array([-1, 1])  # a residual's neighbours
