@@ -1875,21 +1875,21 @@ class _LagIdentifiers:
             hq /= 1e12
             if not _all(hs < 1e3):
                 hq = np.where(hs < 1e3, hq, hs)
-            q0 = hq[:, 0]
-            same = _and_rows(hq == q0[:, None], 1).tolist()
-            u, y = self.cur_u, self.cur_y
-            for i, q in enumerate(q0.tolist()):
+            u = self.cur_u
+            for i, q in enumerate(hq[:, 0].tolist()):
                 u += uh[i]
-                if same[i]:
+                row = hq[i]
+                if _all(row == q):  # one duration for all (the loop's grid): one decay row
                     if not q > 0.0:
                         continue
                     a = self._decays(q)
                     uc = us[i][:, None]
-                    y -= uc
+                    y = self.cur_y - uc
                     y *= a
                     y += uc
+                    self.cur_y[...] = y
                 else:
-                    self._lagged(self.ar, hq[i], us[i])
+                    self._lagged(self.ar, row, us[i])
             return
         for h, u, lv in zip(hs, us, live):
             lv = self.ar[lv]
