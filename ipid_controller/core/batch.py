@@ -1189,10 +1189,10 @@ class _Group:
             lid.update(use, stamp, y, pieces, self.H_c,
                        ~self.static_prev & (np.abs(w_cmd) < self.lag_turn))
             use = use & ~np.isnan(lid.lag)
-            hd.x[3] = np.where(use, lid.lag, hd.x[3])
+            np.copyto(hd.x[3], lid.lag, where=use)
         hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, ~self.static_prev)
         if _any(use):
-            hd.x[3] = np.where(use, lid.lag, hd.x[3])
+            np.copyto(hd.x[3], lid.lag, where=use)
         self.theta = np.where(ok, hd.x[0], self.theta)
 
     def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
