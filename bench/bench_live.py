@@ -6,8 +6,9 @@ Usage::
     python bench/bench_live.py [SCENARIO] [--hogs 0 2] [--runs 3] [--duration 20]
         [--offline-seeds 5] [--repo DIR] [--domains LO HI]
 
-For each hog count N, N CPU-bound processes (``while True: pass``) run beside ``ipid_run``
-(recording, as ``make run`` does) for ``--runs`` runs with seeds ``SEED + i``, each in its own
+For each hog count N, N CPU-bound processes (``HOG``: a busy loop that ends with the bench)
+run beside ``ipid_run`` (recording, as ``make run`` does) for ``--runs`` runs with seeds
+``SEED + i``, each in its own
 random ROS_DOMAIN_ID (140-229; ``--domains LO HI`` another range). The CPU share of every
 process of the run (CPU-seconds per wall-second, utime + stime from ``/proc/<pid>/stat``) is
 measured from the first progress line (t = 1 s) to the last but one, i.e. over the live
@@ -137,8 +138,13 @@ def run_once(scenario: Path, duration: float, seed: int, offline_seeds: int, out
     return doc
 
 
+#: a CPU-bound process that ends with this bench (a killed bench left its hogs spinning)
+HOG = ('import os\np = os.getppid()\n'
+       'while os.getppid() == p:\n    for _ in range(10 ** 6):\n        pass')
+
+
 def _hogs(n: int) -> list[subprocess.Popen]:
-    return [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(n)]
+    return [subprocess.Popen([sys.executable, '-c', HOG]) for _ in range(n)]
 
 
 def table(rows: list[dict]) -> str:

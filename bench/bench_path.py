@@ -40,6 +40,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE_S = (0.1, 0.2, 0.5)
+#: a CPU-bound process that ends with this bench (as bench_live.HOG)
+HOG = ('import os\np = os.getppid()\n'
+       'while os.getppid() == p:\n    for _ in range(10 ** 6):\n        pass')
 
 
 def live_table(pairs: int, hogs: list[int], domain: int) -> str:
@@ -50,8 +53,7 @@ def live_table(pairs: int, hogs: list[int], domain: int) -> str:
     rows, single, paired, param = [], [], [], []
     k = 0
     for n_hogs in hogs:
-        procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-                 for _ in range(n_hogs)]
+        procs = [subprocess.Popen([sys.executable, '-c', HOG]) for _ in range(n_hogs)]
         try:
             for i in range(pairs):
                 runs = []
