@@ -62,9 +62,14 @@ def time_reference(n: int) -> list[float]:
     return out
 
 
-def time_steps(sc, preset: str, seed: int) -> list[float]:
-    """CPU microseconds of every ``Controller.step`` of one run after the warm-up."""
-    orig = Controller.step
+def time_steps(sc, preset: str, seed: int, loop=closed_loop, ctrl=Controller) -> list[float]:
+    """
+    CPU microseconds of every ``Controller.step`` of one run after the warm-up.
+
+    ``loop`` and ``ctrl``: the closed-loop module and Controller class of the version timed
+    (another version's, imported from git by ``bench_step_ab.py``).
+    """
+    orig = ctrl.step
     times: list[float] = []
 
     def timed(self, t, m=None):
@@ -73,12 +78,12 @@ def time_steps(sc, preset: str, seed: int) -> list[float]:
         times.append(time.process_time_ns() - t0)
         return out
 
-    Controller.step = timed
+    ctrl.step = timed
     try:
-        closed_loop.run_closed_loop(sc.controller, sc.sim, sc.duration_s, seed,
-                                    preset=None if preset == 'default' else preset)
+        loop.run_closed_loop(sc.controller, sc.sim, sc.duration_s, seed,
+                             preset=None if preset == 'default' else preset)
     finally:
-        Controller.step = orig
+        ctrl.step = orig
     return [t / 1000.0 for t in times[WARMUP:]]
 
 

@@ -29,12 +29,11 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.bench_step import machine, RESULTS, time_reference, WARMUP  # noqa: E402
+from bench.bench_step import machine, RESULTS, time_reference, time_steps, WARMUP  # noqa: E402
 from ipid_controller.core.controller import PRESETS  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -59,22 +58,7 @@ def run_once(mods, seed: int, preset: str) -> list[float]:
     """CPU microseconds of every step of one run with the modules ``mods``."""
     closed_loop, scenario, Controller = mods
     sc = scenario.load_scenario(ROOT / 'config' / 'paper_tracking.yaml')
-    orig = Controller.step
-    times: list[int] = []
-
-    def timed(self, t, m=None):
-        t0 = time.process_time_ns()
-        out = orig(self, t, m)
-        times.append(time.process_time_ns() - t0)
-        return out
-
-    Controller.step = timed
-    try:
-        closed_loop.run_closed_loop(sc.controller, sc.sim, sc.duration_s, seed,
-                                    preset=None if preset == 'default' else preset)
-    finally:
-        Controller.step = orig
-    return [t / 1000.0 for t in times[WARMUP:]]
+    return time_steps(sc, preset, seed, closed_loop, Controller)
 
 
 def main(argv: list[str] | None = None) -> int:

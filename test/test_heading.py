@@ -115,22 +115,35 @@ def test_a_100ms_lag_is_tracked_with_the_lag_from_the_speed():
     assert _mean_rmse({'heading.lag_source': 'heading'}, lagged, range(1, 4)) > 0.04
 
 
+def _drive_identifier(lag_at, seed: int, steps: int) -> list:
+    """
+    Drive a lagged unicycle open loop by a varying v; return the identifier's lag per step.
+
+    ``lag_at(t)``: the robot's lag at t; positions with 0.02 m noise, at 100 Hz.
+    """
+    robot = Unicycle(lag_s=lag_at(0.0))
+    lid = LagIdentifier()
+    rng = np.random.default_rng(seed)
+    dt, t = 0.01, 0.0
+    est = []
+    for _ in range(steps):
+        robot.lag_s = lag_at(t)
+        v = 1.0 + 0.5 * math.sin(3.0 * t) + 0.1 * rng.standard_normal()
+        w = 1.5 * math.sin(0.7 * t)
+        robot.set_command(v, w)
+        t += dt
+        p = robot.advance(t)
+        z = p[:2] + 0.02 * rng.standard_normal(2)
+        lid.update(t, float(z[0]), float(z[1]), [(dt, (v, w))], True)
+        est.append(lid.lag)
+    return est
+
+
 def test_the_lag_identifier_finds_the_time_constant_of_a_lagged_robot():
     """Open loop: a lagged unicycle driven by a varying v; the fit finds its time constant."""
     for tau in (0.0, 0.05, 0.1, 0.2):
-        robot = Unicycle(lag_s=tau)
-        lid = LagIdentifier()
-        rng = np.random.default_rng(3)
-        dt, t = 0.01, 0.0
-        for _ in range(800):
-            v = 1.0 + 0.5 * math.sin(3.0 * t) + 0.1 * rng.standard_normal()
-            w = 1.5 * math.sin(0.7 * t)
-            robot.set_command(v, w)
-            t += dt
-            p = robot.advance(t)
-            z = p[:2] + 0.02 * rng.standard_normal(2)
-            lid.update(t, float(z[0]), float(z[1]), [(dt, (v, w))], True)
-        assert lid.lag is not None and abs(lid.lag - tau) < 0.015, (tau, lid.lag)
+        lag = _drive_identifier(lambda t: tau, seed=3, steps=800)[-1]
+        assert lag is not None and abs(lag - tau) < 0.015, (tau, lag)
     lid = LagIdentifier()  # at a goal (not moving) it does not estimate
     for k in range(50):
         lid.update(0.01 * k, 0.0, 0.0, [(0.01, (0.0, 0.0))], False)
@@ -145,21 +158,7 @@ def test_the_lag_identifier_follows_a_lag_that_changes_mid_run():
     baseline) stays at 50 ms and fails the last assertion.
     """
     for seed in (1, 2, 3):
-        robot = Unicycle(lag_s=0.05)
-        lid = LagIdentifier()
-        rng = np.random.default_rng(seed)
-        dt, t = 0.01, 0.0
-        est = []
-        for _ in range(4000):
-            robot.lag_s = 0.15 if t >= 20.0 else 0.05
-            v = 1.0 + 0.5 * math.sin(3.0 * t) + 0.1 * rng.standard_normal()
-            w = 1.5 * math.sin(0.7 * t)
-            robot.set_command(v, w)
-            t += dt
-            p = robot.advance(t)
-            z = p[:2] + 0.02 * rng.standard_normal(2)
-            lid.update(t, float(z[0]), float(z[1]), [(dt, (v, w))], True)
-            est.append(lid.lag)
+        est = _drive_identifier(lambda t: 0.15 if t >= 20.0 else 0.05, seed, 4000)
         assert abs(est[1999] - 0.05) < 0.015, (seed, est[1999])
         assert all(abs(e - 0.15) < 0.015 for e in est[3300:]), seed  # from 13 s after
 
