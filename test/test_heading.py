@@ -8,6 +8,7 @@ from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loo
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.heading import AdaptiveHeading, LagIdentifier
+from ipid_controller.core.observer import InputHistory
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.unicycle import Unicycle, unicycle_step
 import numpy as np
@@ -303,3 +304,71 @@ def test_the_published_reference_is_at_the_stamped_time_when_a_lag_is_estimated(
     assert ctrl.heading_filter.lag > 0.04 and out.status == 'ok'
     assert out.t_ref == pytest.approx(t + delay - ctrl.t_start, abs=1e-12)
     assert np.allclose(out.ref_p, cfg.reference.evaluate_xy(out.t_ref)[0:2], atol=1e-12)
+
+
+def _random_commands(rng, t0: float) -> tuple[InputHistory, float]:
+    """Return a sent-command history: pushes replacing later ones, at the same time, gaps."""
+    hist = InputHistory()
+    t = t0
+    for _ in range(int(rng.integers(0, 300))):
+        u = rng.random()
+        if u < 0.1:
+            t_push = t - rng.random() * 0.05  # replaces the later pushes
+        elif u < 0.15:
+            t_push = t  # the same time: replaces the last
+        elif u < 0.18:
+            t_push = t + rng.random() * 3.0  # a gap past the horizon
+        else:
+            t_push = t + rng.random() * 0.02
+        v = 0.0 if rng.random() < 0.1 else float(rng.normal())
+        hist.push_xy(t_push, v, 0.0 if rng.random() < 0.1 else float(rng.normal()))
+        t = max(t, t_push)
+    return hist, t
+
+
+@pytest.mark.parametrize('t0', [0.0, 1.8e9])
+def test_history_walks_are_the_updates_over_the_pieces(t0):
+    # issue 9: AdaptiveHeading.predict_history + correct, theta_at_history and
+    # LagIdentifier.update_history walk the history in place; bit for bit the updates over
+    # InputHistory.pieces (and value_at), on random histories, moving or not
+    rng = np.random.default_rng(int(t0) % 89 + 3)
+    lags = 0
+    for case in range(150):
+        hist, _t_end = _random_commands(rng, t0)
+        a, b = AdaptiveHeading(lag0=0.05), AdaptiveHeading(lag0=0.05)
+        la, lb = LagIdentifier(samples=5), LagIdentifier(samples=5)
+        la.MIN_FITS = lb.MIN_FITS = 2
+        t = t0 + rng.random() * 0.5
+        for k in range(25):
+            moving = bool(rng.random() < 0.8)
+            dp = np.array([rng.normal(), rng.normal()])
+            m = (float(rng.normal()), float(rng.normal()))
+            th_m = float(rng.normal()) if rng.random() < 0.3 else None
+            t_pred = t + rng.random() * 0.1
+            assert a.theta_at_history(t_pred, hist) == a.theta_at(
+                t_pred, hist.pieces(a.t, t_pred) if a.t > -math.inf else ()), case
+            segs = hist.pieces(a.t, t) if a.t > -math.inf else ()
+            vw = hist.value_at(t)
+            a.update(t, dp, vw[0], segs, th_m, vw[1], moving)
+            h, vw_b = b.predict_history(t, hist, moving, th_m)
+            assert vw_b == vw, case
+            if h > 0.0:
+                b.correct(t, h, dp, vw_b[0], th_m, vw_b[1], moving)
+            assert (a.x, a._p, a.t, a.s) == (b.x, b._p, b.t, b.s), (case, k)
+            la.update(t, *m, hist.pieces(la.t, t) if la.t > -math.inf else (), moving)
+            lb.update_history(t, *m, hist, moving)
+            assert (la.lag, la._u, la._y, la._sxy, la._syy) == (
+                lb.lag, lb._u, lb._y, lb._sxy, lb._syy), (case, k)
+            lags += la.lag is not None
+            later = [c for c in hist._t if c > t]
+            u = rng.random()
+            if u < 0.3 and later:  # a stamp at a change of the history
+                t = later[int(rng.integers(0, min(3, len(later))))]
+            elif u < 0.4:  # a sliver: rounded to 0 or not (1e-12 s)
+                t += float(rng.choice([3e-16, 4e-13, 5.5e-13, 1.6e-12]))
+            else:
+                t += rng.random() * 0.03 if u < 0.95 else rng.random() * 2.0
+        if a.t > -math.inf:  # a stamp not later: nothing to correct, the value there
+            h, vw_b = b.predict_history(a.t, hist, True)
+            assert (h, vw_b) == (0.0, hist.value_at(a.t))
+    assert lags > 100  # the chords were fitted and gave a lag

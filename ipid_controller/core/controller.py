@@ -377,21 +377,23 @@ class Controller:
                 obs = self.observer
                 dp = (obs.xs[1], obs.ys[1])  # obs.velocity
             hf = self.heading_filter
-            sent = self.sent
-            segs = sent.pieces(hf.t, stamp) if hf.t > -math.inf else ()
-            vw = sent.value_at(stamp)
+            moving = not self._static
+            theta_m = m_theta if self._use_measured else None
+            # hf.update(stamp, dp, vw[0], sent.pieces(hf.t, stamp), theta_m, vw[1], moving)
+            # with vw = sent.value_at(stamp), as its predict (which does not read L) and its
+            # correct, the lag identifier's update between them (the same bits, issue 9)
+            h, vw = hf.predict_history(stamp, self.sent, moving, theta_m)
             lid = self.lag_id
             # L from the speed (LagIdentifier), over the commands as sent; a chord only while
             # the reference moves and the robot turns slower than heading.lag_turn_max (the
             # chord of a fast turn is shorter than the path: at 10 rad/s over 0.2 s by 16 %)
             if self._lag_speed:
-                lid.update(stamp, mx, my,
-                           self.commands.pieces(lid.t, stamp) if lid.t > -math.inf else (),
-                           not self._static and abs(vw[1]) < self._lag_turn_max)
+                lid.update_history(stamp, mx, my, self.commands,
+                                   moving and abs(vw[1]) < self._lag_turn_max)
                 if lid.lag is not None:
                     hf.x[3] = lid.lag
-            hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
-                      not self._static)
+            if h > 0.0:
+                hf.correct(stamp, h, dp, vw[0], theta_m, vw[1], moving)
             if self._lag_speed and lid.lag is not None:  # (not the heading filter's own)
                 hf.x[3] = lid.lag
             self.theta = float(hf.x[0])  # hf.theta
@@ -464,8 +466,7 @@ class Controller:
         if self.heading_mode == _VELOCITY:
             theta = math.atan2(dp[1], dp[0])
         elif self._adaptive:
-            hf = self.heading_filter
-            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
+            theta = self.heading_filter.theta_at_history(t_apply, self.sent)
         else:
             theta = self.theta
             if self.theta_t > -math.inf:
@@ -483,8 +484,7 @@ class Controller:
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         if self._adaptive and self.algebraic is None:  # _estimate, inline
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
-            hf = self.heading_filter
-            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
+            theta = self.heading_filter.theta_at_history(t_apply, self.sent)
         else:
             p, dp, f, theta = self._estimate(t_apply)
             px, py = p

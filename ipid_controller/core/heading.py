@@ -66,6 +66,7 @@ import numpy as np
 
 
 _PI = math.pi
+_ZERO = (0.0, 0.0)
 _exp, _hypot, _atan2, _sqrt = math.exp, math.hypot, math.atan2, math.sqrt
 _TWO_PI = 2.0 * math.pi
 
@@ -246,6 +247,40 @@ class AdaptiveHeading:
                 th += dur * (g * w + b)
         return th
 
+    def theta_at_history(self, t: float, hist) -> float:
+        """
+        Return ``theta_at(t, hist.pieces(self.t, t))``, walking ``hist`` in place.
+
+        ``hist``: an ``observer.InputHistory`` of ``(v, omega)``; the same pieces in the same
+        order, so the same sum (issue 9: building the pieces cost more).
+        """
+        x = self.x
+        th = float(x[0])
+        t0 = self.t
+        if t0 == -math.inf or not t0 < t:
+            return th
+        g, b = x[1], x[2]
+        ts, bs, i0 = hist._t, hist._b, hist._i0
+        n = len(ts)
+        j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+        while j >= i0 and ts[j] > t0:
+            j -= 1
+        w = float(bs[j][1]) if j >= i0 else 0.0  # the value from t0 on
+        j += 1
+        isfinite = math.isfinite
+        while True:  # the pieces up to each change after t0, then up to t
+            last = not (j < n and ts[j] <= t)
+            end = t if last else ts[j]
+            if end > t0:
+                dur = end - t0
+                if isfinite(w) and isfinite(dur):
+                    th += dur * (g * w + b)
+            if last or not end < t:
+                return th
+            t0 = end
+            w = float(bs[j][1])
+            j += 1
+
     def update(self, stamp: float, dp: np.ndarray, v_cmd: float,
                segments: Iterable[tuple[float, np.ndarray]],
                theta_measured: Optional[float] = None, omega_cmd: float = 0.0,
@@ -313,7 +348,87 @@ class AdaptiveHeading:
         x[0] = x0
         self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
         self._w_last = w_prev
-        self.t = stamp  # correct
+        self.correct(stamp, h, dp, v_cmd, theta_measured, omega_cmd, lag)
+
+    def predict_history(self, stamp: float, hist, lag: bool = True,
+                        theta_measured: Optional[float] = None
+                        ) -> tuple[float, tuple[float, float]]:
+        """
+        Propagate to ``stamp`` over ``hist`` from ``self.t``: the predict of ``update``.
+
+        ``hist``: the ``observer.InputHistory`` of the sent ``(v, omega)``, walked in place
+        (the pieces of ``hist.pieces(self.t, stamp)`` in the same order: the same bits as
+        ``update`` over them; issue 9: building the pieces cost more). Returns ``(h, vw)``:
+        the time since ``self.t`` (0.0 when there is nothing to correct: the first stamp,
+        which starts the time, or one not later) and ``hist.value_at(stamp)``; then
+        ``correct(stamp, h, dp, vw[0], theta_measured, vw[1], lag)`` when ``h > 0``
+        completes ``update``. ``stamp`` must be finite.
+        """
+        t0 = self.t
+        ts, bs, i0 = hist._t, hist._b, hist._i0
+        n = len(ts)
+        j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+        while j >= i0 and ts[j] > t0:
+            j -= 1
+        if t0 == -math.inf or not t0 < stamp:
+            if t0 == -math.inf:
+                self.t = stamp
+                if theta_measured is not None and math.isfinite(theta_measured):
+                    self.x[0] = _wrap(theta_measured)
+            return 0.0, hist.value_at(stamp)
+        vw = bs[j] if j >= i0 else _ZERO  # the value from t0 on
+        j += 1
+        h = stamp - t0
+        x = self.x
+        x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
+        q0, q1, q2, q3 = self.q
+        rb2 = self.rest_bias_sigma ** 2
+        w_prev = self._w_last
+        isfinite = math.isfinite
+        while True:  # the pieces up to each change after t0, then up to stamp (as update's)
+            last = not (j < n and ts[j] <= stamp)
+            end = stamp if last else ts[j]
+            dur = end - t0
+            w = float(vw[1])
+            if end > t0 and isfinite(w) and isfinite(dur):
+                if lag or w != 0.0 or vw[0] != 0.0 or b * b > rb2 * p22:
+                    x0 += dur * (g * w + b)
+                dw = w - w_prev if lag and isfinite(w_prev) else 0.0
+                w_prev = w
+                h1, h3 = dur * w, -g * dw  # h2 = dur (see update)
+                u0 = p01 * h1 + p02 * dur + p03 * h3
+                u1 = p11 * h1 + p12 * dur + p13 * h3
+                u2 = p12 * h1 + p22 * dur + p23 * h3
+                u3 = p13 * h1 + p23 * dur + p33 * h3
+                hph = u1 * h1 + u2 * dur + u3 * h3
+                p00 = p00 + 2.0 * u0 + hph
+                p01 = p01 + u1
+                p02 = p02 + u2
+                p03 = p03 + u3
+                p00 += q0 * dur
+                p11 += q1 * dur
+                p22 += q2 * dur
+                p33 += q3 * dur
+            if last:
+                break
+            t0 = end
+            vw = bs[j]
+            j += 1
+            if not end < stamp:  # a change at stamp: its value acts there
+                break
+        x[0] = x0
+        self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
+        self._w_last = w_prev
+        return h, vw
+
+    def correct(self, stamp: float, h: float, dp, v_cmd: float,
+                theta_measured: Optional[float] = None, omega_cmd: float = 0.0,
+                lag: bool = True) -> None:
+        """Correct at ``stamp``, ``h`` after the last: the rest of ``update`` after a predict."""
+        x = self.x
+        isfinite = math.isfinite
+        self.t = stamp
         lam_l = _exp(-h / self.lag_settle_s)
         self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * x[3]
         dx, dy = dp[0], dp[1]
@@ -449,9 +564,51 @@ class LagIdentifier:
                         dec = self._decays(q)
                     ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
             self._u, self._y = u_sum, ys
-            dt = stamp - self.t
-        else:
-            dt = 0.0
+        self._chord(stamp, mx, my, moving, u_sum, ys)
+
+    def update_history(self, stamp: float, mx: float, my: float, hist, moving: bool) -> None:
+        """
+        Do ``update(stamp, mx, my, hist.pieces(self.t, stamp), moving)``, walking ``hist``.
+
+        ``hist``: an ``observer.InputHistory`` of the sent ``(v, omega)``. The same pieces in
+        the same order, so the same bits (issue 9: building the pieces cost more).
+        """
+        u_sum, ys = self._u, self._y
+        t0 = self.t
+        if t0 > -math.inf and t0 < stamp:
+            ts, bs, i0 = hist._t, hist._b, hist._i0
+            n = len(ts)
+            j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+            while j >= i0 and ts[j] > t0:
+                j -= 1
+            u = bs[j][0] if j >= i0 else 0.0  # the value from t0 on
+            j += 1
+            while True:  # the pieces up to each change after t0, then up to stamp
+                last = not (j < n and ts[j] <= stamp)
+                end = stamp if last else ts[j]
+                if end > t0:
+                    dur = end - t0
+                    u_sum += u * dur
+                    q = dur * 1e12
+                    if q > 0.5:  # (else rounded to 0)
+                        q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
+                        q1, dec = self._last
+                        if q != q1:
+                            dec = self._decays(q)
+                        ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
+                if last or not end < stamp:
+                    break
+                t0 = end
+                u = bs[j][0]
+                j += 1
+            self._u, self._y = u_sum, ys
+        self._chord(stamp, mx, my, moving, u_sum, ys)
+
+    def _chord(self, stamp: float, mx: float, my: float, moving: bool, u_sum: float,
+               ys: list[float]) -> None:
+        """Keep the measurement at ``stamp`` with the integrals there; fit its chord if due."""
+        t_last = self.t
+        dt = stamp - t_last if t_last > -math.inf else 0.0
         self.t = stamp
         hist = self._hist
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
@@ -470,11 +627,9 @@ class LagIdentifier:
         b = lam * syy[0] + dc * dc
         sxy[0] = a
         syy[0] = b
-        n = len(sxy)
-        res = [math.inf] * n
         best, bi = math.inf, -1
         if b > 0.0:
-            r = res[0] = sxx - a * a / b
+            r = sxx - a * a / b
             if r < best:
                 best, bi = r, 0
         i = 1
@@ -486,15 +641,18 @@ class LagIdentifier:
             syy[i] = b
             if b > 0.0:
                 r = sxx - a * a / b
-                res[i] = r
                 if r < best:
                     best, bi = r, i
             i += 1
         if bi < 0:
             return
         lag = self.taus[bi]
-        if 0 < bi < n - 1:  # the parabola's vertex through the least residual and its neighbours
-            r0, r2 = res[bi - 1], res[bi + 1]
+        if 0 < bi < i - 1:  # the parabola's vertex through the least residual and its neighbours
+            # their residuals as in the loop (the same bits; inf where b is not > 0)
+            b = syy[bi - 1]
+            r0 = sxx - sxy[bi - 1] * sxy[bi - 1] / b if b > 0.0 else math.inf
+            b = syy[bi + 1]
+            r2 = sxx - sxy[bi + 1] * sxy[bi + 1] / b if b > 0.0 else math.inf
             den = r0 - 2.0 * best + r2
             if den > 0.0:
                 lag += 0.5 * (r0 - r2) / den * self._dtau
