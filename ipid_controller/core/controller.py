@@ -121,7 +121,7 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _array = np.array  # bound once
 _set_attr = object.__setattr__
-_isfinite, _cos, _sin = math.isfinite, math.cos, math.sin
+_isfinite, _cos, _sin, _exp = math.isfinite, math.cos, math.sin, math.exp
 # enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
 # attribute lookup, 0.15 us each, five or six per step (issue 9); the same objects
 _LINEARIZING = AlphaMode.LINEARIZING
@@ -559,7 +559,26 @@ class Controller:
         else:
             bx, by = a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega
         tau = latency - self._delay  # the lag L while moving (0 at a goal, or not adaptive)
-        bx, by = lag_push(self._lag_in, t0, bx, by, tau, self.ts)
+        # bx, by = lag_push(self._lag_in, t0, bx, by, tau, self.ts), inline, its two
+        # exponentials kept for the sent commands' push below (the same t, tau and h, and the
+        # same last push time: the same numbers; issue 9)
+        li = self._lag_in
+        t_last = li[0]
+        if tau <= 0.0 or t_last == -math.inf:
+            li[0], li[1], li[2], li[3], li[4] = t0, bx, by, bx, by
+            decay = -1.0  # (none)
+        else:
+            yx, yy, ux, uy = li[1], li[2], li[3], li[4]
+            if t0 > t_last:
+                decay = _exp(-(t0 - t_last) / tau)
+                yx = ux + (yx - ux) * decay
+                yy = uy + (yy - uy) * decay
+            else:
+                decay = -1.0
+            li[0], li[1], li[2], li[3], li[4] = t0, yx, yy, bx, by
+            h = self.ts
+            mean = tau * (1.0 - _exp(-h / tau)) / h
+            bx, by = bx + (yx - bx) * mean, by + (yy - by) * mean
         self.inputs.push_xy(t0, bx, by)
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
             t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
@@ -576,7 +595,17 @@ class Controller:
                 omega = -w_max if -w_max > omega else omega
                 omega = w_max if w_max < omega else omega
             self.commands.push_xy(t0, v_new, omega)  # as sent (the lag identifier's)
-            sv, sw = lag_push(self._lag_sent, t0, v_new, omega, tau, self.ts)
+            ls = self._lag_sent
+            if tau <= 0.0 or t_last == -math.inf or ls[0] != t_last:
+                sv, sw = lag_push(ls, t0, v_new, omega, tau, self.ts)
+            else:  # lag_push(ls, t0, v_new, omega, tau, self.ts) with the exponentials above
+                yx, yy = ls[1], ls[2]
+                if decay >= 0.0:
+                    ux, uy = ls[3], ls[4]
+                    yx = ux + (yx - ux) * decay
+                    yy = uy + (yy - uy) * decay
+                ls[0], ls[1], ls[2], ls[3], ls[4] = t0, yx, yy, v_new, omega
+                sv, sw = v_new + (yx - v_new) * mean, omega + (yy - omega) * mean
             self.sent.push_xy(t0, sv, sw)
         else:
             self.commands.push_xy(t0, v_new, omega)
