@@ -3,6 +3,7 @@ import json
 import math
 from pathlib import Path
 
+from ipid_controller.core import heading as heading_module
 from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
                                               sim_from_params)
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
@@ -372,3 +373,30 @@ def test_history_walks_are_the_updates_over_the_pieces(t0):
             h, vw_b = b.predict_history(a.t, hist, True)
             assert (h, vw_b) == (0.0, hist.value_at(a.t))
     assert lags > 100  # the chords were fitted and gave a lag
+
+
+@pytest.mark.parametrize('taus', [None, tuple(0.04 * i for i in range(8))])
+def test_written_out_fit_and_decay_are_the_loops(taus, monkeypatch):
+    # issue 9: LagIdentifier's chord fit and its lagged v's step are generated, written out
+    # per tau; bit for bit the loop and the comprehension they replace (the same operations)
+    if taus is not None:
+        monkeypatch.setattr(heading_module, 'LAG_TAUS', taus)
+    fast, plain = LagIdentifier(samples=5), LagIdentifier(samples=5)
+    assert fast._fit is not None and fast._step is not None
+    plain._fit = None
+    plain._step = lambda u, ys, dec: [u + (y - u) * a for y, a in zip(ys, dec)]
+    fast.MIN_FITS = plain.MIN_FITS = 2
+    rng = np.random.default_rng(5)
+    t, lags = 0.0, set()
+    for k in range(3000):
+        dt = float(rng.choice([0.01, 0.013, 0.5e-12, 0.02 * rng.random()]))
+        v = float(np.sin(0.01 * k) + 0.3 * rng.normal())
+        m = (float(rng.normal()), float(rng.normal()))
+        moving = bool(rng.random() < 0.9)
+        for lid in (fast, plain):
+            lid.update(t + dt, *m, [(dt, (v, 0.0))], moving)
+        assert (fast.lag, fast._y, fast._sxy, fast._syy, fast._sxx) == (
+            plain.lag, plain._y, plain._sxy, plain._syy, plain._sxx), k
+        lags.add(fast.lag)
+        t += dt
+    assert len(lags) > 100  # the fits gave many different lags (the parabola's too)

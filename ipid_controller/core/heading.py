@@ -472,6 +472,68 @@ LAG_TAUS = tuple(0.02 * i for i in range(16))
 _RINT = 6755399441055744.0
 
 
+def _unrolled_fit(taus: tuple[float, ...]):
+    """
+    Return the chord fit's loop over ``taus`` written out (tau = 0 first), or None.
+
+    ``fit(du, d, lam, sxx, ys, ys0, sxy, syy) -> (best, bi)``: for each tau ``i``,
+    ``dc = |du - tau (y - y1)|`` (``|du|`` at tau = 0), the sums ``sxy[i] = lam sxy[i] + d dc``,
+    ``syy[i] = lam syy[i] + dc^2`` updated in place, and the least ``sxx - sxy^2 / syy``
+    (where ``syy > 0``) with its index, the first at a tie: the loop of ``LagIdentifier._chord``
+    with the same operations in the same order (the same bits), without its per-tau
+    interpretation overhead (issue 9: 3.3 -> 2.5 us of the step). Built once per set of taus.
+    """
+    if not taus or taus[0] != 0.0:
+        return None
+    fit = _FITS.get(taus)
+    if fit is not None:
+        return fit
+    m = len(taus) - 1
+    ys = ', '.join(f'y{i}' for i in range(1, m + 1)) + ','
+    zs = ', '.join(f'z{i}' for i in range(1, m + 1)) + ','
+    body = ['def fit(du, d, lam, sxx, ys, ys0, sxy, syy):',
+            f'    {ys} = ys', f'    {zs} = ys0',
+            '    best, bi = _INF, -1', '    dc = abs(du)']
+    for i in range(m + 1):
+        if i:
+            # the tau as a literal (repr gives the same float back)
+            body.append(f'    dc = abs(du - {taus[i]!r} * (y{i} - z{i}))')
+        body += [f'    a = lam * sxy[{i}] + d * dc', f'    b = lam * syy[{i}] + dc * dc',
+                 f'    sxy[{i}] = a', f'    syy[{i}] = b', '    if b > 0.0:',
+                 '        r = sxx - a * a / b', '        if r < best:',
+                 f'            best, bi = r, {i}']
+    body.append('    return best, bi')
+    scope = {'_INF': math.inf}
+    exec('\n'.join(body), scope)  # (generated from the template above only)
+    fit = _FITS[taus] = scope['fit']
+    return fit
+
+
+_FITS: dict = {}
+
+
+def _unrolled_decay(m: int):
+    """
+    Return ``step(u, ys, dec) -> [u + (y - u) * a for y, a in zip(ys, dec)]`` written out.
+
+    For ``m`` lagged values: the same operations (the same bits) without the comprehension's
+    per-element overhead (issue 9: 0.9 -> 0.5 us a piece). Built once per ``m``.
+    """
+    step = _DECAYS.get(m)
+    if step is None:
+        ys = ', '.join(f'y{i}' for i in range(m)) + ','
+        dec = ', '.join(f'a{i}' for i in range(m)) + ','
+        out = ', '.join(f'u + (y{i} - u) * a{i}' for i in range(m))
+        scope: dict = {}
+        exec(f'def step(u, ys, dec):\n    {ys} = ys\n    {dec} = dec\n    return [{out}]',
+             scope)  # (generated from the template above only)
+        step = _DECAYS[m] = scope['step']
+    return step
+
+
+_DECAYS: dict = {}
+
+
 class LagIdentifier:
     """
     First-order actuator lag from the speed: which lag makes the sent v explain the motion.
@@ -507,6 +569,8 @@ class LagIdentifier:
         self.taus = LAG_TAUS
         self._taus1 = LAG_TAUS[1:]
         self._dtau = LAG_TAUS[1] - LAG_TAUS[0]
+        self._fit = _unrolled_fit(self.taus)
+        self._step = _unrolled_decay(len(self._taus1)) if self._taus1 else None
         self.reset()
 
     def reset(self) -> None:
@@ -562,7 +626,7 @@ class LagIdentifier:
                     q1, dec = self._last
                     if q != q1:
                         dec = self._decays(q)
-                    ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
+                    ys = self._step(u, ys, dec)  # a new list (as the comprehension)
             self._u, self._y = u_sum, ys
         self._chord(stamp, mx, my, moving, u_sum, ys)
 
@@ -595,7 +659,7 @@ class LagIdentifier:
                         q1, dec = self._last
                         if q != q1:
                             dec = self._decays(q)
-                        ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
+                        ys = self._step(u, ys, dec)  # a new list
                 if last or not end < stamp:
                     break
                 t0 = end
@@ -622,28 +686,32 @@ class LagIdentifier:
         self._sxx = sxx = lam * self._sxx + d * d
         sxy, syy = self._sxy, self._syy
         du = u_sum - u0
-        dc = abs(du)  # tau = 0
-        a = lam * sxy[0] + d * dc
-        b = lam * syy[0] + dc * dc
-        sxy[0] = a
-        syy[0] = b
-        best, bi = math.inf, -1
-        if b > 0.0:
-            r = sxx - a * a / b
-            if r < best:
-                best, bi = r, 0
-        i = 1
-        for tau, y, y1 in zip(self._taus1, ys, ys0):  # one loop: cheaper than comprehensions
-            dc = abs(du - tau * (y - y1))  # the chord of the tau's integral, U - tau y
-            a = lam * sxy[i] + d * dc
-            b = lam * syy[i] + dc * dc
-            sxy[i] = a
-            syy[i] = b
+        if self._fit is not None:
+            best, bi = self._fit(du, d, lam, sxx, ys, ys0, sxy, syy)
+            i = len(sxy)
+        else:
+            dc = abs(du)  # tau = 0
+            a = lam * sxy[0] + d * dc
+            b = lam * syy[0] + dc * dc
+            sxy[0] = a
+            syy[0] = b
+            best, bi = math.inf, -1
             if b > 0.0:
                 r = sxx - a * a / b
                 if r < best:
-                    best, bi = r, i
-            i += 1
+                    best, bi = r, 0
+            i = 1
+            for tau, y, y1 in zip(self._taus1, ys, ys0):  # one loop: cheaper than comprehensions
+                dc = abs(du - tau * (y - y1))  # the chord of the tau's integral, U - tau y
+                a = lam * sxy[i] + d * dc
+                b = lam * syy[i] + dc * dc
+                sxy[i] = a
+                syy[i] = b
+                if b > 0.0:
+                    r = sxx - a * a / b
+                    if r < best:
+                        best, bi = r, i
+                i += 1
         if bi < 0:
             return
         lag = self.taus[bi]
