@@ -286,6 +286,10 @@ class Controller:
         self._xi_max = c['limits.xi_max']
         self._alpha_v_min = c['alpha.v_min']
         self._static_k = (c['gains.static_k1'], c['gains.static_k2'])
+        self._moving_k = (self.k1, self.k2)
+        self._is_kanayama = self.law == _KANAYAMA
+        # the applied acceleration from G(theta_hat, v) (linearizing alpha, or kanayama's)
+        self._g_applied = self.alpha_mode is _LINEARIZING or self._is_kanayama
         self._kanayama_k = (c['kanayama.kx'], c['kanayama.ky'], c['kanayama.ktheta'])
         self._q_f, self._q_f_static = c['observer.q_f'], c['observer.q_f_static']
         self._hold = (bool(c['hold.enabled']), c['hold.tolerance_in_m'],
@@ -504,7 +508,7 @@ class Controller:
             v_new, omega = 0.0, 0.0
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             a, _a_inv, idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
-        elif self.law == _KANAYAMA:
+        elif self._is_kanayama:
             v_cmd, omega = self._kanayama((px, py), theta, rp[0:2], rp[2:4], rp[4:6])
             v_new = -v_max if -v_max > v_cmd else v_cmd  # = min(max(v_cmd, lo), hi)
             v_new = v_max if v_max < v_new else v_new
@@ -518,7 +522,7 @@ class Controller:
             mode = _LINEARIZING
             a, _a_inv, idx = alpha_entries(mode, theta, v_new, self._alpha_v_min)
         else:
-            k1, k2 = self._static_k if static else (self.k1, self.k2)
+            k1, k2 = self._static_k if static else self._moving_k
             ex = rax - k2 * (vx - rvx) - k1 * (px - rpx)
             ey = ray - k2 * (vy - rvy) - k1 * (py - rpy)
             if self.use_f:
@@ -549,7 +553,7 @@ class Controller:
         if not (_isfinite(v_new) and _isfinite(omega)):
             return None
         self.v = v_new
-        if self.alpha_mode is _LINEARIZING or self.law == _KANAYAMA:
+        if self._g_applied:
             if mode is _LINEARIZING:  # a = (cos, ., sin, .) of theta: computed
                 ct, st = a[0], a[2]
             else:
