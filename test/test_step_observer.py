@@ -2,12 +2,14 @@
 The observer's and the noise estimator's cheap paths (issue 9) against plain recomputations.
 
 ``AxisObserver.update_xy`` and ``predict_xy`` walk the input history themselves instead of
-building ``InputHistory.pieces``; ``NoiseEstimator`` sorts its window only when an estimate is
-due. Each is compared, bit for bit, with the straightforward version on random histories
-(pushes that replace later ones, pushes at the same time, long gaps, epoch time stamps).
+building ``InputHistory.pieces``; ``NoiseEstimator`` brings its sorted window up to date (by
+bisection) only when an estimate is due. Each is compared, bit for bit, with the
+straightforward version on random histories (pushes that replace later ones, pushes at the
+same time, long gaps, epoch time stamps) or samples (repeated values, infinities, NaNs).
 """
 from __future__ import annotations
 
+import collections
 import math
 
 from ipid_controller.core.observer import AxisObserver, InputHistory, NoiseEstimator
@@ -127,3 +129,48 @@ def test_noise_estimator_is_the_median_of_its_window():
     est.reset()
     assert [est.update_xy(float(a), float(b)) is None for a, b in y[:10]] == [
         w is None for w in want[:10]]
+
+
+class _SortedNoise:
+    """The noise estimator before issue 9's bisections: its window sorted at each estimate."""
+
+    def __init__(self, window: int = 200, min_samples: int = 5) -> None:
+        self.window, self.min_samples, self.n, self.prev = window, min_samples, 0, []
+        self.d = [collections.deque(maxlen=max(window - 2, 1)) for _ in range(2)]
+
+    def update_xy(self, yx: float, yy: float):
+        self.n += 1
+        self.prev = (self.prev + [(yx, yy)])[-3:]
+        if self.n > 2:
+            for a in range(2):
+                dd = self.prev[2][a] - 2.0 * self.prev[1][a] + self.prev[0][a]
+                self.d[a].append(dd * dd)
+        if self.n >= 30 and self.n % 10:
+            return None
+        if min(self.n, self.window) < self.min_samples:
+            return None
+        med = []
+        for d in self.d:
+            s = sorted(d)
+            m = len(s)
+            med.append(s[m // 2] if m % 2 else (s[m // 2 - 1] + s[m // 2]) / 2.0)
+        return np.array([max(v / NoiseEstimator.CHI2_1_MEDIAN / 6.0, 1e-10) for v in med])
+
+
+@pytest.mark.parametrize('window, min_samples', [(200, 5), (7, 5), (40, 3), (200, 120)])
+def test_noise_estimator_bisections_are_the_sorted_window(window, min_samples):
+    # issue 9: the sorted window kept up to date by bisection at each estimate (at most 10 new
+    # values; more, as with min_samples 120, sort again) gives the medians of sorted(): bit for
+    # bit, with repeated values, infinities and NaNs (a window holding a NaN is sorted)
+    rng = np.random.default_rng(window + min_samples)
+    est, ref = NoiseEstimator(window, min_samples), _SortedNoise(window, min_samples)
+    y = rng.normal(0.0, 0.02, (3000, 2)).round(3)  # repeated squared differences
+    y[rng.integers(0, 3000, 30)] = np.inf
+    y[rng.integers(1500, 3000, 3), 1] = np.nan
+    got = [est.update_xy(float(a), float(b)) for a, b in y]
+    want = [ref.update_xy(float(a), float(b)) for a, b in y]
+    assert [g is None for g in got] == [w is None for w in want]
+    assert sum(g is not None for g in got) > 250
+    for k, (g, w) in enumerate(zip(got, want)):
+        if g is not None:
+            assert np.array_equal(g, w, equal_nan=True), k
