@@ -483,7 +483,7 @@ def _unrolled_fit(taus: tuple[float, ...]):
     with the same operations in the same order (the same bits), without its per-tau
     interpretation overhead (issue 9: 3.3 -> 2.5 us of the step). Built once per set of taus.
     """
-    if len(taus) < 2 or taus[0] != 0.0:
+    if taus[0] != 0.0:
         return None
     fit = _FITS.get(taus)
     if fit is not None:
@@ -534,11 +534,6 @@ def _unrolled_decay(m: int):
 _DECAYS: dict = {}
 
 
-def _no_decay(u: float, ys: list[float], dec: list[float]) -> list[float]:
-    """Step no lagged values (a single tau, 0)."""
-    return []
-
-
 class LagIdentifier:
     """
     First-order actuator lag from the speed: which lag makes the sent v explain the motion.
@@ -575,7 +570,7 @@ class LagIdentifier:
         self._taus1 = LAG_TAUS[1:]
         self._dtau = LAG_TAUS[1] - LAG_TAUS[0]
         self._fit = _unrolled_fit(self.taus)
-        self._step = _unrolled_decay(len(self._taus1)) if self._taus1 else _no_decay
+        self._step = _unrolled_decay(len(self._taus1))
         self.reset()
 
     def reset(self) -> None:
