@@ -121,7 +121,7 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _array = np.array  # bound once
 _set_attr = object.__setattr__
-_isfinite, _cos, _sin = math.isfinite, math.cos, math.sin
+_isfinite, _cos, _sin, _exp = math.isfinite, math.cos, math.sin, math.exp
 # enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
 # attribute lookup, 0.15 us each, five or six per step (issue 9); the same objects
 _LINEARIZING = AlphaMode.LINEARIZING
@@ -286,6 +286,10 @@ class Controller:
         self._xi_max = c['limits.xi_max']
         self._alpha_v_min = c['alpha.v_min']
         self._static_k = (c['gains.static_k1'], c['gains.static_k2'])
+        self._moving_k = (self.k1, self.k2)
+        self._is_kanayama = self.law == _KANAYAMA
+        # the applied acceleration from G(theta_hat, v) (linearizing alpha, or kanayama's)
+        self._g_applied = self.alpha_mode is _LINEARIZING or self._is_kanayama
         self._kanayama_k = (c['kanayama.kx'], c['kanayama.ky'], c['kanayama.ktheta'])
         self._q_f, self._q_f_static = c['observer.q_f'], c['observer.q_f_static']
         self._hold = (bool(c['hold.enabled']), c['hold.tolerance_in_m'],
@@ -377,21 +381,23 @@ class Controller:
                 obs = self.observer
                 dp = (obs.xs[1], obs.ys[1])  # obs.velocity
             hf = self.heading_filter
-            sent = self.sent
-            segs = sent.pieces(hf.t, stamp) if hf.t > -math.inf else ()
-            vw = sent.value_at(stamp)
+            moving = not self._static
+            theta_m = m_theta if self._use_measured else None
+            # hf.update(stamp, dp, vw[0], sent.pieces(hf.t, stamp), theta_m, vw[1], moving)
+            # with vw = sent.value_at(stamp), as its predict (which does not read L) and its
+            # correct, the lag identifier's update between them (the same bits, issue 9)
+            h, vw = hf.predict_history(stamp, self.sent, moving, theta_m)
             lid = self.lag_id
             # L from the speed (LagIdentifier), over the commands as sent; a chord only while
             # the reference moves and the robot turns slower than heading.lag_turn_max (the
             # chord of a fast turn is shorter than the path: at 10 rad/s over 0.2 s by 16 %)
             if self._lag_speed:
-                lid.update(stamp, mx, my,
-                           self.commands.pieces(lid.t, stamp) if lid.t > -math.inf else (),
-                           not self._static and abs(vw[1]) < self._lag_turn_max)
+                lid.update_history(stamp, mx, my, self.commands,
+                                   moving and abs(vw[1]) < self._lag_turn_max)
                 if lid.lag is not None:
                     hf.x[3] = lid.lag
-            hf.update(stamp, dp, vw[0], segs, m_theta if self._use_measured else None, vw[1],
-                      not self._static)
+            if h > 0.0:
+                hf.correct(stamp, h, dp, vw[0], theta_m, vw[1], moving)
             if self._lag_speed and lid.lag is not None:  # (not the heading filter's own)
                 hf.x[3] = lid.lag
             self.theta = float(hf.x[0])  # hf.theta
@@ -464,8 +470,7 @@ class Controller:
         if self.heading_mode == _VELOCITY:
             theta = math.atan2(dp[1], dp[0])
         elif self._adaptive:
-            hf = self.heading_filter
-            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
+            theta = self.heading_filter.theta_at_history(t_apply, self.sent)
         else:
             theta = self.theta
             if self.theta_t > -math.inf:
@@ -483,8 +488,7 @@ class Controller:
         t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
         if self._adaptive and self.algebraic is None:  # _estimate, inline
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
-            hf = self.heading_filter
-            theta = hf.theta_at(t_apply, self.sent.pieces(hf.t, t_apply))
+            theta = self.heading_filter.theta_at_history(t_apply, self.sent)
         else:
             p, dp, f, theta = self._estimate(t_apply)
             px, py = p
@@ -504,7 +508,7 @@ class Controller:
             v_new, omega = 0.0, 0.0
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
             a, _a_inv, idx = alpha_entries(mode, theta, v_old, self._alpha_v_min)
-        elif self.law == _KANAYAMA:
+        elif self._is_kanayama:
             v_cmd, omega = self._kanayama((px, py), theta, rp[0:2], rp[2:4], rp[4:6])
             v_new = -v_max if -v_max > v_cmd else v_cmd  # = min(max(v_cmd, lo), hi)
             v_new = v_max if v_max < v_new else v_new
@@ -518,7 +522,7 @@ class Controller:
             mode = _LINEARIZING
             a, _a_inv, idx = alpha_entries(mode, theta, v_new, self._alpha_v_min)
         else:
-            k1, k2 = self._static_k if static else (self.k1, self.k2)
+            k1, k2 = self._static_k if static else self._moving_k
             ex = rax - k2 * (vx - rvx) - k1 * (px - rpx)
             ey = ray - k2 * (vy - rvy) - k1 * (py - rpy)
             if self.use_f:
@@ -549,7 +553,7 @@ class Controller:
         if not (_isfinite(v_new) and _isfinite(omega)):
             return None
         self.v = v_new
-        if self.alpha_mode is _LINEARIZING or self.law == _KANAYAMA:
+        if self._g_applied:
             if mode is _LINEARIZING:  # a = (cos, ., sin, .) of theta: computed
                 ct, st = a[0], a[2]
             else:
@@ -559,7 +563,26 @@ class Controller:
         else:
             bx, by = a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega
         tau = latency - self._delay  # the lag L while moving (0 at a goal, or not adaptive)
-        bx, by = lag_push(self._lag_in, t0, bx, by, tau, self.ts)
+        # bx, by = lag_push(self._lag_in, t0, bx, by, tau, self.ts), inline, its two
+        # exponentials kept for the sent commands' push below (the same t, tau and h, and the
+        # same last push time: the same numbers; issue 9)
+        li = self._lag_in
+        t_last = li[0]
+        if tau <= 0.0 or t_last == -math.inf:
+            li[0], li[1], li[2], li[3], li[4] = t0, bx, by, bx, by
+            decay = -1.0  # (none)
+        else:
+            yx, yy, ux, uy = li[1], li[2], li[3], li[4]
+            if t0 > t_last:
+                decay = _exp(-(t0 - t_last) / tau)
+                yx = ux + (yx - ux) * decay
+                yy = uy + (yy - uy) * decay
+            else:
+                decay = -1.0
+            li[0], li[1], li[2], li[3], li[4] = t0, yx, yy, bx, by
+            h = self.ts
+            mean = tau * (1.0 - _exp(-h / tau)) / h
+            bx, by = bx + (yx - bx) * mean, by + (yy - by) * mean
         self.inputs.push_xy(t0, bx, by)
         if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
             t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
@@ -576,7 +599,17 @@ class Controller:
                 omega = -w_max if -w_max > omega else omega
                 omega = w_max if w_max < omega else omega
             self.commands.push_xy(t0, v_new, omega)  # as sent (the lag identifier's)
-            sv, sw = lag_push(self._lag_sent, t0, v_new, omega, tau, self.ts)
+            ls = self._lag_sent
+            if tau <= 0.0 or t_last == -math.inf or ls[0] != t_last:
+                sv, sw = lag_push(ls, t0, v_new, omega, tau, self.ts)
+            else:  # lag_push(ls, t0, v_new, omega, tau, self.ts) with the exponentials above
+                yx, yy = ls[1], ls[2]
+                if decay >= 0.0:
+                    ux, uy = ls[3], ls[4]
+                    yx = ux + (yx - ux) * decay
+                    yy = uy + (yy - uy) * decay
+                ls[0], ls[1], ls[2], ls[3], ls[4] = t0, yx, yy, v_new, omega
+                sv, sw = v_new + (yx - v_new) * mean, omega + (yy - omega) * mean
             self.sent.push_xy(t0, sv, sw)
         else:
             self.commands.push_xy(t0, v_new, omega)

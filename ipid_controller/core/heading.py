@@ -66,6 +66,7 @@ import numpy as np
 
 
 _PI = math.pi
+_ZERO = (0.0, 0.0)
 _exp, _hypot, _atan2, _sqrt = math.exp, math.hypot, math.atan2, math.sqrt
 _TWO_PI = 2.0 * math.pi
 
@@ -246,6 +247,40 @@ class AdaptiveHeading:
                 th += dur * (g * w + b)
         return th
 
+    def theta_at_history(self, t: float, hist) -> float:
+        """
+        Return ``theta_at(t, hist.pieces(self.t, t))``, walking ``hist`` in place.
+
+        ``hist``: an ``observer.InputHistory`` of ``(v, omega)``; the same pieces in the same
+        order, so the same sum (issue 9: building the pieces cost more).
+        """
+        x = self.x
+        th = float(x[0])
+        t0 = self.t
+        if t0 == -math.inf or not t0 < t:
+            return th
+        g, b = x[1], x[2]
+        ts, bs, i0 = hist._t, hist._b, hist._i0
+        n = len(ts)
+        j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+        while j >= i0 and ts[j] > t0:
+            j -= 1
+        w = float(bs[j][1]) if j >= i0 else 0.0  # the value from t0 on
+        j += 1
+        isfinite = math.isfinite
+        while True:  # the pieces up to each change after t0, then up to t
+            last = not (j < n and ts[j] <= t)
+            end = t if last else ts[j]
+            if end > t0:
+                dur = end - t0
+                if isfinite(w) and isfinite(dur):
+                    th += dur * (g * w + b)
+            if last or not end < t:
+                return th
+            t0 = end
+            w = float(bs[j][1])
+            j += 1
+
     def update(self, stamp: float, dp: np.ndarray, v_cmd: float,
                segments: Iterable[tuple[float, np.ndarray]],
                theta_measured: Optional[float] = None, omega_cmd: float = 0.0,
@@ -313,7 +348,87 @@ class AdaptiveHeading:
         x[0] = x0
         self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
         self._w_last = w_prev
-        self.t = stamp  # correct
+        self.correct(stamp, h, dp, v_cmd, theta_measured, omega_cmd, lag)
+
+    def predict_history(self, stamp: float, hist, lag: bool = True,
+                        theta_measured: Optional[float] = None
+                        ) -> tuple[float, tuple[float, float]]:
+        """
+        Propagate to ``stamp`` over ``hist`` from ``self.t``: the predict of ``update``.
+
+        ``hist``: the ``observer.InputHistory`` of the sent ``(v, omega)``, walked in place
+        (the pieces of ``hist.pieces(self.t, stamp)`` in the same order: the same bits as
+        ``update`` over them; issue 9: building the pieces cost more). Returns ``(h, vw)``:
+        the time since ``self.t`` (0.0 when there is nothing to correct: the first stamp,
+        which starts the time, or one not later) and ``hist.value_at(stamp)``; then
+        ``correct(stamp, h, dp, vw[0], theta_measured, vw[1], lag)`` when ``h > 0``
+        completes ``update``. ``stamp`` must be finite.
+        """
+        t0 = self.t
+        ts, bs, i0 = hist._t, hist._b, hist._i0
+        n = len(ts)
+        j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+        while j >= i0 and ts[j] > t0:
+            j -= 1
+        if t0 == -math.inf or not t0 < stamp:
+            if t0 == -math.inf:
+                self.t = stamp
+                if theta_measured is not None and math.isfinite(theta_measured):
+                    self.x[0] = _wrap(theta_measured)
+            return 0.0, hist.value_at(stamp)
+        vw = bs[j] if j >= i0 else _ZERO  # the value from t0 on
+        j += 1
+        h = stamp - t0
+        x = self.x
+        x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
+        q0, q1, q2, q3 = self.q
+        rb2 = self.rest_bias_sigma ** 2
+        w_prev = self._w_last
+        isfinite = math.isfinite
+        while True:  # the pieces up to each change after t0, then up to stamp (as update's)
+            last = not (j < n and ts[j] <= stamp)
+            end = stamp if last else ts[j]
+            dur = end - t0
+            w = float(vw[1])
+            if end > t0 and isfinite(w) and isfinite(dur):
+                if lag or w != 0.0 or vw[0] != 0.0 or b * b > rb2 * p22:
+                    x0 += dur * (g * w + b)
+                dw = w - w_prev if lag and isfinite(w_prev) else 0.0
+                w_prev = w
+                h1, h3 = dur * w, -g * dw  # h2 = dur (see update)
+                u0 = p01 * h1 + p02 * dur + p03 * h3
+                u1 = p11 * h1 + p12 * dur + p13 * h3
+                u2 = p12 * h1 + p22 * dur + p23 * h3
+                u3 = p13 * h1 + p23 * dur + p33 * h3
+                hph = u1 * h1 + u2 * dur + u3 * h3
+                p00 = p00 + 2.0 * u0 + hph
+                p01 = p01 + u1
+                p02 = p02 + u2
+                p03 = p03 + u3
+                p00 += q0 * dur
+                p11 += q1 * dur
+                p22 += q2 * dur
+                p33 += q3 * dur
+            if last:
+                break
+            t0 = end
+            vw = bs[j]
+            j += 1
+            if not end < stamp:  # a change at stamp: its value acts there
+                break
+        x[0] = x0
+        self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
+        self._w_last = w_prev
+        return h, vw
+
+    def correct(self, stamp: float, h: float, dp, v_cmd: float,
+                theta_measured: Optional[float] = None, omega_cmd: float = 0.0,
+                lag: bool = True) -> None:
+        """Correct at ``stamp``, ``h`` after the last: the rest of ``update`` after a predict."""
+        x = self.x
+        isfinite = math.isfinite
+        self.t = stamp
         lam_l = _exp(-h / self.lag_settle_s)
         self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * x[3]
         dx, dy = dp[0], dp[1]
@@ -357,6 +472,68 @@ LAG_TAUS = tuple(0.02 * i for i in range(16))
 _RINT = 6755399441055744.0
 
 
+def _unrolled_fit(taus: tuple[float, ...]):
+    """
+    Return the chord fit's loop over ``taus`` written out (tau = 0 first), or None.
+
+    ``fit(du, d, lam, sxx, ys, ys0, sxy, syy) -> (best, bi)``: for each tau ``i``,
+    ``dc = |du - tau (y - y1)|`` (``|du|`` at tau = 0), the sums ``sxy[i] = lam sxy[i] + d dc``,
+    ``syy[i] = lam syy[i] + dc^2`` updated in place, and the least ``sxx - sxy^2 / syy``
+    (where ``syy > 0``) with its index, the first at a tie: the loop of ``LagIdentifier._chord``
+    with the same operations in the same order (the same bits), without its per-tau
+    interpretation overhead (issue 9: 3.3 -> 2.5 us of the step). Built once per set of taus.
+    """
+    if taus[0] != 0.0:
+        return None
+    fit = _FITS.get(taus)
+    if fit is not None:
+        return fit
+    m = len(taus) - 1
+    ys = ', '.join(f'y{i}' for i in range(1, m + 1)) + ','
+    zs = ', '.join(f'z{i}' for i in range(1, m + 1)) + ','
+    body = ['def fit(du, d, lam, sxx, ys, ys0, sxy, syy):',
+            f'    {ys} = ys', f'    {zs} = ys0',
+            '    best, bi = _INF, -1', '    dc = abs(du)']
+    for i in range(m + 1):
+        if i:
+            # the tau as a literal (repr gives the same float back)
+            body.append(f'    dc = abs(du - {taus[i]!r} * (y{i} - z{i}))')
+        body += [f'    a = lam * sxy[{i}] + d * dc', f'    b = lam * syy[{i}] + dc * dc',
+                 f'    sxy[{i}] = a', f'    syy[{i}] = b', '    if b > 0.0:',
+                 '        r = sxx - a * a / b', '        if r < best:',
+                 f'            best, bi = r, {i}']
+    body.append('    return best, bi')
+    scope = {'_INF': math.inf}
+    exec('\n'.join(body), scope)  # (generated from the template above only)
+    fit = _FITS[taus] = scope['fit']
+    return fit
+
+
+_FITS: dict = {}
+
+
+def _unrolled_decay(m: int):
+    """
+    Return ``step(u, ys, dec) -> [u + (y - u) * a for y, a in zip(ys, dec)]`` written out.
+
+    For ``m`` lagged values: the same operations (the same bits) without the comprehension's
+    per-element overhead (issue 9: 0.9 -> 0.5 us a piece). Built once per ``m``.
+    """
+    step = _DECAYS.get(m)
+    if step is None:
+        ys = ', '.join(f'y{i}' for i in range(m)) + ','
+        dec = ', '.join(f'a{i}' for i in range(m)) + ','
+        out = ', '.join(f'u + (y{i} - u) * a{i}' for i in range(m))
+        scope: dict = {}
+        exec(f'def step(u, ys, dec):\n    {ys} = ys\n    {dec} = dec\n    return [{out}]',
+             scope)  # (generated from the template above only)
+        step = _DECAYS[m] = scope['step']
+    return step
+
+
+_DECAYS: dict = {}
+
+
 class LagIdentifier:
     """
     First-order actuator lag from the speed: which lag makes the sent v explain the motion.
@@ -392,6 +569,8 @@ class LagIdentifier:
         self.taus = LAG_TAUS
         self._taus1 = LAG_TAUS[1:]
         self._dtau = LAG_TAUS[1] - LAG_TAUS[0]
+        self._fit = _unrolled_fit(self.taus)
+        self._step = _unrolled_decay(len(self._taus1))
         self.reset()
 
     def reset(self) -> None:
@@ -447,11 +626,53 @@ class LagIdentifier:
                     q1, dec = self._last
                     if q != q1:
                         dec = self._decays(q)
-                    ys = [u + (y - u) * a for y, a in zip(ys, dec)]  # a new list
+                    ys = self._step(u, ys, dec)  # a new list (as the comprehension)
             self._u, self._y = u_sum, ys
-            dt = stamp - self.t
-        else:
-            dt = 0.0
+        self._chord(stamp, mx, my, moving, u_sum, ys)
+
+    def update_history(self, stamp: float, mx: float, my: float, hist, moving: bool) -> None:
+        """
+        Do ``update(stamp, mx, my, hist.pieces(self.t, stamp), moving)``, walking ``hist``.
+
+        ``hist``: an ``observer.InputHistory`` of the sent ``(v, omega)``. The same pieces in
+        the same order, so the same bits (issue 9: building the pieces cost more).
+        """
+        u_sum, ys = self._u, self._y
+        t0 = self.t
+        if t0 > -math.inf and t0 < stamp:
+            ts, bs, i0 = hist._t, hist._b, hist._i0
+            n = len(ts)
+            j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+            while j >= i0 and ts[j] > t0:
+                j -= 1
+            u = bs[j][0] if j >= i0 else 0.0  # the value from t0 on
+            j += 1
+            while True:  # the pieces up to each change after t0, then up to stamp
+                last = not (j < n and ts[j] <= stamp)
+                end = stamp if last else ts[j]
+                if end > t0:
+                    dur = end - t0
+                    u_sum += u * dur
+                    q = dur * 1e12
+                    if q > 0.5:  # (else rounded to 0)
+                        q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
+                        q1, dec = self._last
+                        if q != q1:
+                            dec = self._decays(q)
+                        ys = self._step(u, ys, dec)  # a new list
+                if last or not end < stamp:
+                    break
+                t0 = end
+                u = bs[j][0]
+                j += 1
+            self._u, self._y = u_sum, ys
+        self._chord(stamp, mx, my, moving, u_sum, ys)
+
+    def _chord(self, stamp: float, mx: float, my: float, moving: bool, u_sum: float,
+               ys: list[float]) -> None:
+        """Keep the measurement at ``stamp`` with the integrals there; fit its chord if due."""
+        t_last = self.t
+        dt = stamp - t_last if t_last > -math.inf else 0.0
         self.t = stamp
         hist = self._hist
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
@@ -465,36 +686,41 @@ class LagIdentifier:
         self._sxx = sxx = lam * self._sxx + d * d
         sxy, syy = self._sxy, self._syy
         du = u_sum - u0
-        dc = abs(du)  # tau = 0
-        a = lam * sxy[0] + d * dc
-        b = lam * syy[0] + dc * dc
-        sxy[0] = a
-        syy[0] = b
-        n = len(sxy)
-        res = [math.inf] * n
-        best, bi = math.inf, -1
-        if b > 0.0:
-            r = res[0] = sxx - a * a / b
-            if r < best:
-                best, bi = r, 0
-        i = 1
-        for tau, y, y1 in zip(self._taus1, ys, ys0):  # one loop: cheaper than comprehensions
-            dc = abs(du - tau * (y - y1))  # the chord of the tau's integral, U - tau y
-            a = lam * sxy[i] + d * dc
-            b = lam * syy[i] + dc * dc
-            sxy[i] = a
-            syy[i] = b
+        if self._fit is not None:
+            best, bi = self._fit(du, d, lam, sxx, ys, ys0, sxy, syy)
+            i = len(sxy)
+        else:
+            dc = abs(du)  # tau = 0
+            a = lam * sxy[0] + d * dc
+            b = lam * syy[0] + dc * dc
+            sxy[0] = a
+            syy[0] = b
+            best, bi = math.inf, -1
             if b > 0.0:
                 r = sxx - a * a / b
-                res[i] = r
                 if r < best:
-                    best, bi = r, i
-            i += 1
+                    best, bi = r, 0
+            i = 1
+            for tau, y, y1 in zip(self._taus1, ys, ys0):  # one loop: cheaper than comprehensions
+                dc = abs(du - tau * (y - y1))  # the chord of the tau's integral, U - tau y
+                a = lam * sxy[i] + d * dc
+                b = lam * syy[i] + dc * dc
+                sxy[i] = a
+                syy[i] = b
+                if b > 0.0:
+                    r = sxx - a * a / b
+                    if r < best:
+                        best, bi = r, i
+                i += 1
         if bi < 0:
             return
         lag = self.taus[bi]
-        if 0 < bi < n - 1:  # the parabola's vertex through the least residual and its neighbours
-            r0, r2 = res[bi - 1], res[bi + 1]
+        if 0 < bi < i - 1:  # the parabola's vertex through the least residual and its neighbours
+            # their residuals as in the loop (the same bits; inf where b is not > 0)
+            b = syy[bi - 1]
+            r0 = sxx - sxy[bi - 1] * sxy[bi - 1] / b if b > 0.0 else math.inf
+            b = syy[bi + 1]
+            r2 = sxx - sxy[bi + 1] * sxy[bi + 1] / b if b > 0.0 else math.inf
             den = r0 - 2.0 * best + r2
             if den > 0.0:
                 lag += 0.5 * (r0 - r2) / den * self._dtau
