@@ -481,14 +481,16 @@ class Controller:
     def _control(self, t_now: float, dt: float, accepted: bool) -> Optional[StepOutput]:
         """Run the law at ``t_now``; None if its v or omega is not finite (nothing changed)."""
         was_static = self._static
-        latency = (self._delay + self.heading_filter.x[3] if self._adaptive and not was_static
-                   else self._delay)  # _latency()
+        hf = self.heading_filter
+        delay, adaptive = self._delay, self._adaptive
+        latency = delay + hf.x[3] if adaptive and not was_static else delay  # _latency()
         t_apply = t_now + latency
-        t0 = t_now + self._delay  # when the command is applied: pushed there, lagged by L
-        t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
-        if self._adaptive and self.algebraic is None:  # _estimate, inline
+        t0 = t_now + delay  # when the command is applied: pushed there, lagged by L
+        origin = self.t_start if self.t_ref0 is None else self.t_ref0  # issue 12
+        t_ref = t_apply - origin
+        if adaptive and self.algebraic is None:  # _estimate, inline
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
-            theta = self.heading_filter.theta_at_history(t_apply, self.sent)
+            theta = hf.theta_at_history(t_apply, self.sent)
         else:
             p, dp, f, theta = self._estimate(t_apply)
             px, py = p
@@ -562,7 +564,7 @@ class Controller:
             bx, by = ct * xi + -v_new * st * omega, st * xi + v_new * ct * omega
         else:
             bx, by = a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega
-        tau = latency - self._delay  # the lag L while moving (0 at a goal, or not adaptive)
+        tau = latency - delay  # the lag L while moving (0 at a goal, or not adaptive)
         # bx, by = lag_push(self._lag_in, t0, bx, by, tau, self.ts), inline, its two
         # exponentials kept for the sent commands' push below (the same t, tau and h, and the
         # same last push time: the same numbers; issue 9)
@@ -584,15 +586,14 @@ class Controller:
             mean = tau * (1.0 - _exp(-h / tau)) / h
             bx, by = bx + (yx - bx) * mean, by + (yy - by) * mean
         self.inputs.push_xy(t0, bx, by)
-        if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
-            t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
-                                           else self.t_ref0)  # as published
+        if t_apply != t0:  # a lag estimate: the law looked further
+            t_ref = t0 - origin  # as published
             rp = self.reference.evaluate_xy(t_ref)
-        if self._adaptive:  # the command sent: the law's, compensated with s, g, b
+        if adaptive:  # the command sent: the law's, compensated with s, g, b
             if self._compensate_on and not static and (v_new != 0.0 or omega != 0.0):
                 # moving (at a goal: estimate only, README); a stop stays a stop
-                x = self.heading_filter.x
-                v_new = v_new / self.heading_filter.s
+                x = hf.x
+                v_new = v_new / hf.s
                 v_new = -v_max if -v_max > v_new else v_new  # = min(max(v, lo), hi)
                 v_new = v_max if v_max < v_new else v_new
                 omega = (omega - x[2]) / x[1]
@@ -600,7 +601,10 @@ class Controller:
                 omega = w_max if w_max < omega else omega
             self.commands.push_xy(t0, v_new, omega)  # as sent (the lag identifier's)
             ls = self._lag_sent
-            if tau <= 0.0 or t_last == -math.inf or ls[0] != t_last:
+            if tau <= 0.0 or ls[0] == -math.inf:  # lag_push's first case, inline: no lag
+                ls[0], ls[1], ls[2], ls[3], ls[4] = t0, v_new, omega, v_new, omega
+                sv, sw = v_new, omega
+            elif t_last == -math.inf or ls[0] != t_last:
                 sv, sw = lag_push(ls, t0, v_new, omega, tau, self.ts)
             else:  # lag_push(ls, t0, v_new, omega, tau, self.ts) with the exponentials above
                 yx, yy = ls[1], ls[2]

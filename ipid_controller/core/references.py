@@ -89,8 +89,10 @@ class Sinusoid(Reference):
     def evaluate_xy(self, t):
         """Return ``(x, y, dx, dy, ddx, ddy)`` at one time ``t``."""
         (ox, ax, wx, phx), (oy, ay, wy, phy) = self._axes
-        sx, cx = math.sin(wx * t + phx), math.cos(wx * t + phx)
-        sy, cy = math.sin(wy * t + phy), math.cos(wy * t + phy)
+        arg = wx * t + phx  # (once: the same number for sin and cos)
+        sx, cx = math.sin(arg), math.cos(arg)
+        arg = wy * t + phy
+        sy, cy = math.sin(arg), math.cos(arg)
         return (ox + ax * sx, oy + ay * sy, ax * wx * cx, ay * wy * cy, -ax * wx * wx * sx,
                 -ay * wy * wy * sy)
 
