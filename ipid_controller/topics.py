@@ -114,7 +114,8 @@ def apply_stamp_ns(step_ns: int, delay_s: float) -> int:
 
 def reference_point(out: Any) -> tuple[float, float]:
     """Return the ``reference`` point (x, y) of a ``StepOutput`` (m)."""
-    return float(out.ref_p[0]), float(out.ref_p[1])
+    xy = out.xy()  # (issue 9: the floats, no arrays)
+    return float(xy[0]), float(xy[1])
 
 
 def estimate_values(out: Any) -> tuple[float, float, float, float, float, float]:
@@ -125,13 +126,14 @@ def estimate_values(out: Any) -> tuple[float, float, float, float, float, float]
     as a quaternion about z, ``twist.twist.linear.x`` = v and ``angular.z`` = omega commanded.
     """
     half = 0.5 * out.theta_hat
-    return (float(out.est_p[0]), float(out.est_p[1]), math.sin(half), math.cos(half),
-            out.v, out.omega)
+    xy = out.xy()
+    return float(xy[4]), float(xy[5]), math.sin(half), math.cos(half), out.v, out.omega
 
 
 def f_hat_vector(out: Any) -> tuple[float, float]:
     """Return the ``ipid/f_hat`` vector (x, y) of a ``StepOutput``: F estimated (m/s^2)."""
-    return float(out.f_hat[0]), float(out.f_hat[1])
+    xy = out.xy()
+    return float(xy[8]), float(xy[9])
 
 
 def header_fields(ns: int, frame_id: str = '') -> dict[str, Any]:

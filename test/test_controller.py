@@ -286,3 +286,54 @@ def test_estimator_window_not_on_the_grid_is_a_config_error():
             'estimator.f_window_s': 0.333}
     with pytest.raises(ConfigError, match='window_s'):  # at validation, before any step
         ControllerConfig.from_params(flat)
+
+
+def test_step_output_arrays_read_as_before_from_its_floats():
+    # issue 9: a step that controls keeps ref_p, ref_dp, est_p, est_dp and f_hat as ten floats
+    # and builds the (2,) arrays on the first read of one; every field reads as an eagerly
+    # built StepOutput's would, and xy() gives the floats
+    import copy
+    import dataclasses
+    import pickle
+    from ipid_controller.core.controller import StepOutput
+    from ipid_controller.core.modes import Status
+    c = make()
+    robot = Unicycle()
+    outs = []
+    for k in range(300):
+        t = 0.01 * k
+        s = robot.advance(t)
+        outs.append(c.step(t, Measurement(t, float(s[0]), float(s[1]))))
+        robot.set_command(outs[-1].v, outs[-1].omega)
+    ok = [o for o in outs if o.status == Status.OK]
+    assert len(ok) > 250
+    names = ('ref_p', 'ref_dp', 'est_p', 'est_dp', 'f_hat')
+    for o in ok:
+        xy = o.xy()
+        assert len(xy) == 10 and all(type(v) is float for v in xy)
+        arrays = [getattr(o, n) for n in names]
+        for n, a in zip(names, arrays):
+            assert isinstance(a, np.ndarray) and a.shape == (2,) and a.dtype == np.float64, n
+            assert getattr(o, n) is a  # built once
+        assert np.concatenate(arrays).tolist() == list(xy)
+        assert o.xy() == xy
+        eager = StepOutput(**{f.name: getattr(o, f.name) for f in dataclasses.fields(o)})
+        assert eager.xy() == xy and repr(eager) == repr(o)
+    assert c.f_hat.tolist() == list(ok[-1].xy()[8:10])
+    assert np.linalg.norm(np.array([o.est_dp for o in ok[-50:]]), axis=1).max() > 0.1
+    # read before any array: copies, pickles and replace keep every field
+    s = robot.advance(3.0)
+    fresh = c.step(3.0, Measurement(3.0, float(s[0]), float(s[1])))
+    assert fresh.status == Status.OK and 'est_p' not in vars(fresh)
+    for other in (copy.copy(fresh), pickle.loads(pickle.dumps(fresh)),
+                  dataclasses.replace(fresh, v=fresh.v)):
+        for n in names:
+            assert getattr(other, n).tolist() == getattr(fresh, n).tolist(), n
+        assert other.xy() == fresh.xy()
+    assert dataclasses.asdict(fresh)['est_p'].tolist() == list(fresh.xy()[4:6])
+    assert not hasattr(fresh, 'no_such_field') and not hasattr(StepOutput(0.0, 0.0, 0.0, 0.0,
+                                                                          Status.OK), 'nope')
+    # an output built with its arrays: xy() of them
+    z = StepOutput(t=1.0, v=0.0, omega=0.0, xi=0.0, status=Status.WAITING,
+                   est_p=np.array([1.5, -2.0]), f_hat=np.array([0.25, 3.0]))
+    assert z.xy() == (0.0, 0.0, 0.0, 0.0, 1.5, -2.0, 0.0, 0.0, 0.25, 3.0)

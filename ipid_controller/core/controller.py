@@ -96,7 +96,14 @@ class Measurement(NamedTuple):
 
 @dataclass(frozen=True)
 class StepOutput:
-    """What one step decided, and the estimates behind it (all finite)."""
+    """
+    What one step decided, and the estimates behind it (all finite).
+
+    ``ref_p``, ``ref_dp``, ``est_p``, ``est_dp`` and ``f_hat`` read as (2,) arrays. A step that
+    controls (``Controller._control``) keeps them as ten floats and builds the arrays when one
+    of them is first read (issue 9: one array and five views were a tenth of the step, and
+    the node and the offline loop want the floats): ``xy()`` gives the floats without them.
+    """
 
     t: float
     v: float
@@ -115,11 +122,31 @@ class StepOutput:
     alpha_index: int = 0
     measurement_accepted: bool = False
 
+    def xy(self) -> tuple[float, float, float, float, float, float, float, float, float,
+                          float]:
+        """Return ``ref_p``, ``ref_dp``, ``est_p``, ``est_dp`` and ``f_hat`` as ten floats."""
+        xy = self.__dict__.get('_xy')
+        if xy is None:  # built with the arrays
+            return tuple(float(a[i]) for a in (self.ref_p, self.ref_dp, self.est_p, self.est_dp,
+                                               self.f_hat) for i in (0, 1))
+        return xy
 
+    def __getattr__(self, name: str) -> np.ndarray:
+        """Build the five arrays from the ten floats on the first read of one (see above)."""
+        d = self.__dict__  # (only attributes not found otherwise come here)
+        xy = d.get('_xy')
+        if xy is None or name not in _XY_FIELDS or name in d:
+            raise AttributeError(f'{type(self).__name__!r} object has no attribute {name!r}')
+        buf = np.array(xy)  # views of one array, as they were built before
+        d['ref_p'], d['ref_dp'], d['est_p'], d['est_dp'], d['f_hat'] = (
+            buf[0:2], buf[2:4], buf[4:6], buf[6:8], buf[8:10])
+        return d[name]
+
+
+_XY_FIELDS = frozenset(('ref_p', 'ref_dp', 'est_p', 'est_dp', 'f_hat'))
 _new_object = object.__new__
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_array = np.array  # bound once
 _set_attr = object.__setattr__
 _isfinite, _cos, _sin, _exp = math.isfinite, math.cos, math.sin, math.exp
 # enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
@@ -305,7 +332,7 @@ class Controller:
         self.v = 0.0
         self.theta = float(self.config['heading.initial'])
         self.theta_t = -math.inf
-        self.f_hat = np.zeros(2)
+        self._f_xy = (0.0, 0.0)  # F estimated by the last step that controlled (f_hat)
         self.holding = False
         self.timed_out = False
         self.dropped = 0
@@ -617,18 +644,24 @@ class Controller:
             self.sent.push_xy(t0, sv, sw)
         else:
             self.commands.push_xy(t0, v_new, omega)
-        # the five (2,) arrays as views of one array (issue 9: one numpy call instead of five)
-        buf = _array((rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy))
-        self.f_hat = f_hat = buf[8:10]
+        self._f_xy = fx, fy
         # StepOutput(...) with every field given, built without the frozen __init__ (which sets
-        # each field through object.__setattr__, a tenth of a step): the same object
+        # each field through object.__setattr__, a tenth of a step): the same object, with
+        # ref_p, ref_dp, est_p, est_dp and f_hat as the ten floats its arrays are built from
+        # when one is read (StepOutput.__getattr__)
         out = _new_object(StepOutput)
         _set_attr(out, '__dict__', {
             't': t_now, 'v': float(v_new), 'omega': float(omega), 'xi': float(xi),
-            'status': _OK, 't_ref': t_ref, 'ref_p': buf[0:2], 'ref_dp': buf[2:4],
-            'est_p': buf[4:6], 'est_dp': buf[6:8], 'theta_hat': (theta + _PI) % _TWO_PI - _PI,
-            'f_hat': f_hat, 'alpha_index': idx, 'measurement_accepted': accepted})
+            'status': _OK, 't_ref': t_ref,
+            '_xy': (rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy),
+            'theta_hat': (theta + _PI) % _TWO_PI - _PI, 'alpha_index': idx,
+            'measurement_accepted': accepted})
         return out
+
+    @property
+    def f_hat(self) -> np.ndarray:
+        """F estimated by the last step that controlled (its ``f_hat``; zeros before one)."""
+        return np.array(self._f_xy)
 
     # ------------------------------------------------------------------ issue 12: references
     # from topics, stop and start. The node calls these between two steps (never during one).
