@@ -96,7 +96,14 @@ class Measurement(NamedTuple):
 
 @dataclass(frozen=True)
 class StepOutput:
-    """What one step decided, and the estimates behind it (all finite)."""
+    """
+    What one step decided, and the estimates behind it (all finite).
+
+    ``ref_p``, ``ref_dp``, ``est_p``, ``est_dp`` and ``f_hat`` read as (2,) arrays. A step that
+    controls (``Controller._control``) keeps them as ten floats and builds the arrays when one
+    of them is first read (issue 9: one array and five views were a tenth of the step, and
+    the node and the offline loop want the floats): ``xy()`` gives the floats without them.
+    """
 
     t: float
     v: float
@@ -115,11 +122,31 @@ class StepOutput:
     alpha_index: int = 0
     measurement_accepted: bool = False
 
+    def xy(self) -> tuple[float, float, float, float, float, float, float, float, float,
+                          float]:
+        """Return ``ref_p``, ``ref_dp``, ``est_p``, ``est_dp`` and ``f_hat`` as ten floats."""
+        xy = self.__dict__.get('_xy')
+        if xy is None:  # built with the arrays
+            return tuple(float(a[i]) for a in (self.ref_p, self.ref_dp, self.est_p, self.est_dp,
+                                               self.f_hat) for i in (0, 1))
+        return xy
 
+    def __getattr__(self, name: str) -> np.ndarray:
+        """Build the five arrays from the ten floats on the first read of one (see above)."""
+        d = self.__dict__  # (only attributes not found otherwise come here)
+        xy = d.get('_xy')
+        if xy is None or name not in _XY_FIELDS or name in d:
+            raise AttributeError(f'{type(self).__name__!r} object has no attribute {name!r}')
+        buf = np.array(xy)  # views of one array, as they were built before
+        d['ref_p'], d['ref_dp'], d['est_p'], d['est_dp'], d['f_hat'] = (
+            buf[0:2], buf[2:4], buf[4:6], buf[6:8], buf[8:10])
+        return d[name]
+
+
+_XY_FIELDS = frozenset(('ref_p', 'ref_dp', 'est_p', 'est_dp', 'f_hat'))
 _new_object = object.__new__
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_array = np.array  # bound once
 _set_attr = object.__setattr__
 _isfinite, _cos, _sin, _exp = math.isfinite, math.cos, math.sin, math.exp
 # enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
@@ -305,7 +332,7 @@ class Controller:
         self.v = 0.0
         self.theta = float(self.config['heading.initial'])
         self.theta_t = -math.inf
-        self.f_hat = np.zeros(2)
+        self._f_xy = (0.0, 0.0)  # F estimated by the last step that controlled (f_hat)
         self.holding = False
         self.timed_out = False
         self.dropped = 0
@@ -481,14 +508,16 @@ class Controller:
     def _control(self, t_now: float, dt: float, accepted: bool) -> Optional[StepOutput]:
         """Run the law at ``t_now``; None if its v or omega is not finite (nothing changed)."""
         was_static = self._static
-        latency = (self._delay + self.heading_filter.x[3] if self._adaptive and not was_static
-                   else self._delay)  # _latency()
+        hf = self.heading_filter
+        delay, adaptive = self._delay, self._adaptive
+        latency = delay + hf.x[3] if adaptive and not was_static else delay  # _latency()
         t_apply = t_now + latency
-        t0 = t_now + self._delay  # when the command is applied: pushed there, lagged by L
-        t_ref = t_apply - (self.t_start if self.t_ref0 is None else self.t_ref0)  # issue 12
-        if self._adaptive and self.algebraic is None:  # _estimate, inline
+        t0 = t_now + delay  # when the command is applied: pushed there, lagged by L
+        origin = self.t_start if self.t_ref0 is None else self.t_ref0  # issue 12
+        t_ref = t_apply - origin
+        if adaptive and self.algebraic is None:  # _estimate, inline
             px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
-            theta = self.heading_filter.theta_at_history(t_apply, self.sent)
+            theta = hf.theta_at_history(t_apply, self.sent)
         else:
             p, dp, f, theta = self._estimate(t_apply)
             px, py = p
@@ -562,7 +591,7 @@ class Controller:
             bx, by = ct * xi + -v_new * st * omega, st * xi + v_new * ct * omega
         else:
             bx, by = a[0] * xi + a[1] * omega, a[2] * xi + a[3] * omega
-        tau = latency - self._delay  # the lag L while moving (0 at a goal, or not adaptive)
+        tau = latency - delay  # the lag L while moving (0 at a goal, or not adaptive)
         # bx, by = lag_push(self._lag_in, t0, bx, by, tau, self.ts), inline, its two
         # exponentials kept for the sent commands' push below (the same t, tau and h, and the
         # same last push time: the same numbers; issue 9)
@@ -584,15 +613,14 @@ class Controller:
             mean = tau * (1.0 - _exp(-h / tau)) / h
             bx, by = bx + (yx - bx) * mean, by + (yy - by) * mean
         self.inputs.push_xy(t0, bx, by)
-        if t_apply != t_now + self._delay:  # a lag estimate: the law looked further
-            t_ref = t_now + self._delay - (self.t_start if self.t_ref0 is None
-                                           else self.t_ref0)  # as published
+        if t_apply != t0:  # a lag estimate: the law looked further
+            t_ref = t0 - origin  # as published
             rp = self.reference.evaluate_xy(t_ref)
-        if self._adaptive:  # the command sent: the law's, compensated with s, g, b
+        if adaptive:  # the command sent: the law's, compensated with s, g, b
             if self._compensate_on and not static and (v_new != 0.0 or omega != 0.0):
                 # moving (at a goal: estimate only, README); a stop stays a stop
-                x = self.heading_filter.x
-                v_new = v_new / self.heading_filter.s
+                x = hf.x
+                v_new = v_new / hf.s
                 v_new = -v_max if -v_max > v_new else v_new  # = min(max(v, lo), hi)
                 v_new = v_max if v_max < v_new else v_new
                 omega = (omega - x[2]) / x[1]
@@ -600,7 +628,10 @@ class Controller:
                 omega = w_max if w_max < omega else omega
             self.commands.push_xy(t0, v_new, omega)  # as sent (the lag identifier's)
             ls = self._lag_sent
-            if tau <= 0.0 or t_last == -math.inf or ls[0] != t_last:
+            if tau <= 0.0 or ls[0] == -math.inf:  # lag_push's first case, inline: no lag
+                ls[0], ls[1], ls[2], ls[3], ls[4] = t0, v_new, omega, v_new, omega
+                sv, sw = v_new, omega
+            elif t_last == -math.inf or ls[0] != t_last:
                 sv, sw = lag_push(ls, t0, v_new, omega, tau, self.ts)
             else:  # lag_push(ls, t0, v_new, omega, tau, self.ts) with the exponentials above
                 yx, yy = ls[1], ls[2]
@@ -613,18 +644,24 @@ class Controller:
             self.sent.push_xy(t0, sv, sw)
         else:
             self.commands.push_xy(t0, v_new, omega)
-        # the five (2,) arrays as views of one array (issue 9: one numpy call instead of five)
-        buf = _array((rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy))
-        self.f_hat = f_hat = buf[8:10]
+        self._f_xy = fx, fy
         # StepOutput(...) with every field given, built without the frozen __init__ (which sets
-        # each field through object.__setattr__, a tenth of a step): the same object
+        # each field through object.__setattr__, a tenth of a step): the same object, with
+        # ref_p, ref_dp, est_p, est_dp and f_hat as the ten floats its arrays are built from
+        # when one is read (StepOutput.__getattr__)
         out = _new_object(StepOutput)
         _set_attr(out, '__dict__', {
             't': t_now, 'v': float(v_new), 'omega': float(omega), 'xi': float(xi),
-            'status': _OK, 't_ref': t_ref, 'ref_p': buf[0:2], 'ref_dp': buf[2:4],
-            'est_p': buf[4:6], 'est_dp': buf[6:8], 'theta_hat': (theta + _PI) % _TWO_PI - _PI,
-            'f_hat': f_hat, 'alpha_index': idx, 'measurement_accepted': accepted})
+            'status': _OK, 't_ref': t_ref,
+            '_xy': (rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy),
+            'theta_hat': (theta + _PI) % _TWO_PI - _PI, 'alpha_index': idx,
+            'measurement_accepted': accepted})
         return out
+
+    @property
+    def f_hat(self) -> np.ndarray:
+        """F estimated by the last step that controlled (its ``f_hat``; zeros before one)."""
+        return np.array(self._f_xy)
 
     # ------------------------------------------------------------------ issue 12: references
     # from topics, stop and start. The node calls these between two steps (never during one).
