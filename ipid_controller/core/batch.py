@@ -293,21 +293,41 @@ class _Pieces:
     The pieces ``(h, j)`` of ``_Group._pieces``: a sequence of pairs of (n,) arrays.
 
     Held as two (pieces, n) arrays ``h`` and ``j`` whose rows are the pairs (the pairs are
-    made only when iterated or indexed).
+    made only when iterated or indexed). Pieces every run shares (``_Group._pieces``' uniform
+    case) are held as Python lists ``hf`` (floats) and ``jf`` (ints), the arrays made from
+    them only when asked for (a float times an array rounds as that array of the float does).
     """
 
-    __slots__ = ('h', 'j')
+    __slots__ = ('_h', '_j', 'hf', 'jf', 'n')
 
-    def __init__(self, hs: list, js: list) -> None:
-        if len(hs) == 1:
-            self.h, self.j = hs[0], js[0]
+    def __init__(self, hs: list, js: list, n: int = 0, hf: Optional[list] = None,
+                 jf: Optional[list] = None) -> None:
+        self.hf, self.jf, self.n = hf, jf, n
+        if hf is not None:
+            self._h = self._j = None
+        elif len(hs) == 1:
+            self._h, self._j = hs[0], js[0]
         elif hs:
-            self.h, self.j = np.concatenate(hs), np.concatenate(js)
+            self._h, self._j = np.concatenate(hs), np.concatenate(js)
         else:
-            self.h = self.j = np.zeros((0, 0))
+            self._h = self._j = np.zeros((0, 0))
+
+    @property
+    def h(self) -> np.ndarray:
+        if self._h is None:
+            self._h = np.empty((len(self.hf), self.n))
+            self._h[...] = np.array(self.hf)[:, None]
+        return self._h
+
+    @property
+    def j(self) -> np.ndarray:
+        if self._j is None:
+            self._j = np.empty((len(self.jf), self.n), dtype=np.int64)
+            self._j[...] = np.array(self.jf, dtype=np.int64)[:, None]
+        return self._j
 
     def __len__(self) -> int:
-        return len(self.h)
+        return len(self.hf) if self.hf is not None else len(self._h)
 
     def __iter__(self):
         return zip(self.h, self.j)
@@ -337,14 +357,19 @@ def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
 
 
 def _median(x: np.ndarray) -> np.ndarray:
-    """``np.median(x, axis=1)`` of finite (g, m, 2) data, partitioning along a contiguous axis."""
+    """
+    ``np.median(x, axis=1)`` of finite (g, m, 2) data, sorting along a contiguous axis.
+
+    The same order statistics as a partition (so the same values); at the estimator's window
+    (m = 198) a sort is about 4x faster than ``np.partition`` at two positions.
+    """
     xt = np.ascontiguousarray(x.transpose(0, 2, 1))
+    xt.sort(axis=-1)
     m = xt.shape[-1]
     half = m // 2
     if m % 2:
-        return np.partition(xt, half, axis=-1)[..., half]
-    part = np.partition(xt, (half - 1, half), axis=-1)
-    return (part[..., half - 1] + part[..., half]) / 2.0
+        return xt[..., half]
+    return (xt[..., half - 1] + xt[..., half]) / 2.0
 
 
 def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
@@ -513,6 +538,7 @@ class _Group:
         counts = np.zeros(self.k_max + 1, dtype=np.int64)
         # runs of other seeds mostly have the same events (only the noise differs): once each
         layouts: dict[tuple, tuple] = {}
+        n_layouts = 0
         for i, s in enumerate(self.scheds):
             key = (bool(self.on_arrival[i]), hash(s.events_t.tobytes()),
                    hash(s.events_kind.tobytes()), hash(s.events_index.tobytes()),
@@ -539,10 +565,12 @@ class _Group:
             clock = np.maximum(np.concatenate(([0.0], np.maximum.accumulate(t_ev)[:-1])), 0.0)
             moves = t_ev > clock
             per_run.append((iv, slot, kind, t, index, stamp, moves[other], moves[is_tick]))
+            n_layouts += 1
             layouts[key] = ((s.events_t, s.events_kind, s.events_index, s.sample_t),
                             per_run[-1])
             if len(iv):
                 np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
+        self.same_sched = n_layouts == 1  # every run has the same events and stamps
         self.slot_off = np.concatenate([[0], np.cumsum(counts)]).tolist()
         shape = (self.slot_off[-1], self.n)
         self.slot_kind = np.full(shape, -1, dtype=np.int64)
@@ -584,6 +612,10 @@ class _Group:
         n = self.n
         self.t_start = np.full(n, np.nan)
         self._need_start = True
+        # every run's input history has the same change times and search pointer (the runs
+        # share their schedule and latency, and every tick every run pushed): see _pieces
+        self._same_hist = self.same_sched and _all(self.delay == self.delay[0])
+        self._lo_same = True  # and the same search pointer
         self._qf_static_set = False
         self._any_timed_out = False
         self._ne_same = True
@@ -682,6 +714,8 @@ class _Group:
         """``Controller._restart_estimators`` for the runs in mask ``m``."""
         if not _any(m):
             return
+        if not _all(m):
+            self._same_hist = False
         self.init[m] = False
         self.zp[m] = 0.0
         self.zd[m] = 0.0
@@ -874,8 +908,20 @@ class _Group:
         The search pointer only moves forward (``t0`` never decreases between restarts).
         The pieces are
         computed ``_WIN`` at a time (rows of (W, n) arrays; the change times of a run ascend,
-        so the pieces that count are the leading rows).
+        so the pieces that count are the leading rows). While every run has the same history
+        (``_same_hist``) and the same interval, they are one run's (``_pieces_same``).
         """
+        n_m = _count(m)
+        if not n_m:  # no run: no piece, the pointer stays
+            return _Pieces([], []), self.lo - 1
+        if self._same_hist:
+            t00, t10 = t0[0], t1[0]
+            common = n_m == self.n and _count(t0 == t00) == n_m
+            if common and _count(t1 == t10) == n_m:
+                return self._pieces_same(float(t00), float(t10))
+            # the search below leaves every run's pointer at the same place iff one t0 (see
+            # _pieces_same)
+            self._lo_same = common
         H, base = self._Htf, self._base
         lo = self.lo
         while True:
@@ -912,10 +958,53 @@ class _Group:
         pieces = _Pieces(hs, js)
         return pieces, (lo - 1) + cnt
 
+    def _pieces_same(self, t0: float, t1: float) -> tuple[_Pieces, int]:
+        """
+        ``_pieces`` when every run has the same history and interval: run 0's, in floats.
+
+        The same comparisons and differences as the arrays' (so the same pieces, bit for bit);
+        the position of the value at ``t1`` is an int. The search pointers may differ (a run
+        whose observer rejected a measurement has an older ``obs_t``), but not past the change
+        after ``t0`` (each ``t0`` is a run's ``obs_t``, which never decreases): every run's
+        ends at that one, found from run 0's.
+        """
+        H = self._Htf  # run 0's change times are its first entries
+        lo = lo0 = int(self.lo[0])
+        while H.item(lo) <= t0:
+            lo += 1
+        if lo != lo0 or not self._lo_same:
+            self.lo = np.full(self.n, lo, dtype=np.int64)
+            self._lo_same = True
+        hs, js = [], []
+        st, j, j_cap, cnt = t0, lo - 1, self.j_cap, 0
+        while True:
+            jj = min(j, j_cap)
+            t_next = H.item(jj + 1)
+            end = min(t_next, t1)
+            h = end - st
+            if not h > 0.0:
+                break
+            hs.append(h)
+            js.append(jj)
+            cnt += t_next <= t1
+            st, j = end, j + 1
+        return _Pieces(hs, js, self.n, hs, js), lo - 1 + cnt
+
     def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray]):
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
         if not pieces:
+            return zp, zd, zf, P, theta
+        if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
+            for h, j in zip(pieces.hf, pieces.jf):
+                acc = self.H_b[:, j] + zf
+                c = 0.5 * h * h
+                zp = zp + h * zd + c * acc
+                zd = zd + h * acc
+                if theta is not None:
+                    theta = theta + h * self.H_c[:, j, 1]
+                if P is not None:
+                    P = self._cov_step(P, h, self._h_powers_f(h, c))
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
         f2 = 2 * (self._base + pieces.j)  # flat index of (run, j, 0) in H_b and H_c
@@ -1037,6 +1126,16 @@ class _Group:
         if h.ndim == 2:  # pieces first: (pieces, 6, n, 1)
             q = q.swapaxes(0, 1)
         return hc, c, q
+
+    def _h_powers_f(self, h: float, c: float) -> tuple:
+        """``_h_powers`` of a float ``h`` every run shares (``c = h^2 / 2``)."""
+        h2 = h * h
+        h3 = h2 * h
+        q = self.qf_cur[:, None] * np.array((h2 * h3 / 20.0, h2 * h2 / 8.0, h3 / 6.0,
+                                             h3 / 3.0, h2 / 2.0, h / 1.0))[:, None, None]
+        if self.any_qv:
+            q[_QV_AT] += self.q_v[:, None] * np.array((h3 / 3.0, h2 / 2.0, h))[:, None, None]
+        return h, c, q
 
     def _cov_step(self, P: np.ndarray, h: np.ndarray, hp: Optional[tuple] = None
                   ) -> np.ndarray:
@@ -1463,6 +1562,8 @@ class _Group:
                 self.H_c[rows, pk, 1] = omega[ok]
             self.h_count = np.where(ok, pos, self.h_count)
             self.v = np.where(ok, v_new, self.v)
+            if self._same_hist and _any(ok):  # some runs pushed, others not
+                self._same_hist = False
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
             v_new, omega = self._compensate(ok, static, v_new, omega, lag)
