@@ -474,6 +474,9 @@ class _Group:
         self.timeout = col('timeouts.measurement_s')
         self.delay = col('delay.command_s')
         self.s_vmax, self.s_wmax = scol('limits.v_max'), scol('limits.omega_max')
+        # the lower limits, negated once
+        self.n_vmax, self.n_wmax, self.n_ximax = -self.v_max, -self.w_max, -self.xi_max
+        self.n_svmax, self.n_swmax, self.n_avmin = -self.s_vmax, -self.s_wmax, -self.a_vmin
         self.v_scale, self.w_scale = scol('fault.v_scale'), scol('fault.omega_scale')
         self.w_bias = scol('fault.omega_bias')
         self.lag = scol('fault.lag_s')
@@ -606,6 +609,7 @@ class _Group:
                                      -1).tolist()
         self._pos = np.zeros((self.n, 2))
         self._b = np.zeros((self.n, 2))
+        self._none = np.zeros(self.n, dtype=bool)  # no run (never written)
 
     # ---------------------------------------------------------------- state
     def _reset_state(self) -> None:
@@ -1167,9 +1171,14 @@ class _Group:
                 y: np.ndarray, th_m: Optional[np.ndarray]) -> None:
         # Controller._accept: schedule stamps are finite and never after the tick, and a
         # comparison with NaN is False, so this is finite, within the limit and later
-        acc = has_m & _and_rows(np.abs(y) <= self.lim2, 1) & (stamp > self.last_stamp)
-        self.dropped += has_m & ~acc
-        if not _any(acc):
+        inside = np.abs(y) <= self.lim2
+        acc = has_m & (stamp > self.last_stamp)
+        if _count(inside) < inside.size:
+            acc &= inside[:, 0] & inside[:, 1]
+        n_acc = _count(acc)
+        if n_acc < self.n:
+            self.dropped += has_m & ~acc
+        if not n_acc:
             return
         if self._any_timed_out:  # restart from this measurement after a timeout
             self._restart(acc & self.timed_out)
@@ -1178,9 +1187,15 @@ class _Group:
         if self.algebraic:
             self._ingest_algebraic(acc, stamp, y, th_m)
             return
-        init_m = acc & ~self.init
-        upd = acc & self.init & (stamp > self.obs_t)
-        t0 = np.where(upd, self.obs_t, stamp)
+        later = stamp > self.obs_t
+        if n_acc == self.n and _count(self.init) == n_acc:  # the usual tick: no masks
+            init_m = self._none
+            upd = later
+            t0 = self.obs_t if _count(later) == n_acc else np.where(later, self.obs_t, stamp)
+        else:
+            init_m = acc & ~self.init
+            upd = acc & self.init & later
+            t0 = np.where(upd, self.obs_t, stamp)
         pieces, jv = self._pieces(t0, stamp, upd)
         th_in = self.theta if self.heading_fused else None
         if len(pieces) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
@@ -1189,11 +1204,16 @@ class _Group:
             zp, zd, zf, P, theta_int = self._propagate(pieces, True, th_in)
         s = P[0] + self.r
         innov = y - zp
-        fail = _or_rows(np.abs(innov) > self.gate2 * np.sqrt(s), 1)
-        rej = upd & fail
-        self.rejects += rej
-        reinit = rej & (self.rejects > self.max_rejects)
-        good = upd & ~fail
+        out = np.abs(innov) > self.gate2 * np.sqrt(s)
+        if _count(out):
+            fail = out[:, 0] | out[:, 1]
+            rej = upd & fail
+            self.rejects += rej
+            reinit = rej & (self.rejects > self.max_rejects)
+            good = upd & ~fail
+        else:  # no innovation outside the gate
+            reinit = self._none
+            good = upd
         n_good = _count(good)
         full = n_good == self.n  # the usual tick: every run fuses its measurement
         if n_good:
@@ -1406,7 +1426,9 @@ class _Group:
         if self.alpha_mode == 'rotation':
             return (c, -s, s, c), (c, s, -s, c), idx, c, s
         vmin = self.a_vmin
-        vf = np.where(np.abs(v) >= vmin, v, np.where(v >= 0.0, vmin, -vmin))
+        big = np.abs(v) >= vmin
+        vf = v if _count(big) == self.n else np.where(big, v, np.where(v >= 0.0, vmin,
+                                                                         self.n_avmin))
         # alpha itself is not needed: the applied input goes through G(theta, v_new)
         return None, (c, s, -s / vf, c / vf), idx, c, s
 
@@ -1425,7 +1447,7 @@ class _Group:
             self._ref_from = k
             t_all = (self.tick_t[k:] + self.delay) - self.t_start
             ev = [np.asarray(a, dtype=float) for a in _evaluate(self.reference, t_all)]
-            self._ref_all = [a.transpose(1, 2, 0) for a in ev]  # (K - k, n, 2)
+            self._ref_all = [np.ascontiguousarray(a.transpose(1, 2, 0)) for a in ev]  # (K-k, n, 2)
             self._ref_static = ~((ev[1] != 0.0).any(axis=0) | (ev[2] != 0.0).any(axis=0))
         if self._ref_from is not None and not direct:
             i = k - self._ref_from
@@ -1453,17 +1475,29 @@ class _Group:
             H[r, pos[r] + 1:count[r] + 1] = np.inf
         return pos
 
+    def _push_pos_same(self, count: int, t: float) -> int:
+        """``_push_pos`` when every run has the same history (run 0's, in floats)."""
+        H = self._Htf  # run 0's change times are its first entries
+        pos = count + 1
+        while H.item(pos - 1) >= t:
+            pos -= 1
+        if pos <= count:
+            self.H_t[:, pos + 1:count + 1] = np.inf
+        return pos
+
     def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
         lagged = False
+        t0 = t_now + self.delay  # the inputs are pushed there (lagged by tau)
         if self.heading_adaptive:  # Controller._latency: plus the lag while the reference moves
-            lat = np.where(self.static_prev, self.delay, self.delay + self.hd.x[3])
+            lat = self.delay + self.hd.x[3]
+            if _count(self.static_prev):
+                lat = np.where(self.static_prev, self.delay, lat)
             t_apply = t_now + lat
-            lagged = bool(_any(t_apply != t_now + self.delay))
+            lagged = bool(_any(t_apply != t0))
             tau = lat - self.delay  # the lag the inputs pushed go through (0 at a goal)
         else:
-            t_apply = t_now + self.delay
+            t_apply = t0
             tau = None
-        t0 = t_now + self.delay  # the inputs are pushed there (lagged by tau)
         t_ref = t_apply - self.t_start
         pre = ctl & self.init & (t_apply > self.obs_t)
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
@@ -1497,15 +1531,16 @@ class _Group:
             any_hold = False
         v_old = self.v
         pos_dt = dt > 0.0
-        sdt = np.where(pos_dt, dt, 1.0)
+        all_dt = _count(pos_dt) == self.n  # every tick but the first
+        sdt = dt if all_dt else np.where(pos_dt, dt, 1.0)
         a, a_inv, idx, ct, st = self._alpha(theta, v_old)
         if self.law == 'kanayama':
             v_cmd, omega = self._kanayama(p, theta, ct, st, rp, rdp, rddp)
-            v_new = np.minimum(np.maximum(v_cmd, -self.v_max), self.v_max)
+            v_new = np.minimum(np.maximum(v_cmd, self.n_vmax), self.v_max)
             lim = self.xi_max * dt
             v_new = np.where(pos_dt, np.minimum(np.maximum(v_new, v_old - lim), v_old + lim),
                              v_new)
-            omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
+            omega = np.minimum(np.maximum(omega, self.n_wmax), self.w_max)
         else:
             if any_static:
                 k1 = np.where(static, self.sk1, self.k1)[:, None]
@@ -1520,17 +1555,19 @@ class _Group:
             ex, ey = w[:, 0], w[:, 1]
             xi = a_inv[0] * ex + a_inv[1] * ey  # as the streaming step writes it
             omega = a_inv[2] * ex + a_inv[3] * ey
-            xi = np.minimum(np.maximum(xi, -self.xi_max), self.xi_max)
-            omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
-            v_new = np.minimum(np.maximum(v_old + xi * dt, -self.v_max), self.v_max)
+            xi = np.minimum(np.maximum(xi, self.n_ximax), self.xi_max)
+            omega = np.minimum(np.maximum(omega, self.n_wmax), self.w_max)
+            v_new = np.minimum(np.maximum(v_old + xi * dt, self.n_vmax), self.v_max)
         if any_hold:
             v_new = np.where(hold, 0.0, v_new)
             omega = np.where(hold, 0.0, omega)
-        xi = np.where(pos_dt, (v_new - v_old) / sdt, 0.0)
-        bad = ~np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
+        xi = (v_new - v_old) / sdt
+        if not all_dt:
+            xi = np.where(pos_dt, xi, 0.0)
+        fin = np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
         if not self.algebraic and _count(self.init) < self.n:  # empty observer: NaN
-            bad |= ctl & ~self.init & ~(t_apply <= self.obs_t)
-        ok = ctl & ~bad
+            fin &= ~(ctl & ~self.init & ~(t_apply <= self.obs_t))
+        ok = ctl & fin
         full = _count(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
             a = (ct, -v_new * st, st, v_new * ct)
@@ -1541,10 +1578,20 @@ class _Group:
             lag = _lag_coef(self.lg_t, ok, t0, tau, self.ts)
             self.lg_t = t0.copy() if full else np.where(ok, t0, self.lg_t)
             b = _lag_push(self.lg_in, ok, b, lag)
-        pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
-        pos = np.where(ok, pos, self.h_count + 1)
         # the commands (H_c): as sent, by _compensate with the adaptive heading
-        if full:
+        self._push_at = None
+        if full and self._same_hist:  # one history: one position, columns (no gathers)
+            at = self._push_pos_same(int(self.h_count[0]), t0.item(0))
+            self.H_t[:, at] = t0
+            self.H_b[:, at] = b
+            if not self.heading_adaptive:
+                self.H_c[:, at, 0] = v_new
+                self.H_c[:, at, 1] = omega
+            self.h_count = np.full(self.n, at, dtype=np.int64)
+            self._push_at = at
+            self.v = v_new
+        elif full:
+            pos = self._push_pos(self.H_t, self.h_count, t0)
             ar = self.ar
             self.H_t[ar, pos] = t0
             self.H_b[ar, pos] = b
@@ -1554,6 +1601,8 @@ class _Group:
             self.h_count = pos
             self.v = v_new
         else:
+            pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
+            pos = np.where(ok, pos, self.h_count + 1)
             rows, pk = self.ar[ok], pos[ok]
             self.H_t[rows, pk] = t0[ok]
             self.H_b[rows, pk] = b[ok]
@@ -1567,7 +1616,8 @@ class _Group:
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
             v_new, omega = self._compensate(ok, static, v_new, omega, lag)
-        return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
+        return full, ok, None if full else ctl & ~fin, v_new, omega, xi, p, dp, f, \
+            _wrap(theta), idx
 
     def _compensate(self, ok: np.ndarray, static: np.ndarray, v: np.ndarray, w: np.ndarray,
                     lag: tuple):
@@ -1579,8 +1629,8 @@ class _Group:
         hd = self.hd
         comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
         if _any(comp):
-            vs = np.minimum(np.maximum(v / hd.s, -self.v_max), self.v_max)
-            ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], -self.w_max), self.w_max)
+            vs = np.minimum(np.maximum(v / hd.s, self.n_vmax), self.v_max)
+            ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], self.n_wmax), self.w_max)
             if _all(comp):
                 v, w = vs, ws
             else:
@@ -1593,7 +1643,10 @@ class _Group:
         vw[:, 0] = v
         vw[:, 1] = w
         svw = _lag_push(self.lg_sent, ok, vw, lag)
-        if _all(ok):
+        if self._push_at is not None:  # _control pushed at one position for all
+            self.H_c[:, self._push_at] = vw
+            self.H_s[:, self._push_at] = svw
+        elif _all(ok):
             ar, pk = self.ar, self.h_count
             self.H_c[ar, pk] = vw
             self.H_s[ar, pk] = svw
@@ -1632,6 +1685,7 @@ class _Group:
         ref_t = np.zeros((K, n))
         self._ref_from = None
         no_wait = np.zeros(n, dtype=bool)
+        every_run = np.ones(n, dtype=bool)  # (never written in place)
         no_pend = np.full(n, -1, dtype=np.int64)
         # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
         dts = np.zeros((K, n))
@@ -1659,12 +1713,17 @@ class _Group:
             th_m = self.Zth[ar, np.maximum(self.pend_used, 0)] if self.use_measured else None
             self._ingest(t_now, has_m, stamp, y, th_m)
             dt = dts[k]
-            waiting = np.isnan(self.t_start) if self._need_start else no_wait
-            tout = ~waiting & (t_now - self.last_stamp > self.timeout)
-            if _any(tout):
+            tout = t_now - self.last_stamp > self.timeout
+            if self._need_start:
+                waiting = np.isnan(self.t_start)
+                tout &= ~waiting
+                ctl = ~waiting & ~tout
+            else:
+                waiting = no_wait
+                ctl = ~tout if _count(tout) else every_run
+            if _count(tout):
                 self.timed_out |= tout
                 self._any_timed_out = True
-            ctl = ~waiting & ~tout
             full, ok, reset, v, omega, xi, p, dp, f, theta, idx = self._control(t_now, dt, ctl)
             if full:  # every run issued a command: no masks
                 rec['xi'][k] = xi
@@ -1691,8 +1750,8 @@ class _Group:
             rec['v'][k] = v
             rec['omega'][k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
-            self.cmd_v[k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax), self.s_vmax)
-            self.cmd_w[k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
+            self.cmd_v[k] = self.v_scale * np.minimum(np.maximum(v, self.n_svmax), self.s_vmax)
+            self.cmd_w[k] = (self.w_scale * np.minimum(np.maximum(omega, self.n_swmax),
                                                        self.s_wmax) + self.w_bias)
             truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
