@@ -1427,8 +1427,10 @@ class _Group:
             return (c, -s, s, c), (c, s, -s, c), idx, c, s
         vmin = self.a_vmin
         big = np.abs(v) >= vmin
-        vf = v if _count(big) == self.n else np.where(big, v, np.where(v >= 0.0, vmin,
-                                                                         self.n_avmin))
+        if _count(big) == self.n:
+            vf = v
+        else:
+            vf = np.where(big, v, np.where(v >= 0.0, vmin, self.n_avmin))
         # alpha itself is not needed: the applied input goes through G(theta, v_new)
         return None, (c, s, -s / vf, c / vf), idx, c, s
 
