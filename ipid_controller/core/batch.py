@@ -425,6 +425,7 @@ class _Group:
         # the lag from the speed (Controller.lag_id, heading.LagIdentifier) and the lags pushed
         self.lag_speed = np.array([p.config.values['heading.lag_source'] == 'speed'
                                    for p in prep])
+        self.all_lag_speed = bool(self.lag_speed.all())
         self.lid = (_LagIdentifiers(int(c0['heading.lag_samples']),
                                     np.array([float(p.config.values['heading.lag_forget_s'])
                                               for p in prep]), n)
@@ -1293,26 +1294,33 @@ class _Group:
                 th = np.where(corr, th + gain * _wrap(th_vel - th), th)
             self.theta = _wrap(th) if full else np.where(normal, _wrap(th), th)
         elif self.heading_adaptive:  # Controller._ingest: hf.update over the sent commands
-            jv = np.minimum(jv, self.j_cap)
+            jv = min(jv, self.j_cap) if isinstance(jv, int) else np.minimum(jv, self.j_cap)
             self._heading_update(ok, stamp, pieces, jv, th_m, y)
 
     def _heading_update(self, ok: np.ndarray, stamp: np.ndarray, pieces: list, jv: np.ndarray,
                         th_m: Optional[np.ndarray], y: np.ndarray) -> None:
         """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
         ar, hd = self.ar, self.hd
-        v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]  # sent.value_at(stamp)
+        if isinstance(jv, int):  # one position for all (_pieces_same): columns
+            v_cmd, w_cmd = self.H_s[:, jv, 0], self.H_s[:, jv, 1]  # sent.value_at(stamp)
+        else:
+            v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]
+        every = _count(ok) == self.n
+        moving = ~self.static_prev
         # the lag from the speed, over the commands as sent (H_c: the same change times)
         lid = self.lid
-        use = ok & self.lag_speed
+        use = ok if every and self.all_lag_speed else ok & self.lag_speed
         if _any(use):
             lid.update(use, stamp, y, pieces, self.H_c,
-                       ~self.static_prev & (np.abs(w_cmd) < self.lag_turn))
-            use = use & ~np.isnan(lid.lag)
+                       moving & (np.abs(w_cmd) < self.lag_turn))
+            known = ~np.isnan(lid.lag)
+            if _count(known) < self.n:
+                use = use & known
             np.copyto(hd.x[3], lid.lag, where=use)
-        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, ~self.static_prev)
+        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving)
         if _any(use):
             np.copyto(hd.x[3], lid.lag, where=use)
-        self.theta = np.where(ok, hd.x[0], self.theta)
+        self.theta = hd.x[0].copy() if every else np.where(ok, hd.x[0], self.theta)
 
     def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
                           th_m: Optional[np.ndarray]) -> None:
@@ -2258,7 +2266,19 @@ class _AdaptiveHeadings:
         self.rev_t[m] = -np.inf
 
     def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
-        """Gather the sent omega (and v) of every piece, and the pieces that count (pieces, n)."""
+        """
+        The pieces' h, the sent omega (and v) of every piece, the runs they count for (pieces, n).
+
+        Pieces every run shares (``_Pieces.hf``): h as floats, the inputs by column.
+        """
+        if pieces.hf is not None:
+            w = sent[:, pieces.jf, 1].T  # (every h > 0)
+            live = np.isfinite(w)
+            if _count(m) < self.n:
+                live &= m
+            counts = ([self.n] * len(live) if _count(live) == live.size
+                      else _add_rows(live, 1, np.int64).tolist())
+            return pieces.hf, w, (sent[:, pieces.jf, 0].T if vs else None), live, counts
         if self._fb is None or self._fb[0] != sent.shape[1]:
             self._fb = sent.shape[1], 2 * sent.shape[1] * np.arange(self.n)
         f2 = self._fb[1] + 2 * pieces.j  # sent[ar, j, 0] by flat index
@@ -2270,7 +2290,7 @@ class _AdaptiveHeadings:
         live &= m
         counts = ([self.n] * len(live) if _count(live) == live.size
                   else _add_rows(live, 1, np.int64).tolist())
-        return w, (sf.take(f2) if vs else None), live, counts
+        return h, w, (sf.take(f2) if vs else None), live, counts
 
     def _predict(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, lag: np.ndarray
                  ) -> None:
@@ -2281,12 +2301,12 @@ class _AdaptiveHeadings:
         any_rest = not _all(lag)
         all_lag = not any_rest
         n = self.n
-        ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
+        hs, ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
         for i, cnt in enumerate(counts):
             if not cnt:
                 continue
             every = cnt == n
-            h, w, live = pieces.h[i], ws[i], lives[i]
+            h, w, live = hs[i], ws[i], lives[i]
             g, b = x[1], x[2]
             th = x[0] + h * (g * w + b)
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
@@ -2335,15 +2355,17 @@ class _AdaptiveHeadings:
         x, P = self.x, self.P
         innov = _wrap(z - x[0])
         s = P[_P00] + std * std
-        lost = m & (P[_P00] > self.lost_var)  # e.g. after turning at rest
-        if _any(lost):
+        lost = P[_P00] > self.lost_var  # e.g. after turning at rest
+        if _count(lost) and _any(lost & m):
+            lost &= m
             self._reacquire(lost, z, std)
             rest = m & ~lost
         else:
             rest = m
         gate = np.maximum(self.gate_sigma * np.sqrt(s), self.gate_min_rad)
-        out = rest & (np.abs(innov) > gate)
-        if _any(out):  # a reversal, a cusp: skip, unless it persists
+        out = np.abs(innov) > gate
+        if _count(out) and _any(out & rest):  # a reversal, a cusp: skip, unless it persists
+            out &= rest
             self.outliers += out
             self._reacquire(out & (self.outliers >= self.to_reacquire), z, std)
             inl = rest & ~out
@@ -2392,11 +2414,11 @@ class _AdaptiveHeadings:
         th = x[0].copy()
         if not pieces:
             return th
-        ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
+        hs, ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
         g, b = x[1], x[2]
         for i, cnt in enumerate(counts):
             if cnt:
-                nxt = th + pieces.h[i] * (g * ws[i] + b)
+                nxt = th + hs[i] * (g * ws[i] + b)
                 th = nxt if cnt == self.n else np.where(lives[i], nxt, th)
         return th
 
@@ -2404,15 +2426,25 @@ class _AdaptiveHeadings:
                omega_cmd: np.ndarray, pieces: list, sent: np.ndarray,
                theta_measured: Optional[np.ndarray], lag: np.ndarray) -> None:
         """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
-        m = m & np.isfinite(stamp)
-        first = m & (self.t == -np.inf)
-        if _any(first):
-            self.t = np.where(first, stamp, self.t)
-            if theta_measured is not None:
-                fin = first & np.isfinite(theta_measured)
-                self.x[0, fin] = _wrap(theta_measured[fin])
-        h = stamp - self.t
-        u = m & ~first & (h > 0.0)
+        n = self.n
+        fin_t = np.isfinite(stamp)
+        if _count(fin_t) < n:
+            m = m & fin_t
+        unset = self.t == -np.inf
+        if _count(unset):
+            first = m & unset
+            if _any(first):
+                self.t = np.where(first, stamp, self.t)
+                if theta_measured is not None:
+                    fin = first & np.isfinite(theta_measured)
+                    self.x[0, fin] = _wrap(theta_measured[fin])
+            h = stamp - self.t
+            u = m & ~first & (h > 0.0)
+        else:  # every run has its time (no first update)
+            h = stamp - self.t
+            u = h > 0.0
+            if _count(m) < n:
+                u &= m
         if not _any(u):
             return
         every = _all(u)
@@ -2425,17 +2457,27 @@ class _AdaptiveHeadings:
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
         fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
-        moving = u & np.isfinite(speed) & fin_v  # u and ok_v
+        fin_s = np.isfinite(speed)
         pos = v_cmd >= 0.0
-        rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
+        if every and _count(fin_v) == n and _count(fin_s) == n:  # the usual case: no masks
+            moving = u
+            rev = pos != self.v_pos
+        else:
+            moving = u & fin_s & fin_v  # u and ok_v
+            rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
         if _any(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
-        cv = (moving & (speed > self.v_min) & (abs_v > self.half_v_min)
-              & (~lag | (stamp - self.rev_t >= self.reverse_hold_lags * x[3])))
+        held = stamp - self.rev_t >= self.reverse_hold_lags * x[3]
+        cv = moving & (speed > self.v_min) & (abs_v > self.half_v_min)
+        cv &= held if _count(lag) == n else ~lag | held
         if _any(cv):
-            z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
-            w = np.where(np.isfinite(omega_cmd), x[1] * omega_cmd + x[2], 0.0)
+            neg = v_cmd < 0.0
+            z = _atan2(dp[:, 1], dp[:, 0])
+            z = z + np.where(neg, math.pi, 0.0) if _count(neg) else z + 0.0
+            w = x[1] * omega_cmd + x[2]
+            if _count(np.isfinite(omega_cmd)) < n:
+                w = np.where(np.isfinite(omega_cmd), w, 0.0)
             std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
             self._correct(cv, z, std, speed > self.v_learn, lag)
         if theta_measured is not None:
@@ -2458,10 +2500,8 @@ class _AdaptiveHeadings:
                 self.num = np.where(sv, num, self.num)
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
-        # one sum is finite iff every term is (or it overflowed: then look at each term)
-        tot = _add_rows(x, 0) + _add_rows(self.P, 0)
-        if _all(np.isfinite(tot) | ~u):
-            return
+        if _count(np.isfinite(x)) == x.size and _count(np.isfinite(self.P)) == self.P.size:
+            return  # (the usual case)
         fin = np.isfinite(x).all(axis=0) & np.isfinite(self.P).all(axis=0)
         bad = u & ~fin
         if _any(bad):
