@@ -2267,7 +2267,7 @@ class _AdaptiveHeadings:
 
     def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
         """
-        The pieces' h, the sent omega (and v) of every piece, the runs they count for (pieces, n).
+        Gather the pieces' h, the sent omega (and v) and the runs each counts for (pieces, n).
 
         Pieces every run shares (``_Pieces.hf``): h as floats, the inputs by column.
         """
