@@ -642,9 +642,18 @@ class _Group:
         self.rejects = np.zeros(n, dtype=np.int64)
         self.r = self.r0.copy()
         self.qf_cur = self.q_f.copy()
+        # q_f when every run has the same (then Q of a shared h is one (6, 1, 1) array, cached)
+        self._qf0 = float(self.q_f[0]) if _all(self.q_f == self.q_f[0]) else None
+        self._q_cache: dict[float, tuple] = {}
         # noise-variance estimator: every fused sample since its last reset
         self.ne_n = np.zeros(n, dtype=np.int64)
         self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
+        if self.noise_auto:  # its rows flat (a view), and whether a count re-estimates
+            self._ne_rows = self.ne_seq.reshape(-1, 2)
+            self._ne_base = self.ar * (self.k_max + 1)
+            cnt = np.arange(self.k_max + 2)
+            self._ne_need = ((np.minimum(cnt, self.ne_window) >= self.ne_min)
+                             & ((cnt < 30) | (cnt % 10 == 0)))
         # sliding-window views of the buffers above and below (written in place only)
         self._views: dict[str, dict] = {'ne': {}, 'w': {}, 'fy': {}, 'fu': {}}
         # input histories (position 0: b = 0 since -inf; entry i at position i + 1)
@@ -977,9 +986,11 @@ class _Group:
         lo = lo0 = int(self.lo[0])
         while H.item(lo) <= t0:
             lo += 1
-        if lo != lo0 or not self._lo_same:
+        if not self._lo_same:
             self.lo = np.full(self.n, lo, dtype=np.int64)
             self._lo_same = True
+        elif lo != lo0:
+            self.lo = self.lo + (lo - lo0)
         hs, js = [], []
         st, j, j_cap, cnt = t0, lo - 1, self.j_cap, 0
         while True:
@@ -1133,11 +1144,26 @@ class _Group:
         return hc, c, q
 
     def _h_powers_f(self, h: float, c: float) -> tuple:
-        """``_h_powers`` of a float ``h`` every run shares (``c = h^2 / 2``)."""
+        """
+        ``_h_powers`` of a float ``h`` every run shares (``c = h^2 / 2``).
+
+        With one ``q_f`` for all runs (and no ``q_v``) ``Q`` is computed in floats, the same
+        products, and cached by ``h`` (the loop's grid repeats a few durations).
+        """
+        hit = self._q_cache.get(h) if self._qf0 is not None else None
+        if hit is not None:
+            return hit
         h2 = h * h
         h3 = h2 * h
-        q = self.qf_cur[:, None] * np.array((h2 * h3 / 20.0, h2 * h2 / 8.0, h3 / 6.0,
-                                             h3 / 3.0, h2 / 2.0, h / 1.0))[:, None, None]
+        pw = (h2 * h3 / 20.0, h2 * h2 / 8.0, h3 / 6.0, h3 / 3.0, h2 / 2.0, h / 1.0)
+        if self._qf0 is not None and not self.any_qv:
+            qf = self._qf0
+            out = h, c, np.array([qf * v for v in pw])[:, None, None]
+            if len(self._q_cache) >= 4096:  # a jittery clock
+                self._q_cache.clear()
+            self._q_cache[h] = out
+            return out
+        q = self.qf_cur[:, None] * np.array(pw)[:, None, None]
         if self.any_qv:
             q[_QV_AT] += self.q_v[:, None] * np.array((h3 / 3.0, h2 / 2.0, h))[:, None, None]
         return h, c, q
@@ -1254,7 +1280,7 @@ class _Group:
             self.dropped += acc & ~ok
         if self.noise_auto and (full or _any(ok)):
             if full:
-                self.ne_seq[self.ar, self.ne_n] = y
+                self._ne_rows[self._ne_base + self.ne_n] = y
                 self.ne_n += 1
             else:
                 rows = self.ar[ok]
@@ -1266,8 +1292,9 @@ class _Group:
                 need = ok if need else None
             else:
                 self._ne_same = _all(self.ne_n == self.ne_n[0])
-                nn = np.minimum(self.ne_n, self.ne_window)
-                need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
+                need = self._ne_need.take(self.ne_n)
+                if not full:
+                    need &= ok
                 need = need if _any(need) else None
             if need is not None:  # one median call per window length (each run its own)
                 wn = np.minimum(self.ne_n, self.ne_window)
@@ -1528,6 +1555,7 @@ class _Group:
         if any_static or self._qf_static_set:
             self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f),
                                    self.qf_cur)
+            self._qf0 = None
             self._qf_static_set = any_static
         if self.hold_enabled and any_static:
             err = np.hypot(d[:, 0], d[:, 1])
@@ -1591,13 +1619,15 @@ class _Group:
         # the commands (H_c): as sent, by _compensate with the adaptive heading
         self._push_at = None
         if full and self._same_hist:  # one history: one position, columns (no gathers)
-            at = self._push_pos_same(int(self.h_count[0]), t0.item(0))
+            at = self._push_pos_same(self.h_count.item(0), t0.item(0))
             self.H_t[:, at] = t0
             self.H_b[:, at] = b
             if not self.heading_adaptive:
                 self.H_c[:, at, 0] = v_new
                 self.H_c[:, at, 1] = omega
-            self.h_count = np.full(self.n, at, dtype=np.int64)
+            c0 = int(self.h_count[0])
+            self.h_count = (self.h_count + 1 if at == c0 + 1
+                            else np.full(self.n, at, dtype=np.int64))
             self._push_at = at
             self.v = v_new
         elif full:
@@ -2272,13 +2302,17 @@ class _AdaptiveHeadings:
         Pieces every run shares (``_Pieces.hf``): h as floats, the inputs by column.
         """
         if pieces.hf is not None:
-            w = sent[:, pieces.jf, 1].T  # (every h > 0)
+            jf = pieces.jf
+            j0, j1 = jf[0], jf[-1] + 1
+            # consecutive positions (unless past the history's end): a view of the columns
+            sel = slice(j0, j1) if j1 - j0 == len(jf) else jf
+            w = sent[:, sel, 1].T  # (every h > 0)
             live = np.isfinite(w)
             if _count(m) < self.n:
                 live &= m
             counts = ([self.n] * len(live) if _count(live) == live.size
                       else _add_rows(live, 1, np.int64).tolist())
-            return pieces.hf, w, (sent[:, pieces.jf, 0].T if vs else None), live, counts
+            return pieces.hf, w, (sent[:, sel, 0].T if vs else None), live, counts
         if self._fb is None or self._fb[0] != sent.shape[1]:
             self._fb = sent.shape[1], 2 * sent.shape[1] * np.arange(self.n)
         f2 = self._fb[1] + 2 * pieces.j  # sent[ar, j, 0] by flat index
@@ -2314,7 +2348,7 @@ class _AdaptiveHeadings:
                 x[0] = np.where(live & turn, th, x[0])
             else:
                 x[0] = th if every else np.where(live, th, x[0])
-            fin_prev = np.isfinite(w_prev)
+            fin_prev = np.isfinite(w_prev)  # (w may be a view of sent: copied when kept)
             if all_lag and _all(fin_prev):
                 dw = w - w_prev
             else:
@@ -2339,7 +2373,7 @@ class _AdaptiveHeadings:
             new[_P_D] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
             if not every:
                 P[...] = np.where(live, new, P)
-        self.w_last = w_prev
+        self.w_last = w_prev.copy()
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
         if not _any(m):
