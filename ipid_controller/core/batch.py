@@ -610,6 +610,7 @@ class _Group:
                                      -1).tolist()
         self._pos = np.zeros((self.n, 2))
         self._b = np.zeros((self.n, 2))
+        self._cov_m = None  # _cov_step's scratch rows
         self._none = np.zeros(self.n, dtype=bool)  # no run (never written)
 
     # ---------------------------------------------------------------- state
@@ -705,6 +706,7 @@ class _Group:
         # unicycle
         self.ux, self.uy, self.uth = (self.pose0[:, 0].copy(), self.pose0[:, 1].copy(),
                                       self.pose0[:, 2].copy())
+        self._ucs = None  # (uth, its cos and sin) after a step (see _step)
         self.ut = np.zeros(n)
         self.uv = np.zeros(n)
         self.uw = np.zeros(n)
@@ -784,8 +786,17 @@ class _Group:
         self.ut = t if every else np.where(adv, t, self.ut)
 
     def _step(self, adv: Optional[np.ndarray], v: np.ndarray, w: np.ndarray, dt: np.ndarray):
-        """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all)."""
-        return _unicycle_step(self.ux, self.uy, self.uth, adv, v, w, dt)[:3]
+        """
+        ``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all).
+
+        The cos and sin of the new heading, when computed, are kept with it for the next step
+        from that heading (the same array object: ``uth`` is never written in place).
+        """
+        th = self.uth
+        cs = self._ucs[1] if self._ucs is not None and self._ucs[0] is th else None
+        x, y, th, cs = _unicycle_step(self.ux, self.uy, th, adv, v, w, dt, cs)
+        self._ucs = None if cs is None else (th, cs)
+        return x, y, th
 
     def _advance_lagged(self, dt: np.ndarray, m: np.ndarray) -> None:
         """
@@ -1180,15 +1191,23 @@ class _Group:
         """
         hc, c, q = self._h_powers(h) if hp is None else hp
         # m00 = a00 + h a01 + c a02, m01 = a01 + h a11 + c a12, m02 = a02 + h a12 + c a22,
-        # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row
-        m = np.empty((7,) + P.shape[1:])
-        m[:5] = P[:5] + hc * P.take(_M_H, axis=0)
-        m[:3] += c * P.take(_M_C, axis=0)
+        # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row (the
+        # products into temporaries, the sums in place: the same operands, in the same order)
+        m = self._cov_m
+        if m is None or m.shape[1:] != P.shape[1:]:
+            m = self._cov_m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
+        t = P.take(_M_H, axis=0)
+        t *= hc
+        np.add(P[:5], t, out=m[:5])
+        t = P.take(_M_C, axis=0)
+        t *= c
+        m[:3] += t
         m[5] = P[5]
-        m[6] = 0.0
         # m00 + h m01 + c m02 + q00, m01 + h m02 + q01, m02 + q02, m11 + h m12 + q11,
         # m12 + q12, a22 + q22
-        out = m[:6] + hc * m.take(_N_H, axis=0)
+        out = m.take(_N_H, axis=0)
+        out *= hc
+        out += m[:6]
         out[0] += c * m[2]
         out += q
         return out
@@ -2248,6 +2267,8 @@ class _AdaptiveHeadings:
         self.p_prior[_P_DIAG] = [[float(f.p0[i]) for f in filters] for i in range(4)]
         self.lag0, self.lag_max = col('lag0'), col('lag_max')
         self.lag_settle, self.lag_settle_s = col('lag_settle'), col('lag_settle_s')
+        s0 = self.lag_settle_s[0]
+        self.settle0 = float(s0) if bool((self.lag_settle_s == s0).all()) else None
         self.rest2 = np.array([f.rest_bias_sigma ** 2 for f in filters])
         self.speed_window_s, self.measured_std = col('speed_window_s'), col('measured_std')
         self.same_window = bool(np.all(self.speed_window_s == self.lag_settle_s))
@@ -2485,8 +2506,12 @@ class _AdaptiveHeadings:
         self._predict(pieces, sent, u, lag)
         x = self.x
         self.t = stamp if every else np.where(u, stamp, self.t)
-        lam_l = _exp(-h / self.lag_settle_s if every
-                     else np.where(u, -h / self.lag_settle_s, 0.0))
+        h0 = h.item(0)
+        if every and self.settle0 is not None and _count(h == h0) == n:  # one h, one window
+            lam_l = math.exp(-h0 / self.settle0)  # (a float: the same products)
+        else:
+            lam_l = _exp(-h / self.lag_settle_s if every
+                         else np.where(u, -h / self.lag_settle_s, 0.0))
         slow = lam_l * self.lag_slow + (1.0 - lam_l) * x[3]
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
