@@ -524,9 +524,10 @@ class _Group:
         for i, s in enumerate(scheds):
             self.tick_t[:len(s.tick_t), i] = s.tick_t
             self.tick_t[len(s.tick_t):, i] = s.tick_t[-1]
-        self.draws = np.zeros((n, self.j_max, 3))
+        # the samples' arrays are sample-major, (samples, n, ...): a sample's runs contiguous
+        self.draws = np.zeros((self.j_max, n, 3))
         for i, s in enumerate(scheds):
-            self.draws[i, :len(s.sample_t)] = s.noise_draws
+            self.draws[:len(s.sample_t), i] = s.noise_draws
         self._build_slots()
         self.pose0 = np.array([p.sim['initial_pose'] for p in prep], dtype=float)
         self.h_initial = col('heading.initial')
@@ -714,15 +715,15 @@ class _Group:
         self.uw_t = np.zeros(n)
         self.cmd_v = np.zeros((self.k_max, n))  # the commands as applied, per tick
         self.cmd_w = np.zeros((self.k_max, n))
-        self.Z = np.zeros((n, self.j_max, 2))
-        self.Zth = np.zeros((n, self.j_max))  # the measured heading (heading.use_measured)
-        self.noise_rec = np.zeros((n, self.j_max, 2))
+        self.Z = np.zeros((self.j_max, n, 2))
+        self.Zth = np.zeros((self.j_max, n))  # the measured heading (heading.use_measured)
+        self.noise_rec = np.zeros((self.j_max, n, 2))
         self.sum_sq = np.zeros((n, 2))
         self.n_samp = np.zeros(n)
         self.pend = np.full(n, -1, dtype=np.int64)
         self.pend_j0 = -1
         # x, y noise of every sample (the draws times the std) where the std is fixed
-        self.noise_xy = None if self.any_causal else self.draws[:, :, :2] * self.std[:, None]
+        self.noise_xy = None if self.any_causal else self.draws[:, :, :2] * self.std
         self.pend_t = np.zeros(n)
         self.last_meas = np.full((n, 2), np.nan)
 
@@ -893,11 +894,11 @@ class _Group:
             pos = self._pos
             pos[:, 0] = self.ux
             pos[:, 1] = self.uy
-            z = pos + self.noise_xy[:, j0]  # the draws times the std, computed up front
-            self.Z[:, j0] = z
+            z = pos + self.noise_xy[j0]  # the draws times the std, computed up front
+            self.Z[j0] = z
             if self.use_measured:
-                self.Zth[:, j0] = self.uth + self.draws[:, j0, 2] * self.theta_std
-            self.noise_rec[:, j0] = z - pos
+                self.Zth[j0] = self.uth + self.draws[j0, :, 2] * self.theta_std
+            self.noise_rec[j0] = z - pos
             return
         if s is None:
             pos = self._pos
@@ -916,11 +917,11 @@ class _Group:
             power = self.sum_sq[s] / np.maximum(self.n_samp[s], 1.0)[:, None]
             cstd = np.sqrt(power / self.snr_factor[s][:, None])
             std = np.where(self.causal[s][:, None], cstd, std)
-        z = pos + self.draws[rows, js, :2] * std
-        self.Z[rows, js] = z
+        z = pos + self.draws[js, rows, :2] * std
+        self.Z[js, rows] = z
         if self.use_measured:
-            self.Zth[rows, js] = self.uth[s] + self.draws[rows, js, 2] * self.theta_std[s]
-        self.noise_rec[rows, js] = z - pos
+            self.Zth[js, rows] = self.uth[s] + self.draws[js, rows, 2] * self.theta_std[s]
+        self.noise_rec[js, rows] = z - pos
 
     # ---------------------------------------------------------------- histories
     def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray
@@ -1759,8 +1760,8 @@ class _Group:
             if self.tick_moves[k]:
                 self._advance(t_now, None)
             has_m = self.pend >= 0
-            j0 = self.pend_j0  # every run's measurement is its sample j0 (a column of Z)
-            y = self.Z[:, j0] if j0 >= 0 else self.Z[ar, np.maximum(self.pend, 0)]
+            j0 = self.pend_j0  # every run's measurement is its sample j0 (a row of Z)
+            y = self.Z[j0] if j0 >= 0 else self.Z[np.maximum(self.pend, 0), ar]
             self.pend_j0 = -1
             self.pend_used = self.pend
             stamp = self.pend_t
@@ -1769,7 +1770,7 @@ class _Group:
                 self.last_meas = y
             else:
                 self.last_meas = np.where(has_m[:, None], y, self.last_meas)
-            th_m = self.Zth[ar, np.maximum(self.pend_used, 0)] if self.use_measured else None
+            th_m = self.Zth[np.maximum(self.pend_used, 0), ar] if self.use_measured else None
             self._ingest(t_now, has_m, stamp, y, th_m)
             dt = dts[k]
             tout = t_now - self.last_stamp > self.timeout
@@ -1838,7 +1839,7 @@ class _Group:
             res['status'] = names[status[:kk, i]]
             res['applied_v'] = rec['applied_v'][:kk, i].copy()
             res['noise_t'] = s.sample_t.copy()
-            res['noise'] = self.noise_rec[i, :jj].copy()
+            res['noise'] = self.noise_rec[:jj, i].copy()
             res['dropped'] = np.asarray(int(self.dropped[i]))
             out.append(res)
         return out
