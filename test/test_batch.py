@@ -417,3 +417,43 @@ def test_lag_and_use_of_f_are_values_one_group_equals_the_streaming_loop(monkeyp
     check_runs(runs, duration_s=6.0)
     assert groups == [4]
     assert max(longest) > batch._WIN_N  # a propagation over more than one window of pieces
+
+
+def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monkeypatch):
+    """
+    Runs that share their schedule find their input pieces once (``_pieces_same``).
+
+    Forty seeds of the default tracking run (an observer rejects a measurement, so the
+    search pointers part and meet again): nearly every search takes the shared path, and the
+    results are bit-identical to the same runs with the shared path (and the shared Q)
+    switched off, which the streaming loop checks elsewhere.
+    """
+    runs = [BatchRun(dict(TRACK.controller), dict(TRACK.sim), seed) for seed in range(1, 41)]
+    searches, shared = [], []
+    pieces, same = batch._Group._pieces, batch._Group._pieces_same
+
+    def spy_pieces(self, *args, **kwargs):
+        searches.append(self._same_hist and not self._lo_same)  # pointers parted
+        return pieces(self, *args, **kwargs)
+
+    def spy_same(self, *args, **kwargs):
+        shared.append(1)
+        return same(self, *args, **kwargs)
+
+    monkeypatch.setattr(batch._Group, '_pieces', spy_pieces)
+    monkeypatch.setattr(batch._Group, '_pieces_same', spy_same)
+    fast = run_batch(runs, 3.0)
+    assert len(shared) > 0.9 * len(searches) and any(searches)
+    reset = batch._Group._reset_state
+
+    def general(self):
+        reset(self)
+        self._same_hist, self._qf0 = False, None
+
+    monkeypatch.setattr(batch._Group, '_reset_state', general)
+    shared.clear()
+    slow = run_batch(runs, 3.0)
+    assert not shared
+    for a, b in zip(fast, slow):
+        for key, val in a.items():
+            assert np.asarray(val).tobytes() == np.asarray(b[key]).tobytes(), key
