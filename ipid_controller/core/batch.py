@@ -422,6 +422,7 @@ class _Group:
         self.hd = (_AdaptiveHeadings([filters[id(p.config)] for p in prep])
                    if self.heading_adaptive else None)
         self.h_comp = np.array([bool(p.config.values['heading.compensate']) for p in prep])
+        self.all_comp = bool(self.h_comp.all())
         # the lag from the speed (Controller.lag_id, heading.LagIdentifier) and the lags pushed
         self.lag_speed = np.array([p.config.values['heading.lag_source'] == 'speed'
                                    for p in prep])
@@ -1471,11 +1472,16 @@ class _Group:
         """
         ``alpha_matrix`` of the group's mode for every run: a, a_inv, index, cos, sin.
 
-        ``a`` and ``a_inv`` as their entries ``(m00, m01, m10, m11)``, each (n,).
+        ``a`` and ``a_inv`` as their entries ``(m00, m01, m10, m11)``, each (n,). The signs
+        of cos and sin are kept per tick (``_neg_c``, ``_neg_s``): ``_run`` records the
+        index from them at the end; the index is None but with the switching alpha.
         """
         c, s = np.cos(theta), np.sin(theta)
-        idx = _QUADRANT.take(2 * (c < 0.0) + (s < 0.0))  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
+        neg_c = np.less(c, 0.0, out=self._neg_c[self._k])
+        neg_s = np.less(s, 0.0, out=self._neg_s[self._k])
+        idx = None
         if self.alpha_mode == 'switching':
+            idx = _QUADRANT.take(2 * neg_c + neg_s)  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
             return (tuple(e.take(idx) for e in _ALPHA_E), tuple(e.take(idx) for e in _INV_E),
                     idx, c, s)
         if self.alpha_mode == 'rotation':
@@ -1591,7 +1597,7 @@ class _Group:
         pos_dt = dt > 0.0
         all_dt = _count(pos_dt) == self.n  # every tick but the first
         sdt = dt if all_dt else np.where(pos_dt, dt, 1.0)
-        a, a_inv, idx, ct, st = self._alpha(theta, v_old)
+        a, a_inv, _idx, ct, st = self._alpha(theta, v_old)
         if self.law == 'kanayama':
             v_cmd, omega = self._kanayama(p, theta, ct, st, rp, rdp, rddp)
             v_new = np.minimum(np.maximum(v_cmd, self.n_vmax), self.v_max)
@@ -1676,8 +1682,7 @@ class _Group:
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
             v_new, omega = self._compensate(ok, static, v_new, omega, lag)
-        return full, ok, None if full else ctl & ~fin, v_new, omega, xi, p, dp, f, \
-            _wrap(theta), idx
+        return full, ok, None if full else ctl & ~fin, v_new, omega, xi, p, dp, f, _wrap(theta)
 
     def _compensate(self, ok: np.ndarray, static: np.ndarray, v: np.ndarray, w: np.ndarray,
                     lag: tuple):
@@ -1687,7 +1692,9 @@ class _Group:
         ``lag``: ``_lag_coef``'s of the input histories' push (the sent one's: the same).
         """
         hd = self.hd
-        comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
+        comp = (v != 0.0) | (w != 0.0)  # a stop stays
+        if not (self.all_comp and not _count(static)):
+            comp &= self.h_comp & ~static
         if _any(comp):
             vs = np.minimum(np.maximum(v / hd.s, self.n_vmax), self.v_max)
             ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], self.n_wmax), self.w_max)
@@ -1740,7 +1747,10 @@ class _Group:
         rec2 = {k: np.zeros((K, n, 2)) for k in ('meas', 'ref', 'est_p', 'est_dp', 'f_hat')}
         truth = np.zeros((K, n, 3))
         status = np.zeros((K, n), dtype=np.int64)
-        alpha_index = np.zeros((K, n), dtype=np.int64)
+        # the signs of cos and sin of the heading, by _alpha (the index, of the runs that
+        # issued a command, at the end)
+        self._neg_c = np.zeros((K, n), dtype=bool)
+        self._neg_s = np.zeros((K, n), dtype=bool)
         ar = self.ar
         ref_t = np.zeros((K, n))
         self._ref_from = None
@@ -1784,14 +1794,13 @@ class _Group:
             if _count(tout):
                 self.timed_out |= tout
                 self._any_timed_out = True
-            full, ok, reset, v, omega, xi, p, dp, f, theta, idx = self._control(t_now, dt, ctl)
+            full, ok, reset, v, omega, xi, p, dp, f, theta = self._control(t_now, dt, ctl)
             if full:  # every run issued a command: no masks
                 rec['xi'][k] = xi
                 rec['theta_hat'][k] = theta
                 rec2['est_p'][k] = p
                 rec2['est_dp'][k] = dp
                 rec2['f_hat'][k] = f
-                alpha_index[k] = idx
             else:
                 self._restart(reset)
                 zero = ~ok
@@ -1806,7 +1815,6 @@ class _Group:
                 rec2['est_p'][k] = np.where(z1, p, 0.0)
                 rec2['est_dp'][k] = np.where(z1, dp, 0.0)
                 rec2['f_hat'][k] = np.where(z1, f, 0.0)
-                alpha_index[k] = np.where(ok, idx, 0)
             rec['v'][k] = v
             rec['omega'][k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
@@ -1821,6 +1829,7 @@ class _Group:
                 k_ref = k
             rec['applied_v'][k] = self.uv
         ref_t[k_ref:] = self.tick_t[k_ref:K] - self.t_start
+        alpha_index = np.where(status == _OK, _QUADRANT.take(2 * self._neg_c + self._neg_s), 0)
         rec2['ref'] = np.asarray(_evaluate(self.reference, ref_t)[0],
                                  dtype=float).transpose(1, 2, 0)
         out = []
@@ -2442,7 +2451,10 @@ class _AdaptiveHeadings:
         k = p0 / s
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         hold = (self.locked < self.lock_updates) | ~settled  # g, b keep their P
-        if _any(hold):
+        n_hold = _count(hold)
+        if n_hold == self.n:
+            k[1:3] = 0.0
+        elif n_hold:
             k[1:3] = np.where(hold, 0.0, k[1:3])
         if not _all(lag):
             k[3] = np.where(lag, k[3], 0.0)
