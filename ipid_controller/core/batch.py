@@ -1745,7 +1745,7 @@ class _Group:
         n, K = self.n, self.k_max
         rec = {k: np.zeros((K, n)) for k in ('v', 'omega', 'xi', 'theta_hat', 'applied_v')}
         rec2 = {k: np.zeros((K, n, 2)) for k in ('meas', 'ref', 'est_p', 'est_dp', 'f_hat')}
-        truth = np.zeros((K, n, 3))
+        truth = np.zeros((K, 3, n))
         status = np.zeros((K, n), dtype=np.int64)
         # the signs of cos and sin of the heading, by _alpha (the index, of the runs that
         # issued a command, at the end)
@@ -1818,10 +1818,15 @@ class _Group:
             rec['v'][k] = v
             rec['omega'][k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
-            self.cmd_v[k] = self.v_scale * np.minimum(np.maximum(v, self.n_svmax), self.s_vmax)
-            self.cmd_w[k] = (self.w_scale * np.minimum(np.maximum(omega, self.n_swmax),
-                                                       self.s_wmax) + self.w_bias)
-            truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
+            # (into the rows: v_scale * clip(v), w_scale * clip(omega) + w_bias)
+            cv, cw = self.cmd_v[k], self.cmd_w[k]
+            np.minimum(np.maximum(v, self.n_svmax, out=cv), self.s_vmax, out=cv)
+            cv *= self.v_scale
+            np.minimum(np.maximum(omega, self.n_swmax, out=cw), self.s_wmax, out=cw)
+            cw *= self.w_scale
+            cw += self.w_bias
+            tk = truth[k]
+            tk[0], tk[1], tk[2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
             if self._need_start:
                 ref_t[k] = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
@@ -1837,7 +1842,7 @@ class _Group:
         for i, s in enumerate(self.scheds):
             kk = len(s.tick_t)
             jj = len(s.sample_t)
-            res = {'t': s.tick_t.copy(), 'truth': truth[:kk, i].copy()}
+            res = {'t': s.tick_t.copy(), 'truth': truth[:kk, :, i].copy()}
             for key in ('meas', 'ref', 'est_p', 'est_dp'):
                 res[key] = rec2[key][:kk, i].copy()
             res['theta_hat'] = rec['theta_hat'][:kk, i].copy()
