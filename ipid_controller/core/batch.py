@@ -1266,7 +1266,7 @@ class _Group:
         full = n_good == self.n  # the usual tick: every run fuses its measurement
         if n_good:
             kk = P[:3] / s  # k0, k1, k2 (n, axis) each
-            k0, k1, k2 = kk
+            k0, k1, k2 = kk[0], kk[1], kk[2]
             # a00 - k0 a00, a01 - k0 a01, a02 - k0 a02, a11 - k1 a01, a12 - k1 a02, a22 - k2 a02
             pn = P - kk.take(_K_K, axis=0) * P.take(_K_P, axis=0)
             if full:
@@ -1562,7 +1562,9 @@ class _Group:
             t_apply = t0
             tau = None
         t_ref = t_apply - self.t_start
-        pre = ctl & self.init & (t_apply > self.obs_t)
+        pre = t_apply > self.obs_t
+        if _count(ctl) < self.n or _count(self.init) < self.n:
+            pre &= ctl & self.init
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
         th_in = self.theta if self.heading_fused else None
         if len(pieces) >= CK_MIN and not self.algebraic:
@@ -1590,7 +1592,8 @@ class _Group:
             self.holding = np.where(ctl, hold, self.holding)
             any_hold = bool(_any(hold))
         else:  # not static: no hold
-            self.holding &= ~ctl
+            if _count(self.holding):
+                self.holding &= ~ctl
             hold = self.holding
             any_hold = False
         v_old = self.v
