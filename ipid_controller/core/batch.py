@@ -895,11 +895,10 @@ class _Group:
             pos = self._pos
             pos[:, 0] = self.ux
             pos[:, 1] = self.uy
-            z = pos + self.noise_xy[j0]  # the draws times the std, computed up front
-            self.Z[j0] = z
+            z = np.add(pos, self.noise_xy[j0], out=self.Z[j0])  # the draws times the std
             if self.use_measured:
                 self.Zth[j0] = self.uth + self.draws[j0, :, 2] * self.theta_std
-            self.noise_rec[j0] = z - pos
+            np.subtract(z, pos, out=self.noise_rec[j0])
             return
         if s is None:
             pos = self._pos
@@ -2375,6 +2374,7 @@ class _AdaptiveHeadings:
         all_lag = not any_rest
         n = self.n
         hs, ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
+        prev_every = False
         for i, cnt in enumerate(counts):
             if not cnt:
                 continue
@@ -2387,12 +2387,15 @@ class _AdaptiveHeadings:
                 x[0] = np.where(live & turn, th, x[0])
             else:
                 x[0] = th if every else np.where(live, th, x[0])
-            fin_prev = np.isfinite(w_prev)  # (w may be a view of sent: copied when kept)
-            if all_lag and _all(fin_prev):
+            # (w may be a view of sent: copied when kept); after a piece every run took, w_prev
+            # is finite
+            fin_prev = True if prev_every else np.isfinite(w_prev)
+            if all_lag and (prev_every or _all(fin_prev)):
                 dw = w - w_prev
             else:
                 dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
+            prev_every = every
             # F = I + e0 h', h = (0, h w, h, -g dw): u = P h, the four rows at once
             hv = self._hv  # h' without its 0: (h w, h, -g dw)
             np.multiply(h, w, out=hv[0])
