@@ -1027,12 +1027,17 @@ class _Group:
             for h, j in zip(pieces.hf, pieces.jf):
                 acc = self.H_b[:, j] + zf
                 c = 0.5 * h * h
-                zp = zp + h * zd + c * acc
-                zd = zd + h * acc
-                if theta is not None:
-                    theta = theta + h * self.H_c[:, j, 1]
                 if P is not None:
-                    P = self._cov_step(P, h, self._h_powers_f(h, c))
+                    hp = self._h_powers_f(h, c)
+                    ha, ca = hp[0], hp[1]
+                else:  # (0-d arrays: cheaper operands than floats, the same products)
+                    ha, ca = np.array(h), np.array(c)
+                zp = zp + zd * ha + acc * ca
+                zd = zd + acc * ha
+                if theta is not None:
+                    theta = theta + self.H_c[:, j, 1] * ha
+                if P is not None:
+                    P = self._cov_step(P, h, hp)
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
         f2 = 2 * (self._base + pieces.j)  # flat index of (run, j, 0) in H_b and H_c
@@ -1157,7 +1162,7 @@ class _Group:
 
     def _h_powers_f(self, h: float, c: float) -> tuple:
         """
-        ``_h_powers`` of a float ``h`` every run shares (``c = h^2 / 2``).
+        ``_h_powers`` of a float ``h`` every run shares (``c = h^2 / 2``), as 0-d arrays.
 
         With one ``q_f`` for all runs (and no ``q_v``) ``Q`` is computed in floats, the same
         products, and cached by ``h`` (the loop's grid repeats a few durations).
@@ -1170,7 +1175,7 @@ class _Group:
         pw = (h2 * h3 / 20.0, h2 * h2 / 8.0, h3 / 6.0, h3 / 3.0, h2 / 2.0, h / 1.0)
         if self._qf0 is not None and not self.any_qv:
             qf = self._qf0
-            out = h, c, np.array([qf * v for v in pw])[:, None, None]
+            out = np.array(h), np.array(c), np.array([qf * v for v in pw])[:, None, None]
             if len(self._q_cache) >= 4096:  # a jittery clock
                 self._q_cache.clear()
             self._q_cache[h] = out
@@ -1178,7 +1183,7 @@ class _Group:
         q = self.qf_cur[:, None] * np.array(pw)[:, None, None]
         if self.any_qv:
             q[_QV_AT] += self.q_v[:, None] * np.array((h3 / 3.0, h2 / 2.0, h))[:, None, None]
-        return h, c, q
+        return np.array(h), np.array(c), q
 
     def _cov_step(self, P: np.ndarray, h: np.ndarray, hp: Optional[tuple] = None
                   ) -> np.ndarray:
@@ -2350,7 +2355,8 @@ class _AdaptiveHeadings:
                 live &= m
             counts = ([self.n] * len(live) if _count(live) == live.size
                       else _add_rows(live, 1, np.int64).tolist())
-            return pieces.hf, w, (sent[:, sel, 0].T if vs else None), live, counts
+            hs = [np.array(h) for h in pieces.hf]  # (0-d: cheaper operands than floats)
+            return hs, w, (sent[:, sel, 0].T if vs else None), live, counts
         if self._fb is None or self._fb[0] != sent.shape[1]:
             self._fb = sent.shape[1], 2 * sent.shape[1] * np.arange(self.n)
         f2 = self._fb[1] + 2 * pieces.j  # sent[ar, j, 0] by flat index
@@ -2381,7 +2387,7 @@ class _AdaptiveHeadings:
             every = cnt == n
             h, w, live = hs[i], ws[i], lives[i]
             g, b = x[1], x[2]
-            th = x[0] + h * (g * w + b)
+            th = x[0] + (g * w + b) * h
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
                 turn = lag | (w != 0.0) | (vss[i] != 0.0) | (b * b > self.rest2 * P[_P22])
                 x[0] = np.where(live & turn, th, x[0])
@@ -2398,7 +2404,7 @@ class _AdaptiveHeadings:
             prev_every = every
             # F = I + e0 h', h = (0, h w, h, -g dw): u = P h, the four rows at once
             hv = self._hv  # h' without its 0: (h w, h, -g dw)
-            np.multiply(h, w, out=hv[0])
+            np.multiply(w, h, out=hv[0])
             hv[1] = h
             np.multiply(-g, dw, out=hv[2])
             t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
@@ -2409,7 +2415,7 @@ class _AdaptiveHeadings:
             hph = t2[0] + t2[1]
             hph += t2[2]
             new = P if every else P.copy()
-            new[_P00] += 2.0 * u[0]
+            new[_P00] += u[0] * 2.0
             new[_P00] += hph
             new[_P_C01] += u[1:]
             new[_P_D] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
@@ -2497,7 +2503,7 @@ class _AdaptiveHeadings:
         g, b = x[1], x[2]
         for i, cnt in enumerate(counts):
             if cnt:
-                nxt = th + hs[i] * (g * ws[i] + b)
+                nxt = th + (g * ws[i] + b) * hs[i]
                 th = nxt if cnt == self.n else np.where(lives[i], nxt, th)
         return th
 
@@ -2536,7 +2542,7 @@ class _AdaptiveHeadings:
         else:
             lam_l = _exp(-h / self.lag_settle_s if every
                          else np.where(u, -h / self.lag_settle_s, 0.0))
-        slow = lam_l * self.lag_slow + (1.0 - lam_l) * x[3]
+        slow = self.lag_slow * lam_l + x[3] * (1.0 - lam_l)
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
         fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
