@@ -663,11 +663,15 @@ class _Group:
         cap = self.k_max + 3
         self.H_t = np.full((n, cap), np.inf)
         self.H_t[:, 0] = -np.inf
-        self.H_b = np.zeros((n, cap, 2))
+        # the inputs b and the sent (v, omega) (the adaptive heading's history) position-major,
+        # (cap, n, 2): one position's runs contiguous; the commands run-major, (n, cap, 2)
+        # (_LagIdentifiers reads them so)
+        self.H_b = np.zeros((cap, n, 2))
         self.H_c = np.zeros((n, cap, 2))
-        self.H_s = np.zeros((n, cap, 2))  # sent (v, omega): the adaptive heading's history
+        self.H_s = np.zeros((cap, n, 2))
         # flat views for gathers by flat index (cheaper than a gather with two index arrays)
         self._base = self.ar * cap
+        self._ar2 = 2 * self.ar  # flat index of (position 0, run, 0) in H_b, H_s
         self._Htf = self.H_t.reshape(-1)
         self._Hbf = self.H_b.reshape(-1)
         self._Hcf = self.H_c.reshape(-1)
@@ -1025,7 +1029,7 @@ class _Group:
             return zp, zd, zf, P, theta
         if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
             for h, j in zip(pieces.hf, pieces.jf):
-                acc = self.H_b[:, j] + zf
+                acc = self.H_b[j] + zf
                 c = 0.5 * h * h
                 if P is not None:
                     hp = self._h_powers_f(h, c)
@@ -1040,8 +1044,8 @@ class _Group:
                     P = self._cov_step(P, h, hp)
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
-        f2 = 2 * (self._base + pieces.j)  # flat index of (run, j, 0) in H_b and H_c
-        acc = self._Hbf.take(f2[:, :, None] + _AXES)  # the inputs b, then zf + b
+        fb = (2 * self.n) * pieces.j + self._ar2  # flat index of (j, run, 0) in H_b
+        acc = self._Hbf.take(fb[:, :, None] + _AXES)  # the inputs b, then zf + b
         acc += zf
         hs = pieces.h
         if P is not None:
@@ -1053,7 +1057,8 @@ class _Group:
         # _piece's zp + h zd + (0.5 h h) acc and zd + h acc, the terms without the state at once
         c_acc = c * acc
         h_acc = hc * acc
-        w = self._Hcf.take(f2 + 1) if theta is not None else None
+        # (flat index of (run, j, 1) in H_c)
+        w = self._Hcf.take(2 * (self._base + pieces.j) + 1) if theta is not None else None
         for i in range(len(hs)):
             zp = zp + hc[i] * zd + c_acc[i]
             zd = zd + h_acc[i]
@@ -1070,9 +1075,8 @@ class _Group:
         The input and the turn rate at position ``j``; the same expressions as ``_propagate``
         (which computes the terms without the state for every piece at once).
         """
-        f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
-        b = self._Hbf.take(f2[:, None] + _AXES)
-        w = self._Hcf.take(f2 + 1) if theta is not None else None
+        b = self._Hbf.take(((2 * self.n) * j + self._ar2)[:, None] + _AXES)  # H_b[j, run]
+        w = self._Hcf.take(2 * (self._base + j) + 1) if theta is not None else None
         hc = h[:, None]
         acc = zf + b
         zp = zp + hc * zd + 0.5 * hc * hc * acc
@@ -1354,9 +1358,9 @@ class _Group:
         """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
         ar, hd = self.ar, self.hd
         if isinstance(jv, int):  # one position for all (_pieces_same): columns
-            v_cmd, w_cmd = self.H_s[:, jv, 0], self.H_s[:, jv, 1]  # sent.value_at(stamp)
+            v_cmd, w_cmd = self.H_s[jv, :, 0], self.H_s[jv, :, 1]  # sent.value_at(stamp)
         else:
-            v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]
+            v_cmd, w_cmd = self.H_s[jv, ar, 0], self.H_s[jv, ar, 1]
         every = _count(ok) == self.n
         moving = ~self.static_prev
         # the lag from the speed, over the commands as sent (H_c: the same change times)
@@ -1409,7 +1413,7 @@ class _Group:
                 if not _any(back):
                     break
                 j -= back
-            b = self.H_b[rows, j]
+            b = self.H_b[j, rows]
             # DifferentiatorBank.update (one order, two channels) on the ring window
             n1 = self.alg_n1
             fresh = self.w_count[rows] == 0
@@ -1654,7 +1658,7 @@ class _Group:
         if full and self._same_hist:  # one history: one position, columns (no gathers)
             at = self._push_pos_same(self.h_count.item(0), t0.item(0))
             self.H_t[:, at] = t0
-            self.H_b[:, at] = b
+            self.H_b[at] = b
             if not self.heading_adaptive:
                 self.H_c[:, at, 0] = v_new
                 self.H_c[:, at, 1] = omega
@@ -1667,7 +1671,7 @@ class _Group:
             pos = self._push_pos(self.H_t, self.h_count, t0)
             ar = self.ar
             self.H_t[ar, pos] = t0
-            self.H_b[ar, pos] = b
+            self.H_b[pos, ar] = b
             if not self.heading_adaptive:
                 self.H_c[ar, pos, 0] = v_new
                 self.H_c[ar, pos, 1] = omega
@@ -1678,7 +1682,7 @@ class _Group:
             pos = np.where(ok, pos, self.h_count + 1)
             rows, pk = self.ar[ok], pos[ok]
             self.H_t[rows, pk] = t0[ok]
-            self.H_b[rows, pk] = b[ok]
+            self.H_b[pk, rows] = b[ok]
             if not self.heading_adaptive:
                 self.H_c[rows, pk, 0] = v_new[ok]
                 self.H_c[rows, pk, 1] = omega[ok]
@@ -1719,15 +1723,15 @@ class _Group:
         svw = _lag_push(self.lg_sent, ok, vw, lag)
         if self._push_at is not None:  # _control pushed at one position for all
             self.H_c[:, self._push_at] = vw
-            self.H_s[:, self._push_at] = svw
+            self.H_s[self._push_at] = svw
         elif _all(ok):
             ar, pk = self.ar, self.h_count
             self.H_c[ar, pk] = vw
-            self.H_s[ar, pk] = svw
+            self.H_s[pk, ar] = svw
         else:
             rows, pk = self.ar[ok], self.h_count[ok]
             self.H_c[rows, pk] = vw[ok]
-            self.H_s[rows, pk] = svw[ok]
+            self.H_s[pk, rows] = svw[ok]
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
@@ -2271,7 +2275,7 @@ class _AdaptiveHeadings:
     method mirrors the streaming method of the same name, with a mask of the runs it applies
     to and ``lag`` (n,) the controller's ``not _static``. Input pieces are those of the
     ``sent`` history: ``(h, position)`` from ``_Group._pieces`` and the sent ``(v, omega)`` at
-    those positions.
+    those positions (``sent`` is (positions, n, 2)).
     """
 
     def __init__(self, filters: Sequence[AdaptiveHeading]) -> None:
@@ -2304,7 +2308,7 @@ class _AdaptiveHeadings:
         self.x = np.zeros((4, n))
         self.P = np.zeros((10, n))
         self._hv = np.zeros((3, n))
-        self._fb = None  # (history length, flat offsets of the runs' rows) for _pieces_w
+        self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
@@ -2349,17 +2353,17 @@ class _AdaptiveHeadings:
             j0, j1 = jf[0], jf[-1] + 1
             # consecutive positions (unless past the history's end): a view of the columns
             sel = slice(j0, j1) if j1 - j0 == len(jf) else jf
-            w = sent[:, sel, 1].T  # (every h > 0)
+            w = sent[sel, :, 1]  # (every h > 0)
             live = np.isfinite(w)
             if _count(m) < self.n:
                 live &= m
             counts = ([self.n] * len(live) if _count(live) == live.size
                       else _add_rows(live, 1, np.int64).tolist())
             hs = [np.array(h) for h in pieces.hf]  # (0-d: cheaper operands than floats)
-            return hs, w, (sent[:, sel, 0].T if vs else None), live, counts
-        if self._fb is None or self._fb[0] != sent.shape[1]:
-            self._fb = sent.shape[1], 2 * sent.shape[1] * np.arange(self.n)
-        f2 = self._fb[1] + 2 * pieces.j  # sent[ar, j, 0] by flat index
+            return hs, w, (sent[sel, :, 0] if vs else None), live, counts
+        if self._fb is None:
+            self._fb = 2 * np.arange(self.n)
+        f2 = (2 * self.n) * pieces.j + self._fb  # sent[j, ar, 0] by flat index
         sf = sent.reshape(-1)
         w = sf.take(f2 + 1)
         h = pieces.h
