@@ -394,8 +394,15 @@ def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
     return np.ascontiguousarray(win[rows, start].transpose(0, 2, 1))
 
 
+# 0-d arrays: as operands cheaper than the floats (numpy converts a float at every call),
+# the same arithmetic
+_PI_0D, _TWO_PI_0D = np.array(math.pi), np.array(2.0 * math.pi)
+_ZERO = np.zeros(())
+_TINY_W = np.array(1e-9)  # unicycle_step's straight-line threshold
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
-    return np.mod(a + math.pi, 2.0 * math.pi) - math.pi
+    return np.mod(a + _PI_0D, _TWO_PI_0D) - _PI_0D
 
 
 class _Group:
@@ -774,7 +781,7 @@ class _Group:
     # ---------------------------------------------------------------- unicycle
     def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
         dt = t - self.ut
-        adv = dt > 0.0 if m is None else m & (dt > 0.0)
+        adv = dt > _ZERO if m is None else m & (dt > _ZERO)
         n_adv = _count(adv)
         if not n_adv:
             return
@@ -1485,8 +1492,8 @@ class _Group:
         index from them at the end; the index is None but with the switching alpha.
         """
         c, s = np.cos(theta), np.sin(theta)
-        neg_c = np.less(c, 0.0, out=self._neg_c[self._k])
-        neg_s = np.less(s, 0.0, out=self._neg_s[self._k])
+        neg_c = np.less(c, _ZERO, out=self._neg_c[self._k])
+        neg_s = np.less(s, _ZERO, out=self._neg_s[self._k])
         idx = None
         if self.alpha_mode == 'switching':
             idx = _QUADRANT.take(2 * neg_c + neg_s)  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
@@ -1605,7 +1612,7 @@ class _Group:
             hold = self.holding
             any_hold = False
         v_old = self.v
-        pos_dt = dt > 0.0
+        pos_dt = dt > _ZERO
         all_dt = _count(pos_dt) == self.n  # every tick but the first
         sdt = dt if all_dt else np.where(pos_dt, dt, 1.0)
         a, a_inv, _idx, ct, st = self._alpha(theta, v_old)
@@ -1703,7 +1710,7 @@ class _Group:
         ``lag``: ``_lag_coef``'s of the input histories' push (the sent one's: the same).
         """
         hd = self.hd
-        comp = (v != 0.0) | (w != 0.0)  # a stop stays
+        comp = (v != _ZERO) | (w != _ZERO)  # a stop stays
         if not (self.all_comp and not _count(static)):
             comp &= self.h_comp & ~static
         if _any(comp):
@@ -1904,7 +1911,7 @@ def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[n
     Returns the new poses and, when every run took the arc, ``(cos, sin)`` of the new
     heading (else None): ``cs`` of the next step from the same poses.
     """
-    small = np.abs(w) < 1e-9
+    small = np.abs(w) < _TINY_W
     ct, st = (np.cos(th), np.sin(th)) if cs is None else cs
     th1 = th + w * dt
     if not _any(small):  # the usual case: the arc of every run (no masks)
@@ -2488,7 +2495,7 @@ class _AdaptiveHeadings:
         ki *= s
         new += ki
         xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
-        xn[3] = np.minimum(np.maximum(xn[3], 0.0), self.lag_max)
+        xn[3] = np.minimum(np.maximum(xn[3], _ZERO), self.lag_max)
         xn[0] = _wrap(xn[0])
         if every:
             x[...] = xn
@@ -2531,7 +2538,7 @@ class _AdaptiveHeadings:
             u = m & ~first & (h > 0.0)
         else:  # every run has its time (no first update)
             h = stamp - self.t
-            u = h > 0.0
+            u = h > _ZERO
             if _count(m) < n:
                 u &= m
         if not _any(u):
@@ -2551,7 +2558,7 @@ class _AdaptiveHeadings:
         speed = _hypot(dp[:, 0], dp[:, 1])
         fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
         fin_s = np.isfinite(speed)
-        pos = v_cmd >= 0.0
+        pos = v_cmd >= _ZERO
         if every and _count(fin_v) == n and _count(fin_s) == n:  # the usual case: no masks
             moving = u
             rev = pos != self.v_pos
@@ -2565,9 +2572,9 @@ class _AdaptiveHeadings:
         cv = moving & (speed > self.v_min) & (abs_v > self.half_v_min)
         cv &= held if _count(lag) == n else ~lag | held
         if _any(cv):
-            neg = v_cmd < 0.0
+            neg = v_cmd < _ZERO
             z = _atan2(dp[:, 1], dp[:, 0])
-            z = z + np.where(neg, math.pi, 0.0) if _count(neg) else z + 0.0
+            z = z + np.where(neg, math.pi, 0.0) if _count(neg) else z + _ZERO
             w = x[1] * omega_cmd + x[2]
             if _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
