@@ -397,7 +397,7 @@ def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
 # 0-d arrays: as operands cheaper than the floats (numpy converts a float at every call),
 # the same arithmetic
 _PI_0D, _TWO_PI_0D = np.array(math.pi), np.array(2.0 * math.pi)
-_ZERO = np.zeros(())
+_ZERO, _TWO = np.zeros(()), np.array(2.0)
 _TINY_W = np.array(1e-9)  # unicycle_step's straight-line threshold
 
 
@@ -2426,7 +2426,7 @@ class _AdaptiveHeadings:
             hph = t2[0] + t2[1]
             hph += t2[2]
             new = P if every else P.copy()
-            new[_P00] += u[0] * 2.0
+            new[_P00] += u[0] * _TWO
             new[_P00] += hph
             new[_P_C01] += u[1:]
             new[_P_D] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
@@ -2549,11 +2549,13 @@ class _AdaptiveHeadings:
         self.t = stamp if every else np.where(u, stamp, self.t)
         h0 = h.item(0)
         if every and self.settle0 is not None and _count(h == h0) == n:  # one h, one window
-            lam_l = math.exp(-h0 / self.settle0)  # (a float: the same products)
+            lam_f = math.exp(-h0 / self.settle0)  # (one float as 0-d: the same products)
+            lam_l, lam_c = np.array(lam_f), np.array(1.0 - lam_f)
         else:
             lam_l = _exp(-h / self.lag_settle_s if every
                          else np.where(u, -h / self.lag_settle_s, 0.0))
-        slow = self.lag_slow * lam_l + x[3] * (1.0 - lam_l)
+            lam_c = 1.0 - lam_l
+        slow = self.lag_slow * lam_l + x[3] * lam_c
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
         fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
