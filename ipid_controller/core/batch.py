@@ -720,6 +720,7 @@ class _Group:
         self.ux, self.uy, self.uth = (self.pose0[:, 0].copy(), self.pose0[:, 1].copy(),
                                       self.pose0[:, 2].copy())
         self._ucs = None  # (uth, its cos and sin) after a step (see _step)
+        self._ur = None  # (uv, uw, uv / uw or None) (see _step)
         self.ut = np.zeros(n)
         self.uv = np.zeros(n)
         self.uw = np.zeros(n)
@@ -807,7 +808,12 @@ class _Group:
         """
         th = self.uth
         cs = self._ucs[1] if self._ucs is not None and self._ucs[0] is th else None
-        x, y, th, cs = _unicycle_step(self.ux, self.uy, th, adv, v, w, dt, cs)
+        # v / w while the commands are the same objects and every |w| is above the threshold
+        rc = self._ur
+        if rc is None or rc[0] is not v or rc[1] is not w:
+            r = v / w if not _any(np.abs(w) < _TINY_W) else None
+            rc = self._ur = (v, w, r)
+        x, y, th, cs = _unicycle_step(self.ux, self.uy, th, adv, v, w, dt, cs, rc[2])
         self._ucs = None if cs is None else (th, cs)
         return x, y, th
 
@@ -1904,18 +1910,22 @@ def _evaluate(ref: Reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
 
 
 def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[np.ndarray],
-                   v: np.ndarray, w: np.ndarray, dt: np.ndarray, cs: Optional[tuple] = None):
+                   v: np.ndarray, w: np.ndarray, dt: np.ndarray, cs: Optional[tuple] = None,
+                   r: Optional[np.ndarray] = None):
     """
     ``unicycle_step`` of the poses ``(x, y, th)`` over ``dt``, for the runs in ``adv``.
 
     Returns the new poses and, when every run took the arc, ``(cos, sin)`` of the new
-    heading (else None): ``cs`` of the next step from the same poses.
+    heading (else None): ``cs`` of the next step from the same poses. ``r``: ``v / w``
+    when known that every run takes the arc (no ``|w|`` below the threshold).
     """
-    small = np.abs(w) < _TINY_W
     ct, st = (np.cos(th), np.sin(th)) if cs is None else cs
     th1 = th + w * dt
-    if not _any(small):  # the usual case: the arc of every run (no masks)
-        r = v / w
+    if r is None:
+        small = np.abs(w) < _TINY_W
+        if not _any(small):
+            r = v / w
+    if r is not None:  # the usual case: the arc of every run (no masks)
         s1, c1 = np.sin(th1), np.cos(th1)
         xn = x + r * (s1 - st)
         yn = y - r * (c1 - ct)
