@@ -1314,7 +1314,8 @@ class _Group:
         if full:
             ok = good
             self.obs_t = stamp
-            self.rejects[:] = 0
+            if _count(self.rejects):
+                self.rejects[:] = 0
         else:
             ok = fresh | good
             self.obs_t = np.where(ok, stamp, self.obs_t)
@@ -1382,13 +1383,20 @@ class _Group:
         if _any(use):
             lid.update(use, stamp, y, pieces, self.H_c,
                        moving & (np.abs(w_cmd) < self.lag_turn))
-            known = ~np.isnan(lid.lag)
-            if _count(known) < self.n:
-                use = use & known
-            np.copyto(hd.x[3], lid.lag, where=use)
+            unknown = np.isnan(lid.lag)
+            if _count(unknown):
+                use = use & ~unknown
+            all_use = _count(use) == self.n
+            if all_use:
+                hd.x[3] = lid.lag
+            else:
+                np.copyto(hd.x[3], lid.lag, where=use)
         hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving)
         if _any(use):
-            np.copyto(hd.x[3], lid.lag, where=use)
+            if all_use:
+                hd.x[3] = lid.lag
+            else:
+                np.copyto(hd.x[3], lid.lag, where=use)
         self.theta = hd.x[0].copy() if every else np.where(ok, hd.x[0], self.theta)
 
     def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
