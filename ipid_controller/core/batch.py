@@ -1241,7 +1241,9 @@ class _Group:
         # Controller._accept: schedule stamps are finite and never after the tick, and a
         # comparison with NaN is False, so this is finite, within the limit and later
         inside = np.abs(y) <= self.lim2
-        acc = has_m & (stamp > self.last_stamp)
+        acc = stamp > self.last_stamp
+        if _count(has_m) < self.n:
+            acc &= has_m
         if _count(inside) < inside.size:
             acc &= inside[:, 0] & inside[:, 1]
         n_acc = _count(acc)
@@ -1801,14 +1803,16 @@ class _Group:
             t_now = self.tick_t[k]
             if self.tick_moves[k]:
                 self._advance(t_now, None)
-            has_m = self.pend >= 0
             j0 = self.pend_j0  # every run's measurement is its sample j0 (a row of Z)
-            y = self.Z[j0] if j0 >= 0 else self.Z[np.maximum(self.pend, 0), ar]
+            if j0 >= 0:
+                has_m, y = every_run, self.Z[j0]
+            else:
+                has_m, y = self.pend >= 0, self.Z[np.maximum(self.pend, 0), ar]
             self.pend_j0 = -1
             self.pend_used = self.pend
             stamp = self.pend_t
             self.pend = no_pend  # never written in place (it may be a view of slot_idx)
-            if _count(has_m) == n:
+            if has_m is every_run or _count(has_m) == n:
                 self.last_meas = y
             else:
                 self.last_meas = np.where(has_m[:, None], y, self.last_meas)
