@@ -621,6 +621,7 @@ class _Group:
         self._b = np.zeros((self.n, 2))
         self._cov_m = None  # _cov_step's scratch rows
         self._none = np.zeros(self.n, dtype=bool)  # no run (never written)
+        self._zeros = np.zeros(self.n)  # (never written)
 
     # ---------------------------------------------------------------- state
     def _reset_state(self) -> None:
@@ -1582,7 +1583,9 @@ class _Group:
     def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
         lagged = False
         t0 = t_now + self.delay  # the inputs are pushed there (lagged by tau)
-        if self.heading_adaptive:  # Controller._latency: plus the lag while the reference moves
+        if self.heading_adaptive and not _count(self.hd.x[3]):  # no lag: delay.command_s
+            t_apply, tau = t0, self._zeros  # (delay + 0 is delay, delay - delay is 0)
+        elif self.heading_adaptive:  # Controller._latency: plus the lag while the ref. moves
             lat = self.delay + self.hd.x[3]
             if _count(self.static_prev):
                 lat = np.where(self.static_prev, self.delay, lat)
