@@ -1337,7 +1337,8 @@ class _Group:
                 need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
                 need = ok if need else None
             else:
-                self._ne_same = _all(self.ne_n == self.ne_n[0])
+                if not full:  # (a tick every run fused keeps the counts' differences)
+                    self._ne_same = _all(self.ne_n == self.ne_n[0])
                 need = self._ne_need.take(self.ne_n)
                 if not full:
                     need &= ok
@@ -2345,6 +2346,7 @@ class _AdaptiveHeadings:
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
         self.locked = np.zeros(n, dtype=np.int64)
+        self._all_locked = False  # every run's locked at lock_updates
         self.w_last = np.full(n, np.nan)
         self.lag_slow = self.lag0.copy()
         self.reverse_hold_lags = col('reverse_hold_lags')
@@ -2369,6 +2371,7 @@ class _AdaptiveHeadings:
         self.s[m] = 1.0
         self.outliers[m] = 0
         self.locked[m] = 0
+        self._all_locked = False
         self.w_last[m] = np.nan
         self.lag_slow[m] = self.lag0[m]
         self.v_pos[m] = True
@@ -2467,6 +2470,7 @@ class _AdaptiveHeadings:
         self.P[_P00, m] = std[m] * std[m]
         self.outliers[m] = 0
         self.locked[m] = 0
+        self._all_locked = False
 
     def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
                  learn: np.ndarray, lag: np.ndarray) -> None:
@@ -2496,14 +2500,18 @@ class _AdaptiveHeadings:
             self.outliers[:] = 0
         else:
             self.outliers[inl] = 0
-        locked = np.minimum(self.locked + 1, self.lock_updates)
-        if not _all(learn):
-            locked = np.where(learn, locked, 0)
-        self.locked = locked if every else np.where(inl, locked, self.locked)
+        all_learn = _all(learn)
+        if not (self._all_locked and all_learn):  # (else the counts stay at lock_updates)
+            locked = np.minimum(self.locked + 1, self.lock_updates)
+            if not all_learn:
+                locked = np.where(learn, locked, 0)
+            self.locked = locked if every else np.where(inl, locked, self.locked)
+            self._all_locked = _count(self.locked == self.lock_updates) == self.n
         p0 = P[_P_C0]  # P[:, 0]
         k = p0 / s
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
-        hold = (self.locked < self.lock_updates) | ~settled  # g, b keep their P
+        # g, b keep their P
+        hold = ~settled if self._all_locked else (self.locked < self.lock_updates) | ~settled
         n_hold = _count(hold)
         if n_hold == self.n:
             k[1:3] = 0.0
