@@ -622,6 +622,7 @@ class _Group:
         self._cov_m = None  # _cov_step's scratch rows
         self._none = np.zeros(self.n, dtype=bool)  # no run (never written)
         self._zeros = np.zeros(self.n)  # (never written)
+        self._ones = np.ones(self.n, dtype=bool)  # every run (never written)
 
     # ---------------------------------------------------------------- state
     def _reset_state(self) -> None:
@@ -1380,13 +1381,14 @@ class _Group:
         else:
             v_cmd, w_cmd = self.H_s[jv, ar, 0], self.H_s[jv, ar, 1]
         every = _count(ok) == self.n
-        moving = ~self.static_prev
+        moving = ~self.static_prev if _count(self.static_prev) else self._ones  # ref. moving
         # the lag from the speed, over the commands as sent (H_c: the same change times)
         lid = self.lid
         use = ok if every and self.all_lag_speed else ok & self.lag_speed
         if _any(use):
+            straight = np.abs(w_cmd) < self.lag_turn
             lid.update(use, stamp, y, pieces, self.H_c,
-                       moving & (np.abs(w_cmd) < self.lag_turn))
+                       straight if moving is self._ones else moving & straight)
             unknown = np.isnan(lid.lag)
             if _count(unknown):
                 use = use & ~unknown
