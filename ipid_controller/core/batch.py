@@ -858,26 +858,25 @@ class _Group:
         ar = self.ar
         r0 = self.slot_off[k]
         for r in range(r0, r0 + self.slot_count[k]):  # the rows of this interval's slots
-            kind = self.slot_kind[r]
-            t = self.slot_t[r]
-            stamp = self.slot_stamp[r]
-            idx = self.slot_idx[r]
             same = self.slot_uniform[r]  # the kind every run has in this slot, or -1
             if self.slot_moves[r]:
-                self._advance(t, None if same >= 0 or self.slot_all[r] else kind >= 0)
+                self._advance(self.slot_t[r], None if same >= 0 or self.slot_all[r]
+                              else self.slot_kind[r] >= 0)
             if same == APPLY:
                 i0 = self.slot_idx_same[r]
                 if i0 >= 0:
                     self._apply(self.cmd_v[i0], self.cmd_w[i0], None)
                 else:
+                    idx = self.slot_idx[r]
                     self._apply(self.cmd_v[idx, ar], self.cmd_w[idx, ar], None)
             elif same == ARRIVE:
-                self.pend = idx
+                self.pend = self.slot_idx[r]
                 self.pend_j0 = self.slot_idx_same[r]
-                self.pend_t = stamp
+                self.pend_t = self.slot_stamp[r]
             elif same == SAMPLE:
-                self._sample(ar, idx, None, self.slot_idx_same[r])
+                self._sample(ar, self.slot_idx[r], None, self.slot_idx_same[r])
             else:
+                kind, stamp, idx = self.slot_kind[r], self.slot_stamp[r], self.slot_idx[r]
                 if self.slot_present[APPLY][r]:
                     a = kind == APPLY
                     ic = np.minimum(idx, self.k_max - 1)
