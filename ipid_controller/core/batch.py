@@ -1795,6 +1795,7 @@ class _Group:
         self._ref_from = None
         no_wait = np.zeros(n, dtype=bool)
         every_run = np.ones(n, dtype=bool)  # (never written in place)
+        unit_v, unit_w = bool(np.all(self.v_scale == 1.0)), bool(np.all(self.w_scale == 1.0))
         no_pend = np.full(n, -1, dtype=np.int64)
         # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
         dts = np.zeros((K, n))
@@ -1862,9 +1863,11 @@ class _Group:
             # (into the rows: v_scale * clip(v), w_scale * clip(omega) + w_bias)
             cv, cw = self.cmd_v[k], self.cmd_w[k]
             np.minimum(np.maximum(v, self.n_svmax, out=cv), self.s_vmax, out=cv)
-            cv *= self.v_scale
+            if not unit_v:  # (x * 1.0 is x, bit for bit)
+                cv *= self.v_scale
             np.minimum(np.maximum(omega, self.n_swmax, out=cw), self.s_wmax, out=cw)
-            cw *= self.w_scale
+            if not unit_w:
+                cw *= self.w_scale
             cw += self.w_bias
             tk = truth[k]
             tk[0], tk[1], tk[2] = self.ux, self.uy, self.uth
