@@ -351,7 +351,7 @@ def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
     h = np.hypot(x, y)
     out = h > limit
     near = np.abs(h - limit) <= 1e-12 * np.maximum(limit, 1e-300)
-    if _any(near):
+    if _count(near):
         out[near] = _hypot(x[near], y[near]) > limit[near]
     return out
 
@@ -490,7 +490,7 @@ class _Group:
         self.w_bias = scol('fault.omega_bias')
         self.lag = scol('fault.lag_s')
         self.lagged = self.lag > 0.0
-        self.any_lag = bool(_any(self.lagged))
+        self.any_lag = bool(_count(self.lagged))
         obs = AxisObserver()
         self.max_rejects = obs.max_rejects
         ne = NoiseEstimator()
@@ -513,7 +513,7 @@ class _Group:
         self.std = std
         self.theta_std = np.array([0.0 if p.noise is None else float(p.noise.theta_std)
                                    for p in prep])
-        self.any_causal = bool(_any(self.causal))
+        self.any_causal = bool(_count(self.causal))
         self.on_arrival = np.array([p.on_arrival for p in prep])
         # schedules (built once per seed, loop model and rates: read only here)
         cache = {} if schedules is None else schedules
@@ -744,7 +744,7 @@ class _Group:
 
     def _restart(self, m: np.ndarray) -> None:
         """``Controller._restart_estimators`` for the runs in mask ``m``."""
-        if not _any(m):
+        if not _count(m):
             return
         if not _all(m):
             self._same_hist = False
@@ -790,11 +790,11 @@ class _Group:
             return
         if self.any_lag:
             lagged = adv & self.lagged
-            if _any(lagged):
+            if _count(lagged):
                 self._advance_lagged(dt, lagged)
             adv = adv & ~self.lagged
             self.ut = np.where(lagged, t, self.ut)
-            if not _any(adv):
+            if not _count(adv):
                 return
             n_adv = _count(adv)
         every = n_adv == self.n  # the usual case: every run moves (no masks)
@@ -813,7 +813,7 @@ class _Group:
         # v / w while the commands are the same objects and every |w| is above the threshold
         rc = self._ur
         if rc is None or rc[0] is not v or rc[1] is not w:
-            r = v / w if not _any(np.abs(w) < _TINY_W) else None
+            r = v / w if not _count(np.abs(w) < _TINY_W) else None
             rc = self._ur = (v, w, r)
         x, y, th, cs = _unicycle_step(self.ux, self.uy, th, adv, v, w, dt, cs, rc[2])
         self._ucs = None if cs is None else (th, cs)
@@ -970,7 +970,7 @@ class _Group:
         lo = self.lo
         while True:
             mv = m & (H.take(base + lo) <= t0)
-            if not _any(mv):
+            if not _count(mv):
                 break
             lo = lo + mv
         self.lo = lo
@@ -1124,7 +1124,7 @@ class _Group:
             ok &= self.ck_qf == self.qf_cur
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
-        any_skip = _any(ok)
+        any_skip = _count(ok)
         if any_skip:
             skip = np.where(ok, self.ck_n, 0)
             o2 = ok[:, None]
@@ -1138,19 +1138,19 @@ class _Group:
         if jv is not None and with_p:  # complete pieces per run; checkpoint streaks (>= 3)
             ncomp = np.where(m, jv - lo + 1, 0)
             ncomp = np.where(ncomp >= 3, ncomp, 0)
-            if not _any(ncomp):
+            if not _count(ncomp):
                 ncomp = None
         for i, (h, j) in enumerate(pieces):
             if any_skip:
                 live = skip <= i
-                if not _any(live & (h > 0.0)):
+                if not _count(live & (h > 0.0)):
                     continue  # every run that has this piece has folded it already
                 if not _all(live):
                     h = np.where(live, h, 0.0)
             zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, j)
             if ncomp is not None:
                 sv = ncomp == i + 1
-                if _any(sv):
+                if _count(sv):
                     s2 = sv[:, None]
                     self.ck_z = (np.where(s2, zp, self.ck_z[0]), np.where(s2, zd, self.ck_z[1]))
                     self.ck_P = np.where(s2, P, self.ck_P)
@@ -1255,7 +1255,7 @@ class _Group:
         if self._any_timed_out:  # restart from this measurement after a timeout
             self._restart(acc & self.timed_out)
             self.timed_out &= ~acc
-            self._any_timed_out = bool(_any(self.timed_out))
+            self._any_timed_out = bool(_count(self.timed_out))
         if self.algebraic:
             self._ingest_algebraic(acc, stamp, y, th_m)
             return
@@ -1305,7 +1305,7 @@ class _Group:
                 self.zf = np.where(g, zf + k2 * innov, self.zf)
                 self.P = np.where(g, pn, self.P)
         fresh = init_m | reinit
-        if not full and _any(fresh):
+        if not full and _count(fresh):
             f2 = fresh[:, None]
             self.zp = np.where(f2, y, self.zp)
             self.zd = np.where(f2, 0.0, self.zd)
@@ -1324,7 +1324,7 @@ class _Group:
             self.obs_t = np.where(ok, stamp, self.obs_t)
             self.rejects = np.where(ok, 0, self.rejects)
             self.dropped += acc & ~ok
-        if self.noise_auto and (full or _any(ok)):
+        if self.noise_auto and (full or _count(ok)):
             if full:
                 self._ne_rows[self._ne_base + self.ne_n] = y
                 self.ne_n += 1
@@ -1342,7 +1342,7 @@ class _Group:
                 need = self._ne_need.take(self.ne_n)
                 if not full:
                     need &= ok
-                need = need if _any(need) else None
+                need = need if _count(need) else None
             if need is not None:  # one median call per window length (each run its own)
                 wn = np.minimum(self.ne_n, self.ne_window)
                 for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
@@ -1359,7 +1359,7 @@ class _Group:
             normal = good | reinit  # the heading had a time: integrate, then correct
             th = theta_int if full else np.where(normal, theta_int, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
-            if _any(corr):
+            if _count(corr):
                 h = stamp - t0
                 v_app = self.H_c[self.ar, jv, 0]
                 flip = np.where(v_app < 0.0, math.pi, 0.0)
@@ -1384,7 +1384,7 @@ class _Group:
         # the lag from the speed, over the commands as sent (H_c: the same change times)
         lid = self.lid
         use = ok if every and self.all_lag_speed else ok & self.lag_speed
-        if _any(use):
+        if _count(use):
             straight = np.abs(w_cmd) < self.lag_turn
             lid.update(use, stamp, y, pieces, self.H_c,
                        straight if moving is self._ones else moving & straight)
@@ -1397,7 +1397,7 @@ class _Group:
             else:
                 np.copyto(hd.x[3], lid.lag, where=use)
         hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving)
-        if _any(use):
+        if _count(use):
             if all_use:
                 hd.x[3] = lid.lag
             else:
@@ -1423,7 +1423,7 @@ class _Group:
         t_last = self.rs_t0 + self.rs_index * ts
         moved = first | later
         kf = np.maximum(k, 1).astype(float)
-        for g in range(int(m.max()) if _any(moved) else 0):
+        for g in range(int(m.max()) if _count(moved) else 0):
             sel = moved & (g < m)
             rows = ar[sel]
             # grid sample g of m (oldest first): the last sample itself for the newest
@@ -1436,14 +1436,14 @@ class _Group:
             j = self.h_count[sel].copy()
             while True:
                 back = self.H_t[rows, j] > tg
-                if not _any(back):
+                if not _count(back):
                     break
                 j -= back
             b = self.H_b[j, rows]
             # DifferentiatorBank.update (one order, two channels) on the ring window
             n1 = self.alg_n1
             fresh = self.w_count[rows] == 0
-            if _any(fresh):
+            if _count(fresh):
                 self.w_off[rows[fresh]] = sample[fresh]
                 self.w_buf[rows[fresh]] = 0.0
             val = sample - self.w_off[rows]
@@ -1458,7 +1458,7 @@ class _Group:
             # AlgebraicFEstimator.update
             n2 = self.alg_n2
             pad = self.f_count[rows] == 0
-            if _any(pad):
+            if _count(pad):
                 self.f_y[rows[pad]] = sample[pad][:, None, :]
             fi = self.f_i[rows]
             self.f_y[rows, fi] = sample
@@ -1487,7 +1487,7 @@ class _Group:
             _zp, _zd, _zf, _P, th = self._propagate(pieces, False, self.theta)
             th = np.where(normal, th, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
-            if _any(corr):
+            if _count(corr):
                 v_app = self.H_c[ar, jv, 0]
                 th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
                                                                          math.pi, 0.0)
@@ -1563,9 +1563,9 @@ class _Group:
         ar = self.ar
         pos = count + 1
         back = H[ar, count] >= t
-        if not _any(back):
+        if not _count(back):
             return pos
-        while _any(back):
+        while _count(back):
             pos = pos - back
             back = back & (H[ar, pos - 1] >= t)
         for r in ar[pos <= count].tolist():
@@ -1592,7 +1592,7 @@ class _Group:
             if _count(self.static_prev):
                 lat = np.where(self.static_prev, self.delay, lat)
             t_apply = t_now + lat
-            lagged = bool(_any(t_apply != t0))
+            lagged = bool(_count(t_apply != t0))
             tau = lat - self.delay  # the lag the inputs pushed go through (0 at a goal)
         else:
             t_apply = t0
@@ -1614,7 +1614,7 @@ class _Group:
         elif not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
         rp, rdp, rddp, static = self._reference(t_ref, lagged)
-        any_static = bool(_any(static))
+        any_static = bool(_count(static))
         d = p - rp
         if any_static or self._qf_static_set:
             self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f),
@@ -1626,7 +1626,7 @@ class _Group:
             hold = np.where(~static, False,
                             np.where(self.holding, ~(err > self.hold_out), err < self.hold_in))
             self.holding = np.where(ctl, hold, self.holding)
-            any_hold = bool(_any(hold))
+            any_hold = bool(_count(hold))
         else:  # not static: no hold
             if _count(self.holding):
                 self.holding &= ~ctl
@@ -1716,7 +1716,7 @@ class _Group:
                 self.H_c[rows, pk, 1] = omega[ok]
             self.h_count = np.where(ok, pos, self.h_count)
             self.v = np.where(ok, v_new, self.v)
-            if self._same_hist and _any(ok):  # some runs pushed, others not
+            if self._same_hist and _count(ok):  # some runs pushed, others not
                 self._same_hist = False
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
@@ -1734,7 +1734,7 @@ class _Group:
         comp = (v != _ZERO) | (w != _ZERO)  # a stop stays
         if not (self.all_comp and not _count(static)):
             comp &= self.h_comp & ~static
-        if _any(comp):
+        if _count(comp):
             vs = np.minimum(np.maximum(v / hd.s, self.n_vmax), self.v_max)
             ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], self.n_wmax), self.w_max)
             if _all(comp):
@@ -1943,7 +1943,7 @@ def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[n
     th1 = th + w * dt
     if r is None:
         small = np.abs(w) < _TINY_W
-        if not _any(small):
+        if not _count(small):
             r = v / w
     if r is not None:  # the usual case: the arc of every run (no masks)
         s1, c1 = np.sin(th1), np.cos(th1)
@@ -2467,7 +2467,7 @@ class _AdaptiveHeadings:
         self.w_last = w_prev.copy()
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
-        if not _any(m):
+        if not _count(m):
             return
         self.x[0, m] = _wrap(z[m])
         self.P[_P_C0, m] = 0.0
@@ -2482,7 +2482,7 @@ class _AdaptiveHeadings:
         innov = _wrap(z - x[0])
         s = P[_P00] + std * std
         lost = P[_P00] > self.lost_var  # e.g. after turning at rest
-        if _count(lost) and _any(lost & m):
+        if _count(lost) and _count(lost & m):
             lost &= m
             self._reacquire(lost, z, std)
             rest = m & ~lost
@@ -2490,14 +2490,14 @@ class _AdaptiveHeadings:
             rest = m
         gate = np.maximum(self.gate_sigma * np.sqrt(s), self.gate_min_rad)
         out = np.abs(innov) > gate
-        if _count(out) and _any(out & rest):  # a reversal, a cusp: skip, unless it persists
+        if _count(out) and _count(out & rest):  # a reversal, a cusp: skip, unless it persists
             out &= rest
             self.outliers += out
             self._reacquire(out & (self.outliers >= self.to_reacquire), z, std)
             inl = rest & ~out
         else:
             inl = rest
-        if not _any(inl):
+        if not _count(inl):
             return
         every = bool(_all(inl))  # the usual case: no masks
         if every:
@@ -2566,7 +2566,7 @@ class _AdaptiveHeadings:
         unset = self.t == -np.inf
         if _count(unset):
             first = m & unset
-            if _any(first):
+            if _count(first):
                 self.t = np.where(first, stamp, self.t)
                 if theta_measured is not None:
                     fin = first & np.isfinite(theta_measured)
@@ -2578,7 +2578,7 @@ class _AdaptiveHeadings:
             u = h > _ZERO
             if _count(m) < n:
                 u &= m
-        if not _any(u):
+        if not _count(u):
             return
         every = _all(u)
         self._predict(pieces, sent, u, lag)
@@ -2604,13 +2604,13 @@ class _AdaptiveHeadings:
         else:
             moving = u & fin_s & fin_v  # u and ok_v
             rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
-        if _any(rev):
+        if _count(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
         held = stamp - self.rev_t >= self.reverse_hold_lags * x[3]
         cv = moving & (speed > self.v_min) & (abs_v > self.half_v_min)
         cv &= held if _count(lag) == n else ~lag | held
-        if _any(cv):
+        if _count(cv):
             neg = v_cmd < _ZERO
             z = _atan2(dp[:, 1], dp[:, 0])
             z = z + np.where(neg, math.pi, 0.0) if _count(neg) else z + _ZERO
@@ -2621,11 +2621,11 @@ class _AdaptiveHeadings:
             self._correct(cv, z, std, speed > self.v_learn, lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
-            if _any(cm):
+            if _count(cm):
                 self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
                               lag)
         sv = moving & (abs_v > self.v_min)
-        if _any(sv):
+        if _count(sv):
             # the streaming filter's lam_l where the windows are equal (the same value)
             lam = lam_l if self.same_window else np.where(
                 self.speed_window_s == self.lag_settle_s, lam_l,
@@ -2643,7 +2643,7 @@ class _AdaptiveHeadings:
             return  # (the usual case)
         fin = np.isfinite(x).all(axis=0) & np.isfinite(self.P).all(axis=0)
         bad = u & ~fin
-        if _any(bad):
+        if _count(bad):
             th = np.where(np.isfinite(x[0]), x[0], self.theta0)
             self.reset(bad, th)
             self.t = np.where(bad, stamp, self.t)
