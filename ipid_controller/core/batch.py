@@ -959,10 +959,9 @@ class _Group:
         if not n_m:  # no run: no piece, the pointer stays
             return _Pieces([], []), self.lo - 1
         if self._same_hist:
-            t00, t10 = t0[0], t1[0]
-            common = n_m == self.n and _count(t0 == t00) == n_m
-            if common and _count(t1 == t10) == n_m:
-                return self._pieces_same(float(t00), float(t10))
+            common = n_m == self.n and _count(t0 == t0[:1]) == n_m
+            if common and _count(t1 == t1[:1]) == n_m:
+                return self._pieces_same(t0.item(0), t1.item(0))
             # the search below leaves every run's pointer at the same place iff one t0 (see
             # _pieces_same)
             self._lo_same = common
