@@ -942,7 +942,7 @@ class _Group:
         self.noise_rec[js, rows] = z - pos
 
     # ---------------------------------------------------------------- histories
-    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray
+    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray, t1_same: bool = False
                 ) -> tuple[_Pieces, np.ndarray]:
         """
         Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
@@ -953,14 +953,15 @@ class _Group:
         The pieces are
         computed ``_WIN`` at a time (rows of (W, n) arrays; the change times of a run ascend,
         so the pieces that count are the leading rows). While every run has the same history
-        (``_same_hist``) and the same interval, they are one run's (``_pieces_same``).
+        (``_same_hist``) and the same interval, they are one run's (``_pieces_same``);
+        ``t1_same``: the caller knows that every run has the same ``t1``.
         """
         n_m = _count(m)
         if not n_m:  # no run: no piece, the pointer stays
             return _Pieces([], []), self.lo - 1
         if self._same_hist:
             common = n_m == self.n and _count(t0 == t0[:1]) == n_m
-            if common and _count(t1 == t1[:1]) == n_m:
+            if common and (t1_same or _count(t1 == t1[:1]) == n_m):
                 return self._pieces_same(t0.item(0), t1.item(0))
             # the search below leaves every run's pointer at the same place iff one t0 (see
             # _pieces_same)
@@ -1012,7 +1013,7 @@ class _Group:
         ends at that one, found from run 0's.
         """
         H = self._Htf  # run 0's change times are its first entries
-        lo = lo0 = int(self.lo[0])
+        lo = lo0 = self.lo.item(0)
         while H.item(lo) <= t0:
             lo += 1
         if not self._lo_same:
@@ -1023,9 +1024,9 @@ class _Group:
         hs, js = [], []
         st, j, j_cap, cnt = t0, lo - 1, self.j_cap, 0
         while True:
-            jj = min(j, j_cap)
+            jj = j if j < j_cap else j_cap
             t_next = H.item(jj + 1)
-            end = min(t_next, t1)
+            end = t1 if t1 < t_next else t_next  # min(t_next, t1)
             h = end - st
             if not h > 0.0:
                 break
@@ -1267,7 +1268,8 @@ class _Group:
             init_m = acc & ~self.init
             upd = acc & self.init & later
             t0 = np.where(upd, self.obs_t, stamp)
-        pieces, jv = self._pieces(t0, stamp, upd)
+        # (the runs share their stamps when they share their schedule)
+        pieces, jv = self._pieces(t0, stamp, upd, self.same_sched)
         th_in = self.theta if self.heading_fused else None
         if len(pieces) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
             zp, zd, zf, P, theta_int = self._propagate_resumed(pieces, upd, True, th_in, jv)
@@ -1600,7 +1602,8 @@ class _Group:
         pre = t_apply > self.obs_t
         if _count(ctl) < self.n or _count(self.init) < self.n:
             pre &= ctl & self.init
-        pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
+        # (t0: the tick plus delay.command_s, one time for all while the histories are one)
+        pieces, _jv = self._pieces(self.obs_t, t_apply, pre, t_apply is t0)
         th_in = self.theta if self.heading_fused else None
         if len(pieces) >= CK_MIN and not self.algebraic:
             p, dp, f, _P, theta = self._propagate_resumed(pieces, pre, False, th_in, None)
