@@ -1305,7 +1305,7 @@ class _Group:
                 self.zd = np.where(g, zd + k1 * innov, self.zd)
                 self.zf = np.where(g, zf + k2 * innov, self.zf)
                 self.P = np.where(g, pn, self.P)
-        fresh = init_m | reinit
+        fresh = None if full else init_m | reinit  # (none when every run fused)
         if not full and _count(fresh):
             f2 = fresh[:, None]
             self.zp = np.where(f2, y, self.zp)
