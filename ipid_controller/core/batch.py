@@ -2615,7 +2615,7 @@ class _AdaptiveHeadings:
         if _count(cv):
             neg = v_cmd < _ZERO
             z = _atan2(dp[:, 1], dp[:, 0])
-            z = z + np.where(neg, math.pi, 0.0) if _count(neg) else z + _ZERO
+            z = z + np.where(neg, _PI_0D, _ZERO) if _count(neg) else z + _ZERO
             w = x[1] * omega_cmd + x[2]
             if _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
