@@ -2344,8 +2344,10 @@ class _AdaptiveHeadings:
         self.gate_min_rad = col('gate_min_rad')
         self.to_reacquire = np.array([int(f.outliers_to_reacquire) for f in filters])
         self.lock_updates = np.array([int(f.lock_updates) for f in filters])
-        self.x = np.zeros((4, n))
-        self.P = np.zeros((10, n))
+        # the state and the covariance as views of one buffer (one finiteness test for both;
+        # both are only ever written in place)
+        self._xp = np.zeros((14, n))
+        self.x, self.P = self._xp[:4], self._xp[4:]
         self._hv = np.zeros((3, n))
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
@@ -2641,8 +2643,8 @@ class _AdaptiveHeadings:
                 self.num = np.where(sv, num, self.num)
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
-        if _count(np.isfinite(x)) == x.size and _count(np.isfinite(self.P)) == self.P.size:
-            return  # (the usual case)
+        if _count(np.isfinite(self._xp)) == self._xp.size:
+            return  # (the usual case: x and P finite)
         fin = np.isfinite(x).all(axis=0) & np.isfinite(self.P).all(axis=0)
         bad = u & ~fin
         if _count(bad):
