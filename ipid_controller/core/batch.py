@@ -17,6 +17,12 @@ measurement rejected by the gate or invalid, observer restart after ``max_reject
 restart after a non-finite command, goal hold in and out, static reference gains). The events
 between two ticks (command applied, sample, arrival) come from ``schedule.build_schedule``,
 the function the streaming loop uses too, and are handled slot by slot in the same order.
+When every run of a group has the same schedule (the default: runs of other seeds differ only
+in their noise draws) and every run pushes its input at every tick, their input histories have
+one set of change times: the pieces of a propagation are then found once, from run 0's history
+in floats (``_pieces_same``), and propagated over with a shared h (a float times an array
+rounds as that array of the float does); the general path with per-run pieces stays for the
+rest (jitter, stalls, drops, faults that part the runs, restarts).
 
 Both estimators are vectorised: the observer (Kalman filter with delay prediction, innovation
 gate and restart, the median-based noise-variance estimate), written out entry by entry in the
