@@ -2434,18 +2434,21 @@ class _AdaptiveHeadings:
         n = self.n
         hs, ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
         prev_every = False
+        g, b = x[1], x[2]  # (only the heading changes here)
+        neg_g = -g
         for i, cnt in enumerate(counts):
             if not cnt:
                 continue
             every = cnt == n
             h, w, live = hs[i], ws[i], lives[i]
-            g, b = x[1], x[2]
-            th = x[0] + (g * w + b) * h
+            turned = (g * w + b) * h
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
                 turn = lag | (w != 0.0) | (vss[i] != 0.0) | (b * b > self.rest2 * P[_P22])
-                x[0] = np.where(live & turn, th, x[0])
+                x[0] = np.where(live & turn, x[0] + turned, x[0])
+            elif every:
+                x[0] += turned
             else:
-                x[0] = th if every else np.where(live, th, x[0])
+                x[0] = np.where(live, x[0] + turned, x[0])
             # (w may be a view of sent: copied when kept); after a piece every run took, w_prev
             # is finite
             fin_prev = True if prev_every else np.isfinite(w_prev)
@@ -2459,7 +2462,7 @@ class _AdaptiveHeadings:
             hv = self._hv  # h' without its 0: (h w, h, -g dw)
             np.multiply(w, h, out=hv[0])
             hv[1] = h
-            np.multiply(-g, dw, out=hv[2])
+            np.multiply(neg_g, dw, out=hv[2])
             t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
             t *= hv[:, None]
             u = t[0] + t[1]
