@@ -2597,9 +2597,8 @@ class _AdaptiveHeadings:
         self._predict(pieces, sent, u, lag)
         x = self.x
         self.t = stamp if every else np.where(u, stamp, self.t)
-        h0 = h.item(0)
-        if every and self.settle0 is not None and _count(h == h0) == n:  # one h, one window
-            lam_f = math.exp(-h0 / self.settle0)  # (one float as 0-d: the same products)
+        if every and self.settle0 is not None and _count(h == h[:1]) == n:  # one h, one window
+            lam_f = math.exp(-h.item(0) / self.settle0)  # (one float as 0-d: the same products)
             lam_l, lam_c = np.array(lam_f), np.array(1.0 - lam_f)
         else:
             lam_l = _exp(-h / self.lag_settle_s if every
@@ -2612,7 +2611,7 @@ class _AdaptiveHeadings:
         fin_s = np.isfinite(speed)
         pos = v_cmd >= _ZERO
         if every and _count(fin_v) == n and _count(fin_s) == n:  # the usual case: no masks
-            moving = u
+            moving = None  # every run (u)
             rev = pos != self.v_pos
         else:
             moving = u & fin_s & fin_v  # u and ok_v
@@ -2621,7 +2620,9 @@ class _AdaptiveHeadings:
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
         held = stamp - self.rev_t >= self.reverse_hold_lags * x[3]
-        cv = moving & (speed > self.v_min) & (abs_v > self.half_v_min)
+        cv = (speed > self.v_min) & (abs_v > self.half_v_min)
+        if moving is not None:
+            cv &= moving
         cv &= held if _count(lag) == n else ~lag | held
         if _count(cv):
             neg = v_cmd < _ZERO
@@ -2637,7 +2638,9 @@ class _AdaptiveHeadings:
             if _count(cm):
                 self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
                               lag)
-        sv = moving & (abs_v > self.v_min)
+        sv = abs_v > self.v_min
+        if moving is not None:
+            sv &= moving
         if _count(sv):
             # the streaming filter's lam_l where the windows are equal (the same value)
             lam = lam_l if self.same_window else np.where(
