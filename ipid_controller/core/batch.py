@@ -2513,10 +2513,10 @@ class _AdaptiveHeadings:
         if not _count(inl):
             return
         every = bool(_all(inl))  # the usual case: no masks
-        if every:
-            self.outliers[:] = 0
-        else:
+        if not every:
             self.outliers[inl] = 0
+        elif _count(self.outliers):
+            self.outliers[:] = 0
         all_learn = _all(learn)
         if not (self._all_locked and all_learn):  # (else the counts stay at lock_updates)
             locked = np.minimum(self.locked + 1, self.lock_updates)
@@ -2536,21 +2536,27 @@ class _AdaptiveHeadings:
             k[1:3] = np.where(hold, 0.0, k[1:3])
         if not _all(lag):
             k[3] = np.where(lag, k[3], 0.0)
-        xn = x + k * innov
-        # P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten entries at once
+        # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
+        # entries at once (in place when every run corrects: p0's rows taken first)
+        dx = k * innov
+        p0j, p0i = p0.take(_PJ, axis=0), p0.take(_PI, axis=0)
         ki, kj = k.take(_PI, axis=0), k.take(_PJ, axis=0)
-        new = P - ki * p0.take(_PJ, axis=0)
-        new -= p0.take(_PI, axis=0) * kj
+        if every:
+            x += dx
+            xn = x
+            P -= ki * p0j
+            new = P
+        else:
+            xn = x + dx
+            new = P - ki * p0j
+        new -= p0i * kj
         ki *= kj
         ki *= s
         new += ki
         xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
         xn[3] = np.minimum(np.maximum(xn[3], _ZERO), self.lag_max)
         xn[0] = _wrap(xn[0])
-        if every:
-            x[...] = xn
-            P[...] = new
-        else:
+        if not every:
             x[...] = np.where(inl, xn, x)
             P[...] = np.where(inl, new, P)
 
