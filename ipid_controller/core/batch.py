@@ -478,14 +478,16 @@ class _Group:
             col('observer.q_v')
         self.gate = col('observer.gate_sigma')
         self.any_qv = bool(np.any(self.q_v != 0.0))
-        self.gate2 = self.gate[:, None]
+        # per-run values repeated for both axes, (n, 2): an operand of the same shape (numpy
+        # broadcasting a (n, 1) column costs a few hundred ns a call more on 40 runs)
+        self.gate2 = np.repeat(self.gate[:, None], 2, 1)
         self.h_gain, self.h_vmin = col('heading.gain'), col('heading.v_min')
         self.a_vmin = col('alpha.v_min')
         self.v_max, self.w_max, self.xi_max = (col('limits.v_max'), col('limits.omega_max'),
                                                col('limits.xi_max'))
         self.lim = col('limits.max_abs_position')
-        self.lim2 = self.lim[:, None]
-        self.k1c, self.k2c = self.k1[:, None], self.k2[:, None]
+        self.lim2 = np.repeat(self.lim[:, None], 2, 1)
+        self.k1c, self.k2c = np.repeat(self.k1[:, None], 2, 1), np.repeat(self.k2[:, None], 2, 1)
         self.timeout = col('timeouts.measurement_s')
         self.delay = col('delay.command_s')
         self.s_vmax, self.s_wmax = scol('limits.v_max'), scol('limits.omega_max')
@@ -1199,7 +1201,9 @@ class _Group:
         pw = (h2 * h3 / 20.0, h2 * h2 / 8.0, h3 / 6.0, h3 / 3.0, h2 / 2.0, h / 1.0)
         if self._qf0 is not None and not self.any_qv:
             qf = self._qf0
-            out = np.array(h), np.array(c), np.array([qf * v for v in pw])[:, None, None]
+            q = np.empty((6, self.n, 2))  # (the full shape: no broadcasting where added)
+            q[...] = np.array([qf * v for v in pw])[:, None, None]
+            out = np.array(h), np.array(c), q
             if len(self._q_cache) >= 4096:  # a jittery clock
                 self._q_cache.clear()
             self._q_cache[h] = out
