@@ -17,6 +17,12 @@ measurement rejected by the gate or invalid, observer restart after ``max_reject
 restart after a non-finite command, goal hold in and out, static reference gains). The events
 between two ticks (command applied, sample, arrival) come from ``schedule.build_schedule``,
 the function the streaming loop uses too, and are handled slot by slot in the same order.
+When every run of a group has the same schedule (the default: runs of other seeds differ only
+in their noise draws) and every run pushes its input at every tick, their input histories have
+one set of change times: the pieces of a propagation are then found once, from run 0's history
+in floats (``_pieces_same``), and propagated over with a shared h (a float times an array
+rounds as that array of the float does); the general path with per-run pieces stays for the
+rest (jitter, stalls, drops, faults that part the runs, restarts).
 
 Both estimators are vectorised: the observer (Kalman filter with delay prediction, innovation
 gate and restart, the median-based noise-variance estimate), written out entry by entry in the
@@ -293,21 +299,41 @@ class _Pieces:
     The pieces ``(h, j)`` of ``_Group._pieces``: a sequence of pairs of (n,) arrays.
 
     Held as two (pieces, n) arrays ``h`` and ``j`` whose rows are the pairs (the pairs are
-    made only when iterated or indexed).
+    made only when iterated or indexed). Pieces every run shares (``_Group._pieces``' uniform
+    case) are held as Python lists ``hf`` (floats) and ``jf`` (ints), the arrays made from
+    them only when asked for (a float times an array rounds as that array of the float does).
     """
 
-    __slots__ = ('h', 'j')
+    __slots__ = ('_h', '_j', 'hf', 'jf', 'n')
 
-    def __init__(self, hs: list, js: list) -> None:
-        if len(hs) == 1:
-            self.h, self.j = hs[0], js[0]
+    def __init__(self, hs: list, js: list, n: int = 0, hf: Optional[list] = None,
+                 jf: Optional[list] = None) -> None:
+        self.hf, self.jf, self.n = hf, jf, n
+        if hf is not None:
+            self._h = self._j = None
+        elif len(hs) == 1:
+            self._h, self._j = hs[0], js[0]
         elif hs:
-            self.h, self.j = np.concatenate(hs), np.concatenate(js)
+            self._h, self._j = np.concatenate(hs), np.concatenate(js)
         else:
-            self.h = self.j = np.zeros((0, 0))
+            self._h = self._j = np.zeros((0, 0))
+
+    @property
+    def h(self) -> np.ndarray:
+        if self._h is None:
+            self._h = np.empty((len(self.hf), self.n))
+            self._h[...] = np.array(self.hf)[:, None]
+        return self._h
+
+    @property
+    def j(self) -> np.ndarray:
+        if self._j is None:
+            self._j = np.empty((len(self.jf), self.n), dtype=np.int64)
+            self._j[...] = np.array(self.jf, dtype=np.int64)[:, None]
+        return self._j
 
     def __len__(self) -> int:
-        return len(self.h)
+        return len(self.hf) if self.hf is not None else len(self._h)
 
     def __iter__(self):
         return zip(self.h, self.j)
@@ -331,20 +357,25 @@ def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
     h = np.hypot(x, y)
     out = h > limit
     near = np.abs(h - limit) <= 1e-12 * np.maximum(limit, 1e-300)
-    if _any(near):
+    if _count(near):
         out[near] = _hypot(x[near], y[near]) > limit[near]
     return out
 
 
 def _median(x: np.ndarray) -> np.ndarray:
-    """``np.median(x, axis=1)`` of finite (g, m, 2) data, partitioning along a contiguous axis."""
+    """
+    ``np.median(x, axis=1)`` of finite (g, m, 2) data, sorting along a contiguous axis.
+
+    The same order statistics as a partition (so the same values); at the estimator's window
+    (m = 198) a sort is about 4x faster than ``np.partition`` at two positions.
+    """
     xt = np.ascontiguousarray(x.transpose(0, 2, 1))
+    xt.sort(axis=-1)
     m = xt.shape[-1]
     half = m // 2
     if m % 2:
-        return np.partition(xt, half, axis=-1)[..., half]
-    part = np.partition(xt, (half - 1, half), axis=-1)
-    return (part[..., half - 1] + part[..., half]) / 2.0
+        return xt[..., half]
+    return (xt[..., half - 1] + xt[..., half]) / 2.0
 
 
 def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
@@ -369,8 +400,15 @@ def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
     return np.ascontiguousarray(win[rows, start].transpose(0, 2, 1))
 
 
+# 0-d arrays: as operands cheaper than the floats (numpy converts a float at every call),
+# the same arithmetic
+_PI_0D, _TWO_PI_0D = np.array(math.pi), np.array(2.0 * math.pi)
+_ZERO, _TWO = np.zeros(()), np.array(2.0)
+_TINY_W = np.array(1e-9)  # unicycle_step's straight-line threshold
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
-    return np.mod(a + math.pi, 2.0 * math.pi) - math.pi
+    return np.mod(a + _PI_0D, _TWO_PI_0D) - _PI_0D
 
 
 class _Group:
@@ -397,9 +435,11 @@ class _Group:
         self.hd = (_AdaptiveHeadings([filters[id(p.config)] for p in prep])
                    if self.heading_adaptive else None)
         self.h_comp = np.array([bool(p.config.values['heading.compensate']) for p in prep])
+        self.all_comp = bool(self.h_comp.all())
         # the lag from the speed (Controller.lag_id, heading.LagIdentifier) and the lags pushed
         self.lag_speed = np.array([p.config.values['heading.lag_source'] == 'speed'
                                    for p in prep])
+        self.all_lag_speed = bool(self.lag_speed.all())
         self.lid = (_LagIdentifiers(int(c0['heading.lag_samples']),
                                     np.array([float(p.config.values['heading.lag_forget_s'])
                                               for p in prep]), n)
@@ -438,22 +478,27 @@ class _Group:
             col('observer.q_v')
         self.gate = col('observer.gate_sigma')
         self.any_qv = bool(np.any(self.q_v != 0.0))
-        self.gate2 = self.gate[:, None]
+        # per-run values repeated for both axes, (n, 2): an operand of the same shape (numpy
+        # broadcasting a (n, 1) column costs a few hundred ns a call more on 40 runs)
+        self.gate2 = np.repeat(self.gate[:, None], 2, 1)
         self.h_gain, self.h_vmin = col('heading.gain'), col('heading.v_min')
         self.a_vmin = col('alpha.v_min')
         self.v_max, self.w_max, self.xi_max = (col('limits.v_max'), col('limits.omega_max'),
                                                col('limits.xi_max'))
         self.lim = col('limits.max_abs_position')
-        self.lim2 = self.lim[:, None]
-        self.k1c, self.k2c = self.k1[:, None], self.k2[:, None]
+        self.lim2 = np.repeat(self.lim[:, None], 2, 1)
+        self.k1c, self.k2c = np.repeat(self.k1[:, None], 2, 1), np.repeat(self.k2[:, None], 2, 1)
         self.timeout = col('timeouts.measurement_s')
         self.delay = col('delay.command_s')
         self.s_vmax, self.s_wmax = scol('limits.v_max'), scol('limits.omega_max')
+        # the lower limits, negated once
+        self.n_vmax, self.n_wmax, self.n_ximax = -self.v_max, -self.w_max, -self.xi_max
+        self.n_svmax, self.n_swmax, self.n_avmin = -self.s_vmax, -self.s_wmax, -self.a_vmin
         self.v_scale, self.w_scale = scol('fault.v_scale'), scol('fault.omega_scale')
         self.w_bias = scol('fault.omega_bias')
         self.lag = scol('fault.lag_s')
         self.lagged = self.lag > 0.0
-        self.any_lag = bool(_any(self.lagged))
+        self.any_lag = bool(_count(self.lagged))
         obs = AxisObserver()
         self.max_rejects = obs.max_rejects
         ne = NoiseEstimator()
@@ -476,7 +521,7 @@ class _Group:
         self.std = std
         self.theta_std = np.array([0.0 if p.noise is None else float(p.noise.theta_std)
                                    for p in prep])
-        self.any_causal = bool(_any(self.causal))
+        self.any_causal = bool(_count(self.causal))
         self.on_arrival = np.array([p.on_arrival for p in prep])
         # schedules (built once per seed, loop model and rates: read only here)
         cache = {} if schedules is None else schedules
@@ -495,9 +540,10 @@ class _Group:
         for i, s in enumerate(scheds):
             self.tick_t[:len(s.tick_t), i] = s.tick_t
             self.tick_t[len(s.tick_t):, i] = s.tick_t[-1]
-        self.draws = np.zeros((n, self.j_max, 3))
+        # the samples' arrays are sample-major, (samples, n, ...): a sample's runs contiguous
+        self.draws = np.zeros((self.j_max, n, 3))
         for i, s in enumerate(scheds):
-            self.draws[i, :len(s.sample_t)] = s.noise_draws
+            self.draws[:len(s.sample_t), i] = s.noise_draws
         self._build_slots()
         self.pose0 = np.array([p.sim['initial_pose'] for p in prep], dtype=float)
         self.h_initial = col('heading.initial')
@@ -513,6 +559,7 @@ class _Group:
         counts = np.zeros(self.k_max + 1, dtype=np.int64)
         # runs of other seeds mostly have the same events (only the noise differs): once each
         layouts: dict[tuple, tuple] = {}
+        n_layouts = 0
         for i, s in enumerate(self.scheds):
             key = (bool(self.on_arrival[i]), hash(s.events_t.tobytes()),
                    hash(s.events_kind.tobytes()), hash(s.events_index.tobytes()),
@@ -539,10 +586,12 @@ class _Group:
             clock = np.maximum(np.concatenate(([0.0], np.maximum.accumulate(t_ev)[:-1])), 0.0)
             moves = t_ev > clock
             per_run.append((iv, slot, kind, t, index, stamp, moves[other], moves[is_tick]))
+            n_layouts += 1
             layouts[key] = ((s.events_t, s.events_kind, s.events_index, s.sample_t),
                             per_run[-1])
             if len(iv):
                 np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
+        self.same_sched = n_layouts == 1  # every run has the same events and stamps
         self.slot_off = np.concatenate([[0], np.cumsum(counts)]).tolist()
         shape = (self.slot_off[-1], self.n)
         self.slot_kind = np.full(shape, -1, dtype=np.int64)
@@ -578,12 +627,20 @@ class _Group:
                                      -1).tolist()
         self._pos = np.zeros((self.n, 2))
         self._b = np.zeros((self.n, 2))
+        self._cov_m = None  # _cov_step's scratch rows
+        self._none = np.zeros(self.n, dtype=bool)  # no run (never written)
+        self._zeros = np.zeros(self.n)  # (never written)
+        self._ones = np.ones(self.n, dtype=bool)  # every run (never written)
 
     # ---------------------------------------------------------------- state
     def _reset_state(self) -> None:
         n = self.n
         self.t_start = np.full(n, np.nan)
         self._need_start = True
+        # every run's input history has the same change times and search pointer (the runs
+        # share their schedule and latency, and every tick every run pushed): see _pieces
+        self._same_hist = self.same_sched and _all(self.delay == self.delay[0])
+        self._lo_same = True  # and the same search pointer
         self._qf_static_set = False
         self._any_timed_out = False
         self._ne_same = True
@@ -605,20 +662,33 @@ class _Group:
         self.rejects = np.zeros(n, dtype=np.int64)
         self.r = self.r0.copy()
         self.qf_cur = self.q_f.copy()
+        # q_f when every run has the same (then Q of a shared h is one (6, 1, 1) array, cached)
+        self._qf0 = float(self.q_f[0]) if _all(self.q_f == self.q_f[0]) else None
+        self._q_cache: dict[float, tuple] = {}
         # noise-variance estimator: every fused sample since its last reset
         self.ne_n = np.zeros(n, dtype=np.int64)
         self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
+        if self.noise_auto:  # its rows flat (a view), and whether a count re-estimates
+            self._ne_rows = self.ne_seq.reshape(-1, 2)
+            self._ne_base = self.ar * (self.k_max + 1)
+            cnt = np.arange(self.k_max + 2)
+            self._ne_need = ((np.minimum(cnt, self.ne_window) >= self.ne_min)
+                             & ((cnt < 30) | (cnt % 10 == 0)))
         # sliding-window views of the buffers above and below (written in place only)
         self._views: dict[str, dict] = {'ne': {}, 'w': {}, 'fy': {}, 'fu': {}}
         # input histories (position 0: b = 0 since -inf; entry i at position i + 1)
         cap = self.k_max + 3
         self.H_t = np.full((n, cap), np.inf)
         self.H_t[:, 0] = -np.inf
-        self.H_b = np.zeros((n, cap, 2))
+        # the inputs b and the sent (v, omega) (the adaptive heading's history) position-major,
+        # (cap, n, 2): one position's runs contiguous; the commands run-major, (n, cap, 2)
+        # (_LagIdentifiers reads them so)
+        self.H_b = np.zeros((cap, n, 2))
         self.H_c = np.zeros((n, cap, 2))
-        self.H_s = np.zeros((n, cap, 2))  # sent (v, omega): the adaptive heading's history
+        self.H_s = np.zeros((cap, n, 2))
         # flat views for gathers by flat index (cheaper than a gather with two index arrays)
         self._base = self.ar * cap
+        self._ar2 = 2 * self.ar  # flat index of (position 0, run, 0) in H_b, H_s
         self._Htf = self.H_t.reshape(-1)
         self._Hbf = self.H_b.reshape(-1)
         self._Hcf = self.H_c.reshape(-1)
@@ -659,6 +729,8 @@ class _Group:
         # unicycle
         self.ux, self.uy, self.uth = (self.pose0[:, 0].copy(), self.pose0[:, 1].copy(),
                                       self.pose0[:, 2].copy())
+        self._ucs = None  # (uth, its cos and sin) after a step (see _step)
+        self._ur = None  # (uv, uw, uv / uw or None) (see _step)
         self.ut = np.zeros(n)
         self.uv = np.zeros(n)
         self.uw = np.zeros(n)
@@ -666,22 +738,24 @@ class _Group:
         self.uw_t = np.zeros(n)
         self.cmd_v = np.zeros((self.k_max, n))  # the commands as applied, per tick
         self.cmd_w = np.zeros((self.k_max, n))
-        self.Z = np.zeros((n, self.j_max, 2))
-        self.Zth = np.zeros((n, self.j_max))  # the measured heading (heading.use_measured)
-        self.noise_rec = np.zeros((n, self.j_max, 2))
+        self.Z = np.zeros((self.j_max, n, 2))
+        self.Zth = np.zeros((self.j_max, n))  # the measured heading (heading.use_measured)
+        self.noise_rec = np.zeros((self.j_max, n, 2))
         self.sum_sq = np.zeros((n, 2))
         self.n_samp = np.zeros(n)
         self.pend = np.full(n, -1, dtype=np.int64)
         self.pend_j0 = -1
         # x, y noise of every sample (the draws times the std) where the std is fixed
-        self.noise_xy = None if self.any_causal else self.draws[:, :, :2] * self.std[:, None]
+        self.noise_xy = None if self.any_causal else self.draws[:, :, :2] * self.std
         self.pend_t = np.zeros(n)
         self.last_meas = np.full((n, 2), np.nan)
 
     def _restart(self, m: np.ndarray) -> None:
         """``Controller._restart_estimators`` for the runs in mask ``m``."""
-        if not _any(m):
+        if not _count(m):
             return
+        if not _all(m):
+            self._same_hist = False
         self.init[m] = False
         self.zp[m] = 0.0
         self.zd[m] = 0.0
@@ -718,17 +792,17 @@ class _Group:
     # ---------------------------------------------------------------- unicycle
     def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
         dt = t - self.ut
-        adv = dt > 0.0 if m is None else m & (dt > 0.0)
+        adv = dt > _ZERO if m is None else m & (dt > _ZERO)
         n_adv = _count(adv)
         if not n_adv:
             return
         if self.any_lag:
             lagged = adv & self.lagged
-            if _any(lagged):
+            if _count(lagged):
                 self._advance_lagged(dt, lagged)
             adv = adv & ~self.lagged
             self.ut = np.where(lagged, t, self.ut)
-            if not _any(adv):
+            if not _count(adv):
                 return
             n_adv = _count(adv)
         every = n_adv == self.n  # the usual case: every run moves (no masks)
@@ -736,8 +810,22 @@ class _Group:
         self.ut = t if every else np.where(adv, t, self.ut)
 
     def _step(self, adv: Optional[np.ndarray], v: np.ndarray, w: np.ndarray, dt: np.ndarray):
-        """``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all)."""
-        return _unicycle_step(self.ux, self.uy, self.uth, adv, v, w, dt)[:3]
+        """
+        ``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all).
+
+        The cos and sin of the new heading, when computed, are kept with it for the next step
+        from that heading (the same array object: ``uth`` is never written in place).
+        """
+        th = self.uth
+        cs = self._ucs[1] if self._ucs is not None and self._ucs[0] is th else None
+        # v / w while the commands are the same objects and every |w| is above the threshold
+        rc = self._ur
+        if rc is None or rc[0] is not v or rc[1] is not w:
+            r = v / w if not _count(np.abs(w) < _TINY_W) else None
+            rc = self._ur = (v, w, r)
+        x, y, th, cs = _unicycle_step(self.ux, self.uy, th, adv, v, w, dt, cs, rc[2])
+        self._ucs = None if cs is None else (th, cs)
+        return x, y, th
 
     def _advance_lagged(self, dt: np.ndarray, m: np.ndarray) -> None:
         """
@@ -778,26 +866,25 @@ class _Group:
         ar = self.ar
         r0 = self.slot_off[k]
         for r in range(r0, r0 + self.slot_count[k]):  # the rows of this interval's slots
-            kind = self.slot_kind[r]
-            t = self.slot_t[r]
-            stamp = self.slot_stamp[r]
-            idx = self.slot_idx[r]
             same = self.slot_uniform[r]  # the kind every run has in this slot, or -1
             if self.slot_moves[r]:
-                self._advance(t, None if same >= 0 or self.slot_all[r] else kind >= 0)
+                self._advance(self.slot_t[r], None if same >= 0 or self.slot_all[r]
+                              else self.slot_kind[r] >= 0)
             if same == APPLY:
                 i0 = self.slot_idx_same[r]
                 if i0 >= 0:
                     self._apply(self.cmd_v[i0], self.cmd_w[i0], None)
                 else:
+                    idx = self.slot_idx[r]
                     self._apply(self.cmd_v[idx, ar], self.cmd_w[idx, ar], None)
             elif same == ARRIVE:
-                self.pend = idx
+                self.pend = self.slot_idx[r]
                 self.pend_j0 = self.slot_idx_same[r]
-                self.pend_t = stamp
+                self.pend_t = self.slot_stamp[r]
             elif same == SAMPLE:
-                self._sample(ar, idx, None, self.slot_idx_same[r])
+                self._sample(ar, self.slot_idx[r], None, self.slot_idx_same[r])
             else:
+                kind, stamp, idx = self.slot_kind[r], self.slot_stamp[r], self.slot_idx[r]
                 if self.slot_present[APPLY][r]:
                     a = kind == APPLY
                     ic = np.minimum(idx, self.k_max - 1)
@@ -834,11 +921,10 @@ class _Group:
             pos = self._pos
             pos[:, 0] = self.ux
             pos[:, 1] = self.uy
-            z = pos + self.noise_xy[:, j0]  # the draws times the std, computed up front
-            self.Z[:, j0] = z
+            z = np.add(pos, self.noise_xy[j0], out=self.Z[j0])  # the draws times the std
             if self.use_measured:
-                self.Zth[:, j0] = self.uth + self.draws[:, j0, 2] * self.theta_std
-            self.noise_rec[:, j0] = z - pos
+                self.Zth[j0] = self.uth + self.draws[j0, :, 2] * self.theta_std
+            np.subtract(z, pos, out=self.noise_rec[j0])
             return
         if s is None:
             pos = self._pos
@@ -857,14 +943,14 @@ class _Group:
             power = self.sum_sq[s] / np.maximum(self.n_samp[s], 1.0)[:, None]
             cstd = np.sqrt(power / self.snr_factor[s][:, None])
             std = np.where(self.causal[s][:, None], cstd, std)
-        z = pos + self.draws[rows, js, :2] * std
-        self.Z[rows, js] = z
+        z = pos + self.draws[js, rows, :2] * std
+        self.Z[js, rows] = z
         if self.use_measured:
-            self.Zth[rows, js] = self.uth[s] + self.draws[rows, js, 2] * self.theta_std[s]
-        self.noise_rec[rows, js] = z - pos
+            self.Zth[js, rows] = self.uth[s] + self.draws[js, rows, 2] * self.theta_std[s]
+        self.noise_rec[js, rows] = z - pos
 
     # ---------------------------------------------------------------- histories
-    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray
+    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray, t1_same: bool = False
                 ) -> tuple[_Pieces, np.ndarray]:
         """
         Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
@@ -874,13 +960,25 @@ class _Group:
         The search pointer only moves forward (``t0`` never decreases between restarts).
         The pieces are
         computed ``_WIN`` at a time (rows of (W, n) arrays; the change times of a run ascend,
-        so the pieces that count are the leading rows).
+        so the pieces that count are the leading rows). While every run has the same history
+        (``_same_hist``) and the same interval, they are one run's (``_pieces_same``);
+        ``t1_same``: the caller knows that every run has the same ``t1``.
         """
+        n_m = _count(m)
+        if not n_m:  # no run: no piece, the pointer stays
+            return _Pieces([], []), self.lo - 1
+        if self._same_hist:
+            common = n_m == self.n and _count(t0 == t0[:1]) == n_m
+            if common and (t1_same or _count(t1 == t1[:1]) == n_m):
+                return self._pieces_same(t0.item(0), t1.item(0))
+            # the search below leaves every run's pointer at the same place iff one t0 (see
+            # _pieces_same)
+            self._lo_same = common
         H, base = self._Htf, self._base
         lo = self.lo
         while True:
             mv = m & (H.take(base + lo) <= t0)
-            if not _any(mv):
+            if not _count(mv):
                 break
             lo = lo + mv
         self.lo = lo
@@ -912,14 +1010,64 @@ class _Group:
         pieces = _Pieces(hs, js)
         return pieces, (lo - 1) + cnt
 
+    def _pieces_same(self, t0: float, t1: float) -> tuple[_Pieces, int]:
+        """
+        ``_pieces`` when every run has the same history and interval: run 0's, in floats.
+
+        The same comparisons and differences as the arrays' (so the same pieces, bit for bit);
+        the position of the value at ``t1`` is an int. The search pointers may differ (a run
+        whose observer rejected a measurement has an older ``obs_t``), but not past the change
+        after ``t0`` (each ``t0`` is a run's ``obs_t``, which never decreases): every run's
+        ends at that one, found from run 0's.
+        """
+        H = self._Htf  # run 0's change times are its first entries
+        lo = lo0 = self.lo.item(0)
+        while H.item(lo) <= t0:
+            lo += 1
+        if not self._lo_same:
+            self.lo = np.full(self.n, lo, dtype=np.int64)
+            self._lo_same = True
+        elif lo != lo0:
+            self.lo = self.lo + (lo - lo0)
+        hs, js = [], []
+        st, j, j_cap, cnt = t0, lo - 1, self.j_cap, 0
+        while True:
+            jj = j if j < j_cap else j_cap
+            t_next = H.item(jj + 1)
+            end = t1 if t1 < t_next else t_next  # min(t_next, t1)
+            h = end - st
+            if not h > 0.0:
+                break
+            hs.append(h)
+            js.append(jj)
+            cnt += t_next <= t1
+            st, j = end, j + 1
+        return _Pieces(hs, js, self.n, hs, js), lo - 1 + cnt
+
     def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray]):
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
         if not pieces:
             return zp, zd, zf, P, theta
+        if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
+            for h, j in zip(pieces.hf, pieces.jf):
+                acc = self.H_b[j] + zf
+                c = 0.5 * h * h
+                if P is not None:
+                    hp = self._h_powers_f(h, c)
+                    ha, ca = hp[0], hp[1]
+                else:  # (0-d arrays: cheaper operands than floats, the same products)
+                    ha, ca = np.array(h), np.array(c)
+                zp = zp + zd * ha + acc * ca
+                zd = zd + acc * ha
+                if theta is not None:
+                    theta = theta + self.H_c[:, j, 1] * ha
+                if P is not None:
+                    P = self._cov_step(P, h, hp)
+            return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
-        f2 = 2 * (self._base + pieces.j)  # flat index of (run, j, 0) in H_b and H_c
-        acc = self._Hbf.take(f2[:, :, None] + _AXES)  # the inputs b, then zf + b
+        fb = (2 * self.n) * pieces.j + self._ar2  # flat index of (j, run, 0) in H_b
+        acc = self._Hbf.take(fb[:, :, None] + _AXES)  # the inputs b, then zf + b
         acc += zf
         hs = pieces.h
         if P is not None:
@@ -931,7 +1079,8 @@ class _Group:
         # _piece's zp + h zd + (0.5 h h) acc and zd + h acc, the terms without the state at once
         c_acc = c * acc
         h_acc = hc * acc
-        w = self._Hcf.take(f2 + 1) if theta is not None else None
+        # (flat index of (run, j, 1) in H_c)
+        w = self._Hcf.take(2 * (self._base + pieces.j) + 1) if theta is not None else None
         for i in range(len(hs)):
             zp = zp + hc[i] * zd + c_acc[i]
             zd = zd + h_acc[i]
@@ -948,9 +1097,8 @@ class _Group:
         The input and the turn rate at position ``j``; the same expressions as ``_propagate``
         (which computes the terms without the state for every piece at once).
         """
-        f2 = 2 * (self._base + j)  # flat index of (run, j, 0) in H_b and H_c
-        b = self._Hbf.take(f2[:, None] + _AXES)
-        w = self._Hcf.take(f2 + 1) if theta is not None else None
+        b = self._Hbf.take(((2 * self.n) * j + self._ar2)[:, None] + _AXES)  # H_b[j, run]
+        w = self._Hcf.take(2 * (self._base + j) + 1) if theta is not None else None
         hc = h[:, None]
         acc = zf + b
         zp = zp + hc * zd + 0.5 * hc * hc * acc
@@ -984,7 +1132,7 @@ class _Group:
             ok &= self.ck_qf == self.qf_cur
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
-        any_skip = _any(ok)
+        any_skip = _count(ok)
         if any_skip:
             skip = np.where(ok, self.ck_n, 0)
             o2 = ok[:, None]
@@ -998,19 +1146,19 @@ class _Group:
         if jv is not None and with_p:  # complete pieces per run; checkpoint streaks (>= 3)
             ncomp = np.where(m, jv - lo + 1, 0)
             ncomp = np.where(ncomp >= 3, ncomp, 0)
-            if not _any(ncomp):
+            if not _count(ncomp):
                 ncomp = None
         for i, (h, j) in enumerate(pieces):
             if any_skip:
                 live = skip <= i
-                if not _any(live & (h > 0.0)):
+                if not _count(live & (h > 0.0)):
                     continue  # every run that has this piece has folded it already
                 if not _all(live):
                     h = np.where(live, h, 0.0)
             zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, j)
             if ncomp is not None:
                 sv = ncomp == i + 1
-                if _any(sv):
+                if _count(sv):
                     s2 = sv[:, None]
                     self.ck_z = (np.where(s2, zp, self.ck_z[0]), np.where(s2, zd, self.ck_z[1]))
                     self.ck_P = np.where(s2, P, self.ck_P)
@@ -1038,6 +1186,33 @@ class _Group:
             q = q.swapaxes(0, 1)
         return hc, c, q
 
+    def _h_powers_f(self, h: float, c: float) -> tuple:
+        """
+        ``_h_powers`` of a float ``h`` every run shares (``c = h^2 / 2``), as 0-d arrays.
+
+        With one ``q_f`` for all runs (and no ``q_v``) ``Q`` is computed in floats, the same
+        products, and cached by ``h`` (the loop's grid repeats a few durations).
+        """
+        hit = self._q_cache.get(h) if self._qf0 is not None else None
+        if hit is not None:
+            return hit
+        h2 = h * h
+        h3 = h2 * h
+        pw = (h2 * h3 / 20.0, h2 * h2 / 8.0, h3 / 6.0, h3 / 3.0, h2 / 2.0, h / 1.0)
+        if self._qf0 is not None and not self.any_qv:
+            qf = self._qf0
+            q = np.empty((6, self.n, 2))  # (the full shape: no broadcasting where added)
+            q[...] = np.array([qf * v for v in pw])[:, None, None]
+            out = np.array(h), np.array(c), q
+            if len(self._q_cache) >= 4096:  # a jittery clock
+                self._q_cache.clear()
+            self._q_cache[h] = out
+            return out
+        q = self.qf_cur[:, None] * np.array(pw)[:, None, None]
+        if self.any_qv:
+            q[_QV_AT] += self.q_v[:, None] * np.array((h3 / 3.0, h2 / 2.0, h))[:, None, None]
+        return np.array(h), np.array(c), q
+
     def _cov_step(self, P: np.ndarray, h: np.ndarray, hp: Optional[tuple] = None
                   ) -> np.ndarray:
         """
@@ -1050,15 +1225,23 @@ class _Group:
         """
         hc, c, q = self._h_powers(h) if hp is None else hp
         # m00 = a00 + h a01 + c a02, m01 = a01 + h a11 + c a12, m02 = a02 + h a12 + c a22,
-        # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row
-        m = np.empty((7,) + P.shape[1:])
-        m[:5] = P[:5] + hc * P.take(_M_H, axis=0)
-        m[:3] += c * P.take(_M_C, axis=0)
+        # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row (the
+        # products into temporaries, the sums in place: the same operands, in the same order)
+        m = self._cov_m
+        if m is None or m.shape[1:] != P.shape[1:]:
+            m = self._cov_m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
+        t = P.take(_M_H, axis=0)
+        t *= hc
+        np.add(P[:5], t, out=m[:5])
+        t = P.take(_M_C, axis=0)
+        t *= c
+        m[:3] += t
         m[5] = P[5]
-        m[6] = 0.0
         # m00 + h m01 + c m02 + q00, m01 + h m02 + q01, m02 + q02, m11 + h m12 + q11,
         # m12 + q12, a22 + q22
-        out = m[:6] + hc * m.take(_N_H, axis=0)
+        out = m.take(_N_H, axis=0)
+        out *= hc
+        out += m[:6]
         out[0] += c * m[2]
         out += q
         return out
@@ -1068,21 +1251,35 @@ class _Group:
                 y: np.ndarray, th_m: Optional[np.ndarray]) -> None:
         # Controller._accept: schedule stamps are finite and never after the tick, and a
         # comparison with NaN is False, so this is finite, within the limit and later
-        acc = has_m & _and_rows(np.abs(y) <= self.lim2, 1) & (stamp > self.last_stamp)
-        self.dropped += has_m & ~acc
-        if not _any(acc):
+        inside = np.abs(y) <= self.lim2
+        acc = stamp > self.last_stamp
+        if _count(has_m) < self.n:
+            acc &= has_m
+        if _count(inside) < inside.size:
+            acc &= inside[:, 0] & inside[:, 1]
+        n_acc = _count(acc)
+        if n_acc < self.n:
+            self.dropped += has_m & ~acc
+        if not n_acc:
             return
         if self._any_timed_out:  # restart from this measurement after a timeout
             self._restart(acc & self.timed_out)
             self.timed_out &= ~acc
-            self._any_timed_out = bool(_any(self.timed_out))
+            self._any_timed_out = bool(_count(self.timed_out))
         if self.algebraic:
             self._ingest_algebraic(acc, stamp, y, th_m)
             return
-        init_m = acc & ~self.init
-        upd = acc & self.init & (stamp > self.obs_t)
-        t0 = np.where(upd, self.obs_t, stamp)
-        pieces, jv = self._pieces(t0, stamp, upd)
+        later = stamp > self.obs_t
+        if n_acc == self.n and _count(self.init) == n_acc:  # the usual tick: no masks
+            init_m = self._none
+            upd = later
+            t0 = self.obs_t if _count(later) == n_acc else np.where(later, self.obs_t, stamp)
+        else:
+            init_m = acc & ~self.init
+            upd = acc & self.init & later
+            t0 = np.where(upd, self.obs_t, stamp)
+        # (the runs share their stamps when they share their schedule)
+        pieces, jv = self._pieces(t0, stamp, upd, self.same_sched)
         th_in = self.theta if self.heading_fused else None
         if len(pieces) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
             zp, zd, zf, P, theta_int = self._propagate_resumed(pieces, upd, True, th_in, jv)
@@ -1090,16 +1287,21 @@ class _Group:
             zp, zd, zf, P, theta_int = self._propagate(pieces, True, th_in)
         s = P[0] + self.r
         innov = y - zp
-        fail = _or_rows(np.abs(innov) > self.gate2 * np.sqrt(s), 1)
-        rej = upd & fail
-        self.rejects += rej
-        reinit = rej & (self.rejects > self.max_rejects)
-        good = upd & ~fail
+        out = np.abs(innov) > self.gate2 * np.sqrt(s)
+        if _count(out):
+            fail = out[:, 0] | out[:, 1]
+            rej = upd & fail
+            self.rejects += rej
+            reinit = rej & (self.rejects > self.max_rejects)
+            good = upd & ~fail
+        else:  # no innovation outside the gate
+            reinit = self._none
+            good = upd
         n_good = _count(good)
         full = n_good == self.n  # the usual tick: every run fuses its measurement
         if n_good:
             kk = P[:3] / s  # k0, k1, k2 (n, axis) each
-            k0, k1, k2 = kk
+            k0, k1, k2 = kk[0], kk[1], kk[2]
             # a00 - k0 a00, a01 - k0 a01, a02 - k0 a02, a11 - k1 a01, a12 - k1 a02, a22 - k2 a02
             pn = P - kk.take(_K_K, axis=0) * P.take(_K_P, axis=0)
             if full:
@@ -1113,8 +1315,8 @@ class _Group:
                 self.zd = np.where(g, zd + k1 * innov, self.zd)
                 self.zf = np.where(g, zf + k2 * innov, self.zf)
                 self.P = np.where(g, pn, self.P)
-        fresh = init_m | reinit
-        if not full and _any(fresh):
+        fresh = None if full else init_m | reinit  # (none when every run fused)
+        if not full and _count(fresh):
             f2 = fresh[:, None]
             self.zp = np.where(f2, y, self.zp)
             self.zd = np.where(f2, 0.0, self.zd)
@@ -1126,15 +1328,16 @@ class _Group:
         if full:
             ok = good
             self.obs_t = stamp
-            self.rejects[:] = 0
+            if _count(self.rejects):
+                self.rejects[:] = 0
         else:
             ok = fresh | good
             self.obs_t = np.where(ok, stamp, self.obs_t)
             self.rejects = np.where(ok, 0, self.rejects)
             self.dropped += acc & ~ok
-        if self.noise_auto and (full or _any(ok)):
+        if self.noise_auto and (full or _count(ok)):
             if full:
-                self.ne_seq[self.ar, self.ne_n] = y
+                self._ne_rows[self._ne_base + self.ne_n] = y
                 self.ne_n += 1
             else:
                 rows = self.ar[ok]
@@ -1145,10 +1348,12 @@ class _Group:
                 need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
                 need = ok if need else None
             else:
-                self._ne_same = _all(self.ne_n == self.ne_n[0])
-                nn = np.minimum(self.ne_n, self.ne_window)
-                need = ok & (nn >= self.ne_min) & ((self.ne_n < 30) | (self.ne_n % 10 == 0))
-                need = need if _any(need) else None
+                if not full:  # (a tick every run fused keeps the counts' differences)
+                    self._ne_same = _all(self.ne_n == self.ne_n[0])
+                need = self._ne_need.take(self.ne_n)
+                if not full:
+                    need &= ok
+                need = need if _count(need) else None
             if need is not None:  # one median call per window length (each run its own)
                 wn = np.minimum(self.ne_n, self.ne_window)
                 for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
@@ -1165,7 +1370,7 @@ class _Group:
             normal = good | reinit  # the heading had a time: integrate, then correct
             th = theta_int if full else np.where(normal, theta_int, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
-            if _any(corr):
+            if _count(corr):
                 h = stamp - t0
                 v_app = self.H_c[self.ar, jv, 0]
                 flip = np.where(v_app < 0.0, math.pi, 0.0)
@@ -1174,26 +1379,41 @@ class _Group:
                 th = np.where(corr, th + gain * _wrap(th_vel - th), th)
             self.theta = _wrap(th) if full else np.where(normal, _wrap(th), th)
         elif self.heading_adaptive:  # Controller._ingest: hf.update over the sent commands
-            jv = np.minimum(jv, self.j_cap)
+            jv = min(jv, self.j_cap) if isinstance(jv, int) else np.minimum(jv, self.j_cap)
             self._heading_update(ok, stamp, pieces, jv, th_m, y)
 
     def _heading_update(self, ok: np.ndarray, stamp: np.ndarray, pieces: list, jv: np.ndarray,
                         th_m: Optional[np.ndarray], y: np.ndarray) -> None:
         """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
         ar, hd = self.ar, self.hd
-        v_cmd, w_cmd = self.H_s[ar, jv, 0], self.H_s[ar, jv, 1]  # sent.value_at(stamp)
+        if isinstance(jv, int):  # one position for all (_pieces_same): columns
+            v_cmd, w_cmd = self.H_s[jv, :, 0], self.H_s[jv, :, 1]  # sent.value_at(stamp)
+        else:
+            v_cmd, w_cmd = self.H_s[jv, ar, 0], self.H_s[jv, ar, 1]
+        every = _count(ok) == self.n
+        moving = ~self.static_prev if _count(self.static_prev) else self._ones  # ref. moving
         # the lag from the speed, over the commands as sent (H_c: the same change times)
         lid = self.lid
-        use = ok & self.lag_speed
-        if _any(use):
+        use = ok if every and self.all_lag_speed else ok & self.lag_speed
+        if _count(use):
+            straight = np.abs(w_cmd) < self.lag_turn
             lid.update(use, stamp, y, pieces, self.H_c,
-                       ~self.static_prev & (np.abs(w_cmd) < self.lag_turn))
-            use = use & ~np.isnan(lid.lag)
-            np.copyto(hd.x[3], lid.lag, where=use)
-        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, ~self.static_prev)
-        if _any(use):
-            np.copyto(hd.x[3], lid.lag, where=use)
-        self.theta = np.where(ok, hd.x[0], self.theta)
+                       straight if moving is self._ones else moving & straight)
+            unknown = np.isnan(lid.lag)
+            if _count(unknown):
+                use = use & ~unknown
+            all_use = _count(use) == self.n
+            if all_use:
+                hd.x[3] = lid.lag
+            else:
+                np.copyto(hd.x[3], lid.lag, where=use)
+        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving)
+        if _count(use):
+            if all_use:
+                hd.x[3] = lid.lag
+            else:
+                np.copyto(hd.x[3], lid.lag, where=use)
+        self.theta = hd.x[0].copy() if every else np.where(ok, hd.x[0], self.theta)
 
     def _ingest_algebraic(self, acc: np.ndarray, stamp: np.ndarray, y: np.ndarray,
                           th_m: Optional[np.ndarray]) -> None:
@@ -1214,7 +1434,7 @@ class _Group:
         t_last = self.rs_t0 + self.rs_index * ts
         moved = first | later
         kf = np.maximum(k, 1).astype(float)
-        for g in range(int(m.max()) if _any(moved) else 0):
+        for g in range(int(m.max()) if _count(moved) else 0):
             sel = moved & (g < m)
             rows = ar[sel]
             # grid sample g of m (oldest first): the last sample itself for the newest
@@ -1227,14 +1447,14 @@ class _Group:
             j = self.h_count[sel].copy()
             while True:
                 back = self.H_t[rows, j] > tg
-                if not _any(back):
+                if not _count(back):
                     break
                 j -= back
-            b = self.H_b[rows, j]
+            b = self.H_b[j, rows]
             # DifferentiatorBank.update (one order, two channels) on the ring window
             n1 = self.alg_n1
             fresh = self.w_count[rows] == 0
-            if _any(fresh):
+            if _count(fresh):
                 self.w_off[rows[fresh]] = sample[fresh]
                 self.w_buf[rows[fresh]] = 0.0
             val = sample - self.w_off[rows]
@@ -1249,7 +1469,7 @@ class _Group:
             # AlgebraicFEstimator.update
             n2 = self.alg_n2
             pad = self.f_count[rows] == 0
-            if _any(pad):
+            if _count(pad):
                 self.f_y[rows[pad]] = sample[pad][:, None, :]
             fi = self.f_i[rows]
             self.f_y[rows, fi] = sample
@@ -1278,7 +1498,7 @@ class _Group:
             _zp, _zd, _zf, _P, th = self._propagate(pieces, False, self.theta)
             th = np.where(normal, th, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
-            if _any(corr):
+            if _count(corr):
                 v_app = self.H_c[ar, jv, 0]
                 th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
                                                                          math.pi, 0.0)
@@ -1297,17 +1517,26 @@ class _Group:
         """
         ``alpha_matrix`` of the group's mode for every run: a, a_inv, index, cos, sin.
 
-        ``a`` and ``a_inv`` as their entries ``(m00, m01, m10, m11)``, each (n,).
+        ``a`` and ``a_inv`` as their entries ``(m00, m01, m10, m11)``, each (n,). The signs
+        of cos and sin are kept per tick (``_neg_c``, ``_neg_s``): ``_run`` records the
+        index from them at the end; the index is None but with the switching alpha.
         """
         c, s = np.cos(theta), np.sin(theta)
-        idx = _QUADRANT.take(2 * (c < 0.0) + (s < 0.0))  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
+        neg_c = np.less(c, _ZERO, out=self._neg_c[self._k])
+        neg_s = np.less(s, _ZERO, out=self._neg_s[self._k])
+        idx = None
         if self.alpha_mode == 'switching':
+            idx = _QUADRANT.take(2 * neg_c + neg_s)  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
             return (tuple(e.take(idx) for e in _ALPHA_E), tuple(e.take(idx) for e in _INV_E),
                     idx, c, s)
         if self.alpha_mode == 'rotation':
             return (c, -s, s, c), (c, s, -s, c), idx, c, s
         vmin = self.a_vmin
-        vf = np.where(np.abs(v) >= vmin, v, np.where(v >= 0.0, vmin, -vmin))
+        big = np.abs(v) >= vmin
+        if _count(big) == self.n:
+            vf = v
+        else:
+            vf = np.where(big, v, np.where(v >= 0.0, vmin, self.n_avmin))
         # alpha itself is not needed: the applied input goes through G(theta, v_new)
         return None, (c, s, -s / vf, c / vf), idx, c, s
 
@@ -1326,7 +1555,7 @@ class _Group:
             self._ref_from = k
             t_all = (self.tick_t[k:] + self.delay) - self.t_start
             ev = [np.asarray(a, dtype=float) for a in _evaluate(self.reference, t_all)]
-            self._ref_all = [a.transpose(1, 2, 0) for a in ev]  # (K - k, n, 2)
+            self._ref_all = [np.ascontiguousarray(a.transpose(1, 2, 0)) for a in ev]  # (K-k, n, 2)
             self._ref_static = ~((ev[1] != 0.0).any(axis=0) | (ev[2] != 0.0).any(axis=0))
         if self._ref_from is not None and not direct:
             i = k - self._ref_from
@@ -1345,29 +1574,46 @@ class _Group:
         ar = self.ar
         pos = count + 1
         back = H[ar, count] >= t
-        if not _any(back):
+        if not _count(back):
             return pos
-        while _any(back):
+        while _count(back):
             pos = pos - back
             back = back & (H[ar, pos - 1] >= t)
         for r in ar[pos <= count].tolist():
             H[r, pos[r] + 1:count[r] + 1] = np.inf
         return pos
 
+    def _push_pos_same(self, count: int, t: float) -> int:
+        """``_push_pos`` when every run has the same history (run 0's, in floats)."""
+        H = self._Htf  # run 0's change times are its first entries
+        pos = count + 1
+        while H.item(pos - 1) >= t:
+            pos -= 1
+        if pos <= count:
+            self.H_t[:, pos + 1:count + 1] = np.inf
+        return pos
+
     def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
         lagged = False
-        if self.heading_adaptive:  # Controller._latency: plus the lag while the reference moves
-            lat = np.where(self.static_prev, self.delay, self.delay + self.hd.x[3])
+        t0 = t_now + self.delay  # the inputs are pushed there (lagged by tau)
+        if self.heading_adaptive and not _count(self.hd.x[3]):  # no lag: delay.command_s
+            t_apply, tau = t0, self._zeros  # (delay + 0 is delay, delay - delay is 0)
+        elif self.heading_adaptive:  # Controller._latency: plus the lag while the ref. moves
+            lat = self.delay + self.hd.x[3]
+            if _count(self.static_prev):
+                lat = np.where(self.static_prev, self.delay, lat)
             t_apply = t_now + lat
-            lagged = bool(_any(t_apply != t_now + self.delay))
+            lagged = bool(_count(t_apply != t0))
             tau = lat - self.delay  # the lag the inputs pushed go through (0 at a goal)
         else:
-            t_apply = t_now + self.delay
+            t_apply = t0
             tau = None
-        t0 = t_now + self.delay  # the inputs are pushed there (lagged by tau)
         t_ref = t_apply - self.t_start
-        pre = ctl & self.init & (t_apply > self.obs_t)
-        pieces, _jv = self._pieces(self.obs_t, t_apply, pre)
+        pre = t_apply > self.obs_t
+        if _count(ctl) < self.n or _count(self.init) < self.n:
+            pre &= ctl & self.init
+        # (t0: the tick plus delay.command_s, one time for all while the histories are one)
+        pieces, _jv = self._pieces(self.obs_t, t_apply, pre, t_apply is t0)
         th_in = self.theta if self.heading_fused else None
         if len(pieces) >= CK_MIN and not self.algebraic:
             p, dp, f, _P, theta = self._propagate_resumed(pieces, pre, False, th_in, None)
@@ -1380,33 +1626,36 @@ class _Group:
         elif not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
         rp, rdp, rddp, static = self._reference(t_ref, lagged)
-        any_static = bool(_any(static))
+        any_static = bool(_count(static))
         d = p - rp
         if any_static or self._qf_static_set:
             self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f),
                                    self.qf_cur)
+            self._qf0 = None
             self._qf_static_set = any_static
         if self.hold_enabled and any_static:
             err = np.hypot(d[:, 0], d[:, 1])
             hold = np.where(~static, False,
                             np.where(self.holding, ~(err > self.hold_out), err < self.hold_in))
             self.holding = np.where(ctl, hold, self.holding)
-            any_hold = bool(_any(hold))
+            any_hold = bool(_count(hold))
         else:  # not static: no hold
-            self.holding &= ~ctl
+            if _count(self.holding):
+                self.holding &= ~ctl
             hold = self.holding
             any_hold = False
         v_old = self.v
-        pos_dt = dt > 0.0
-        sdt = np.where(pos_dt, dt, 1.0)
-        a, a_inv, idx, ct, st = self._alpha(theta, v_old)
+        pos_dt = dt > _ZERO
+        all_dt = _count(pos_dt) == self.n  # every tick but the first
+        sdt = dt if all_dt else np.where(pos_dt, dt, 1.0)
+        a, a_inv, _idx, ct, st = self._alpha(theta, v_old)
         if self.law == 'kanayama':
             v_cmd, omega = self._kanayama(p, theta, ct, st, rp, rdp, rddp)
-            v_new = np.minimum(np.maximum(v_cmd, -self.v_max), self.v_max)
+            v_new = np.minimum(np.maximum(v_cmd, self.n_vmax), self.v_max)
             lim = self.xi_max * dt
             v_new = np.where(pos_dt, np.minimum(np.maximum(v_new, v_old - lim), v_old + lim),
                              v_new)
-            omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
+            omega = np.minimum(np.maximum(omega, self.n_wmax), self.w_max)
         else:
             if any_static:
                 k1 = np.where(static, self.sk1, self.k1)[:, None]
@@ -1421,17 +1670,19 @@ class _Group:
             ex, ey = w[:, 0], w[:, 1]
             xi = a_inv[0] * ex + a_inv[1] * ey  # as the streaming step writes it
             omega = a_inv[2] * ex + a_inv[3] * ey
-            xi = np.minimum(np.maximum(xi, -self.xi_max), self.xi_max)
-            omega = np.minimum(np.maximum(omega, -self.w_max), self.w_max)
-            v_new = np.minimum(np.maximum(v_old + xi * dt, -self.v_max), self.v_max)
+            xi = np.minimum(np.maximum(xi, self.n_ximax), self.xi_max)
+            omega = np.minimum(np.maximum(omega, self.n_wmax), self.w_max)
+            v_new = np.minimum(np.maximum(v_old + xi * dt, self.n_vmax), self.v_max)
         if any_hold:
             v_new = np.where(hold, 0.0, v_new)
             omega = np.where(hold, 0.0, omega)
-        xi = np.where(pos_dt, (v_new - v_old) / sdt, 0.0)
-        bad = ~np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
+        xi = (v_new - v_old) / sdt
+        if not all_dt:
+            xi = np.where(pos_dt, xi, 0.0)
+        fin = np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
         if not self.algebraic and _count(self.init) < self.n:  # empty observer: NaN
-            bad |= ctl & ~self.init & ~(t_apply <= self.obs_t)
-        ok = ctl & ~bad
+            fin &= ~(ctl & ~self.init & ~(t_apply <= self.obs_t))
+        ok = ctl & fin
         full = _count(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
             a = (ct, -v_new * st, st, v_new * ct)
@@ -1442,31 +1693,47 @@ class _Group:
             lag = _lag_coef(self.lg_t, ok, t0, tau, self.ts)
             self.lg_t = t0.copy() if full else np.where(ok, t0, self.lg_t)
             b = _lag_push(self.lg_in, ok, b, lag)
-        pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
-        pos = np.where(ok, pos, self.h_count + 1)
         # the commands (H_c): as sent, by _compensate with the adaptive heading
-        if full:
+        self._push_at = None
+        if full and self._same_hist:  # one history: one position, columns (no gathers)
+            at = self._push_pos_same(self.h_count.item(0), t0.item(0))
+            self.H_t[:, at] = t0
+            self.H_b[at] = b
+            if not self.heading_adaptive:
+                self.H_c[:, at, 0] = v_new
+                self.H_c[:, at, 1] = omega
+            c0 = int(self.h_count[0])
+            self.h_count = (self.h_count + 1 if at == c0 + 1
+                            else np.full(self.n, at, dtype=np.int64))
+            self._push_at = at
+            self.v = v_new
+        elif full:
+            pos = self._push_pos(self.H_t, self.h_count, t0)
             ar = self.ar
             self.H_t[ar, pos] = t0
-            self.H_b[ar, pos] = b
+            self.H_b[pos, ar] = b
             if not self.heading_adaptive:
                 self.H_c[ar, pos, 0] = v_new
                 self.H_c[ar, pos, 1] = omega
             self.h_count = pos
             self.v = v_new
         else:
+            pos = self._push_pos(self.H_t, np.where(ok, self.h_count, 0), t0)
+            pos = np.where(ok, pos, self.h_count + 1)
             rows, pk = self.ar[ok], pos[ok]
             self.H_t[rows, pk] = t0[ok]
-            self.H_b[rows, pk] = b[ok]
+            self.H_b[pk, rows] = b[ok]
             if not self.heading_adaptive:
                 self.H_c[rows, pk, 0] = v_new[ok]
                 self.H_c[rows, pk, 1] = omega[ok]
             self.h_count = np.where(ok, pos, self.h_count)
             self.v = np.where(ok, v_new, self.v)
+            if self._same_hist and _count(ok):  # some runs pushed, others not
+                self._same_hist = False
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
             v_new, omega = self._compensate(ok, static, v_new, omega, lag)
-        return full, ok, ctl & bad, v_new, omega, xi, p, dp, f, _wrap(theta), idx
+        return full, ok, None if full else ctl & ~fin, v_new, omega, xi, p, dp, f, _wrap(theta)
 
     def _compensate(self, ok: np.ndarray, static: np.ndarray, v: np.ndarray, w: np.ndarray,
                     lag: tuple):
@@ -1476,10 +1743,12 @@ class _Group:
         ``lag``: ``_lag_coef``'s of the input histories' push (the sent one's: the same).
         """
         hd = self.hd
-        comp = self.h_comp & ~static & ((v != 0.0) | (w != 0.0))  # a stop stays
-        if _any(comp):
-            vs = np.minimum(np.maximum(v / hd.s, -self.v_max), self.v_max)
-            ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], -self.w_max), self.w_max)
+        comp = (v != _ZERO) | (w != _ZERO)  # a stop stays
+        if not (self.all_comp and not _count(static)):
+            comp &= self.h_comp & ~static
+        if _count(comp):
+            vs = np.minimum(np.maximum(v / hd.s, self.n_vmax), self.v_max)
+            ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], self.n_wmax), self.w_max)
             if _all(comp):
                 v, w = vs, ws
             else:
@@ -1492,14 +1761,17 @@ class _Group:
         vw[:, 0] = v
         vw[:, 1] = w
         svw = _lag_push(self.lg_sent, ok, vw, lag)
-        if _all(ok):
+        if self._push_at is not None:  # _control pushed at one position for all
+            self.H_c[:, self._push_at] = vw
+            self.H_s[self._push_at] = svw
+        elif _all(ok):
             ar, pk = self.ar, self.h_count
             self.H_c[ar, pk] = vw
-            self.H_s[ar, pk] = svw
+            self.H_s[pk, ar] = svw
         else:
             rows, pk = self.ar[ok], self.h_count[ok]
             self.H_c[rows, pk] = vw[ok]
-            self.H_s[rows, pk] = svw[ok]
+            self.H_s[pk, rows] = svw[ok]
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
@@ -1524,13 +1796,18 @@ class _Group:
         n, K = self.n, self.k_max
         rec = {k: np.zeros((K, n)) for k in ('v', 'omega', 'xi', 'theta_hat', 'applied_v')}
         rec2 = {k: np.zeros((K, n, 2)) for k in ('meas', 'ref', 'est_p', 'est_dp', 'f_hat')}
-        truth = np.zeros((K, n, 3))
+        truth = np.zeros((K, 3, n))
         status = np.zeros((K, n), dtype=np.int64)
-        alpha_index = np.zeros((K, n), dtype=np.int64)
+        # the signs of cos and sin of the heading, by _alpha (the index, of the runs that
+        # issued a command, at the end)
+        self._neg_c = np.zeros((K, n), dtype=bool)
+        self._neg_s = np.zeros((K, n), dtype=bool)
         ar = self.ar
         ref_t = np.zeros((K, n))
         self._ref_from = None
         no_wait = np.zeros(n, dtype=bool)
+        every_run = np.ones(n, dtype=bool)  # (never written in place)
+        unit_v, unit_w = bool(np.all(self.v_scale == 1.0)), bool(np.all(self.w_scale == 1.0))
         no_pend = np.full(n, -1, dtype=np.int64)
         # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
         dts = np.zeros((K, n))
@@ -1544,34 +1821,40 @@ class _Group:
             t_now = self.tick_t[k]
             if self.tick_moves[k]:
                 self._advance(t_now, None)
-            has_m = self.pend >= 0
-            j0 = self.pend_j0  # every run's measurement is its sample j0 (a column of Z)
-            y = self.Z[:, j0] if j0 >= 0 else self.Z[ar, np.maximum(self.pend, 0)]
+            j0 = self.pend_j0  # every run's measurement is its sample j0 (a row of Z)
+            if j0 >= 0:
+                has_m, y = every_run, self.Z[j0]
+            else:
+                has_m, y = self.pend >= 0, self.Z[np.maximum(self.pend, 0), ar]
             self.pend_j0 = -1
             self.pend_used = self.pend
             stamp = self.pend_t
             self.pend = no_pend  # never written in place (it may be a view of slot_idx)
-            if _count(has_m) == n:
+            if has_m is every_run or _count(has_m) == n:
                 self.last_meas = y
             else:
                 self.last_meas = np.where(has_m[:, None], y, self.last_meas)
-            th_m = self.Zth[ar, np.maximum(self.pend_used, 0)] if self.use_measured else None
+            th_m = self.Zth[np.maximum(self.pend_used, 0), ar] if self.use_measured else None
             self._ingest(t_now, has_m, stamp, y, th_m)
             dt = dts[k]
-            waiting = np.isnan(self.t_start) if self._need_start else no_wait
-            tout = ~waiting & (t_now - self.last_stamp > self.timeout)
-            if _any(tout):
+            tout = t_now - self.last_stamp > self.timeout
+            if self._need_start:
+                waiting = np.isnan(self.t_start)
+                tout &= ~waiting
+                ctl = ~waiting & ~tout
+            else:
+                waiting = no_wait
+                ctl = ~tout if _count(tout) else every_run
+            if _count(tout):
                 self.timed_out |= tout
                 self._any_timed_out = True
-            ctl = ~waiting & ~tout
-            full, ok, reset, v, omega, xi, p, dp, f, theta, idx = self._control(t_now, dt, ctl)
+            full, ok, reset, v, omega, xi, p, dp, f, theta = self._control(t_now, dt, ctl)
             if full:  # every run issued a command: no masks
                 rec['xi'][k] = xi
                 rec['theta_hat'][k] = theta
                 rec2['est_p'][k] = p
                 rec2['est_dp'][k] = dp
                 rec2['f_hat'][k] = f
-                alpha_index[k] = idx
             else:
                 self._restart(reset)
                 zero = ~ok
@@ -1586,14 +1869,20 @@ class _Group:
                 rec2['est_p'][k] = np.where(z1, p, 0.0)
                 rec2['est_dp'][k] = np.where(z1, dp, 0.0)
                 rec2['f_hat'][k] = np.where(z1, f, 0.0)
-                alpha_index[k] = np.where(ok, idx, 0)
             rec['v'][k] = v
             rec['omega'][k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
-            self.cmd_v[k] = self.v_scale * np.minimum(np.maximum(v, -self.s_vmax), self.s_vmax)
-            self.cmd_w[k] = (self.w_scale * np.minimum(np.maximum(omega, -self.s_wmax),
-                                                       self.s_wmax) + self.w_bias)
-            truth[k, :, 0], truth[k, :, 1], truth[k, :, 2] = self.ux, self.uy, self.uth
+            # (into the rows: v_scale * clip(v), w_scale * clip(omega) + w_bias)
+            cv, cw = self.cmd_v[k], self.cmd_w[k]
+            np.minimum(np.maximum(v, self.n_svmax, out=cv), self.s_vmax, out=cv)
+            if not unit_v:  # (x * 1.0 is x, bit for bit)
+                cv *= self.v_scale
+            np.minimum(np.maximum(omega, self.n_swmax, out=cw), self.s_wmax, out=cw)
+            if not unit_w:
+                cw *= self.w_scale
+            cw += self.w_bias
+            tk = truth[k]
+            tk[0], tk[1], tk[2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
             if self._need_start:
                 ref_t[k] = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
@@ -1601,6 +1890,7 @@ class _Group:
                 k_ref = k
             rec['applied_v'][k] = self.uv
         ref_t[k_ref:] = self.tick_t[k_ref:K] - self.t_start
+        alpha_index = np.where(status == _OK, _QUADRANT.take(2 * self._neg_c + self._neg_s), 0)
         rec2['ref'] = np.asarray(_evaluate(self.reference, ref_t)[0],
                                  dtype=float).transpose(1, 2, 0)
         out = []
@@ -1608,7 +1898,7 @@ class _Group:
         for i, s in enumerate(self.scheds):
             kk = len(s.tick_t)
             jj = len(s.sample_t)
-            res = {'t': s.tick_t.copy(), 'truth': truth[:kk, i].copy()}
+            res = {'t': s.tick_t.copy(), 'truth': truth[:kk, :, i].copy()}
             for key in ('meas', 'ref', 'est_p', 'est_dp'):
                 res[key] = rec2[key][:kk, i].copy()
             res['theta_hat'] = rec['theta_hat'][:kk, i].copy()
@@ -1619,7 +1909,7 @@ class _Group:
             res['status'] = names[status[:kk, i]]
             res['applied_v'] = rec['applied_v'][:kk, i].copy()
             res['noise_t'] = s.sample_t.copy()
-            res['noise'] = self.noise_rec[i, :jj].copy()
+            res['noise'] = self.noise_rec[:jj, i].copy()
             res['dropped'] = np.asarray(int(self.dropped[i]))
             out.append(res)
         return out
@@ -1652,18 +1942,22 @@ def _evaluate(ref: Reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
 
 
 def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[np.ndarray],
-                   v: np.ndarray, w: np.ndarray, dt: np.ndarray, cs: Optional[tuple] = None):
+                   v: np.ndarray, w: np.ndarray, dt: np.ndarray, cs: Optional[tuple] = None,
+                   r: Optional[np.ndarray] = None):
     """
     ``unicycle_step`` of the poses ``(x, y, th)`` over ``dt``, for the runs in ``adv``.
 
     Returns the new poses and, when every run took the arc, ``(cos, sin)`` of the new
-    heading (else None): ``cs`` of the next step from the same poses.
+    heading (else None): ``cs`` of the next step from the same poses. ``r``: ``v / w``
+    when known that every run takes the arc (no ``|w|`` below the threshold).
     """
-    small = np.abs(w) < 1e-9
     ct, st = (np.cos(th), np.sin(th)) if cs is None else cs
     th1 = th + w * dt
-    if not _any(small):  # the usual case: the arc of every run (no masks)
-        r = v / w
+    if r is None:
+        small = np.abs(w) < _TINY_W
+        if not _count(small):
+            r = v / w
+    if r is not None:  # the usual case: the arc of every run (no masks)
         s1, c1 = np.sin(th1), np.cos(th1)
         xn = x + r * (s1 - st)
         yn = y - r * (c1 - ct)
@@ -2030,7 +2324,7 @@ class _AdaptiveHeadings:
     method mirrors the streaming method of the same name, with a mask of the runs it applies
     to and ``lag`` (n,) the controller's ``not _static``. Input pieces are those of the
     ``sent`` history: ``(h, position)`` from ``_Group._pieces`` and the sent ``(v, omega)`` at
-    those positions.
+    those positions (``sent`` is (positions, n, 2)).
     """
 
     def __init__(self, filters: Sequence[AdaptiveHeading]) -> None:
@@ -2048,6 +2342,8 @@ class _AdaptiveHeadings:
         self.p_prior[_P_DIAG] = [[float(f.p0[i]) for f in filters] for i in range(4)]
         self.lag0, self.lag_max = col('lag0'), col('lag_max')
         self.lag_settle, self.lag_settle_s = col('lag_settle'), col('lag_settle_s')
+        s0 = self.lag_settle_s[0]
+        self.settle0 = float(s0) if bool((self.lag_settle_s == s0).all()) else None
         self.rest2 = np.array([f.rest_bias_sigma ** 2 for f in filters])
         self.speed_window_s, self.measured_std = col('speed_window_s'), col('measured_std')
         self.same_window = bool(np.all(self.speed_window_s == self.lag_settle_s))
@@ -2058,14 +2354,17 @@ class _AdaptiveHeadings:
         self.gate_min_rad = col('gate_min_rad')
         self.to_reacquire = np.array([int(f.outliers_to_reacquire) for f in filters])
         self.lock_updates = np.array([int(f.lock_updates) for f in filters])
-        self.x = np.zeros((4, n))
-        self.P = np.zeros((10, n))
+        # the state and the covariance as views of one buffer (one finiteness test for both;
+        # both are only ever written in place)
+        self._xp = np.zeros((14, n))
+        self.x, self.P = self._xp[:4], self._xp[4:]
         self._hv = np.zeros((3, n))
-        self._fb = None  # (history length, flat offsets of the runs' rows) for _pieces_w
+        self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
         self.locked = np.zeros(n, dtype=np.int64)
+        self._all_locked = False  # every run's locked at lock_updates
         self.w_last = np.full(n, np.nan)
         self.lag_slow = self.lag0.copy()
         self.reverse_hold_lags = col('reverse_hold_lags')
@@ -2090,16 +2389,34 @@ class _AdaptiveHeadings:
         self.s[m] = 1.0
         self.outliers[m] = 0
         self.locked[m] = 0
+        self._all_locked = False
         self.w_last[m] = np.nan
         self.lag_slow[m] = self.lag0[m]
         self.v_pos[m] = True
         self.rev_t[m] = -np.inf
 
     def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
-        """Gather the sent omega (and v) of every piece, and the pieces that count (pieces, n)."""
-        if self._fb is None or self._fb[0] != sent.shape[1]:
-            self._fb = sent.shape[1], 2 * sent.shape[1] * np.arange(self.n)
-        f2 = self._fb[1] + 2 * pieces.j  # sent[ar, j, 0] by flat index
+        """
+        Gather the pieces' h, the sent omega (and v) and the runs each counts for (pieces, n).
+
+        Pieces every run shares (``_Pieces.hf``): h as floats, the inputs by column.
+        """
+        if pieces.hf is not None:
+            jf = pieces.jf
+            j0, j1 = jf[0], jf[-1] + 1
+            # consecutive positions (unless past the history's end): a view of the columns
+            sel = slice(j0, j1) if j1 - j0 == len(jf) else jf
+            w = sent[sel, :, 1]  # (every h > 0)
+            live = np.isfinite(w)
+            if _count(m) < self.n:
+                live &= m
+            counts = ([self.n] * len(live) if _count(live) == live.size
+                      else _add_rows(live, 1, np.int64).tolist())
+            hs = [np.array(h) for h in pieces.hf]  # (0-d: cheaper operands than floats)
+            return hs, w, (sent[sel, :, 0] if vs else None), live, counts
+        if self._fb is None:
+            self._fb = 2 * np.arange(self.n)
+        f2 = (2 * self.n) * pieces.j + self._fb  # sent[j, ar, 0] by flat index
         sf = sent.reshape(-1)
         w = sf.take(f2 + 1)
         h = pieces.h
@@ -2108,7 +2425,7 @@ class _AdaptiveHeadings:
         live &= m
         counts = ([self.n] * len(live) if _count(live) == live.size
                   else _add_rows(live, 1, np.int64).tolist())
-        return w, (sf.take(f2) if vs else None), live, counts
+        return h, w, (sf.take(f2) if vs else None), live, counts
 
     def _predict(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, lag: np.ndarray
                  ) -> None:
@@ -2119,30 +2436,37 @@ class _AdaptiveHeadings:
         any_rest = not _all(lag)
         all_lag = not any_rest
         n = self.n
-        ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
+        hs, ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
+        prev_every = False
+        g, b = x[1], x[2]  # (only the heading changes here)
+        neg_g = -g
         for i, cnt in enumerate(counts):
             if not cnt:
                 continue
             every = cnt == n
-            h, w, live = pieces.h[i], ws[i], lives[i]
-            g, b = x[1], x[2]
-            th = x[0] + h * (g * w + b)
+            h, w, live = hs[i], ws[i], lives[i]
+            turned = (g * w + b) * h
             if any_rest:  # at a goal a zero command does not turn by an insignificant bias
                 turn = lag | (w != 0.0) | (vss[i] != 0.0) | (b * b > self.rest2 * P[_P22])
-                x[0] = np.where(live & turn, th, x[0])
+                x[0] = np.where(live & turn, x[0] + turned, x[0])
+            elif every:
+                x[0] += turned
             else:
-                x[0] = th if every else np.where(live, th, x[0])
-            fin_prev = np.isfinite(w_prev)
-            if all_lag and _all(fin_prev):
+                x[0] = np.where(live, x[0] + turned, x[0])
+            # (w may be a view of sent: copied when kept); after a piece every run took, w_prev
+            # is finite
+            fin_prev = True if prev_every else np.isfinite(w_prev)
+            if all_lag and (prev_every or _all(fin_prev)):
                 dw = w - w_prev
             else:
                 dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
+            prev_every = every
             # F = I + e0 h', h = (0, h w, h, -g dw): u = P h, the four rows at once
             hv = self._hv  # h' without its 0: (h w, h, -g dw)
-            np.multiply(h, w, out=hv[0])
+            np.multiply(w, h, out=hv[0])
             hv[1] = h
-            np.multiply(-g, dw, out=hv[2])
+            np.multiply(neg_g, dw, out=hv[2])
             t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
             t *= hv[:, None]
             u = t[0] + t[1]
@@ -2151,76 +2475,92 @@ class _AdaptiveHeadings:
             hph = t2[0] + t2[1]
             hph += t2[2]
             new = P if every else P.copy()
-            new[_P00] += 2.0 * u[0]
+            new[_P00] += u[0] * _TWO
             new[_P00] += hph
             new[_P_C01] += u[1:]
             new[_P_D] += self.q * h  # p00 += q0 h (after the above), p11, p22, p33
             if not every:
                 P[...] = np.where(live, new, P)
-        self.w_last = w_prev
+        self.w_last = w_prev.copy()
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
-        if not _any(m):
+        if not _count(m):
             return
         self.x[0, m] = _wrap(z[m])
         self.P[_P_C0, m] = 0.0
         self.P[_P00, m] = std[m] * std[m]
         self.outliers[m] = 0
         self.locked[m] = 0
+        self._all_locked = False
 
     def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
                  learn: np.ndarray, lag: np.ndarray) -> None:
         x, P = self.x, self.P
         innov = _wrap(z - x[0])
         s = P[_P00] + std * std
-        lost = m & (P[_P00] > self.lost_var)  # e.g. after turning at rest
-        if _any(lost):
+        lost = P[_P00] > self.lost_var  # e.g. after turning at rest
+        if _count(lost) and _count(lost & m):
+            lost &= m
             self._reacquire(lost, z, std)
             rest = m & ~lost
         else:
             rest = m
         gate = np.maximum(self.gate_sigma * np.sqrt(s), self.gate_min_rad)
-        out = rest & (np.abs(innov) > gate)
-        if _any(out):  # a reversal, a cusp: skip, unless it persists
+        out = np.abs(innov) > gate
+        if _count(out) and _count(out & rest):  # a reversal, a cusp: skip, unless it persists
+            out &= rest
             self.outliers += out
             self._reacquire(out & (self.outliers >= self.to_reacquire), z, std)
             inl = rest & ~out
         else:
             inl = rest
-        if not _any(inl):
+        if not _count(inl):
             return
         every = bool(_all(inl))  # the usual case: no masks
-        if every:
-            self.outliers[:] = 0
-        else:
+        if not every:
             self.outliers[inl] = 0
-        locked = np.minimum(self.locked + 1, self.lock_updates)
-        if not _all(learn):
-            locked = np.where(learn, locked, 0)
-        self.locked = locked if every else np.where(inl, locked, self.locked)
+        elif _count(self.outliers):
+            self.outliers[:] = 0
+        all_learn = _all(learn)
+        if not (self._all_locked and all_learn):  # (else the counts stay at lock_updates)
+            locked = np.minimum(self.locked + 1, self.lock_updates)
+            if not all_learn:
+                locked = np.where(learn, locked, 0)
+            self.locked = locked if every else np.where(inl, locked, self.locked)
+            self._all_locked = _count(self.locked == self.lock_updates) == self.n
         p0 = P[_P_C0]  # P[:, 0]
         k = p0 / s
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
-        hold = (self.locked < self.lock_updates) | ~settled  # g, b keep their P
-        if _any(hold):
+        # g, b keep their P
+        hold = ~settled if self._all_locked else (self.locked < self.lock_updates) | ~settled
+        n_hold = _count(hold)
+        if n_hold == self.n:
+            k[1:3] = 0.0
+        elif n_hold:
             k[1:3] = np.where(hold, 0.0, k[1:3])
         if not _all(lag):
             k[3] = np.where(lag, k[3], 0.0)
-        xn = x + k * innov
-        # P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten entries at once
+        # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
+        # entries at once (in place when every run corrects: p0's rows taken first)
+        dx = k * innov
+        p0j, p0i = p0.take(_PJ, axis=0), p0.take(_PI, axis=0)
         ki, kj = k.take(_PI, axis=0), k.take(_PJ, axis=0)
-        new = P - ki * p0.take(_PJ, axis=0)
-        new -= p0.take(_PI, axis=0) * kj
+        if every:
+            x += dx
+            xn = x
+            P -= ki * p0j
+            new = P
+        else:
+            xn = x + dx
+            new = P - ki * p0j
+        new -= p0i * kj
         ki *= kj
         ki *= s
         new += ki
         xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
-        xn[3] = np.minimum(np.maximum(xn[3], 0.0), self.lag_max)
+        xn[3] = np.minimum(np.maximum(xn[3], _ZERO), self.lag_max)
         xn[0] = _wrap(xn[0])
-        if every:
-            x[...] = xn
-            P[...] = new
-        else:
+        if not every:
             x[...] = np.where(inl, xn, x)
             P[...] = np.where(inl, new, P)
 
@@ -2230,11 +2570,11 @@ class _AdaptiveHeadings:
         th = x[0].copy()
         if not pieces:
             return th
-        ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
+        hs, ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
         g, b = x[1], x[2]
         for i, cnt in enumerate(counts):
             if cnt:
-                nxt = th + pieces.h[i] * (g * ws[i] + b)
+                nxt = th + (g * ws[i] + b) * hs[i]
                 th = nxt if cnt == self.n else np.where(lives[i], nxt, th)
         return th
 
@@ -2242,47 +2582,76 @@ class _AdaptiveHeadings:
                omega_cmd: np.ndarray, pieces: list, sent: np.ndarray,
                theta_measured: Optional[np.ndarray], lag: np.ndarray) -> None:
         """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
-        m = m & np.isfinite(stamp)
-        first = m & (self.t == -np.inf)
-        if _any(first):
-            self.t = np.where(first, stamp, self.t)
-            if theta_measured is not None:
-                fin = first & np.isfinite(theta_measured)
-                self.x[0, fin] = _wrap(theta_measured[fin])
-        h = stamp - self.t
-        u = m & ~first & (h > 0.0)
-        if not _any(u):
+        n = self.n
+        fin_t = np.isfinite(stamp)
+        if _count(fin_t) < n:
+            m = m & fin_t
+        unset = self.t == -np.inf
+        if _count(unset):
+            first = m & unset
+            if _count(first):
+                self.t = np.where(first, stamp, self.t)
+                if theta_measured is not None:
+                    fin = first & np.isfinite(theta_measured)
+                    self.x[0, fin] = _wrap(theta_measured[fin])
+            h = stamp - self.t
+            u = m & ~first & (h > 0.0)
+        else:  # every run has its time (no first update)
+            h = stamp - self.t
+            u = h > _ZERO
+            if _count(m) < n:
+                u &= m
+        if not _count(u):
             return
         every = _all(u)
         self._predict(pieces, sent, u, lag)
         x = self.x
         self.t = stamp if every else np.where(u, stamp, self.t)
-        lam_l = _exp(-h / self.lag_settle_s if every
-                     else np.where(u, -h / self.lag_settle_s, 0.0))
-        slow = lam_l * self.lag_slow + (1.0 - lam_l) * x[3]
+        if every and self.settle0 is not None and _count(h == h[:1]) == n:  # one h, one window
+            lam_f = math.exp(-h.item(0) / self.settle0)  # (one float as 0-d: the same products)
+            lam_l, lam_c = np.array(lam_f), np.array(1.0 - lam_f)
+        else:
+            lam_l = _exp(-h / self.lag_settle_s if every
+                         else np.where(u, -h / self.lag_settle_s, 0.0))
+            lam_c = 1.0 - lam_l
+        slow = self.lag_slow * lam_l + x[3] * lam_c
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         speed = _hypot(dp[:, 0], dp[:, 1])
         fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
-        moving = u & np.isfinite(speed) & fin_v  # u and ok_v
-        pos = v_cmd >= 0.0
-        rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
-        if _any(rev):
+        fin_s = np.isfinite(speed)
+        pos = v_cmd >= _ZERO
+        if every and _count(fin_v) == n and _count(fin_s) == n:  # the usual case: no masks
+            moving = None  # every run (u)
+            rev = pos != self.v_pos
+        else:
+            moving = u & fin_s & fin_v  # u and ok_v
+            rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
+        if _count(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
-        cv = (moving & (speed > self.v_min) & (abs_v > self.half_v_min)
-              & (~lag | (stamp - self.rev_t >= self.reverse_hold_lags * x[3])))
-        if _any(cv):
-            z = _atan2(dp[:, 1], dp[:, 0]) + np.where(v_cmd < 0.0, math.pi, 0.0)
-            w = np.where(np.isfinite(omega_cmd), x[1] * omega_cmd + x[2], 0.0)
+        held = stamp - self.rev_t >= self.reverse_hold_lags * x[3]
+        cv = (speed > self.v_min) & (abs_v > self.half_v_min)
+        if moving is not None:
+            cv &= moving
+        cv &= held if _count(lag) == n else ~lag | held
+        if _count(cv):
+            neg = v_cmd < _ZERO
+            z = _atan2(dp[:, 1], dp[:, 0])
+            z = z + np.where(neg, _PI_0D, _ZERO) if _count(neg) else z + _ZERO
+            w = x[1] * omega_cmd + x[2]
+            if _count(np.isfinite(omega_cmd)) < n:
+                w = np.where(np.isfinite(omega_cmd), w, 0.0)
             std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
             self._correct(cv, z, std, speed > self.v_learn, lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
-            if _any(cm):
+            if _count(cm):
                 self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
                               lag)
-        sv = moving & (abs_v > self.v_min)
-        if _any(sv):
+        sv = abs_v > self.v_min
+        if moving is not None:
+            sv &= moving
+        if _count(sv):
             # the streaming filter's lam_l where the windows are equal (the same value)
             lam = lam_l if self.same_window else np.where(
                 self.speed_window_s == self.lag_settle_s, lam_l,
@@ -2296,13 +2665,11 @@ class _AdaptiveHeadings:
                 self.num = np.where(sv, num, self.num)
                 self.den = np.where(sv, den, self.den)
                 self.s = np.where(sv, s, self.s)
-        # one sum is finite iff every term is (or it overflowed: then look at each term)
-        tot = _add_rows(x, 0) + _add_rows(self.P, 0)
-        if _all(np.isfinite(tot) | ~u):
-            return
+        if _count(np.isfinite(self._xp)) == self._xp.size:
+            return  # (the usual case: x and P finite)
         fin = np.isfinite(x).all(axis=0) & np.isfinite(self.P).all(axis=0)
         bad = u & ~fin
-        if _any(bad):
+        if _count(bad):
             th = np.where(np.isfinite(x[0]), x[0], self.theta0)
             self.reset(bad, th)
             self.t = np.where(bad, stamp, self.t)
