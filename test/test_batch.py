@@ -273,6 +273,7 @@ def test_schedule_is_the_event_order_of_the_heap_loop(loop):
 
 def test_run_many_sends_refused_runs_to_the_streaming_loop_and_says_why(monkeypatch):
     monkeypatch.setattr(batch, 'KNOWN_CONTROLLER', batch.KNOWN_CONTROLLER - {'observer.q_v'})
+    monkeypatch.setattr(batch, 'MIN_BATCH', 1)  # the one supported run on the engine
     runs = [BatchRun({**TRACK.controller, 'observer.q_v': 0.1}, dict(TRACK.sim), 1),
             BatchRun(dict(TRACK.controller), dict(TRACK.sim), 2),
             BatchRun({**TRACK.controller, 'observer.q_v': 0.2}, dict(TRACK.sim), 3)]
@@ -288,6 +289,32 @@ def test_run_many_sends_refused_runs_to_the_streaming_loop_and_says_why(monkeypa
     assert mapped == [1, 3]
     for r, g in zip(runs, got):
         assert_same(run_closed_loop(r.controller, r.sim, 2.0, r.seed, r.loop), g, str(r.seed))
+
+
+def test_run_many_sends_groups_smaller_than_min_batch_to_the_streaming_loop(monkeypatch):
+    # a group of fewer than MIN_BATCH runs of one structure costs less on the streaming loop
+    monkeypatch.setattr(batch, 'MIN_BATCH', 3)
+    runs = ([BatchRun(dict(TRACK.controller), dict(TRACK.sim), s) for s in (1, 2, 3)]
+            + [BatchRun({**TRACK.controller, 'heading.mode': 'fused'}, dict(TRACK.sim), s)
+               for s in (4, 5)])
+    mapped, engine = [], []
+    orig = batch._run_prepared
+
+    def run_prepared(rs, prepared, duration_s):
+        engine.extend(r.seed for r in rs)
+        return orig(rs, prepared, duration_s)
+
+    monkeypatch.setattr(batch, '_run_prepared', run_prepared)
+
+    def map_fn(fn, jobs):
+        mapped.extend(job[0].seed for job in jobs)
+        return [fn(job) for job in jobs]
+
+    said = []
+    got = batch.run_many(runs, 1.0, log=said.append, map_fn=map_fn)
+    assert engine == [1, 2, 3] and mapped == [4, 5] and said == []  # not a refusal: silent
+    for r, g in zip(runs, got):
+        assert_same(run_closed_loop(r.controller, r.sim, 1.0, r.seed, r.loop), g, str(r.seed))
 
 
 def test_random_configurations_in_one_call_equal_the_streaming_loop():

@@ -100,6 +100,11 @@ ALGEBRAIC_DESIGN = ('rate_hz', 'estimator.window_s', 'estimator.f_window_s',
                     'estimator.jacobi_alpha', 'estimator.jacobi_beta', 'estimator.n_trunc')
 STATUS = ('ok', 'waiting', 'timeout', 'reset')
 MAX_GROUP = 640  # runs per vectorised group (memory grows linearly: about 0.5 GB at 360)
+#: run_many sends a group of fewer runs to the streaming loop: the same results (test_batch), and
+#: cheaper there (a tick of the engine costs about 300 us whatever the group's size, one
+#: streaming run about 55 us; idle 2-core Xeon, 20 s tracking: 1 run 0.64 CPU s batch against
+#: 0.14 streaming, 4 runs 0.74 / 0.45, 6 runs 0.57 / 0.66)
+MIN_BATCH = 5
 CK_MIN = 6  # pieces in one propagation from which the observer resumes from checkpoints
 _OK, _WAITING, _TIMEOUT, _RESET = range(4)
 
@@ -232,8 +237,10 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
     """
     Run every run: through the batch engine where supported, else ``run_closed_loop``.
 
-    ``log`` (e.g. ``print`` to stderr) is told once per reason why runs fall back to the
-    streaming loop. ``map_fn`` (e.g. a ``multiprocessing.Pool``'s ``map``) runs those
+    Runs the engine would group in fewer than ``MIN_BATCH`` (of the same structure) go to
+    ``run_closed_loop`` as well: the same results, cheaper there. ``log`` (e.g. ``print``
+    to stderr) is told once per reason why runs fall back to the streaming loop (not for the
+    small groups). ``map_fn`` (e.g. a ``multiprocessing.Pool``'s ``map``) runs those
     fallback runs; default: one after the other here. Results come back in the order of
     ``runs``.
     """
@@ -249,6 +256,14 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
         except BatchUnsupported as exc:
             slow.append(i)
             reasons[str(exc)] = reasons.get(str(exc), 0) + 1
+    sizes: dict[tuple, int] = {}
+    for p in prepared:
+        sizes[p.key] = sizes.get(p.key, 0) + 1
+    if any(c < MIN_BATCH for c in sizes.values()):  # small groups: the streaming loop
+        keep = [sizes[p.key] >= MIN_BATCH for p in prepared]
+        slow = sorted(slow + [i for i, k in zip(fast, keep) if not k])
+        prepared = [p for p, k in zip(prepared, keep) if k]
+        fast = [i for i, k in zip(fast, keep) if k]
     if log is not None:
         for why, count in reasons.items():
             log(f'{why}: {count} run(s) on the streaming loop')
