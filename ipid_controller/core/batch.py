@@ -2106,7 +2106,7 @@ def _lag_push(st: list, m: np.ndarray, u: np.ndarray, c: tuple) -> np.ndarray:
     return out
 
 
-_PM1 = np.array([-1, 1])  # a residual's neighbours
+_PM1 = np.array([-1, 0, 1])  # a residual and its neighbours
 
 
 class _LagIdentifiers:
@@ -2118,7 +2118,8 @@ class _LagIdentifiers:
     0), whose integral is ``U - tau y`` up to a constant; ``ring`` the last ``samples + 1``
     rows of ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``, ``nxt`` the entry
     written next, the oldest (a chord is one row minus another); ``lag`` NaN where the
-    streaming estimate is None. The decays of a piece duration that all runs share (the
+    streaming estimate is None; ``fitted``: every run has fitted ``MIN_FITS`` chords (the
+    counts ``fits`` are then left). The decays of a piece duration that all runs share (the
     loop's grid) are cached by it, as the streaming identifier caches them.
     """
 
@@ -2132,18 +2133,22 @@ class _LagIdentifiers:
         self.nt = nt = len(LAG_TAUS)
         self.n = n
         self.ar = np.arange(n)
-        self.row0 = nt * self.ar  # the flat index of a run's row of residuals
         self.cur = np.zeros((n, 3 + nt))
         self.cur_u, self.cur_y = self.cur[:, 2], self.cur[:, 4:]  # views: U, y after tau 0
+        self.cur_u1 = self.cur[:, 2:3]
         self.ring = np.zeros((n * (samples + 1), 3 + nt))
         self.base = (samples + 1) * self.ar
         self.nxt = self.base.copy()
         self.t = np.full(n, -np.inf)
+        self.started = False  # every run has a time (t > -inf)
         self.cnt = np.zeros(n, dtype=np.int64)
+        self.row0 = nt * self.ar  # the flat index of a run's row of residuals
+        self.inner = np.arange(nt) % (nt - 1) > 0  # the taus with two neighbours
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
         self.lag = np.full(n, np.nan)
         self.fits = np.zeros(n, dtype=np.int64)
+        self.fitted = False  # every run fitted MIN_FITS chords (fits no longer counted)
         self._decay: dict[float, np.ndarray] = {}
         self._fb = None  # (history length, flat offsets of the runs' rows in it)
 
@@ -2153,11 +2158,13 @@ class _LagIdentifiers:
         self.sxy[m] = 0.0
         self.syy[m] = 0.0
         self.t[m] = -np.inf
+        self.started = False
         self.cnt[m] = 0
         self.nxt[m] = self.base[m]
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
         self.fits[m] = 0
+        self.fitted = False
 
     def _decays(self, q: float) -> np.ndarray:
         """``exp(-q / tau)`` for the taus after 0 (``LagIdentifier._decays``), cached by ``q``."""
@@ -2168,14 +2175,30 @@ class _LagIdentifiers:
             out = self._decay[q] = _exp(-q / self.taus1)
         return out
 
-    def _integrate(self, known: np.ndarray, pieces: _Pieces, hist: np.ndarray) -> None:
-        """Integrate v and the lagged v's of the runs ``known`` over ``pieces``."""
+    def _integrate(self, known: Optional[np.ndarray], pieces: _Pieces, hist: np.ndarray
+                   ) -> None:
+        """Integrate v and the lagged v's of the runs ``known`` (None: all) over ``pieces``."""
+        if known is None and pieces.hf is not None:
+            # pieces every run shares (_pieces_same): h a float (> 0), v a column of hist; the
+            # same products as the arrays' below
+            u, y = self.cur_u1, self.cur_y
+            for h, j in zip(pieces.hf, pieces.jf):
+                v = hist[:, j, 0:1]
+                u += v * h
+                q = h * 1e12
+                if q > 0.5:  # (else rounded to 0) the rounding of LagIdentifier, np.rint's
+                    a = self._decays(round(q) / 1e12 if h < 1e3 else h)
+                    yv = y - v  # (in place on the strided view: slower)
+                    yv *= a
+                    yv += v
+                    y[...] = yv
+            return
         if self._fb is None or self._fb[0] != hist.shape[1]:
             self._fb = hist.shape[1], 2 * hist.shape[1] * self.ar
         hs = pieces.h
         us = hist.reshape(-1).take(self._fb[1] + 2 * pieces.j)  # v at [:, j, 0], (pieces, n)
         live = hs > 0.0
-        if not _all(known):
+        if known is not None:
             live &= known
         if _count(live) == live.size:  # every run, every piece (the usual tick)
             uh = us * hs
@@ -2227,19 +2250,23 @@ class _LagIdentifiers:
     def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: _Pieces,
                hist: np.ndarray, moving: np.ndarray) -> None:
         """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[:, j, 0]``)."""
-        known = self.t > -np.inf
         every = _all(m)
-        if not every:
-            known &= m
-        if len(pieces) and _any(known):
+        if every and self.started:  # the usual tick: every run, each with a time
+            known = None
+        else:
+            known = self.t > -np.inf
+            if not every:
+                known &= m
+        if len(pieces) and (known is None or _any(known)):
             self._integrate(known, pieces, hist)
         k1 = self.k + 1
         cur, ring = self.cur, self.ring
         if every:
             dt = stamp - self.t
-            if not _all(known):
+            if known is not None:
                 dt = np.where(known, dt, 0.0)
             self.t = stamp.copy()
+            self.started = True
             cur[:, :2] = pos
             ring[self.nxt] = cur
             self.cnt += 1
@@ -2250,6 +2277,7 @@ class _LagIdentifiers:
             cur[rows, :2] = pos[rows]
             ring[self.nxt[rows]] = cur[rows]
             self.cnt += m
+            self.started = _all(self.t > -np.inf)
         self.nxt = self.cnt % k1
         self.nxt += self.base  # the entry written next: the oldest, a chord's start
         fit = self.cnt > self.k
@@ -2298,19 +2326,16 @@ class _LagIdentifiers:
         if not _all(pos_y):
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
-        nt = self.nt
-        flat = res.reshape(-1)
-        fi = self.row0 + bi
-        best = flat.take(fi)
+        # the least residual and its neighbours (at an end: not used)
+        r0, best, r2 = res.reshape(-1).take(self.row0 + bi + _PM1[:, None], mode='clip')
         has = np.isfinite(best)
         lag = self.taus.take(bi)
-        # the parabola's vertex through the least residual and its neighbours
-        inner = (bi > 0) & (bi < nt - 1)
+        # the parabola's vertex through them
+        inner = self.inner.take(bi)
         inner &= has
         if _any(inner):
-            r02 = flat.take(fi[:, None] + _PM1, mode='clip')  # (not inner: not used)
-            r0, r2 = r02[:, 0], r02[:, 1]
-            den = r0 - 2.0 * best + r2
+            den = r0 - 2.0 * best
+            den += r2
             inner &= den > 0.0
             off = r0 - r2
             off *= 0.5
@@ -2318,15 +2343,22 @@ class _LagIdentifiers:
             off *= self.dtau
             off += lag
             lag = np.where(inner, off, lag)
-        fits = self.fits + has
-        give = fits >= LagIdentifier.MIN_FITS
-        give &= has
-        if not every:
-            np.copyto(self.fits, fits, where=fit)
-            give &= fit
+        if self.fitted:  # every run has fitted MIN_FITS chords (no more counted)
+            give = has if every else has & fit
         else:
-            self.fits = fits
-        np.copyto(self.lag, lag, where=give)
+            fits = self.fits + has
+            give = fits >= LagIdentifier.MIN_FITS
+            if every:
+                self.fits = fits
+                self.fitted = _all(give)
+            else:
+                np.copyto(self.fits, fits, where=fit)
+                give &= fit
+            give &= has
+        if _count(give) == self.n:
+            self.lag = lag
+        else:
+            np.copyto(self.lag, lag, where=give)
 
 
 class _AdaptiveHeadings:
