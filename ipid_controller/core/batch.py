@@ -2106,7 +2106,7 @@ def _lag_push(st: list, m: np.ndarray, u: np.ndarray, c: tuple) -> np.ndarray:
     return out
 
 
-_PM1 = np.array([-1, 0, 1])  # a residual and its neighbours
+_PM1 = np.array([-1, 0, 1])[:, None]  # a residual and its neighbours
 
 
 class _LagIdentifiers:
@@ -2141,6 +2141,7 @@ class _LagIdentifiers:
         self.nxt = self.base.copy()
         self.t = np.full(n, -np.inf)
         self.started = False  # every run has a time (t > -inf)
+        self.full = False  # every run has K + 1 measurements (cnt > K)
         self.cnt = np.zeros(n, dtype=np.int64)
         self.row0 = nt * self.ar  # the flat index of a run's row of residuals
         self.inner = np.arange(nt) % (nt - 1) > 0  # the taus with two neighbours
@@ -2158,7 +2159,7 @@ class _LagIdentifiers:
         self.sxy[m] = 0.0
         self.syy[m] = 0.0
         self.t[m] = -np.inf
-        self.started = False
+        self.started = self.full = False
         self.cnt[m] = 0
         self.nxt[m] = self.base[m]
         self.sxx[m] = 0.0
@@ -2280,22 +2281,25 @@ class _LagIdentifiers:
             self.started = _all(self.t > -np.inf)
         self.nxt = self.cnt % k1
         self.nxt += self.base  # the entry written next: the oldest, a chord's start
-        fit = self.cnt > self.k
-        fit &= moving
-        if not every:
-            fit &= m
+        if self.full and every:  # every run has K + 1 measurements: those moving fit
+            fit = moving
+        else:
+            fit = self.cnt > self.k
+            if every:
+                self.full = _all(fit)
+            fit &= moving
+            if not every:
+                fit &= m
         n_fit = _count(fit)
         if not n_fit:
             return
         # every run's chord at once (those not fitted: their sums and lag kept below)
-        every = n_fit == self.n
-        if not every:
-            dt = np.where(fit, dt, 0.0)
+        every = n_fit == self.n  # (a run not fitted: its lam not used)
         dif = cur - ring.take(self.nxt, axis=0)  # the chords: x, y, U and the lagged v's
         d = _hypot(dif[:, 0], dif[:, 1])
-        dt0 = dt[0]
+        dt0 = dt.item(0)
         if self.forget0 is not None and _all(dt == dt0):  # one tick for all: one exp
-            lam = math.exp(-float(dt0) / self.forget0)
+            lam = math.exp(-dt0 / self.forget0)
             lam_c = lam
         else:
             lam = _exp(-dt / self.forget_s)
@@ -2327,7 +2331,7 @@ class _LagIdentifiers:
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
         # the least residual and its neighbours (at an end: not used)
-        r0, best, r2 = res.reshape(-1).take(self.row0 + bi + _PM1[:, None], mode='clip')
+        r0, best, r2 = res.reshape(-1).take(self.row0 + bi + _PM1, mode='clip')
         has = np.isfinite(best)
         lag = self.taus.take(bi)
         # the parabola's vertex through them
