@@ -695,15 +695,14 @@ class _Group:
         cap = self.k_max + 3
         self.H_t = np.full((n, cap), np.inf)
         self.H_t[:, 0] = -np.inf
-        # the inputs b and the sent (v, omega) (the adaptive heading's history) position-major,
-        # (cap, n, 2): one position's runs contiguous; the commands run-major, (n, cap, 2)
-        # (_LagIdentifiers reads them so)
+        # the inputs b, the commands (v, omega) as sent and the sent ones (the adaptive
+        # heading's history) position-major, (cap, n, 2): one position's runs contiguous
         self.H_b = np.zeros((cap, n, 2))
-        self.H_c = np.zeros((n, cap, 2))
+        self.H_c = np.zeros((cap, n, 2))
         self.H_s = np.zeros((cap, n, 2))
         # flat views for gathers by flat index (cheaper than a gather with two index arrays)
         self._base = self.ar * cap
-        self._ar2 = 2 * self.ar  # flat index of (position 0, run, 0) in H_b, H_s
+        self._ar2 = 2 * self.ar  # flat index of (position 0, run, 0) in H_b, H_c, H_s
         self._Htf = self.H_t.reshape(-1)
         self._Hbf = self.H_b.reshape(-1)
         self._Hcf = self.H_c.reshape(-1)
@@ -1076,7 +1075,7 @@ class _Group:
                 zp = zp + zd * ha + acc * ca
                 zd = zd + acc * ha
                 if theta is not None:
-                    theta = theta + self.H_c[:, j, 1] * ha
+                    theta = theta + self.H_c[j, :, 1] * ha
                 if P is not None:
                     P = self._cov_step(P, h, hp)
             return zp, zd, zf, P, theta
@@ -1094,8 +1093,9 @@ class _Group:
         # _piece's zp + h zd + (0.5 h h) acc and zd + h acc, the terms without the state at once
         c_acc = c * acc
         h_acc = hc * acc
-        # (flat index of (run, j, 1) in H_c)
-        w = self._Hcf.take(2 * (self._base + pieces.j) + 1) if theta is not None else None
+        # (flat index of (j, run, 1) in H_c)
+        w = (self._Hcf.take((2 * self.n) * pieces.j + self._ar2 + 1) if theta is not None
+             else None)
         for i in range(len(hs)):
             zp = zp + hc[i] * zd + c_acc[i]
             zd = zd + h_acc[i]
@@ -1113,7 +1113,7 @@ class _Group:
         (which computes the terms without the state for every piece at once).
         """
         b = self._Hbf.take(((2 * self.n) * j + self._ar2)[:, None] + _AXES)  # H_b[j, run]
-        w = self._Hcf.take(2 * (self._base + j) + 1) if theta is not None else None
+        w = self._Hcf.take((2 * self.n) * j + self._ar2 + 1) if theta is not None else None
         hc = h[:, None]
         acc = zf + b
         zp = zp + hc * zd + 0.5 * hc * hc * acc
@@ -1387,7 +1387,7 @@ class _Group:
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
             if _count(corr):
                 h = stamp - t0
-                v_app = self.H_c[self.ar, jv, 0]
+                v_app = self.H_c[jv, self.ar, 0]
                 flip = np.where(v_app < 0.0, math.pi, 0.0)
                 th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + flip
                 gain = np.minimum(1.0, self.h_gain * h)
@@ -1514,7 +1514,7 @@ class _Group:
             th = np.where(normal, th, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
             if _count(corr):
-                v_app = self.H_c[ar, jv, 0]
+                v_app = self.H_c[jv, ar, 0]
                 th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
                                                                          math.pi, 0.0)
                 gain = np.minimum(1.0, self.h_gain * (stamp - t0))
@@ -1715,8 +1715,8 @@ class _Group:
             self.H_t[:, at] = t0
             self.H_b[at] = b
             if not self.heading_adaptive:
-                self.H_c[:, at, 0] = v_new
-                self.H_c[:, at, 1] = omega
+                self.H_c[at, :, 0] = v_new
+                self.H_c[at, :, 1] = omega
             c0 = int(self.h_count[0])
             self.h_count = (self.h_count + 1 if at == c0 + 1
                             else np.full(self.n, at, dtype=np.int64))
@@ -1728,8 +1728,8 @@ class _Group:
             self.H_t[ar, pos] = t0
             self.H_b[pos, ar] = b
             if not self.heading_adaptive:
-                self.H_c[ar, pos, 0] = v_new
-                self.H_c[ar, pos, 1] = omega
+                self.H_c[pos, ar, 0] = v_new
+                self.H_c[pos, ar, 1] = omega
             self.h_count = pos
             self.v = v_new
         else:
@@ -1739,8 +1739,8 @@ class _Group:
             self.H_t[rows, pk] = t0[ok]
             self.H_b[pk, rows] = b[ok]
             if not self.heading_adaptive:
-                self.H_c[rows, pk, 0] = v_new[ok]
-                self.H_c[rows, pk, 1] = omega[ok]
+                self.H_c[pk, rows, 0] = v_new[ok]
+                self.H_c[pk, rows, 1] = omega[ok]
             self.h_count = np.where(ok, pos, self.h_count)
             self.v = np.where(ok, v_new, self.v)
             if self._same_hist and _count(ok):  # some runs pushed, others not
@@ -1777,15 +1777,15 @@ class _Group:
         vw[:, 1] = w
         svw = _lag_push(self.lg_sent, ok, vw, lag)
         if self._push_at is not None:  # _control pushed at one position for all
-            self.H_c[:, self._push_at] = vw
+            self.H_c[self._push_at] = vw
             self.H_s[self._push_at] = svw
         elif _all(ok):
             ar, pk = self.ar, self.h_count
-            self.H_c[ar, pk] = vw
+            self.H_c[pk, ar] = vw
             self.H_s[pk, ar] = svw
         else:
             rows, pk = self.ar[ok], self.h_count[ok]
-            self.H_c[rows, pk] = vw[ok]
+            self.H_c[pk, rows] = vw[ok]
             self.H_s[pk, rows] = svw[ok]
         return v, w
 
@@ -2115,10 +2115,11 @@ class _LagIdentifiers:
 
     ``cur`` (n, 3 + T): per run the last measurement ``(x, y)``, the integral ``U`` of the
     sent v and the lagged v per candidate ``tau`` (``LAG_TAUS``; column 3, tau = 0, unused:
-    0), whose integral is ``U - tau y`` up to a constant; ``ring`` the last ``samples + 1``
-    rows of ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``, ``nxt`` the entry
-    written next, the oldest (a chord is one row minus another); ``lag`` NaN where the
-    streaming estimate is None; ``fitted``: every run has fitted ``MIN_FITS`` chords (the
+    0; the others integrated in ``ly``, contiguous, and copied at a measurement), whose
+    integral is ``U - tau y`` up to a constant; ``ring`` the last ``samples + 1`` rows of
+    ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``, ``nxt`` the entry written
+    next, the oldest (a chord is one row minus another); ``lag`` NaN where the streaming
+    estimate is None; ``fitted``: every run has fitted ``MIN_FITS`` chords (the
     counts ``fits`` are then left). The decays of a piece duration that all runs share (the
     loop's grid) are cached by it, as the streaming identifier caches them.
     """
@@ -2134,8 +2135,8 @@ class _LagIdentifiers:
         self.n = n
         self.ar = np.arange(n)
         self.cur = np.zeros((n, 3 + nt))
-        self.cur_u, self.cur_y = self.cur[:, 2], self.cur[:, 4:]  # views: U, y after tau 0
-        self.cur_u1 = self.cur[:, 2:3]
+        self.cur_u, self.cur_u1 = self.cur[:, 2], self.cur[:, 2:3]  # views: U
+        self.ly = np.zeros((n, nt - 1))  # the lagged v's after tau 0 (cur's copied at update)
         self.ring = np.zeros((n * (samples + 1), 3 + nt))
         self.base = (samples + 1) * self.ar
         self.nxt = self.base.copy()
@@ -2151,11 +2152,12 @@ class _LagIdentifiers:
         self.fits = np.zeros(n, dtype=np.int64)
         self.fitted = False  # every run fitted MIN_FITS chords (fits no longer counted)
         self._decay: dict[float, np.ndarray] = {}
-        self._fb = None  # (history length, flat offsets of the runs' rows in it)
+        self._ar2 = 2 * self.ar  # the flat index of (position 0, run, 0) in a history
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
         self.cur[m, 2:] = 0.0
+        self.ly[m] = 0.0
         self.sxy[m] = 0.0
         self.syy[m] = 0.0
         self.t[m] = -np.inf
@@ -2178,26 +2180,27 @@ class _LagIdentifiers:
 
     def _integrate(self, known: Optional[np.ndarray], pieces: _Pieces, hist: np.ndarray
                    ) -> None:
-        """Integrate v and the lagged v's of the runs ``known`` (None: all) over ``pieces``."""
+        """
+        Integrate v and the lagged v's of the runs ``known`` (None: all) over ``pieces``.
+
+        ``hist`` (positions, n, 2): the sent commands, v at ``[j, :, 0]``.
+        """
         if known is None and pieces.hf is not None:
-            # pieces every run shares (_pieces_same): h a float (> 0), v a column of hist; the
+            # pieces every run shares (_pieces_same): h a float (> 0), v a row of hist; the
             # same products as the arrays' below
-            u, y = self.cur_u1, self.cur_y
+            u, y = self.cur_u1, self.ly
             for h, j in zip(pieces.hf, pieces.jf):
-                v = hist[:, j, 0:1]
+                v = hist[j, :, 0:1]
                 u += v * h
                 q = h * 1e12
                 if q > 0.5:  # (else rounded to 0) the rounding of LagIdentifier, np.rint's
                     a = self._decays(round(q) / 1e12 if h < 1e3 else h)
-                    yv = y - v  # (in place on the strided view: slower)
-                    yv *= a
-                    yv += v
-                    y[...] = yv
+                    y -= v
+                    y *= a
+                    y += v
             return
-        if self._fb is None or self._fb[0] != hist.shape[1]:
-            self._fb = hist.shape[1], 2 * hist.shape[1] * self.ar
         hs = pieces.h
-        us = hist.reshape(-1).take(self._fb[1] + 2 * pieces.j)  # v at [:, j, 0], (pieces, n)
+        us = hist.reshape(-1).take((2 * self.n) * pieces.j + self._ar2)  # v at [j, :, 0]
         live = hs > 0.0
         if known is not None:
             live &= known
@@ -2217,10 +2220,10 @@ class _LagIdentifiers:
                         continue
                     a = self._decays(q)
                     uc = us[i][:, None]
-                    y = self.cur_y - uc
+                    y = self.ly
+                    y -= uc
                     y *= a
                     y += uc
-                    self.cur_y[...] = y
                 else:
                     self._lagged(self.ar, row, us[i])
             return
@@ -2242,15 +2245,15 @@ class _LagIdentifiers:
             lv, hq, ul = lv[ok], hq[ok], ul[ok]
         uc = ul[:, None]
         a = _exp((-hq[:, None] / self.taus1).reshape(-1)).reshape(len(lv), -1)
-        y = self.cur[lv, 4:]
+        y = self.ly[lv]
         y -= uc
         y *= a
         y += uc
-        self.cur[lv, 4:] = y
+        self.ly[lv] = y
 
     def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: _Pieces,
                hist: np.ndarray, moving: np.ndarray) -> None:
-        """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[:, j, 0]``)."""
+        """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[j, :, 0]``)."""
         every = _all(m)
         if every and self.started:  # the usual tick: every run, each with a time
             known = None
@@ -2269,6 +2272,7 @@ class _LagIdentifiers:
             self.t = stamp.copy()
             self.started = True
             cur[:, :2] = pos
+            cur[:, 4:] = self.ly
             ring[self.nxt] = cur
             self.cnt += 1
         else:
@@ -2276,6 +2280,7 @@ class _LagIdentifiers:
             self.t = np.where(m, stamp, self.t)
             rows = self.ar[m]
             cur[rows, :2] = pos[rows]
+            cur[:, 4:] = self.ly  # (a run not in m: not integrated, the same)
             ring[self.nxt[rows]] = cur[rows]
             self.cnt += m
             self.started = _all(self.t > -np.inf)
