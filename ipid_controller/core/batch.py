@@ -2115,13 +2115,14 @@ class _LagIdentifiers:
 
     ``cur`` (n, 3 + T): per run the last measurement ``(x, y)``, the integral ``U`` of the
     sent v and the lagged v per candidate ``tau`` (``LAG_TAUS``; column 3, tau = 0, unused:
-    0; the others integrated in ``ly``, contiguous, and copied at a measurement), whose
-    integral is ``U - tau y`` up to a constant; ``ring`` the last ``samples + 1`` rows of
-    ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``, ``nxt`` the entry written
-    next, the oldest (a chord is one row minus another); ``lag`` NaN where the streaming
-    estimate is None; ``fitted``: every run has fitted ``MIN_FITS`` chords (the
-    counts ``fits`` are then left). The decays of a piece duration that all runs share (the
-    loop's grid) are cached by it, as the streaming identifier caches them.
+    0), whose integral is ``U - tau y`` up to a constant (U and the lagged v's integrated in
+    ``lu`` and ``ly``, contiguous, and copied into ``cur`` at a measurement); ``ring`` the
+    last ``samples + 1`` rows of ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``,
+    ``nxt`` the entry written next, the oldest (a chord is one row minus another);
+    ``lag`` NaN where the streaming estimate is None; ``fitted``: every run has fitted
+    ``MIN_FITS`` chords (the counts ``fits`` are then left). The decays of a piece duration
+    that all runs share (the loop's grid) are cached by it, as the streaming identifier
+    caches them.
     """
 
     def __init__(self, samples: int, forget_s: np.ndarray, n: int) -> None:
@@ -2135,8 +2136,8 @@ class _LagIdentifiers:
         self.n = n
         self.ar = np.arange(n)
         self.cur = np.zeros((n, 3 + nt))
-        self.cur_u, self.cur_u1 = self.cur[:, 2], self.cur[:, 2:3]  # views: U
-        self.ly = np.zeros((n, nt - 1))  # the lagged v's after tau 0 (cur's copied at update)
+        # U and the lagged v's after tau 0 integrated contiguous, copied into cur at an update
+        self.lu, self.ly = np.zeros(n), np.zeros((n, nt - 1))
         self.ring = np.zeros((n * (samples + 1), 3 + nt))
         self.base = (samples + 1) * self.ar
         self.nxt = self.base.copy()
@@ -2157,6 +2158,7 @@ class _LagIdentifiers:
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
         self.cur[m, 2:] = 0.0
+        self.lu[m] = 0.0
         self.ly[m] = 0.0
         self.sxy[m] = 0.0
         self.syy[m] = 0.0
@@ -2188,10 +2190,10 @@ class _LagIdentifiers:
         if known is None and pieces.hf is not None:
             # pieces every run shares (_pieces_same): h a float (> 0), v a row of hist; the
             # same products as the arrays' below
-            u, y = self.cur_u1, self.ly
+            u, y = self.lu, self.ly
             for h, j in zip(pieces.hf, pieces.jf):
+                u += hist[j, :, 0] * h
                 v = hist[j, :, 0:1]
-                u += v * h
                 q = h * 1e12
                 if q > 0.5:  # (else rounded to 0) the rounding of LagIdentifier, np.rint's
                     a = self._decays(round(q) / 1e12 if h < 1e3 else h)
@@ -2211,7 +2213,7 @@ class _LagIdentifiers:
             hq /= 1e12
             if not _all(hs < 1e3):
                 hq = np.where(hs < 1e3, hq, hs)
-            u = self.cur_u
+            u = self.lu
             for i, q in enumerate(hq[:, 0].tolist()):
                 u += uh[i]
                 row = hq[i]
@@ -2232,7 +2234,7 @@ class _LagIdentifiers:
             if not len(lv):
                 continue
             hl, ul = h[lv], u[lv]
-            self.cur[lv, 2] += ul * hl
+            self.lu[lv] += ul * hl
             hq = np.where(hl < 1e3, np.rint(hl * 1e12) / 1e12, hl)
             self._lagged(lv, hq, ul)
 
@@ -2272,6 +2274,7 @@ class _LagIdentifiers:
             self.t = stamp.copy()
             self.started = True
             cur[:, :2] = pos
+            cur[:, 2] = self.lu
             cur[:, 4:] = self.ly
             ring[self.nxt] = cur
             self.cnt += 1
@@ -2280,7 +2283,8 @@ class _LagIdentifiers:
             self.t = np.where(m, stamp, self.t)
             rows = self.ar[m]
             cur[rows, :2] = pos[rows]
-            cur[:, 4:] = self.ly  # (a run not in m: not integrated, the same)
+            cur[:, 2] = self.lu  # (a run not in m: not integrated, the same)
+            cur[:, 4:] = self.ly
             ring[self.nxt[rows]] = cur[rows]
             self.cnt += m
             self.started = _all(self.t > -np.inf)
@@ -2336,7 +2340,12 @@ class _LagIdentifiers:
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
         # the least residual and its neighbours (at an end: not used)
-        r0, best, r2 = res.reshape(-1).take(self.row0 + bi + _PM1, mode='clip')
+        fi = self.row0 + bi
+        fi3 = fi + _PM1
+        r3 = res.reshape(-1).take(fi3, mode='clip')
+        r0 = r3[0]
+        best = r3[1]
+        r2 = r3[2]
         has = np.isfinite(best)
         lag = self.taus.take(bi)
         # the parabola's vertex through them
