@@ -484,3 +484,18 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
     for a, b in zip(fast, slow):
         for key, val in a.items():
             assert np.asarray(val).tobytes() == np.asarray(b[key]).tobytes(), key
+
+
+@pytest.mark.parametrize('loop', [LoopModel(), LoopModel(cmd_latency_s=0.02, transport_s=0.005),
+                                  LoopModel(jitter_s=0.002, stall_prob=0.01),
+                                  LoopModel(drop_prob=0.1)])
+def test_schedules_shared_between_seeds_are_build_schedule_s(loop):
+    """``_schedule`` (events shared while the loop draws nothing) equals ``build_schedule``."""
+    cache: dict = {}
+    for seed in (3, 4, 11, 3):
+        for noise in (True, False):
+            got = batch._schedule(cache, seed, loop, 0.01, 0.01, 2.0, noise)
+            want = build_schedule(seed, loop, 0.01, 0.01, 2.0, noise)
+            for name in want.__dataclass_fields__:
+                a, b = getattr(got, name), getattr(want, name)
+                assert a.dtype == b.dtype and np.array_equal(a, b), (seed, noise, name)

@@ -53,7 +53,7 @@ where its pruning would show).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import repeat
 import math
 from typing import Any, Callable, Mapping, Optional, Sequence
@@ -422,6 +422,35 @@ _ZERO, _TWO = np.zeros(()), np.array(2.0)
 _TINY_W = np.array(1e-9)  # unicycle_step's straight-line threshold
 
 
+def _schedule(cache: dict, seed: int, loop: LoopModel, ts_ctrl: float, ts_sim: float,
+              duration_s: float, noise: bool):
+    """
+    ``build_schedule(seed, ...)``, from ``cache`` (by its arguments) where it is there.
+
+    A loop model with no jitter, stalls or drops draws nothing from the seed's generator: the
+    events of every seed are the same, only the noise draws (``default_rng(seed)``) differ,
+    so another seed's schedule is that one's with its own draws (its events the same arrays,
+    which ``_build_slots`` then compares by identity).
+    """
+    args = (seed, loop, ts_ctrl, ts_sim, duration_s, noise)
+    out = cache.get(args)
+    if out is not None:
+        return out
+    seedless = not (loop.jitter_s or loop.stall_prob or loop.drop_prob)
+    base = cache.get(('any seed',) + args[1:]) if seedless else None
+    if base is None:
+        out = build_schedule(*args)
+        if seedless:
+            cache[('any seed',) + args[1:]] = out
+    elif noise:
+        out = replace(base, noise_draws=np.random.default_rng(seed).standard_normal(
+            base.noise_draws.shape))
+    else:
+        out = base
+    cache[args] = out
+    return out
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return np.mod(a + _PI_0D, _TWO_PI_0D) - _PI_0D
 
@@ -540,13 +569,9 @@ class _Group:
         self.on_arrival = np.array([p.on_arrival for p in prep])
         # schedules (built once per seed, loop model and rates: read only here)
         cache = {} if schedules is None else schedules
-        scheds = []
-        for r, p in zip(runs, prep):
-            args = (r.seed, r.loop, 1.0 / p.config.values['rate_hz'], 1.0 / p.sim['rate_hz'],
-                    duration_s, p.noise is not None)
-            if args not in cache:
-                cache[args] = build_schedule(*args)
-            scheds.append(cache[args])
+        scheds = [_schedule(cache, r.seed, r.loop, 1.0 / p.config.values['rate_hz'],
+                            1.0 / p.sim['rate_hz'], duration_s, p.noise is not None)
+                  for r, p in zip(runs, prep)]
         self.scheds = scheds
         self.n_ticks = np.array([len(s.tick_t) for s in scheds])
         self.k_max = int(self.n_ticks.max())
@@ -576,6 +601,11 @@ class _Group:
         layouts: dict[tuple, tuple] = {}
         n_layouts = 0
         for i, s in enumerate(self.scheds):
+            hit = layouts.get((bool(self.on_arrival[i]), id(s.events_t)))  # (_schedule's)
+            if hit is not None and all(a is b for a, b in zip(hit[0], (
+                    s.events_t, s.events_kind, s.events_index, s.sample_t))):
+                per_run.append(hit[1])
+                continue
             key = (bool(self.on_arrival[i]), hash(s.events_t.tobytes()),
                    hash(s.events_kind.tobytes()), hash(s.events_index.tobytes()),
                    hash(s.sample_t.tobytes()))
@@ -602,8 +632,8 @@ class _Group:
             moves = t_ev > clock
             per_run.append((iv, slot, kind, t, index, stamp, moves[other], moves[is_tick]))
             n_layouts += 1
-            layouts[key] = ((s.events_t, s.events_kind, s.events_index, s.sample_t),
-                            per_run[-1])
+            layouts[key] = layouts[key[0], id(s.events_t)] = (
+                (s.events_t, s.events_kind, s.events_index, s.sample_t), per_run[-1])
             if len(iv):
                 np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
         self.same_sched = n_layouts == 1  # every run has the same events and stamps
@@ -616,17 +646,19 @@ class _Group:
         off = np.asarray(self.slot_off[:-1], dtype=np.int64)
         slot_moves = np.zeros(shape, dtype=bool)
         tick_moves = np.zeros((self.k_max + 1, self.n), dtype=bool)
-        rows: dict[int, np.ndarray] = {}
-        for i, (iv, slot, kind, t, index, stamp, mv, mv_tick) in enumerate(per_run):
-            row = rows.get(id(iv))
-            if row is None:
-                row = rows[id(iv)] = off[iv] + slot
-            self.slot_kind[row, i] = kind
-            self.slot_t[row, i] = t
-            self.slot_stamp[row, i] = stamp
-            self.slot_idx[row, i] = index
-            slot_moves[row, i] = mv
-            tick_moves[:len(mv_tick), i] = mv_tick
+        cols: dict[int, list] = {}  # the runs of each layout
+        for i, lay in enumerate(per_run):
+            cols.setdefault(id(lay), []).append(i)
+        for c in cols.values():
+            iv, slot, kind, t, index, stamp, mv, mv_tick = per_run[c[0]]
+            row = (off[iv] + slot)[:, None]
+            c = np.array(c)
+            self.slot_kind[row, c] = kind[:, None]
+            self.slot_t[row, c] = t[:, None]
+            self.slot_stamp[row, c] = stamp[:, None]
+            self.slot_idx[row, c] = index[:, None]
+            slot_moves[row, c] = mv[:, None]
+            tick_moves[:len(mv_tick), c] = mv_tick[:, None]
         # whether any run's unicycle moves at a slot, at a tick (else _advance is not called)
         self.slot_moves = slot_moves.any(axis=1).tolist()
         self.tick_moves = tick_moves.any(axis=1).tolist()
