@@ -425,7 +425,7 @@ _TINY_W = np.array(1e-9)  # unicycle_step's straight-line threshold
 def _schedule(cache: dict, seed: int, loop: LoopModel, ts_ctrl: float, ts_sim: float,
               duration_s: float, noise: bool):
     """
-    ``build_schedule(seed, ...)``, from ``cache`` (by its arguments) where it is there.
+    Return the schedule ``build_schedule`` builds, from ``cache`` (by its arguments) if there.
 
     A loop model with no jitter, stalls or drops draws nothing from the seed's generator: the
     events of every seed are the same, only the noise draws (``default_rng(seed)``) differ,
