@@ -53,7 +53,7 @@ where its pruning would show).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import repeat
 import math
 from typing import Any, Callable, Mapping, Optional, Sequence
@@ -422,6 +422,35 @@ _ZERO, _TWO = np.zeros(()), np.array(2.0)
 _TINY_W = np.array(1e-9)  # unicycle_step's straight-line threshold
 
 
+def _schedule(cache: dict, seed: int, loop: LoopModel, ts_ctrl: float, ts_sim: float,
+              duration_s: float, noise: bool):
+    """
+    Return the schedule ``build_schedule`` builds, from ``cache`` (by its arguments) if there.
+
+    A loop model with no jitter, stalls or drops draws nothing from the seed's generator: the
+    events of every seed are the same, only the noise draws (``default_rng(seed)``) differ,
+    so another seed's schedule is that one's with its own draws (its events the same arrays,
+    which ``_build_slots`` then compares by identity).
+    """
+    args = (seed, loop, ts_ctrl, ts_sim, duration_s, noise)
+    out = cache.get(args)
+    if out is not None:
+        return out
+    seedless = not (loop.jitter_s or loop.stall_prob or loop.drop_prob)
+    base = cache.get(('any seed',) + args[1:]) if seedless else None
+    if base is None:
+        out = build_schedule(*args)
+        if seedless:
+            cache[('any seed',) + args[1:]] = out
+    elif noise:
+        out = replace(base, noise_draws=np.random.default_rng(seed).standard_normal(
+            base.noise_draws.shape))
+    else:
+        out = base
+    cache[args] = out
+    return out
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return np.mod(a + _PI_0D, _TWO_PI_0D) - _PI_0D
 
@@ -540,13 +569,9 @@ class _Group:
         self.on_arrival = np.array([p.on_arrival for p in prep])
         # schedules (built once per seed, loop model and rates: read only here)
         cache = {} if schedules is None else schedules
-        scheds = []
-        for r, p in zip(runs, prep):
-            args = (r.seed, r.loop, 1.0 / p.config.values['rate_hz'], 1.0 / p.sim['rate_hz'],
-                    duration_s, p.noise is not None)
-            if args not in cache:
-                cache[args] = build_schedule(*args)
-            scheds.append(cache[args])
+        scheds = [_schedule(cache, r.seed, r.loop, 1.0 / p.config.values['rate_hz'],
+                            1.0 / p.sim['rate_hz'], duration_s, p.noise is not None)
+                  for r, p in zip(runs, prep)]
         self.scheds = scheds
         self.n_ticks = np.array([len(s.tick_t) for s in scheds])
         self.k_max = int(self.n_ticks.max())
@@ -576,6 +601,11 @@ class _Group:
         layouts: dict[tuple, tuple] = {}
         n_layouts = 0
         for i, s in enumerate(self.scheds):
+            hit = layouts.get((bool(self.on_arrival[i]), id(s.events_t)))  # (_schedule's)
+            if hit is not None and all(a is b for a, b in zip(hit[0], (
+                    s.events_t, s.events_kind, s.events_index, s.sample_t))):
+                per_run.append(hit[1])
+                continue
             key = (bool(self.on_arrival[i]), hash(s.events_t.tobytes()),
                    hash(s.events_kind.tobytes()), hash(s.events_index.tobytes()),
                    hash(s.sample_t.tobytes()))
@@ -602,8 +632,8 @@ class _Group:
             moves = t_ev > clock
             per_run.append((iv, slot, kind, t, index, stamp, moves[other], moves[is_tick]))
             n_layouts += 1
-            layouts[key] = ((s.events_t, s.events_kind, s.events_index, s.sample_t),
-                            per_run[-1])
+            layouts[key] = layouts[key[0], id(s.events_t)] = (
+                (s.events_t, s.events_kind, s.events_index, s.sample_t), per_run[-1])
             if len(iv):
                 np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
         self.same_sched = n_layouts == 1  # every run has the same events and stamps
@@ -616,17 +646,19 @@ class _Group:
         off = np.asarray(self.slot_off[:-1], dtype=np.int64)
         slot_moves = np.zeros(shape, dtype=bool)
         tick_moves = np.zeros((self.k_max + 1, self.n), dtype=bool)
-        rows: dict[int, np.ndarray] = {}
-        for i, (iv, slot, kind, t, index, stamp, mv, mv_tick) in enumerate(per_run):
-            row = rows.get(id(iv))
-            if row is None:
-                row = rows[id(iv)] = off[iv] + slot
-            self.slot_kind[row, i] = kind
-            self.slot_t[row, i] = t
-            self.slot_stamp[row, i] = stamp
-            self.slot_idx[row, i] = index
-            slot_moves[row, i] = mv
-            tick_moves[:len(mv_tick), i] = mv_tick
+        cols: dict[int, list] = {}  # the runs of each layout
+        for i, lay in enumerate(per_run):
+            cols.setdefault(id(lay), []).append(i)
+        for c in cols.values():
+            iv, slot, kind, t, index, stamp, mv, mv_tick = per_run[c[0]]
+            row = (off[iv] + slot)[:, None]
+            c = np.array(c)
+            self.slot_kind[row, c] = kind[:, None]
+            self.slot_t[row, c] = t[:, None]
+            self.slot_stamp[row, c] = stamp[:, None]
+            self.slot_idx[row, c] = index[:, None]
+            slot_moves[row, c] = mv[:, None]
+            tick_moves[:len(mv_tick), c] = mv_tick[:, None]
         # whether any run's unicycle moves at a slot, at a tick (else _advance is not called)
         self.slot_moves = slot_moves.any(axis=1).tolist()
         self.tick_moves = tick_moves.any(axis=1).tolist()
@@ -695,15 +727,14 @@ class _Group:
         cap = self.k_max + 3
         self.H_t = np.full((n, cap), np.inf)
         self.H_t[:, 0] = -np.inf
-        # the inputs b and the sent (v, omega) (the adaptive heading's history) position-major,
-        # (cap, n, 2): one position's runs contiguous; the commands run-major, (n, cap, 2)
-        # (_LagIdentifiers reads them so)
+        # the inputs b, the commands (v, omega) as sent and the sent ones (the adaptive
+        # heading's history) position-major, (cap, n, 2): one position's runs contiguous
         self.H_b = np.zeros((cap, n, 2))
-        self.H_c = np.zeros((n, cap, 2))
+        self.H_c = np.zeros((cap, n, 2))
         self.H_s = np.zeros((cap, n, 2))
         # flat views for gathers by flat index (cheaper than a gather with two index arrays)
         self._base = self.ar * cap
-        self._ar2 = 2 * self.ar  # flat index of (position 0, run, 0) in H_b, H_s
+        self._ar2 = 2 * self.ar  # flat index of (position 0, run, 0) in H_b, H_c, H_s
         self._Htf = self.H_t.reshape(-1)
         self._Hbf = self.H_b.reshape(-1)
         self._Hcf = self.H_c.reshape(-1)
@@ -1076,7 +1107,7 @@ class _Group:
                 zp = zp + zd * ha + acc * ca
                 zd = zd + acc * ha
                 if theta is not None:
-                    theta = theta + self.H_c[:, j, 1] * ha
+                    theta = theta + self.H_c[j, :, 1] * ha
                 if P is not None:
                     P = self._cov_step(P, h, hp)
             return zp, zd, zf, P, theta
@@ -1094,8 +1125,9 @@ class _Group:
         # _piece's zp + h zd + (0.5 h h) acc and zd + h acc, the terms without the state at once
         c_acc = c * acc
         h_acc = hc * acc
-        # (flat index of (run, j, 1) in H_c)
-        w = self._Hcf.take(2 * (self._base + pieces.j) + 1) if theta is not None else None
+        # (flat index of (j, run, 1) in H_c)
+        w = (self._Hcf.take((2 * self.n) * pieces.j + self._ar2 + 1) if theta is not None
+             else None)
         for i in range(len(hs)):
             zp = zp + hc[i] * zd + c_acc[i]
             zd = zd + h_acc[i]
@@ -1113,7 +1145,7 @@ class _Group:
         (which computes the terms without the state for every piece at once).
         """
         b = self._Hbf.take(((2 * self.n) * j + self._ar2)[:, None] + _AXES)  # H_b[j, run]
-        w = self._Hcf.take(2 * (self._base + j) + 1) if theta is not None else None
+        w = self._Hcf.take((2 * self.n) * j + self._ar2 + 1) if theta is not None else None
         hc = h[:, None]
         acc = zf + b
         zp = zp + hc * zd + 0.5 * hc * hc * acc
@@ -1387,7 +1419,7 @@ class _Group:
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
             if _count(corr):
                 h = stamp - t0
-                v_app = self.H_c[self.ar, jv, 0]
+                v_app = self.H_c[jv, self.ar, 0]
                 flip = np.where(v_app < 0.0, math.pi, 0.0)
                 th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + flip
                 gain = np.minimum(1.0, self.h_gain * h)
@@ -1514,7 +1546,7 @@ class _Group:
             th = np.where(normal, th, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
             if _count(corr):
-                v_app = self.H_c[ar, jv, 0]
+                v_app = self.H_c[jv, ar, 0]
                 th_vel = _atan2(self.zd[:, 1], self.zd[:, 0]) + np.where(v_app < 0.0,
                                                                          math.pi, 0.0)
                 gain = np.minimum(1.0, self.h_gain * (stamp - t0))
@@ -1715,8 +1747,8 @@ class _Group:
             self.H_t[:, at] = t0
             self.H_b[at] = b
             if not self.heading_adaptive:
-                self.H_c[:, at, 0] = v_new
-                self.H_c[:, at, 1] = omega
+                self.H_c[at, :, 0] = v_new
+                self.H_c[at, :, 1] = omega
             c0 = int(self.h_count[0])
             self.h_count = (self.h_count + 1 if at == c0 + 1
                             else np.full(self.n, at, dtype=np.int64))
@@ -1728,8 +1760,8 @@ class _Group:
             self.H_t[ar, pos] = t0
             self.H_b[pos, ar] = b
             if not self.heading_adaptive:
-                self.H_c[ar, pos, 0] = v_new
-                self.H_c[ar, pos, 1] = omega
+                self.H_c[pos, ar, 0] = v_new
+                self.H_c[pos, ar, 1] = omega
             self.h_count = pos
             self.v = v_new
         else:
@@ -1739,8 +1771,8 @@ class _Group:
             self.H_t[rows, pk] = t0[ok]
             self.H_b[pk, rows] = b[ok]
             if not self.heading_adaptive:
-                self.H_c[rows, pk, 0] = v_new[ok]
-                self.H_c[rows, pk, 1] = omega[ok]
+                self.H_c[pk, rows, 0] = v_new[ok]
+                self.H_c[pk, rows, 1] = omega[ok]
             self.h_count = np.where(ok, pos, self.h_count)
             self.v = np.where(ok, v_new, self.v)
             if self._same_hist and _count(ok):  # some runs pushed, others not
@@ -1777,15 +1809,15 @@ class _Group:
         vw[:, 1] = w
         svw = _lag_push(self.lg_sent, ok, vw, lag)
         if self._push_at is not None:  # _control pushed at one position for all
-            self.H_c[:, self._push_at] = vw
+            self.H_c[self._push_at] = vw
             self.H_s[self._push_at] = svw
         elif _all(ok):
             ar, pk = self.ar, self.h_count
-            self.H_c[ar, pk] = vw
+            self.H_c[pk, ar] = vw
             self.H_s[pk, ar] = svw
         else:
             rows, pk = self.ar[ok], self.h_count[ok]
-            self.H_c[rows, pk] = vw[ok]
+            self.H_c[pk, rows] = vw[ok]
             self.H_s[pk, rows] = svw[ok]
         return v, w
 
@@ -2106,7 +2138,7 @@ def _lag_push(st: list, m: np.ndarray, u: np.ndarray, c: tuple) -> np.ndarray:
     return out
 
 
-_PM1 = np.array([-1, 1])  # a residual's neighbours
+_PM1 = np.array([-1, 0, 1])[:, None]  # a residual and its neighbours
 
 
 class _LagIdentifiers:
@@ -2115,11 +2147,14 @@ class _LagIdentifiers:
 
     ``cur`` (n, 3 + T): per run the last measurement ``(x, y)``, the integral ``U`` of the
     sent v and the lagged v per candidate ``tau`` (``LAG_TAUS``; column 3, tau = 0, unused:
-    0), whose integral is ``U - tau y`` up to a constant; ``ring`` the last ``samples + 1``
-    rows of ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``, ``nxt`` the entry
-    written next, the oldest (a chord is one row minus another); ``lag`` NaN where the
-    streaming estimate is None. The decays of a piece duration that all runs share (the
-    loop's grid) are cached by it, as the streaming identifier caches them.
+    0), whose integral is ``U - tau y`` up to a constant (U and the lagged v's integrated in
+    ``lu`` and ``ly``, contiguous, and copied into ``cur`` at a measurement); ``ring`` the
+    last ``samples + 1`` rows of ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``,
+    ``nxt`` the entry written next, the oldest (a chord is one row minus another);
+    ``lag`` NaN where the streaming estimate is None; ``fitted``: every run has fitted
+    ``MIN_FITS`` chords (the counts ``fits`` are then left). The decays of a piece duration
+    that all runs share (the loop's grid) are cached by it, as the streaming identifier
+    caches them.
     """
 
     def __init__(self, samples: int, forget_s: np.ndarray, n: int) -> None:
@@ -2132,32 +2167,41 @@ class _LagIdentifiers:
         self.nt = nt = len(LAG_TAUS)
         self.n = n
         self.ar = np.arange(n)
-        self.row0 = nt * self.ar  # the flat index of a run's row of residuals
         self.cur = np.zeros((n, 3 + nt))
-        self.cur_u, self.cur_y = self.cur[:, 2], self.cur[:, 4:]  # views: U, y after tau 0
+        # U and the lagged v's after tau 0 integrated contiguous, copied into cur at an update
+        self.lu, self.ly = np.zeros(n), np.zeros((n, nt - 1))
         self.ring = np.zeros((n * (samples + 1), 3 + nt))
         self.base = (samples + 1) * self.ar
         self.nxt = self.base.copy()
         self.t = np.full(n, -np.inf)
+        self.started = False  # every run has a time (t > -inf)
+        self.full = False  # every run has K + 1 measurements (cnt > K)
         self.cnt = np.zeros(n, dtype=np.int64)
+        self.row0 = nt * self.ar  # the flat index of a run's row of residuals
+        self.inner = np.arange(nt) % (nt - 1) > 0  # the taus with two neighbours
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
         self.lag = np.full(n, np.nan)
         self.fits = np.zeros(n, dtype=np.int64)
+        self.fitted = False  # every run fitted MIN_FITS chords (fits no longer counted)
         self._decay: dict[float, np.ndarray] = {}
-        self._fb = None  # (history length, flat offsets of the runs' rows in it)
+        self._ar2 = 2 * self.ar  # the flat index of (position 0, run, 0) in a history
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
         self.cur[m, 2:] = 0.0
+        self.lu[m] = 0.0
+        self.ly[m] = 0.0
         self.sxy[m] = 0.0
         self.syy[m] = 0.0
         self.t[m] = -np.inf
+        self.started = self.full = False
         self.cnt[m] = 0
         self.nxt[m] = self.base[m]
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
         self.fits[m] = 0
+        self.fitted = False
 
     def _decays(self, q: float) -> np.ndarray:
         """``exp(-q / tau)`` for the taus after 0 (``LagIdentifier._decays``), cached by ``q``."""
@@ -2168,14 +2212,31 @@ class _LagIdentifiers:
             out = self._decay[q] = _exp(-q / self.taus1)
         return out
 
-    def _integrate(self, known: np.ndarray, pieces: _Pieces, hist: np.ndarray) -> None:
-        """Integrate v and the lagged v's of the runs ``known`` over ``pieces``."""
-        if self._fb is None or self._fb[0] != hist.shape[1]:
-            self._fb = hist.shape[1], 2 * hist.shape[1] * self.ar
+    def _integrate(self, known: Optional[np.ndarray], pieces: _Pieces, hist: np.ndarray
+                   ) -> None:
+        """
+        Integrate v and the lagged v's of the runs ``known`` (None: all) over ``pieces``.
+
+        ``hist`` (positions, n, 2): the sent commands, v at ``[j, :, 0]``.
+        """
+        if known is None and pieces.hf is not None:
+            # pieces every run shares (_pieces_same): h a float (> 0), v a row of hist; the
+            # same products as the arrays' below
+            u, y = self.lu, self.ly
+            for h, j in zip(pieces.hf, pieces.jf):
+                u += hist[j, :, 0] * h
+                v = hist[j, :, 0:1]
+                q = h * 1e12
+                if q > 0.5:  # (else rounded to 0) the rounding of LagIdentifier, np.rint's
+                    a = self._decays(round(q) / 1e12 if h < 1e3 else h)
+                    y -= v
+                    y *= a
+                    y += v
+            return
         hs = pieces.h
-        us = hist.reshape(-1).take(self._fb[1] + 2 * pieces.j)  # v at [:, j, 0], (pieces, n)
+        us = hist.reshape(-1).take((2 * self.n) * pieces.j + self._ar2)  # v at [j, :, 0]
         live = hs > 0.0
-        if not _all(known):
+        if known is not None:
             live &= known
         if _count(live) == live.size:  # every run, every piece (the usual tick)
             uh = us * hs
@@ -2184,7 +2245,7 @@ class _LagIdentifiers:
             hq /= 1e12
             if not _all(hs < 1e3):
                 hq = np.where(hs < 1e3, hq, hs)
-            u = self.cur_u
+            u = self.lu
             for i, q in enumerate(hq[:, 0].tolist()):
                 u += uh[i]
                 row = hq[i]
@@ -2193,10 +2254,10 @@ class _LagIdentifiers:
                         continue
                     a = self._decays(q)
                     uc = us[i][:, None]
-                    y = self.cur_y - uc
+                    y = self.ly
+                    y -= uc
                     y *= a
                     y += uc
-                    self.cur_y[...] = y
                 else:
                     self._lagged(self.ar, row, us[i])
             return
@@ -2205,7 +2266,7 @@ class _LagIdentifiers:
             if not len(lv):
                 continue
             hl, ul = h[lv], u[lv]
-            self.cur[lv, 2] += ul * hl
+            self.lu[lv] += ul * hl
             hq = np.where(hl < 1e3, np.rint(hl * 1e12) / 1e12, hl)
             self._lagged(lv, hq, ul)
 
@@ -2218,29 +2279,35 @@ class _LagIdentifiers:
             lv, hq, ul = lv[ok], hq[ok], ul[ok]
         uc = ul[:, None]
         a = _exp((-hq[:, None] / self.taus1).reshape(-1)).reshape(len(lv), -1)
-        y = self.cur[lv, 4:]
+        y = self.ly[lv]
         y -= uc
         y *= a
         y += uc
-        self.cur[lv, 4:] = y
+        self.ly[lv] = y
 
     def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: _Pieces,
                hist: np.ndarray, moving: np.ndarray) -> None:
-        """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[:, j, 0]``)."""
-        known = self.t > -np.inf
+        """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[j, :, 0]``)."""
         every = _all(m)
-        if not every:
-            known &= m
-        if len(pieces) and _any(known):
+        if every and self.started:  # the usual tick: every run, each with a time
+            known = None
+        else:
+            known = self.t > -np.inf
+            if not every:
+                known &= m
+        if len(pieces) and (known is None or _any(known)):
             self._integrate(known, pieces, hist)
         k1 = self.k + 1
         cur, ring = self.cur, self.ring
         if every:
             dt = stamp - self.t
-            if not _all(known):
+            if known is not None:
                 dt = np.where(known, dt, 0.0)
             self.t = stamp.copy()
+            self.started = True
             cur[:, :2] = pos
+            cur[:, 2] = self.lu
+            cur[:, 4:] = self.ly
             ring[self.nxt] = cur
             self.cnt += 1
         else:
@@ -2248,26 +2315,32 @@ class _LagIdentifiers:
             self.t = np.where(m, stamp, self.t)
             rows = self.ar[m]
             cur[rows, :2] = pos[rows]
+            cur[:, 2] = self.lu  # (a run not in m: not integrated, the same)
+            cur[:, 4:] = self.ly
             ring[self.nxt[rows]] = cur[rows]
             self.cnt += m
+            self.started = _all(self.t > -np.inf)
         self.nxt = self.cnt % k1
         self.nxt += self.base  # the entry written next: the oldest, a chord's start
-        fit = self.cnt > self.k
-        fit &= moving
-        if not every:
-            fit &= m
+        if self.full and every:  # every run has K + 1 measurements: those moving fit
+            fit = moving
+        else:
+            fit = self.cnt > self.k
+            if every:
+                self.full = _all(fit)
+            fit &= moving
+            if not every:
+                fit &= m
         n_fit = _count(fit)
         if not n_fit:
             return
         # every run's chord at once (those not fitted: their sums and lag kept below)
-        every = n_fit == self.n
-        if not every:
-            dt = np.where(fit, dt, 0.0)
+        every = n_fit == self.n  # (a run not fitted: its lam not used)
         dif = cur - ring.take(self.nxt, axis=0)  # the chords: x, y, U and the lagged v's
         d = _hypot(dif[:, 0], dif[:, 1])
-        dt0 = dt[0]
+        dt0 = dt.item(0)
         if self.forget0 is not None and _all(dt == dt0):  # one tick for all: one exp
-            lam = math.exp(-float(dt0) / self.forget0)
+            lam = math.exp(-dt0 / self.forget0)
             lam_c = lam
         else:
             lam = _exp(-dt / self.forget_s)
@@ -2298,19 +2371,21 @@ class _LagIdentifiers:
         if not _all(pos_y):
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
-        nt = self.nt
-        flat = res.reshape(-1)
+        # the least residual and its neighbours (at an end: not used)
         fi = self.row0 + bi
-        best = flat.take(fi)
+        fi3 = fi + _PM1
+        r3 = res.reshape(-1).take(fi3, mode='clip')
+        r0 = r3[0]
+        best = r3[1]
+        r2 = r3[2]
         has = np.isfinite(best)
         lag = self.taus.take(bi)
-        # the parabola's vertex through the least residual and its neighbours
-        inner = (bi > 0) & (bi < nt - 1)
+        # the parabola's vertex through them
+        inner = self.inner.take(bi)
         inner &= has
         if _any(inner):
-            r02 = flat.take(fi[:, None] + _PM1, mode='clip')  # (not inner: not used)
-            r0, r2 = r02[:, 0], r02[:, 1]
-            den = r0 - 2.0 * best + r2
+            den = r0 - 2.0 * best
+            den += r2
             inner &= den > 0.0
             off = r0 - r2
             off *= 0.5
@@ -2318,15 +2393,22 @@ class _LagIdentifiers:
             off *= self.dtau
             off += lag
             lag = np.where(inner, off, lag)
-        fits = self.fits + has
-        give = fits >= LagIdentifier.MIN_FITS
-        give &= has
-        if not every:
-            np.copyto(self.fits, fits, where=fit)
-            give &= fit
+        if self.fitted:  # every run has fitted MIN_FITS chords (no more counted)
+            give = has if every else has & fit
         else:
-            self.fits = fits
-        np.copyto(self.lag, lag, where=give)
+            fits = self.fits + has
+            give = fits >= LagIdentifier.MIN_FITS
+            if every:
+                self.fits = fits
+                self.fitted = _all(give)
+            else:
+                np.copyto(self.fits, fits, where=fit)
+                give &= fit
+            give &= has
+        if _count(give) == self.n:
+            self.lag = lag
+        else:
+            np.copyto(self.lag, lag, where=give)
 
 
 class _AdaptiveHeadings:
