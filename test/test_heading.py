@@ -3,13 +3,13 @@ import json
 import math
 from pathlib import Path
 
+from histories import random_history
 from ipid_controller.core import heading as heading_module
 from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
                                               sim_from_params)
 from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.heading import AdaptiveHeading, LagIdentifier
-from ipid_controller.core.observer import InputHistory
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.unicycle import Unicycle, unicycle_step
 import numpy as np
@@ -307,26 +307,6 @@ def test_the_published_reference_is_at_the_stamped_time_when_a_lag_is_estimated(
     assert np.allclose(out.ref_p, cfg.reference.evaluate_xy(out.t_ref)[0:2], atol=1e-12)
 
 
-def _random_commands(rng, t0: float) -> tuple[InputHistory, float]:
-    """Return a sent-command history: pushes replacing later ones, at the same time, gaps."""
-    hist = InputHistory()
-    t = t0
-    for _ in range(int(rng.integers(0, 300))):
-        u = rng.random()
-        if u < 0.1:
-            t_push = t - rng.random() * 0.05  # replaces the later pushes
-        elif u < 0.15:
-            t_push = t  # the same time: replaces the last
-        elif u < 0.18:
-            t_push = t + rng.random() * 3.0  # a gap past the horizon
-        else:
-            t_push = t + rng.random() * 0.02
-        v = 0.0 if rng.random() < 0.1 else float(rng.normal())
-        hist.push_xy(t_push, v, 0.0 if rng.random() < 0.1 else float(rng.normal()))
-        t = max(t, t_push)
-    return hist, t
-
-
 @pytest.mark.parametrize('t0', [0.0, 1.8e9])
 def test_history_walks_are_the_updates_over_the_pieces(t0):
     # issue 9: AdaptiveHeading.predict_history + correct, theta_at_history and
@@ -335,7 +315,7 @@ def test_history_walks_are_the_updates_over_the_pieces(t0):
     rng = np.random.default_rng(int(t0) % 89 + 3)
     lags = 0
     for case in range(150):
-        hist, _t_end = _random_commands(rng, t0)
+        hist, _t_end = random_history(rng, t0, 300, zero_prob=0.1)
         a, b = AdaptiveHeading(lag0=0.05), AdaptiveHeading(lag0=0.05)
         la, lb = LagIdentifier(samples=5), LagIdentifier(samples=5)
         la.MIN_FITS = lb.MIN_FITS = 2

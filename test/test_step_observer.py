@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import math
 
+from histories import random_history
 from ipid_controller.core.observer import AxisObserver, InputHistory, NoiseEstimator
 import numpy as np
 import pytest
@@ -46,30 +47,12 @@ def _propagate(obs: AxisObserver, t: float, inputs: InputHistory):
     return (x0, x1, x2), (y0, y1, y2), a, b
 
 
-def _random_history(rng, t0: float) -> tuple[InputHistory, float]:
-    hist = InputHistory()
-    t = t0
-    for _ in range(int(rng.integers(0, 400))):
-        u = rng.random()
-        if u < 0.1:
-            t_push = t - rng.random() * 0.05  # replaces the later pushes
-        elif u < 0.15:
-            t_push = t  # the same time: replaces the last
-        elif u < 0.18:
-            t_push = t + rng.random() * 3.0  # a gap past the horizon
-        else:
-            t_push = t + rng.random() * 0.02
-        hist.push_xy(t_push, float(rng.normal()), float(rng.normal()))
-        t = max(t, t_push)
-    return hist, t
-
-
 @pytest.mark.parametrize('t0', [0.0, 1.8e9])
 @pytest.mark.parametrize('q_v', [0.0, 0.5])
 def test_update_and_predict_walk_the_same_pieces(t0, q_v):
     rng = np.random.default_rng(int(t0) % 97 + int(10 * q_v))
     for case in range(300):
-        hist, t_end = _random_history(rng, t0)
+        hist, t_end = random_history(rng, t0, 400)
         obs = AxisObserver(meas_std=(0.02, 0.03), q_f=50.0, q_v=q_v, gate_sigma=1e9)
         t = t0 + rng.random() * 0.5
         obs.update_xy(t, 0.1, -0.2, hist)  # initialises
