@@ -32,14 +32,18 @@ class ChildExited(Exception):
     """A supervised child ended before it was asked to; the message names it and why."""
 
 
-def _libc_prctl() -> Optional[Callable[..., int]]:
+def _libc() -> Optional[Any]:
     import ctypes
 
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl
+        libc.prctl, libc.signal  # both looked up here: the child only calls them
+        return libc
     except (OSError, AttributeError):
         return None
+
+
+SIG_DFL = 0
 
 
 def parent_death_preexec(sig: int = signal.SIGTERM) -> Callable[[], None]:
@@ -47,17 +51,25 @@ def parent_death_preexec(sig: int = signal.SIGTERM) -> Callable[[], None]:
     Return a ``preexec_fn`` that makes the child receive ``sig`` when this process dies.
 
     The child also puts itself in a process group of its own. If this process is already gone
-    when the child runs it (a race with SIGKILL), the child sends itself ``sig`` at once.
+    when the child runs it (a race with SIGKILL), the child exits at once, before its exec.
+
+    Until its exec the child is a copy of this process, with this process's handlers: if this
+    process catches ``sig`` (``STOP``), a parent-death signal arriving then would only set a
+    flag and the exec'd program would run on, orphaned. So the child first gives ``sig`` its
+    default action (the exec'd program installs its own), through libc: Python's
+    ``signal.signal`` works only in the main thread.
     """
     parent = os.getpid()
-    prctl = _libc_prctl()  # resolved here: the child only calls it
+    libc = _libc()  # resolved here: the child only calls it
 
     def preexec() -> None:
+        if libc is not None:
+            libc.signal(int(sig), SIG_DFL)
         os.setpgid(0, 0)
-        if prctl is not None:
-            prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        if libc is not None:
+            libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
         if os.getppid() != parent:
-            os.kill(os.getpid(), sig)
+            os._exit(128 + int(sig))
 
     return preexec
 

@@ -69,6 +69,39 @@ def test_children_die_with_a_sigkilled_parent(tmp_path):
     assert not any(pid_alive(p) for p in pids)
 
 
+@pytest.mark.parametrize('moment', ['parent gone at the check', 'death signal before exec'])
+def test_no_child_runs_on_when_its_parent_dies_before_its_exec(tmp_path, moment):
+    """
+    The race of a SIGKILL with a child's start, in a parent that catches SIGTERM (``STOP``).
+
+    Between fork and exec the child has the parent's handlers. Either moment, forced here,
+    used to end in the exec'd program running orphaned (the signal only set a flag): a CI run
+    saw a node outlive its SIGKILLed ``ipid_run``. The child must end before its exec.
+    """
+    marker = tmp_path / 'ran'
+    script = textwrap.dedent(f"""
+        import os, signal, subprocess, sys
+        sys.path.insert(0, {str(REPO)!r})
+        from ipid_controller.supervisor import STOP, parent_death_preexec
+        STOP.install()
+        pre = parent_death_preexec(signal.SIGTERM)
+        if {moment!r} == 'parent gone at the check':
+            os.getppid = lambda: 1  # in the child: its parent looks gone (reparented)
+            preexec = pre
+        else:
+            def preexec():
+                pre()
+                os.kill(os.getpid(), signal.SIGTERM)  # the parent-death signal, before exec
+        proc = subprocess.Popen(['/bin/sh', '-c', 'touch ' + {str(marker)!r}],
+                                preexec_fn=preexec)
+        print(proc.wait())
+    """)
+    out = subprocess.run([PY, '-c', script], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert not marker.exists()
+    assert int(out.stdout.split()[-1]) in (-signal.SIGTERM, 128 + signal.SIGTERM)
+
+
 def test_stop_signals_flag_deferred_and_raising():
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
