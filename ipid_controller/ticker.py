@@ -82,6 +82,7 @@ class Ticker:
         self.n_missed = 0
         self.lateness: deque[int] = deque(maxlen=1000)
         self.next_deadline_ns: Optional[int] = None
+        self.first_deadline_ns: Optional[int] = None  # the first call's, once started
         self.realtime: Optional[str] = None  # None: got SCHED_FIFO; else why not
         self.error: Optional[BaseException] = None
         self._new_period: Optional[int] = None
@@ -133,7 +134,7 @@ class Ticker:
         self.realtime = try_realtime(self.priority)
         period = self.period_ns
         deadline = self._first_deadline()
-        self.next_deadline_ns = deadline
+        self.next_deadline_ns = self.first_deadline_ns = deadline
         self._started.set()
         try:
             while self._sleep_until(deadline):

@@ -235,17 +235,21 @@ def test_live_step_timer_is_on_the_clock_grid_of_its_period():
     """
     context = rclpy.context.Context()
     rclpy.init(context=context, domain_id=DOMAIN)
+    nodes = []  # destroyed whatever happens: a node left running disturbs the later tests
     try:
         for rate_hz in (100.0, 30.0):
             node = IpidControllerNode(context=context, parameter_overrides=[
                 Parameter('rate_hz', Parameter.Type.DOUBLE, rate_hz)])
+            nodes.append(node)
             stamps = []
             node.create_subscription(Vector3Stamped, 'ipid/u', lambda m: stamps.append(
                 m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec), 100)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(node)
             period_ns = node.ticker.period_ns
-            first = node.ticker.next_deadline_ns
+            # the first deadline, not the next: on a busy machine the step thread may have
+            # stepped before this line
+            first = node.ticker.first_deadline_ns
             end = time.monotonic() + 0.5
             while time.monotonic() < end:
                 executor.spin_once(timeout_sec=0.01)
@@ -265,8 +269,11 @@ def test_live_step_timer_is_on_the_clock_grid_of_its_period():
                 assert node.ticker.next_deadline_ns % 25_000_000 == 0
             executor.remove_node(node)
             node.destroy_node()
+            nodes.remove(node)
             assert not node.ticker.running
     finally:
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown(context=context)
 
 

@@ -143,6 +143,7 @@ def test_ticker_grid_cells_and_missed_deadlines():
     time.sleep(0.2)
     t.stop()
     assert t.error is None and t.n_calls == len(calls) >= 10
+    assert t.first_deadline_ns == calls[0][0]  # kept, unlike next_deadline_ns
     assert all(d % period == 0 and now >= d for d, now in calls)
     cells = [now // period for _d, now in calls]
     assert len(set(cells)) == len(cells)
