@@ -337,3 +337,51 @@ def test_step_output_arrays_read_as_before_from_its_floats():
     z = StepOutput(t=1.0, v=0.0, omega=0.0, xi=0.0, status=Status.WAITING,
                    est_p=np.array([1.5, -2.0]), f_hat=np.array([0.25, 3.0]))
     assert z.xy() == (0.0, 0.0, 0.0, 0.0, 1.5, -2.0, 0.0, 0.0, 0.25, 3.0)
+
+
+def test_linked_histories_give_the_three_pushes(monkeypatch):
+    # issue 9: the three histories share their list of times and are pushed at once
+    # (push_linked) while every step pushes all three; a controller whose histories are pushed
+    # one by one (the code before) gives the same outputs bit for bit, through a timeout, a
+    # stop and a start, and a switch to the fused heading (which pushes two: unlinked) and back
+    import ipid_controller.core.controller as ctl
+    from ipid_controller.core.modes import Status
+
+    def drive(c):
+        robot = Unicycle()
+        flat = dict(load_scenario(TRACKING).controller)
+        outs = []
+        for k in range(700):
+            t = 0.01 * k
+            s = robot.advance(t)
+            m = None if 200 <= k < 240 else Measurement(t, float(s[0]), float(s[1]))
+            if k == 300:
+                c.stop()
+            if k == 330:
+                c.start()
+            if k in (400, 550):
+                c.reconfigure(ControllerConfig.from_params(
+                    {**flat, 'heading.mode': 'fused' if k == 400 else 'adaptive'}))
+            outs.append(c.step(t, m))
+            robot.set_command(outs[-1].v, outs[-1].omega)
+        return outs
+
+    linked = make()
+    fast = drive(linked)
+    assert linked.inputs._t is not linked.commands._t  # unlinked at the fused heading
+    linked.reset()
+    assert linked.inputs._t is linked.commands._t is linked.sent._t
+
+    def three(a, b, c, t, ax, ay, bx, by, cx, cy):
+        a.push_xy(t, ax, ay)
+        b.push_xy(t, bx, by)
+        c.push_xy(t, cx, cy)
+
+    monkeypatch.setattr(ctl, 'link_histories', lambda *h: None)
+    monkeypatch.setattr(ctl, 'unlink_histories', lambda *h: None)
+    monkeypatch.setattr(ctl, 'push_linked', three)
+    slow = drive(make())
+    statuses = {o.status for o in fast}
+    assert {Status.OK, Status.TIMEOUT, Status.STOPPED} <= statuses
+    for a, b in zip(fast, slow):
+        assert repr(a) == repr(b) and a.xy() == b.xy()

@@ -3,7 +3,8 @@ The observer's and the noise estimator's cheap paths (issue 9) against plain rec
 
 ``AxisObserver.update_xy`` and ``predict_xy`` walk the input history themselves instead of
 building ``InputHistory.pieces``; ``NoiseEstimator`` brings its sorted window up to date (by
-bisection) only when an estimate is due. Each is compared, bit for bit, with the
+bisection) only when an estimate is due; the controller's three histories share their list of
+times and are pushed at once (``push_linked``). Each is compared, bit for bit, with the
 straightforward version on random histories (pushes that replace later ones, pushes at the
 same time, long gaps, epoch time stamps) or samples (repeated values, infinities, NaNs).
 """
@@ -13,7 +14,8 @@ import collections
 import math
 
 from histories import random_history
-from ipid_controller.core.observer import AxisObserver, InputHistory, NoiseEstimator
+from ipid_controller.core.observer import (AxisObserver, InputHistory, link_histories,
+                                           NoiseEstimator, push_linked, unlink_histories)
 import numpy as np
 import pytest
 
@@ -45,6 +47,47 @@ def _propagate(obs: AxisObserver, t: float, inputs: InputHistory):
             p[:] = [m00 + h * m01 + c * m02 + q[0], m01 + h * m02 + q[1], m02 + q[2],
                     m11 + h * m12 + q[3], m12 + q[4], p22 + q[5]]
     return (x0, x1, x2), (y0, y1, y2), a, b
+
+
+@pytest.mark.parametrize('t0', [0.0, 1.8e9])
+def test_linked_push_is_the_three_pushes(t0):
+    """``push_linked`` leaves three linked histories as three ``push_xy`` leave three others."""
+    rng = np.random.default_rng(int(t0) % 89 + 5)
+    for case in range(40):
+        linked = (InputHistory(), InputHistory(), InputHistory())
+        link_histories(*linked)
+        alone = (InputHistory(), InputHistory(), InputHistory())
+        t = t0
+        for k in range(int(rng.integers(1, 900))):  # past the compaction (256 pruned)
+            u = rng.random()
+            if u < 0.1:
+                t_push = t - rng.random() * 0.05  # replaces the later pushes
+            elif u < 0.15:
+                t_push = t  # the same time: replaces the last
+            elif u < 0.17:
+                t_push = t + rng.random() * 3.0  # a gap past the horizon
+            else:
+                t_push = t + rng.random() * 0.02
+            t = max(t, t_push)
+            vals = [float(v) for v in rng.normal(size=6)]
+            push_linked(*linked, t_push, *vals)
+            for h, i in zip(alone, (0, 2, 4)):
+                h.push_xy(t_push, vals[i], vals[i + 1])
+            if k % 97 == 0 or u < 0.15:
+                for a, b in zip(linked, alone):
+                    assert (a._t, a._b, a._i0) == (b._t, b._b, b._i0)
+                    t_ask = t_push - rng.random() * 2.5
+                    assert a.value_at(t_ask) == b.value_at(t_ask)
+                    assert a.pieces(t_ask, t + 0.01) == b.pieces(t_ask, t + 0.01)
+        assert linked[0]._t is linked[1]._t is linked[2]._t
+        unlink_histories(*linked)  # each its own times, pushed alone from here on
+        assert linked[0]._t is not linked[1]._t and linked[1]._t is not linked[2]._t
+        for a, b in zip(linked, alone):
+            a.push_xy(t + 0.01, 1.0, 2.0)
+            b.push_xy(t + 0.01, 1.0, 2.0)
+            assert (a._t, a._b, a._i0) == (b._t, b._b, b._i0)
+    with pytest.raises(ValueError, match='empty'):
+        link_histories(*alone)
 
 
 @pytest.mark.parametrize('t0', [0.0, 1.8e9])

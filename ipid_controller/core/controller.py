@@ -52,7 +52,8 @@ from .differentiators import JacobiDesign
 from .errors import ConfigError
 from .heading import AdaptiveHeading, LagIdentifier
 from .modes import ControlLaw, EstimatorType, HeadingMode, Status
-from .observer import AxisObserver, InputHistory, lag_push, NoiseEstimator
+from .observer import (AxisObserver, InputHistory, lag_push, link_histories, NoiseEstimator,
+                       push_linked, unlink_histories)
 from .params import (check_known, CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, is_ros_builtin,
                      REFERENCE_PARAMS, unflatten, validate)
 from .references import Reference, reference_from_dict
@@ -349,6 +350,10 @@ class Controller:
         self.inputs.reset()
         self.commands.reset()
         self.sent.reset()
+        # pushed at the same times (issue 9): one list of times, until a step pushes only
+        # inputs and commands (a heading mode other than adaptive)
+        link_histories(self.inputs, self.commands, self.sent)
+        self._linked = True
         self.lag_id.reset()
         # the first-order lag of the inputs pushed (observer, sent): lag_push's states
         self._lag_in = [-math.inf, 0.0, 0.0, 0.0, 0.0]
@@ -612,7 +617,6 @@ class Controller:
             h = self.ts
             mean = tau * (1.0 - _exp(-h / tau)) / h
             bx, by = bx + (yx - bx) * mean, by + (yy - by) * mean
-        self.inputs.push_xy(t0, bx, by)
         if t_apply != t0:  # a lag estimate: the law looked further
             t_ref = t0 - origin  # as published
             rp = self.reference.evaluate_xy(t_ref)
@@ -626,7 +630,6 @@ class Controller:
                 omega = (omega - x[2]) / x[1]
                 omega = -w_max if -w_max > omega else omega
                 omega = w_max if w_max < omega else omega
-            self.commands.push_xy(t0, v_new, omega)  # as sent (the lag identifier's)
             ls = self._lag_sent
             if tau <= 0.0 or ls[0] == -math.inf:  # lag_push's first case, inline: no lag
                 ls[0], ls[1], ls[2], ls[3], ls[4] = t0, v_new, omega, v_new, omega
@@ -641,8 +644,19 @@ class Controller:
                     yy = uy + (yy - uy) * decay
                 ls[0], ls[1], ls[2], ls[3], ls[4] = t0, yx, yy, v_new, omega
                 sv, sw = v_new + (yx - v_new) * mean, omega + (yy - omega) * mean
-            self.sent.push_xy(t0, sv, sw)
+            # the commands as sent (the lag identifier's), the sent ones lagged (the heading's)
+            if self._linked:  # the three pushes at once (their one list of times)
+                push_linked(self.inputs, self.commands, self.sent, t0, bx, by, v_new, omega,
+                            sv, sw)
+            else:
+                self.inputs.push_xy(t0, bx, by)
+                self.commands.push_xy(t0, v_new, omega)
+                self.sent.push_xy(t0, sv, sw)
         else:
+            if self._linked:  # sent not pushed: each its own times from here on
+                unlink_histories(self.inputs, self.commands, self.sent)
+                self._linked = False
+            self.inputs.push_xy(t0, bx, by)
             self.commands.push_xy(t0, v_new, omega)
         self._f_xy = fx, fy
         # StepOutput(...) with every field given, built without the frozen __init__ (which sets
@@ -732,9 +746,13 @@ class Controller:
         p, dp, f, theta = self._estimate(t_apply)
         self.v = 0.0
         self.holding = False
-        self.inputs.push_xy(t_apply, 0.0, 0.0)
-        self.commands.push_xy(t_apply, 0.0, 0.0)
-        self.sent.push_xy(t_apply, 0.0, 0.0)
+        if self._linked:
+            push_linked(self.inputs, self.commands, self.sent, t_apply, 0.0, 0.0, 0.0, 0.0,
+                        0.0, 0.0)
+        else:
+            self.inputs.push_xy(t_apply, 0.0, 0.0)
+            self.commands.push_xy(t_apply, 0.0, 0.0)
+            self.sent.push_xy(t_apply, 0.0, 0.0)
         lag_push(self._lag_in, t_apply, 0.0, 0.0, 0.0, self.ts)  # the lags restart from rest
         lag_push(self._lag_sent, t_apply, 0.0, 0.0, 0.0, self.ts)
         rp = self.reference.evaluate(0.0)[0] if status == Status.STOPPED else np.zeros(2)

@@ -117,6 +117,69 @@ class InputHistory:
         return iter(self.pieces(t0, t1))
 
 
+_COMPACT = InputHistory._COMPACT
+
+
+def link_histories(*hists: InputHistory) -> None:
+    """
+    Let empty histories of one horizon share one list of change times (for ``push_linked``).
+
+    The controller's three histories (the observer's inputs, the commands, the sent commands)
+    are pushed at the same times, so their change times are the same list: one list and one
+    ``_i0`` kept for all (issue 9: three pushes were three times the same work on the times).
+    While linked they are pushed by ``push_linked`` only (a ``push_xy`` of one would push a
+    time the others have no value for); ``unlink_histories`` gives each its own list again,
+    ``reset`` one its own empty one.
+    """
+    first = hists[0]
+    for h in hists:
+        if h._t or h.horizon_s != first.horizon_s:
+            raise ValueError('link_histories: the histories must be empty, of one horizon')
+    for h in hists:
+        h._t, h._i0 = first._t, 0
+
+
+def unlink_histories(*hists: InputHistory) -> None:
+    """Give each of linked histories its own list of change times (the same times)."""
+    for h in hists:
+        h._t = list(h._t)
+
+
+def push_linked(a: InputHistory, b: InputHistory, c: InputHistory, t_apply: float,
+                ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> None:
+    """
+    Push ``(ax, ay)`` into ``a``, ``(bx, by)`` into ``b``, ``(cx, cy)`` into ``c`` at ``t_apply``.
+
+    For three histories linked by ``link_histories``: ``a.push_xy(t_apply, ax, ay)``, then
+    ``b``'s and ``c``'s, with the work on their one list of times done once (the same entries
+    replaced, appended and pruned as by the three pushes: ``test_step_observer.py`` holds it
+    to them).
+    """
+    ts, i0 = a._t, a._i0
+    ba, bb, bc = a._b, b._b, c._b
+    if ts and ts[-1] >= t_apply:  # as push_xy
+        while len(ts) > i0 and ts[-1] >= t_apply:
+            ts.pop()
+            ba.pop()
+            bb.pop()
+            bc.pop()
+    ts.append(t_apply)
+    ba.append((ax, ay))
+    bb.append((bx, by))
+    bc.append((cx, cy))
+    old = t_apply - a.horizon_s
+    n = len(ts) - 2
+    while i0 < n and ts[i0 + 1] < old:
+        i0 += 1
+    if i0 >= _COMPACT:
+        del ts[:i0]
+        del ba[:i0]
+        del bb[:i0]
+        del bc[:i0]
+        i0 = 0
+    a._i0 = b._i0 = c._i0 = i0
+
+
 def lag_push(state: list, t: float, ux: float, uy: float, tau: float, h: float
              ) -> tuple[float, float]:
     """
