@@ -59,6 +59,7 @@ loops over the 4 x 4 it replaced, so the results are bit-identical.
 """
 from __future__ import annotations
 
+from collections import deque
 import math
 from typing import Iterable, Optional
 
@@ -67,7 +68,7 @@ import numpy as np
 
 _PI = math.pi
 _ZERO = (0.0, 0.0)
-_exp, _hypot, _atan2, _sqrt = math.exp, math.hypot, math.atan2, math.sqrt
+_exp, _hypot, _atan2, _sqrt, _pow = math.exp, math.hypot, math.atan2, math.sqrt, math.pow
 _TWO_PI = 2.0 * math.pi
 
 
@@ -127,6 +128,16 @@ class AdaptiveHeading:
         self._lag_slow = self.lag0
         self._v_pos = True  # the sign of the last commanded v (v >= 0)
         self._rev_t = -math.inf  # when it last changed
+
+    @property
+    def dir_std(self) -> float:
+        """Standard deviation (rad) of a velocity direction at high speed (its square kept)."""
+        return self._dir_std
+
+    @dir_std.setter
+    def dir_std(self, value: float) -> None:
+        self._dir_std = value
+        self._dir_var = value ** 2
 
     @property
     def p(self) -> list[list[float]]:
@@ -318,14 +329,13 @@ class AdaptiveHeading:
         x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
         p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
         q0, q1, q2, q3 = self.q
-        rb2 = self.rest_bias_sigma ** 2
         w_prev = self._w_last
         isfinite = math.isfinite
         for dur, vw in segments:
             w = float(vw[1])
             if not (isfinite(w) and isfinite(dur)) or dur <= 0.0:
                 continue
-            if lag or w != 0.0 or vw[0] != 0.0 or b * b > rb2 * p22:
+            if lag or w != 0.0 or vw[0] != 0.0 or b * b > self.rest_bias_sigma ** 2 * p22:
                 x0 += dur * (g * w + b)
             dw = w - w_prev if lag and isfinite(w_prev) else 0.0
             w_prev = w
@@ -383,7 +393,6 @@ class AdaptiveHeading:
         x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
         p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
         q0, q1, q2, q3 = self.q
-        rb2 = self.rest_bias_sigma ** 2
         w_prev = self._w_last
         isfinite = math.isfinite
         while True:  # the pieces up to each change after t0, then up to stamp (as update's)
@@ -392,7 +401,8 @@ class AdaptiveHeading:
             dur = end - t0
             w = float(vw[1])
             if end > t0 and isfinite(w) and isfinite(dur):
-                if lag or w != 0.0 or vw[0] != 0.0 or b * b > rb2 * p22:
+                # (the bias's square only when it is needed: a pow is dear; issue 9)
+                if lag or w != 0.0 or vw[0] != 0.0 or b * b > self.rest_bias_sigma ** 2 * p22:
                     x0 += dur * (g * w + b)
                 dw = w - w_prev if lag and isfinite(w_prev) else 0.0
                 w_prev = w
@@ -443,8 +453,10 @@ class AdaptiveHeading:
                 and (not lag or stamp - self._rev_t >= self.reverse_hold_lags * x[3])):
             z = _atan2(dy, dx) + (_PI if v_cmd < 0.0 else 0.0)
             w = x[1] * omega_cmd + x[2] if isfinite(omega_cmd) else 0.0
-            std = _sqrt(self.dir_std ** 2 + (self.vel_std / speed) ** 2
-                        + (self.turn_lag_s * w) ** 2)
+            # dir_std ** 2 kept by its setter; math.pow is what ** calls for floats (the same
+            # libm pow, the same bits) without the operator's dispatch (issue 9)
+            std = _sqrt(self._dir_var + _pow(self.vel_std / speed, 2.0)
+                        + _pow(self.turn_lag_s * w, 2.0))
             self._correct(z, std, speed > self.v_learn, lag)
         if theta_measured is not None and isfinite(theta_measured):
             self._correct(float(theta_measured), self.measured_std, lag=lag)
@@ -579,7 +591,10 @@ class LagIdentifier:
         self._u = 0.0  # the integral of the sent v (the tau = 0 integral), at self.t
         self._y = [0.0] * (n - 1)  # the lagged v per tau after 0, at self.t
         self.t = -math.inf
-        self._hist: list[tuple[float, float, float, list[float]]] = []  # (x, y, U, lagged v)
+        # (x, y, U, lagged v) of the last samples + 1 measurements, oldest first (a bounded
+        # deque: the oldest dropped by the append)
+        self._hist: deque[tuple[float, float, float, list[float]]] = deque(
+            maxlen=self.samples + 1)
         self._sxy = [0.0] * n
         self._syy = [0.0] * n
         self._sxx = 0.0
@@ -676,8 +691,6 @@ class LagIdentifier:
         self.t = stamp
         hist = self._hist
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)
-        if len(hist) > self.samples + 1:
-            del hist[0]
         if len(hist) <= self.samples or not moving:
             return
         x0, y0, u0, ys0 = hist[0]

@@ -18,8 +18,9 @@ with the inputs already issued, which is how the controller compensates the loop
 """
 from __future__ import annotations
 
-from bisect import bisect_left as _bisect_left, insort as _insort
+from bisect import bisect_left as _bisect_left
 from collections import deque
+from itertools import islice as _islice
 import math
 from typing import Iterator, Sequence
 
@@ -488,13 +489,13 @@ class NoiseEstimator:
         med = []
         for a, (d, srt) in enumerate(((self._dx, self._sx), (self._dy, self._sy))):
             if k <= 10 and not self._nan[a]:
-                # the sorted window brought up to date: the k new ones in, the oldest out
-                for i in range(len(d) - k, len(d)):
-                    v = d[i]
-                    if v != v:  # a NaN: sorted(), as before, while the window holds one
-                        break
-                    _insort(srt, v)
-                else:
+                # the sorted window brought up to date: the k new ones in (appended and
+                # sorted: the sorted run and the new ones merged), the oldest out
+                new = list(_islice(reversed(d), k))
+                s = sum(new)  # (NaN iff one is: they are squares, never -inf)
+                if s == s:  # else a NaN: sorted(), as before, while the window holds one
+                    srt += new
+                    srt.sort()
                     while len(d) > m:
                         del srt[_bisect_left(srt, d.popleft())]
                     med.append(_median(srt))
