@@ -400,7 +400,7 @@ class Controller:
             self.dropped += 1
             return False
         if self.noise is not None:
-            r = self.noise.update_xy(mx, my)
+            r = self.noise.update_pair(mx, my)  # (update_xy's floats)
             if r is not None:
                 self.observer.r = r
         self.last_stamp = stamp

@@ -471,6 +471,15 @@ class NoiseEstimator:
 
     def update_xy(self, yx: float, yy: float) -> np.ndarray | None:
         """Add the sample ``(yx, yy)`` (floats); as ``update``."""
+        r = self.update_pair(yx, yy)
+        return None if r is None else np.array(r)
+
+    def update_pair(self, yx: float, yy: float) -> tuple[float, float] | None:
+        """
+        Add the sample ``(yx, yy)`` (floats); return the new estimate as two floats, or None.
+
+        ``update_xy`` without the array (the controller's: issue 9).
+        """
         n = self._n + 1
         self._n = n
         if n > 2:
@@ -496,8 +505,9 @@ class NoiseEstimator:
                 if s == s:  # else a NaN: sorted(), as before, while the window holds one
                     srt += new
                     srt.sort()
-                    while len(d) > m:
-                        del srt[_bisect_left(srt, d.popleft())]
+                    popleft = d.popleft
+                    for _ in range(len(d) - m):
+                        del srt[_bisect_left(srt, popleft())]
                     med.append(_median(srt))
                     continue
             while len(d) > m:  # more new ones than kept beyond the window, or a NaN: sort
@@ -506,7 +516,7 @@ class NoiseEstimator:
             self._nan[a] = any(v != v for v in srt)
             med.append(_median(srt))
         c = self.CHI2_1_MEDIAN
-        return np.array([max(med[0] / c / 6.0, 1e-10), max(med[1] / c / 6.0, 1e-10)])
+        return max(med[0] / c / 6.0, 1e-10), max(med[1] / c / 6.0, 1e-10)
 
 
 def _median(s: list[float]) -> float:
