@@ -438,10 +438,11 @@ class NoiseEstimator:
     it. Recomputed on every sample for the first 30, then every 10th. The squared differences
     are kept in two bounded deques, oldest first, and the window as it was at the last
     estimate in two sorted lists, brought up to date only when an estimate is due: the (at
-    most 10) new ones inserted and the ones that left the window removed, by bisection (issue
-    9: keeping them sorted as they came cost more per sample, ``sorted()`` of the two windows
-    of 198 cost 27 us in the loop at every 10th sample, the bisections 12 us). The median is of
-    the same values, so the same numbers; a window holding a NaN is sorted as before.
+    most 10) new ones appended and the list sorted (a merge of its sorted run and them), the
+    ones that left the window removed by bisection (issue 9: keeping them sorted as they came
+    cost more per sample, ``sorted()`` of the two windows of 198 cost 27 us in the loop at
+    every 10th sample, the bisections 12 us). The median is of the same values, so the same
+    numbers; a window holding a NaN is sorted as before.
     """
 
     CHI2_1_MEDIAN = 0.45494
