@@ -131,7 +131,7 @@ class AdaptiveHeading:
 
     @property
     def dir_std(self) -> float:
-        """Standard deviation (rad) of a velocity direction at high speed (its square kept)."""
+        """Return the std (rad) of a velocity direction at high speed (its square is kept)."""
         return self._dir_std
 
     @dir_std.setter
