@@ -18,8 +18,9 @@ with the inputs already issued, which is how the controller compensates the loop
 """
 from __future__ import annotations
 
-from bisect import bisect_left as _bisect_left, insort as _insort
+from bisect import bisect_left as _bisect_left
 from collections import deque
+from itertools import islice as _islice
 import math
 from typing import Iterator, Sequence
 
@@ -115,6 +116,69 @@ class InputHistory:
     def segments(self, t0: float, t1: float) -> Iterator[tuple[float, tuple[float, float]]]:
         """Iterate over the ``(duration, b)`` pieces covering ``[t0, t1]``."""
         return iter(self.pieces(t0, t1))
+
+
+_COMPACT = InputHistory._COMPACT
+
+
+def link_histories(*hists: InputHistory) -> None:
+    """
+    Let empty histories of one horizon share one list of change times (for ``push_linked``).
+
+    The controller's three histories (the observer's inputs, the commands, the sent commands)
+    are pushed at the same times, so their change times are the same list: one list and one
+    ``_i0`` kept for all (issue 9: three pushes were three times the same work on the times).
+    While linked they are pushed by ``push_linked`` only (a ``push_xy`` of one would push a
+    time the others have no value for); ``unlink_histories`` gives each its own list again,
+    ``reset`` one its own empty one.
+    """
+    first = hists[0]
+    for h in hists:
+        if h._t or h.horizon_s != first.horizon_s:
+            raise ValueError('link_histories: the histories must be empty, of one horizon')
+    for h in hists:
+        h._t, h._i0 = first._t, 0
+
+
+def unlink_histories(*hists: InputHistory) -> None:
+    """Give each of linked histories its own list of change times (the same times)."""
+    for h in hists:
+        h._t = list(h._t)
+
+
+def push_linked(a: InputHistory, b: InputHistory, c: InputHistory, t_apply: float,
+                ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> None:
+    """
+    Push ``(ax, ay)`` into ``a``, ``(bx, by)`` into ``b``, ``(cx, cy)`` into ``c`` at ``t_apply``.
+
+    For three histories linked by ``link_histories``: ``a.push_xy(t_apply, ax, ay)``, then
+    ``b``'s and ``c``'s, with the work on their one list of times done once (the same entries
+    replaced, appended and pruned as by the three pushes: ``test_step_observer.py`` holds it
+    to them).
+    """
+    ts, i0 = a._t, a._i0
+    ba, bb, bc = a._b, b._b, c._b
+    if ts and ts[-1] >= t_apply:  # as push_xy
+        while len(ts) > i0 and ts[-1] >= t_apply:
+            ts.pop()
+            ba.pop()
+            bb.pop()
+            bc.pop()
+    ts.append(t_apply)
+    ba.append((ax, ay))
+    bb.append((bx, by))
+    bc.append((cx, cy))
+    old = t_apply - a.horizon_s
+    n = len(ts) - 2
+    while i0 < n and ts[i0 + 1] < old:
+        i0 += 1
+    if i0 >= _COMPACT:
+        del ts[:i0]
+        del ba[:i0]
+        del bb[:i0]
+        del bc[:i0]
+        i0 = 0
+    a._i0 = b._i0 = c._i0 = i0
 
 
 def lag_push(state: list, t: float, ux: float, uy: float, tau: float, h: float
@@ -374,10 +438,11 @@ class NoiseEstimator:
     it. Recomputed on every sample for the first 30, then every 10th. The squared differences
     are kept in two bounded deques, oldest first, and the window as it was at the last
     estimate in two sorted lists, brought up to date only when an estimate is due: the (at
-    most 10) new ones inserted and the ones that left the window removed, by bisection (issue
-    9: keeping them sorted as they came cost more per sample, ``sorted()`` of the two windows
-    of 198 cost 27 us in the loop at every 10th sample, the bisections 12 us). The median is of
-    the same values, so the same numbers; a window holding a NaN is sorted as before.
+    most 10) new ones appended and the list sorted (a merge of its sorted run and them), the
+    ones that left the window removed by bisection (issue 9: keeping them sorted as they came
+    cost more per sample, ``sorted()`` of the two windows of 198 cost 27 us in the loop at
+    every 10th sample, the bisections 12 us). The median is of the same values, so the same
+    numbers; a window holding a NaN is sorted as before.
     """
 
     CHI2_1_MEDIAN = 0.45494
@@ -407,6 +472,15 @@ class NoiseEstimator:
 
     def update_xy(self, yx: float, yy: float) -> np.ndarray | None:
         """Add the sample ``(yx, yy)`` (floats); as ``update``."""
+        r = self.update_pair(yx, yy)
+        return None if r is None else np.array(r)
+
+    def update_pair(self, yx: float, yy: float) -> tuple[float, float] | None:
+        """
+        Add the sample ``(yx, yy)`` (floats); return the new estimate as two floats, or None.
+
+        ``update_xy`` without the array (the controller's: issue 9).
+        """
         n = self._n + 1
         self._n = n
         if n > 2:
@@ -425,15 +499,16 @@ class NoiseEstimator:
         med = []
         for a, (d, srt) in enumerate(((self._dx, self._sx), (self._dy, self._sy))):
             if k <= 10 and not self._nan[a]:
-                # the sorted window brought up to date: the k new ones in, the oldest out
-                for i in range(len(d) - k, len(d)):
-                    v = d[i]
-                    if v != v:  # a NaN: sorted(), as before, while the window holds one
-                        break
-                    _insort(srt, v)
-                else:
-                    while len(d) > m:
-                        del srt[_bisect_left(srt, d.popleft())]
+                # the sorted window brought up to date: the k new ones in (appended and
+                # sorted: the sorted run and the new ones merged), the oldest out
+                new = list(_islice(reversed(d), k))
+                s = sum(new)  # (NaN iff one is: they are squares, never -inf)
+                if s == s:  # else a NaN: sorted(), as before, while the window holds one
+                    srt += new
+                    srt.sort()
+                    popleft = d.popleft
+                    for _ in range(len(d) - m):
+                        del srt[_bisect_left(srt, popleft())]
                     med.append(_median(srt))
                     continue
             while len(d) > m:  # more new ones than kept beyond the window, or a NaN: sort
@@ -442,7 +517,7 @@ class NoiseEstimator:
             self._nan[a] = any(v != v for v in srt)
             med.append(_median(srt))
         c = self.CHI2_1_MEDIAN
-        return np.array([max(med[0] / c / 6.0, 1e-10), max(med[1] / c / 6.0, 1e-10)])
+        return max(med[0] / c / 6.0, 1e-10), max(med[1] / c / 6.0, 1e-10)
 
 
 def _median(s: list[float]) -> float:
