@@ -456,8 +456,14 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
     switched off, which the streaming loop checks elsewhere.
     """
     runs = [BatchRun(dict(TRACK.controller), dict(TRACK.sim), seed) for seed in range(1, 41)]
-    searches, shared = [], []
+    searches, shared, heading = [], [], []
     pieces, same = batch._Group._pieces, batch._Group._pieces_same
+    predict_same = batch._AdaptiveHeadings._predict_same
+
+    def spy_predict(self, *args, **kwargs):  # the heading filter over the shared pieces
+        out = predict_same(self, *args, **kwargs)
+        heading.append(out)
+        return out
 
     def spy_pieces(self, *args, **kwargs):
         searches.append(self._same_hist and not self._lo_same)  # pointers parted
@@ -469,8 +475,10 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
 
     monkeypatch.setattr(batch._Group, '_pieces', spy_pieces)
     monkeypatch.setattr(batch._Group, '_pieces_same', spy_same)
+    monkeypatch.setattr(batch._AdaptiveHeadings, '_predict_same', spy_predict)
     fast = run_batch(runs, 3.0)
     assert len(shared) > 0.9 * len(searches) and any(searches)
+    assert sum(heading) > 250  # of about 300 updates
     reset = batch._Group._reset_state
 
     def general(self):
@@ -479,8 +487,9 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
 
     monkeypatch.setattr(batch._Group, '_reset_state', general)
     shared.clear()
+    heading.clear()
     slow = run_batch(runs, 3.0)
-    assert not shared
+    assert not shared and not heading
     for a, b in zip(fast, slow):
         for key, val in a.items():
             assert np.asarray(val).tobytes() == np.asarray(b[key]).tobytes(), key

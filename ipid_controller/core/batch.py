@@ -817,7 +817,7 @@ class _Group:
         self.ck_n[m] = 0
         self.v[m] = 0.0
         if self.hd is not None:
-            self.hd.t[m] = -np.inf  # keeps heading, gains and bias
+            self.hd.forget_time(m)  # keeps heading, gains and bias
             self.lid.reset(m)
         self.lg_t[m] = -np.inf
         for st in (self.lg_in, self.lg_sent):
@@ -2050,6 +2050,8 @@ _U_ABC = np.array([_P_ROW[(min(i, c), max(i, c))] for c in (1, 2, 3) for i in ra
 
 
 _TWOS = repeat(2)
+# the rows p0[j], p0[i], k[i], k[j] of (p0, k) stacked (8, n) for the ten (i, j)
+_PK_IJ = np.concatenate((_PJ, _PI, _PI + 4, _PJ + 4))
 
 
 def _sq(x: np.ndarray) -> np.ndarray:
@@ -2456,6 +2458,7 @@ class _AdaptiveHeadings:
         self._xp = np.zeros((14, n))
         self.x, self.P = self._xp[:4], self._xp[4:]
         self._hv = np.zeros((3, n))
+        self._pk = np.zeros((8, n))  # a correction's P[:, 0] and gain k (rows 4 to 7)
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
@@ -2473,6 +2476,11 @@ class _AdaptiveHeadings:
         """Covariance entry ``P[i][j]`` (n,) (symmetric: one row for both)."""
         return self.P[_P_ROW[(i, j) if i <= j else (j, i)]]
 
+    def forget_time(self, m: np.ndarray) -> None:
+        """Forget the time of the runs in ``m`` (their next update starts it again)."""
+        self.t[m] = -np.inf
+        self._all_t = False
+
     def reset(self, m: np.ndarray, theta0: np.ndarray) -> None:
         """Reset the runs in ``m`` to the prior (``AdaptiveHeading.reset``)."""
         self.x[0, m] = theta0[m]
@@ -2481,6 +2489,7 @@ class _AdaptiveHeadings:
         self.x[3, m] = self.lag0[m]
         self.P[:, m] = self.p_prior[:, m]
         self.t[m] = -np.inf
+        self._all_t = False  # every run has its time
         self.num[m] = 0.5
         self.den[m] = 0.5
         self.s[m] = 1.0
@@ -2580,6 +2589,53 @@ class _AdaptiveHeadings:
                 P[...] = np.where(live, new, P)
         self.w_last = w_prev.copy()
 
+    def _predict_same(self, pieces: _Pieces, sent: np.ndarray) -> bool:
+        """
+        ``_predict`` of every run, lagged, over pieces every run shares (``_Pieces.hf``).
+
+        No masks, h a float (as a 0-d array), ``P0j += uj`` and ``P00 += 2 u0`` one call:
+        the same operations on every element as ``_predict``'s. False (nothing done) when a
+        sent omega is not finite.
+        """
+        hf, jf = pieces.hf, pieces.jf
+        k = len(hf)
+        j0, j1 = jf[0], jf[-1] + 1
+        ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]  # (k, n)
+        if _count(np.isfinite(ws)) < ws.size:
+            return False
+        x, P, n, q = self.x, self.P, self.n, self.q
+        g, b, th = x[1], x[2], x[0]
+        neg_g = -g
+        w_prev = self.w_last
+        hv = self._hv  # h' without its 0: (h w, h, -g dw)
+        for i in range(k):
+            h, w = np.array(hf[i]), ws[i]
+            turned = g * w
+            turned += b
+            turned *= h
+            th += turned
+            if i or _count(np.isfinite(w_prev)) == n:
+                dw = w - w_prev
+            else:
+                dw = np.where(np.isfinite(w_prev), w - w_prev, 0.0)
+            w_prev = w
+            np.multiply(w, h, out=hv[0])
+            hv[1] = h
+            np.multiply(neg_g, dw, out=hv[2])
+            t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
+            t *= hv[:, None]
+            u = t[0] + t[1]
+            u += t[2]
+            t2 = u[1:] * hv
+            hph = t2[0] + t2[1]
+            hph += t2[2]
+            u[0] *= _TWO
+            P[_P_C0] += u  # P00 += 2 u0, P0j += uj
+            P[_P00] += hph
+            P[_P_D] += q * h  # (after the above)
+        self.w_last = w_prev.copy()
+        return True
+
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
         if not _count(m):
             return
@@ -2591,7 +2647,7 @@ class _AdaptiveHeadings:
         self._all_locked = False
 
     def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
-                 learn: np.ndarray, lag: np.ndarray) -> None:
+                 learn: np.ndarray, lag: np.ndarray, all_lag: bool) -> None:
         x, P = self.x, self.P
         innov = _wrap(z - x[0])
         s = P[_P00] + std * std
@@ -2625,8 +2681,10 @@ class _AdaptiveHeadings:
                 locked = np.where(learn, locked, 0)
             self.locked = locked if every else np.where(inl, locked, self.locked)
             self._all_locked = _count(self.locked == self.lock_updates) == self.n
-        p0 = P[_P_C0]  # P[:, 0]
-        k = p0 / s
+        pk = self._pk  # P[:, 0] then k, for one gather of both by (i, j)
+        p0, k = pk[:4], pk[4:]
+        p0[...] = P[_P_C0]  # P[:, 0]
+        np.divide(p0, s, out=k)
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         # g, b keep their P
         hold = ~settled if self._all_locked else (self.locked < self.lock_updates) | ~settled
@@ -2635,13 +2693,12 @@ class _AdaptiveHeadings:
             k[1:3] = 0.0
         elif n_hold:
             k[1:3] = np.where(hold, 0.0, k[1:3])
-        if not _all(lag):
+        if not all_lag:
             k[3] = np.where(lag, k[3], 0.0)
         # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
-        # entries at once (in place when every run corrects: p0's rows taken first)
+        # entries at once (p0's and k's rows gathered first: in place when every run corrects)
         dx = k * innov
-        p0j, p0i = p0.take(_PJ, axis=0), p0.take(_PI, axis=0)
-        ki, kj = k.take(_PI, axis=0), k.take(_PJ, axis=0)
+        p0j, p0i, ki, kj = pk.take(_PK_IJ, axis=0).reshape(4, 10, self.n)
         if every:
             x += dx
             xn = x
@@ -2664,9 +2721,22 @@ class _AdaptiveHeadings:
     def theta_at(self, pieces: list, sent: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
         x = self.x
-        th = x[0].copy()
         if not pieces:
-            return th
+            return x[0].copy()
+        if pieces.hf is not None and self._all_t and _count(m) == self.n:
+            # every run over pieces every run shares: no masks (a sent omega not finite: a
+            # piece is skipped where it is)
+            hf, jf = pieces.hf, pieces.jf
+            k = len(hf)
+            j0, j1 = jf[0], jf[-1] + 1
+            ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]
+            if _count(np.isfinite(ws)) == ws.size:
+                g, b = x[1], x[2]
+                th = x[0]
+                for i in range(k):
+                    th = th + (g * ws[i] + b) * np.array(hf[i])
+                return th
+        th = x[0].copy()
         hs, ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
         g, b = x[1], x[2]
         for i, cnt in enumerate(counts):
@@ -2683,8 +2753,8 @@ class _AdaptiveHeadings:
         fin_t = np.isfinite(stamp)
         if _count(fin_t) < n:
             m = m & fin_t
-        unset = self.t == -np.inf
-        if _count(unset):
+        unset = None if self._all_t else self.t == -np.inf
+        if unset is not None and _count(unset):
             first = m & unset
             if _count(first):
                 self.t = np.where(first, stamp, self.t)
@@ -2694,14 +2764,19 @@ class _AdaptiveHeadings:
             h = stamp - self.t
             u = m & ~first & (h > 0.0)
         else:  # every run has its time (no first update)
+            self._all_t = True
             h = stamp - self.t
             u = h > _ZERO
             if _count(m) < n:
                 u &= m
-        if not _count(u):
+        n_u = _count(u)
+        if not n_u:
             return
-        every = _all(u)
-        self._predict(pieces, sent, u, lag)
+        every = n_u == n
+        all_lag = _count(lag) == n
+        if not (every and all_lag and pieces and pieces.hf is not None
+                and self._predict_same(pieces, sent)):
+            self._predict(pieces, sent, u, lag)
         x = self.x
         self.t = stamp if every else np.where(u, stamp, self.t)
         if every and self.settle0 is not None and _count(h == h[:1]) == n:  # one h, one window
@@ -2730,7 +2805,7 @@ class _AdaptiveHeadings:
         cv = (speed > self.v_min) & (abs_v > self.half_v_min)
         if moving is not None:
             cv &= moving
-        cv &= held if _count(lag) == n else ~lag | held
+        cv &= held if all_lag else ~lag | held
         if _count(cv):
             neg = v_cmd < _ZERO
             z = _atan2(dp[:, 1], dp[:, 0])
@@ -2739,12 +2814,12 @@ class _AdaptiveHeadings:
             if _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
             std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
-            self._correct(cv, z, std, speed > self.v_learn, lag)
+            self._correct(cv, z, std, speed > self.v_learn, lag, all_lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
             if _count(cm):
                 self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
-                              lag)
+                              lag, all_lag)
         sv = abs_v > self.v_min
         if moving is not None:
             sv &= moving
