@@ -688,6 +688,9 @@ class _Group:
         # share their schedule and latency, and every tick every run pushed): see _pieces
         self._same_hist = self.same_sched and _all(self.delay == self.delay[0])
         self._lo_same = True  # and the same search pointer
+        # the control step's extrapolation over one shared piece, for the next ingest's
+        # propagation to start from (see _propagate); _push_at: the last push's position
+        self._ext, self._push_at = None, None
         self._qf_static_set = False
         self._any_timed_out = False
         self._ne_same = True
@@ -803,6 +806,7 @@ class _Group:
         if not _all(m):
             self._same_hist = False
         self.init[m] = False
+        self._ext = None  # (the state is written in place)
         self.zp[m] = 0.0
         self.zd[m] = 0.0
         self.zf[m] = 0.0
@@ -1090,13 +1094,33 @@ class _Group:
             st, j = end, j + 1
         return _Pieces(hs, js, self.n, hs, js), lo - 1 + cnt
 
-    def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray]):
+    def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray],
+                   keep: bool = False):
+        """
+        Propagate the observer's state (and ``P`` when ``with_p``) over ``pieces``.
+
+        ``keep`` (the control step's extrapolation): over one piece every run shares, keep
+        its result; the next propagation with ``P`` whose first piece is that one, from the
+        same state (the estimates are never written in place but by ``_restart``, which
+        drops it) and with that input (the push after the extrapolation was at a later
+        position), starts from it: the same operands, the same values.
+        """
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
+        ext = self._ext
+        self._ext = None
         if not pieces:
             return zp, zd, zf, P, theta
         if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
-            for h, j in zip(pieces.hf, pieces.jf):
+            hf, jf = pieces.hf, pieces.jf
+            if (ext is not None and P is not None and theta is None and ext[0] == hf[0]
+                    and ext[1] == jf[0] and ext[2] is zp and ext[3] is zd and ext[4] is zf
+                    and self._push_at is not None and self._push_at > ext[1]):
+                h = hf[0]
+                zp, zd = ext[5], ext[6]
+                P = self._cov_step(P, h, self._h_powers_f(h, 0.5 * h * h))
+                hf, jf = hf[1:], jf[1:]
+            for h, j in zip(hf, jf):
                 acc = self.H_b[j] + zf
                 c = 0.5 * h * h
                 if P is not None:
@@ -1110,6 +1134,8 @@ class _Group:
                     theta = theta + self.H_c[j, :, 1] * ha
                 if P is not None:
                     P = self._cov_step(P, h, hp)
+            if keep and theta is None and len(hf) == 1:
+                self._ext = (hf[0], jf[0], self.zp, self.zd, self.zf, zp, zd)
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
         fb = (2 * self.n) * pieces.j + self._ar2  # flat index of (j, run, 0) in H_b
@@ -1173,6 +1199,7 @@ class _Group:
         those pieces cannot change meanwhile. A skipped piece is propagated with h = 0 for
         that run (no change) when another run needs it; one nobody needs is not computed.
         """
+        self._ext = None
         lo = self.lo
         ok = m & (self.ck_n > 0) & (self.ck_obs == self.obs_t) & (self.ck_lo == lo)
         if with_p:
@@ -1665,7 +1692,7 @@ class _Group:
         if len(pieces) >= CK_MIN and not self.algebraic:
             p, dp, f, _P, theta = self._propagate_resumed(pieces, pre, False, th_in, None)
         else:
-            p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
+            p, dp, f, _P, theta = self._propagate(pieces, False, th_in, not self.algebraic)
         if self.algebraic:  # the latest estimates as they are (theta: as propagated)
             p, dp, f = self.zp, self.zd, self.zf
         if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
@@ -1780,6 +1807,9 @@ class _Group:
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
             v_new, omega = self._compensate(ok, static, v_new, omega, lag)
+            th_c = self.hd._th_c  # (theta_at's, valid while its position was not pushed to)
+            if th_c is not None and not (self._push_at is not None and self._push_at > th_c[1]):
+                self.hd._th_c = None
         return full, ok, None if full else ctl & ~fin, v_new, omega, xi, p, dp, f, _wrap(theta)
 
     def _compensate(self, ok: np.ndarray, static: np.ndarray, v: np.ndarray, w: np.ndarray,
@@ -2050,8 +2080,6 @@ _U_ABC = np.array([_P_ROW[(min(i, c), max(i, c))] for c in (1, 2, 3) for i in ra
 
 
 _TWOS = repeat(2)
-# the rows p0[j], p0[i], k[i], k[j] of (p0, k) stacked (8, n) for the ten (i, j)
-_PK_IJ = np.concatenate((_PJ, _PI, _PI + 4, _PJ + 4))
 
 
 def _sq(x: np.ndarray) -> np.ndarray:
@@ -2458,7 +2486,6 @@ class _AdaptiveHeadings:
         self._xp = np.zeros((14, n))
         self.x, self.P = self._xp[:4], self._xp[4:]
         self._hv = np.zeros((3, n))
-        self._pk = np.zeros((8, n))  # a correction's P[:, 0] and gain k (rows 4 to 7)
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
@@ -2480,6 +2507,7 @@ class _AdaptiveHeadings:
         """Forget the time of the runs in ``m`` (their next update starts it again)."""
         self.t[m] = -np.inf
         self._all_t = False
+        self._th_c = None
 
     def reset(self, m: np.ndarray, theta0: np.ndarray) -> None:
         """Reset the runs in ``m`` to the prior (``AdaptiveHeading.reset``)."""
@@ -2490,6 +2518,8 @@ class _AdaptiveHeadings:
         self.P[:, m] = self.p_prior[:, m]
         self.t[m] = -np.inf
         self._all_t = False  # every run has its time
+        # theta_at's heading over one shared piece (h, position, theta): see _predict_same
+        self._th_c = None
         self.num[m] = 0.5
         self.den[m] = 0.5
         self.s[m] = 1.0
@@ -2589,13 +2619,16 @@ class _AdaptiveHeadings:
                 P[...] = np.where(live, new, P)
         self.w_last = w_prev.copy()
 
-    def _predict_same(self, pieces: _Pieces, sent: np.ndarray) -> bool:
+    def _predict_same(self, pieces: _Pieces, sent: np.ndarray, th_c: Optional[tuple] = None
+                      ) -> bool:
         """
         ``_predict`` of every run, lagged, over pieces every run shares (``_Pieces.hf``).
 
         No masks, h a float (as a 0-d array), ``P0j += uj`` and ``P00 += 2 u0`` one call:
         the same operations on every element as ``_predict``'s. False (nothing done) when a
-        sent omega is not finite.
+        sent omega is not finite. ``th_c``: ``theta_at``'s ``(h, position, theta)`` over one
+        piece since the state last changed (the group drops it when a push wrote that
+        position): when it is the first piece, its heading is that theta (the same sum).
         """
         hf, jf = pieces.hf, pieces.jf
         k = len(hf)
@@ -2608,12 +2641,18 @@ class _AdaptiveHeadings:
         neg_g = -g
         w_prev = self.w_last
         hv = self._hv  # h' without its 0: (h w, h, -g dw)
+        if th_c is not None and th_c[0] == hf[0] and th_c[1] == jf[0]:
+            i0 = 1
+            th[...] = th_c[2]
+        else:
+            i0 = 0
         for i in range(k):
             h, w = np.array(hf[i]), ws[i]
-            turned = g * w
-            turned += b
-            turned *= h
-            th += turned
+            if i >= i0:
+                turned = g * w
+                turned += b
+                turned *= h
+                th += turned
             if i or _count(np.isfinite(w_prev)) == n:
                 dw = w - w_prev
             else:
@@ -2681,10 +2720,8 @@ class _AdaptiveHeadings:
                 locked = np.where(learn, locked, 0)
             self.locked = locked if every else np.where(inl, locked, self.locked)
             self._all_locked = _count(self.locked == self.lock_updates) == self.n
-        pk = self._pk  # P[:, 0] then k, for one gather of both by (i, j)
-        p0, k = pk[:4], pk[4:]
-        p0[...] = P[_P_C0]  # P[:, 0]
-        np.divide(p0, s, out=k)
+        p0 = P[_P_C0]  # P[:, 0]
+        k = p0 / s
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         # g, b keep their P
         hold = ~settled if self._all_locked else (self.locked < self.lock_updates) | ~settled
@@ -2696,9 +2733,10 @@ class _AdaptiveHeadings:
         if not all_lag:
             k[3] = np.where(lag, k[3], 0.0)
         # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
-        # entries at once (p0's and k's rows gathered first: in place when every run corrects)
+        # entries at once (in place when every run corrects: p0's rows taken first)
         dx = k * innov
-        p0j, p0i, ki, kj = pk.take(_PK_IJ, axis=0).reshape(4, 10, self.n)
+        p0j, p0i = p0.take(_PJ, axis=0), p0.take(_PI, axis=0)
+        ki, kj = k.take(_PI, axis=0), k.take(_PJ, axis=0)
         if every:
             x += dx
             xn = x
@@ -2721,6 +2759,7 @@ class _AdaptiveHeadings:
     def theta_at(self, pieces: list, sent: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
         x = self.x
+        self._th_c = None
         if not pieces:
             return x[0].copy()
         if pieces.hf is not None and self._all_t and _count(m) == self.n:
@@ -2735,6 +2774,8 @@ class _AdaptiveHeadings:
                 th = x[0]
                 for i in range(k):
                     th = th + (g * ws[i] + b) * np.array(hf[i])
+                if k == 1:  # for the next prediction, whose first piece it may be
+                    self._th_c = (hf[0], jf[0], th)
                 return th
         th = x[0].copy()
         hs, ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
@@ -2750,6 +2791,7 @@ class _AdaptiveHeadings:
                theta_measured: Optional[np.ndarray], lag: np.ndarray) -> None:
         """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
         n = self.n
+        th_c, self._th_c = self._th_c, None  # (valid until the state changes)
         fin_t = np.isfinite(stamp)
         if _count(fin_t) < n:
             m = m & fin_t
@@ -2775,7 +2817,7 @@ class _AdaptiveHeadings:
         every = n_u == n
         all_lag = _count(lag) == n
         if not (every and all_lag and pieces and pieces.hf is not None
-                and self._predict_same(pieces, sent)):
+                and self._predict_same(pieces, sent, th_c)):
             self._predict(pieces, sent, u, lag)
         x = self.x
         self.t = stamp if every else np.where(u, stamp, self.t)
