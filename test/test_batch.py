@@ -451,19 +451,31 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
     Runs that share their schedule find their input pieces once (``_pieces_same``).
 
     Forty seeds of the default tracking run (an observer rejects a measurement, so the
-    search pointers part and meet again): nearly every search takes the shared path, and the
-    results are bit-identical to the same runs with the shared path (and the shared Q)
-    switched off, which the streaming loop checks elsewhere.
+    search pointers part and meet again): nearly every search takes the shared path, the
+    heading filter predicts over the shared pieces, most ingests start from the control
+    step's extrapolation over their first piece, and the results are bit-identical to the
+    same runs with the shared path (and the shared Q) switched off, which the streaming loop
+    checks elsewhere.
     """
     runs = [BatchRun(dict(TRACK.controller), dict(TRACK.sim), seed) for seed in range(1, 41)]
     searches, shared, heading = [], [], []
     pieces, same = batch._Group._pieces, batch._Group._pieces_same
-    predict_same = batch._AdaptiveHeadings._predict_same
+    predict_same, propagate = batch._AdaptiveHeadings._predict_same, batch._Group._propagate
+    reused = []  # ingests that started from the control step's extrapolation (observer, heading)
 
-    def spy_predict(self, *args, **kwargs):  # the heading filter over the shared pieces
-        out = predict_same(self, *args, **kwargs)
+    def spy_predict(self, pieces, sent, th_c=None):  # the heading filter over shared pieces
+        out = predict_same(self, pieces, sent, th_c)
         heading.append(out)
+        if th_c is not None and (th_c[0], th_c[1]) == (pieces.hf[0], pieces.jf[0]):
+            reused.append('heading')
         return out
+
+    def spy_propagate(self, pieces, with_p, theta, keep=False):
+        ext = self._ext
+        if (with_p and ext is not None and pieces and pieces.hf is not None
+                and (ext[0], ext[1]) == (pieces.hf[0], pieces.jf[0]) and ext[2] is self.zp):
+            reused.append('observer')
+        return propagate(self, pieces, with_p, theta, keep)
 
     def spy_pieces(self, *args, **kwargs):
         searches.append(self._same_hist and not self._lo_same)  # pointers parted
@@ -476,9 +488,11 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
     monkeypatch.setattr(batch._Group, '_pieces', spy_pieces)
     monkeypatch.setattr(batch._Group, '_pieces_same', spy_same)
     monkeypatch.setattr(batch._AdaptiveHeadings, '_predict_same', spy_predict)
+    monkeypatch.setattr(batch._Group, '_propagate', spy_propagate)
     fast = run_batch(runs, 3.0)
     assert len(shared) > 0.9 * len(searches) and any(searches)
     assert sum(heading) > 250  # of about 300 updates
+    assert reused.count('heading') > 200 and reused.count('observer') > 200  # 244, 245
     reset = batch._Group._reset_state
 
     def general(self):
@@ -488,8 +502,9 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
     monkeypatch.setattr(batch._Group, '_reset_state', general)
     shared.clear()
     heading.clear()
+    reused.clear()
     slow = run_batch(runs, 3.0)
-    assert not shared and not heading
+    assert not shared and not heading and not reused
     for a, b in zip(fast, slow):
         for key, val in a.items():
             assert np.asarray(val).tobytes() == np.asarray(b[key]).tobytes(), key

@@ -694,6 +694,7 @@ class _Group:
         self._qf_static_set = False
         self._any_timed_out = False
         self._ne_same = True
+        self._ne_d2_n = 2  # ne_d2 is done up to this entry for every run
         self.t_prev = np.zeros(n)
         self.last_stamp = np.full(n, -np.inf)
         self.v = np.zeros(n)
@@ -720,6 +721,9 @@ class _Group:
         self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
         if self.noise_auto:  # its rows flat (a view), and whether a count re-estimates
             self._ne_rows = self.ne_seq.reshape(-1, 2)
+            # the squared second differences of ne_seq (entry i from samples i - 2 .. i),
+            # computed up to _ne_d2_n for every run (see _ingest)
+            self.ne_d2 = np.zeros_like(self.ne_seq)
             self._ne_base = self.ar * (self.k_max + 1)
             cnt = np.arange(self.k_max + 2)
             self._ne_need = ((np.minimum(cnt, self.ne_window) >= self.ne_min)
@@ -814,6 +818,7 @@ class _Group:
         self.obs_t[m] = -np.inf
         self.rejects[m] = 0
         self.ne_n[m] = 0
+        self._ne_d2_n = 2
         self._ne_same = False
         self.H_t[m, 1:] = np.inf
         self.h_count[m] = 0
@@ -1099,11 +1104,11 @@ class _Group:
         """
         Propagate the observer's state (and ``P`` when ``with_p``) over ``pieces``.
 
-        ``keep`` (the control step's extrapolation): over one piece every run shares, keep
-        its result; the next propagation with ``P`` whose first piece is that one, from the
-        same state (the estimates are never written in place but by ``_restart``, which
-        drops it) and with that input (the push after the extrapolation was at a later
-        position), starts from it: the same operands, the same values.
+        ``keep`` (the control step's extrapolation): over pieces every run shares, keep the
+        state after the first; the next propagation with ``P`` whose first piece is that
+        one, from the same state (the estimates are never written in place but by
+        ``_restart``, which drops it) and with that input (the push after the extrapolation
+        was at a later position), starts from it: the same operands, the same values.
         """
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
@@ -1134,8 +1139,10 @@ class _Group:
                     theta = theta + self.H_c[j, :, 1] * ha
                 if P is not None:
                     P = self._cov_step(P, h, hp)
-            if keep and theta is None and len(hf) == 1:
-                self._ext = (hf[0], jf[0], self.zp, self.zd, self.zf, zp, zd)
+                if keep:  # (the state after the first piece)
+                    keep = False
+                    if theta is None:
+                        self._ext = (h, j, self.zp, self.zd, self.zf, zp, zd)
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
         fb = (2 * self.n) * pieces.j + self._ar2  # flat index of (j, run, 0) in H_b
@@ -1429,13 +1436,21 @@ class _Group:
                     need &= ok
                 need = need if _count(need) else None
             if need is not None:  # one median call per window length (each run its own)
+                # the squared second differences of the samples not yet done, every run at
+                # once (a run's entries past its count are done again next time)
+                lo, hi = self._ne_d2_n, int(self.ne_n[need].max())
+                if hi > lo:
+                    seq = self.ne_seq
+                    d2 = seq[:, lo:hi] - 2.0 * seq[:, lo - 1:hi - 1] + seq[:, lo - 2:hi - 2]
+                    self.ne_d2[:, lo:hi] = d2 ** 2
+                    self._ne_d2_n = max(lo, int(self.ne_n.min()))
                 wn = np.minimum(self.ne_n, self.ne_window)
                 for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
                     sel = need & (wn == w)
                     rows = self.ar[sel]
-                    ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w, self._views['ne'])
-                    d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
-                    self.r[sel] = np.maximum(_median(d2 ** 2) / self.ne_chi2 / 6.0, 1e-10)
+                    d2 = _windows(self.ne_d2, rows, self.ne_n[sel] - (w - 2), w - 2,
+                                  self._views['ne'])
+                    self.r[sel] = np.maximum(_median(d2) / self.ne_chi2 / 6.0, 1e-10)
         self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
         if self._need_start:
             self.t_start = np.where(ok & np.isnan(self.t_start), stamp, self.t_start)
@@ -2530,6 +2545,7 @@ class _AdaptiveHeadings:
         self.lag_slow[m] = self.lag0[m]
         self.v_pos[m] = True
         self.rev_t[m] = -np.inf
+        self._any_rev = bool(_count(self.rev_t != -np.inf))  # a run's v changed sign
 
     def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
         """
@@ -2706,9 +2722,10 @@ class _AdaptiveHeadings:
             inl = rest & ~out
         else:
             inl = rest
-        if not _count(inl):
+        n_inl = _count(inl)
+        if not n_inl:
             return
-        every = bool(_all(inl))  # the usual case: no masks
+        every = n_inl == self.n  # the usual case: no masks
         if not every:
             self.outliers[inl] = 0
         elif _count(self.outliers):
@@ -2774,8 +2791,8 @@ class _AdaptiveHeadings:
                 th = x[0]
                 for i in range(k):
                     th = th + (g * ws[i] + b) * np.array(hf[i])
-                if k == 1:  # for the next prediction, whose first piece it may be
-                    self._th_c = (hf[0], jf[0], th)
+                    if not i:  # for the next prediction, whose first piece it may be
+                        self._th_c = (hf[0], jf[0], th)
                 return th
         th = x[0].copy()
         hs, ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
@@ -2843,11 +2860,15 @@ class _AdaptiveHeadings:
         if _count(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
-        held = stamp - self.rev_t >= self.reverse_hold_lags * x[3]
+            self._any_rev = True
+        # (no reversal yet: stamp - rev_t is +inf, and L is finite here: held everywhere)
+        held = (stamp - self.rev_t >= self.reverse_hold_lags * x[3] if self._any_rev
+                else None)
         cv = (speed > self.v_min) & (abs_v > self.half_v_min)
         if moving is not None:
             cv &= moving
-        cv &= held if all_lag else ~lag | held
+        if held is not None:
+            cv &= held if all_lag else ~lag | held
         if _count(cv):
             neg = v_cmd < _ZERO
             z = _atan2(dp[:, 1], dp[:, 0])
