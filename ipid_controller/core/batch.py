@@ -1779,7 +1779,9 @@ class _Group:
         b[:, 0] = a[0] * xi + a[1] * omega
         b[:, 1] = a[2] * xi + a[3] * omega
         if tau is not None:  # (the sent commands' push, in _compensate, shares lag)
-            lag = _lag_coef(self.lg_t, ok, t0, tau, self.ts)
+            # (tau the zeros of no lag: _lag_coef's none lagged)
+            lag = ((full, False, None, None, None) if tau is self._zeros
+                   else _lag_coef(self.lg_t, ok, t0, tau, self.ts))
             self.lg_t = t0.copy() if full else np.where(ok, t0, self.lg_t)
             b = _lag_push(self.lg_in, ok, b, lag)
         # the commands (H_c): as sent, by _compensate with the adaptive heading
@@ -2766,9 +2768,12 @@ class _AdaptiveHeadings:
         ki *= kj
         ki *= s
         new += ki
-        xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
-        xn[3] = np.minimum(np.maximum(xn[3], _ZERO), self.lag_max)
-        xn[0] = _wrap(xn[0])
+        # (in place: the same operations as min(max(.)) and _wrap)
+        g_new, l_new, th_new = xn[1], xn[3], xn[0]
+        np.minimum(np.maximum(g_new, self.g_lo, out=g_new), self.g_hi, out=g_new)
+        np.minimum(np.maximum(l_new, _ZERO, out=l_new), self.lag_max, out=l_new)
+        np.subtract(np.mod(np.add(th_new, _PI_0D, out=th_new), _TWO_PI_0D, out=th_new),
+                    _PI_0D, out=th_new)
         if not every:
             x[...] = np.where(inl, xn, x)
             P[...] = np.where(inl, new, P)
