@@ -688,8 +688,9 @@ class _Group:
         # share their schedule and latency, and every tick every run pushed): see _pieces
         self._same_hist = self.same_sched and _all(self.delay == self.delay[0])
         self._lo_same = True  # and the same search pointer
-        # the control step's extrapolation over one shared piece, for the next ingest's
-        # propagation to start from (see _propagate); _push_at: the last push's position
+        # the control step's extrapolation after the first of its shared pieces, for the
+        # next ingest's propagation to start from (see _propagate); _push_at: the last
+        # push's position (None: not one for all runs)
         self._ext, self._push_at = None, None
         self._qf_static_set = False
         self._any_timed_out = False
@@ -2535,7 +2536,8 @@ class _AdaptiveHeadings:
         self.P[:, m] = self.p_prior[:, m]
         self.t[m] = -np.inf
         self._all_t = False  # every run has its time
-        # theta_at's heading over one shared piece (h, position, theta): see _predict_same
+        # theta_at's heading after the first of its shared pieces (h, position, theta): see
+        # _predict_same
         self._th_c = None
         self.num[m] = 0.5
         self.den[m] = 0.5
@@ -2644,9 +2646,10 @@ class _AdaptiveHeadings:
 
         No masks, h a float (as a 0-d array), ``P0j += uj`` and ``P00 += 2 u0`` one call:
         the same operations on every element as ``_predict``'s. False (nothing done) when a
-        sent omega is not finite. ``th_c``: ``theta_at``'s ``(h, position, theta)`` over one
-        piece since the state last changed (the group drops it when a push wrote that
-        position): when it is the first piece, its heading is that theta (the same sum).
+        sent omega is not finite. ``th_c``: ``theta_at``'s ``(h, position, theta)`` after its
+        first piece, from the state as it is (the group drops it when a push wrote that
+        position): when that is also the first piece here, its heading is that theta (the
+        same sum).
         """
         hf, jf = pieces.hf, pieces.jf
         k = len(hf)
@@ -2785,8 +2788,7 @@ class _AdaptiveHeadings:
         if not pieces:
             return x[0].copy()
         if pieces.hf is not None and self._all_t and _count(m) == self.n:
-            # every run over pieces every run shares: no masks (a sent omega not finite: a
-            # piece is skipped where it is)
+            # every run over pieces every run shares, their omegas finite: no masks
             hf, jf = pieces.hf, pieces.jf
             k = len(hf)
             j0, j1 = jf[0], jf[-1] + 1
