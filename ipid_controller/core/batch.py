@@ -688,9 +688,14 @@ class _Group:
         # share their schedule and latency, and every tick every run pushed): see _pieces
         self._same_hist = self.same_sched and _all(self.delay == self.delay[0])
         self._lo_same = True  # and the same search pointer
+        # the control step's extrapolation after the first of its shared pieces, for the
+        # next ingest's propagation to start from (see _propagate); _push_at: the last
+        # push's position (None: not one for all runs)
+        self._ext, self._push_at = None, None
         self._qf_static_set = False
         self._any_timed_out = False
         self._ne_same = True
+        self._ne_d2_n = 2  # ne_d2 is done up to this entry for every run
         self.t_prev = np.zeros(n)
         self.last_stamp = np.full(n, -np.inf)
         self.v = np.zeros(n)
@@ -717,6 +722,9 @@ class _Group:
         self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
         if self.noise_auto:  # its rows flat (a view), and whether a count re-estimates
             self._ne_rows = self.ne_seq.reshape(-1, 2)
+            # the squared second differences of ne_seq (entry i from samples i - 2 .. i),
+            # computed up to _ne_d2_n for every run (see _ingest)
+            self.ne_d2 = np.zeros_like(self.ne_seq)
             self._ne_base = self.ar * (self.k_max + 1)
             cnt = np.arange(self.k_max + 2)
             self._ne_need = ((np.minimum(cnt, self.ne_window) >= self.ne_min)
@@ -803,6 +811,7 @@ class _Group:
         if not _all(m):
             self._same_hist = False
         self.init[m] = False
+        self._ext = None  # (the state is written in place)
         self.zp[m] = 0.0
         self.zd[m] = 0.0
         self.zf[m] = 0.0
@@ -810,6 +819,7 @@ class _Group:
         self.obs_t[m] = -np.inf
         self.rejects[m] = 0
         self.ne_n[m] = 0
+        self._ne_d2_n = 2
         self._ne_same = False
         self.H_t[m, 1:] = np.inf
         self.h_count[m] = 0
@@ -817,7 +827,7 @@ class _Group:
         self.ck_n[m] = 0
         self.v[m] = 0.0
         if self.hd is not None:
-            self.hd.t[m] = -np.inf  # keeps heading, gains and bias
+            self.hd.forget_time(m)  # keeps heading, gains and bias
             self.lid.reset(m)
         self.lg_t[m] = -np.inf
         for st in (self.lg_in, self.lg_sent):
@@ -1090,13 +1100,33 @@ class _Group:
             st, j = end, j + 1
         return _Pieces(hs, js, self.n, hs, js), lo - 1 + cnt
 
-    def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray]):
+    def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray],
+                   keep: bool = False):
+        """
+        Propagate the observer's state (and ``P`` when ``with_p``) over ``pieces``.
+
+        ``keep`` (the control step's extrapolation): over pieces every run shares, keep the
+        state after the first; the next propagation with ``P`` whose first piece is that
+        one, from the same state (the estimates are never written in place but by
+        ``_restart``, which drops it) and with that input (the push after the extrapolation
+        was at a later position), starts from it: the same operands, the same values.
+        """
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
+        ext = self._ext
+        self._ext = None
         if not pieces:
             return zp, zd, zf, P, theta
         if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
-            for h, j in zip(pieces.hf, pieces.jf):
+            hf, jf = pieces.hf, pieces.jf
+            if (ext is not None and P is not None and theta is None and ext[0] == hf[0]
+                    and ext[1] == jf[0] and ext[2] is zp and ext[3] is zd and ext[4] is zf
+                    and self._push_at is not None and self._push_at > ext[1]):
+                h = hf[0]
+                zp, zd = ext[5], ext[6]
+                P = self._cov_step(P, h, self._h_powers_f(h, 0.5 * h * h))
+                hf, jf = hf[1:], jf[1:]
+            for h, j in zip(hf, jf):
                 acc = self.H_b[j] + zf
                 c = 0.5 * h * h
                 if P is not None:
@@ -1110,6 +1140,10 @@ class _Group:
                     theta = theta + self.H_c[j, :, 1] * ha
                 if P is not None:
                     P = self._cov_step(P, h, hp)
+                if keep:  # (the state after the first piece)
+                    keep = False
+                    if theta is None:
+                        self._ext = (h, j, self.zp, self.zd, self.zf, zp, zd)
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
         fb = (2 * self.n) * pieces.j + self._ar2  # flat index of (j, run, 0) in H_b
@@ -1173,6 +1207,7 @@ class _Group:
         those pieces cannot change meanwhile. A skipped piece is propagated with h = 0 for
         that run (no change) when another run needs it; one nobody needs is not computed.
         """
+        self._ext = None
         lo = self.lo
         ok = m & (self.ck_n > 0) & (self.ck_obs == self.obs_t) & (self.ck_lo == lo)
         if with_p:
@@ -1402,13 +1437,21 @@ class _Group:
                     need &= ok
                 need = need if _count(need) else None
             if need is not None:  # one median call per window length (each run its own)
+                # the squared second differences of the samples not yet done, every run at
+                # once (a run's entries past its count are done again next time)
+                lo, hi = self._ne_d2_n, int(self.ne_n[need].max())
+                if hi > lo:
+                    seq = self.ne_seq
+                    d2 = seq[:, lo:hi] - 2.0 * seq[:, lo - 1:hi - 1] + seq[:, lo - 2:hi - 2]
+                    self.ne_d2[:, lo:hi] = d2 ** 2
+                    self._ne_d2_n = max(lo, int(self.ne_n.min()))
                 wn = np.minimum(self.ne_n, self.ne_window)
                 for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
                     sel = need & (wn == w)
                     rows = self.ar[sel]
-                    ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w, self._views['ne'])
-                    d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
-                    self.r[sel] = np.maximum(_median(d2 ** 2) / self.ne_chi2 / 6.0, 1e-10)
+                    d2 = _windows(self.ne_d2, rows, self.ne_n[sel] - (w - 2), w - 2,
+                                  self._views['ne'])
+                    self.r[sel] = np.maximum(_median(d2) / self.ne_chi2 / 6.0, 1e-10)
         self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
         if self._need_start:
             self.t_start = np.where(ok & np.isnan(self.t_start), stamp, self.t_start)
@@ -1665,7 +1708,7 @@ class _Group:
         if len(pieces) >= CK_MIN and not self.algebraic:
             p, dp, f, _P, theta = self._propagate_resumed(pieces, pre, False, th_in, None)
         else:
-            p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
+            p, dp, f, _P, theta = self._propagate(pieces, False, th_in, not self.algebraic)
         if self.algebraic:  # the latest estimates as they are (theta: as propagated)
             p, dp, f = self.zp, self.zd, self.zf
         if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
@@ -1737,7 +1780,9 @@ class _Group:
         b[:, 0] = a[0] * xi + a[1] * omega
         b[:, 1] = a[2] * xi + a[3] * omega
         if tau is not None:  # (the sent commands' push, in _compensate, shares lag)
-            lag = _lag_coef(self.lg_t, ok, t0, tau, self.ts)
+            # (tau the zeros of no lag: _lag_coef's none lagged)
+            lag = ((full, False, None, None, None) if tau is self._zeros
+                   else _lag_coef(self.lg_t, ok, t0, tau, self.ts))
             self.lg_t = t0.copy() if full else np.where(ok, t0, self.lg_t)
             b = _lag_push(self.lg_in, ok, b, lag)
         # the commands (H_c): as sent, by _compensate with the adaptive heading
@@ -1780,6 +1825,9 @@ class _Group:
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
             v_new, omega = self._compensate(ok, static, v_new, omega, lag)
+            th_c = self.hd._th_c  # (theta_at's, valid while its position was not pushed to)
+            if th_c is not None and not (self._push_at is not None and self._push_at > th_c[1]):
+                self.hd._th_c = None
         return full, ok, None if full else ctl & ~fin, v_new, omega, xi, p, dp, f, _wrap(theta)
 
     def _compensate(self, ok: np.ndarray, static: np.ndarray, v: np.ndarray, w: np.ndarray,
@@ -2473,6 +2521,12 @@ class _AdaptiveHeadings:
         """Covariance entry ``P[i][j]`` (n,) (symmetric: one row for both)."""
         return self.P[_P_ROW[(i, j) if i <= j else (j, i)]]
 
+    def forget_time(self, m: np.ndarray) -> None:
+        """Forget the time of the runs in ``m`` (their next update starts it again)."""
+        self.t[m] = -np.inf
+        self._all_t = False
+        self._th_c = None
+
     def reset(self, m: np.ndarray, theta0: np.ndarray) -> None:
         """Reset the runs in ``m`` to the prior (``AdaptiveHeading.reset``)."""
         self.x[0, m] = theta0[m]
@@ -2481,6 +2535,10 @@ class _AdaptiveHeadings:
         self.x[3, m] = self.lag0[m]
         self.P[:, m] = self.p_prior[:, m]
         self.t[m] = -np.inf
+        self._all_t = False  # every run has its time
+        # theta_at's heading after the first of its shared pieces (h, position, theta): see
+        # _predict_same
+        self._th_c = None
         self.num[m] = 0.5
         self.den[m] = 0.5
         self.s[m] = 1.0
@@ -2491,6 +2549,7 @@ class _AdaptiveHeadings:
         self.lag_slow[m] = self.lag0[m]
         self.v_pos[m] = True
         self.rev_t[m] = -np.inf
+        self._any_rev = bool(_count(self.rev_t != -np.inf))  # a run's v changed sign
 
     def _pieces_w(self, pieces: _Pieces, sent: np.ndarray, m: np.ndarray, vs: bool = False):
         """
@@ -2580,6 +2639,63 @@ class _AdaptiveHeadings:
                 P[...] = np.where(live, new, P)
         self.w_last = w_prev.copy()
 
+    def _predict_same(self, pieces: _Pieces, sent: np.ndarray, th_c: Optional[tuple] = None
+                      ) -> bool:
+        """
+        ``_predict`` of every run, lagged, over pieces every run shares (``_Pieces.hf``).
+
+        No masks, h a float (as a 0-d array), ``P0j += uj`` and ``P00 += 2 u0`` one call:
+        the same operations on every element as ``_predict``'s. False (nothing done) when a
+        sent omega is not finite. ``th_c``: ``theta_at``'s ``(h, position, theta)`` after its
+        first piece, from the state as it is (the group drops it when a push wrote that
+        position): when that is also the first piece here, its heading is that theta (the
+        same sum).
+        """
+        hf, jf = pieces.hf, pieces.jf
+        k = len(hf)
+        j0, j1 = jf[0], jf[-1] + 1
+        ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]  # (k, n)
+        if _count(np.isfinite(ws)) < ws.size:
+            return False
+        x, P, n, q = self.x, self.P, self.n, self.q
+        g, b, th = x[1], x[2], x[0]
+        neg_g = -g
+        w_prev = self.w_last
+        hv = self._hv  # h' without its 0: (h w, h, -g dw)
+        if th_c is not None and th_c[0] == hf[0] and th_c[1] == jf[0]:
+            i0 = 1
+            th[...] = th_c[2]
+        else:
+            i0 = 0
+        for i in range(k):
+            h, w = np.array(hf[i]), ws[i]
+            if i >= i0:
+                turned = g * w
+                turned += b
+                turned *= h
+                th += turned
+            if i or _count(np.isfinite(w_prev)) == n:
+                dw = w - w_prev
+            else:
+                dw = np.where(np.isfinite(w_prev), w - w_prev, 0.0)
+            w_prev = w
+            np.multiply(w, h, out=hv[0])
+            hv[1] = h
+            np.multiply(neg_g, dw, out=hv[2])
+            t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
+            t *= hv[:, None]
+            u = t[0] + t[1]
+            u += t[2]
+            t2 = u[1:] * hv
+            hph = t2[0] + t2[1]
+            hph += t2[2]
+            u[0] *= _TWO
+            P[_P_C0] += u  # P00 += 2 u0, P0j += uj
+            P[_P00] += hph
+            P[_P_D] += q * h  # (after the above)
+        self.w_last = w_prev.copy()
+        return True
+
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
         if not _count(m):
             return
@@ -2591,7 +2707,7 @@ class _AdaptiveHeadings:
         self._all_locked = False
 
     def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
-                 learn: np.ndarray, lag: np.ndarray) -> None:
+                 learn: np.ndarray, lag: np.ndarray, all_lag: bool) -> None:
         x, P = self.x, self.P
         innov = _wrap(z - x[0])
         s = P[_P00] + std * std
@@ -2611,9 +2727,10 @@ class _AdaptiveHeadings:
             inl = rest & ~out
         else:
             inl = rest
-        if not _count(inl):
+        n_inl = _count(inl)
+        if not n_inl:
             return
-        every = bool(_all(inl))  # the usual case: no masks
+        every = n_inl == self.n  # the usual case: no masks
         if not every:
             self.outliers[inl] = 0
         elif _count(self.outliers):
@@ -2635,7 +2752,7 @@ class _AdaptiveHeadings:
             k[1:3] = 0.0
         elif n_hold:
             k[1:3] = np.where(hold, 0.0, k[1:3])
-        if not _all(lag):
+        if not all_lag:
             k[3] = np.where(lag, k[3], 0.0)
         # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
         # entries at once (in place when every run corrects: p0's rows taken first)
@@ -2654,9 +2771,12 @@ class _AdaptiveHeadings:
         ki *= kj
         ki *= s
         new += ki
-        xn[1] = np.minimum(np.maximum(xn[1], self.g_lo), self.g_hi)
-        xn[3] = np.minimum(np.maximum(xn[3], _ZERO), self.lag_max)
-        xn[0] = _wrap(xn[0])
+        # (in place: the same operations as min(max(.)) and _wrap)
+        g_new, l_new, th_new = xn[1], xn[3], xn[0]
+        np.minimum(np.maximum(g_new, self.g_lo, out=g_new), self.g_hi, out=g_new)
+        np.minimum(np.maximum(l_new, _ZERO, out=l_new), self.lag_max, out=l_new)
+        np.subtract(np.mod(np.add(th_new, _PI_0D, out=th_new), _TWO_PI_0D, out=th_new),
+                    _PI_0D, out=th_new)
         if not every:
             x[...] = np.where(inl, xn, x)
             P[...] = np.where(inl, new, P)
@@ -2664,9 +2784,24 @@ class _AdaptiveHeadings:
     def theta_at(self, pieces: list, sent: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``theta_at``: the heading extrapolated over ``pieces`` for the runs in ``m``."""
         x = self.x
-        th = x[0].copy()
+        self._th_c = None
         if not pieces:
-            return th
+            return x[0].copy()
+        if pieces.hf is not None and self._all_t and _count(m) == self.n:
+            # every run over pieces every run shares, their omegas finite: no masks
+            hf, jf = pieces.hf, pieces.jf
+            k = len(hf)
+            j0, j1 = jf[0], jf[-1] + 1
+            ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]
+            if _count(np.isfinite(ws)) == ws.size:
+                g, b = x[1], x[2]
+                th = x[0]
+                for i in range(k):
+                    th = th + (g * ws[i] + b) * np.array(hf[i])
+                    if not i:  # for the next prediction, whose first piece it may be
+                        self._th_c = (hf[0], jf[0], th)
+                return th
+        th = x[0].copy()
         hs, ws, _vs, lives, counts = self._pieces_w(pieces, sent, m & (self.t > -np.inf))
         g, b = x[1], x[2]
         for i, cnt in enumerate(counts):
@@ -2680,11 +2815,12 @@ class _AdaptiveHeadings:
                theta_measured: Optional[np.ndarray], lag: np.ndarray) -> None:
         """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
         n = self.n
+        th_c, self._th_c = self._th_c, None  # (valid until the state changes)
         fin_t = np.isfinite(stamp)
         if _count(fin_t) < n:
             m = m & fin_t
-        unset = self.t == -np.inf
-        if _count(unset):
+        unset = None if self._all_t else self.t == -np.inf
+        if unset is not None and _count(unset):
             first = m & unset
             if _count(first):
                 self.t = np.where(first, stamp, self.t)
@@ -2694,14 +2830,19 @@ class _AdaptiveHeadings:
             h = stamp - self.t
             u = m & ~first & (h > 0.0)
         else:  # every run has its time (no first update)
+            self._all_t = True
             h = stamp - self.t
             u = h > _ZERO
             if _count(m) < n:
                 u &= m
-        if not _count(u):
+        n_u = _count(u)
+        if not n_u:
             return
-        every = _all(u)
-        self._predict(pieces, sent, u, lag)
+        every = n_u == n
+        all_lag = _count(lag) == n
+        if not (every and all_lag and pieces and pieces.hf is not None
+                and self._predict_same(pieces, sent, th_c)):
+            self._predict(pieces, sent, u, lag)
         x = self.x
         self.t = stamp if every else np.where(u, stamp, self.t)
         if every and self.settle0 is not None and _count(h == h[:1]) == n:  # one h, one window
@@ -2726,11 +2867,15 @@ class _AdaptiveHeadings:
         if _count(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
-        held = stamp - self.rev_t >= self.reverse_hold_lags * x[3]
+            self._any_rev = True
+        # (no reversal yet: stamp - rev_t is +inf, and L is finite here: held everywhere)
+        held = (stamp - self.rev_t >= self.reverse_hold_lags * x[3] if self._any_rev
+                else None)
         cv = (speed > self.v_min) & (abs_v > self.half_v_min)
         if moving is not None:
             cv &= moving
-        cv &= held if _count(lag) == n else ~lag | held
+        if held is not None:
+            cv &= held if all_lag else ~lag | held
         if _count(cv):
             neg = v_cmd < _ZERO
             z = _atan2(dp[:, 1], dp[:, 0])
@@ -2739,12 +2884,12 @@ class _AdaptiveHeadings:
             if _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
             std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
-            self._correct(cv, z, std, speed > self.v_learn, lag)
+            self._correct(cv, z, std, speed > self.v_learn, lag, all_lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
             if _count(cm):
                 self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
-                              lag)
+                              lag, all_lag)
         sv = abs_v > self.v_min
         if moving is not None:
             sv &= moving
