@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 from datetime import datetime
+import gc
 import json
 import math
 import os
@@ -22,12 +23,25 @@ from typing import Optional
 # are vectorised over small arrays. A value the user set is kept.
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from .core.batch import BatchRun, run_many  # noqa: E402
-from .core.closed_loop import LoopModel, metrics, summarize  # noqa: E402
-from .core.controller import PRESETS  # noqa: E402
-from .core.errors import ConfigError  # noqa: E402
-from .core.params import MAX_DURATION_S, MAX_SEED  # noqa: E402
-from .core.scenario import load_scenario, parse_overrides  # noqa: E402
+# The imports below (numpy, yaml, the package) create some 20 000 objects that live as long
+# as the process. The cyclic collector's 50-odd passes over them while they are created free
+# nothing, and every full collection after them (those at the interpreter's exit among them)
+# would walk them all again: the collector is off during the imports, then they are frozen
+# (``gc.freeze``: never collected, never walked) and it is on again for what comes after.
+# About 25 ms of CPU here, 2-3 % of a 40-seed run (bench/bench_startup.py).
+_GC_WAS_ON = gc.isenabled()
+gc.disable()
+try:
+    from .core.batch import BatchRun, run_many  # noqa: E402
+    from .core.closed_loop import LoopModel, metrics, summarize  # noqa: E402
+    from .core.controller import PRESETS  # noqa: E402
+    from .core.errors import ConfigError  # noqa: E402
+    from .core.params import MAX_DURATION_S, MAX_SEED  # noqa: E402
+    from .core.scenario import load_scenario, parse_overrides  # noqa: E402
+finally:
+    gc.freeze()
+    if _GC_WAS_ON:
+        gc.enable()
 
 PROG = 'ipid_offline'
 MAX_SEEDS = 1000

@@ -85,6 +85,24 @@ def test_executables_in_lib(prefix):
         assert os.access(exe, os.X_OK), f'{exe} not executable'
 
 
+def test_executables_import_their_function_directly(prefix):
+    """
+    Each executable imports its function as pip's scripts do, with the interpreter's shebang.
+
+    setuptools' ``setup.py install`` scripts look the function up through
+    ``importlib.metadata`` (every path entry searched for the distribution): about 25 ms of
+    CPU at every start; ``setup.py``'s ``InstallScripts`` writes the plain form instead.
+    """
+    for name, target in console_scripts().items():
+        module, function = target.split(':')
+        text = (prefix / 'lib' / PACKAGE / name).read_text()
+        assert text.startswith('#!') and 'python' in text.splitlines()[0], text[:200]
+        assert f'from {module} import {function}\n' in text, text
+        assert f'sys.exit({function}())' in text, text
+        for slow in ('importlib', 'pkg_resources', 'load_entry_point', 'EASY-INSTALL'):
+            assert slow not in text, f'{name}: {slow}'
+
+
 @pytest.mark.parametrize('name', sorted(console_scripts()))
 def test_installed_executable_help(prefix, tmp_path, name):
     module = console_scripts()[name].split(':')[0]

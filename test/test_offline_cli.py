@@ -8,7 +8,10 @@ under a file, onto a read-only place after simulating), a MemoryError after minu
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+import subprocess
+import sys
 
 from ipid_controller import offline
 import pytest
@@ -75,3 +78,43 @@ def test_a_config_error_leaves_no_output_folder(tmp_path, capsys):
     assert run('--out', str(out), '-p', 'gains.k1=-1.0') == 2
     assert 'gains.k1' in capsys.readouterr().err
     assert not out.exists()
+
+
+# What the --no-figures path must not import (issue 13's start-up): figures, bags, ROS, the
+# Legendre polynomials of the Jacobi differentiators (made by few presets). Checked as the
+# modules this package's import and run add: the environment's site hooks may import some.
+NOT_IMPORTED = ('matplotlib', 'ipid_controller.plots', 'ipid_controller.bag', 'rclpy', 'scipy',
+                'mcap', 'rosbags', 'subprocess', 'numpy.polynomial')
+_PROBE = """
+import gc, json, sys
+was = set(sys.modules)
+from ipid_controller import offline
+state = {"gc_on": gc.isenabled(), "frozen": gc.get_freeze_count()}
+code = offline.main(sys.argv[1:])
+new = sorted(set(sys.modules) - was)
+print(json.dumps({"code": code, "new": new, **state}))
+"""
+
+
+def _probe(*args: str) -> dict:
+    proc = subprocess.run([sys.executable, '-c', _PROBE, *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=120,
+                          env={**os.environ, 'PYTHONPATH': str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_no_figures_run_imports_nothing_it_does_not_use(tmp_path):
+    got = _probe(str(TRACKING), '--seeds', '2', '--duration', '0.3', '--no-figures',
+                 '--out', str(tmp_path / 'out'))
+    assert got['code'] == 0 and (tmp_path / 'out' / 'metrics.json').is_file()
+    assert 'ipid_controller.core.batch' in got['new'] and 'yaml' in got['new']  # it did run
+    assert [m for m in NOT_IMPORTED if m in got['new']] == []
+    # the collector is on again after the imports, which it froze (gc.freeze)
+    assert got['gc_on'] and got['frozen'] > 10000
+
+
+def test_bad_input_exits_alike_without_the_lazy_imports(tmp_path):
+    got = _probe(str(TRACKING), '-p', 'gains.k1=-1.0', '--out', str(tmp_path / 'out'))
+    assert got['code'] == 2 and not (tmp_path / 'out').exists()
+    assert [m for m in NOT_IMPORTED if m in got['new']] == []

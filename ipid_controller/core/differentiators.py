@@ -87,7 +87,6 @@ import numbers
 from typing import Sequence, Union
 
 import numpy as np
-from numpy.polynomial import legendre
 
 from .errors import ConfigError
 
@@ -508,6 +507,8 @@ class JacobiDesign:
         ``m = 0 .. exactness_degree``; ``b_m = (2 / T)^n P_m^(n)(1 - 2 delay_s / T)``, the exact
         ``n``-th derivative of that polynomial (as a function of time) at ``t - delay_s``.
         """
+        from numpy.polynomial import legendre  # here: 4 ms of every start, used by few runs
+
         theta = 1.0 - 2.0 * np.arange(self.n_samples) / self.n_intervals
         degree = self.exactness_degree
         matrix = legendre.legvander(theta, degree).T
