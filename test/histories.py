@@ -4,6 +4,23 @@ from __future__ import annotations
 from ipid_controller.core.observer import InputHistory
 
 
+def push_time(rng, t: float) -> float:
+    """
+    Return a random push time after a latest push at ``t``.
+
+    Earlier, replacing the later pushes (10 %), at ``t``, replacing the last (5 %), after a
+    gap past the horizon (3 %), or within 20 ms.
+    """
+    u = rng.random()
+    if u < 0.1:
+        return t - rng.random() * 0.05  # replaces the later pushes
+    if u < 0.15:
+        return t  # the same time: replaces the last
+    if u < 0.18:
+        return t + rng.random() * 3.0  # a gap past the horizon
+    return t + rng.random() * 0.02
+
+
 def random_history(rng, t0: float, max_pushes: int, zero_prob: float = 0.0
                    ) -> tuple[InputHistory, float]:
     """
@@ -22,15 +39,7 @@ def random_history(rng, t0: float, max_pushes: int, zero_prob: float = 0.0
         return float(rng.normal())
 
     for _ in range(int(rng.integers(0, max_pushes))):
-        u = rng.random()
-        if u < 0.1:
-            t_push = t - rng.random() * 0.05  # replaces the later pushes
-        elif u < 0.15:
-            t_push = t  # the same time: replaces the last
-        elif u < 0.18:
-            t_push = t + rng.random() * 3.0  # a gap past the horizon
-        else:
-            t_push = t + rng.random() * 0.02
+        t_push = push_time(rng, t)
         v = value()
         hist.push_xy(t_push, v, value())
         t = max(t, t_push)

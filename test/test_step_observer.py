@@ -13,7 +13,7 @@ from __future__ import annotations
 import collections
 import math
 
-from histories import random_history
+from histories import push_time, random_history
 from ipid_controller.core.observer import (AxisObserver, InputHistory, link_histories,
                                            NoiseEstimator, push_linked, unlink_histories)
 import numpy as np
@@ -59,21 +59,14 @@ def test_linked_push_is_the_three_pushes(t0):
         alone = (InputHistory(), InputHistory(), InputHistory())
         t = t0
         for k in range(int(rng.integers(1, 900))):  # past the compaction (256 pruned)
-            u = rng.random()
-            if u < 0.1:
-                t_push = t - rng.random() * 0.05  # replaces the later pushes
-            elif u < 0.15:
-                t_push = t  # the same time: replaces the last
-            elif u < 0.17:
-                t_push = t + rng.random() * 3.0  # a gap past the horizon
-            else:
-                t_push = t + rng.random() * 0.02
+            t_push = push_time(rng, t)
+            replaced = t_push <= t
             t = max(t, t_push)
             vals = [float(v) for v in rng.normal(size=6)]
             push_linked(*linked, t_push, *vals)
             for h, i in zip(alone, (0, 2, 4)):
                 h.push_xy(t_push, vals[i], vals[i + 1])
-            if k % 97 == 0 or u < 0.15:
+            if k % 97 == 0 or replaced:
                 for a, b in zip(linked, alone):
                     assert (a._t, a._b, a._i0) == (b._t, b._b, b._i0)
                     t_ask = t_push - rng.random() * 2.5
