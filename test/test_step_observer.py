@@ -15,19 +15,20 @@ import math
 
 from histories import random_history
 from ipid_controller.core.observer import (AxisObserver, InputHistory, link_histories,
-                                           NoiseEstimator, push_linked, unlink_histories)
+                                           NoiseEstimator, push_linked, SNAP_S,
+                                           unlink_histories)
 import numpy as np
 import pytest
 
 
-def _propagate(obs: AxisObserver, t: float, inputs: InputHistory):
+def _propagate(obs: AxisObserver, t: float, inputs: InputHistory, snap: float = 0.0):
     """Return ``update_xy``'s prediction to ``t`` (state, covariances) over ``pieces``."""
     x0, x1, x2 = obs.xs
     y0, y1, y2 = obs.ys
     a = list(obs.px)
     b = list(obs.py)
     q_f, q_v = obs.q_f, obs.q_v
-    for h, (ux, uy) in inputs.pieces(obs.t, t):
+    for h, (ux, uy) in inputs.pieces(obs.t, t, snap):
         c = 0.5 * h * h
         acc = x2 + ux
         x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
@@ -93,7 +94,14 @@ def test_linked_push_is_the_three_pushes(t0):
 @pytest.mark.parametrize('t0', [0.0, 1.8e9])
 @pytest.mark.parametrize('q_v', [0.0, 0.5])
 def test_update_and_predict_walk_the_same_pieces(t0, q_v):
+    """
+    ``update_xy`` walks ``pieces(t0, t, SNAP_S)``, ``predict_xy`` ``pieces(t0, t)``.
+
+    Some updates end, or start (the next one), within a rounding of a change: offline a
+    command is pushed at ``t_now + delay`` and the next stamp misses it by about 1e-15 s.
+    """
     rng = np.random.default_rng(int(t0) % 97 + int(10 * q_v))
+    snapped = 0
     for case in range(300):
         hist, t_end = random_history(rng, t0, 400)
         obs = AxisObserver(meas_std=(0.02, 0.03), q_f=50.0, q_v=q_v, gate_sigma=1e9)
@@ -104,7 +112,12 @@ def test_update_and_predict_walk_the_same_pieces(t0, q_v):
             xs, ys, _a, _b = _propagate(obs, t_pred, hist)
             assert obs.predict_xy(t_pred, hist) == (xs[0], ys[0], xs[1], ys[1], xs[2], ys[2])
             t_new = t + (rng.random() * 0.05 if rng.random() < 0.9 else rng.random() * 3.0)
-            (x0, x1, x2), (y0, y1, y2), a, b = _propagate(obs, t_new, hist)
+            later = [c for c in hist._t[hist._i0:] if c > t + 1e-9]
+            if later and rng.random() < 0.4:  # a rounding off a change (or 2e-12 s: not)
+                t_new = later[0] + float(rng.choice([-2e-12, -4e-13, -1e-15, 0.0, 1e-15,
+                                                     4e-13, 2e-12]))
+            (x0, x1, x2), (y0, y1, y2), a, b = _propagate(obs, t_new, hist, SNAP_S)
+            snapped += (hist.pieces(obs.t, t_new, SNAP_S) != hist.pieces(obs.t, t_new))
             mx, my = float(rng.normal()), float(rng.normal())
             assert obs.update_xy(t_new, mx, my, hist), case
             sx, sy = a[0] + obs._rx, b[0] + obs._ry
@@ -121,6 +134,22 @@ def test_update_and_predict_walk_the_same_pieces(t0, q_v):
         assert not obs.update_xy(t, 0.0, 0.0, hist)  # not later: rejected, unchanged
         now = (obs.xs[0], obs.ys[0], obs.xs[1], obs.ys[1], obs.xs[2], obs.ys[2])
         assert obs.predict_xy(t - 1.0, hist) == now
+    if t0 == 0.0:
+        assert snapped > 50, snapped  # (at epoch stamps t + 1e-12 == t: nothing to snap)
+
+
+def test_pieces_snap_changes_within_a_rounding_of_the_ends():
+    """``pieces(t0, t1, snap)``: a change that close to an end is at that end."""
+    hist = InputHistory()
+    for t, b in ((0.0, 1.0), (0.01 + 1e-15, 2.0), (0.015, 3.0), (0.02 - 1e-15, 4.0)):
+        hist.push_xy(t, b, -b)
+    plain = hist.pieces(0.01, 0.02)
+    assert [b for _h, b in plain] == [(1.0, -1.0), (2.0, -2.0), (3.0, -3.0), (4.0, -4.0)]
+    assert plain[0][0] < 1e-14 and plain[-1][0] < 1e-14
+    got = hist.pieces(0.01, 0.02, SNAP_S)
+    assert [b for _h, b in got] == [(2.0, -2.0), (3.0, -3.0)]
+    assert math.isclose(sum(h for h, _b in got), 0.01, rel_tol=1e-12)
+    assert hist.pieces(0.01, 0.01 + 1e-12, SNAP_S) == hist.pieces(0.01, 0.01 + 1e-12)
 
 
 def _noise_reference(samples: np.ndarray, window: int = 200, min_samples: int = 5):

@@ -28,6 +28,12 @@ import numpy as np
 
 _ZERO = (0.0, 0.0)
 _sqrt = math.sqrt
+#: An input change within this many seconds of an end of ``AxisObserver.update_xy``'s interval
+#: is taken at that end (``InputHistory.pieces(t0, t1, SNAP_S)``): offline, a command pushed
+#: at ``t_now + delay.command_s`` falls a rounding (about 1e-15 s) off the next measurement's
+#: stamp, and its piece of 1e-15 s was a second walk of the filter at every sample (issue 9).
+#: Live stamps are whole nanoseconds, 1000 times more than this apart.
+SNAP_S = 1e-12
 
 
 class InputHistory:
@@ -85,12 +91,21 @@ class InputHistory:
             k -= 1
         return _ZERO
 
-    def pieces(self, t0: float, t1: float) -> list[tuple[float, tuple[float, float]]]:
-        """Return the ``(duration, b)`` pieces covering ``[t0, t1]`` (as ``segments``)."""
+    def pieces(self, t0: float, t1: float, snap: float = 0.0
+               ) -> list[tuple[float, tuple[float, float]]]:
+        """
+        Return the ``(duration, b)`` pieces covering ``[t0, t1]`` (as ``segments``).
+
+        With ``snap``, a change within ``snap`` of ``t0`` is taken at ``t0`` and one within
+        ``snap`` of ``t1`` at ``t1`` (so after the interval), when ``t1 - t0 > 2 snap``.
+        """
         ts, bs, i0 = self._t, self._b, self._i0
         n = len(ts)
-        i = n - 1  # index of the last change at or before t0
-        while i >= i0 and ts[i] > t0:
+        if not t1 - t0 > 2.0 * snap:
+            snap = 0.0
+        t0s, t1s = t0 + snap, t1 - snap
+        i = n - 1  # index of the last change at or before t0 (or t0 + snap)
+        while i >= i0 and ts[i] > t0s:
             i -= 1
         if not t0 < t1:
             return []
@@ -100,7 +115,7 @@ class InputHistory:
         j = i + 1
         while j < n:  # the changes after t0: a piece ends at each one up to t1
             end = ts[j]
-            if end > t1:
+            if end > t1s:
                 break
             if end > t:
                 out.append((end - t, b))
@@ -300,17 +315,20 @@ class AxisObserver:
         a00, a01, a02, a11, a12, a22 = self.px
         b00, b01, b02, b11, b12, b22 = self.py
         q_f, q_v = self.q_f, self.q_v
-        # the pieces of inputs.pieces(self.t, t), walked here without building them (issue 9)
+        # the pieces of inputs.pieces(self.t, t, SNAP_S), walked here without building them
+        # (issue 9)
         t0 = self.t
+        snap = SNAP_S if t - t0 > 2.0 * SNAP_S else 0.0
+        t0s, t1s = t0 + snap, t - snap
         ts, bs, i0 = inputs._t, inputs._b, inputs._i0
         n = len(ts)
-        j = n - 1  # the last change at or before t0, then the first after it
-        while j >= i0 and ts[j] > t0:
+        j = n - 1  # the last change at or before t0 (t0s), then the first after it
+        while j >= i0 and ts[j] > t0s:
             j -= 1
         ux, uy = bs[j] if j >= i0 else _ZERO
         j += 1
         while True:
-            last = not (j < n and ts[j] <= t)  # the last piece ends at t, the others at ts[j]
+            last = not (j < n and ts[j] <= t1s)  # the last piece ends at t, the others at ts[j]
             end = t if last else ts[j]
             if not end > t0:
                 if last:
