@@ -5,9 +5,11 @@ import heapq
 import math
 from pathlib import Path
 
+from histories import random_history
 from ipid_controller.core import batch
 from ipid_controller.core.batch import BatchRun, BatchUnsupported, check_supported, run_batch
 from ipid_controller.core.closed_loop import LoopModel, run_closed_loop
+from ipid_controller.core.observer import InputHistory, SNAP_S
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.schedule import APPLY, ARRIVE, build_schedule, SAMPLE, TICK
 import numpy as np
@@ -358,10 +360,10 @@ def test_streak_checkpoints_change_nothing(monkeypatch):
     skipped = []
     resumed = batch._Group._propagate_resumed
 
-    def spy(self, pieces, m, with_p, theta, jv):
-        ok = m & (self.ck_n > 0) & (self.ck_obs == self.obs_t) & (self.ck_lo == self.lo)
+    def spy(self, pieces, m, with_p, jv):
+        ok = m & (self.ck_n > 0) & (self.ck_obs == self.obs_t) & (self.ck_lo == pieces.lo)
         skipped.append(int(self.ck_n[ok].max()) if np.any(ok) else 0)
-        return resumed(self, pieces, m, with_p, theta, jv)
+        return resumed(self, pieces, m, with_p, jv)
 
     monkeypatch.setattr(batch._Group, '_propagate_resumed', spy)
     runs = [BatchRun({**TRACK.controller, **over}, {**TRACK.sim, **sim}, seed)
@@ -452,16 +454,19 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
 
     Forty seeds of the default tracking run (an observer rejects a measurement, so the
     search pointers part and meet again): nearly every search takes the shared path, the
-    heading filter predicts over the shared pieces, most ingests start from the control
-    step's extrapolation over their first piece, and the results are bit-identical to the
-    same runs with the shared path (and the shared Q) switched off, which the streaming loop
-    checks elsewhere.
+    heading filter predicts over the shared pieces, most observer updates walk one snapped
+    piece (``_obs_pieces``: the command pushed at ``t_now + delay`` misses the next stamp by
+    about 1e-15 s, and the plain pieces have two or three), and the results are
+    bit-identical to the same runs with the shared path (and the shared Q) switched off,
+    which the streaming loop checks elsewhere.
     """
     runs = [BatchRun(dict(TRACK.controller), dict(TRACK.sim), seed) for seed in range(1, 41)]
     searches, shared, heading = [], [], []
     pieces, same = batch._Group._pieces, batch._Group._pieces_same
-    predict_same, propagate = batch._AdaptiveHeadings._predict_same, batch._Group._propagate
-    reused = []  # ingests that started from the control step's extrapolation (observer, heading)
+    predict_same = batch._AdaptiveHeadings._predict_same
+    reused = []  # heading predictions that started from theta_at's first piece
+    walked = []  # (observer pieces, plain pieces) of each update with P
+    obs_pieces = batch._Group._obs_pieces
 
     def spy_predict(self, pieces, sent, th_c=None):  # the heading filter over shared pieces
         out = predict_same(self, pieces, sent, th_c)
@@ -470,12 +475,11 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
             reused.append('heading')
         return out
 
-    def spy_propagate(self, pieces, with_p, theta, keep=False):
-        ext = self._ext
-        if (with_p and ext is not None and pieces and pieces.hf is not None
-                and (ext[0], ext[1]) == (pieces.hf[0], pieces.jf[0]) and ext[2] is self.zp):
-            reused.append('observer')
-        return propagate(self, pieces, with_p, theta, keep)
+    def spy_obs(self, t0, t1, m, t1_same=False):
+        out = obs_pieces(self, t0, t1, m, t1_same)
+        plain = self._pieces(t0, t1, m, t1_same)[0]  # (counted as a search, as the ingest's)
+        walked.append((len(out[0]), len(plain), out[0].hf is not None))
+        return out
 
     def spy_pieces(self, *args, **kwargs):
         searches.append(self._same_hist and not self._lo_same)  # pointers parted
@@ -488,11 +492,13 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
     monkeypatch.setattr(batch._Group, '_pieces', spy_pieces)
     monkeypatch.setattr(batch._Group, '_pieces_same', spy_same)
     monkeypatch.setattr(batch._AdaptiveHeadings, '_predict_same', spy_predict)
-    monkeypatch.setattr(batch._Group, '_propagate', spy_propagate)
+    monkeypatch.setattr(batch._Group, '_obs_pieces', spy_obs)
     fast = run_batch(runs, 3.0)
     assert len(shared) > 0.9 * len(searches) and any(searches)
     assert sum(heading) > 250  # of about 300 updates
-    assert reused.count('heading') > 200 and reused.count('observer') > 200  # 244, 245
+    assert reused.count('heading') > 200  # 244
+    fewer = [w for w in walked if w[2] and w[0] == 1 and w[1] > 1]  # snapped, shared path
+    assert len(fewer) > 0.8 * len(walked), (len(fewer), len(walked))
     reset = batch._Group._reset_state
 
     def general(self):
@@ -503,11 +509,92 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
     shared.clear()
     heading.clear()
     reused.clear()
+    walked.clear()
     slow = run_batch(runs, 3.0)
     assert not shared and not heading and not reused
+    assert sum(w[0] == 1 and w[1] > 1 for w in walked) > 0.8 * len(walked)  # arrays: the same
     for a, b in zip(fast, slow):
         for key, val in a.items():
             assert np.asarray(val).tobytes() == np.asarray(b[key]).tobytes(), key
+
+
+def _bare_group(hists: list[InputHistory], same: bool) -> batch._Group:
+    """Make a ``_Group`` of only what ``_pieces`` reads: the histories ``hists``, one a run."""
+    g = object.__new__(batch._Group)
+    n = len(hists)
+    cap = max(len(h._t) - h._i0 for h in hists) + 3
+    g.n, g.j_cap = n, cap - 2
+    g.H_t = np.full((n, cap), np.inf)
+    g.H_t[:, 0] = -np.inf  # (position 0: b = 0 since -inf)
+    g.H_b = np.zeros((cap, n, 2))
+    for r, h in enumerate(hists):
+        ts, bs = h._t[h._i0:], h._b[h._i0:]
+        g.H_t[r, 1:1 + len(ts)] = ts
+        g.H_b[1:1 + len(ts), r] = bs
+    g._Htf, g._base = g.H_t.reshape(-1), np.arange(n) * cap
+    g.lo = np.ones(n, dtype=np.int64)
+    g._same_hist, g._lo_same = same, True
+    return g
+
+
+def _near(rng, hist: InputHistory, t: float) -> float:
+    """Draw a time after ``t``: often a rounding (or 4e-13, 2e-12 s) off a later change."""
+    later = [c for c in hist._t[hist._i0:] if c > t + 1e-9]
+    if later and rng.random() < 0.7:
+        return later[min(int(rng.integers(0, 3)), len(later) - 1)] + float(rng.choice(
+            [-2e-12, -4e-13, -1e-15, 0.0, 1e-15, 4e-13, 2e-12]))
+    return t + (rng.random() * 0.05 if rng.random() < 0.8 else rng.random() * 1e-12)
+
+
+@pytest.mark.parametrize('same', [False, True])
+def test_observer_pieces_are_the_streaming_histories_snapped_pieces(same):
+    """
+    ``_obs_pieces`` is ``InputHistory.pieces(t0, t1, SNAP_S)`` of each run, bit for bit.
+
+    Random histories (a run each, or one for all: the float path ``_pieces_same``), updates
+    from times at or a rounding off a change to times at or a rounding off a later one (and
+    intervals of 2e-12 s or less: nothing snapped), each run's ``t0`` never decreasing; some
+    runs left out. The durations, values, start pointer and the position of the value at
+    ``t1 - SNAP_S`` are the streaming history's; the plain pieces (``_pieces``) are
+    ``pieces(t0, t1)``, and the snap changed some.
+    """
+    rng = np.random.default_rng(7 + same)
+    snapped = 0
+    for case in range(60):
+        n = 1 if same else 4
+        hists = [random_history(rng, 0.0, 300)[0] for _ in range(n)]
+        if same:
+            hists = hists * 3
+        ar = np.arange(len(hists))
+        g = _bare_group(hists, same)
+        t0 = np.zeros(len(hists))
+        for _k in range(25):
+            t1 = np.array([_near(rng, h, t) for h, t in zip(hists, t0)])
+            if same:
+                t1[:] = t1[0]
+            m = rng.random(len(hists)) < 0.8 if not same else np.ones(len(hists), dtype=bool)
+            for snap in (True, False):
+                with np.errstate(all='ignore'):  # (as _Group.run: the runs left out)
+                    ps, jv = g._obs_pieces(t0, t1, m) if snap else g._pieces(t0, t1, m)
+                assert (ps.hf is not None) == (same and len(ps) > 0)
+                h, j = (ps.h, ps.j) if len(ps) else (np.zeros((0, len(hists))),) * 2
+                for r in ar[m]:
+                    hist = hists[r]
+                    want = hist.pieces(t0[r], t1[r], SNAP_S if snap else 0.0)
+                    k = len(want)
+                    assert np.all(h[k:, r] == 0.0), case
+                    got = [(float(h[i, r]), tuple(g.H_b[int(j[i, r]), r])) for i in range(k)]
+                    assert got == [(d, tuple(b)) for d, b in want], (case, r, snap)
+                    sn = SNAP_S if snap and t1[r] - t0[r] > 2.0 * SNAP_S else 0.0
+                    ts = np.array(hist._t[hist._i0:])
+                    jr = jv if isinstance(jv, int) else jv[r]
+                    assert jr == np.count_nonzero(ts <= t1[r] - sn), (case, r)
+                    lo = ps.lo if isinstance(ps.lo, int) else ps.lo[r]
+                    assert lo == 1 + np.count_nonzero(ts <= t0[r] + sn), (case, r)
+                    if snap:
+                        snapped += want != hist.pieces(t0[r], t1[r])
+            t0 = np.where(m, t1, t0)  # (the observer's obs_t after a fused measurement)
+    assert snapped > 100, snapped
 
 
 @pytest.mark.parametrize('loop', [LoopModel(), LoopModel(cmd_latency_s=0.02, transport_s=0.005),

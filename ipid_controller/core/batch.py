@@ -65,7 +65,7 @@ from .closed_loop import LoopModel, run_closed_loop, sim_from_params, stamps_on_
 from .controller import Controller, ControllerConfig
 from .errors import ConfigError
 from .heading import AdaptiveHeading, LAG_TAUS, LagIdentifier
-from .observer import AxisObserver, InputHistory, NoiseEstimator
+from .observer import AxisObserver, InputHistory, NoiseEstimator, SNAP_S
 from .params import CONTROLLER_PARAMS, REFERENCE_PARAMS, SIM_PARAMS, validate
 from .references import Reference, Waypoints
 from .schedule import APPLY, ARRIVE, build_schedule, SAMPLE, TICK
@@ -317,13 +317,15 @@ class _Pieces:
     made only when iterated or indexed). Pieces every run shares (``_Group._pieces``' uniform
     case) are held as Python lists ``hf`` (floats) and ``jf`` (ints), the arrays made from
     them only when asked for (a float times an array rounds as that array of the float does).
+    ``lo``: the search pointer the pieces start from (the first change after their start, or
+    after ``start + SNAP_S`` for the observer's, ``_Group._obs_pieces``).
     """
 
-    __slots__ = ('_h', '_j', 'hf', 'jf', 'n')
+    __slots__ = ('_h', '_j', 'hf', 'jf', 'n', 'lo')
 
     def __init__(self, hs: list, js: list, n: int = 0, hf: Optional[list] = None,
-                 jf: Optional[list] = None) -> None:
-        self.hf, self.jf, self.n = hf, jf, n
+                 jf: Optional[list] = None, lo: Any = None) -> None:
+        self.hf, self.jf, self.n, self.lo = hf, jf, n, lo
         if hf is not None:
             self._h = self._j = None
         elif len(hs) == 1:
@@ -688,10 +690,8 @@ class _Group:
         # share their schedule and latency, and every tick every run pushed): see _pieces
         self._same_hist = self.same_sched and _all(self.delay == self.delay[0])
         self._lo_same = True  # and the same search pointer
-        # the control step's extrapolation after the first of its shared pieces, for the
-        # next ingest's propagation to start from (see _propagate); _push_at: the last
-        # push's position (None: not one for all runs)
-        self._ext, self._push_at = None, None
+        # the last push's position (None: not one for all runs)
+        self._push_at = None
         self._qf_static_set = False
         self._any_timed_out = False
         self._ne_same = True
@@ -763,7 +763,6 @@ class _Group:
         self.ck_qf = np.full(n, np.nan)
         self.ck_z = (np.zeros((n, 2)), np.zeros((n, 2)))
         self.ck_P = np.zeros((6, n, 2))
-        self.ck_th = np.zeros(n)
         if self.algebraic:  # StampedResampler, the dY window and the F window, per run
             self.rs_has = np.zeros(n, dtype=bool)
             self.rs_t0 = np.full(n, np.nan)
@@ -811,7 +810,6 @@ class _Group:
         if not _all(m):
             self._same_hist = False
         self.init[m] = False
-        self._ext = None  # (the state is written in place)
         self.zp[m] = 0.0
         self.zd[m] = 0.0
         self.zf[m] = 0.0
@@ -1006,13 +1004,17 @@ class _Group:
         self.noise_rec[js, rows] = z - pos
 
     # ---------------------------------------------------------------- histories
-    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray, t1_same: bool = False
-                ) -> tuple[_Pieces, np.ndarray]:
+    def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray, t1_same: bool = False,
+                snap: bool = False) -> tuple[_Pieces, np.ndarray]:
         """
         Pieces ``(h, value position)`` of the input histories over ``[t0, t1]``, runs in ``m``.
 
         ``InputHistory.segments`` for every run: the value acting at ``t0``, then one piece per
         change inside ``(t0, t1)``; ``h`` is 0 for a run with fewer pieces or not in ``m``.
+        Returns the pieces and the position of the value at ``t1``. ``snap``: the observer's
+        update's pieces, ``InputHistory.pieces(t0, t1, SNAP_S)`` (see ``_obs_pieces``): the
+        value at ``t0 + SNAP_S``, a piece per change in ``(t0 + SNAP_S, t1 - SNAP_S]``, and the
+        position returned that of the value at ``t1 - SNAP_S``.
         The search pointer only moves forward (``t0`` never decreases between restarts).
         The pieces are
         computed ``_WIN`` at a time (rows of (W, n) arrays; the change times of a run ascend,
@@ -1022,11 +1024,11 @@ class _Group:
         """
         n_m = _count(m)
         if not n_m:  # no run: no piece, the pointer stays
-            return _Pieces([], []), self.lo - 1
+            return _Pieces([], [], lo=self.lo), self.lo - 1
         if self._same_hist:
             common = n_m == self.n and _count(t0 == t0[:1]) == n_m
             if common and (t1_same or _count(t1 == t1[:1]) == n_m):
-                return self._pieces_same(t0.item(0), t1.item(0))
+                return self._pieces_same(t0.item(0), t1.item(0), snap)
             # the search below leaves every run's pointer at the same place iff one t0 (see
             # _pieces_same)
             self._lo_same = common
@@ -1038,19 +1040,32 @@ class _Group:
                 break
             lo = lo + mv
         self.lo = lo
+        if snap:  # AxisObserver.update_xy's t0s, t1s, the value from the last change <= t0s
+            sn = np.where(t1 - t0 > 2.0 * SNAP_S, SNAP_S, 0.0)
+            t0s, t1s = t0 + sn, t1 - sn
+            while True:
+                mv = m & (H.take(base + lo) <= t0s)
+                if not _count(mv):
+                    break
+                lo = lo + mv
+        else:
+            t1s = t1
         # a run not in m gets start = +inf, end = -inf: h = fmax(-inf or nan, 0) = 0 throughout
         if _all(m):
-            start, t1m = t0, t1
+            start, t1m, t1sm = t0, t1, t1s
         else:
             start = np.where(m, t0, np.inf)
             t1m = np.where(m, t1, -np.inf)
+            t1sm = np.where(m, t1s, -np.inf)
         j0 = lo - 1
         hs, js = [], []
         cnt = 0
         while True:
             j = np.minimum(j0 + _WIN, self.j_cap)  # past a run's last change H_t is inf anyway
             t_next = H.take(base + (j + 1))  # (W, n)
-            end = np.minimum(t_next, t1m)
+            # min(t_next, t1), or t1 from the first change after t1 - SNAP_S on
+            end = (np.where(t_next <= t1sm, t_next, t1m) if snap
+                   else np.minimum(t_next, t1m))
             st = np.empty_like(end)
             st[0] = start
             st[1:] = end[:-1]  # a run past t1 keeps end = t1 = start: h = 0
@@ -1059,19 +1074,20 @@ class _Group:
             if n_live:
                 hs.append(h[:n_live])
                 js.append(j[:n_live])
-                cnt = cnt + _add_rows(t_next[:n_live] <= t1, 0, np.int64)
+                cnt = cnt + _add_rows(t_next[:n_live] <= t1s, 0, np.int64)
             if n_live < _WIN_N:
                 break
             start, j0 = end[-1], j0 + _WIN_N
-        pieces = _Pieces(hs, js)
+        pieces = _Pieces(hs, js, lo=lo)
         return pieces, (lo - 1) + cnt
 
-    def _pieces_same(self, t0: float, t1: float) -> tuple[_Pieces, int]:
+    def _pieces_same(self, t0: float, t1: float, snap: bool = False) -> tuple[_Pieces, int]:
         """
         ``_pieces`` when every run has the same history and interval: run 0's, in floats.
 
         The same comparisons and differences as the arrays' (so the same pieces, bit for bit);
-        the position of the value at ``t1`` is an int. The search pointers may differ (a run
+        the position of the value at ``t1`` (``t1 - SNAP_S`` with ``snap``) is an int. The
+        search pointers may differ (a run
         whose observer rejected a measurement has an older ``obs_t``), but not past the change
         after ``t0`` (each ``t0`` is a run's ``obs_t``, which never decreases): every run's
         ends at that one, found from run 0's.
@@ -1085,48 +1101,60 @@ class _Group:
             self._lo_same = True
         elif lo != lo0:
             self.lo = self.lo + (lo - lo0)
+        t1s = t1
+        if snap and t1 - t0 > 2.0 * SNAP_S:  # (as _pieces' arrays)
+            t0s, t1s = t0 + SNAP_S, t1 - SNAP_S
+            while H.item(lo) <= t0s:
+                lo += 1
         hs, js = [], []
         st, j, j_cap, cnt = t0, lo - 1, self.j_cap, 0
         while True:
             jj = j if j < j_cap else j_cap
             t_next = H.item(jj + 1)
-            end = t1 if t1 < t_next else t_next  # min(t_next, t1)
+            if snap:  # (np.where(t_next <= t1s, t_next, t1))
+                end = t_next if t_next <= t1s else t1
+            else:
+                end = t1 if t1 < t_next else t_next  # min(t_next, t1)
             h = end - st
             if not h > 0.0:
                 break
             hs.append(h)
             js.append(jj)
-            cnt += t_next <= t1
+            cnt += t_next <= t1s
             st, j = end, j + 1
-        return _Pieces(hs, js, self.n, hs, js), lo - 1 + cnt
+        return _Pieces(hs, js, self.n, hs, js, lo), lo - 1 + cnt
 
-    def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray],
-                   keep: bool = False):
+    def _obs_pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray, t1_same: bool = False
+                    ) -> tuple[_Pieces, np.ndarray]:
+        """
+        Return the pieces the observer's update walks: ``InputHistory.pieces(t0, t1, SNAP_S)``.
+
+        ``AxisObserver.update_xy``'s rule: when ``t1 - t0 > 2 SNAP_S``, an input change
+        within ``SNAP_S`` of ``t0`` is taken at ``t0`` (the first piece has the value at
+        ``t0 + SNAP_S``) and one within ``SNAP_S`` of ``t1`` at ``t1`` (no piece ends there: the
+        last ends at ``t1`` with the value before it). The durations are ``end - start`` of
+        the same floats as the streaming walk's, so the same bits. Offline the command pushed
+        at ``t_now + delay.command_s`` falls about 1e-15 s off the next stamp: this drops that
+        second piece of the covariance. The control step's extrapolation and the headings
+        walk the plain pieces (``_pieces``). Returns the pieces (``lo``: the first change after
+        ``t0 + SNAP_S``) and the position of the value at ``t1 - SNAP_S``.
+        """
+        return self._pieces(t0, t1, m, t1_same, True)
+
+    def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray]):
         """
         Propagate the observer's state (and ``P`` when ``with_p``) over ``pieces``.
 
-        ``keep`` (the control step's extrapolation): over pieces every run shares, keep the
-        state after the first; the next propagation with ``P`` whose first piece is that
-        one, from the same state (the estimates are never written in place but by
-        ``_restart``, which drops it) and with that input (the push after the extrapolation
-        was at a later position), starts from it: the same operands, the same values.
+        (The control step's extrapolation walks the plain pieces, the update the observer's,
+        ``_obs_pieces``: their first pieces differ at nearly every sample offline, so the
+        update does not start from the extrapolation's state after its first piece.)
         """
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
-        ext = self._ext
-        self._ext = None
         if not pieces:
             return zp, zd, zf, P, theta
         if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
-            hf, jf = pieces.hf, pieces.jf
-            if (ext is not None and P is not None and theta is None and ext[0] == hf[0]
-                    and ext[1] == jf[0] and ext[2] is zp and ext[3] is zd and ext[4] is zf
-                    and self._push_at is not None and self._push_at > ext[1]):
-                h = hf[0]
-                zp, zd = ext[5], ext[6]
-                P = self._cov_step(P, h, self._h_powers_f(h, 0.5 * h * h))
-                hf, jf = hf[1:], jf[1:]
-            for h, j in zip(hf, jf):
+            for h, j in zip(pieces.hf, pieces.jf):
                 acc = self.H_b[j] + zf
                 c = 0.5 * h * h
                 if P is not None:
@@ -1140,10 +1168,6 @@ class _Group:
                     theta = theta + self.H_c[j, :, 1] * ha
                 if P is not None:
                     P = self._cov_step(P, h, hp)
-                if keep:  # (the state after the first piece)
-                    keep = False
-                    if theta is None:
-                        self._ext = (h, j, self.zp, self.zd, self.zf, zp, zd)
             return zp, zd, zf, P, theta
         # every piece's input, and the powers of its h, at once (rows of (pieces, n) arrays)
         fb = (2 * self.n) * pieces.j + self._ar2  # flat index of (j, run, 0) in H_b
@@ -1190,10 +1214,10 @@ class _Group:
             P = self._cov_step(P, h)
         return zp, zd, P, theta
 
-    def _propagate_resumed(self, pieces: list, m: np.ndarray, with_p: bool,
-                           theta: Optional[np.ndarray], jv: Optional[np.ndarray]):
+    def _propagate_resumed(self, pieces: _Pieces, m: np.ndarray, with_p: bool,
+                           jv: Optional[np.ndarray]):
         """
-        Run ``_propagate`` for the runs ``m``, each resumed from its checkpoint.
+        Run ``_propagate`` (without the heading) for the runs ``m``, each from its checkpoint.
 
         The same operations on the same values as ``_propagate`` over the pieces from
         ``obs_t``, the pieces already folded skipped. While a run's observer rejects
@@ -1202,13 +1226,16 @@ class _Group:
         end at a change time, not at the tick) before the new ones; the group waits for its
         longest streak. The state after the complete pieces
         is kept (``ck_*``, saved when propagating with the covariance, ``jv`` given) with the
-        ``obs_t``, search pointer and ``q_f`` it was computed from, and used while those are
-        unchanged: pushes land at ``t_now + latency`` or later, after every complete piece, so
-        those pieces cannot change meanwhile. A skipped piece is propagated with h = 0 for
-        that run (no change) when another run needs it; one nobody needs is not computed.
+        ``obs_t``, search pointer ``pieces.lo`` and ``q_f`` it was computed from, and used while
+        those are unchanged: pushes land at ``t_now + latency`` or later, after every complete
+        piece, so those pieces cannot change meanwhile. The observer's update saves them over
+        its pieces (``_obs_pieces``), the control step's extrapolation uses them over the
+        plain ones: from the same pointer (no change within ``SNAP_S`` after ``obs_t``) their
+        complete pieces are the same (they end before ``stamp - SNAP_S``). A skipped piece is
+        propagated with h = 0 for that run (no change) when another run needs it; one nobody
+        needs is not computed.
         """
-        self._ext = None
-        lo = self.lo
+        lo = pieces.lo
         ok = m & (self.ck_n > 0) & (self.ck_obs == self.obs_t) & (self.ck_lo == lo)
         if with_p:
             ok &= self.ck_qf == self.qf_cur
@@ -1222,8 +1249,6 @@ class _Group:
             zd = np.where(o2, self.ck_z[1], zd)
             if P is not None:
                 P = np.where(o2, self.ck_P, P)
-            if theta is not None:
-                theta = np.where(ok, self.ck_th, theta)
         ncomp = None
         if jv is not None and with_p:  # complete pieces per run; checkpoint streaks (>= 3)
             ncomp = np.where(m, jv - lo + 1, 0)
@@ -1237,20 +1262,37 @@ class _Group:
                     continue  # every run that has this piece has folded it already
                 if not _all(live):
                     h = np.where(live, h, 0.0)
-            zp, zd, P, theta = self._piece(zp, zd, zf, P, theta, h, j)
+            zp, zd, P, _th = self._piece(zp, zd, zf, P, None, h, j)
             if ncomp is not None:
                 sv = ncomp == i + 1
                 if _count(sv):
                     s2 = sv[:, None]
                     self.ck_z = (np.where(s2, zp, self.ck_z[0]), np.where(s2, zd, self.ck_z[1]))
                     self.ck_P = np.where(s2, P, self.ck_P)
-                    if theta is not None:
-                        self.ck_th = np.where(sv, theta, self.ck_th)
                     self.ck_n = np.where(sv, i + 1, self.ck_n)
                     self.ck_obs = np.where(sv, self.obs_t, self.ck_obs)
                     self.ck_lo = np.where(sv, lo, self.ck_lo)
                     self.ck_qf = np.where(sv, self.qf_cur, self.ck_qf)
-        return zp, zd, zf, P, theta
+        return zp, zd, zf, P
+
+    def _theta_over(self, pieces: _Pieces, theta: np.ndarray) -> np.ndarray:
+        """
+        Integrate the fused heading over ``pieces``: ``theta + h w`` piece by piece.
+
+        ``Controller._heading_update``'s (and ``_estimate``'s) sum over the commands'
+        segments, as ``_propagate`` computes it beside the observer over the same pieces.
+        """
+        if not pieces:
+            return theta
+        if pieces.hf is not None:
+            for h, j in zip(pieces.hf, pieces.jf):
+                theta = theta + self.H_c[j, :, 1] * h
+            return theta
+        hs = pieces.h
+        w = self._Hcf.take((2 * self.n) * pieces.j + self._ar2 + 1)  # (j, run, 1) in H_c
+        for i in range(len(hs)):
+            theta = theta + hs[i] * w[i]
+        return theta
 
     def _h_powers(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``h`` as a column, ``c = h^2 / 2`` and the process noise ``Q`` of a step ``h``."""
@@ -1360,13 +1402,15 @@ class _Group:
             init_m = acc & ~self.init
             upd = acc & self.init & later
             t0 = np.where(upd, self.obs_t, stamp)
-        # (the runs share their stamps when they share their schedule)
-        pieces, jv = self._pieces(t0, stamp, upd, self.same_sched)
-        th_in = self.theta if self.heading_fused else None
-        if len(pieces) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
-            zp, zd, zf, P, theta_int = self._propagate_resumed(pieces, upd, True, th_in, jv)
+        # (the runs share their stamps when they share their schedule) the observer's pieces,
+        # and the headings' (the plain ones: the commands' segments from obs_t to the stamp)
+        ops, ojv = self._obs_pieces(t0, stamp, upd, self.same_sched)
+        if len(ops) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
+            zp, zd, zf, P = self._propagate_resumed(ops, upd, True, ojv)
         else:
-            zp, zd, zf, P, theta_int = self._propagate(pieces, True, th_in)
+            zp, zd, zf, P, _th = self._propagate(ops, True, None)
+        if self.heading_fused or self.heading_adaptive:
+            pieces, jv = self._pieces(t0, stamp, upd, self.same_sched)
         s = P[0] + self.r
         innov = y - zp
         out = np.abs(innov) > self.gate2 * np.sqrt(s)
@@ -1458,6 +1502,7 @@ class _Group:
             self._need_start = bool(np.isnan(self.t_start).any())
         if self.heading_fused:
             normal = good | reinit  # the heading had a time: integrate, then correct
+            theta_int = self._theta_over(pieces, self.theta)
             th = theta_int if full else np.where(normal, theta_int, self.theta)
             corr = normal & _hypot_above(self.zd[:, 0], self.zd[:, 1], self.h_vmin)
             if _count(corr):
@@ -1706,9 +1751,11 @@ class _Group:
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre, t_apply is t0)
         th_in = self.theta if self.heading_fused else None
         if len(pieces) >= CK_MIN and not self.algebraic:
-            p, dp, f, _P, theta = self._propagate_resumed(pieces, pre, False, th_in, None)
+            p, dp, f, _P = self._propagate_resumed(pieces, pre, False, None)
+            if th_in is not None:
+                theta = self._theta_over(pieces, th_in)
         else:
-            p, dp, f, _P, theta = self._propagate(pieces, False, th_in, not self.algebraic)
+            p, dp, f, _P, theta = self._propagate(pieces, False, th_in)
         if self.algebraic:  # the latest estimates as they are (theta: as propagated)
             p, dp, f = self.zp, self.zd, self.zf
         if self.heading_adaptive:  # hf.theta_at(t_apply, sent.segments(hf.t, t_apply))
