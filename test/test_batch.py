@@ -475,10 +475,9 @@ def test_shared_schedule_pieces_in_floats_are_the_general_path_bit_for_bit(monke
             reused.append('heading')
         return out
 
-    def spy_obs(self, t0, t1, m, t1_same=False):
-        out = obs_pieces(self, t0, t1, m, t1_same)
-        plain = self._pieces(t0, t1, m, t1_same)[0]  # (counted as a search, as the ingest's)
-        walked.append((len(out[0]), len(plain), out[0].hf is not None))
+    def spy_obs(self, t0, t1, m, t1_same=False, plain=None):  # (plain: the heading's)
+        out = obs_pieces(self, t0, t1, m, t1_same, plain)
+        walked.append((len(out[0]), len(plain[0]), out[0].hf is not None))
         return out
 
     def spy_pieces(self, *args, **kwargs):
@@ -531,7 +530,7 @@ def _bare_group(hists: list[InputHistory], same: bool) -> batch._Group:
         ts, bs = h._t[h._i0:], h._b[h._i0:]
         g.H_t[r, 1:1 + len(ts)] = ts
         g.H_b[1:1 + len(ts), r] = bs
-    g._Htf, g._base = g.H_t.reshape(-1), np.arange(n) * cap
+    g._Htf, g.ar, g._base = g.H_t.reshape(-1), np.arange(n), np.arange(n) * cap
     g.lo = np.ones(n, dtype=np.int64)
     g._same_hist, g._lo_same = same, True
     return g
@@ -555,11 +554,12 @@ def test_observer_pieces_are_the_streaming_histories_snapped_pieces(same):
     from times at or a rounding off a change to times at or a rounding off a later one (and
     intervals of 2e-12 s or less: nothing snapped), each run's ``t0`` never decreasing; some
     runs left out. The durations, values, start pointer and the position of the value at
-    ``t1 - SNAP_S`` are the streaming history's; the plain pieces (``_pieces``) are
-    ``pieces(t0, t1)``, and the snap changed some.
+    ``t1 - SNAP_S`` are the streaming history's, also when made from the plain pieces
+    (kept where no change is that close to an end, changed where one is close to ``t1``
+    only); the plain pieces (``_pieces``) are ``pieces(t0, t1)``, and the snap changed some.
     """
     rng = np.random.default_rng(7 + same)
-    snapped = 0
+    snapped = kept = derived = 0
     for case in range(60):
         n = 1 if same else 4
         hists = [random_history(rng, 0.0, 300)[0] for _ in range(n)]
@@ -567,15 +567,33 @@ def test_observer_pieces_are_the_streaming_histories_snapped_pieces(same):
             hists = hists * 3
         ar = np.arange(len(hists))
         g = _bare_group(hists, same)
+        calls = []
+        pieces = g._pieces
+
+        def counted(*args, calls=calls, pieces=pieces):
+            calls.append(1)
+            return pieces(*args)
+
+        g._pieces = counted
         t0 = np.zeros(len(hists))
         for _k in range(25):
             t1 = np.array([_near(rng, h, t) for h, t in zip(hists, t0)])
             if same:
                 t1[:] = t1[0]
             m = rng.random(len(hists)) < 0.8 if not same else np.ones(len(hists), dtype=bool)
-            for snap in (True, False):
+            for mode in ('snap', 'given', 'plain'):
+                snap = mode != 'plain'
                 with np.errstate(all='ignore'):  # (as _Group.run: the runs left out)
-                    ps, jv = g._obs_pieces(t0, t1, m) if snap else g._pieces(t0, t1, m)
+                    if mode == 'snap':
+                        ps, jv = g._obs_pieces(t0, t1, m)
+                    elif mode == 'given':  # from the plain pieces (arrays), or searched
+                        plain = g._pieces(t0, t1, m)
+                        searches = calls[:]
+                        ps, jv = g._obs_pieces(t0, t1, m, False, plain)
+                        kept += ps is plain[0]
+                        derived += ps is not plain[0] and calls == searches
+                    else:
+                        ps, jv = g._pieces(t0, t1, m)
                 assert (ps.hf is not None) == (same and len(ps) > 0)
                 h, j = (ps.h, ps.j) if len(ps) else (np.zeros((0, len(hists))),) * 2
                 for r in ar[m]:
@@ -591,10 +609,11 @@ def test_observer_pieces_are_the_streaming_histories_snapped_pieces(same):
                     assert jr == np.count_nonzero(ts <= t1[r] - sn), (case, r)
                     lo = ps.lo if isinstance(ps.lo, int) else ps.lo[r]
                     assert lo == 1 + np.count_nonzero(ts <= t0[r] + sn), (case, r)
-                    if snap:
+                    if mode == 'snap':
                         snapped += want != hist.pieces(t0[r], t1[r])
             t0 = np.where(m, t1, t0)  # (the observer's obs_t after a fused measurement)
     assert snapped > 100, snapped
+    assert same or (kept > 100 and derived > 100), (kept, derived)  # (floats: searched)
 
 
 @pytest.mark.parametrize('loop', [LoopModel(), LoopModel(cmd_latency_s=0.02, transport_s=0.005),

@@ -1124,8 +1124,8 @@ class _Group:
             st, j = end, j + 1
         return _Pieces(hs, js, self.n, hs, js, lo), lo - 1 + cnt
 
-    def _obs_pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray, t1_same: bool = False
-                    ) -> tuple[_Pieces, np.ndarray]:
+    def _obs_pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray, t1_same: bool = False,
+                    plain: Optional[tuple] = None) -> tuple[_Pieces, np.ndarray]:
         """
         Return the pieces the observer's update walks: ``InputHistory.pieces(t0, t1, SNAP_S)``.
 
@@ -1138,7 +1138,33 @@ class _Group:
         second piece of the covariance. The control step's extrapolation and the headings
         walk the plain pieces (``_pieces``). Returns the pieces (``lo``: the first change after
         ``t0 + SNAP_S``) and the position of the value at ``t1 - SNAP_S``.
+
+        ``plain``: ``_pieces(t0, t1, m)`` of the same arguments, in arrays (runs that do not
+        share the schedule): when no run in ``m`` has a change within ``SNAP_S`` after ``t0``,
+        the observer's pieces are made from them (two gathers and a few scatters, against a
+        second search): a change ``c`` within ``SNAP_S`` before ``t1`` ends no piece, so the
+        piece that ended at ``c`` runs to ``t1`` (``h = t1 - start``, its start the change
+        before ``c`` or ``t0``: the streaming walk's difference) and the one from ``c`` goes.
         """
+        if plain is not None and plain[0].hf is None and len(plain[0]):
+            ps, jv = plain
+            H, base, lo = self._Htf, self._base, ps.lo
+            sn = np.where(t1 - t0 > 2.0 * SNAP_S, SNAP_S, 0.0)  # (as update_xy's)
+            # (with sn = 0 neither is near: H[lo] > t0, and H[jv] <= t1)
+            if not _count(m & (H.take(base + lo) <= t0 + sn)):  # the first change after t0
+                c = H.take(base + jv)  # the last change at or before t1
+                near = m & (c > t1 - sn)
+                if not _count(near):
+                    return plain
+                rows = self.ar[near]
+                jr = jv[rows]
+                a = jr - lo[rows]  # the row of the piece that ends at c
+                h = ps.h.copy()
+                h[a, rows] = t1[rows] - np.where(a == 0, t0[rows], H.take(base[rows] + jr - 1))
+                after = a + 1 < len(h)  # (c == t1: that piece was not there, h 0 if the row is)
+                h[a[after] + 1, rows[after]] = 0.0
+                n_live = _count(_or_rows(h > 0.0, 1))  # (still the leading rows)
+                return _Pieces([h[:n_live]], [ps.j[:n_live]], lo=lo), jv - near
         return self._pieces(t0, t1, m, t1_same, True)
 
     def _propagate(self, pieces: _Pieces, with_p: bool, theta: Optional[np.ndarray]):
@@ -1404,13 +1430,14 @@ class _Group:
             t0 = np.where(upd, self.obs_t, stamp)
         # (the runs share their stamps when they share their schedule) the observer's pieces,
         # and the headings' (the plain ones: the commands' segments from obs_t to the stamp)
-        ops, ojv = self._obs_pieces(t0, stamp, upd, self.same_sched)
+        plain = None
+        if self.heading_fused or self.heading_adaptive:
+            pieces, jv = plain = self._pieces(t0, stamp, upd, self.same_sched)
+        ops, ojv = self._obs_pieces(t0, stamp, upd, self.same_sched, plain)
         if len(ops) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
             zp, zd, zf, P = self._propagate_resumed(ops, upd, True, ojv)
         else:
             zp, zd, zf, P, _th = self._propagate(ops, True, None)
-        if self.heading_fused or self.heading_adaptive:
-            pieces, jv = self._pieces(t0, stamp, upd, self.same_sched)
         s = P[0] + self.r
         innov = y - zp
         out = np.abs(innov) > self.gate2 * np.sqrt(s)
