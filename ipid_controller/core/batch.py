@@ -1509,9 +1509,13 @@ class _Group:
                 need = need if _count(need) else None
             if need is not None:  # one median call per window length (each run its own)
                 # the squared second differences of the samples not yet done, every run at
-                # once (a run's entries past its count are done again next time)
+                # once (a run's entries past its count are done again next time); while some
+                # run is far behind the others (it fuses fewer samples: drops, rejections),
+                # that range would grow with the run: each window from its samples instead,
+                # the same arithmetic (the fault rows' groups: bench_faults 1.3 x slower else)
                 lo, hi = self._ne_d2_n, int(self.ne_n[need].max())
-                if hi > lo:
+                direct = hi - lo > 2 * self.ne_window
+                if hi > lo and not direct:
                     seq = self.ne_seq
                     d2 = seq[:, lo:hi] - 2.0 * seq[:, lo - 1:hi - 1] + seq[:, lo - 2:hi - 2]
                     self.ne_d2[:, lo:hi] = d2 ** 2
@@ -1520,8 +1524,14 @@ class _Group:
                 for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
                     sel = need & (wn == w)
                     rows = self.ar[sel]
-                    d2 = _windows(self.ne_d2, rows, self.ne_n[sel] - (w - 2), w - 2,
-                                  self._views['ne'])
+                    if direct:
+                        ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w,
+                                      self._views.setdefault('ne_seq', {}))
+                        d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
+                        d2 = d2 ** 2
+                    else:
+                        d2 = _windows(self.ne_d2, rows, self.ne_n[sel] - (w - 2), w - 2,
+                                      self._views['ne'])
                     self.r[sel] = np.maximum(_median(d2) / self.ne_chi2 / 6.0, 1e-10)
         self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
         if self._need_start:
