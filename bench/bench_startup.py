@@ -71,6 +71,9 @@ def main() -> int:
     p.add_argument('--no-full', action='store_true', help='leave out the 40-seed run')
     p.add_argument('--out', default=str(ROOT / 'bench' / 'results'))
     args = p.parse_args()
+    # absolute (the children run in a temporary folder), not resolved: a venv's python is a
+    # symbolic link whose target is not the venv
+    args.python = [os.path.abspath(py) for py in args.python]
     with tempfile.TemporaryDirectory() as tmp:
         cmds = [_commands(py, os.path.join(tmp, f'out{i}'), not args.no_full)
                 for i, py in enumerate(args.python)]
