@@ -395,6 +395,26 @@ def _median(x: np.ndarray) -> np.ndarray:
     return (xt[..., half - 1] + xt[..., half]) / 2.0
 
 
+def _lag_row_terms(P: np.ndarray, hv: np.ndarray, w, h, neg_g, dw, n: int):
+    """
+    ``u = P h`` and ``h^T P h`` of the heading EKF's prediction over one piece, every run.
+
+    ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hv`` (3, n) receives ``h`` without
+    its 0. Shared by ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
+    """
+    np.multiply(w, h, out=hv[0])
+    hv[1] = h
+    np.multiply(neg_g, dw, out=hv[2])
+    t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
+    t *= hv[:, None]
+    u = t[0] + t[1]
+    u += t[2]
+    t2 = u[1:] * hv
+    hph = t2[0] + t2[1]
+    hph += t2[2]
+    return u, hph
+
+
 def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
              views: Optional[dict] = None) -> np.ndarray:
     """
@@ -2702,18 +2722,7 @@ class _AdaptiveHeadings:
                 dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
             prev_every = every
-            # F = I + e0 h', h = (0, h w, h, -g dw): u = P h, the four rows at once
-            hv = self._hv  # h' without its 0: (h w, h, -g dw)
-            np.multiply(w, h, out=hv[0])
-            hv[1] = h
-            np.multiply(neg_g, dw, out=hv[2])
-            t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
-            t *= hv[:, None]
-            u = t[0] + t[1]
-            u += t[2]
-            t2 = u[1:] * hv
-            hph = t2[0] + t2[1]
-            hph += t2[2]
+            u, hph = _lag_row_terms(P, self._hv, w, h, neg_g, dw, n)
             new = P if every else P.copy()
             new[_P00] += u[0] * _TWO
             new[_P00] += hph
@@ -2763,16 +2772,7 @@ class _AdaptiveHeadings:
             else:
                 dw = np.where(np.isfinite(w_prev), w - w_prev, 0.0)
             w_prev = w
-            np.multiply(w, h, out=hv[0])
-            hv[1] = h
-            np.multiply(neg_g, dw, out=hv[2])
-            t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
-            t *= hv[:, None]
-            u = t[0] + t[1]
-            u += t[2]
-            t2 = u[1:] * hv
-            hph = t2[0] + t2[1]
-            hph += t2[2]
+            u, hph = _lag_row_terms(P, hv, w, h, neg_g, dw, n)
             u[0] *= _TWO
             P[_P_C0] += u  # P00 += 2 u0, P0j += uj
             P[_P00] += hph
