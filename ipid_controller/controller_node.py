@@ -18,7 +18,12 @@ step messages are defined once in ``ipid_controller.topics``, which ``ipid_bag``
     jitter into the estimates (about +15 % tracking RMSE on a loaded 2-core machine);
   - ``measurement.type: odom``: ``odom`` (nav_msgs/Odometry), stamped with ``header.stamp``.
 
-  Non-finite or out-of-order measurements are dropped with a throttled warning.
+  Non-finite or out-of-order measurements are dropped with a throttled warning. Live, the
+  step thread takes the measurements that arrived since the last step from the DDS reader
+  (``ipid_controller.taking``: the subscription is on a hidden node
+  ``_ipid_controller_measurements`` that no executor spins, the topic resolved by this
+  node, its remappings included), each with its arrival time (the receive stamp); under
+  sim time the executor serves the subscription.
 - publishes at ``rate_hz`` (default 100), each step of a timer whose steps lie on the
   clock's grid of its period (each in its own cell ``[k, k + 1) / rate_hz``, live and under
   sim time alike, so that ``ipid_bag play --lockstep`` can repeat every step time of a
@@ -100,7 +105,7 @@ import time
 from typing import Any, Optional, Sequence
 
 from geometry_msgs.msg import PointStamped, Pose2D, Vector3Stamped
-from ipid_controller import cdr
+from ipid_controller import cdr, taking
 from ipid_controller.core.controller import (Controller, ControllerConfig, Measurement,
                                              PRESETS, StepOutput)
 from ipid_controller.core.errors import ConfigError
@@ -192,11 +197,20 @@ class IpidControllerNode(Node):
         self._cdr_alpha = cdr.Int32()
         self._delay_ns = command_delay_ns(self.config['delay.command_s'])
         self.meas_topic = ODOM if self.measurement_type == 'odom' else POSE
-        if self.measurement_type == 'odom':
-            self.create_subscription(Odometry, ODOM, self._on_odom, qos_profile_sensor_data)
-        else:
-            self.create_subscription(Pose2D, POSE, self._on_pose, qos_profile_sensor_data)
+        meas_type = Odometry if self.measurement_type == 'odom' else Pose2D
         self.live = not self._ros_time_active()
+        # live, the step thread takes the measurements (taking.py: no executor wake-up and
+        # no callback per message); under sim time the executor serves them, as the timer
+        self._taker: Any = None
+        self._meas_sub: Any = None
+        if self.live:
+            self._taker = taking.untended_node(self, 'measurements')
+            self._meas_sub = taking.subscribe(self, self._taker, meas_type, self.meas_topic,
+                                              qos_profile_sensor_data)
+        else:
+            self.create_subscription(meas_type, self.meas_topic,
+                                     self._on_odom if meas_type is Odometry else self._on_pose,
+                                     qos_profile_sensor_data)
         # whether the clock runs on /clock, read once here and again when use_sim_time is set
         # (reading it costs about 25 us a measurement in the node)
         self._sim_time = not self.live
@@ -229,12 +243,25 @@ class IpidControllerNode(Node):
             return
         # the node clock is the system clock (CLOCK_REALTIME), as time.time_ns reads it
         stamp = now = time.time_ns()
-        if self.pose_stamp == 'source' and info is not None:
-            src = info.get('source_timestamp') if isinstance(info, dict) else None
+        if isinstance(info, dict):
+            # taken by the step thread after it arrived: its arrival time (the reader's)
+            rec = info.get('received_timestamp')
+            if rec and now - 1_000_000_000 < rec <= now:
+                stamp = rec
             # the publisher's write time, on the same (system) clock: the sample time
+            src = info.get('source_timestamp') if self.pose_stamp == 'source' else None
             if src and now - 1_000_000_000 < src <= now:
                 stamp = src
         self._offer(stamp, msg.x, msg.y, msg.theta)
+
+    def _take_measurements(self) -> None:
+        """Hand the measurements that arrived since the last step to ``_offer``, oldest first."""
+        if self.meas_topic == ODOM:
+            for msg, _info in taking.take_all(self._meas_sub):
+                self._on_odom(msg)
+        else:
+            for msg, info in taking.take_all(self._meas_sub):
+                self._on_pose(msg, info)
 
     def _ros_time_active(self) -> bool:
         clock = self.get_clock()
@@ -317,6 +344,8 @@ class IpidControllerNode(Node):
             self.get_logger().info(f'time origin {self.time_origin} s')
         origin = self.time_origin
         t_now = core_time_ns(now_ns, origin)
+        if self._meas_sub is not None:
+            self._take_measurements()
         self._t_prev_sec = sec - origin
         with self._lock:
             pending, self._pending = self._pending, None
@@ -383,6 +412,8 @@ class IpidControllerNode(Node):
         """Stop the step thread, then destroy the node."""
         if self.ticker is not None:
             self.ticker.stop()
+        if self._taker is not None:
+            self._taker.destroy_node()
         super().destroy_node()
 
     def _swap(self, config: ControllerConfig) -> None:

@@ -28,6 +28,7 @@ from ipid_controller import topics
 from ipid_controller.bag.topics import DEFAULT_TOPICS
 from ipid_controller.run_analysis import live_metrics, rec_from_bag, RunError
 from ipid_controller.supervisor import ChildExited, last_line, STOP, Supervisor
+from ipid_controller.taking import take_all
 import numpy as np
 
 PROG = 'ipid_run'
@@ -71,14 +72,8 @@ class Watch:
 
     def latest(self, topic: str) -> Any:
         """Return the newest message of ``topic`` received since the last call, or None."""
-        sub = self.subs[topic]
-        msg = None
-        with sub.handle:
-            while True:
-                info = sub.handle.take_message(sub.msg_type, sub.raw)
-                if info is None:
-                    break
-                msg = info[0]
+        got = take_all(self.subs[topic])
+        msg = got[-1][0] if got else None
         if msg is not None:
             self.last[topic] = msg
         return msg

@@ -7,7 +7,10 @@ Topics (relative names, so namespaces and remapping work):
   best-effort QoS, which matches reliable and
   best-effort publishers): ``linear.x`` = v (m/s), ``angular.z`` = omega (rad/s). The model
   is integrated exactly up to the arrival time of each command, which then acts from that
-  instant on. Non-finite commands are ignored (throttled warning); the command is
+  instant on (live, the tick thread takes the commands that arrived since the last tick from
+  the DDS reader, each with its arrival time: ``ipid_controller.taking``, a hidden node
+  ``_sim_unicycle_commands`` that no executor spins; under sim time the executor serves
+  them, on arrival). Non-finite commands are ignored (throttled warning); the command is
   clipped to ``limits.*``; a command older than ``cmd_timeout_s`` stops the robot (0 disables).
 - publishes at ``rate_hz``: ``pose`` (geometry_msgs/Pose2D, the noisy measurement), ``odom``
   (nav_msgs/Odometry, frame ``odom``, child ``base_link``, stamped with the sample time: the same
@@ -49,8 +52,8 @@ import threading
 import time
 from typing import Any, Optional, Sequence
 
-from geometry_msgs.msg import Pose2D, Twist
-from ipid_controller import cdr, topics
+from geometry_msgs.msg import Pose2D, Twist, TwistStamped
+from ipid_controller import cdr, taking, topics
 from ipid_controller.core.closed_loop import sim_from_params
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.params import SIM_PARAMS
@@ -127,8 +130,18 @@ class SimUnicycle(Node):
         # best effort: a lost command is superseded 10 ms later, whereas a reliable reader
         # holds every later command until the lost one is resent (~0.2 s measured)
         # issue 12: Twist or, with cmd_vel.stamped, TwistStamped
-        create_cmd_vel_subscription(self, p['cmd_vel.stamped'], self._on_cmd,
-                                    qos_profile_sensor_data)
+        self.live = self.own_clock or not self.get_parameter('use_sim_time').value
+        self._stamped = bool(p['cmd_vel.stamped'])
+        self._taker: Any = None
+        self._cmd_sub: Any = None
+        if self.live:  # the tick thread takes the commands (taking.py), each at its arrival
+            self._taker = taking.untended_node(self, 'commands')
+            self._cmd_sub = taking.subscribe(self, self._taker,
+                                             TwistStamped if self._stamped else Twist,
+                                             topics.CMD_VEL, qos_profile_sensor_data)
+        else:
+            create_cmd_vel_subscription(self, self._stamped, self._on_cmd,
+                                        qos_profile_sensor_data)
         self.create_service(Trigger, 'reset', self._on_reset)
 
         self.timer: Any = None
@@ -146,7 +159,6 @@ class SimUnicycle(Node):
             self.sim_t = self._clock_now()
             self.model.reset(self.sim_t)
             period_s = 1.0 / self.rate_hz
-        self.live = self.own_clock or not self.get_parameter('use_sim_time').value
         if self.live:
             self.ticker = Ticker(int(period_s * 1e9), lambda _d, _n: self._tick(),
                                  clock=time.monotonic_ns, aligned=False, catch_up=True,
@@ -187,6 +199,8 @@ class SimUnicycle(Node):
         """Stop the tick thread, then destroy the node."""
         if self.ticker is not None:
             self.ticker.stop()
+        if self._taker is not None:
+            self._taker.destroy_node()
         super().destroy_node()
 
     # ------------------------------------------------------------------ time
@@ -201,7 +215,8 @@ class SimUnicycle(Node):
         return self.noise.std() if self.noise is not None else np.zeros(2)
 
     # ------------------------------------------------------------------ callbacks
-    def _on_cmd(self, msg: Twist) -> None:
+    def _on_cmd(self, msg: Twist, arrived_ns: Optional[int] = None) -> None:
+        """Apply a command from now on, or from ``arrived_ns`` (system clock) if earlier."""
         if self.paused:
             return
         v, omega = msg.linear.x, msg.angular.z
@@ -212,12 +227,22 @@ class SimUnicycle(Node):
             return
         with self._lock:
             t = self.now_s()
+            if arrived_ns and not self.own_clock:
+                # taken at a tick: from its arrival on (advance is a no-op before the state)
+                t = min(t, arrived_ns * 1e-9)
             self.model.advance(t)
             self.model.set_command(v, omega)
             self.last_cmd_t = t
             self.n_cmd += 1
 
+    def _take_commands(self) -> None:
+        """Apply the commands that arrived since the last tick, oldest first."""
+        for msg, info in taking.take_all(self._cmd_sub):
+            self._on_cmd(msg.twist if self._stamped else msg, info.get('received_timestamp'))
+
     def _tick(self) -> None:
+        if self._cmd_sub is not None:
+            self._take_commands()  # (with publish_clock: at the time of the last tick)
         if self.paused:
             return
         with self._lock:

@@ -95,3 +95,53 @@ def test_the_clock_it_publishes_when_it_owns_time(make_sim):
     clocks = [(c.clock.sec, c.clock.nanosec) for c in sent[topics.CLOCK]]
     assert clocks == [(0, 10_000_000), (0, 20_000_000)]
     assert [(p.x, p.y, p.theta) for p in sent[topics.POSE]] == [(0.0, 0.0, 0.0)] * 2
+
+
+def test_live_commands_are_taken_at_the_tick_and_act_from_their_arrival(make_sim):
+    """
+    Live, the tick takes the commands (no executor spins anything here), each from its arrival.
+
+    A TwistStamped published on the node-specific remapped topic reaches the hidden node's
+    reader; the next tick applies it from its arrival time, so the state at the tick is the
+    command integrated over exactly the time since then.
+    """
+    import time
+
+    from geometry_msgs.msg import TwistStamped
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+
+    node, sent = make_sim(**{'noise.enabled': False, 'cmd_vel.stamped': True,
+                             'cmd_timeout_s': 0.0})
+    assert node.live and node._cmd_sub is not None
+    assert not [s for s in node.subscriptions if s.topic_name == '/cmd_vel']
+    pub_node = rclpy.create_node('cmd_source', context=node.context)
+    try:
+        pub = pub_node.create_publisher(TwistStamped, 'cmd_vel', qos_profile_sensor_data)
+        infos = pub_node.get_subscriptions_info_by_topic('/cmd_vel')
+        assert [i.node_name for i in infos] == ['_sim_unicycle_commands']
+        deadline = time.monotonic() + 10.0
+        while not pub.get_subscription_count():
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        node.model.reset(node.now_s())
+        msg = TwistStamped()
+        msg.twist.linear.x = 1.0
+        pub.publish(msg)
+        while True:
+            time.sleep(0.02)
+            t_before = node.now_s()
+            node._tick()
+            if node.n_cmd:
+                break
+            assert time.monotonic() < deadline
+        t_after = node.now_s()
+        assert node.n_cmd == 1
+        arrived = node.last_cmd_t
+        assert arrived < t_before  # its arrival, not the tick that took it
+        x = sent[topics.GROUND_TRUTH][-1].pose.pose.position.x
+        t_tick = node.model.t
+        assert t_before <= t_tick <= t_after
+        assert x == pytest.approx(t_tick - arrived, abs=1e-9)
+    finally:
+        pub_node.destroy_node()

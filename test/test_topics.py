@@ -174,3 +174,84 @@ def test_pose_stamps_follow_use_sim_time():
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_live_measurements_are_taken_by_the_step_thread_on_the_remapped_topic():
+    """
+    Live, no executor serves the measurement: the step thread takes it, stamped at its source.
+
+    The subscription is on the hidden node, on the topic as the controller node resolves it
+    (a node-specific remapping included); the controller node itself subscribes nothing on
+    it, and nothing is spun here, yet the steps get every measurement.
+    """
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    import time
+
+    from geometry_msgs.msg import Pose2D
+    from ipid_controller.controller_node import IpidControllerNode
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    node = pub_node = None
+    try:
+        node = IpidControllerNode(context=context, cli_args=[
+            '--ros-args', '-r', 'ipid_controller:pose:=/robot_7/pose'])
+        assert node.live and node.ticker is not None
+        assert not [s for s in node.subscriptions if s.topic_name in ('/pose', '/robot_7/pose')]
+        pub_node = rclpy.create_node('pose_source', context=context)
+        pub = pub_node.create_publisher(Pose2D, '/robot_7/pose', qos_profile_sensor_data)
+        infos = pub_node.get_subscriptions_info_by_topic('/robot_7/pose')
+        assert [i.node_name for i in infos] == ['_ipid_controller_measurements']
+        deadline = time.monotonic() + 10.0
+        while not pub.get_subscription_count() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sent = []
+        for k in range(30):
+            before = time.time_ns()
+            pub.publish(Pose2D(x=0.01 * k, y=-0.02 * k, theta=0.0))
+            sent.append((before, time.time_ns()))
+            time.sleep(0.01)
+        while node._latest is None or node._latest[1] != 0.29:
+            assert time.monotonic() < deadline, node._latest
+            time.sleep(0.01)
+        stamp = node._latest[0]
+        assert sent[-1][0] <= stamp <= sent[-1][1]  # the write time, not the take time
+        assert node._latest[1:3] == (0.29, -0.58)
+        assert node.n_dropped == 0
+    finally:
+        for n in (pub_node, node):
+            if n is not None:
+                n.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_taken_pose_without_a_source_stamp_is_stamped_at_its_arrival():
+    """The receive stamp of a taken Pose2D is when its reader got it, not when it was taken."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    import time
+
+    from geometry_msgs.msg import Pose2D
+    from ipid_controller.controller_node import IpidControllerNode
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=DOMAIN)
+    node = None
+    try:
+        node = IpidControllerNode(context=context, parameter_overrides=[
+            Parameter('measurement.pose_stamp', value='receive')])
+        node.ticker.stop()
+        arrived = time.time_ns() - 3_000_000
+        node._on_pose(Pose2D(x=1.0, y=2.0, theta=0.5),
+                      {'source_timestamp': arrived - 1_000_000, 'received_timestamp': arrived})
+        assert node._latest == (arrived, 1.0, 2.0, 0.5)  # receive: not the source stamp
+        before = time.time_ns()
+        node._on_pose(Pose2D(x=1.5, y=2.0, theta=0.5), {'received_timestamp': before + 10**10})
+        assert before <= node._latest[0] <= time.time_ns()  # a future arrival: now
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
