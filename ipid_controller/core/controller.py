@@ -50,7 +50,7 @@ import numpy as np
 from .alpha import alpha_entries, AlphaMode
 from .differentiators import JacobiDesign
 from .errors import ConfigError
-from .heading import AdaptiveHeading, LagIdentifier
+from .heading import AdaptiveHeading, LagIdentifier, predict_linked
 from .modes import ControlLaw, EstimatorType, HeadingMode, Status
 from .observer import (AxisObserver, InputHistory, lag_push, link_histories, NoiseEstimator,
                        push_linked, unlink_histories)
@@ -150,6 +150,7 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _set_attr = object.__setattr__
 _isfinite, _cos, _sin, _exp = math.isfinite, math.cos, math.sin, math.exp
+_ZERO_PAIR = (0.0, 0.0)
 # enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
 # attribute lookup, 0.15 us each, five or six per step (issue 9); the same objects
 _LINEARIZING = AlphaMode.LINEARIZING
@@ -229,6 +230,58 @@ def same_reference(a: Reference, b: Reference) -> bool:
     if va.keys() != vb.keys():
         return False
     return all(np.array_equal(np.asarray(va[k]), np.asarray(vb[k])) for k in va)
+
+
+def _predict_linked(obs: AxisObserver, hf: AdaptiveHeading, t: float, inputs: InputHistory,
+                    sent: InputHistory) -> tuple[float, float, float, float, float, float, float]:
+    """
+    Return ``obs.predict_xy(t, inputs)`` and ``hf.theta_at_history(t, sent)`` in one walk.
+
+    For the linked histories (``inputs._t is sent._t``) from one time (``obs.t == hf.t``):
+    the pieces of both are the same, so they are walked once, each sum with the operations of
+    its own function in the same order (the same bits; issue 9: the two walks were a tenth of
+    the step).
+    """
+    x0, x1, x2 = obs.xs
+    y0, y1, y2 = obs.ys
+    x = hf.x
+    th = float(x[0])
+    t0 = obs.t
+    if t0 == -math.inf:  # (predict_xy walks from there, theta_at_history does not)
+        return obs.predict_xy(t, inputs) + (hf.theta_at_history(t, sent),)
+    if not t0 < t:  # nothing to add to either
+        return x0, y0, x1, y1, x2, y2, th
+    g, b = x[1], x[2]
+    ts, bs, ws, i0 = inputs._t, inputs._b, sent._b, inputs._i0
+    n = len(ts)
+    j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+    while j >= i0 and ts[j] > t0:
+        j -= 1
+    if j >= i0:
+        ux, uy = bs[j]
+        w = float(ws[j][1])
+    else:
+        ux, uy = _ZERO_PAIR
+        w = 0.0
+    j += 1
+    while True:  # the pieces up to each change after t0, then up to t
+        last = not (j < n and ts[j] <= t)
+        end = t if last else ts[j]
+        if end > t0:
+            h = end - t0
+            c = 0.5 * h * h
+            acc = x2 + ux
+            x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
+            acc = y2 + uy
+            y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+            if _isfinite(w + h) or _isfinite(w) and _isfinite(h):  # (as theta_at_history)
+                th += h * (g * w + b)
+        if last or not end < t:
+            return x0, y0, x1, y1, x2, y2, th
+        t0 = end
+        ux, uy = bs[j]
+        w = float(ws[j][1])
+        j += 1
 
 
 class Controller:
@@ -384,7 +437,8 @@ class Controller:
         stamp, mx, my, m_theta = m
         isfinite = math.isfinite
         lim = self._max_abs  # accept: finite, within the limits, later, not in the future
-        if (not (isfinite(stamp) and isfinite(mx) and isfinite(my)) or abs(mx) > lim
+        if (not (isfinite(stamp + mx + my)  # (finite terms: else look at each)
+                 or isfinite(stamp) and isfinite(mx) and isfinite(my)) or abs(mx) > lim
                 or abs(my) > lim or stamp <= self.last_stamp or stamp > t_now + 1.0):
             self.dropped += 1
             return False
@@ -418,16 +472,25 @@ class Controller:
             # hf.update(stamp, dp, vw[0], sent.pieces(hf.t, stamp), theta_m, vw[1], moving)
             # with vw = sent.value_at(stamp), as its predict (which does not read L) and its
             # correct, the lag identifier's update between them (the same bits, issue 9)
-            h, vw = hf.predict_history(stamp, self.sent, moving, theta_m)
             lid = self.lag_id
             # L from the speed (LagIdentifier), over the commands as sent; a chord only while
             # the reference moves and the robot turns slower than heading.lag_turn_max (the
             # chord of a fast turn is shorter than the path: at 10 rad/s over 0.2 s by 16 %)
-            if self._lag_speed:
-                lid.update_history(stamp, mx, my, self.commands,
-                                   moving and abs(vw[1]) < self._lag_turn_max)
+            t_h, sent = hf.t, self.sent
+            if (self._lag_speed and t_h == lid.t and -math.inf < t_h < stamp
+                    and sent._t is self.commands._t):  # the two walks in one (linked)
+                h, vw = predict_linked(hf, lid, stamp, sent, self.commands, moving)
+                lid._chord(stamp, mx, my, moving and abs(vw[1]) < self._lag_turn_max, lid._u,
+                           lid._y)  # (the rest of lid.update_history)
                 if lid.lag is not None:
                     hf.x[3] = lid.lag
+            else:
+                h, vw = hf.predict_history(stamp, sent, moving, theta_m)
+                if self._lag_speed:
+                    lid.update_history(stamp, mx, my, self.commands,
+                                       moving and abs(vw[1]) < self._lag_turn_max)
+                    if lid.lag is not None:
+                        hf.x[3] = lid.lag
             if h > 0.0:
                 hf.correct(stamp, h, dp, vw[0], theta_m, vw[1], moving)
             if self._lag_speed and lid.lag is not None:  # (not the heading filter's own)
@@ -521,8 +584,12 @@ class Controller:
         origin = self.t_start if self.t_ref0 is None else self.t_ref0  # issue 12
         t_ref = t_apply - origin
         if adaptive and self.algebraic is None:  # _estimate, inline
-            px, py, vx, vy, fx, fy = self.observer.predict_xy(t_apply, self.inputs)
-            theta = hf.theta_at_history(t_apply, self.sent)
+            obs, inputs, sent = self.observer, self.inputs, self.sent
+            if obs.t == hf.t and inputs._t is sent._t:  # one walk for both (linked)
+                px, py, vx, vy, fx, fy, theta = _predict_linked(obs, hf, t_apply, inputs, sent)
+            else:
+                px, py, vx, vy, fx, fy = obs.predict_xy(t_apply, inputs)
+                theta = hf.theta_at_history(t_apply, sent)
         else:
             p, dp, f, theta = self._estimate(t_apply)
             px, py = p
@@ -584,7 +651,8 @@ class Controller:
             v_new = -v_max if -v_max > v_new else v_new  # = min(max(v_new, lo), hi)
             v_new = v_max if v_max < v_new else v_new
             xi = (v_new - v_old) / dt if dt > 0 else 0.0
-        if not (_isfinite(v_new) and _isfinite(omega)):
+        # isfinite(v_new) and isfinite(omega): a finite sum has finite terms, else look at each
+        if not (_isfinite(v_new + omega) or _isfinite(v_new) and _isfinite(omega)):
             return None
         self.v = v_new
         if self._g_applied:
@@ -619,7 +687,7 @@ class Controller:
             bx, by = bx + (yx - bx) * mean, by + (yy - by) * mean
         if t_apply != t0:  # a lag estimate: the law looked further
             t_ref = t0 - origin  # as published
-            rp = self.reference.evaluate_xy(t_ref)
+            rpx, rpy, rvx, rvy = self.reference.evaluate_xy(t_ref)[:4]
         if adaptive:  # the command sent: the law's, compensated with s, g, b
             if self._compensate_on and not static and (v_new != 0.0 or omega != 0.0):
                 # moving (at a goal: estimate only, README); a stop stays a stop
@@ -667,7 +735,7 @@ class Controller:
         _set_attr(out, '__dict__', {
             't': t_now, 'v': float(v_new), 'omega': float(omega), 'xi': float(xi),
             'status': _OK, 't_ref': t_ref,
-            '_xy': (rp[0], rp[1], rp[2], rp[3], px, py, vx, vy, fx, fy),
+            '_xy': (rpx, rpy, rvx, rvy, px, py, vx, vy, fx, fy),
             'theta_hat': (theta + _PI) % _TWO_PI - _PI, 'alpha_index': idx,
             'measurement_accepted': accepted})
         return out

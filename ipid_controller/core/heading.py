@@ -284,7 +284,7 @@ class AdaptiveHeading:
             end = t if last else ts[j]
             if end > t0:
                 dur = end - t0
-                if isfinite(w) and isfinite(dur):
+                if isfinite(w + dur) or isfinite(w) and isfinite(dur):  # (as predict_history)
                     th += dur * (g * w + b)
             if last or not end < t:
                 return th
@@ -395,17 +395,20 @@ class AdaptiveHeading:
         q0, q1, q2, q3 = self.q
         w_prev = self._w_last
         isfinite = math.isfinite
+        prev_ok = isfinite(w_prev)  # (after the first piece w_prev is a w found finite)
         while True:  # the pieces up to each change after t0, then up to stamp (as update's)
             last = not (j < n and ts[j] <= stamp)
             end = stamp if last else ts[j]
             dur = end - t0
             w = float(vw[1])
-            if end > t0 and isfinite(w) and isfinite(dur):
+            # isfinite(w) and isfinite(dur): a finite sum has finite terms, else look at each
+            if end > t0 and (isfinite(w + dur) or isfinite(w) and isfinite(dur)):
                 # (the bias's square only when it is needed: a pow is dear; issue 9)
                 if lag or w != 0.0 or vw[0] != 0.0 or b * b > self.rest_bias_sigma ** 2 * p22:
                     x0 += dur * (g * w + b)
-                dw = w - w_prev if lag and isfinite(w_prev) else 0.0
+                dw = w - w_prev if lag and prev_ok else 0.0
                 w_prev = w
+                prev_ok = True
                 h1, h3 = dur * w, -g * dw  # h2 = dur (see update)
                 u0 = p01 * h1 + p02 * dur + p03 * h3
                 u1 = p11 * h1 + p12 * dur + p13 * h3
@@ -469,11 +472,96 @@ class AdaptiveHeading:
             s = lo if lo > s else s  # min(max(s, lo), hi)
             self.s = hi if hi < s else s
         # one sum is finite iff every term is (or it overflowed: then look at each term)
-        if not isfinite(x[0] + x[1] + x[2] + x[3] + sum(self._p)) and not all(
+        if not isfinite(sum(self._p, sum(x))) and not all(
                 isfinite(v) for v in x + self._p):
             th = x[0] if isfinite(x[0]) else self.theta0
             self.reset(th)
             self.t = stamp
+
+
+def predict_linked(hf: AdaptiveHeading, lid: 'LagIdentifier', stamp: float, sent, commands,
+                   lag: bool = True) -> tuple[float, tuple[float, float]]:
+    """
+    Do ``hf.predict_history(stamp, sent, lag)`` and the walk of ``lid.update_history``.
+
+    For histories of one list of change times (``sent._t is commands._t``: the controller's,
+    linked) walked from one time (``hf.t == lid.t``), finite and before ``stamp``: their
+    pieces are the same, so they are walked once, each filter's sums with the operations of
+    its own method in the same order (the same bits; issue 9). Returns ``predict_history``'s
+    ``(h, vw)``; ``lid._u`` and ``lid._y`` are brought to ``stamp``, and the caller does
+    ``lid._chord(stamp, mx, my, moving, lid._u, lid._y)`` (the rest of ``update_history``).
+    """
+    t0 = hf.t
+    ts, bs, cs, i0 = sent._t, sent._b, commands._b, sent._i0
+    n = len(ts)
+    j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+    while j >= i0 and ts[j] > t0:
+        j -= 1
+    if j >= i0:  # the values from t0 on
+        vw = bs[j]
+        u = cs[j][0]
+    else:
+        vw = _ZERO
+        u = 0.0
+    j += 1
+    h = stamp - t0
+    u_sum, ys = lid._u, lid._y
+    x = hf.x
+    x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
+    p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = hf._p
+    q0, q1, q2, q3 = hf.q
+    w_prev = hf._w_last
+    isfinite = math.isfinite
+    prev_ok = isfinite(w_prev)
+    while True:  # the pieces up to each change after t0, then up to stamp
+        last = not (j < n and ts[j] <= stamp)
+        end = stamp if last else ts[j]
+        dur = end - t0
+        if end > t0:
+            # the lag identifier's (update_history)
+            u_sum += u * dur
+            q = dur * 1e12
+            if q > 0.5:  # (else rounded to 0)
+                q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
+                ql, dec = lid._last
+                if q != ql:
+                    dec = lid._decays(q)
+                ys = lid._step(u, ys, dec)  # a new list
+            # the heading's (predict_history)
+            w = float(vw[1])
+            if isfinite(w + dur) or isfinite(w) and isfinite(dur):
+                if lag or w != 0.0 or vw[0] != 0.0 or b * b > hf.rest_bias_sigma ** 2 * p22:
+                    x0 += dur * (g * w + b)
+                dw = w - w_prev if lag and prev_ok else 0.0
+                w_prev = w
+                prev_ok = True
+                h1, h3 = dur * w, -g * dw  # h2 = dur (see AdaptiveHeading.update)
+                v0 = p01 * h1 + p02 * dur + p03 * h3
+                v1 = p11 * h1 + p12 * dur + p13 * h3
+                v2 = p12 * h1 + p22 * dur + p23 * h3
+                v3 = p13 * h1 + p23 * dur + p33 * h3
+                hph = v1 * h1 + v2 * dur + v3 * h3
+                p00 = p00 + 2.0 * v0 + hph
+                p01 = p01 + v1
+                p02 = p02 + v2
+                p03 = p03 + v3
+                p00 += q0 * dur
+                p11 += q1 * dur
+                p22 += q2 * dur
+                p33 += q3 * dur
+        if last:
+            break
+        t0 = end
+        vw = bs[j]
+        u = cs[j][0]
+        j += 1
+        if not end < stamp:  # a change at stamp: its value acts there (the heading's vw)
+            break
+    x[0] = x0
+    hf._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
+    hf._w_last = w_prev
+    lid._u, lid._y = u_sum, ys
+    return h, vw
 
 
 #: The time constants (s) the lag identifier compares: 0 to ``lag_max`` (0.3 s) by 0.02 s.
@@ -503,14 +591,18 @@ def _unrolled_fit(taus: tuple[float, ...]):
     m = len(taus) - 1
     ys = ', '.join(f'y{i}' for i in range(1, m + 1)) + ','
     zs = ', '.join(f'z{i}' for i in range(1, m + 1)) + ','
+    # the sums read into locals at once (a subscript per read cost more; a slice store of the
+    # new ones at the end cost more than one store each: issue 9)
+    ss = ', '.join(f's{i}' for i in range(m + 1)) + ','
+    cs = ', '.join(f'c{i}' for i in range(m + 1)) + ','
     body = ['def fit(du, d, lam, sxx, ys, ys0, sxy, syy):',
-            f'    {ys} = ys', f'    {zs} = ys0',
+            f'    {ys} = ys', f'    {zs} = ys0', f'    {ss} = sxy', f'    {cs} = syy',
             '    best, bi = _INF, -1', '    dc = abs(du)']
     for i in range(m + 1):
         if i:
             # the tau as a literal (repr gives the same float back)
             body.append(f'    dc = abs(du - {taus[i]!r} * (y{i} - z{i}))')
-        body += [f'    a = lam * sxy[{i}] + d * dc', f'    b = lam * syy[{i}] + dc * dc',
+        body += [f'    a = lam * s{i} + d * dc', f'    b = lam * c{i} + dc * dc',
                  f'    sxy[{i}] = a', f'    syy[{i}] = b', '    if b > 0.0:',
                  '        r = sxx - a * a / b', '        if r < best:',
                  f'            best, bi = r, {i}']
