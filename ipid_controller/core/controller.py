@@ -151,6 +151,7 @@ _TWO_PI = 2.0 * math.pi
 _set_attr = object.__setattr__
 _isfinite, _cos, _sin, _exp = math.isfinite, math.cos, math.sin, math.exp
 _ZERO_PAIR = (0.0, 0.0)
+_NEG_INF = -math.inf  # (one global load; ``-math.inf`` is three operations)
 # enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
 # attribute lookup, 0.15 us each, five or six per step (issue 9); the same objects
 _LINEARIZING = AlphaMode.LINEARIZING
@@ -247,7 +248,7 @@ def _predict_linked(obs: AxisObserver, hf: AdaptiveHeading, t: float, inputs: In
     x = hf.x
     th = float(x[0])
     t0 = obs.t
-    if t0 == -math.inf:  # (predict_xy walks from there, theta_at_history does not)
+    if t0 == _NEG_INF:  # (predict_xy walks from there, theta_at_history does not)
         return obs.predict_xy(t, inputs) + (hf.theta_at_history(t, sent),)
     if not t0 < t:  # nothing to add to either
         return x0, y0, x1, y1, x2, y2, th
@@ -477,7 +478,7 @@ class Controller:
             # the reference moves and the robot turns slower than heading.lag_turn_max (the
             # chord of a fast turn is shorter than the path: at 10 rad/s over 0.2 s by 16 %)
             t_h, sent = hf.t, self.sent
-            if (self._lag_speed and t_h == lid.t and -math.inf < t_h < stamp
+            if (self._lag_speed and t_h == lid.t and _NEG_INF < t_h < stamp
                     and sent._t is self.commands._t):  # the two walks in one (linked)
                 h, vw = predict_linked(hf, lid, stamp, sent, self.commands, moving)
                 lid._chord(stamp, mx, my, moving and abs(vw[1]) < self._lag_turn_max, lid._u,
@@ -670,7 +671,7 @@ class Controller:
         # same last push time: the same numbers; issue 9)
         li = self._lag_in
         t_last = li[0]
-        if tau <= 0.0 or t_last == -math.inf:
+        if tau <= 0.0 or t_last == _NEG_INF:
             li[0], li[1], li[2], li[3], li[4] = t0, bx, by, bx, by
             decay = -1.0  # (none)
         else:
@@ -699,10 +700,10 @@ class Controller:
                 omega = -w_max if -w_max > omega else omega
                 omega = w_max if w_max < omega else omega
             ls = self._lag_sent
-            if tau <= 0.0 or ls[0] == -math.inf:  # lag_push's first case, inline: no lag
+            if tau <= 0.0 or ls[0] == _NEG_INF:  # lag_push's first case, inline: no lag
                 ls[0], ls[1], ls[2], ls[3], ls[4] = t0, v_new, omega, v_new, omega
                 sv, sw = v_new, omega
-            elif t_last == -math.inf or ls[0] != t_last:
+            elif t_last == _NEG_INF or ls[0] != t_last:
                 sv, sw = lag_push(ls, t0, v_new, omega, tau, self.ts)
             else:  # lag_push(ls, t0, v_new, omega, tau, self.ts) with the exponentials above
                 yx, yy = ls[1], ls[2]

@@ -70,6 +70,7 @@ _PI = math.pi
 _ZERO = (0.0, 0.0)
 _exp, _hypot, _atan2, _sqrt, _pow = math.exp, math.hypot, math.atan2, math.sqrt, math.pow
 _TWO_PI = 2.0 * math.pi
+_NEG_INF = -math.inf  # (one global load; ``-math.inf`` is three operations)
 
 
 def _wrap(a: float) -> float:
@@ -446,13 +447,15 @@ class AdaptiveHeading:
         self._lag_slow = lam_l * self._lag_slow + (1.0 - lam_l) * x[3]
         dx, dy = dp[0], dp[1]
         speed = _hypot(dx, dy)  # a float (and atan2's) for numpy scalars too
-        ok_v = isfinite(speed) and isfinite(v_cmd)
+        # isfinite(speed) and isfinite(v_cmd): a finite sum has finite terms, else look at each
+        ok_v = isfinite(speed + v_cmd) or isfinite(speed) and isfinite(v_cmd)
+        av = abs(v_cmd)
         v_min = self.v_min
         pos = v_cmd >= 0.0
         if pos != self._v_pos and isfinite(v_cmd):  # a commanded reversal (see the docstring)
             self._v_pos = pos
             self._rev_t = stamp
-        if (ok_v and speed > v_min and abs(v_cmd) > 0.5 * v_min
+        if (ok_v and speed > v_min and av > 0.5 * v_min
                 and (not lag or stamp - self._rev_t >= self.reverse_hold_lags * x[3])):
             z = _atan2(dy, dx) + (_PI if v_cmd < 0.0 else 0.0)
             w = x[1] * omega_cmd + x[2] if isfinite(omega_cmd) else 0.0
@@ -463,11 +466,11 @@ class AdaptiveHeading:
             self._correct(z, std, speed > self.v_learn, lag)
         if theta_measured is not None and isfinite(theta_measured):
             self._correct(float(theta_measured), self.measured_std, lag=lag)
-        if ok_v and abs(v_cmd) > v_min:
+        if ok_v and av > v_min:
             sw = self.speed_window_s
             lam = lam_l if sw == self.lag_settle_s else _exp(-h / sw)  # the same: once
             self._num = lam * self._num + h * speed
-            self._den = lam * self._den + h * abs(v_cmd)
+            self._den = lam * self._den + h * av
             s, (lo, hi) = self._num / self._den, self.gain_limits
             s = lo if lo > s else s  # min(max(s, lo), hi)
             self.s = hi if hi < s else s
@@ -779,7 +782,7 @@ class LagIdentifier:
                ys: list[float]) -> None:
         """Keep the measurement at ``stamp`` with the integrals there; fit its chord if due."""
         t_last = self.t
-        dt = stamp - t_last if t_last > -math.inf else 0.0
+        dt = stamp - t_last if t_last > _NEG_INF else 0.0
         self.t = stamp
         hist = self._hist
         hist.append((mx, my, u_sum, ys))  # (self._y is replaced, never changed in place)

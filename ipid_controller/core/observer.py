@@ -18,8 +18,9 @@ with the inputs already issued, which is how the controller compensates the loop
 """
 from __future__ import annotations
 
-from bisect import bisect_left as _bisect_left, insort as _insort
+from bisect import bisect_left as _bisect_left
 from collections import deque
+from itertools import islice as _islice
 import math
 from typing import Iterator, Sequence
 
@@ -453,13 +454,13 @@ class NoiseEstimator:
     The estimate is the median of the squared second differences over the last ``window``
     samples divided by the median of chi-square(1) (0.45494) and by 6, so outliers barely move
     it. Recomputed on every sample for the first 30, then every 10th. The squared differences
-    of the window are kept in two deques, oldest first, and in two sorted lists kept up to
-    date at every sample (the new one in by bisection, the one that left the window out), so
-    an estimate reads the middle of a sorted list (issue 9: the window as it was at the last
-    estimate, brought up to date only when one was due, cost 14 us at every 10th sample in
-    the loop, the per-sample bisections 0.5 us a sample; ``sorted()`` of the two windows 27
-    us). The median is of the same values, so the same numbers; while the window of an axis
-    holds a NaN its list is not kept and the window is sorted at each estimate, as before.
+    are kept in two bounded deques, oldest first, and the window as it was at the last
+    estimate in two sorted lists, brought up to date only when an estimate is due: the (at
+    most 10) new ones appended and the list sorted (a merge of its sorted run and them), the
+    ones that left the window removed by bisection (issue 9: keeping them sorted as they came
+    cost more per sample, ``sorted()`` of the two windows of 198 cost 27 us in the loop at
+    every 10th sample, the bisections 12 us). The median is of the same values, so the same
+    numbers; a window holding a NaN is sorted as before.
     """
 
     CHI2_1_MEDIAN = 0.45494
@@ -473,13 +474,15 @@ class NoiseEstimator:
         """Forget every sample."""
         self._n = 0
         self._ax = self._ay = self._bx = self._by = 0.0  # the sample before last, the last
-        self._m = max(self.window - 2, 1)
-        # squared differences of the window (at most m), oldest first, and the same sorted
-        self._dx: deque[float] = deque()
-        self._dy: deque[float] = deque()
+        self._m = m = max(self.window - 2, 1)
+        # squared differences, oldest first: the window's m and the (at most 10) since the last
+        # estimate; and the window as it was then, sorted
+        self._dx: deque[float] = deque(maxlen=m + 10)
+        self._dy: deque[float] = deque(maxlen=m + 10)
         self._sx: list[float] = []
         self._sy: list[float] = []
-        self._nans = [0, 0]  # NaNs in the window of each axis (its sorted list not kept then)
+        self._k = 0  # squared differences since the last estimate
+        self._nan = [False, False]  # the sorted window of an axis holds a NaN
 
     def update(self, y: Sequence[float]) -> np.ndarray | None:
         """Add a sample; return the new variance estimate (2,) when one was computed."""
@@ -498,51 +501,41 @@ class NoiseEstimator:
         """
         n = self._n + 1
         self._n = n
-        nans = self._nans
         if n > 2:
-            m = self._m
             dx = yx - 2.0 * self._bx + self._ax
-            dx *= dx
-            if nans[0] or dx != dx:
-                self._add_nan(self._dx, self._sx, dx, 0)
-            else:  # the common case, inline
-                d, srt = self._dx, self._sx
-                d.append(dx)
-                _insort(srt, dx)
-                if len(d) > m:
-                    del srt[_bisect_left(srt, d.popleft())]
             dy = yy - 2.0 * self._by + self._ay
-            dy *= dy
-            if nans[1] or dy != dy:
-                self._add_nan(self._dy, self._sy, dy, 1)
-            else:
-                d, srt = self._dy, self._sy
-                d.append(dy)
-                _insort(srt, dy)
-                if len(d) > m:
-                    del srt[_bisect_left(srt, d.popleft())]
+            self._dx.append(dx * dx)
+            self._dy.append(dy * dy)
+            self._k += 1
         self._ax, self._ay, self._bx, self._by = self._bx, self._by, yx, yy
         if n >= 30 and n % 10:  # (the common case first)
             return None
         if (n if n < self.window else self.window) < self.min_samples:
             return None
-        mx = _median(sorted(self._dx) if nans[0] else self._sx)
-        my = _median(sorted(self._dy) if nans[1] else self._sy)
+        k, self._k = self._k, 0
+        m = self._m
+        med = []
+        for a, (d, srt) in enumerate(((self._dx, self._sx), (self._dy, self._sy))):
+            if k <= 10 and not self._nan[a]:
+                # the sorted window brought up to date: the k new ones in (appended and
+                # sorted: the sorted run and the new ones merged), the oldest out
+                new = list(_islice(reversed(d), k))
+                s = sum(new)  # (NaN iff one is: they are squares, never -inf)
+                if s == s:  # else a NaN: sorted(), as before, while the window holds one
+                    srt += new
+                    srt.sort()
+                    popleft = d.popleft
+                    for _ in range(len(d) - m):
+                        del srt[_bisect_left(srt, popleft())]
+                    med.append(_median(srt))
+                    continue
+            while len(d) > m:  # more new ones than kept beyond the window, or a NaN: sort
+                d.popleft()
+            srt[:] = sorted(d)
+            self._nan[a] = any(v != v for v in srt)
+            med.append(_median(srt))
         c = self.CHI2_1_MEDIAN
-        return max(mx / c / 6.0, 1e-10), max(my / c / 6.0, 1e-10)
-
-    def _add_nan(self, d: deque, srt: list, v: float, a: int) -> None:
-        """Add ``v`` to the window ``d`` of axis ``a`` when it or the window holds a NaN."""
-        nans = self._nans
-        d.append(v)
-        if v != v:
-            nans[a] += 1  # (from here the sorted list is not kept)
-        if len(d) > self._m:
-            old = d.popleft()
-            if old != old:
-                nans[a] -= 1
-                if not nans[a]:  # the last NaN left: the sorted list again
-                    srt[:] = sorted(d)
+        return max(med[0] / c / 6.0, 1e-10), max(med[1] / c / 6.0, 1e-10)
 
 
 def _median(s: list[float]) -> float:

@@ -24,6 +24,7 @@ import numpy as np
 
 from .errors import ConfigError
 
+_sin, _cos = math.sin, math.cos
 REFERENCE_TYPES = ('sinusoid', 'point', 'circle', 'lemniscate', 'waypoints', 'path')
 
 
@@ -81,20 +82,24 @@ class Sinusoid(Reference):
     phase: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
-        """Keep the parameters as floats for the scalar path."""
+        """Keep the parameters as floats for the scalar path, with the products it takes."""
+        # (a w and -a w w, as the left-to-right products a * w * c and -a * w * w * s of before
+        # take them: the same bits)
         object.__setattr__(self, '_axes', tuple(
-            (float(o), float(a), float(w), float(ph)) for o, a, w, ph in
-            zip(self.offset, self.amplitude, self.frequency, self.phase)))
+            (o, a, w, ph, a * w, -a * w * w) for o, a, w, ph in
+            ((float(o), float(a), float(w), float(ph)) for o, a, w, ph in
+             zip(self.offset, self.amplitude, self.frequency, self.phase))))
 
     def evaluate_xy(self, t):
         """Return ``(x, y, dx, dy, ddx, ddy)`` at one time ``t``."""
-        (ox, ax, wx, phx), (oy, ay, wy, phy) = self._axes
+        (ox, ax, wx, phx, awx, aawx), (oy, ay, wy, phy, awy, aawy) = self._axes
         arg = wx * t + phx  # (once: the same number for sin and cos)
-        sx, cx = math.sin(arg), math.cos(arg)
+        sx = _sin(arg)
+        cx = _cos(arg)
         arg = wy * t + phy
-        sy, cy = math.sin(arg), math.cos(arg)
-        return (ox + ax * sx, oy + ay * sy, ax * wx * cx, ay * wy * cy, -ax * wx * wx * sx,
-                -ay * wy * wy * sy)
+        sy = _sin(arg)
+        cy = _cos(arg)
+        return ox + ax * sx, oy + ay * sy, awx * cx, awy * cy, aawx * sx, aawy * sy
 
     def evaluate(self, t):
         """Return position, velocity and acceleration at ``t``."""
