@@ -600,11 +600,15 @@ def _unrolled_fit(taus: tuple[float, ...]):
     cs = ', '.join(f'c{i}' for i in range(m + 1)) + ','
     body = ['def fit(du, d, lam, sxx, ys, ys0, sxy, syy):',
             f'    {ys} = ys', f'    {zs} = ys0', f'    {ss} = sxy', f'    {cs} = syy',
-            '    best, bi = _INF, -1', '    dc = abs(du)']
+            '    best, bi = _INF, -1', '    dc = du']
+    # dc = abs(dc) only where dc is not >= 0 (a negative or a NaN): a call less at each tau,
+    # the same bits (a -0.0 kept adds and squares as 0.0 does: a, b and r are the same)
+    absolute = ['    if not dc >= 0.0:', '        dc = abs(dc)']
     for i in range(m + 1):
         if i:
             # the tau as a literal (repr gives the same float back)
-            body.append(f'    dc = abs(du - {taus[i]!r} * (y{i} - z{i}))')
+            body.append(f'    dc = du - {taus[i]!r} * (y{i} - z{i})')
+        body += absolute
         body += [f'    a = lam * s{i} + d * dc', f'    b = lam * c{i} + dc * dc',
                  f'    sxy[{i}] = a', f'    syy[{i}] = b', '    if b > 0.0:',
                  '        r = sxx - a * a / b', '        if r < best:',
