@@ -3,13 +3,16 @@ import json
 import math
 from pathlib import Path
 
-from histories import random_history
+from histories import push_time, random_history
 from ipid_controller.core import heading as heading_module
 from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
                                               sim_from_params)
-from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
+from ipid_controller.core.controller import (_predict_linked, Controller, ControllerConfig,
+                                             Measurement)
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.heading import AdaptiveHeading, LagIdentifier
+from ipid_controller.core.observer import (AxisObserver, InputHistory, link_histories,
+                                           push_linked)
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.unicycle import Unicycle, unicycle_step
 import numpy as np
@@ -380,3 +383,63 @@ def test_written_out_fit_and_decay_are_the_loops(taus, monkeypatch):
         lags.add(fast.lag)
         t += dt
     assert len(lags) > 100  # the fits gave many different lags (the parabola's too)
+
+
+@pytest.mark.parametrize('t0', [0.0, 1.8e9])
+def test_linked_walks_are_the_separate_walks(t0):
+    # issue 9: on linked histories (one list of change times) the controller walks the
+    # heading's prediction and the lag identifier's integration to a stamp at once
+    # (heading.predict_linked), and the observer's and the heading's predictions to t_apply
+    # at once (controller._predict_linked); bit for bit the walks of each on its own
+    rng = np.random.default_rng(int(t0) % 89 + 11)
+    fused = 0
+    for case in range(60):
+        hists = (InputHistory(), InputHistory(), InputHistory())  # inputs, commands, sent
+        link_histories(*hists)
+        inputs, commands, sent = hists
+        t_push = t0
+        for _ in range(int(rng.integers(0, 300))):
+            t_push = push_time(rng, t_push)
+            vals = [0.0 if rng.random() < 0.1 else float(v) for v in rng.normal(size=6)]
+            push_linked(inputs, commands, sent, t_push, *vals)
+        a, b = AdaptiveHeading(lag0=0.05), AdaptiveHeading(lag0=0.05)
+        for f in (a, b):  # a turn-rate gain and bias learned (not the prior's 1 and 0)
+            f.x[1], f.x[2] = 1.0 + 0.1 * case / 60, 0.05 - 0.1 * case / 60
+        la, lb = LagIdentifier(samples=5), LagIdentifier(samples=5)
+        la.MIN_FITS = lb.MIN_FITS = 2
+        obs = AxisObserver()
+        t = t0 + rng.random() * 0.5
+        for k in range(25):
+            moving = bool(rng.random() < 0.8)
+            dp = (float(rng.normal()), float(rng.normal()))
+            m = (float(rng.normal()), float(rng.normal()))
+            if a.t == la.t and -math.inf < a.t < t:
+                h, vw = heading_module.predict_linked(a, la, t, sent, commands, moving)
+                la._chord(t, *m, moving, la._u, la._y)
+                fused += 1
+            else:
+                h, vw = a.predict_history(t, sent, moving)
+                la.update_history(t, *m, commands, moving)
+            assert (h, vw) == b.predict_history(t, sent, moving), (case, k)
+            lb.update_history(t, *m, commands, moving)
+            assert (a.x, a._p, a.t, a._w_last) == (b.x, b._p, b.t, b._w_last), (case, k)
+            assert (la.t, la.lag, la._u, la._y, la._sxy, la._syy) == (
+                lb.t, lb.lag, lb._u, lb._y, lb._sxy, lb._syy), (case, k)
+            if h > 0.0:
+                for f in (a, b):
+                    f.correct(t, h, dp, vw[0], None, vw[1], moving)
+            obs.update_xy(t, *m, inputs)
+            t_apply = t + rng.random() * 0.05
+            if obs.t == a.t:
+                got = _predict_linked(obs, a, t_apply, inputs, sent)
+                assert got == obs.predict_xy(t_apply, inputs) + (
+                    a.theta_at_history(t_apply, sent),), (case, k)
+            later = [c for c in sent._t if c > t]
+            u = rng.random()
+            if u < 0.3 and later:  # a stamp at a change of the history
+                t = later[int(rng.integers(0, min(3, len(later))))]
+            elif u < 0.4:  # a sliver (1e-15 s: the loop's rounding)
+                t += float(rng.choice([3e-16, 1e-15, 4e-13]))
+            else:
+                t += rng.random() * 0.03
+    assert fused > 1000
