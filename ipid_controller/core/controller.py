@@ -148,7 +148,6 @@ _XY_FIELDS = frozenset(('ref_p', 'ref_dp', 'est_p', 'est_dp', 'f_hat'))
 _new_object = object.__new__
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_set_attr = object.__setattr__
 _isfinite, _cos, _sin, _exp = math.isfinite, math.cos, math.sin, math.exp
 _ZERO_PAIR = (0.0, 0.0)
 _NEG_INF = -math.inf  # (one global load; ``-math.inf`` is three operations)
@@ -731,14 +730,20 @@ class Controller:
         # StepOutput(...) with every field given, built without the frozen __init__ (which sets
         # each field through object.__setattr__, a tenth of a step): the same object, with
         # ref_p, ref_dp, est_p, est_dp and f_hat as the ten floats its arrays are built from
-        # when one is read (StepOutput.__getattr__)
+        # when one is read (StepOutput.__getattr__); its own (empty) __dict__ filled in place
+        # (a new dict of ten keys set as its __dict__ cost 0.1 us more)
         out = _new_object(StepOutput)
-        _set_attr(out, '__dict__', {
-            't': t_now, 'v': float(v_new), 'omega': float(omega), 'xi': float(xi),
-            'status': _OK, 't_ref': t_ref,
-            '_xy': (rpx, rpy, rvx, rvy, px, py, vx, vy, fx, fy),
-            'theta_hat': (theta + _PI) % _TWO_PI - _PI, 'alpha_index': idx,
-            'measurement_accepted': accepted})
+        d = out.__dict__
+        d['t'] = t_now
+        d['v'] = float(v_new)
+        d['omega'] = float(omega)
+        d['xi'] = float(xi)
+        d['status'] = _OK
+        d['t_ref'] = t_ref
+        d['_xy'] = (rpx, rpy, rvx, rvy, px, py, vx, vy, fx, fy)
+        d['theta_hat'] = (theta + _PI) % _TWO_PI - _PI
+        d['alpha_index'] = idx
+        d['measurement_accepted'] = accepted
         return out
 
     @property
