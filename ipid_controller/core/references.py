@@ -31,6 +31,9 @@ REFERENCE_TYPES = ('sinusoid', 'point', 'circle', 'lemniscate', 'waypoints', 'pa
 class Reference:
     """Base class: ``evaluate(t) -> (p, dp, ddp)`` in the world frame."""
 
+    #: no trajectory yet (``AwaitingPath``); here, so that the step's check finds it at once
+    awaiting = False
+
     def evaluate(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return position, velocity and acceleration at time ``t`` (s)."""
         raise NotImplementedError
