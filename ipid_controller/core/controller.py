@@ -438,8 +438,9 @@ class Controller:
         isfinite = math.isfinite
         lim = self._max_abs  # accept: finite, within the limits, later, not in the future
         if (not (isfinite(stamp + mx + my)  # (finite terms: else look at each)
-                 or isfinite(stamp) and isfinite(mx) and isfinite(my)) or abs(mx) > lim
-                or abs(my) > lim or stamp <= self.last_stamp or stamp > t_now + 1.0):
+                 or isfinite(stamp) and isfinite(mx) and isfinite(my))
+                or mx > lim or -mx > lim or my > lim or -my > lim  # abs(mx) > lim, ...
+                or stamp <= self.last_stamp or stamp > t_now + 1.0):
             self.dropped += 1
             return False
         if self.timed_out:
@@ -480,7 +481,8 @@ class Controller:
             if (self._lag_speed and t_h == lid.t and _NEG_INF < t_h < stamp
                     and sent._t is self.commands._t):  # the two walks in one (linked)
                 h, vw = predict_linked(hf, lid, stamp, sent, self.commands, moving)
-                lid._chord(stamp, mx, my, moving and abs(vw[1]) < self._lag_turn_max, lid._u,
+                turn_max = self._lag_turn_max  # abs(vw[1]) < turn_max, as comparisons
+                lid._chord(stamp, mx, my, moving and -turn_max < vw[1] < turn_max, lid._u,
                            lid._y)  # (the rest of lid.update_history)
                 if lid.lag is not None:
                     hf.x[3] = lid.lag
@@ -635,7 +637,9 @@ class Controller:
                 else:
                     idx = 4 if st < 0.0 else 1
                 v_min = self._alpha_v_min
-                vf = v_old if abs(v_old) >= v_min else (v_min if v_old >= 0.0 else -v_min)
+                # abs(v_old) >= v_min as comparisons (-x is exact: the same decision)
+                vf = (v_old if v_old >= v_min or -v_old >= v_min
+                      else (v_min if v_old >= 0.0 else -v_min))
                 a = (ct, 0.0, st, 0.0)  # (cos, ., sin, .): G below is built from them
                 i00, i01, i10, i11 = ct, st, -st / vf, ct / vf
             else:

@@ -200,7 +200,8 @@ class AdaptiveHeading:
             return
         gate = self.gate_sigma * _sqrt(s)
         gate_min = self.gate_min_rad
-        if abs(innov) > (gate_min if gate_min > gate else gate):  # max(gate, gate_min)
+        gate = gate_min if gate_min > gate else gate  # max(gate, gate_min)
+        if innov > gate or -innov > gate:  # abs(innov) > gate (-x is exact: the same, NaN too)
             self._outliers += 1  # a reversal, a cusp: skip, unless it persists
             if self._outliers >= self.outliers_to_reacquire:
                 self._reacquire(z, std)
@@ -217,7 +218,7 @@ class AdaptiveHeading:
         self._locked = locked
         k0, k1, k2, k3 = p00 / s, p01 / s, p02 / s, p03 / s  # k = P[:, 0] / S
         if (locked < lock  # g, b keep their P; the second: lag_settled
-                or not abs(x[3] - self._lag_slow) < self.lag_settle):
+                or not -self.lag_settle < x[3] - self._lag_slow < self.lag_settle):  # abs
             k1 = k2 = 0.0
         if not lag:
             k3 = 0.0

@@ -390,7 +390,10 @@ class AxisObserver:
         ix = mx - x0
         iy = my - y0
         g = self.gate_sigma
-        if abs(ix) > g * _sqrt(sx) or abs(iy) > g * _sqrt(sy):
+        # abs(ix) > g sqrt(sx) or abs(iy) > g sqrt(sy), as comparisons (-x is exact: the same
+        # decisions, NaN too; a call less each)
+        gx = g * _sqrt(sx)
+        if ix > gx or -ix > gx or iy > (gy := g * _sqrt(sy)) or -iy > gy:
             self.rejects += 1
             if self.rejects > self.max_rejects:
                 self._init(t, mx, my)
