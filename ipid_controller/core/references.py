@@ -24,11 +24,15 @@ import numpy as np
 
 from .errors import ConfigError
 
+_sin, _cos = math.sin, math.cos
 REFERENCE_TYPES = ('sinusoid', 'point', 'circle', 'lemniscate', 'waypoints', 'path')
 
 
 class Reference:
     """Base class: ``evaluate(t) -> (p, dp, ddp)`` in the world frame."""
+
+    #: no trajectory yet (``AwaitingPath``); here, so that the step's check finds it at once
+    awaiting = False
 
     def evaluate(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return position, velocity and acceleration at time ``t`` (s)."""
@@ -81,20 +85,24 @@ class Sinusoid(Reference):
     phase: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
-        """Keep the parameters as floats for the scalar path."""
+        """Keep the parameters as floats for the scalar path, with the products it takes."""
+        # (a w and -a w w, as the left-to-right products a * w * c and -a * w * w * s of before
+        # take them: the same bits)
         object.__setattr__(self, '_axes', tuple(
-            (float(o), float(a), float(w), float(ph)) for o, a, w, ph in
-            zip(self.offset, self.amplitude, self.frequency, self.phase)))
+            (o, a, w, ph, a * w, -a * w * w) for o, a, w, ph in
+            ((float(o), float(a), float(w), float(ph)) for o, a, w, ph in
+             zip(self.offset, self.amplitude, self.frequency, self.phase))))
 
     def evaluate_xy(self, t):
         """Return ``(x, y, dx, dy, ddx, ddy)`` at one time ``t``."""
-        (ox, ax, wx, phx), (oy, ay, wy, phy) = self._axes
+        (ox, ax, wx, phx, awx, aawx), (oy, ay, wy, phy, awy, aawy) = self._axes
         arg = wx * t + phx  # (once: the same number for sin and cos)
-        sx, cx = math.sin(arg), math.cos(arg)
+        sx = _sin(arg)
+        cx = _cos(arg)
         arg = wy * t + phy
-        sy, cy = math.sin(arg), math.cos(arg)
-        return (ox + ax * sx, oy + ay * sy, ax * wx * cx, ay * wy * cy, -ax * wx * wx * sx,
-                -ay * wy * wy * sy)
+        sy = _sin(arg)
+        cy = _cos(arg)
+        return ox + ax * sx, oy + ay * sy, awx * cx, awy * cy, aawx * sx, aawy * sy
 
     def evaluate(self, t):
         """Return position, velocity and acceleration at ``t``."""
