@@ -143,40 +143,53 @@ def test_the_node_publishes_the_layout_the_rerun_writes(monkeypatch):
         rclpy.try_shutdown(context=context)
 
 
-def test_pose_stamps_follow_use_sim_time():
-    """Source stamps live; the ROS clock once use_sim_time is set at run time."""
+@pytest.fixture
+def make_controller():
+    """Return ``make(**kwargs)``: an ``IpidControllerNode`` in a context of its own domain."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    import time
-
-    from geometry_msgs.msg import Pose2D
     from ipid_controller.controller_node import IpidControllerNode
     import rclpy
-    from rclpy.parameter import Parameter
 
     context = rclpy.context.Context()
     rclpy.init(context=context, domain_id=DOMAIN)
-    node = None
+    made = []
+
+    def make(**kwargs):
+        made.append(IpidControllerNode(context=context, **kwargs))
+        return made[-1]
+
+    make.context = context
     try:
-        node = IpidControllerNode(context=context)
-        if node.ticker is not None:
-            node.ticker.stop()
-        src = time.time_ns() - 2_000_000
-        node._on_pose(Pose2D(x=1.0, y=2.0, theta=0.5), {'source_timestamp': src})
-        assert node._latest == (src, 1.0, 2.0, 0.5)
-        before = time.time_ns()
-        node._on_pose(Pose2D(x=1.5, y=2.0, theta=0.5), {'source_timestamp': before + 10**10})
-        assert before <= node._latest[0] <= time.time_ns()  # a future source: receipt time
-        assert node.set_parameters([Parameter('use_sim_time', value=True)])[0].successful
-        node._latest = None
-        node._on_pose(Pose2D(x=3.0, y=4.0, theta=0.0), {'source_timestamp': src + 1})
-        assert node._latest == (0, 3.0, 4.0, 0.0)  # the ROS clock, no /clock yet
+        yield make
     finally:
-        if node is not None:
+        for node in made:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
 
 
-def test_live_measurements_are_taken_by_the_step_thread_on_the_remapped_topic():
+def test_pose_stamps_follow_use_sim_time(make_controller):
+    """Source stamps live; the ROS clock once use_sim_time is set at run time."""
+    import time
+
+    from geometry_msgs.msg import Pose2D
+    from rclpy.parameter import Parameter
+
+    node = make_controller()
+    if node.ticker is not None:
+        node.ticker.stop()
+    src = time.time_ns() - 2_000_000
+    node._on_pose(Pose2D(x=1.0, y=2.0, theta=0.5), {'source_timestamp': src})
+    assert node._latest == (src, 1.0, 2.0, 0.5)
+    before = time.time_ns()
+    node._on_pose(Pose2D(x=1.5, y=2.0, theta=0.5), {'source_timestamp': before + 10**10})
+    assert before <= node._latest[0] <= time.time_ns()  # a future source: receipt time
+    assert node.set_parameters([Parameter('use_sim_time', value=True)])[0].successful
+    node._latest = None
+    node._on_pose(Pose2D(x=3.0, y=4.0, theta=0.0), {'source_timestamp': src + 1})
+    assert node._latest == (0, 3.0, 4.0, 0.0)  # the ROS clock, no /clock yet
+
+
+def test_live_measurements_are_taken_by_the_step_thread_on_the_remapped_topic(make_controller):
     """
     Live, no executor serves the measurement: the step thread takes it, stamped at its source.
 
@@ -184,23 +197,17 @@ def test_live_measurements_are_taken_by_the_step_thread_on_the_remapped_topic():
     (a node-specific remapping included); the controller node itself subscribes nothing on
     it, and nothing is spun here, yet the steps get every measurement.
     """
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     import time
 
     from geometry_msgs.msg import Pose2D
-    from ipid_controller.controller_node import IpidControllerNode
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
 
-    context = rclpy.context.Context()
-    rclpy.init(context=context, domain_id=DOMAIN)
-    node = pub_node = None
+    node = make_controller(cli_args=['--ros-args', '-r', 'ipid_controller:pose:=/robot_7/pose'])
+    assert node.live and node.ticker is not None
+    assert not [s for s in node.subscriptions if s.topic_name in ('/pose', '/robot_7/pose')]
+    pub_node = rclpy.create_node('pose_source', context=make_controller.context)
     try:
-        node = IpidControllerNode(context=context, cli_args=[
-            '--ros-args', '-r', 'ipid_controller:pose:=/robot_7/pose'])
-        assert node.live and node.ticker is not None
-        assert not [s for s in node.subscriptions if s.topic_name in ('/pose', '/robot_7/pose')]
-        pub_node = rclpy.create_node('pose_source', context=context)
         pub = pub_node.create_publisher(Pose2D, '/robot_7/pose', qos_profile_sensor_data)
         infos = pub_node.get_subscriptions_info_by_topic('/robot_7/pose')
         assert [i.node_name for i in infos] == ['_ipid_controller_measurements']
@@ -221,37 +228,23 @@ def test_live_measurements_are_taken_by_the_step_thread_on_the_remapped_topic():
         assert node._latest[1:3] == (0.29, -0.58)
         assert node.n_dropped == 0
     finally:
-        for n in (pub_node, node):
-            if n is not None:
-                n.destroy_node()
-        rclpy.try_shutdown(context=context)
+        pub_node.destroy_node()
 
 
-def test_a_taken_pose_without_a_source_stamp_is_stamped_at_its_arrival():
+def test_a_taken_pose_without_a_source_stamp_is_stamped_at_its_arrival(make_controller):
     """The receive stamp of a taken Pose2D is when its reader got it, not when it was taken."""
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     import time
 
     from geometry_msgs.msg import Pose2D
-    from ipid_controller.controller_node import IpidControllerNode
-    import rclpy
     from rclpy.parameter import Parameter
 
-    context = rclpy.context.Context()
-    rclpy.init(context=context, domain_id=DOMAIN)
-    node = None
-    try:
-        node = IpidControllerNode(context=context, parameter_overrides=[
-            Parameter('measurement.pose_stamp', value='receive')])
-        node.ticker.stop()
-        arrived = time.time_ns() - 3_000_000
-        node._on_pose(Pose2D(x=1.0, y=2.0, theta=0.5),
-                      {'source_timestamp': arrived - 1_000_000, 'received_timestamp': arrived})
-        assert node._latest == (arrived, 1.0, 2.0, 0.5)  # receive: not the source stamp
-        before = time.time_ns()
-        node._on_pose(Pose2D(x=1.5, y=2.0, theta=0.5), {'received_timestamp': before + 10**10})
-        assert before <= node._latest[0] <= time.time_ns()  # a future arrival: now
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
+    node = make_controller(parameter_overrides=[
+        Parameter('measurement.pose_stamp', value='receive')])
+    node.ticker.stop()
+    arrived = time.time_ns() - 3_000_000
+    node._on_pose(Pose2D(x=1.0, y=2.0, theta=0.5),
+                  {'source_timestamp': arrived - 1_000_000, 'received_timestamp': arrived})
+    assert node._latest == (arrived, 1.0, 2.0, 0.5)  # receive: not the source stamp
+    before = time.time_ns()
+    node._on_pose(Pose2D(x=1.5, y=2.0, theta=0.5), {'received_timestamp': before + 10**10})
+    assert before <= node._latest[0] <= time.time_ns()  # a future arrival: now

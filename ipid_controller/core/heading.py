@@ -377,65 +377,13 @@ class AdaptiveHeading:
         completes ``update``. ``stamp`` must be finite.
         """
         t0 = self.t
-        ts, bs, i0 = hist._t, hist._b, hist._i0
-        n = len(ts)
-        j = n - 1  # the last change at or before t0 (from the newest, as pieces)
-        while j >= i0 and ts[j] > t0:
-            j -= 1
         if t0 == -math.inf or not t0 < stamp:
             if t0 == -math.inf:
                 self.t = stamp
                 if theta_measured is not None and math.isfinite(theta_measured):
                     self.x[0] = _wrap(theta_measured)
             return 0.0, hist.value_at(stamp)
-        vw = bs[j] if j >= i0 else _ZERO  # the value from t0 on
-        j += 1
-        h = stamp - t0
-        x = self.x
-        x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
-        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
-        q0, q1, q2, q3 = self.q
-        w_prev = self._w_last
-        isfinite = math.isfinite
-        prev_ok = isfinite(w_prev)  # (after the first piece w_prev is a w found finite)
-        while True:  # the pieces up to each change after t0, then up to stamp (as update's)
-            last = not (j < n and ts[j] <= stamp)
-            end = stamp if last else ts[j]
-            dur = end - t0
-            w = float(vw[1])
-            # isfinite(w) and isfinite(dur): a finite sum has finite terms, else look at each
-            if end > t0 and (isfinite(w + dur) or isfinite(w) and isfinite(dur)):
-                # (the bias's square only when it is needed: a pow is dear; issue 9)
-                if lag or w != 0.0 or vw[0] != 0.0 or b * b > self.rest_bias_sigma ** 2 * p22:
-                    x0 += dur * (g * w + b)
-                dw = w - w_prev if lag and prev_ok else 0.0
-                w_prev = w
-                prev_ok = True
-                h1, h3 = dur * w, -g * dw  # h2 = dur (see update)
-                u0 = p01 * h1 + p02 * dur + p03 * h3
-                u1 = p11 * h1 + p12 * dur + p13 * h3
-                u2 = p12 * h1 + p22 * dur + p23 * h3
-                u3 = p13 * h1 + p23 * dur + p33 * h3
-                hph = u1 * h1 + u2 * dur + u3 * h3
-                p00 = p00 + 2.0 * u0 + hph
-                p01 = p01 + u1
-                p02 = p02 + u2
-                p03 = p03 + u3
-                p00 += q0 * dur
-                p11 += q1 * dur
-                p22 += q2 * dur
-                p33 += q3 * dur
-            if last:
-                break
-            t0 = end
-            vw = bs[j]
-            j += 1
-            if not end < stamp:  # a change at stamp: its value acts there
-                break
-        x[0] = x0
-        self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
-        self._w_last = w_prev
-        return h, vw
+        return predict_linked(self, None, stamp, hist, None, lag)
 
     def correct(self, stamp: float, h: float, dp, v_cmd: float,
                 theta_measured: Optional[float] = None, omega_cmd: float = 0.0,
@@ -483,8 +431,8 @@ class AdaptiveHeading:
             self.t = stamp
 
 
-def predict_linked(hf: AdaptiveHeading, lid: 'LagIdentifier', stamp: float, sent, commands,
-                   lag: bool = True) -> tuple[float, tuple[float, float]]:
+def predict_linked(hf: AdaptiveHeading, lid: Optional['LagIdentifier'], stamp: float, sent,
+                   commands, lag: bool = True) -> tuple[float, tuple[float, float]]:
     """
     Do ``hf.predict_history(stamp, sent, lag)`` and the walk of ``lid.update_history``.
 
@@ -494,22 +442,25 @@ def predict_linked(hf: AdaptiveHeading, lid: 'LagIdentifier', stamp: float, sent
     its own method in the same order (the same bits; issue 9). Returns ``predict_history``'s
     ``(h, vw)``; ``lid._u`` and ``lid._y`` are brought to ``stamp``, and the caller does
     ``lid._chord(stamp, mx, my, moving, lid._u, lid._y)`` (the rest of ``update_history``).
+    With ``lid`` None (``commands`` unused) it is the walk of ``predict_history`` alone.
     """
     t0 = hf.t
-    ts, bs, cs, i0 = sent._t, sent._b, commands._b, sent._i0
+    with_lid = lid is not None
+    ts, bs, i0 = sent._t, sent._b, sent._i0
+    cs = commands._b if with_lid else None
     n = len(ts)
     j = n - 1  # the last change at or before t0 (from the newest, as pieces)
     while j >= i0 and ts[j] > t0:
         j -= 1
     if j >= i0:  # the values from t0 on
         vw = bs[j]
-        u = cs[j][0]
+        u = cs[j][0] if with_lid else 0.0
     else:
         vw = _ZERO
         u = 0.0
     j += 1
     h = stamp - t0
-    u_sum, ys = lid._u, lid._y
+    u_sum, ys = (lid._u, lid._y) if with_lid else (0.0, None)
     x = hf.x
     x0, g, b = x[0], x[1], x[2]  # g, b do not change over the prediction
     p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = hf._p
@@ -522,16 +473,17 @@ def predict_linked(hf: AdaptiveHeading, lid: 'LagIdentifier', stamp: float, sent
         end = stamp if last else ts[j]
         dur = end - t0
         if end > t0:
-            # the lag identifier's (update_history)
-            u_sum += u * dur
-            q = dur * 1e12
-            if q > 0.5:  # (else rounded to 0)
-                q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
-                ql, dec = lid._last
-                if q != ql:
-                    dec = lid._decays(q)
-                ys = lid._step(u, ys, dec)  # a new list
-            # the heading's (predict_history)
+            if with_lid:  # the lag identifier's (update_history)
+                u_sum += u * dur
+                q = dur * 1e12
+                if q > 0.5:  # (else rounded to 0)
+                    q = ((q + _RINT) - _RINT) / 1e12 if dur < 1e3 else dur
+                    ql, dec = lid._last
+                    if q != ql:
+                        dec = lid._decays(q)
+                    ys = lid._step(u, ys, dec)  # a new list
+            # the heading's (predict_history); isfinite(w) and isfinite(dur): a finite sum
+            # has finite terms, else look at each
             w = float(vw[1])
             if isfinite(w + dur) or isfinite(w) and isfinite(dur):
                 if lag or w != 0.0 or vw[0] != 0.0 or b * b > hf.rest_bias_sigma ** 2 * p22:
@@ -557,14 +509,16 @@ def predict_linked(hf: AdaptiveHeading, lid: 'LagIdentifier', stamp: float, sent
             break
         t0 = end
         vw = bs[j]
-        u = cs[j][0]
+        if with_lid:
+            u = cs[j][0]
         j += 1
         if not end < stamp:  # a change at stamp: its value acts there (the heading's vw)
             break
     x[0] = x0
     hf._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
     hf._w_last = w_prev
-    lid._u, lid._y = u_sum, ys
+    if with_lid:
+        lid._u, lid._y = u_sum, ys
     return h, vw
 
 
