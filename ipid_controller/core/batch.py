@@ -402,9 +402,9 @@ def _lag_row_terms(P: np.ndarray, hv: np.ndarray, w, h, neg_g, dw, n: int):
     ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hv`` (3, n) receives ``h`` without
     its 0. Shared by ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
     """
-    np.multiply(w, h, out=hv[0])
+    np.multiply(w, h, hv[0])
     hv[1] = h
-    np.multiply(neg_g, dw, out=hv[2])
+    np.multiply(neg_g, dw, hv[2])
     t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
     t *= hv[:, None]
     u = t[0] + t[1]
@@ -995,10 +995,10 @@ class _Group:
             pos = self._pos
             pos[:, 0] = self.ux
             pos[:, 1] = self.uy
-            z = np.add(pos, self.noise_xy[j0], out=self.Z[j0])  # the draws times the std
+            z = np.add(pos, self.noise_xy[j0], self.Z[j0])  # the draws times the std
             if self.use_measured:
                 self.Zth[j0] = self.uth + self.draws[j0, :, 2] * self.theta_std
-            np.subtract(z, pos, out=self.noise_rec[j0])
+            np.subtract(z, pos, self.noise_rec[j0])
             return
         if s is None:
             pos = self._pos
@@ -1402,7 +1402,7 @@ class _Group:
             m = self._cov_m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
         t = P.take(_M_H, axis=0)
         t *= hc
-        np.add(P[:5], t, out=m[:5])
+        np.add(P[:5], t, m[:5])
         t = P.take(_M_C, axis=0)
         t *= c
         m[:3] += t
@@ -1714,8 +1714,8 @@ class _Group:
         index from them at the end; the index is None but with the switching alpha.
         """
         c, s = np.cos(theta), np.sin(theta)
-        neg_c = np.less(c, _ZERO, out=self._neg_c[self._k])
-        neg_s = np.less(s, _ZERO, out=self._neg_s[self._k])
+        neg_c = np.less(c, _ZERO, self._neg_c[self._k])
+        neg_s = np.less(s, _ZERO, self._neg_s[self._k])
         idx = None
         if self.alpha_mode == 'switching':
             idx = _QUADRANT.take(2 * neg_c + neg_s)  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
@@ -2501,8 +2501,8 @@ class _LagIdentifiers:
         sxx += d * d
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
         dc = self.taus * dif[:, 3:]
-        np.subtract(dif[:, 2:3], dc, out=dc)
-        np.abs(dc, out=dc)
+        np.subtract(dif[:, 2:3], dc, dc)
+        np.abs(dc, dc)
         sxy = lam_c * self.sxy
         sxy += d[:, None] * dc
         dc *= dc
@@ -2518,7 +2518,7 @@ class _LagIdentifiers:
         # the residuals (run.run ignores the floating-point errors)
         res = sxy * sxy
         res /= syy
-        np.subtract(sxx[:, None], res, out=res)
+        np.subtract(sxx[:, None], res, res)
         pos_y = syy > 0.0
         if not _all(pos_y):
             res[~pos_y] = np.inf
@@ -2938,7 +2938,8 @@ class _AdaptiveHeadings:
             lam_c = 1.0 - lam_l
         slow = self.lag_slow * lam_l + x[3] * lam_c
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
-        speed = _hypot(dp[:, 0], dp[:, 1])
+        dpx, dpy = dp[:, 0].tolist(), dp[:, 1].tolist()  # (for math.hypot and math.atan2)
+        speed = np.fromiter(map(math.hypot, dpx, dpy), float, n)
         fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
         fin_s = np.isfinite(speed)
         pos = v_cmd >= _ZERO
@@ -2962,12 +2963,15 @@ class _AdaptiveHeadings:
             cv &= held if all_lag else ~lag | held
         if _count(cv):
             neg = v_cmd < _ZERO
-            z = _atan2(dp[:, 1], dp[:, 0])
+            z = np.fromiter(map(math.atan2, dpy, dpx), float, n)
             z = z + np.where(neg, _PI_0D, _ZERO) if _count(neg) else z + _ZERO
             w = x[1] * omega_cmd + x[2]
             if _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
-            std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
+            # (both squares in one pass: pow(a, 2) per element, as _sq)
+            sq = np.fromiter(map(pow, (self.vel_std / speed).tolist()
+                                 + (self.turn_lag_s * w).tolist(), _TWOS), float, 2 * n)
+            std = np.sqrt(self.dir_std2 + sq[:n] + sq[n:])
             self._correct(cv, z, std, speed > self.v_learn, lag, all_lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
