@@ -1453,7 +1453,10 @@ class _Group:
         plain = None
         if self.heading_fused or self.heading_adaptive:
             pieces, jv = plain = self._pieces(t0, stamp, upd, self.same_sched)
-        ops, ojv = self._obs_pieces(t0, stamp, upd, self.same_sched, plain)
+        if plain is not None and pieces.hf is not None:  # (from _pieces_same: so are these)
+            ops, ojv = self._pieces_same(t0.item(0), stamp.item(0), True)
+        else:
+            ops, ojv = self._obs_pieces(t0, stamp, upd, self.same_sched, plain)
         if len(ops) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
             zp, zd, zf, P = self._propagate_resumed(ops, upd, True, ojv)
         else:
@@ -2356,12 +2359,16 @@ class _LagIdentifiers:
         self.fitted = False
 
     def _decays(self, q: float) -> np.ndarray:
-        """``exp(-q / tau)`` for the taus after 0 (``LagIdentifier._decays``), cached by ``q``."""
+        """
+        ``exp(-q / tau)`` for the taus after 0 (``LagIdentifier._decays``), cached by ``q``.
+
+        As a row per run, (n, taus): the lagged v's operand without broadcasting (cheaper).
+        """
         out = self._decay.get(q)
         if out is None:
             if len(self._decay) >= 64:  # a jittery clock (as the streaming identifier)
                 self._decay.clear()
-            out = self._decay[q] = _exp(-q / self.taus1)
+            out = self._decay[q] = np.tile(_exp(-q / self.taus1), (self.n, 1))
         return out
 
     def _integrate(self, known: Optional[np.ndarray], pieces: _Pieces, hist: np.ndarray
