@@ -1165,7 +1165,10 @@ class _Group:
         second search): a change ``c`` within ``SNAP_S`` before ``t1`` ends no piece, so the
         piece that ended at ``c`` runs to ``t1`` (``h = t1 - start``, its start the change
         before ``c`` or ``t0``: the streaming walk's difference) and the one from ``c`` goes.
+        Plain pieces every run shares (``_pieces_same``'s): so are these, from it directly.
         """
+        if plain is not None and plain[0].hf is not None:  # from _pieces_same: so are these
+            return self._pieces_same(t0.item(0), t1.item(0), True)
         if plain is not None and plain[0].hf is None and len(plain[0]):
             ps, jv = plain
             H, base, lo = self._Htf, self._base, ps.lo
@@ -1453,10 +1456,7 @@ class _Group:
         plain = None
         if self.heading_fused or self.heading_adaptive:
             pieces, jv = plain = self._pieces(t0, stamp, upd, self.same_sched)
-        if plain is not None and pieces.hf is not None:  # (from _pieces_same: so are these)
-            ops, ojv = self._pieces_same(t0.item(0), stamp.item(0), True)
-        else:
-            ops, ojv = self._obs_pieces(t0, stamp, upd, self.same_sched, plain)
+        ops, ojv = self._obs_pieces(t0, stamp, upd, self.same_sched, plain)
         if len(ops) >= CK_MIN:  # some run in a streak of rejections: resume, checkpoint
             zp, zd, zf, P = self._propagate_resumed(ops, upd, True, ojv)
         else:
