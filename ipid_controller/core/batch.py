@@ -1512,7 +1512,10 @@ class _Group:
             self.rejects = np.where(ok, 0, self.rejects)
             self.dropped += acc & ~ok
         if self.noise_auto and (full or _count(ok)):
-            if full:
+            if full and self._ne_same:  # one count: the entries are a column (no gather)
+                self.ne_seq[:, self.ne_n.item(0)] = y
+                self.ne_n += 1
+            elif full:
                 self._ne_rows[self._ne_base + self.ne_n] = y
                 self.ne_n += 1
             else:
@@ -2947,14 +2950,15 @@ class _AdaptiveHeadings:
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         dpx, dpy = dp[:, 0].tolist(), dp[:, 1].tolist()  # (for math.hypot and math.atan2)
         speed = np.fromiter(map(math.hypot, dpx, dpy), float, n)
-        fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
-        fin_s = np.isfinite(speed)
+        abs_v = np.abs(v_cmd)
         pos = v_cmd >= _ZERO
-        if every and _count(fin_v) == n and _count(fin_s) == n:  # the usual case: no masks
+        # (a sum is finite only where both are: one test; an overflow takes the masked path)
+        if every and _count(np.isfinite(abs_v + speed)) == n:  # the usual case: no masks
             moving = None  # every run (u)
             rev = pos != self.v_pos
         else:
-            moving = u & fin_s & fin_v  # u and ok_v
+            fin_v = np.isfinite(v_cmd)
+            moving = u & np.isfinite(speed) & fin_v  # u and ok_v
             rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
         if _count(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
