@@ -402,9 +402,9 @@ def _lag_row_terms(P: np.ndarray, hv: np.ndarray, w, h, neg_g, dw, n: int):
     ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hv`` (3, n) receives ``h`` without
     its 0. Shared by ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
     """
-    np.multiply(w, h, out=hv[0])
+    np.multiply(w, h, hv[0])
     hv[1] = h
-    np.multiply(neg_g, dw, out=hv[2])
+    np.multiply(neg_g, dw, hv[2])
     t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
     t *= hv[:, None]
     u = t[0] + t[1]
@@ -995,10 +995,10 @@ class _Group:
             pos = self._pos
             pos[:, 0] = self.ux
             pos[:, 1] = self.uy
-            z = np.add(pos, self.noise_xy[j0], out=self.Z[j0])  # the draws times the std
+            z = np.add(pos, self.noise_xy[j0], self.Z[j0])  # the draws times the std
             if self.use_measured:
                 self.Zth[j0] = self.uth + self.draws[j0, :, 2] * self.theta_std
-            np.subtract(z, pos, out=self.noise_rec[j0])
+            np.subtract(z, pos, self.noise_rec[j0])
             return
         if s is None:
             pos = self._pos
@@ -1165,7 +1165,10 @@ class _Group:
         second search): a change ``c`` within ``SNAP_S`` before ``t1`` ends no piece, so the
         piece that ended at ``c`` runs to ``t1`` (``h = t1 - start``, its start the change
         before ``c`` or ``t0``: the streaming walk's difference) and the one from ``c`` goes.
+        Plain pieces every run shares (``_pieces_same``'s): so are these, from it directly.
         """
+        if plain is not None and plain[0].hf is not None:  # from _pieces_same: so are these
+            return self._pieces_same(t0.item(0), t1.item(0), True)
         if plain is not None and plain[0].hf is None and len(plain[0]):
             ps, jv = plain
             H, base, lo = self._Htf, self._base, ps.lo
@@ -1402,7 +1405,7 @@ class _Group:
             m = self._cov_m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
         t = P.take(_M_H, axis=0)
         t *= hc
-        np.add(P[:5], t, out=m[:5])
+        np.add(P[:5], t, m[:5])
         t = P.take(_M_C, axis=0)
         t *= c
         m[:3] += t
@@ -1509,7 +1512,10 @@ class _Group:
             self.rejects = np.where(ok, 0, self.rejects)
             self.dropped += acc & ~ok
         if self.noise_auto and (full or _count(ok)):
-            if full:
+            if full and self._ne_same:  # one count: the entries are a column (no gather)
+                self.ne_seq[:, self.ne_n.item(0)] = y
+                self.ne_n += 1
+            elif full:
                 self._ne_rows[self._ne_base + self.ne_n] = y
                 self.ne_n += 1
             else:
@@ -1714,8 +1720,8 @@ class _Group:
         index from them at the end; the index is None but with the switching alpha.
         """
         c, s = np.cos(theta), np.sin(theta)
-        neg_c = np.less(c, _ZERO, out=self._neg_c[self._k])
-        neg_s = np.less(s, _ZERO, out=self._neg_s[self._k])
+        neg_c = np.less(c, _ZERO, self._neg_c[self._k])
+        neg_s = np.less(s, _ZERO, self._neg_s[self._k])
         idx = None
         if self.alpha_mode == 'switching':
             idx = _QUADRANT.take(2 * neg_c + neg_s)  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
@@ -2356,12 +2362,16 @@ class _LagIdentifiers:
         self.fitted = False
 
     def _decays(self, q: float) -> np.ndarray:
-        """``exp(-q / tau)`` for the taus after 0 (``LagIdentifier._decays``), cached by ``q``."""
+        """
+        ``exp(-q / tau)`` for the taus after 0 (``LagIdentifier._decays``), cached by ``q``.
+
+        As a row per run, (n, taus): the lagged v's operand without broadcasting (cheaper).
+        """
         out = self._decay.get(q)
         if out is None:
             if len(self._decay) >= 64:  # a jittery clock (as the streaming identifier)
                 self._decay.clear()
-            out = self._decay[q] = _exp(-q / self.taus1)
+            out = self._decay[q] = np.tile(_exp(-q / self.taus1), (self.n, 1))
         return out
 
     def _integrate(self, known: Optional[np.ndarray], pieces: _Pieces, hist: np.ndarray
@@ -2501,8 +2511,8 @@ class _LagIdentifiers:
         sxx += d * d
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
         dc = self.taus * dif[:, 3:]
-        np.subtract(dif[:, 2:3], dc, out=dc)
-        np.abs(dc, out=dc)
+        np.subtract(dif[:, 2:3], dc, dc)
+        np.abs(dc, dc)
         sxy = lam_c * self.sxy
         sxy += d[:, None] * dc
         dc *= dc
@@ -2518,7 +2528,7 @@ class _LagIdentifiers:
         # the residuals (run.run ignores the floating-point errors)
         res = sxy * sxy
         res /= syy
-        np.subtract(sxx[:, None], res, out=res)
+        np.subtract(sxx[:, None], res, res)
         pos_y = syy > 0.0
         if not _all(pos_y):
             res[~pos_y] = np.inf
@@ -2938,15 +2948,17 @@ class _AdaptiveHeadings:
             lam_c = 1.0 - lam_l
         slow = self.lag_slow * lam_l + x[3] * lam_c
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
-        speed = _hypot(dp[:, 0], dp[:, 1])
-        fin_v, abs_v = np.isfinite(v_cmd), np.abs(v_cmd)
-        fin_s = np.isfinite(speed)
+        dpx, dpy = dp[:, 0].tolist(), dp[:, 1].tolist()  # (for math.hypot and math.atan2)
+        speed = np.fromiter(map(math.hypot, dpx, dpy), float, n)
+        abs_v = np.abs(v_cmd)
         pos = v_cmd >= _ZERO
-        if every and _count(fin_v) == n and _count(fin_s) == n:  # the usual case: no masks
+        # (a sum is finite only where both are: one test; an overflow takes the masked path)
+        if every and _count(np.isfinite(abs_v + speed)) == n:  # the usual case: no masks
             moving = None  # every run (u)
             rev = pos != self.v_pos
         else:
-            moving = u & fin_s & fin_v  # u and ok_v
+            fin_v = np.isfinite(v_cmd)
+            moving = u & np.isfinite(speed) & fin_v  # u and ok_v
             rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
         if _count(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
@@ -2962,12 +2974,15 @@ class _AdaptiveHeadings:
             cv &= held if all_lag else ~lag | held
         if _count(cv):
             neg = v_cmd < _ZERO
-            z = _atan2(dp[:, 1], dp[:, 0])
+            z = np.fromiter(map(math.atan2, dpy, dpx), float, n)
             z = z + np.where(neg, _PI_0D, _ZERO) if _count(neg) else z + _ZERO
             w = x[1] * omega_cmd + x[2]
             if _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
-            std = np.sqrt(self.dir_std2 + _sq(self.vel_std / speed) + _sq(self.turn_lag_s * w))
+            # (both squares in one pass: pow(a, 2) per element, as _sq)
+            sq = np.fromiter(map(pow, (self.vel_std / speed).tolist()
+                                 + (self.turn_lag_s * w).tolist(), _TWOS), float, 2 * n)
+            std = np.sqrt(self.dir_std2 + sq[:n] + sq[n:])
             self._correct(cv, z, std, speed > self.v_learn, lag, all_lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
