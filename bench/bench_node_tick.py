@@ -10,8 +10,11 @@ Builds ``IpidControllerNode`` (live, from the scenario file's ``ipid_controller`
 stops its step thread and calls its step itself, ``--ticks`` times on a 100 Hz grid of the
 system clock (sleeping to each step time, as the node's thread does: the caches are as cold as
 in the node), in closed loop with the scenario's simulated unicycle (``core.unicycle``, the
-noise model) in the same process; each tick the measurement goes in through the node's ``pose``
-callback (with a DDS source timestamp in the message info, as live). A second process
+noise model) in the same process; each tick the measurement goes in as the node takes it
+live: published on ``pose`` a period before the step, which takes it from its reader
+(``ipid_controller.taking``; the take is in the rest of the step), or, for a checkout whose
+executor served the pose, through the node's ``pose`` callback (with a DDS source timestamp in
+the message info, as live; counted as the callback). A second process
 subscribes every topic the node publishes (as the recorder of ``ipid_run`` does), so each
 publish is matched and delivered. CPU time of this thread (``time.thread_time_ns``) around the
 pose callback, the whole step, ``Controller.step`` and each publisher's ``publish``; the rest
@@ -96,7 +99,7 @@ def measure(scenario: Path, ticks: int, domain: int) -> tuple[dict, dict]:
     node = cn.IpidControllerNode()
     node.ticker.stop()
     model, noise, _ = sim_from_params(load_scenario(scenario).sim)
-    acc = dict.fromkeys(('pose_cb', 'step', 'core_step') + PUBLISHERS, 0)
+    acc = dict.fromkeys(('pose_cb', 'take', 'step', 'core_step') + PUBLISHERS, 0)
     pubs = {'cmd_vel': node.interfaces.cmd.publisher, 'ipid/u': node.pub_u,
             'ipid/measurement': node.pub_meas, 'reference': node.pub_ref,
             'ipid/estimate': node.pub_est, 'ipid/f_hat': node.pub_f,
@@ -109,6 +112,20 @@ def measure(scenario: Path, ticks: int, domain: int) -> tuple[dict, dict]:
     for key, pub in pubs.items():
         pub.publish = Timed(pub.publish, acc, key)
     counts = dict.fromkeys(PUBLISHERS, 0)
+    # a node whose step takes its measurements (taking.py): the pose goes to it over DDS,
+    # published as the simulator would, a period before the step (not counted: the
+    # simulator's cost); the step's take is in the rest of the step. Older nodes: their
+    # pose callback is called here (what their executor did), counted as the callback.
+    takes = getattr(node, '_meas_sub', None) is not None
+    if takes:
+        node._take_measurements = Timed(node._take_measurements, acc, 'take')
+        from rclpy.qos import qos_profile_sensor_data
+        feeder = rclpy.create_node('bench_node_tick_feeder')
+        pose_pub = feeder.create_publisher(Pose2D, 'pose', qos_profile_sensor_data)
+        while not pose_pub.get_subscription_count():
+            if time.monotonic() > deadline:
+                raise SystemExit('bench_node_tick: the node did not subscribe to pose')
+            time.sleep(0.05)
     period = 10_000_000
     t0_ns = (time.time_ns() // period + 1) * period
     rows = []
@@ -120,18 +137,27 @@ def measure(scenario: Path, ticks: int, domain: int) -> tuple[dict, dict]:
             step.ctl = node.controller
             node.controller.step = step
         now_ns = t0_ns + k * period
+        t = (now_ns - t0_ns) * 1e-9
+        if takes:  # the sample of this step, delivered while the node sleeps
+            state = model.advance(t)
+            z = noise.sample(state) if noise is not None else state
+            pose.x, pose.y, pose.theta = float(z[0]), float(z[1]), float(z[2])
+            pose_pub.publish(pose)
         wait = now_ns - time.time_ns()
         if wait > 0:
             time.sleep(wait * 1e-9)
-        t = (now_ns - t0_ns) * 1e-9
-        state = model.advance(t)
-        z = noise.sample(state) if noise is not None else state
-        pose.x, pose.y, pose.theta = float(z[0]), float(z[1]), float(z[2])
         before = dict(acc)
         c0 = time.thread_time_ns()
-        node._on_pose(pose, {'source_timestamp': now_ns - 1_000_000,
-                             'received_timestamp': now_ns})
-        c1 = time.thread_time_ns()
+        if not takes:
+            state = model.advance(t)
+            z = noise.sample(state) if noise is not None else state
+            pose.x, pose.y, pose.theta = float(z[0]), float(z[1]), float(z[2])
+            c0 = time.thread_time_ns()
+            node._on_pose(pose, {'source_timestamp': now_ns - 1_000_000,
+                                 'received_timestamp': now_ns})
+            c1 = time.thread_time_ns()
+        else:
+            c1 = c0
         node._on_deadline(now_ns, now_ns)
         c2 = time.thread_time_ns()
         cmd = node.interfaces.cmd
@@ -147,6 +173,8 @@ def measure(scenario: Path, ticks: int, domain: int) -> tuple[dict, dict]:
             if row[key]:
                 counts[key] += 1
         rows.append(row)
+    if takes:
+        feeder.destroy_node()
     node.destroy_node()
     rclpy.try_shutdown()
     listener.terminate()
@@ -163,9 +191,12 @@ def table(res: dict) -> str:
         return [r[key] * 1e-3 for r in rows]
 
     pub_total = [sum(r[k] for k in PUBLISHERS) * 1e-3 for r in rows]
-    rest = [(r['step'] - r['core_step'] - sum(r[k] for k in PUBLISHERS)) * 1e-3 for r in rows]
+    rest = [(r['step'] - r['core_step'] - r['take'] - sum(r[k] for k in PUBLISHERS)) * 1e-3
+            for r in rows]
     total = [(r['step'] + r['pose_cb']) * 1e-3 for r in rows]
-    parts = [('pose callback (_on_pose)', col('pose_cb')), ('Controller.step', col('core_step'))]
+    parts = [('pose callback (_on_pose; none when the step takes the pose)', col('pose_cb')),
+             ('take of the pose in the step (_take_measurements, with its _on_pose)',
+              col('take')), ('Controller.step', col('core_step'))]
     parts += [(f'publish {k} ({res["counts"][k]} of {res["ticks"]} ticks)', col(k))
               for k in PUBLISHERS]
     parts += [('publish, all', pub_total), ('rest of the step (fields, stamps, interfaces)',
