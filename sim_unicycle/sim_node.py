@@ -230,10 +230,30 @@ class SimUnicycle(Node):
             if arrived_ns and not self.own_clock:
                 # taken at a tick: from its arrival on (advance is a no-op before the state)
                 t = min(t, arrived_ns * 1e-9)
+            # a command after a silence longer than cmd_timeout_s (the simulator was stopped,
+            # say): the robot stopped at the timeout first, as a tick in between would have
+            stale = self._stop_if_stale(t)
             self.model.advance(t)
             self.model.set_command(v, omega)
             self.last_cmd_t = t
             self.n_cmd += 1
+        if stale:
+            self._warn_stale()
+
+    def _stop_if_stale(self, t: float) -> bool:
+        """Stop the robot at ``last_cmd_t + cmd_timeout_s`` if that is before ``t`` (locked)."""
+        if not (self.cmd_timeout_s > 0.0 and self.last_cmd_t is not None
+                and t - self.last_cmd_t > self.cmd_timeout_s
+                and (self.model.v_target != 0.0 or self.model.omega_target != 0.0)):
+            return False
+        self.model.advance(self.last_cmd_t + self.cmd_timeout_s)
+        self.model.set_command(0.0, 0.0)
+        self.n_stale_stops += 1
+        return True
+
+    def _warn_stale(self) -> None:
+        self.get_logger().warn(f'no cmd_vel for {self.cmd_timeout_s:g} s: stopping',
+                               throttle_duration_sec=2.0)
 
     def _take_commands(self) -> None:
         """Apply the commands that arrived since the last tick, oldest first."""
@@ -250,19 +270,12 @@ class SimUnicycle(Node):
                 self.sim_t += 1.0 / self.rate_hz
                 self.pub_clock.publish(self._cdr_clock.pack(_stamp_ns(self.sim_t)))
             t = self.now_s()
-            stale = (self.cmd_timeout_s > 0.0 and self.last_cmd_t is not None
-                     and t - self.last_cmd_t > self.cmd_timeout_s
-                     and (self.model.v_target != 0.0 or self.model.omega_target != 0.0))
-            if stale:
-                self.model.advance(self.last_cmd_t + self.cmd_timeout_s)
-                self.model.set_command(0.0, 0.0)
-                self.n_stale_stops += 1
+            stale = self._stop_if_stale(t)
             state = self.model.advance(t).copy()
             z = self.noise.sample(state) if self.noise is not None else state.copy()
             v, omega = float(self.model.v), float(self.model.omega)
         if stale:
-            self.get_logger().warn(f'no cmd_vel for {self.cmd_timeout_s:g} s: stopping',
-                                   throttle_duration_sec=2.0)
+            self._warn_stale()
         self._publish(t, state, z, v, omega)
 
     def _publish(self, t: float, state: np.ndarray, z: np.ndarray, v: float,

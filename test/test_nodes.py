@@ -21,6 +21,7 @@ from typing import Any, Callable
 from geometry_msgs.msg import Pose2D, Twist, Vector3Stamped
 from ipid_controller.bag.recorder import stop_recorder_process as _stop  # any child
 from ipid_controller.controller_node import IpidControllerNode
+from ipid_controller.core.params import CONTROLLER_PARAMS
 from live_env import ros_env
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -37,6 +38,8 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / 'config' / 'paper_tracking.yaml'
+#: gains.k1 of SCENARIO (the default: the file does not set it)
+SCENARIO_K1 = next(s.default for s in CONTROLLER_PARAMS if s.name == 'gains.k1')
 DOMAIN = random.SystemRandom().randint(100, 230)
 ENV = ros_env(DOMAIN)
 PY = sys.executable
@@ -460,6 +463,28 @@ def test_rate_nan_timeout_gains_and_shutdown(probe):
         assert all(math.isfinite(v) and math.isfinite(w) for _t, v, w in after)
         assert any(v != 0.0 for _t, v, _w in after[-20:])
 
+        # dynamic gain change, in the steady tracking (not in the transient after the freeze
+        # below, whose xi 2 s after the restart was at times still near what k1 = 1e5 gives,
+        # with the code before too: 1 run in 10): a valid gains.k1 is applied and changes
+        # the behaviour; invalid values are rejected with the reason; then back to the file's
+        n0 = len(probe.u)
+        probe.spin(1.0)
+        xi_before = np.array([u[1] for u in probe.u[n0:]])
+        res = probe.set_parameter('gains.k1', 1e5)
+        assert res.successful, res.reason
+        n0 = len(probe.u)
+        probe.spin(1.0)
+        xi_after = np.array([u[1] for u in probe.u[n0:]])
+        rms_before, rms_after = (float(np.sqrt(np.mean(x ** 2)))
+                                 for x in (xi_before, xi_after))
+        assert rms_after > 1.5 * rms_before, (rms_before, rms_after)
+        res = probe.set_parameter('gains.k1', -1.0)
+        assert not res.successful and 'gains.k1' in res.reason
+        res = probe.set_parameter('gains.k1', 0.0)
+        assert not res.successful and 'Hurwitz' in res.reason
+        assert probe.set_parameter('gains.k1', SCENARIO_K1).successful
+        probe.spin(1.0)  # (the 1e5 transient decays before the freeze)
+
         # timeout: the simulator freezes -> the first zero step comes timeouts.measurement_s
         # (0.25 s) after the last sample, within one period (0.01 s) and 10 ms of lateness,
         # on the controller's own step times; from then on every command is zero
@@ -479,28 +504,6 @@ def test_rate_nan_timeout_gains_and_shutdown(probe):
         k = len(probe.cmd)
         assert probe.spin(3.0, lambda: any(c[1] != 0.0 for c in probe.cmd[k:])), \
             'no restart after the measurements came back'
-        # 2 s for the restart's catch-up transient to decay before the 'before' window (after
-        # 1 s its xi could still be near what k1 = 1e5 gives: failed once beside other work)
-        probe.spin(2.0)
-
-        # dynamic gain change: a valid gains.k1 is applied and changes the behaviour
-        n0 = len(probe.u)
-        probe.spin(1.0)
-        xi_before = np.array([u[1] for u in probe.u[n0:]])
-        res = probe.set_parameter('gains.k1', 1e5)
-        assert res.successful, res.reason
-        n0 = len(probe.u)
-        probe.spin(1.0)
-        xi_after = np.array([u[1] for u in probe.u[n0:]])
-        rms_before, rms_after = (float(np.sqrt(np.mean(x ** 2)))
-                                 for x in (xi_before, xi_after))
-        assert rms_after > 1.5 * rms_before, (rms_before, rms_after)
-        # invalid values are rejected with the reason
-        res = probe.set_parameter('gains.k1', -1.0)
-        assert not res.successful and 'gains.k1' in res.reason
-        res = probe.set_parameter('gains.k1', 0.0)
-        assert not res.successful and 'Hurwitz' in res.reason
-        assert probe.set_parameter('gains.k1', 25.0).successful
 
         # SIGTERM: a final zero Twist, exit status 0
         probe.spin(0.5)

@@ -145,3 +145,21 @@ def test_live_commands_are_taken_at_the_tick_and_act_from_their_arrival(make_sim
         assert x == pytest.approx(t_tick - arrived, abs=1e-9)
     finally:
         pub_node.destroy_node()
+
+
+def test_a_command_after_a_silence_finds_the_robot_stopped_at_the_timeout(make_sim):
+    """A command arriving after more than cmd_timeout_s of silence: the stop came first."""
+    from geometry_msgs.msg import Twist
+
+    node, _sent = make_sim(**{'noise.enabled': False, 'cmd_timeout_s': 0.2})
+    t0 = node.now_s() - 2.0
+    node.model.reset(t0)
+    drive = Twist()
+    drive.linear.x = 1.0
+    node._on_cmd(drive, int(round(t0 * 1e9)))
+    # no tick in between (a stopped simulator, taking its commands when it goes on)
+    node._on_cmd(drive, int(round((t0 + 1.0) * 1e9)))
+    assert node.n_stale_stops == 1
+    assert node.model.t == pytest.approx(t0 + 1.0)
+    assert node.model.state[0] == pytest.approx(0.2, abs=1e-6)  # 1 m/s until the timeout
+    assert (node.model.v, node.n_cmd) == (1.0, 2)  # then the new command, from its arrival
