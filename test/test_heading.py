@@ -7,12 +7,11 @@ from histories import push_time, random_history
 from ipid_controller.core import heading as heading_module
 from ipid_controller.core.closed_loop import (LoopModel, metrics, run_closed_loop,
                                               sim_from_params)
-from ipid_controller.core.controller import (_predict_linked, Controller, ControllerConfig,
-                                             Measurement)
+from ipid_controller.core.controller import Controller, ControllerConfig, Measurement
 from ipid_controller.core.errors import ConfigError
 from ipid_controller.core.heading import AdaptiveHeading, LagIdentifier
 from ipid_controller.core.observer import (AxisObserver, InputHistory, link_histories,
-                                           push_linked)
+                                           predict_xy_theta, push_linked)
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.unicycle import Unicycle, unicycle_step
 import numpy as np
@@ -390,7 +389,8 @@ def test_linked_walks_are_the_separate_walks(t0):
     # issue 9: on linked histories (one list of change times) the controller walks the
     # heading's prediction and the lag identifier's integration to a stamp at once
     # (heading.predict_linked), and the observer's and the heading's predictions to t_apply
-    # at once (controller._predict_linked); bit for bit the walks of each on its own
+    # at once (observer.predict_xy_theta with the heading); bit for bit the walks of each on
+    # its own (predict_xy, the same function without it, and theta_at_history)
     rng = np.random.default_rng(int(t0) % 89 + 11)
     fused = 0
     for case in range(60):
@@ -431,7 +431,7 @@ def test_linked_walks_are_the_separate_walks(t0):
             obs.update_xy(t, *m, inputs)
             t_apply = t + rng.random() * 0.05
             if obs.t == a.t:
-                got = _predict_linked(obs, a, t_apply, inputs, sent)
+                got = predict_xy_theta(obs, t_apply, inputs, a, sent)
                 assert got == obs.predict_xy(t_apply, inputs) + (
                     a.theta_at_history(t_apply, sent),), (case, k)
             later = [c for c in sent._t if c > t]

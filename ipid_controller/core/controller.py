@@ -53,7 +53,7 @@ from .errors import ConfigError
 from .heading import AdaptiveHeading, LagIdentifier, predict_linked
 from .modes import ControlLaw, EstimatorType, HeadingMode, Status
 from .observer import (AxisObserver, InputHistory, lag_push, link_histories, NoiseEstimator,
-                       push_linked, unlink_histories)
+                       predict_xy_theta, push_linked, unlink_histories)
 from .params import (check_known, CONTROLLER_NODE_PARAMS, CONTROLLER_PARAMS, is_ros_builtin,
                      REFERENCE_PARAMS, unflatten, validate)
 from .references import Reference, reference_from_dict
@@ -149,7 +149,6 @@ _new_object = object.__new__
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _isfinite, _cos, _sin, _exp = math.isfinite, math.cos, math.sin, math.exp
-_ZERO_PAIR = (0.0, 0.0)
 _NEG_INF = -math.inf  # (one global load; ``-math.inf`` is three operations)
 # enum members bound once: reading ``AlphaMode.LINEARIZING`` goes through the enum class's
 # attribute lookup, 0.15 us each, five or six per step (issue 9); the same objects
@@ -230,58 +229,6 @@ def same_reference(a: Reference, b: Reference) -> bool:
     if va.keys() != vb.keys():
         return False
     return all(np.array_equal(np.asarray(va[k]), np.asarray(vb[k])) for k in va)
-
-
-def _predict_linked(obs: AxisObserver, hf: AdaptiveHeading, t: float, inputs: InputHistory,
-                    sent: InputHistory) -> tuple[float, float, float, float, float, float, float]:
-    """
-    Return ``obs.predict_xy(t, inputs)`` and ``hf.theta_at_history(t, sent)`` in one walk.
-
-    For the linked histories (``inputs._t is sent._t``) from one time (``obs.t == hf.t``):
-    the pieces of both are the same, so they are walked once, each sum with the operations of
-    its own function in the same order (the same bits; issue 9: the two walks were a tenth of
-    the step).
-    """
-    x0, x1, x2 = obs.xs
-    y0, y1, y2 = obs.ys
-    x = hf.x
-    th = float(x[0])
-    t0 = obs.t
-    if t0 == _NEG_INF:  # (predict_xy walks from there, theta_at_history does not)
-        return obs.predict_xy(t, inputs) + (hf.theta_at_history(t, sent),)
-    if not t0 < t:  # nothing to add to either
-        return x0, y0, x1, y1, x2, y2, th
-    g, b = x[1], x[2]
-    ts, bs, ws, i0 = inputs._t, inputs._b, sent._b, inputs._i0
-    n = len(ts)
-    j = n - 1  # the last change at or before t0 (from the newest, as pieces)
-    while j >= i0 and ts[j] > t0:
-        j -= 1
-    if j >= i0:
-        ux, uy = bs[j]
-        w = float(ws[j][1])
-    else:
-        ux, uy = _ZERO_PAIR
-        w = 0.0
-    j += 1
-    while True:  # the pieces up to each change after t0, then up to t
-        last = not (j < n and ts[j] <= t)
-        end = t if last else ts[j]
-        if end > t0:
-            h = end - t0
-            c = 0.5 * h * h
-            acc = x2 + ux
-            x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
-            acc = y2 + uy
-            y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
-            if _isfinite(w + h) or _isfinite(w) and _isfinite(h):  # (as theta_at_history)
-                th += h * (g * w + b)
-        if last or not end < t:
-            return x0, y0, x1, y1, x2, y2, th
-        t0 = end
-        ux, uy = bs[j]
-        w = float(ws[j][1])
-        j += 1
 
 
 class Controller:
@@ -588,7 +535,7 @@ class Controller:
         if adaptive and self.algebraic is None:  # _estimate, inline
             obs, inputs, sent = self.observer, self.inputs, self.sent
             if obs.t == hf.t and inputs._t is sent._t:  # one walk for both (linked)
-                px, py, vx, vy, fx, fy, theta = _predict_linked(obs, hf, t_apply, inputs, sent)
+                px, py, vx, vy, fx, fy, theta = predict_xy_theta(obs, t_apply, inputs, hf, sent)
             else:
                 px, py, vx, vy, fx, fy = obs.predict_xy(t_apply, inputs)
                 theta = hf.theta_at_history(t_apply, sent)

@@ -22,7 +22,7 @@ from bisect import bisect_left as _bisect_left
 from collections import deque
 from itertools import islice as _islice
 import math
-from typing import Iterator, Sequence
+from typing import Any, Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -414,38 +414,75 @@ class AxisObserver:
     def predict_xy(self, t: float, inputs: InputHistory
                    ) -> tuple[float, float, float, float, float, float]:
         """State extrapolated to ``t``: ``(px, py, vx, vy, fx, fy)`` (no change to the filter)."""
-        x0, x1, x2 = self.xs
-        y0, y1, y2 = self.ys
-        t0 = self.t
-        if t > t0:  # over the pieces of inputs.pieces(t0, t), walked as in update_xy
-            ts, bs, i0 = inputs._t, inputs._b, inputs._i0
-            n = len(ts)
-            j = n - 1
-            while j >= i0 and ts[j] > t0:
-                j -= 1
-            ux, uy = bs[j] if j >= i0 else _ZERO
-            j += 1
-            while True:
-                last = not (j < n and ts[j] <= t)
-                end = t if last else ts[j]
-                if end > t0:
-                    h = end - t0
-                    c = 0.5 * h * h
-                    acc = x2 + ux
-                    x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
-                    acc = y2 + uy
-                    y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
-                if last or not end < t:
-                    break
-                t0 = end
-                ux, uy = bs[j]
-                j += 1
-        return x0, y0, x1, y1, x2, y2
+        return predict_xy_theta(self, t, inputs)
 
     def predict(self, t: float, inputs: InputHistory) -> np.ndarray:
         """State ``[p, p', F]`` (3 x 2) extrapolated to time ``t`` (no change to the filter)."""
         x0, y0, x1, y1, x2, y2 = self.predict_xy(t, inputs)
         return np.array([[x0, y0], [x1, y1], [x2, y2]])
+
+
+def predict_xy_theta(obs: AxisObserver, t: float, inputs: InputHistory, hf: Any = None,
+                     sent: Optional[InputHistory] = None) -> tuple[float, ...]:
+    """
+    Return ``obs.predict_xy(t, inputs)``, with ``hf`` also ``hf.theta_at_history(t, sent)``.
+
+    Over the pieces of ``inputs.pieces(obs.t, t)``, walked as in ``update_xy``. With a heading
+    filter ``hf`` (``heading.AdaptiveHeading``) the histories must be linked (``inputs._t is
+    sent._t``) and walked from one time (``obs.t == hf.t``): the pieces of both are the same,
+    so they are walked once, each sum with the operations of its own function in the same
+    order (the same bits; issue 9: the two walks were a tenth of the step); the heading's
+    ``theta`` is then the seventh value.
+    """
+    x0, x1, x2 = obs.xs
+    y0, y1, y2 = obs.ys
+    t0 = obs.t
+    with_hf = hf is not None
+    if with_hf:
+        x = hf.x
+        th = float(x[0])
+        if t0 == -math.inf:  # (predict_xy walks from there, theta_at_history does not)
+            return predict_xy_theta(obs, t, inputs) + (hf.theta_at_history(t, sent),)
+        if not t0 < t:  # nothing to add to either
+            return x0, y0, x1, y1, x2, y2, th
+        g, b = x[1], x[2]
+        ws = sent._b
+    elif not t > t0:
+        return x0, y0, x1, y1, x2, y2
+    ts, bs, i0 = inputs._t, inputs._b, inputs._i0
+    n = len(ts)
+    j = n - 1  # the last change at or before t0 (from the newest, as pieces)
+    while j >= i0 and ts[j] > t0:
+        j -= 1
+    if j >= i0:
+        ux, uy = bs[j]
+        w = float(ws[j][1]) if with_hf else 0.0
+    else:
+        ux, uy = _ZERO
+        w = 0.0
+    j += 1
+    isfinite = math.isfinite
+    while True:  # the pieces up to each change after t0, then up to t
+        last = not (j < n and ts[j] <= t)
+        end = t if last else ts[j]
+        if end > t0:
+            h = end - t0
+            c = 0.5 * h * h
+            acc = x2 + ux
+            x0, x1 = x0 + h * x1 + c * acc, x1 + h * acc
+            acc = y2 + uy
+            y0, y1 = y0 + h * y1 + c * acc, y1 + h * acc
+            # (as theta_at_history)
+            if with_hf and (isfinite(w + h) or isfinite(w) and isfinite(h)):
+                th += h * (g * w + b)
+        if last or not end < t:
+            break
+        t0 = end
+        ux, uy = bs[j]
+        if with_hf:
+            w = float(ws[j][1])
+        j += 1
+    return (x0, y0, x1, y1, x2, y2, th) if with_hf else (x0, y0, x1, y1, x2, y2)
 
 
 class NoiseEstimator:
