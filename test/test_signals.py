@@ -32,6 +32,24 @@ NODES = {
 }
 
 
+def _describe(pid: int) -> str:
+    """Describe a process and where its threads wait: cmdline, state, signals, each wchan."""
+    base = Path(f'/proc/{pid}')
+    try:
+        cmd = (base / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+        status = dict(line.split(':', 1) for line in (base / 'status').read_text().splitlines()
+                      if ':' in line)
+        threads = []
+        for task in sorted((base / 'task').iterdir()):
+            name = (task / 'comm').read_text().strip()
+            threads.append(f'{name}@{(task / "wchan").read_text().strip() or "-"}')
+    except OSError as exc:
+        return f'{pid}: gone ({exc})'
+    keys = ('State', 'PPid', 'SigPnd', 'ShdPnd', 'SigBlk', 'SigIgn', 'SigCgt')
+    return (f'{pid} {cmd.strip()} | ' + ' '.join(f'{k}={status.get(k, "?").strip()}' for k in keys)
+            + ' | ' + ', '.join(threads))
+
+
 def _children(pid: int) -> list[int]:
     """Process ids whose parent is ``pid``."""
     found = []
@@ -116,9 +134,9 @@ def test_sigkill_of_run_leaves_no_child(tmp_path):
            str(tmp_path / 'run'), '--offline-seeds', '1', '--quiet']
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             stdin=subprocess.DEVNULL)
+    kids: list[int] = []
     try:
         deadline = time.monotonic() + 30.0
-        kids: list[int] = []
         while time.monotonic() < deadline and len(kids) < 3:  # recorder, controller, sim
             time.sleep(0.1)
             kids = _children(proc.pid)
@@ -128,13 +146,15 @@ def test_sigkill_of_run_leaves_no_child(tmp_path):
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and any(pid_alive(p) for p in kids):
             time.sleep(0.05)
-        assert not any(pid_alive(p) for p in kids)
+        alive = [p for p in kids if pid_alive(p)]
+        assert not alive, [_describe(p) for p in alive]
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-        for pid in _children(proc.pid):
-            os.kill(pid, signal.SIGKILL)
+        for pid in kids:  # (reparented once run is gone: _children(proc.pid) finds none)
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
 
 
 @pytest.mark.parametrize('name,heavy', [('sim_unicycle', '_rclpy_pybind11'),
