@@ -1999,9 +1999,15 @@ class _Group:
     def _run(self) -> list[dict[str, np.ndarray]]:
         self._reset_state()
         n, K = self.n, self.k_max
-        rec = {k: np.zeros((K, n)) for k in ('v', 'omega', 'xi', 'theta_hat', 'applied_v')}
-        rec2 = {k: np.zeros((K, n, 2)) for k in ('meas', 'ref', 'est_p', 'est_dp', 'f_hat')}
-        truth = np.zeros((K, 3, n))
+        # the records run-major, (n, K) and (n, K, 2): each run's series is one contiguous
+        # block, returned as it is (a view); written a tick at a time through the (K, n) and
+        # (K, n, 2) views, rec and rec2 (a row of a view: one tick of every run)
+        runs1 = {k: np.zeros((n, K)) for k in ('v', 'omega', 'xi', 'theta_hat', 'applied_v')}
+        runs2 = {k: np.zeros((n, K, 2)) for k in ('meas', 'est_p', 'est_dp', 'f_hat')}
+        rec = {k: a.T for k, a in runs1.items()}
+        rec2 = {k: a.transpose(1, 0, 2) for k, a in runs2.items()}
+        truth_runs = np.zeros((n, K, 3))
+        truth = truth_runs.transpose(1, 2, 0)  # (K, 3, n): a tick's x, y, theta rows
         status = np.zeros((K, n), dtype=np.int64)
         # the signs of cos and sin of the heading, by _alpha (the index, of the runs that
         # issued a command, at the end)
@@ -2096,23 +2102,24 @@ class _Group:
             rec['applied_v'][k] = self.uv
         ref_t[k_ref:] = self.tick_t[k_ref:K] - self.t_start
         alpha_index = np.where(status == _OK, _QUADRANT.take(2 * self._neg_c + self._neg_s), 0)
-        rec2['ref'] = np.asarray(_evaluate(self.reference, ref_t)[0],
-                                 dtype=float).transpose(1, 2, 0)
+        runs2['ref'] = np.ascontiguousarray(np.asarray(
+            _evaluate(self.reference, ref_t)[0], dtype=float).transpose(2, 1, 0))
         out = []
         names = np.array(STATUS)
         for i, s in enumerate(self.scheds):
             kk = len(s.tick_t)
             jj = len(s.sample_t)
-            res = {'t': s.tick_t.copy(), 'truth': truth[:kk, :, i].copy()}
+            # (the records' rows are this call's arrays: views, each run's its own block)
+            res = {'t': s.tick_t.copy(), 'truth': truth_runs[i, :kk]}
             for key in ('meas', 'ref', 'est_p', 'est_dp'):
-                res[key] = rec2[key][:kk, i].copy()
-            res['theta_hat'] = rec['theta_hat'][:kk, i].copy()
-            res['f_hat'] = rec2['f_hat'][:kk, i].copy()
+                res[key] = runs2[key][i, :kk]
+            res['theta_hat'] = runs1['theta_hat'][i, :kk]
+            res['f_hat'] = runs2['f_hat'][i, :kk]
             res['alpha_index'] = alpha_index[:kk, i].copy()
             for key in ('v', 'omega', 'xi'):
-                res[key] = rec[key][:kk, i].copy()
+                res[key] = runs1[key][i, :kk]
             res['status'] = names[status[:kk, i]]
-            res['applied_v'] = rec['applied_v'][:kk, i].copy()
+            res['applied_v'] = runs1['applied_v'][i, :kk]
             res['noise_t'] = s.sample_t.copy()
             res['noise'] = self.noise_rec[:jj, i].copy()
             res['dropped'] = np.asarray(int(self.dropped[i]))
@@ -2129,9 +2136,16 @@ def _evaluate(ref: Reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     the hold amplify that); here that cube is the scalar ``pow`` of each element, the rest is
     the same expressions. Other references: ``ref.evaluate``.
     """
+    t = np.asarray(t, dtype=float)
+    if t.ndim == 2 and t.shape[1] > 1:
+        # times (ticks, runs) of runs on one schedule: the columns are the same numbers (bit
+        # for bit), so evaluate one and broadcast it (each element the same expressions)
+        bits = t.view(np.int64)
+        if _all(bits == bits[:, :1]):
+            return tuple(np.broadcast_to(a, a.shape[:-1] + t.shape[1:])
+                         for a in _evaluate(ref, t[:, :1]))
     if not isinstance(ref, Waypoints):
         return ref.evaluate(t)
-    t = np.asarray(t, dtype=float)
     knots = ref._s
     s = np.clip(ref.speed * t, 0.0, knots[-1])
     moving = (ref.speed * t < knots[-1]) & (t >= 0.0)
