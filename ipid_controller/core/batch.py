@@ -660,7 +660,8 @@ class _Group:
                 np.maximum(counts, np.bincount(iv, minlength=self.k_max + 1), out=counts)
         self.same_sched = n_layouts == 1  # every run has the same events and stamps
         self.slot_off = np.concatenate([[0], np.cumsum(counts)]).tolist()
-        shape = (self.slot_off[-1], self.n)
+        # one layout: the slots' arrays are built as one column, then broadcast to the runs
+        shape = (self.slot_off[-1], 1 if self.same_sched else self.n)
         self.slot_kind = np.full(shape, -1, dtype=np.int64)
         self.slot_t = np.zeros(shape)
         self.slot_stamp = np.zeros(shape)  # an arrival's measurement stamp (else slot_t)
@@ -668,8 +669,8 @@ class _Group:
         off = np.asarray(self.slot_off[:-1], dtype=np.int64)
         slot_moves = np.zeros(shape, dtype=bool)
         tick_moves = np.zeros((self.k_max + 1, self.n), dtype=bool)
-        cols: dict[int, list] = {}  # the runs of each layout
-        for i, lay in enumerate(per_run):
+        cols: dict[int, list] = {}  # the runs (the columns) of each layout
+        for i, lay in enumerate(per_run if not self.same_sched else per_run[:1]):
             cols.setdefault(id(lay), []).append(i)
         for c in cols.values():
             iv, slot, kind, t, index, stamp, mv, mv_tick = per_run[c[0]]
@@ -694,6 +695,16 @@ class _Group:
         first = self.slot_kind[:, :1]
         self.slot_uniform = np.where((self.slot_kind == first).all(axis=1), first[:, 0],
                                      -1).tolist()
+        if self.same_sched:  # the column for every run: kinds and indices as read-only
+            # views (read a row at a time, never written), the times as (n,) rows
+            full = (shape[0], self.n)
+            self.slot_kind = np.broadcast_to(self.slot_kind, full)
+            self.slot_idx = np.broadcast_to(self.slot_idx, full)
+            same_stamp = np.array_equal(self.slot_stamp.view(np.int64),
+                                        self.slot_t.view(np.int64))  # (bit for bit)
+            self.slot_t = np.repeat(self.slot_t, self.n, 1)
+            self.slot_stamp = (self.slot_t if same_stamp
+                               else np.repeat(self.slot_stamp, self.n, 1))
         self._pos = np.zeros((self.n, 2))
         self._b = np.zeros((self.n, 2))
         self._cov_m = None  # _cov_step's scratch rows
@@ -813,7 +824,7 @@ class _Group:
         self.cmd_w = np.zeros((self.k_max, n))
         self.Z = np.zeros((self.j_max, n, 2))
         self.Zth = np.zeros((self.j_max, n))  # the measured heading (heading.use_measured)
-        self.noise_rec = np.zeros((self.j_max, n, 2))
+        self.sample_pos = np.zeros((self.j_max, n, 2))  # the true positions sampled
         self.sum_sq = np.zeros((n, 2))
         self.n_samp = np.zeros(n)
         self.pend = np.full(n, -1, dtype=np.int64)
@@ -865,11 +876,21 @@ class _Group:
 
     # ---------------------------------------------------------------- unicycle
     def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
+        """
+        Advance the unicycles of the runs in ``m`` (None: all) to ``t`` where it is later.
+
+        With one schedule for every run (``same_sched``) the callers call it where every
+        run's unicycle moves (``slot_moves``, ``tick_moves``: from the event times, as its
+        clock is their running maximum), so ``dt > 0`` for all: no masks computed.
+        """
         dt = t - self.ut
-        adv = dt > _ZERO if m is None else m & (dt > _ZERO)
-        n_adv = _count(adv)
-        if not n_adv:
-            return
+        if m is None and self.same_sched:
+            adv, n_adv = self._ones, self.n
+        else:
+            adv = dt > _ZERO if m is None else m & (dt > _ZERO)
+            n_adv = _count(adv)
+            if not n_adv:
+                return
         if self.any_lag:
             lagged = adv & self.lagged
             if _count(lagged):
@@ -992,13 +1013,12 @@ class _Group:
         ``j0`` >= 0: every run takes its sample ``j0`` (columns, no gathers).
         """
         if j0 >= 0 and s is None and self.noise_xy is not None:
-            pos = self._pos
+            pos = self.sample_pos[j0]
             pos[:, 0] = self.ux
             pos[:, 1] = self.uy
-            z = np.add(pos, self.noise_xy[j0], self.Z[j0])  # the draws times the std
+            np.add(pos, self.noise_xy[j0], self.Z[j0])  # the draws times the std
             if self.use_measured:
                 self.Zth[j0] = self.uth + self.draws[j0, :, 2] * self.theta_std
-            np.subtract(z, pos, self.noise_rec[j0])
             return
         if s is None:
             pos = self._pos
@@ -1021,7 +1041,7 @@ class _Group:
         self.Z[js, rows] = z
         if self.use_measured:
             self.Zth[js, rows] = self.uth[s] + self.draws[js, rows, 2] * self.theta_std[s]
-        self.noise_rec[js, rows] = z - pos
+        self.sample_pos[js, rows] = pos  # (the noise recorded: Z - sample_pos, in _run)
 
     # ---------------------------------------------------------------- histories
     def _pieces(self, t0: np.ndarray, t1: np.ndarray, m: np.ndarray, t1_same: bool = False,
@@ -1738,12 +1758,13 @@ class _Group:
         # alpha itself is not needed: the applied input goes through G(theta, v_new)
         return None, (c, s, -s / vf, c / vf), idx, c, s
 
-    def _reference(self, t_ref: np.ndarray, direct: bool = False):
+    def _reference(self, t_apply: np.ndarray, direct: bool = False):
         """
-        Evaluate the reference at ``t_ref`` (n,): p, dp, ddp (n, 2) and stationary (n,).
+        Evaluate the reference at ``t_apply - t_start`` (n,): p, dp, ddp (n, 2), stationary (n,).
 
-        ``direct``: some run looks ahead by a lag estimate, ``t_ref`` is not the precomputed
-        ``tick + delay.command_s`` grid: evaluate it as given.
+        ``direct``: some run looks ahead by a lag estimate, ``t_apply`` is not the precomputed
+        ``tick + delay.command_s`` grid: evaluate it as given. Returns also whether any run's
+        reference is stationary (a bool).
         """
         k = self._k
         if direct:
@@ -1755,12 +1776,15 @@ class _Group:
             ev = [np.asarray(a, dtype=float) for a in _evaluate(self.reference, t_all)]
             self._ref_all = [np.ascontiguousarray(a.transpose(1, 2, 0)) for a in ev]  # (K-k, n, 2)
             self._ref_static = ~((ev[1] != 0.0).any(axis=0) | (ev[2] != 0.0).any(axis=0))
+            self._ref_any = self._ref_static.any(axis=1).tolist()  # per tick, any run's
         if self._ref_from is not None and not direct:
             i = k - self._ref_from
             return (self._ref_all[0][i], self._ref_all[1][i], self._ref_all[2][i],
-                    self._ref_static[i])
-        rp, rdp, rddp = (np.asarray(a, dtype=float).T for a in _evaluate(self.reference, t_ref))
-        return rp, rdp, rddp, ~(_or_rows(rdp != 0.0, 1) | _or_rows(rddp != 0.0, 1))
+                    self._ref_static[i], self._ref_any[i])
+        rp, rdp, rddp = (np.asarray(a, dtype=float).T
+                         for a in _evaluate(self.reference, t_apply - self.t_start))
+        static = ~(_or_rows(rdp != 0.0, 1) | _or_rows(rddp != 0.0, 1))
+        return rp, rdp, rddp, static, bool(_count(static))
 
     def _push_pos(self, H: np.ndarray, count: np.ndarray, t: np.ndarray) -> np.ndarray:
         """
@@ -1791,9 +1815,15 @@ class _Group:
             self.H_t[:, pos + 1:count + 1] = np.inf
         return pos
 
-    def _control(self, t_now: np.ndarray, dt: np.ndarray, ctl: np.ndarray):
+    def _control(self, t_now: np.ndarray, t0: np.ndarray, dt: np.ndarray, all_dt: bool,
+                 ctl: np.ndarray):
+        """
+        ``Controller.step``'s law for the runs in ``ctl``, at ``t_now`` after ``dt``.
+
+        ``t0``: ``t_now + delay.command_s``, where the inputs are pushed (lagged by tau);
+        ``all_dt``: every run's ``dt`` is > 0 (every tick but the first).
+        """
         lagged = False
-        t0 = t_now + self.delay  # the inputs are pushed there (lagged by tau)
         if self.heading_adaptive and not _count(self.hd.x[3]):  # no lag: delay.command_s
             t_apply, tau = t0, self._zeros  # (delay + 0 is delay, delay - delay is 0)
         elif self.heading_adaptive:  # Controller._latency: plus the lag while the ref. moves
@@ -1806,7 +1836,6 @@ class _Group:
         else:
             t_apply = t0
             tau = None
-        t_ref = t_apply - self.t_start
         pre = t_apply > self.obs_t
         if _count(ctl) < self.n or _count(self.init) < self.n:
             pre &= ctl & self.init
@@ -1825,8 +1854,7 @@ class _Group:
             theta = self.hd.theta_at(pieces, self.H_s, pre)
         elif not self.heading_fused:
             theta = _atan2(dp[:, 1], dp[:, 0])
-        rp, rdp, rddp, static = self._reference(t_ref, lagged)
-        any_static = bool(_count(static))
+        rp, rdp, rddp, static, any_static = self._reference(t_apply, lagged)
         d = p - rp
         if any_static or self._qf_static_set:
             self.qf_cur = np.where(ctl, np.where(static, self.q_f_static, self.q_f),
@@ -1845,16 +1873,15 @@ class _Group:
             hold = self.holding
             any_hold = False
         v_old = self.v
-        pos_dt = dt > _ZERO
-        all_dt = _count(pos_dt) == self.n  # every tick but the first
+        pos_dt = None if all_dt else dt > _ZERO
         sdt = dt if all_dt else np.where(pos_dt, dt, 1.0)
         a, a_inv, _idx, ct, st = self._alpha(theta, v_old)
         if self.law == 'kanayama':
             v_cmd, omega = self._kanayama(p, theta, ct, st, rp, rdp, rddp)
             v_new = np.minimum(np.maximum(v_cmd, self.n_vmax), self.v_max)
             lim = self.xi_max * dt
-            v_new = np.where(pos_dt, np.minimum(np.maximum(v_new, v_old - lim), v_old + lim),
-                             v_new)
+            v_lim = np.minimum(np.maximum(v_new, v_old - lim), v_old + lim)
+            v_new = v_lim if all_dt else np.where(pos_dt, v_lim, v_new)
             omega = np.minimum(np.maximum(omega, self.n_wmax), self.w_max)
         else:
             if any_static:
@@ -1934,27 +1961,33 @@ class _Group:
                 self._same_hist = False
         if self.heading_adaptive:
             self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
-            v_new, omega = self._compensate(ok, static, v_new, omega, lag)
+            v_new, omega = self._compensate(ok, static, any_static, v_new, omega, lag)
             th_c = self.hd._th_c  # (theta_at's, valid while its position was not pushed to)
             if th_c is not None and not (self._push_at is not None and self._push_at > th_c[1]):
                 self.hd._th_c = None
-        return full, ok, None if full else ctl & ~fin, v_new, omega, xi, p, dp, f, _wrap(theta)
+        # (theta as estimated: _run records it wrapped)
+        return full, ok, None if full else ctl & ~fin, v_new, omega, xi, p, dp, f, theta
 
-    def _compensate(self, ok: np.ndarray, static: np.ndarray, v: np.ndarray, w: np.ndarray,
-                    lag: tuple):
+    def _compensate(self, ok: np.ndarray, static: np.ndarray, any_static: bool, v: np.ndarray,
+                    w: np.ndarray, lag: tuple):
         """
         ``Controller._compensate``: send ``v / s``, ``(omega - b) / g`` while moving.
 
         ``lag``: ``_lag_coef``'s of the input histories' push (the sent one's: the same).
         """
         hd = self.hd
-        comp = (v != _ZERO) | (w != _ZERO)  # a stop stays
-        if not (self.all_comp and not _count(static)):
-            comp &= self.h_comp & ~static
-        if _count(comp):
+        n = self.n
+        if _count(v) == n or _count(w) == n:  # a stop stays (NaN counts as not 0, as !=)
+            comp = self._ones
+        else:
+            comp = (v != _ZERO) | (w != _ZERO)
+        if not (self.all_comp and not any_static):
+            comp = comp & self.h_comp & ~static
+        every = comp is self._ones  # (no counts)
+        if every or _count(comp):
             vs = np.minimum(np.maximum(v / hd.s, self.n_vmax), self.v_max)
             ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], self.n_wmax), self.w_max)
-            if _all(comp):
+            if every or _all(comp):
                 v, w = vs, ws
             else:
                 v = np.where(comp, vs, v)
@@ -1965,7 +1998,7 @@ class _Group:
         vw = np.empty((self.n, 2))
         vw[:, 0] = v
         vw[:, 1] = w
-        svw = _lag_push(self.lg_sent, ok, vw, lag)
+        svw = _lag_push(self.lg_sent, ok, vw, lag, True)  # (vw: copied into H_c, H_s)
         if self._push_at is not None:  # _control pushed at one position for all
             self.H_c[self._push_at] = vw
             self.H_s[self._push_at] = svw
@@ -1999,15 +2032,14 @@ class _Group:
     def _run(self) -> list[dict[str, np.ndarray]]:
         self._reset_state()
         n, K = self.n, self.k_max
-        # the records run-major, (n, K) and (n, K, 2): each run's series is one contiguous
-        # block, returned as it is (a view); written a tick at a time through the (K, n) and
-        # (K, n, 2) views, rec and rec2 (a row of a view: one tick of every run)
+        # the records of one value per run run-major, (n, K): each run's series one
+        # contiguous block, returned as it is (a view), written a tick at a time through its
+        # (K, n) view (rec); those of two or three (rec2, truth) tick-major (a tick's rows
+        # contiguous: cheaper to write), made run-major at the end (one copy each)
         runs1 = {k: np.zeros((n, K)) for k in ('v', 'omega', 'xi', 'theta_hat', 'applied_v')}
-        runs2 = {k: np.zeros((n, K, 2)) for k in ('meas', 'est_p', 'est_dp', 'f_hat')}
         rec = {k: a.T for k, a in runs1.items()}
-        rec2 = {k: a.transpose(1, 0, 2) for k, a in runs2.items()}
-        truth_runs = np.zeros((n, K, 3))
-        truth = truth_runs.transpose(1, 2, 0)  # (K, 3, n): a tick's x, y, theta rows
+        rec2 = {k: np.zeros((K, n, 2)) for k in ('meas', 'est_p', 'est_dp', 'f_hat')}
+        truth = np.zeros((K, 3, n))
         status = np.zeros((K, n), dtype=np.int64)
         # the signs of cos and sin of the heading, by _alpha (the index, of the runs that
         # issued a command, at the end)
@@ -2023,7 +2055,10 @@ class _Group:
         # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
         dts = np.zeros((K, n))
         dts[1:] = np.minimum(self.tick_t[1:] - self.tick_t[:-1], 0.2)
+        dt_all = (dts > 0.0).all(axis=1).tolist()  # every run's dt > 0
+        t0s = self.tick_t + self.delay  # the ticks plus delay.command_s
         k_ref = K  # from this tick on t_start is fixed (ref_t filled in at the end)
+        wrap = np.zeros(K, dtype=bool)  # the ticks whose theta_hat is recorded unwrapped
         for k in range(K + 1):
             self._k = k
             self._events(k)
@@ -2053,16 +2088,20 @@ class _Group:
                 waiting = np.isnan(self.t_start)
                 tout &= ~waiting
                 ctl = ~waiting & ~tout
+                n_tout = _count(tout)
             else:
                 waiting = no_wait
-                ctl = ~tout if _count(tout) else every_run
-            if _count(tout):
+                n_tout = _count(tout)
+                ctl = ~tout if n_tout else every_run
+            if n_tout:
                 self.timed_out |= tout
                 self._any_timed_out = True
-            full, ok, reset, v, omega, xi, p, dp, f, theta = self._control(t_now, dt, ctl)
+            full, ok, reset, v, omega, xi, p, dp, f, theta = self._control(
+                t_now, t0s[k], dt, dt_all[k], ctl)
             if full:  # every run issued a command: no masks
                 rec['xi'][k] = xi
-                rec['theta_hat'][k] = theta
+                rec['theta_hat'][k] = theta  # (wrapped at the end)
+                wrap[k] = True
                 rec2['est_p'][k] = p
                 rec2['est_dp'][k] = dp
                 rec2['f_hat'][k] = f
@@ -2076,7 +2115,7 @@ class _Group:
                 omega = np.where(ok, omega, 0.0)
                 z1 = ok[:, None]
                 rec['xi'][k] = np.where(ok, xi, 0.0)
-                rec['theta_hat'][k] = np.where(ok, theta, self.theta)
+                rec['theta_hat'][k] = np.where(ok, _wrap(theta), self.theta)
                 rec2['est_p'][k] = np.where(z1, p, 0.0)
                 rec2['est_dp'][k] = np.where(z1, dp, 0.0)
                 rec2['f_hat'][k] = np.where(z1, f, 0.0)
@@ -2101,9 +2140,18 @@ class _Group:
                 k_ref = k
             rec['applied_v'][k] = self.uv
         ref_t[k_ref:] = self.tick_t[k_ref:K] - self.t_start
-        alpha_index = np.where(status == _OK, _QUADRANT.take(2 * self._neg_c + self._neg_s), 0)
+        alpha_index = np.ascontiguousarray(np.where(  # (n, K)
+            status == _OK, _QUADRANT.take(2 * self._neg_c + self._neg_s), 0).T)
+        if _count(wrap):  # the headings of the ticks every run commanded, wrapped at once
+            th = runs1['theta_hat']
+            th[:, wrap] = _wrap(th[:, wrap])
+        runs2 = {k: np.ascontiguousarray(a.transpose(1, 0, 2)) for k, a in rec2.items()}
         runs2['ref'] = np.ascontiguousarray(np.asarray(
             _evaluate(self.reference, ref_t)[0], dtype=float).transpose(2, 1, 0))
+        truth_runs = np.ascontiguousarray(truth.transpose(2, 0, 1))  # (n, K, 3)
+        # the noise of every sample, z - pos (as the streaming loop records it), (n, J, 2)
+        noise_runs = np.empty((n, self.j_max, 2))
+        np.subtract(self.Z.transpose(1, 0, 2), self.sample_pos.transpose(1, 0, 2), noise_runs)
         out = []
         names = np.array(STATUS)
         for i, s in enumerate(self.scheds):
@@ -2115,13 +2163,13 @@ class _Group:
                 res[key] = runs2[key][i, :kk]
             res['theta_hat'] = runs1['theta_hat'][i, :kk]
             res['f_hat'] = runs2['f_hat'][i, :kk]
-            res['alpha_index'] = alpha_index[:kk, i].copy()
+            res['alpha_index'] = alpha_index[i, :kk]
             for key in ('v', 'omega', 'xi'):
                 res[key] = runs1[key][i, :kk]
             res['status'] = names[status[:kk, i]]
             res['applied_v'] = runs1['applied_v'][i, :kk]
             res['noise_t'] = s.sample_t.copy()
-            res['noise'] = self.noise_rec[:jj, i].copy()
+            res['noise'] = noise_runs[i, :jj]
             res['dropped'] = np.asarray(int(self.dropped[i]))
             out.append(res)
         return out
@@ -2275,17 +2323,20 @@ def _lag_coef(t_last: np.ndarray, m: np.ndarray, t: np.ndarray, tau: np.ndarray,
     return every, lagged, adv, a[:, None], f[:, None]
 
 
-def _lag_push(st: list, m: np.ndarray, u: np.ndarray, c: tuple) -> np.ndarray:
+def _lag_push(st: list, m: np.ndarray, u: np.ndarray, c: tuple, own: bool = False
+              ) -> np.ndarray:
     """
     ``observer.lag_push`` of ``u`` (n, 2) for the runs in ``m`` (the others: ``u``).
 
     ``c``: ``_lag_coef``'s for this push; ``st`` the history's ``_lag_state`` (updated).
+    ``own``: ``u`` is the caller's, written in place by nothing but ``_restart`` (which zeroes
+    the state's rows): kept in the state as it is, not copied.
     """
     every, lagged, adv, a, f = c
     y0, p0 = st
     if lagged is False:  # no run lagged: the inputs themselves, the lags start from them
-        if every:
-            st[0], st[1] = u.copy(), u.copy()
+        if every:  # (one array for both: only _restart writes them in place, both to 0)
+            st[0] = st[1] = u if own else u.copy()
         else:
             mc = m[:, None]
             st[0], st[1] = np.where(mc, u, y0), np.where(mc, u, p0)
@@ -2303,7 +2354,7 @@ def _lag_push(st: list, m: np.ndarray, u: np.ndarray, c: tuple) -> np.ndarray:
     if lagged is not None:
         out = np.where(lagged[:, None], out, u)
     if every:
-        st[0], st[1] = y, u.copy()
+        st[0], st[1] = y, u if own else u.copy()
     else:
         mc = m[:, None]
         st[0], st[1] = np.where(mc, y, y0), np.where(mc, u, p0)
