@@ -1837,7 +1837,9 @@ class _Group:
             t_apply = t0
             tau = None
         pre = t_apply > self.obs_t
-        if _count(ctl) < self.n or _count(self.init) < self.n:
+        every = ctl is self._ones  # (_run's every run)
+        all_init = _count(self.init) == self.n
+        if not (every or _count(ctl) == self.n) or not all_init:
             pre &= ctl & self.init
         # (t0: the tick plus delay.command_s, one time for all while the histories are one)
         pieces, _jv = self._pieces(self.obs_t, t_apply, pre, t_apply is t0)
@@ -1907,9 +1909,9 @@ class _Group:
         if not all_dt:
             xi = np.where(pos_dt, xi, 0.0)
         fin = np.isfinite(v_new + omega)  # NaN or inf in either (both are clipped)
-        if not self.algebraic and _count(self.init) < self.n:  # empty observer: NaN
+        if not self.algebraic and not all_init:  # empty observer: NaN
             fin &= ~(ctl & ~self.init & ~(t_apply <= self.obs_t))
-        ok = ctl & fin
+        ok = fin if every else ctl & fin  # (neither written in place)
         full = _count(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
             a = (ct, -v_new * st, st, v_new * ct)
@@ -1960,7 +1962,8 @@ class _Group:
             if self._same_hist and _count(ok):  # some runs pushed, others not
                 self._same_hist = False
         if self.heading_adaptive:
-            self.static_prev = static if _all(ctl) else np.where(ctl, static, self.static_prev)
+            self.static_prev = (static if every or _all(ctl)
+                                else np.where(ctl, static, self.static_prev))
             v_new, omega = self._compensate(ok, static, any_static, v_new, omega, lag)
             th_c = self.hd._th_c  # (theta_at's, valid while its position was not pushed to)
             if th_c is not None and not (self._push_at is not None and self._push_at > th_c[1]):
@@ -2032,13 +2035,14 @@ class _Group:
     def _run(self) -> list[dict[str, np.ndarray]]:
         self._reset_state()
         n, K = self.n, self.k_max
-        # the records of one value per run run-major, (n, K): each run's series one
-        # contiguous block, returned as it is (a view), written a tick at a time through its
-        # (K, n) view (rec); those of two or three (rec2, truth) tick-major (a tick's rows
-        # contiguous: cheaper to write), made run-major at the end (one copy each)
+        # the records run-major, (n, K) and (n, K, 2): each run's series one contiguous
+        # block, returned as it is (a view), written a tick at a time through the (K, n) and
+        # (K, n, 2) views rec and rec2; the truth tick-major (its rows of x, y and theta
+        # contiguous: three times cheaper to write), made run-major at the end
         runs1 = {k: np.zeros((n, K)) for k in ('v', 'omega', 'xi', 'theta_hat', 'applied_v')}
+        runs2 = {k: np.zeros((n, K, 2)) for k in ('meas', 'est_p', 'est_dp', 'f_hat')}
         rec = {k: a.T for k, a in runs1.items()}
-        rec2 = {k: np.zeros((K, n, 2)) for k in ('meas', 'est_p', 'est_dp', 'f_hat')}
+        rec2 = {k: a.transpose(1, 0, 2) for k, a in runs2.items()}
         truth = np.zeros((K, 3, n))
         status = np.zeros((K, n), dtype=np.int64)
         # the signs of cos and sin of the heading, by _alpha (the index, of the runs that
@@ -2049,7 +2053,7 @@ class _Group:
         ref_t = np.zeros((K, n))
         self._ref_from = None
         no_wait = np.zeros(n, dtype=bool)
-        every_run = np.ones(n, dtype=bool)  # (never written in place)
+        every_run = self._ones  # (never written in place; _control knows it)
         unit_v, unit_w = bool(np.all(self.v_scale == 1.0)), bool(np.all(self.w_scale == 1.0))
         no_pend = np.full(n, -1, dtype=np.int64)
         # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
@@ -2058,7 +2062,7 @@ class _Group:
         dt_all = (dts > 0.0).all(axis=1).tolist()  # every run's dt > 0
         t0s = self.tick_t + self.delay  # the ticks plus delay.command_s
         k_ref = K  # from this tick on t_start is fixed (ref_t filled in at the end)
-        wrap = np.zeros(K, dtype=bool)  # the ticks whose theta_hat is recorded unwrapped
+        wrap: list[int] = []  # the ticks whose theta_hat is recorded unwrapped
         for k in range(K + 1):
             self._k = k
             self._events(k)
@@ -2101,7 +2105,7 @@ class _Group:
             if full:  # every run issued a command: no masks
                 rec['xi'][k] = xi
                 rec['theta_hat'][k] = theta  # (wrapped at the end)
-                wrap[k] = True
+                wrap.append(k)
                 rec2['est_p'][k] = p
                 rec2['est_dp'][k] = dp
                 rec2['f_hat'][k] = f
@@ -2140,18 +2144,19 @@ class _Group:
                 k_ref = k
             rec['applied_v'][k] = self.uv
         ref_t[k_ref:] = self.tick_t[k_ref:K] - self.t_start
-        alpha_index = np.ascontiguousarray(np.where(  # (n, K)
-            status == _OK, _QUADRANT.take(2 * self._neg_c + self._neg_s), 0).T)
-        if _count(wrap):  # the headings of the ticks every run commanded, wrapped at once
+        alpha_index = _run_major(np.where(  # (n, K)
+            status == _OK, _QUADRANT.take(2 * self._neg_c + self._neg_s), 0), (1, 0))
+        if len(wrap) == K:  # the headings of the ticks every run commanded, wrapped at once
+            runs1['theta_hat'] = _wrap(runs1['theta_hat'])
+        elif wrap:
             th = runs1['theta_hat']
             th[:, wrap] = _wrap(th[:, wrap])
-        runs2 = {k: np.ascontiguousarray(a.transpose(1, 0, 2)) for k, a in rec2.items()}
-        runs2['ref'] = np.ascontiguousarray(np.asarray(
-            _evaluate(self.reference, ref_t)[0], dtype=float).transpose(2, 1, 0))
-        truth_runs = np.ascontiguousarray(truth.transpose(2, 0, 1))  # (n, K, 3)
+        runs2['ref'] = _run_major(np.asarray(_evaluate(self.reference, ref_t)[0], dtype=float),
+                                  (2, 1, 0))
+        truth_runs = _run_major(truth, (2, 0, 1))  # (n, K, 3)
         # the noise of every sample, z - pos (as the streaming loop records it), (n, J, 2)
         noise_runs = np.empty((n, self.j_max, 2))
-        np.subtract(self.Z.transpose(1, 0, 2), self.sample_pos.transpose(1, 0, 2), noise_runs)
+        np.subtract(self.Z, self.sample_pos, noise_runs.transpose(1, 0, 2))
         out = []
         names = np.array(STATUS)
         for i, s in enumerate(self.scheds):
@@ -2173,6 +2178,18 @@ class _Group:
             res['dropped'] = np.asarray(int(self.dropped[i]))
             out.append(res)
         return out
+
+
+def _run_major(a: np.ndarray, order: tuple) -> np.ndarray:
+    """
+    Return ``a.transpose(order)`` as a new C-contiguous array (the records, by run).
+
+    The copy runs in ``a``'s own order, into the transposed view of the new array: a few
+    times cheaper than ``np.ascontiguousarray`` of the transpose.
+    """
+    out = np.empty(tuple(a.shape[i] for i in order), dtype=a.dtype)
+    out.transpose(tuple(np.argsort(order)))[...] = a
+    return out
 
 
 def _evaluate(ref: Reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
