@@ -1927,13 +1927,13 @@ class _Group:
         # the commands (H_c): as sent, by _compensate with the adaptive heading
         self._push_at = None
         if full and self._same_hist:  # one history: one position, columns (no gathers)
-            at = self._push_pos_same(self.h_count.item(0), t0.item(0))
+            c0 = self.h_count.item(0)
+            at = self._push_pos_same(c0, t0.item(0))
             self.H_t[:, at] = t0
             self.H_b[at] = b
             if not self.heading_adaptive:
                 self.H_c[at, :, 0] = v_new
                 self.H_c[at, :, 1] = omega
-            c0 = int(self.h_count[0])
             self.h_count = (self.h_count + 1 if at == c0 + 1
                             else np.full(self.n, at, dtype=np.int64))
             self._push_at = at
