@@ -2055,6 +2055,9 @@ class _Group:
         no_wait = np.zeros(n, dtype=bool)
         every_run = self._ones  # (never written in place; _control knows it)
         unit_v, unit_w = bool(np.all(self.v_scale == 1.0)), bool(np.all(self.w_scale == 1.0))
+        # the robot's clip of a command is the identity where the controller's limits are
+        # within the robot's: every command the law issues is clipped to them (or 0)
+        robot_clips = not (_all(self.v_max <= self.s_vmax) and _all(self.w_max <= self.s_wmax))
         no_pend = np.full(n, -1, dtype=np.int64)
         # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
         dts = np.zeros((K, n))
@@ -2128,13 +2131,21 @@ class _Group:
             # the command acts from its application time (clipped and scaled by the robot)
             # (into the rows: v_scale * clip(v), w_scale * clip(omega) + w_bias)
             cv, cw = self.cmd_v[k], self.cmd_w[k]
-            np.minimum(np.maximum(v, self.n_svmax, out=cv), self.s_vmax, out=cv)
-            if not unit_v:  # (x * 1.0 is x, bit for bit)
-                cv *= self.v_scale
-            np.minimum(np.maximum(omega, self.n_swmax, out=cw), self.s_wmax, out=cw)
-            if not unit_w:
-                cw *= self.w_scale
-            cw += self.w_bias
+            if robot_clips:
+                np.minimum(np.maximum(v, self.n_svmax, out=cv), self.s_vmax, out=cv)
+                np.minimum(np.maximum(omega, self.n_swmax, out=cw), self.s_wmax, out=cw)
+                if not unit_v:  # (x * 1.0 is x, bit for bit)
+                    cv *= self.v_scale
+                if not unit_w:
+                    cw *= self.w_scale
+                cw += self.w_bias
+            else:  # (the same products and sum)
+                if unit_v:
+                    cv[...] = v
+                else:
+                    np.multiply(v, self.v_scale, out=cv)
+                np.add(omega if unit_w else np.multiply(omega, self.w_scale, out=cw),
+                       self.w_bias, out=cw)
             tk = truth[k]
             tk[0], tk[1], tk[2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
