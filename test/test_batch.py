@@ -533,6 +533,7 @@ def _bare_group(hists: list[InputHistory], same: bool) -> batch._Group:
     g._Htf, g.ar, g._base = g.H_t.reshape(-1), np.arange(n), np.arange(n) * cap
     g.lo = np.ones(n, dtype=np.int64)
     g._same_hist, g._lo_same = same, True
+    g.obs_t, g.last_stamp = np.full(n, -np.inf), np.full(n, -np.inf)  # (not one array)
     return g
 
 

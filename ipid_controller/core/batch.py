@@ -737,6 +737,7 @@ class _Group:
         # q_f when every run has the same (then Q of a shared h is one (6, 1, 1) array, cached)
         self._qf0 = float(self.q_f[0]) if _all(self.q_f == self.q_f[0]) else None
         self._q_cache: dict[float, tuple] = {}
+        self._hc_cache: dict[float, tuple] = {}  # h and h^2 / 2 as 0-d arrays (_propagate)
         # noise-variance estimator: every fused sample since its last reset
         self.ne_n = np.zeros(n, dtype=np.int64)
         self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
@@ -1046,7 +1047,9 @@ class _Group:
         if not n_m:  # no run: no piece, the pointer stays
             return _Pieces([], [], lo=self.lo), self.lo - 1
         if self._same_hist:
-            common = n_m == self.n and _count(t0 == t0[:1]) == n_m
+            # (obs_t is last_stamp after a tick every run fused: the shared schedule's stamp)
+            common = n_m == self.n and (t0 is self.obs_t is self.last_stamp
+                                        or _count(t0 == t0[:1]) == n_m)
             if common and (t1_same or _count(t1 == t1[:1]) == n_m):
                 return self._pieces_same(t0.item(0), t1.item(0), snap)
             # the search below leaves every run's pointer at the same place iff one t0 (see
@@ -1203,14 +1206,19 @@ class _Group:
         if not pieces:
             return zp, zd, zf, P, theta
         if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
+            H_b, hc_cache = self.H_b, self._hc_cache
             for h, j in zip(pieces.hf, pieces.jf):
-                acc = self.H_b[j] + zf
-                c = 0.5 * h * h
+                acc = H_b[j] + zf
                 if P is not None:
-                    hp = self._h_powers_f(h, c)
+                    hp = self._h_powers_f(h, 0.5 * h * h)
                     ha, ca = hp[0], hp[1]
                 else:  # (0-d arrays: cheaper operands than floats, the same products)
-                    ha, ca = np.array(h), np.array(c)
+                    hit = hc_cache.get(h)
+                    if hit is None:
+                        if len(hc_cache) >= 4096:  # a jittery clock
+                            hc_cache.clear()
+                        hit = hc_cache[h] = np.array(h), np.array(0.5 * h * h)
+                    ha, ca = hit
                 zp = zp + zd * ha + acc * ca
                 zd = zd + acc * ha
                 if theta is not None:
@@ -1400,22 +1408,24 @@ class _Group:
         # m00 = a00 + h a01 + c a02, m01 = a01 + h a11 + c a12, m02 = a02 + h a12 + c a22,
         # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row (the
         # products into temporaries, the sums in place: the same operands, in the same order)
-        m = self._cov_m
-        if m is None or m.shape[1:] != P.shape[1:]:
-            m = self._cov_m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
-        t = P.take(_M_H, axis=0)
+        cm = self._cov_m  # the scratch rows and their views (m, m[:5], m[:3], m[5], m[:6], m[2])
+        if cm is None or cm[0].shape[1:] != P.shape[1:]:
+            m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
+            cm = self._cov_m = (m, m[:5], m[:3], m[5], m[:6], m[2])
+        m, m5, m3, m_5, m6, m_2 = cm
+        t = P.take(_M_H, 0)
         t *= hc
-        np.add(P[:5], t, m[:5])
-        t = P.take(_M_C, axis=0)
+        np.add(P[:5], t, m5)
+        t = P.take(_M_C, 0)
         t *= c
-        m[:3] += t
-        m[5] = P[5]
+        m3 += t
+        m_5[...] = P[5]
         # m00 + h m01 + c m02 + q00, m01 + h m02 + q01, m02 + q02, m11 + h m12 + q11,
         # m12 + q12, a22 + q22
-        out = m.take(_N_H, axis=0)
+        out = m.take(_N_H, 0)
         out *= hc
-        out += m[:6]
-        out[0] += c * m[2]
+        out += m6
+        out[0] += c * m_2
         out += q
         return out
 
@@ -1425,11 +1435,11 @@ class _Group:
         # Controller._accept: schedule stamps are finite and never after the tick, and a
         # comparison with NaN is False, so this is finite, within the limit and later
         inside = np.abs(y) <= self.lim2
-        acc = stamp > self.last_stamp
+        acc = later = stamp > self.last_stamp  # (later: stamp > obs_t, see below)
         if _count(has_m) < self.n:
-            acc &= has_m
+            acc = acc & has_m
         if _count(inside) < inside.size:
-            acc &= inside[:, 0] & inside[:, 1]
+            acc = acc & (inside[:, 0] & inside[:, 1])
         n_acc = _count(acc)
         if n_acc < self.n:
             self.dropped += has_m & ~acc
@@ -1439,14 +1449,18 @@ class _Group:
             self._restart(acc & self.timed_out)
             self.timed_out &= ~acc
             self._any_timed_out = bool(_count(self.timed_out))
+            later = None
         if self.algebraic:
             self._ingest_algebraic(acc, stamp, y, th_m)
             return
-        later = stamp > self.obs_t
+        # obs_t is last_stamp (the same array) since a tick every run fused: the same test
+        if later is None or self.obs_t is not self.last_stamp:
+            later = stamp > self.obs_t
         if n_acc == self.n and _count(self.init) == n_acc:  # the usual tick: no masks
             init_m = self._none
             upd = later
-            t0 = self.obs_t if _count(later) == n_acc else np.where(later, self.obs_t, stamp)
+            t0 = (self.obs_t if later is acc or _count(later) == n_acc
+                  else np.where(later, self.obs_t, stamp))
         else:
             init_m = acc & ~self.init
             upd = acc & self.init & later
@@ -1512,9 +1526,12 @@ class _Group:
             self.rejects = np.where(ok, 0, self.rejects)
             self.dropped += acc & ~ok
         if self.noise_auto and (full or _count(ok)):
-            if full and self._ne_same:  # one count: the entries are a column (no gather)
-                self.ne_seq[:, self.ne_n.item(0)] = y
+            same = full and self._ne_same  # every run has fused as many samples: one count
+            if same:  # the entries are a column (no gather)
+                cnt = self.ne_n.item(0)
+                self.ne_seq[:, cnt] = y
                 self.ne_n += 1
+                cnt += 1
             elif full:
                 self._ne_rows[self._ne_base + self.ne_n] = y
                 self.ne_n += 1
@@ -1522,8 +1539,7 @@ class _Group:
                 rows = self.ar[ok]
                 self.ne_seq[rows, self.ne_n[ok]] = y[ok]
                 self.ne_n += ok
-            if full and self._ne_same:  # every run has fused as many samples: one count
-                cnt = int(self.ne_n[0])
+            if same:
                 need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
                 need = ok if need else None
             else:
@@ -1533,7 +1549,17 @@ class _Group:
                 if not full:
                     need &= ok
                 need = need if _count(need) else None
-            if need is not None:  # one median call per window length (each run its own)
+            if need is not None and same:  # every run: one window, the same entries
+                lo = self._ne_d2_n
+                if cnt > lo:  # the squared second differences not yet done, every run
+                    seq = self.ne_seq
+                    d2 = seq[:, lo:cnt] - 2.0 * seq[:, lo - 1:cnt - 1] + seq[:, lo - 2:cnt - 2]
+                    self.ne_d2[:, lo:cnt] = d2 ** 2
+                    self._ne_d2_n = cnt
+                w = min(cnt, self.ne_window)  # (_median makes the window contiguous)
+                np.maximum(_median(self.ne_d2[:, cnt - (w - 2):cnt]) / self.ne_chi2 / 6.0,
+                           1e-10, self.r)
+            elif need is not None:  # one median call per window length (each run its own)
                 # the squared second differences of the samples not yet done, every run at
                 # once (a run's entries past its count are done again next time); while some
                 # run is far behind the others (it fuses fewer samples: drops, rejections),
