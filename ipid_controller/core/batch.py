@@ -280,6 +280,7 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
 
 # reductions along an axis as the ufuncs' own (ndarray.any/all/sum wrap them in Python)
 _or_rows, _and_rows, _add_rows = np.logical_or.reduce, np.logical_and.reduce, np.add.reduce
+_min_rows, _max_rows = np.minimum.reduce, np.maximum.reduce
 
 
 def _any(m: np.ndarray) -> bool:
@@ -379,14 +380,15 @@ def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
     return out
 
 
-def _median(x: np.ndarray) -> np.ndarray:
+def _median(x: np.ndarray, last: bool = False) -> np.ndarray:
     """
     ``np.median(x, axis=1)`` of finite (g, m, 2) data, sorting along a contiguous axis.
 
     The same order statistics as a partition (so the same values); at the estimator's window
-    (m = 198) a sort is about 4x faster than ``np.partition`` at two positions.
+    (m = 198) a sort is about 4x faster than ``np.partition`` at two positions. ``last``: ``x``
+    is (g, 2, m) instead, a copy of the caller's (sorted in place when C-contiguous).
     """
-    xt = np.ascontiguousarray(x.transpose(0, 2, 1))
+    xt = np.ascontiguousarray(x) if last else np.ascontiguousarray(x.transpose(0, 2, 1))
     xt.sort(axis=-1)
     m = xt.shape[-1]
     half = m // 2
@@ -745,7 +747,7 @@ class _Group:
             self._ne_rows = self.ne_seq.reshape(-1, 2)
             # the squared second differences of ne_seq (entry i from samples i - 2 .. i),
             # computed up to _ne_d2_n for every run (see _ingest)
-            self.ne_d2 = np.zeros_like(self.ne_seq)
+            self.ne_d2 = np.zeros((n, 2, self.k_max + 1))  # (run, axis, sample)
             self._ne_base = self.ar * (self.k_max + 1)
             cnt = np.arange(self.k_max + 2)
             self._ne_need = ((np.minimum(cnt, self.ne_window) >= self.ne_min)
@@ -1549,29 +1551,37 @@ class _Group:
                 if not full:
                     need &= ok
                 need = need if _count(need) else None
-            if need is not None and same:  # every run: one window, the same entries
-                lo = self._ne_d2_n
-                if cnt > lo:  # the squared second differences not yet done, every run
-                    seq = self.ne_seq
-                    d2 = seq[:, lo:cnt] - 2.0 * seq[:, lo - 1:cnt - 1] + seq[:, lo - 2:cnt - 2]
-                    self.ne_d2[:, lo:cnt] = d2 ** 2
-                    self._ne_d2_n = cnt
-                w = min(cnt, self.ne_window)  # (_median makes the window contiguous)
-                np.maximum(_median(self.ne_d2[:, cnt - (w - 2):cnt]) / self.ne_chi2 / 6.0,
-                           1e-10, self.r)
-            elif need is not None:  # one median call per window length (each run its own)
+            if need is not None:  # the estimate of the runs in need, each from its window
                 # the squared second differences of the samples not yet done, every run at
                 # once (a run's entries past its count are done again next time); while some
                 # run is far behind the others (it fuses fewer samples: drops, rejections),
                 # that range would grow with the run: each window from its samples instead,
                 # the same arithmetic (the fault rows' groups: bench_faults 1.3 x slower else)
-                lo, hi = self._ne_d2_n, int(self.ne_n[need].max())
+                if same:
+                    hi = c_one = cnt
+                else:
+                    cn = self.ne_n[need]
+                    hi = int(_max_rows(cn))
+                    c_one = hi if int(_min_rows(cn)) == hi else None  # one count: one slice
+                lo = self._ne_d2_n
                 direct = hi - lo > 2 * self.ne_window
-                if hi > lo and not direct:
+                if hi > lo and not direct:  # (ne_d2 holds them run, axis, sample)
                     seq = self.ne_seq
                     d2 = seq[:, lo:hi] - 2.0 * seq[:, lo - 1:hi - 1] + seq[:, lo - 2:hi - 2]
-                    self.ne_d2[:, lo:hi] = d2 ** 2
-                    self._ne_d2_n = max(lo, int(self.ne_n.min()))
+                    self.ne_d2[:, :, lo:hi] = (d2 ** 2).transpose(0, 2, 1)
+                    self._ne_d2_n = hi if same else max(lo, int(_min_rows(self.ne_n)))
+                if c_one is not None and not direct:  # the same window of every run in need
+                    w = min(c_one, self.ne_window)
+                    if same:
+                        d2 = self.ne_d2[:, :, c_one - (w - 2):c_one].copy()
+                        np.maximum(_median(d2, True) / self.ne_chi2 / 6.0, 1e-10, self.r)
+                    else:
+                        rows = self.ar[need]
+                        d2 = self.ne_d2[rows, :, c_one - (w - 2):c_one]  # (a copy)
+                        self.r[rows] = np.maximum(_median(d2, True) / self.ne_chi2 / 6.0,
+                                                  1e-10)
+                    need = None
+            if need is not None:  # one median call per window length
                 wn = np.minimum(self.ne_n, self.ne_window)
                 for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
                     sel = need & (wn == w)
@@ -1580,11 +1590,14 @@ class _Group:
                         ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w,
                                       self._views.setdefault('ne_seq', {}))
                         d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
-                        d2 = d2 ** 2
-                    else:
-                        d2 = _windows(self.ne_d2, rows, self.ne_n[sel] - (w - 2), w - 2,
-                                      self._views['ne'])
-                    self.r[sel] = np.maximum(_median(d2) / self.ne_chi2 / 6.0, 1e-10)
+                        med = _median(d2 ** 2)
+                    else:  # each run's window of ne_d2: (runs, axis, w - 2)
+                        win = self._views['ne'].get(w)
+                        if win is None:
+                            win = self._views['ne'][w] = np.lib.stride_tricks.sliding_window_view(
+                                self.ne_d2, w - 2, axis=2)
+                        med = _median(win[rows, :, self.ne_n[sel] - (w - 2)], True)
+                    self.r[sel] = np.maximum(med / self.ne_chi2 / 6.0, 1e-10)
         self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
         if self._need_start:
             self.t_start = np.where(ok & np.isnan(self.t_start), stamp, self.t_start)
