@@ -280,6 +280,7 @@ def run_many(runs: Sequence[BatchRun], duration_s: float = 20.0,
 
 # reductions along an axis as the ufuncs' own (ndarray.any/all/sum wrap them in Python)
 _or_rows, _and_rows, _add_rows = np.logical_or.reduce, np.logical_and.reduce, np.add.reduce
+_min_rows, _max_rows = np.minimum.reduce, np.maximum.reduce
 
 
 def _any(m: np.ndarray) -> bool:
@@ -379,14 +380,15 @@ def _hypot_above(x: np.ndarray, y: np.ndarray, limit: np.ndarray) -> np.ndarray:
     return out
 
 
-def _median(x: np.ndarray) -> np.ndarray:
+def _median(x: np.ndarray, last: bool = False) -> np.ndarray:
     """
     ``np.median(x, axis=1)`` of finite (g, m, 2) data, sorting along a contiguous axis.
 
     The same order statistics as a partition (so the same values); at the estimator's window
-    (m = 198) a sort is about 4x faster than ``np.partition`` at two positions.
+    (m = 198) a sort is about 4x faster than ``np.partition`` at two positions. ``last``: ``x``
+    is (g, 2, m) instead, a copy of the caller's (sorted in place when C-contiguous).
     """
-    xt = np.ascontiguousarray(x.transpose(0, 2, 1))
+    xt = np.ascontiguousarray(x) if last else np.ascontiguousarray(x.transpose(0, 2, 1))
     xt.sort(axis=-1)
     m = xt.shape[-1]
     half = m // 2
@@ -748,6 +750,7 @@ class _Group:
         # q_f when every run has the same (then Q of a shared h is one (6, 1, 1) array, cached)
         self._qf0 = float(self.q_f[0]) if _all(self.q_f == self.q_f[0]) else None
         self._q_cache: dict[float, tuple] = {}
+        self._hc_cache: dict[float, tuple] = {}  # h and h^2 / 2 as 0-d arrays (_propagate)
         # noise-variance estimator: every fused sample since its last reset
         self.ne_n = np.zeros(n, dtype=np.int64)
         self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
@@ -755,7 +758,7 @@ class _Group:
             self._ne_rows = self.ne_seq.reshape(-1, 2)
             # the squared second differences of ne_seq (entry i from samples i - 2 .. i),
             # computed up to _ne_d2_n for every run (see _ingest)
-            self.ne_d2 = np.zeros_like(self.ne_seq)
+            self.ne_d2 = np.zeros((n, 2, self.k_max + 1))  # (run, axis, sample)
             self._ne_base = self.ar * (self.k_max + 1)
             cnt = np.arange(self.k_max + 2)
             self._ne_need = ((np.minimum(cnt, self.ne_window) >= self.ne_min)
@@ -1066,7 +1069,9 @@ class _Group:
         if not n_m:  # no run: no piece, the pointer stays
             return _Pieces([], [], lo=self.lo), self.lo - 1
         if self._same_hist:
-            common = n_m == self.n and _count(t0 == t0[:1]) == n_m
+            # (obs_t is last_stamp after a tick every run fused: the shared schedule's stamp)
+            common = n_m == self.n and (t0 is self.obs_t is self.last_stamp
+                                        or _count(t0 == t0[:1]) == n_m)
             if common and (t1_same or _count(t1 == t1[:1]) == n_m):
                 return self._pieces_same(t0.item(0), t1.item(0), snap)
             # the search below leaves every run's pointer at the same place iff one t0 (see
@@ -1223,14 +1228,19 @@ class _Group:
         if not pieces:
             return zp, zd, zf, P, theta
         if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
+            H_b, hc_cache = self.H_b, self._hc_cache
             for h, j in zip(pieces.hf, pieces.jf):
-                acc = self.H_b[j] + zf
-                c = 0.5 * h * h
+                acc = H_b[j] + zf
                 if P is not None:
-                    hp = self._h_powers_f(h, c)
+                    hp = self._h_powers_f(h, 0.5 * h * h)
                     ha, ca = hp[0], hp[1]
                 else:  # (0-d arrays: cheaper operands than floats, the same products)
-                    ha, ca = np.array(h), np.array(c)
+                    hit = hc_cache.get(h)
+                    if hit is None:
+                        if len(hc_cache) >= 4096:  # a jittery clock
+                            hc_cache.clear()
+                        hit = hc_cache[h] = np.array(h), np.array(0.5 * h * h)
+                    ha, ca = hit
                 zp = zp + zd * ha + acc * ca
                 zd = zd + acc * ha
                 if theta is not None:
@@ -1420,22 +1430,24 @@ class _Group:
         # m00 = a00 + h a01 + c a02, m01 = a01 + h a11 + c a12, m02 = a02 + h a12 + c a22,
         # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row (the
         # products into temporaries, the sums in place: the same operands, in the same order)
-        m = self._cov_m
-        if m is None or m.shape[1:] != P.shape[1:]:
-            m = self._cov_m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
-        t = P.take(_M_H, axis=0)
+        cm = self._cov_m  # the scratch rows and their views (m, m[:5], m[:3], m[5], m[:6], m[2])
+        if cm is None or cm[0].shape[1:] != P.shape[1:]:
+            m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
+            cm = self._cov_m = (m, m[:5], m[:3], m[5], m[:6], m[2])
+        m, m5, m3, m_5, m6, m_2 = cm
+        t = P.take(_M_H, 0)
         t *= hc
-        np.add(P[:5], t, m[:5])
-        t = P.take(_M_C, axis=0)
+        np.add(P[:5], t, m5)
+        t = P.take(_M_C, 0)
         t *= c
-        m[:3] += t
-        m[5] = P[5]
+        m3 += t
+        m_5[...] = P[5]
         # m00 + h m01 + c m02 + q00, m01 + h m02 + q01, m02 + q02, m11 + h m12 + q11,
         # m12 + q12, a22 + q22
-        out = m.take(_N_H, axis=0)
+        out = m.take(_N_H, 0)
         out *= hc
-        out += m[:6]
-        out[0] += c * m[2]
+        out += m6
+        out[0] += c * m_2
         out += q
         return out
 
@@ -1445,11 +1457,11 @@ class _Group:
         # Controller._accept: schedule stamps are finite and never after the tick, and a
         # comparison with NaN is False, so this is finite, within the limit and later
         inside = np.abs(y) <= self.lim2
-        acc = stamp > self.last_stamp
+        acc = later = stamp > self.last_stamp  # (later: stamp > obs_t, see below)
         if _count(has_m) < self.n:
-            acc &= has_m
+            acc = acc & has_m
         if _count(inside) < inside.size:
-            acc &= inside[:, 0] & inside[:, 1]
+            acc = acc & (inside[:, 0] & inside[:, 1])
         n_acc = _count(acc)
         if n_acc < self.n:
             self.dropped += has_m & ~acc
@@ -1459,14 +1471,18 @@ class _Group:
             self._restart(acc & self.timed_out)
             self.timed_out &= ~acc
             self._any_timed_out = bool(_count(self.timed_out))
+            later = None
         if self.algebraic:
             self._ingest_algebraic(acc, stamp, y, th_m)
             return
-        later = stamp > self.obs_t
+        # obs_t is last_stamp (the same array) since a tick every run fused: the same test
+        if later is None or self.obs_t is not self.last_stamp:
+            later = stamp > self.obs_t
         if n_acc == self.n and _count(self.init) == n_acc:  # the usual tick: no masks
             init_m = self._none
             upd = later
-            t0 = self.obs_t if _count(later) == n_acc else np.where(later, self.obs_t, stamp)
+            t0 = (self.obs_t if later is acc or _count(later) == n_acc
+                  else np.where(later, self.obs_t, stamp))
         else:
             init_m = acc & ~self.init
             upd = acc & self.init & later
@@ -1532,9 +1548,12 @@ class _Group:
             self.rejects = np.where(ok, 0, self.rejects)
             self.dropped += acc & ~ok
         if self.noise_auto and (full or _count(ok)):
-            if full and self._ne_same:  # one count: the entries are a column (no gather)
-                self.ne_seq[:, self.ne_n.item(0)] = y
+            same = full and self._ne_same  # every run has fused as many samples: one count
+            if same:  # the entries are a column (no gather)
+                cnt = self.ne_n.item(0)
+                self.ne_seq[:, cnt] = y
                 self.ne_n += 1
+                cnt += 1
             elif full:
                 self._ne_rows[self._ne_base + self.ne_n] = y
                 self.ne_n += 1
@@ -1542,8 +1561,7 @@ class _Group:
                 rows = self.ar[ok]
                 self.ne_seq[rows, self.ne_n[ok]] = y[ok]
                 self.ne_n += ok
-            if full and self._ne_same:  # every run has fused as many samples: one count
-                cnt = int(self.ne_n[0])
+            if same:
                 need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
                 need = ok if need else None
             else:
@@ -1553,19 +1571,37 @@ class _Group:
                 if not full:
                     need &= ok
                 need = need if _count(need) else None
-            if need is not None:  # one median call per window length (each run its own)
+            if need is not None:  # the estimate of the runs in need, each from its window
                 # the squared second differences of the samples not yet done, every run at
                 # once (a run's entries past its count are done again next time); while some
                 # run is far behind the others (it fuses fewer samples: drops, rejections),
                 # that range would grow with the run: each window from its samples instead,
                 # the same arithmetic (the fault rows' groups: bench_faults 1.3 x slower else)
-                lo, hi = self._ne_d2_n, int(self.ne_n[need].max())
+                if same:
+                    hi = c_one = cnt
+                else:
+                    cn = self.ne_n[need]
+                    hi = int(_max_rows(cn))
+                    c_one = hi if int(_min_rows(cn)) == hi else None  # one count: one slice
+                lo = self._ne_d2_n
                 direct = hi - lo > 2 * self.ne_window
-                if hi > lo and not direct:
+                if hi > lo and not direct:  # (ne_d2 holds them run, axis, sample)
                     seq = self.ne_seq
                     d2 = seq[:, lo:hi] - 2.0 * seq[:, lo - 1:hi - 1] + seq[:, lo - 2:hi - 2]
-                    self.ne_d2[:, lo:hi] = d2 ** 2
-                    self._ne_d2_n = max(lo, int(self.ne_n.min()))
+                    self.ne_d2[:, :, lo:hi] = (d2 ** 2).transpose(0, 2, 1)
+                    self._ne_d2_n = hi if same else max(lo, int(_min_rows(self.ne_n)))
+                if c_one is not None and not direct:  # the same window of every run in need
+                    w = min(c_one, self.ne_window)
+                    if same:
+                        d2 = self.ne_d2[:, :, c_one - (w - 2):c_one].copy()
+                        np.maximum(_median(d2, True) / self.ne_chi2 / 6.0, 1e-10, self.r)
+                    else:
+                        rows = self.ar[need]
+                        d2 = self.ne_d2[rows, :, c_one - (w - 2):c_one]  # (a copy)
+                        self.r[rows] = np.maximum(_median(d2, True) / self.ne_chi2 / 6.0,
+                                                  1e-10)
+                    need = None
+            if need is not None:  # one median call per window length
                 wn = np.minimum(self.ne_n, self.ne_window)
                 for w in sorted(set(wn[need].tolist())):  # (np.unique imports numpy.ma)
                     sel = need & (wn == w)
@@ -1574,11 +1610,14 @@ class _Group:
                         ys = _windows(self.ne_seq, rows, self.ne_n[sel] - w, w,
                                       self._views.setdefault('ne_seq', {}))
                         d2 = ys[:, 2:] - 2.0 * ys[:, 1:-1] + ys[:, :-2]
-                        d2 = d2 ** 2
-                    else:
-                        d2 = _windows(self.ne_d2, rows, self.ne_n[sel] - (w - 2), w - 2,
-                                      self._views['ne'])
-                    self.r[sel] = np.maximum(_median(d2) / self.ne_chi2 / 6.0, 1e-10)
+                        med = _median(d2 ** 2)
+                    else:  # each run's window of ne_d2: (runs, axis, w - 2)
+                        win = self._views['ne'].get(w)
+                        if win is None:
+                            win = self._views['ne'][w] = np.lib.stride_tricks.sliding_window_view(
+                                self.ne_d2, w - 2, axis=2)
+                        med = _median(win[rows, :, self.ne_n[sel] - (w - 2)], True)
+                    self.r[sel] = np.maximum(med / self.ne_chi2 / 6.0, 1e-10)
         self.last_stamp = stamp if full else np.where(ok, stamp, self.last_stamp)
         if self._need_start:
             self.t_start = np.where(ok & np.isnan(self.t_start), stamp, self.t_start)
