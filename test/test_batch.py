@@ -9,7 +9,7 @@ from histories import random_history
 from ipid_controller.core import batch
 from ipid_controller.core.batch import BatchRun, BatchUnsupported, check_supported, run_batch
 from ipid_controller.core.closed_loop import LoopModel, run_closed_loop
-from ipid_controller.core.observer import InputHistory, SNAP_S
+from ipid_controller.core.observer import InputHistory, NoiseEstimator, SNAP_S
 from ipid_controller.core.scenario import load_scenario
 from ipid_controller.core.schedule import APPLY, ARRIVE, build_schedule, SAMPLE, TICK
 import numpy as np
@@ -630,3 +630,31 @@ def test_schedules_shared_between_seeds_are_build_schedule_s(loop):
             for name in want.__dataclass_fields__:
                 a, b = getattr(got, name), getattr(want, name)
                 assert a.dtype == b.dtype and np.array_equal(a, b), (seed, noise, name)
+
+
+def test_noise_estimate_squares_a_bounded_range_while_a_run_falls_behind(monkeypatch):
+    # a run that fuses half the samples of the others (half its samples dropped) in the same
+    # group: the squared second differences are done incrementally from the slowest run's
+    # count, so while that run falls behind the range done at an estimate grows with the
+    # gap (the fault rows' groups took 1.3 x longer so); past two windows each window is
+    # taken from its samples instead, and the results stay the streaming loop's
+    spans, direct = [], []
+    orig, orig_windows = batch._Group._ne_squares, batch._windows
+
+    def squares(self, lo, hi):
+        spans.append(hi - lo)
+        orig(self, lo, hi)
+
+    def windows(buf, rows, start, n, views):
+        direct.append(n)
+        return orig_windows(buf, rows, start, n, views)
+
+    monkeypatch.setattr(batch._Group, '_ne_squares', squares)
+    monkeypatch.setattr(batch, '_windows', windows)
+    runs = [BatchRun(TRACK.controller, dict(TRACK.sim), seed, LoopModel()) for seed in (1, 2, 3)]
+    runs.append(BatchRun(TRACK.controller, dict(TRACK.sim), 4, LoopModel(drop_prob=0.5)))
+    check_runs(runs, 12.0)  # the slow run 600 samples behind at the end
+    window = NoiseEstimator().window
+    assert spans, 'the squares were never done incrementally'
+    assert max(spans) <= 2 * window, f'a range of {max(spans)} samples squared at once'
+    assert direct, 'no window was taken from its samples while the run was behind'

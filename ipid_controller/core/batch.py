@@ -1373,6 +1373,17 @@ class _Group:
             theta = theta + hs[i] * w[i]
         return theta
 
+    def _ne_squares(self, lo: int, hi: int) -> None:
+        """
+        Store the squared second differences of every run's noise samples ``lo..hi - 1``.
+
+        Into ``ne_d2`` (run, axis, sample), for the medians of the noise estimate; the range
+        is the samples not yet done (a test holds its sum over a run to the samples fused).
+        """
+        seq = self.ne_seq
+        d2 = seq[:, lo:hi] - 2.0 * seq[:, lo - 1:hi - 1] + seq[:, lo - 2:hi - 2]
+        self.ne_d2[:, :, lo:hi] = (d2 ** 2).transpose(0, 2, 1)
+
     def _h_powers(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``h`` as a column, ``c = h^2 / 2`` and the process noise ``Q`` of a step ``h``."""
         hc = h[..., None]
@@ -1585,10 +1596,8 @@ class _Group:
                     c_one = hi if int(_min_rows(cn)) == hi else None  # one count: one slice
                 lo = self._ne_d2_n
                 direct = hi - lo > 2 * self.ne_window
-                if hi > lo and not direct:  # (ne_d2 holds them run, axis, sample)
-                    seq = self.ne_seq
-                    d2 = seq[:, lo:hi] - 2.0 * seq[:, lo - 1:hi - 1] + seq[:, lo - 2:hi - 2]
-                    self.ne_d2[:, :, lo:hi] = (d2 ** 2).transpose(0, 2, 1)
+                if hi > lo and not direct:
+                    self._ne_squares(lo, hi)
                     self._ne_d2_n = hi if same else max(lo, int(_min_rows(self.ne_n)))
                 if c_one is not None and not direct:  # the same window of every run in need
                     w = min(c_one, self.ne_window)
