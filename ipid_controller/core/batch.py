@@ -2306,10 +2306,13 @@ class _LagIdentifiers:
     ``cur`` (n, 3 + T): per run the last measurement ``(x, y)``, the integral ``U`` of the
     sent v and the lagged v per candidate ``tau`` (``LAG_TAUS``; column 3, tau = 0, unused:
     0), whose integral is ``U - tau y`` up to a constant (U and the lagged v's integrated in
-    ``lu`` and ``ly``, contiguous, and copied into ``cur`` at a measurement); ``ring`` the
-    last ``samples + 1`` rows of ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``,
-    ``nxt`` the entry written next, the oldest (a chord is one row minus another);
-    ``lag`` NaN where the streaming estimate is None; ``fitted``: every run has fitted
+    ``lu`` and ``ly``, contiguous, and copied into ``cur`` at a measurement); ``ring``
+    (K + 1, n, 3 + T) the last ``samples + 1`` rows of ``cur``, every run's i-th last at
+    ``ring[(c - i) % (K + 1)]`` with ``c`` (an int) the count of updates (one index for all
+    runs: an update writes at ``c % (K + 1)``, the oldest, and the chords start at the next
+    entry; a run not in an update has its entries moved one on); ``cnt`` the runs' counts of
+    measurements, counted until each has K + 1 (``full``). ``lag`` NaN where the streaming
+    estimate is None; ``fitted``: every run has fitted
     ``MIN_FITS`` chords (the counts ``fits`` are then left). The decays of a piece duration
     that all runs share (the loop's grid) are cached by it, as the streaming identifier
     caches them.
@@ -2328,12 +2331,11 @@ class _LagIdentifiers:
         self.cur = np.zeros((n, 3 + nt))
         # U and the lagged v's after tau 0 integrated contiguous, copied into cur at an update
         self.lu, self.ly = np.zeros(n), np.zeros((n, nt - 1))
-        self.ring = np.zeros((n * (samples + 1), 3 + nt))
-        self.base = (samples + 1) * self.ar
-        self.nxt = self.base.copy()
+        self.ring = np.zeros((samples + 1, n, 3 + nt))
+        self.c = 0  # the updates (the ring's entry written next: c % (K + 1))
         self.t = np.full(n, -np.inf)
         self.started = False  # every run has a time (t > -inf)
-        self.full = False  # every run has K + 1 measurements (cnt > K)
+        self.full = False  # every run has K + 1 measurements (cnt > K; cnt then left)
         self.cnt = np.zeros(n, dtype=np.int64)
         self.row0 = nt * self.ar  # the flat index of a run's row of residuals
         self.inner = np.arange(nt) % (nt - 1) > 0  # the taus with two neighbours
@@ -2354,8 +2356,7 @@ class _LagIdentifiers:
         self.syy[m] = 0.0
         self.t[m] = -np.inf
         self.started = self.full = False
-        self.cnt[m] = 0
-        self.nxt[m] = self.base[m]
+        self.cnt[m] = 0  # (its entries in the ring: unused until it has K + 1 again)
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
         self.fits[m] = 0
@@ -2460,7 +2461,7 @@ class _LagIdentifiers:
         if len(pieces) and (known is None or _any(known)):
             self._integrate(known, pieces, hist)
         k1 = self.k + 1
-        cur, ring = self.cur, self.ring
+        cur, ring, c = self.cur, self.ring, self.c % k1
         if every:
             dt = stamp - self.t
             if known is not None:
@@ -2470,8 +2471,9 @@ class _LagIdentifiers:
             cur[:, :2] = pos
             cur[:, 2] = self.lu
             cur[:, 4:] = self.ly
-            ring[self.nxt] = cur
-            self.cnt += 1
+            ring[c] = cur
+            if not self.full:
+                self.cnt += 1
         else:
             dt = np.where(known, stamp - self.t, 0.0)
             self.t = np.where(m, stamp, self.t)
@@ -2479,11 +2481,15 @@ class _LagIdentifiers:
             cur[rows, :2] = pos[rows]
             cur[:, 2] = self.lu  # (a run not in m: not integrated, the same)
             cur[:, 4:] = self.ly
-            ring[self.nxt[rows]] = cur[rows]
+            ring[c, rows] = cur[rows]
+            rest = self.ar[~m]  # their entries one on (the newest at c, written next c + 1)
+            moved = ring[:, rest]
+            ring[1:, rest] = moved[:-1]
+            ring[0, rest] = moved[-1]
             self.cnt += m
             self.started = _all(self.t > -np.inf)
-        self.nxt = self.cnt % k1
-        self.nxt += self.base  # the entry written next: the oldest, a chord's start
+        self.c += 1
+        start = ring[self.c % k1]  # the entry written next: the oldest, a chord's start
         if self.full and every:  # every run has K + 1 measurements: those moving fit
             fit = moving
         else:
@@ -2498,7 +2504,7 @@ class _LagIdentifiers:
             return
         # every run's chord at once (those not fitted: their sums and lag kept below)
         every = n_fit == self.n  # (a run not fitted: its lam not used)
-        dif = cur - ring.take(self.nxt, axis=0)  # the chords: x, y, U and the lagged v's
+        dif = cur - start  # the chords: x, y, U and the lagged v's
         d = _hypot(dif[:, 0], dif[:, 1])
         dt0 = dt.item(0)
         if self.forget0 is not None and _all(dt == dt0):  # one tick for all: one exp
