@@ -2197,6 +2197,10 @@ _QUADRANT = np.array([1, 4, 2, 3])  # by 2 (cos < 0) + (sin < 0)
 _PKEYS = ((1, 1), (2, 2), (3, 3), (0, 0), (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
 _PI, _PJ = np.array([i for i, _ in _PKEYS]), np.array([j for _, j in _PKEYS])
 _P_ROW = {key: r for r, key in enumerate(_PKEYS)}
+# _AdaptiveHeadings._xpk's rows (x, P, the gain k) of the correction's operands, by key (i, j):
+# [k_i; p0_i] and [p0_j; k_j] (p0 = P[:, 0], at P's rows 3-6, its rows 7-10)
+_KP_I = np.concatenate((14 + _PI, 7 + _PI))
+_KP_J = np.concatenate((7 + _PJ, 14 + _PJ))
 _P_DIAG = np.array([_P_ROW[(i, i)] for i in range(4)])  # P00 P11 P22 P33
 _P00, _P22 = _P_ROW[(0, 0)], _P_ROW[(2, 2)]
 _P_D = slice(0, 4)  # the diagonal rows: states 1, 2, 3, 0
@@ -2620,8 +2624,10 @@ class _AdaptiveHeadings:
         self.to_reacquire = np.array([int(f.outliers_to_reacquire) for f in filters])
         self.lock_updates = np.array([int(f.lock_updates) for f in filters])
         # the state and the covariance as views of one buffer (one finiteness test for both;
-        # both are only ever written in place)
-        self._xp = np.zeros((14, n))
+        # both are only ever written in place), and after them _correct's gain k (one take
+        # of the correction's operands)
+        self._xpk = np.zeros((18, n))
+        self._xp, self._k = self._xpk[:14], self._xpk[14:]
         self.x, self.P = self._xp[:4], self._xp[4:]
         self._hv = np.zeros((3, n))
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
@@ -2842,8 +2848,7 @@ class _AdaptiveHeadings:
                 locked = np.where(learn, locked, 0)
             self.locked = locked if every else np.where(inl, locked, self.locked)
             self._all_locked = _count(self.locked == self.lock_updates) == self.n
-        p0 = P[_P_C0]  # P[:, 0]
-        k = p0 / s
+        k = np.divide(P[_P_C0], s, out=self._k)  # P[:, 0] / s
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         # g, b keep their P
         hold = ~settled if self._all_locked else (self.locked < self.lock_updates) | ~settled
@@ -2855,22 +2860,24 @@ class _AdaptiveHeadings:
         if not all_lag:
             k[3] = np.where(lag, k[3], 0.0)
         # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
-        # entries at once (in place when every run corrects: p0's rows taken first)
+        # entries at once (in place when every run corrects: p0's rows taken first); the
+        # products k[i] p0[j] and p0[i] k[j] in one call, [k_i; p0_i] [p0_j; k_j]
         dx = k * innov
-        p0j, p0i = p0.take(_PJ, axis=0), p0.take(_PI, axis=0)
-        ki, kj = k.take(_PI, axis=0), k.take(_PJ, axis=0)
+        a = self._xpk.take(_KP_I, axis=0)
+        b = self._xpk.take(_KP_J, axis=0)
+        ab = a * b
         if every:
             x += dx
             xn = x
-            P -= ki * p0j
+            P -= ab[:10]
             new = P
         else:
             xn = x + dx
-            new = P - ki * p0j
-        new -= p0i * kj
-        ki *= kj
-        ki *= s
-        new += ki
+            new = P - ab[:10]
+        new -= ab[10:]
+        kk = a[:10] * b[10:]
+        kk *= s
+        new += kk
         # (in place: the same operations as min(max(.)) and _wrap)
         g_new, l_new, th_new = xn[1], xn[3], xn[0]
         np.minimum(np.maximum(g_new, self.g_lo, out=g_new), self.g_hi, out=g_new)
