@@ -1597,8 +1597,8 @@ class _Group:
             straight = np.abs(w_cmd) < self.lag_turn
             lid.update(use, stamp, y, pieces, self.H_c,
                        straight if moving is self._ones else moving & straight)
-            unknown = np.isnan(lid.lag)
-            if _count(unknown):
+            unknown = lid.unknown()
+            if unknown is not None:
                 use = use & ~unknown
             all_use = _count(use) == self.n
             if all_use:
@@ -2211,7 +2211,7 @@ _D_STATE = [1, 2, 3, 0]  # the state of each diagonal row
 _U_ABC = np.array([_P_ROW[(min(i, c), max(i, c))] for c in (1, 2, 3) for i in range(4)])
 
 
-_TWOS = repeat(2)
+_TWOS, _TWOS_F = repeat(2), repeat(2.0)
 
 
 def _sq(x: np.ndarray) -> np.ndarray:
@@ -2331,6 +2331,7 @@ class _LagIdentifiers:
         self.dtau = self.taus[1] - self.taus[0]
         self.nt = nt = len(LAG_TAUS)
         self.n = n
+        self.taus_n = np.tile(self.taus, (n, 1))  # a row per run (a cheaper operand)
         self.ar = np.arange(n)
         self.cur = np.zeros((n, 3 + nt))
         # U and the lagged v's after tau 0 integrated contiguous, copied into cur at an update
@@ -2346,6 +2347,7 @@ class _LagIdentifiers:
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
         self.lag = np.full(n, np.nan)
+        self.known = False  # every run's lag known (see unknown)
         self.fits = np.zeros(n, dtype=np.int64)
         self.fitted = False  # every run fitted MIN_FITS chords (fits no longer counted)
         self._decay: dict[float, np.ndarray] = {}
@@ -2363,8 +2365,19 @@ class _LagIdentifiers:
         self.cnt[m] = 0  # (its entries in the ring: unused until it has K + 1 again)
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
+        self.known = False
         self.fits[m] = 0
         self.fitted = False
+
+    def unknown(self) -> Optional[np.ndarray]:
+        """Return the runs whose lag is None (NaN), None if there is none."""
+        if self.known:  # (a lag is only written from the taus, finite, but at a vertex)
+            return None
+        unknown = np.isnan(self.lag)
+        if _count(unknown):
+            return unknown
+        self.known = True  # (until a reset or a vertex)
+        return None
 
     def _decays(self, q: float) -> np.ndarray:
         """
@@ -2520,7 +2533,7 @@ class _LagIdentifiers:
         sxx = lam * self.sxx
         sxx += d * d
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
-        dc = self.taus * dif[:, 3:]
+        dc = self.taus_n * dif[:, 3:]
         np.subtract(dif[:, 2:3], dc, dc)
         np.abs(dc, dc)
         sxy = lam_c * self.sxy
@@ -2565,6 +2578,7 @@ class _LagIdentifiers:
             off *= self.dtau
             off += lag
             lag = np.where(inner, off, lag)
+            self.known = False  # (NaN where r0 and r2 are infinite)
         if self.fitted:  # every run has fitted MIN_FITS chords (no more counted)
             give = has if every else has & fit
         else:
@@ -2613,6 +2627,7 @@ class _AdaptiveHeadings:
         self.lag_settle, self.lag_settle_s = col('lag_settle'), col('lag_settle_s')
         s0 = self.lag_settle_s[0]
         self.settle0 = float(s0) if bool((self.lag_settle_s == s0).all()) else None
+        self._lam: dict[float, tuple] = {}  # h: the 0-d decay over h of settle0 and 1 - it
         self.rest2 = np.array([f.rest_bias_sigma ** 2 for f in filters])
         self.speed_window_s, self.measured_std = col('speed_window_s'), col('measured_std')
         self.same_window = bool(np.all(self.speed_window_s == self.lag_settle_s))
@@ -2953,8 +2968,14 @@ class _AdaptiveHeadings:
         x = self.x
         self.t = stamp if every else np.where(u, stamp, self.t)
         if every and self.settle0 is not None and _count(h == h[:1]) == n:  # one h, one window
-            lam_f = math.exp(-h.item(0) / self.settle0)  # (one float as 0-d: the same products)
-            lam_l, lam_c = np.array(lam_f), np.array(1.0 - lam_f)
+            h0 = h.item(0)
+            lam = self._lam.get(h0)
+            if lam is None:  # (one float as 0-d: the same products), cached by h
+                if len(self._lam) >= 64:
+                    self._lam.clear()
+                lam_f = math.exp(-h0 / self.settle0)
+                lam = self._lam[h0] = np.array(lam_f), np.array(1.0 - lam_f)
+            lam_l, lam_c = lam
         else:
             lam_l = _exp(-h / self.lag_settle_s if every
                          else np.where(u, -h / self.lag_settle_s, 0.0))
@@ -2988,13 +3009,15 @@ class _AdaptiveHeadings:
         if _count(cv):
             neg = v_cmd < _ZERO
             z = np.fromiter(map(math.atan2, dpy, dpx), float, n)
-            z = z + np.where(neg, _PI_0D, _ZERO) if _count(neg) else z + _ZERO
+            if _count(neg):  # (without: z's -0.0 as the streaming +0.0, the same innovation)
+                z += np.where(neg, _PI_0D, _ZERO)
             w = x[1] * omega_cmd + x[2]
             if _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
-            # (both squares in one pass: pow(a, 2) per element, as _sq)
-            sq = np.fromiter(map(pow, (self.vel_std / speed).tolist()
-                                 + (self.turn_lag_s * w).tolist(), _TWOS), float, 2 * n)
+            # (both squares in one pass: math.pow(a, 2.0) per element as the streaming filter,
+            # the libm pow that a ** 2 calls too, as _sq, without the operator's dispatch)
+            sq = np.fromiter(map(math.pow, (self.vel_std / speed).tolist()
+                                 + (self.turn_lag_s * w).tolist(), _TWOS_F), float, 2 * n)
             std = np.sqrt(self.dir_std2 + sq[:n] + sq[n:])
             self._correct(cv, z, std, speed > self.v_learn, lag, all_lag)
         if theta_measured is not None:
