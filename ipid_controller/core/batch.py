@@ -2307,17 +2307,17 @@ class _LagIdentifiers:
     """
     ``heading.LagIdentifier`` of every run of a group, arrays over runs (the same steps).
 
-    ``cur`` (n, 3 + T): per run the last measurement ``(x, y)``, the integral ``U`` of the
-    sent v and the lagged v per candidate ``tau`` (``LAG_TAUS``; column 3, tau = 0, unused:
-    0), whose integral is ``U - tau y`` up to a constant (U and the lagged v's integrated in
-    ``lu`` and ``ly``, contiguous, and copied into ``cur`` at a measurement); ``ring``
-    (K + 1, n, 3 + T) the last ``samples + 1`` rows of ``cur``, every run's i-th last at
-    ``ring[(c - i) % (K + 1)]`` with ``c`` (an int) the count of updates (one index for all
-    runs: an update writes at ``c % (K + 1)``, the oldest, and the chords start at the next
-    entry; a run not in an update has its entries moved one on); ``cnt`` the runs' counts of
-    measurements, counted until each has K + 1 (``full``). ``lag`` NaN where the streaming
-    estimate is None; ``fitted``: every run has fitted
-    ``MIN_FITS`` chords (the counts ``fits`` are then left). The decays of a piece duration
+    ``ring`` (K + 1, n, 3 + T): per run its last ``samples + 1`` measurements ``(x, y)``
+    with the integral ``U`` of the sent v and the lagged v per candidate ``tau``
+    (``LAG_TAUS``; column 3, tau = 0, unused: 0) there, whose integral is ``U - tau y`` up to
+    a constant (U and the lagged v's integrated in ``lu`` and ``ly``, contiguous, and copied
+    into the ring at a measurement). Run r's i-th last (0: the newest) is at
+    ``ring[(c - 1 - i) % (K + 1), r]``, ``c`` (an int) the count of updates: one index for
+    all runs, an update writes at ``c % (K + 1)``, the oldest entry, and the chords start at
+    the next; a run not in an update has its entries moved one on. ``cnt`` the runs' counts
+    of measurements, counted until each has K + 1 (``full``). ``lag`` NaN where the
+    streaming estimate is None; ``fitted``: every run has fitted ``MIN_FITS`` chords (the
+    counts ``fits`` are then left). The decays of a piece duration
     that all runs share (the loop's grid) are cached by it, as the streaming identifier
     caches them.
     """
@@ -2333,8 +2333,8 @@ class _LagIdentifiers:
         self.n = n
         self.taus_n = np.tile(self.taus, (n, 1))  # a row per run (a cheaper operand)
         self.ar = np.arange(n)
-        self.cur = np.zeros((n, 3 + nt))
-        # U and the lagged v's after tau 0 integrated contiguous, copied into cur at an update
+        # U and the lagged v's after tau 0 integrated contiguous, copied into the ring at an
+        # update
         self.lu, self.ly = np.zeros(n), np.zeros((n, nt - 1))
         self.ring = np.zeros((samples + 1, n, 3 + nt))
         self.c = 0  # the updates (the ring's entry written next: c % (K + 1))
@@ -2355,7 +2355,6 @@ class _LagIdentifiers:
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
-        self.cur[m, 2:] = 0.0
         self.lu[m] = 0.0
         self.ly[m] = 0.0
         self.sxy[m] = 0.0
@@ -2478,7 +2477,8 @@ class _LagIdentifiers:
         if len(pieces) and (known is None or _any(known)):
             self._integrate(known, pieces, hist)
         k1 = self.k + 1
-        cur, ring, c = self.cur, self.ring, self.c % k1
+        ring, c = self.ring, self.c % k1
+        cur = ring[c]  # the newest entries, the oldest written over
         if every:
             dt = stamp - self.t
             if known is not None:
@@ -2488,7 +2488,6 @@ class _LagIdentifiers:
             cur[:, :2] = pos
             cur[:, 2] = self.lu
             cur[:, 4:] = self.ly
-            ring[c] = cur
             if not self.full:
                 self.cnt += 1
         else:
@@ -2496,9 +2495,8 @@ class _LagIdentifiers:
             self.t = np.where(m, stamp, self.t)
             rows = self.ar[m]
             cur[rows, :2] = pos[rows]
-            cur[:, 2] = self.lu  # (a run not in m: not integrated, the same)
-            cur[:, 4:] = self.ly
-            ring[c, rows] = cur[rows]
+            cur[rows, 2] = self.lu[rows]
+            cur[rows, 4:] = self.ly[rows]
             rest = self.ar[~m]  # their entries one on (the newest at c, written next c + 1)
             moved = ring[:, rest]
             ring[1:, rest] = moved[:-1]
@@ -2633,6 +2631,8 @@ class _AdaptiveHeadings:
         self.same_window = bool(np.all(self.speed_window_s == self.lag_settle_s))
         self.g_lo = np.array([float(f.gain_limits[0]) for f in filters])
         self.g_hi = np.array([float(f.gain_limits[1]) for f in filters])
+        self.gl_lo = np.array([self.g_lo, np.zeros(n)])  # the limits of g and L
+        self.gl_hi = np.array([self.g_hi, self.lag_max])
         self.turn_lag_s, self.v_learn = col('turn_lag_s'), col('v_learn')
         self.lost_var, self.gate_sigma = col('lost_var'), col('gate_sigma')
         self.gate_min_rad = col('gate_min_rad')
@@ -2894,9 +2894,9 @@ class _AdaptiveHeadings:
         kk *= s
         new += kk
         # (in place: the same operations as min(max(.)) and _wrap)
-        g_new, l_new, th_new = xn[1], xn[3], xn[0]
-        np.minimum(np.maximum(g_new, self.g_lo, out=g_new), self.g_hi, out=g_new)
-        np.minimum(np.maximum(l_new, _ZERO, out=l_new), self.lag_max, out=l_new)
+        # g and L (rows 1 and 3) into their limits at once, th wrapped
+        gl, th_new = xn[1::2], xn[0]
+        np.minimum(np.maximum(gl, self.gl_lo, out=gl), self.gl_hi, out=gl)
         np.subtract(np.mod(np.add(th_new, _PI_0D, out=th_new), _TWO_PI_0D, out=th_new),
                     _PI_0D, out=th_new)
         if not every:
