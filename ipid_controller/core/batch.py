@@ -2342,7 +2342,8 @@ class _LagIdentifiers:
         self.started = False  # every run has a time (t > -inf)
         self.full = False  # every run has K + 1 measurements (cnt > K; cnt then left)
         self.cnt = np.zeros(n, dtype=np.int64)
-        self.row0 = nt * self.ar  # the flat index of a run's row of residuals
+        # the flat index of a run's row of residuals, minus one, itself and plus one
+        self.row0 = nt * self.ar + _PM1
         self.inner = np.arange(nt) % (nt - 1) > 0  # the taus with two neighbours
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
@@ -2555,9 +2556,7 @@ class _LagIdentifiers:
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
         # the least residual and its neighbours (at an end: not used)
-        fi = self.row0 + bi
-        fi3 = fi + _PM1
-        r3 = res.reshape(-1).take(fi3, mode='clip')
+        r3 = res.take(self.row0 + bi, mode='clip')  # (flat)
         r0 = r3[0]
         best = r3[1]
         r2 = r3[2]
