@@ -2352,6 +2352,7 @@ class _LagIdentifiers:
         self.fits = np.zeros(n, dtype=np.int64)
         self.fitted = False  # every run fitted MIN_FITS chords (fits no longer counted)
         self._decay: dict[float, np.ndarray] = {}
+        self._lam: dict[float, np.ndarray] = {}  # dt: the forgetting factor, cached by dt
         self._ar2 = 2 * self.ar  # the flat index of (position 0, run, 0) in a history
 
     def reset(self, m: np.ndarray) -> None:
@@ -2524,7 +2525,11 @@ class _LagIdentifiers:
         d = _hypot(dif[:, 0], dif[:, 1])
         dt0 = dt.item(0)
         if self.forget0 is not None and _all(dt == dt0):  # one tick for all: one exp
-            lam = math.exp(-dt0 / self.forget0)
+            lam = self._lam.get(dt0)
+            if lam is None:  # (as 0-d: a cheaper operand than the float, the same products)
+                if len(self._lam) >= 64:
+                    self._lam.clear()
+                lam = self._lam[dt0] = np.array(math.exp(-dt0 / self.forget0))
             lam_c = lam
         else:
             lam = _exp(-dt / self.forget_s)
@@ -2551,7 +2556,7 @@ class _LagIdentifiers:
         res = sxy * sxy
         res /= syy
         np.subtract(sxx[:, None], res, res)
-        pos_y = syy > 0.0
+        pos_y = syy > _ZERO
         if not _all(pos_y):
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
