@@ -1596,7 +1596,8 @@ class _Group:
         if _count(use):
             straight = np.abs(w_cmd) < self.lag_turn
             lid.update(use, stamp, y, pieces, self.H_c,
-                       straight if moving is self._ones else moving & straight)
+                       straight if moving is self._ones else moving & straight,
+                       every and use is ok)
             unknown = lid.unknown()
             if unknown is not None:
                 use = use & ~unknown
@@ -1605,7 +1606,7 @@ class _Group:
                 hd.x[3] = lid.lag
             else:
                 np.copyto(hd.x[3], lid.lag, where=use)
-        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving)
+        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving, every)
         if _count(use):
             if all_use:
                 hd.x[3] = lid.lag
@@ -2467,9 +2468,13 @@ class _LagIdentifiers:
         self.ly[lv] = y
 
     def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: _Pieces,
-               hist: np.ndarray, moving: np.ndarray) -> None:
-        """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[j, :, 0]``)."""
-        every = _all(m)
+               hist: np.ndarray, moving: np.ndarray, every: bool = False) -> None:
+        """
+        ``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[j, :, 0]``).
+
+        ``every``: the caller knows that ``m`` holds every run (else counted).
+        """
+        every = every or _all(m)
         if every and self.started:  # the usual tick: every run, each with a time
             known = None
         else:
@@ -2938,13 +2943,19 @@ class _AdaptiveHeadings:
 
     def update(self, m: np.ndarray, stamp: np.ndarray, dp: np.ndarray, v_cmd: np.ndarray,
                omega_cmd: np.ndarray, pieces: list, sent: np.ndarray,
-               theta_measured: Optional[np.ndarray], lag: np.ndarray) -> None:
-        """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
+               theta_measured: Optional[np.ndarray], lag: np.ndarray, all_m: bool = False
+               ) -> None:
+        """
+        ``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``).
+
+        ``all_m``: the caller knows that ``m`` holds every run (else counted).
+        """
         n = self.n
         th_c, self._th_c = self._th_c, None  # (valid until the state changes)
         fin_t = np.isfinite(stamp)
         if _count(fin_t) < n:
             m = m & fin_t
+            all_m = False
         unset = None if self._all_t else self.t == -np.inf
         if unset is not None and _count(unset):
             first = m & unset
@@ -2959,7 +2970,7 @@ class _AdaptiveHeadings:
             self._all_t = True
             h = stamp - self.t
             u = h > _ZERO
-            if _count(m) < n:
+            if not all_m and _count(m) < n:
                 u &= m
         n_u = _count(u)
         if not n_u:
