@@ -1664,16 +1664,17 @@ class _Group:
         if _count(use):
             straight = np.abs(w_cmd) < self.lag_turn
             lid.update(use, stamp, y, pieces, self.H_c,
-                       straight if moving is self._ones else moving & straight)
-            unknown = np.isnan(lid.lag)
-            if _count(unknown):
+                       straight if moving is self._ones else moving & straight,
+                       every and use is ok)
+            unknown = lid.unknown()
+            if unknown is not None:
                 use = use & ~unknown
             all_use = _count(use) == self.n
             if all_use:
                 hd.x[3] = lid.lag
             else:
                 np.copyto(hd.x[3], lid.lag, where=use)
-        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving)
+        hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving, every)
         if _count(use):
             if all_use:
                 hd.x[3] = lid.lag
@@ -2335,6 +2336,10 @@ _QUADRANT = np.array([1, 4, 2, 3])  # by 2 (cos < 0) + (sin < 0)
 _PKEYS = ((1, 1), (2, 2), (3, 3), (0, 0), (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
 _PI, _PJ = np.array([i for i, _ in _PKEYS]), np.array([j for _, j in _PKEYS])
 _P_ROW = {key: r for r, key in enumerate(_PKEYS)}
+# _AdaptiveHeadings._xpk's rows (x, P, the gain k) of the correction's operands, by key (i, j):
+# [k_i; p0_i] and [p0_j; k_j] (p0 = P[:, 0], at P's rows 3-6, its rows 7-10)
+_KP_I = np.concatenate((14 + _PI, 7 + _PI))
+_KP_J = np.concatenate((7 + _PJ, 14 + _PJ))
 _P_DIAG = np.array([_P_ROW[(i, i)] for i in range(4)])  # P00 P11 P22 P33
 _P00, _P22 = _P_ROW[(0, 0)], _P_ROW[(2, 2)]
 _P_D = slice(0, 4)  # the diagonal rows: states 1, 2, 3, 0
@@ -2345,7 +2350,7 @@ _D_STATE = [1, 2, 3, 0]  # the state of each diagonal row
 _U_ABC = np.array([_P_ROW[(min(i, c), max(i, c))] for c in (1, 2, 3) for i in range(4)])
 
 
-_TWOS = repeat(2)
+_TWOS, _TWOS_F = repeat(2), repeat(2.0)
 
 
 def _sq(x: np.ndarray) -> np.ndarray:
@@ -2444,14 +2449,17 @@ class _LagIdentifiers:
     """
     ``heading.LagIdentifier`` of every run of a group, arrays over runs (the same steps).
 
-    ``cur`` (n, 3 + T): per run the last measurement ``(x, y)``, the integral ``U`` of the
-    sent v and the lagged v per candidate ``tau`` (``LAG_TAUS``; column 3, tau = 0, unused:
-    0), whose integral is ``U - tau y`` up to a constant (U and the lagged v's integrated in
-    ``lu`` and ``ly``, contiguous, and copied into ``cur`` at a measurement); ``ring`` the
-    last ``samples + 1`` rows of ``cur``, flat: run r's entry i at ``r (K + 1) + i % (K + 1)``,
-    ``nxt`` the entry written next, the oldest (a chord is one row minus another);
-    ``lag`` NaN where the streaming estimate is None; ``fitted``: every run has fitted
-    ``MIN_FITS`` chords (the counts ``fits`` are then left). The decays of a piece duration
+    ``ring`` (K + 1, n, 3 + T): per run its last ``samples + 1`` measurements ``(x, y)``
+    with the integral ``U`` of the sent v and the lagged v per candidate ``tau``
+    (``LAG_TAUS``; column 3, tau = 0, unused: 0) there, whose integral is ``U - tau y`` up to
+    a constant (U and the lagged v's integrated in ``lu`` and ``ly``, contiguous, and copied
+    into the ring at a measurement). Run r's i-th last (0: the newest) is at
+    ``ring[(c - 1 - i) % (K + 1), r]``, ``c`` (an int) the count of updates: one index for
+    all runs, an update writes at ``c % (K + 1)``, the oldest entry, and the chords start at
+    the next; a run not in an update has its entries moved one on. ``cnt`` the runs' counts
+    of measurements, counted until each has K + 1 (``full``). ``lag`` NaN where the
+    streaming estimate is None; ``fitted``: every run has fitted ``MIN_FITS`` chords (the
+    counts ``fits`` are then left). The decays of a piece duration
     that all runs share (the loop's grid) are cached by it, as the streaming identifier
     caches them.
     """
@@ -2465,42 +2473,54 @@ class _LagIdentifiers:
         self.dtau = self.taus[1] - self.taus[0]
         self.nt = nt = len(LAG_TAUS)
         self.n = n
+        self.taus_n = np.tile(self.taus, (n, 1))  # a row per run (a cheaper operand)
         self.ar = np.arange(n)
-        self.cur = np.zeros((n, 3 + nt))
-        # U and the lagged v's after tau 0 integrated contiguous, copied into cur at an update
+        # U and the lagged v's after tau 0 integrated contiguous, copied into the ring at an
+        # update
         self.lu, self.ly = np.zeros(n), np.zeros((n, nt - 1))
-        self.ring = np.zeros((n * (samples + 1), 3 + nt))
-        self.base = (samples + 1) * self.ar
-        self.nxt = self.base.copy()
+        self.ring = np.zeros((samples + 1, n, 3 + nt))
+        self.c = 0  # the updates (the ring's entry written next: c % (K + 1))
         self.t = np.full(n, -np.inf)
         self.started = False  # every run has a time (t > -inf)
-        self.full = False  # every run has K + 1 measurements (cnt > K)
+        self.full = False  # every run has K + 1 measurements (cnt > K; cnt then left)
         self.cnt = np.zeros(n, dtype=np.int64)
-        self.row0 = nt * self.ar  # the flat index of a run's row of residuals
+        # the flat index of a run's row of residuals, minus one, itself and plus one
+        self.row0 = nt * self.ar + _PM1
         self.inner = np.arange(nt) % (nt - 1) > 0  # the taus with two neighbours
         self.sxy, self.syy = np.zeros((n, nt)), np.zeros((n, nt))
         self.sxx = np.zeros(n)
         self.lag = np.full(n, np.nan)
+        self.known = False  # every run's lag known (see unknown)
         self.fits = np.zeros(n, dtype=np.int64)
         self.fitted = False  # every run fitted MIN_FITS chords (fits no longer counted)
         self._decay: dict[float, np.ndarray] = {}
+        self._lam: dict[float, np.ndarray] = {}  # dt: the forgetting factor, cached by dt
         self._ar2 = 2 * self.ar  # the flat index of (position 0, run, 0) in a history
 
     def reset(self, m: np.ndarray) -> None:
         """``reset`` for the runs in ``m``."""
-        self.cur[m, 2:] = 0.0
         self.lu[m] = 0.0
         self.ly[m] = 0.0
         self.sxy[m] = 0.0
         self.syy[m] = 0.0
         self.t[m] = -np.inf
         self.started = self.full = False
-        self.cnt[m] = 0
-        self.nxt[m] = self.base[m]
+        self.cnt[m] = 0  # (its entries in the ring: unused until it has K + 1 again)
         self.sxx[m] = 0.0
         self.lag[m] = np.nan
+        self.known = False
         self.fits[m] = 0
         self.fitted = False
+
+    def unknown(self) -> Optional[np.ndarray]:
+        """Return the runs whose lag is None (NaN), None if there is none."""
+        if self.known:  # (a lag is only written from the taus, finite, but at a vertex)
+            return None
+        unknown = np.isnan(self.lag)
+        if _count(unknown):
+            return unknown
+        self.known = True  # (until a reset or a vertex)
+        return None
 
     def _decays(self, q: float) -> np.ndarray:
         """
@@ -2589,9 +2609,13 @@ class _LagIdentifiers:
         self.ly[lv] = y
 
     def update(self, m: np.ndarray, stamp: np.ndarray, pos: np.ndarray, pieces: _Pieces,
-               hist: np.ndarray, moving: np.ndarray) -> None:
-        """``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[j, :, 0]``)."""
-        every = _all(m)
+               hist: np.ndarray, moving: np.ndarray, every: bool = False) -> None:
+        """
+        ``update`` for the runs in ``m``: ``pieces`` over ``hist`` (v at ``[j, :, 0]``).
+
+        ``every``: the caller knows that ``m`` holds every run (else counted).
+        """
+        every = every or _all(m)
         if every and self.started:  # the usual tick: every run, each with a time
             known = None
         else:
@@ -2601,7 +2625,8 @@ class _LagIdentifiers:
         if len(pieces) and (known is None or _any(known)):
             self._integrate(known, pieces, hist)
         k1 = self.k + 1
-        cur, ring = self.cur, self.ring
+        ring, c = self.ring, self.c % k1
+        cur = ring[c]  # the newest entries, the oldest written over
         if every:
             dt = stamp - self.t
             if known is not None:
@@ -2611,20 +2636,23 @@ class _LagIdentifiers:
             cur[:, :2] = pos
             cur[:, 2] = self.lu
             cur[:, 4:] = self.ly
-            ring[self.nxt] = cur
-            self.cnt += 1
+            if not self.full:
+                self.cnt += 1
         else:
             dt = np.where(known, stamp - self.t, 0.0)
             self.t = np.where(m, stamp, self.t)
             rows = self.ar[m]
             cur[rows, :2] = pos[rows]
-            cur[:, 2] = self.lu  # (a run not in m: not integrated, the same)
-            cur[:, 4:] = self.ly
-            ring[self.nxt[rows]] = cur[rows]
+            cur[rows, 2] = self.lu[rows]
+            cur[rows, 4:] = self.ly[rows]
+            rest = self.ar[~m]  # their entries one on (the newest at c, written next c + 1)
+            moved = ring[:, rest]
+            ring[1:, rest] = moved[:-1]
+            ring[0, rest] = moved[-1]
             self.cnt += m
             self.started = _all(self.t > -np.inf)
-        self.nxt = self.cnt % k1
-        self.nxt += self.base  # the entry written next: the oldest, a chord's start
+        self.c += 1
+        start = ring[self.c % k1]  # the entry written next: the oldest, a chord's start
         if self.full and every:  # every run has K + 1 measurements: those moving fit
             fit = moving
         else:
@@ -2639,11 +2667,15 @@ class _LagIdentifiers:
             return
         # every run's chord at once (those not fitted: their sums and lag kept below)
         every = n_fit == self.n  # (a run not fitted: its lam not used)
-        dif = cur - ring.take(self.nxt, axis=0)  # the chords: x, y, U and the lagged v's
+        dif = cur - start  # the chords: x, y, U and the lagged v's
         d = _hypot(dif[:, 0], dif[:, 1])
         dt0 = dt.item(0)
         if self.forget0 is not None and _all(dt == dt0):  # one tick for all: one exp
-            lam = math.exp(-dt0 / self.forget0)
+            lam = self._lam.get(dt0)
+            if lam is None:  # (as 0-d: a cheaper operand than the float, the same products)
+                if len(self._lam) >= 64:
+                    self._lam.clear()
+                lam = self._lam[dt0] = np.array(math.exp(-dt0 / self.forget0))
             lam_c = lam
         else:
             lam = _exp(-dt / self.forget_s)
@@ -2651,7 +2683,7 @@ class _LagIdentifiers:
         sxx = lam * self.sxx
         sxx += d * d
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
-        dc = self.taus * dif[:, 3:]
+        dc = self.taus_n * dif[:, 3:]
         np.subtract(dif[:, 2:3], dc, dc)
         np.abs(dc, dc)
         sxy = lam_c * self.sxy
@@ -2670,14 +2702,12 @@ class _LagIdentifiers:
         res = sxy * sxy
         res /= syy
         np.subtract(sxx[:, None], res, res)
-        pos_y = syy > 0.0
+        pos_y = syy > _ZERO
         if not _all(pos_y):
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
         # the least residual and its neighbours (at an end: not used)
-        fi = self.row0 + bi
-        fi3 = fi + _PM1
-        r3 = res.reshape(-1).take(fi3, mode='clip')
+        r3 = res.take(self.row0 + bi, mode='clip')  # (flat)
         r0 = r3[0]
         best = r3[1]
         r2 = r3[2]
@@ -2696,6 +2726,7 @@ class _LagIdentifiers:
             off *= self.dtau
             off += lag
             lag = np.where(inner, off, lag)
+            self.known = False  # (NaN where r0 and r2 are infinite)
         if self.fitted:  # every run has fitted MIN_FITS chords (no more counted)
             give = has if every else has & fit
         else:
@@ -2744,19 +2775,24 @@ class _AdaptiveHeadings:
         self.lag_settle, self.lag_settle_s = col('lag_settle'), col('lag_settle_s')
         s0 = self.lag_settle_s[0]
         self.settle0 = float(s0) if bool((self.lag_settle_s == s0).all()) else None
+        self._lam: dict[float, tuple] = {}  # h: the 0-d decay over h of settle0 and 1 - it
         self.rest2 = np.array([f.rest_bias_sigma ** 2 for f in filters])
         self.speed_window_s, self.measured_std = col('speed_window_s'), col('measured_std')
         self.same_window = bool(np.all(self.speed_window_s == self.lag_settle_s))
         self.g_lo = np.array([float(f.gain_limits[0]) for f in filters])
         self.g_hi = np.array([float(f.gain_limits[1]) for f in filters])
+        self.gl_lo = np.array([self.g_lo, np.zeros(n)])  # the limits of g and L
+        self.gl_hi = np.array([self.g_hi, self.lag_max])
         self.turn_lag_s, self.v_learn = col('turn_lag_s'), col('v_learn')
         self.lost_var, self.gate_sigma = col('lost_var'), col('gate_sigma')
         self.gate_min_rad = col('gate_min_rad')
         self.to_reacquire = np.array([int(f.outliers_to_reacquire) for f in filters])
         self.lock_updates = np.array([int(f.lock_updates) for f in filters])
         # the state and the covariance as views of one buffer (one finiteness test for both;
-        # both are only ever written in place)
-        self._xp = np.zeros((14, n))
+        # both are only ever written in place), and after them _correct's gain k (one take
+        # of the correction's operands)
+        self._xpk = np.zeros((18, n))
+        self._xp, self._k = self._xpk[:14], self._xpk[14:]
         self.x, self.P = self._xp[:4], self._xp[4:]
         self._hv = np.zeros((3, n))
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
@@ -2977,8 +3013,7 @@ class _AdaptiveHeadings:
                 locked = np.where(learn, locked, 0)
             self.locked = locked if every else np.where(inl, locked, self.locked)
             self._all_locked = _count(self.locked == self.lock_updates) == self.n
-        p0 = P[_P_C0]  # P[:, 0]
-        k = p0 / s
+        k = np.divide(P[_P_C0], s, out=self._k)  # P[:, 0] / s
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         # g, b keep their P
         hold = ~settled if self._all_locked else (self.locked < self.lock_updates) | ~settled
@@ -2990,26 +3025,28 @@ class _AdaptiveHeadings:
         if not all_lag:
             k[3] = np.where(lag, k[3], 0.0)
         # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
-        # entries at once (in place when every run corrects: p0's rows taken first)
+        # entries at once (in place when every run corrects: p0's rows taken first); the
+        # products k[i] p0[j] and p0[i] k[j] in one call, [k_i; p0_i] [p0_j; k_j]
         dx = k * innov
-        p0j, p0i = p0.take(_PJ, axis=0), p0.take(_PI, axis=0)
-        ki, kj = k.take(_PI, axis=0), k.take(_PJ, axis=0)
+        a = self._xpk.take(_KP_I, axis=0)
+        b = self._xpk.take(_KP_J, axis=0)
+        ab = a * b
         if every:
             x += dx
             xn = x
-            P -= ki * p0j
+            P -= ab[:10]
             new = P
         else:
             xn = x + dx
-            new = P - ki * p0j
-        new -= p0i * kj
-        ki *= kj
-        ki *= s
-        new += ki
+            new = P - ab[:10]
+        new -= ab[10:]
+        kk = a[:10] * b[10:]
+        kk *= s
+        new += kk
         # (in place: the same operations as min(max(.)) and _wrap)
-        g_new, l_new, th_new = xn[1], xn[3], xn[0]
-        np.minimum(np.maximum(g_new, self.g_lo, out=g_new), self.g_hi, out=g_new)
-        np.minimum(np.maximum(l_new, _ZERO, out=l_new), self.lag_max, out=l_new)
+        # g and L (rows 1 and 3) into their limits at once, th wrapped
+        gl, th_new = xn[1::2], xn[0]
+        np.minimum(np.maximum(gl, self.gl_lo, out=gl), self.gl_hi, out=gl)
         np.subtract(np.mod(np.add(th_new, _PI_0D, out=th_new), _TWO_PI_0D, out=th_new),
                     _PI_0D, out=th_new)
         if not every:
@@ -3047,13 +3084,19 @@ class _AdaptiveHeadings:
 
     def update(self, m: np.ndarray, stamp: np.ndarray, dp: np.ndarray, v_cmd: np.ndarray,
                omega_cmd: np.ndarray, pieces: list, sent: np.ndarray,
-               theta_measured: Optional[np.ndarray], lag: np.ndarray) -> None:
-        """``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``)."""
+               theta_measured: Optional[np.ndarray], lag: np.ndarray, all_m: bool = False
+               ) -> None:
+        """
+        ``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``).
+
+        ``all_m``: the caller knows that ``m`` holds every run (else counted).
+        """
         n = self.n
         th_c, self._th_c = self._th_c, None  # (valid until the state changes)
         fin_t = np.isfinite(stamp)
         if _count(fin_t) < n:
             m = m & fin_t
+            all_m = False
         unset = None if self._all_t else self.t == -np.inf
         if unset is not None and _count(unset):
             first = m & unset
@@ -3068,7 +3111,7 @@ class _AdaptiveHeadings:
             self._all_t = True
             h = stamp - self.t
             u = h > _ZERO
-            if _count(m) < n:
+            if not all_m and _count(m) < n:
                 u &= m
         n_u = _count(u)
         if not n_u:
@@ -3081,8 +3124,14 @@ class _AdaptiveHeadings:
         x = self.x
         self.t = stamp if every else np.where(u, stamp, self.t)
         if every and self.settle0 is not None and _count(h == h[:1]) == n:  # one h, one window
-            lam_f = math.exp(-h.item(0) / self.settle0)  # (one float as 0-d: the same products)
-            lam_l, lam_c = np.array(lam_f), np.array(1.0 - lam_f)
+            h0 = h.item(0)
+            lam = self._lam.get(h0)
+            if lam is None:  # (one float as 0-d: the same products), cached by h
+                if len(self._lam) >= 64:
+                    self._lam.clear()
+                lam_f = math.exp(-h0 / self.settle0)
+                lam = self._lam[h0] = np.array(lam_f), np.array(1.0 - lam_f)
+            lam_l, lam_c = lam
         else:
             lam_l = _exp(-h / self.lag_settle_s if every
                          else np.where(u, -h / self.lag_settle_s, 0.0))
@@ -3116,13 +3165,15 @@ class _AdaptiveHeadings:
         if _count(cv):
             neg = v_cmd < _ZERO
             z = np.fromiter(map(math.atan2, dpy, dpx), float, n)
-            z = z + np.where(neg, _PI_0D, _ZERO) if _count(neg) else z + _ZERO
+            if _count(neg):  # (without: z's -0.0 as the streaming +0.0, the same innovation)
+                z += np.where(neg, _PI_0D, _ZERO)
             w = x[1] * omega_cmd + x[2]
             if _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
-            # (both squares in one pass: pow(a, 2) per element, as _sq)
-            sq = np.fromiter(map(pow, (self.vel_std / speed).tolist()
-                                 + (self.turn_lag_s * w).tolist(), _TWOS), float, 2 * n)
+            # (both squares in one pass: math.pow(a, 2.0) per element as the streaming filter,
+            # the libm pow that a ** 2 calls too, as _sq, without the operator's dispatch)
+            sq = np.fromiter(map(math.pow, (self.vel_std / speed).tolist()
+                                 + (self.turn_lag_s * w).tolist(), _TWOS_F), float, 2 * n)
             std = np.sqrt(self.dir_std2 + sq[:n] + sq[n:])
             self._correct(cv, z, std, speed > self.v_learn, lag, all_lag)
         if theta_measured is not None:
