@@ -946,6 +946,19 @@ class _Group:
         x, y, th = self.ux[rows], self.uy[rows], self.uth[rows]
         vw = np.array((self.uv[rows], self.uw[rows]))
         vw_t = np.array((self.uv_t[rows], self.uw_t[rows]))
+        if uniform:  # every run n_max sub-steps: their mean v and omega first, then the poses
+            vm = np.empty((n_max, 2, len(rows)))  # (the same expressions as the loop below)
+            for i in range(n_max):
+                d = vw - vw_t
+                np.add(vw_t, d * mean_frac, vm[i])
+                d *= a
+                vw = vw_t + d
+            poses = _unicycle_walk(x, y, th, vm[:, 0], vm[:, 1], h)
+            if poses is not None:
+                x, y, th = poses
+                n_max = 0  # (done)
+            else:  # some |omega| below the arc's threshold: the sub-steps one by one
+                vw = np.array((self.uv[rows], self.uw[rows]))
         cs = None  # cos and sin of th when the sub-step before computed them
         for i in range(n_max):
             live = None if uniform else i < n_sub
@@ -1603,7 +1616,7 @@ class _Group:
                     w = min(c_one, self.ne_window)
                     if same:
                         d2 = self.ne_d2[:, :, c_one - (w - 2):c_one].copy()
-                        np.maximum(_median(d2, True) / self.ne_chi2 / 6.0, 1e-10, self.r)
+                        np.maximum(_median(d2, True) / self.ne_chi2 / 6.0, 1e-10, out=self.r)
                     else:
                         rows = self.ar[need]
                         d2 = self.ne_d2[rows, :, c_one - (w - 2):c_one]  # (a copy)
@@ -2317,6 +2330,35 @@ def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[n
     if adv is None:
         return xn, yn, thn, None
     return np.where(adv, xn, x), np.where(adv, yn, y), np.where(adv, thn, th), None
+
+
+def _unicycle_walk(x: np.ndarray, y: np.ndarray, th: np.ndarray, v: np.ndarray, w: np.ndarray,
+                   h: np.ndarray) -> Optional[tuple]:
+    """
+    ``_unicycle_step`` of every run over the sub-steps ``v[i], w[i]`` (rows) of length ``h``.
+
+    The sub-steps all at once: the headings ``th + w[0] h + w[1] h ...`` as a running sum
+    (``np.add.accumulate`` adds in order: the loop's sums), then the sines, cosines and arcs
+    of every sub-step in one call each, and the positions as running sums of the arcs, the
+    same operations element by element as sub-stepping ``_unicycle_step``. Returns the poses
+    after the last sub-step, or None where some ``|w|`` is below the arc's threshold.
+    """
+    if _count(np.abs(w) < _TINY_W):
+        return None
+    k = len(w)
+    acc = np.empty((k + 1,) + th.shape)
+    acc[0] = th
+    np.multiply(w, h, acc[1:])
+    ths = np.add.accumulate(acc, 0)  # th and the heading after each sub-step
+    r = v / w
+    sn, cn = np.sin(ths), np.cos(ths)
+    acc[0] = x
+    np.multiply(r, np.subtract(sn[1:], sn[:-1]), acc[1:])  # x + r (sin th1 - sin th)
+    xs = np.add.accumulate(acc, 0)
+    acc[0] = y
+    np.multiply(r, np.subtract(cn[1:], cn[:-1]), acc[1:])  # y - r (cos th1 - cos th)
+    ys = np.subtract.accumulate(acc, 0)
+    return xs[-1], ys[-1], ths[-1]
 
 
 _ALPHA = np.zeros((5, 2, 2))
