@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.bench_step import machine, RESULTS  # noqa: E402
-from bench.bench_step_ab import extract  # noqa: E402
+from bench.bench_step_ab import checkout, stem_error  # noqa: E402
 import numpy as np  # noqa: E402
 
 DURATION_S = 20.0
@@ -73,17 +73,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f'--pairs and --seeds must be >= 1, got {args.pairs} and {args.seeds}',
               file=sys.stderr)
         return 2
-    if not args.out or '/' in args.out:
-        print(f'--out must be a file stem without a directory, got {args.out!r}',
-              file=sys.stderr)
+    if stem_error(args.out):
+        print(stem_error(args.out), file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            sha = extract(args.against, Path(tmp))
+            sha = checkout(args.against, tmp)
         except ValueError as e:
             print(e, file=sys.stderr)
             return 2
-        sys.path.insert(0, tmp)
         names = [sha, 'this tree']
         packages = {sha: 'core_ab', 'this tree': 'ipid_controller.core'}
         versions = {}

@@ -54,6 +54,20 @@ def extract(rev: str, into: Path) -> str:
     return sha
 
 
+def stem_error(out: str) -> str | None:
+    """Say what is wrong with ``--out`` (a file stem in bench/results), or None."""
+    if not out or '/' in out:
+        return f'--out must be a file stem without a directory, got {out!r}'
+    return None
+
+
+def checkout(rev: str, tmp: str) -> str:
+    """Extract ``rev``'s core into ``tmp`` as ``core_ab``, importable; its short sha."""
+    sha = extract(rev, Path(tmp))
+    sys.path.insert(0, tmp)
+    return sha
+
+
 def run_once(mods, seed: int, preset: str) -> list[float]:
     """CPU microseconds of every step of one run with the modules ``mods``."""
     closed_loop, scenario, Controller = mods
@@ -75,17 +89,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f'--preset {args.preset!r} unknown; allowed: {", ".join(PRESETS)}',
               file=sys.stderr)
         return 2
-    if not args.out or '/' in args.out:
-        print(f'--out must be a file stem without a directory, got {args.out!r}',
-              file=sys.stderr)
+    if stem_error(args.out):
+        print(stem_error(args.out), file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            sha = extract(args.against, Path(tmp))
+            sha = checkout(args.against, tmp)
         except ValueError as e:
             print(e, file=sys.stderr)
             return 2
-        sys.path.insert(0, tmp)
         versions = {
             'this tree': tuple(importlib.import_module(f'ipid_controller.core.{m}')
                                for m in ('closed_loop', 'scenario', 'controller')),
