@@ -26,14 +26,13 @@ import os
 from pathlib import Path
 import statistics
 import sys
-import tempfile
 import time
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.bench_step import machine, RESULTS  # noqa: E402
-from bench.bench_step_ab import checkout, stem_error  # noqa: E402
+from bench.bench_step_ab import other_version  # noqa: E402
 import numpy as np  # noqa: E402
 
 DURATION_S = 20.0
@@ -73,15 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'--pairs and --seeds must be >= 1, got {args.pairs} and {args.seeds}',
               file=sys.stderr)
         return 2
-    if stem_error(args.out):
-        print(stem_error(args.out), file=sys.stderr)
-        return 2
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            sha = checkout(args.against, tmp)
-        except ValueError as e:
-            print(e, file=sys.stderr)
-            return 2
+    with other_version(args.against, args.out) as sha:
         names = [sha, 'this tree']
         packages = {sha: 'core_ab', 'this tree': 'ipid_controller.core'}
         versions = {}

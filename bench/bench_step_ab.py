@@ -21,6 +21,7 @@ Usage: python bench/bench_step_ab.py --against REV [--rounds N] [--preset NAME] 
 from __future__ import annotations
 
 import argparse
+from contextlib import contextmanager
 import importlib
 import json
 import os
@@ -54,18 +55,25 @@ def extract(rev: str, into: Path) -> str:
     return sha
 
 
-def stem_error(out: str) -> str | None:
-    """Say what is wrong with ``--out`` (a file stem in bench/results), or None."""
+@contextmanager
+def other_version(rev: str, out: str):
+    """
+    Check ``--out`` and put ``rev``'s core on the path as ``core_ab`` for the block; its sha.
+
+    A bad ``--out`` (not a file stem in bench/results) or ``rev`` (not a commit): one line on
+    stderr and exit status 2.
+    """
     if not out or '/' in out:
-        return f'--out must be a file stem without a directory, got {out!r}'
-    return None
-
-
-def checkout(rev: str, tmp: str) -> str:
-    """Extract ``rev``'s core into ``tmp`` as ``core_ab``, importable; its short sha."""
-    sha = extract(rev, Path(tmp))
-    sys.path.insert(0, tmp)
-    return sha
+        print(f'--out must be a file stem without a directory, got {out!r}', file=sys.stderr)
+        raise SystemExit(2)
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            sha = extract(rev, Path(tmp))
+        except ValueError as e:
+            print(e, file=sys.stderr)
+            raise SystemExit(2)
+        sys.path.insert(0, tmp)
+        yield sha
 
 
 def run_once(mods, seed: int, preset: str) -> list[float]:
@@ -89,15 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'--preset {args.preset!r} unknown; allowed: {", ".join(PRESETS)}',
               file=sys.stderr)
         return 2
-    if stem_error(args.out):
-        print(stem_error(args.out), file=sys.stderr)
-        return 2
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            sha = checkout(args.against, tmp)
-        except ValueError as e:
-            print(e, file=sys.stderr)
-            return 2
+    with other_version(args.against, args.out) as sha:
         versions = {
             'this tree': tuple(importlib.import_module(f'ipid_controller.core.{m}')
                                for m in ('closed_loop', 'scenario', 'controller')),
