@@ -354,6 +354,7 @@ _K_K, _K_P = np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2])
 
 
 _WIN_N = 6  # pieces computed at once by _Group._pieces
+_ONE_I = np.array(1)  # (a 0-d operand: cheaper than the int, the same sum)
 _WIN = np.arange(_WIN_N)[:, None]
 
 
@@ -1039,8 +1040,10 @@ class _Group:
                 self.pend = self.slot_idx[r]
                 self.pend_j0 = self.slot_idx_same[r]
                 self.pend_t = self.slot_stamp[r]
-            elif same == SAMPLE:
-                self._sample(ar, self.slot_idx[r], None, self.slot_idx_same[r])
+            elif same == SAMPLE:  # (every run's sample j0 >= 0 with a fixed std: no indices)
+                j0 = self.slot_idx_same[r]
+                self._sample(ar, None if j0 >= 0 and self.noise_xy is not None
+                             else self.slot_idx[r], None, j0)
             else:
                 kind, stamp, idx = self.slot_kind[r], self.slot_stamp[r], self.slot_idx[r]
                 if self.slot_present[APPLY][r]:
@@ -1068,12 +1071,13 @@ class _Group:
         self.uv = np.where(now, self.uv_t, self.uv)
         self.uw = np.where(now, self.uw_t, self.uw)
 
-    def _sample(self, rows: np.ndarray, js: np.ndarray, s: Optional[np.ndarray],
+    def _sample(self, rows: np.ndarray, js: Optional[np.ndarray], s: Optional[np.ndarray],
                 j0: int = -1) -> None:
         """
         ``NoiseModel.sample`` of the true position for the runs ``rows`` (mask ``s``).
 
-        ``j0`` >= 0: every run takes its sample ``j0`` (columns, no gathers).
+        ``j0`` >= 0: every run takes its sample ``j0`` (columns, no gathers; ``js`` may then
+        be None where the std is fixed).
         """
         if j0 >= 0 and s is None and self.noise_xy is not None:
             pos = self.sample_pos[j0]
@@ -1204,8 +1208,8 @@ class _Group:
         if not self._lo_same:
             self.lo = np.full(self.n, lo, dtype=np.int64)
             self._lo_same = True
-        elif lo != lo0:
-            self.lo = self.lo + (lo - lo0)
+        elif lo != lo0:  # (one change passed: the usual tick, a 0-d operand)
+            self.lo = self.lo + (_ONE_I if lo == lo0 + 1 else lo - lo0)
         t1s = t1
         if snap and t1 - t0 > 2.0 * SNAP_S:  # (as _pieces' arrays)
             t0s, t1s = t0 + SNAP_S, t1 - SNAP_S
@@ -1226,6 +1230,8 @@ class _Group:
             hs.append(h)
             js.append(jj)
             cnt += t_next <= t1s
+            if end == t1:  # the next piece would start and end at t1: h = 0, the last
+                break
             st, j = end, j + 1
         return _Pieces(hs, js, self.n, hs, js, lo), lo - 1 + cnt
 
@@ -1285,14 +1291,18 @@ class _Group:
         """
         zp, zd, zf = self.zp, self.zd, self.zf
         P = self.P if with_p else None
-        if not pieces:
+        hf = pieces.hf
+        if not (pieces if hf is None else hf):  # no piece
             return zp, zd, zf, P, theta
-        if pieces.hf is not None:  # pieces every run shares: h a float, the inputs columns
+        if hf is not None:  # pieces every run shares: h a float, the inputs columns
             H_b, hc_cache = self.H_b, self._hc_cache
-            for h, j in zip(pieces.hf, pieces.jf):
+            q_cache = self._q_cache if self._qf0 is not None else None  # (_h_powers_f's)
+            for h, j in zip(hf, pieces.jf):
                 acc = H_b[j] + zf
                 if P is not None:
-                    hp = self._h_powers_f(h, 0.5 * h * h)
+                    hp = q_cache.get(h) if q_cache is not None else None
+                    if hp is None:
+                        hp = self._h_powers_f(h, 0.5 * h * h)
                     ha, ca = hp[0], hp[1]
                 else:  # (0-d arrays: cheaper operands than floats, the same products)
                     hit = hc_cache.get(h)
@@ -1501,11 +1511,12 @@ class _Group:
         # m00 = a00 + h a01 + c a02, m01 = a01 + h a11 + c a12, m02 = a02 + h a12 + c a22,
         # m11 = a11 + h a12, m12 = a12 + h a22; then a22 as the sixth and a zero row (the
         # products into temporaries, the sums in place: the same operands, in the same order)
-        cm = self._cov_m  # the scratch rows and their views (m, m[:5], m[:3], m[5], m[:6], m[2])
-        if cm is None or cm[0].shape[1:] != P.shape[1:]:
+        # the scratch rows and their views (m, m[:5], m[:3], m[5], m[:6], m[2]), for P's shape
+        cm = self._cov_m
+        if cm is None or cm[6] != P.shape:
             m = np.zeros((7,) + P.shape[1:])  # row 6 stays 0
-            cm = self._cov_m = (m, m[:5], m[:3], m[5], m[:6], m[2])
-        m, m5, m3, m_5, m6, m_2 = cm
+            cm = self._cov_m = (m, m[:5], m[:3], m[5], m[:6], m[2], P.shape)
+        m, m5, m3, m_5, m6, m_2, _shape = cm
         t = P.take(_M_H, 0)
         t *= hc
         np.add(P[:5], t, m5)
