@@ -526,6 +526,21 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return np.mod(a + _PI_0D, _TWO_PI_0D) - _PI_0D
 
 
+def _wrap_in_place(a: np.ndarray) -> np.ndarray:
+    """
+    Wrap ``a`` in place, bit for bit as ``_wrap`` does; return it.
+
+    ``np.mod(x, 2 pi)`` of an ``x`` strictly between 0 and 2 pi is ``x`` itself (``fmod`` is
+    exact there and corrects no sign), so the modulo, a costly call (tens of ns an element),
+    runs on the other elements only (0, NaN and beyond: a few in a thousand of the headings).
+    """
+    np.add(a, _PI_0D, out=a)
+    far = ~((a > 0.0) & (a < _TWO_PI_0D))
+    if _count(far):
+        a[far] = np.mod(a[far], _TWO_PI_0D)
+    return np.subtract(a, _PI_0D, out=a)
+
+
 class _Group:
     """Runs of one structure, vectorised (see module docstring)."""
 
@@ -2153,7 +2168,7 @@ class _Group:
         rec = {k: a.T for k, a in runs1.items()}
         rec2 = {k: a.transpose(1, 0, 2) for k, a in runs2.items()}
         truth = np.zeros((K, 3, n))
-        status = np.zeros((K, n), dtype=np.int64)
+        status = np.zeros((K, n), dtype=np.int8)  # STATUS's index
         # the signs of cos and sin of the heading, by _alpha (the index, of the runs that
         # issued a command, at the end)
         self._neg_c = np.zeros((K, n), dtype=bool)
@@ -2170,7 +2185,8 @@ class _Group:
         no_pend = np.full(n, -1, dtype=np.int64)
         # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
         dts = np.zeros((K, n))
-        dts[1:] = np.minimum(self.tick_t[1:] - self.tick_t[:-1], 0.2)
+        np.minimum(np.subtract(self.tick_t[1:], self.tick_t[:-1], out=dts[1:]), 0.2,
+                   out=dts[1:])
         dt_all = (dts > 0.0).all(axis=1).tolist()  # every run's dt > 0
         t0s = self.tick_t + self.delay  # the ticks plus delay.command_s
         k_ref = K  # from this tick on t_start is fixed (ref_t filled in at the end)
@@ -2263,14 +2279,19 @@ class _Group:
             elif k_ref == K:
                 k_ref = k
             rec['applied_v'][k] = self.uv
-        ref_t[k_ref:] = self.tick_t[k_ref:K] - self.t_start
-        alpha_index = _run_major(np.where(  # (n, K)
-            status == _OK, _QUADRANT.take(2 * self._neg_c + self._neg_s), 0), (1, 0))
+        np.subtract(self.tick_t[k_ref:K], self.t_start, out=ref_t[k_ref:])
+        # the alpha matrix index (n, K): the quadrant of the runs that issued a command (status
+        # ok), else 0, gathered at once by 2 (cos < 0) + (sin < 0), or 4 (not ok)
+        code = 2 * self._neg_c.view(np.uint8) + self._neg_s.view(np.uint8)
+        if len(wrap) < K:  # (else every run commanded at every tick)
+            code[status != _OK] = 4
+        alpha_index = np.empty((n, K), dtype=_QUADRANT_OK.dtype)
+        _QUADRANT_OK.take(code.T, out=alpha_index, mode='clip')
         if len(wrap) == K:  # the headings of the ticks every run commanded, wrapped at once
-            runs1['theta_hat'] = _wrap(runs1['theta_hat'])
+            _wrap_in_place(runs1['theta_hat'])
         elif wrap:
             th = runs1['theta_hat']
-            th[:, wrap] = _wrap(th[:, wrap])
+            th[:, wrap] = _wrap_in_place(th[:, wrap])
         runs2['ref'] = _run_major(np.asarray(_evaluate(self.reference, ref_t)[0], dtype=float),
                                   (2, 1, 0))
         truth_runs = _run_major(truth, (2, 0, 1))  # (n, K, 3)
@@ -2417,6 +2438,7 @@ for _k, _a in ALPHA_MATRICES.items():
 _ALPHA_E = tuple(np.ascontiguousarray(_ALPHA[:, i, j]) for i in (0, 1) for j in (0, 1))
 _INV_E = tuple(np.ascontiguousarray(_INV[:, i, j]) for i in (0, 1) for j in (0, 1))
 _QUADRANT = np.array([1, 4, 2, 3])  # by 2 (cos < 0) + (sin < 0)
+_QUADRANT_OK = np.append(_QUADRANT, 0)  # and 0 at 4 (no command)
 
 
 # the covariance entries (i, j), i <= j, of _AdaptiveHeadings in their order, and i and j
