@@ -2285,8 +2285,7 @@ class _Group:
         code = 2 * self._neg_c.view(np.uint8) + self._neg_s.view(np.uint8)
         if len(wrap) < K:  # (else every run commanded at every tick)
             code[status != _OK] = 4
-        alpha_index = np.empty((n, K), dtype=_QUADRANT_OK.dtype)
-        _QUADRANT_OK.take(code.T, out=alpha_index, mode='clip')
+        alpha_index = _QUADRANT_OK[np.ascontiguousarray(code.T)]  # (take: an intp copy of code)
         if len(wrap) == K:  # the headings of the ticks every run commanded, wrapped at once
             _wrap_in_place(runs1['theta_hat'])
         elif wrap:
@@ -2299,7 +2298,7 @@ class _Group:
         noise_runs = np.empty((n, self.j_max, 2))
         np.subtract(self.Z, self.sample_pos, noise_runs.transpose(1, 0, 2))
         out = []
-        names = np.array(STATUS)
+        names = np.array(STATUS)[np.ascontiguousarray(status.T)]  # (n, K)
         for i, s in enumerate(self.scheds):
             kk = len(s.tick_t)
             jj = len(s.sample_t)
@@ -2312,7 +2311,7 @@ class _Group:
             res['alpha_index'] = alpha_index[i, :kk]
             for key in ('v', 'omega', 'xi'):
                 res[key] = runs1[key][i, :kk]
-            res['status'] = names[status[:kk, i]]
+            res['status'] = names[i, :kk]
             res['applied_v'] = runs1['applied_v'][i, :kk]
             res['noise_t'] = s.sample_t.copy()
             res['noise'] = noise_runs[i, :jj]
