@@ -415,6 +415,27 @@ def test_windows_are_the_gathered_windows():
         assert got.flags.c_contiguous and np.array_equal(got, want)
 
 
+def test_wrap_in_place_is_wrap_bit_for_bit():
+    """``_wrap_in_place`` (np.mod only outside (0, 2 pi) after + pi) gives ``_wrap``'s bits."""
+    rng = np.random.default_rng(5)
+    tp = 2.0 * math.pi
+    edge = [0.0, -0.0, math.pi, -math.pi, tp, -tp, 3.0 * math.pi, -3.0 * math.pi, math.nan,
+            math.inf, -math.inf, 5e-324, -5e-324, 1e300, -1e300,
+            np.nextafter(math.pi, 0.0), np.nextafter(math.pi, 4.0),
+            np.nextafter(-math.pi, 0.0), np.nextafter(-math.pi, -4.0)]
+    a = np.concatenate([edge, rng.uniform(-4.0, 4.0, 4000), rng.uniform(-1e4, 1e4, 400),
+                        math.pi + 1e-12 * rng.standard_normal(400),
+                        -math.pi + 1e-12 * rng.standard_normal(400)])
+    a = np.concatenate([a, np.zeros(-len(a) % 8)]).reshape(8, -1)
+    with np.errstate(all='ignore'):
+        want = batch._wrap(a).view(np.int64)
+        assert np.array_equal(batch._wrap_in_place(a.copy()).view(np.int64), want)
+        cols = list(range(0, a.shape[1], 3))  # a column gather: not C-contiguous
+        part = a[:, cols]
+        assert not part.flags.c_contiguous
+        assert np.array_equal(batch._wrap_in_place(part).view(np.int64), want[:, cols])
+
+
 def test_lag_and_use_of_f_are_values_one_group_equals_the_streaming_loop(monkeypatch):
     """
     Runs with and without an actuator lag and with and without F share one group.
