@@ -48,7 +48,6 @@ from typing import Any, Mapping, NamedTuple, Optional
 import numpy as np
 
 from .alpha import alpha_entries, AlphaMode
-from .differentiators import JacobiDesign
 from .errors import ConfigError
 from .heading import AdaptiveHeading, LagIdentifier, predict_linked
 from .modes import ControlLaw, EstimatorType, HeadingMode, Status
@@ -208,6 +207,9 @@ class ControllerConfig:
                               f'heading.mode={values["heading.mode"]!r}')
         # designs raise ConfigError naming the value
         if values['estimator.type'] == EstimatorType.ALGEBRAIC:
+            # (imported here, as __init__ imports the algebraic estimator: the default
+            # estimator does without the differentiators module, a 1.3 ms import)
+            from .differentiators import JacobiDesign
             ts = 1.0 / values['rate_hz']
             JacobiDesign(1, values['estimator.window_s'], ts, values['estimator.jacobi_alpha'],
                          values['estimator.jacobi_beta'], values['estimator.n_trunc'])
