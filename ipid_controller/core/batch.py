@@ -526,6 +526,15 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return np.mod(a + _PI_0D, _TWO_PI_0D) - _PI_0D
 
 
+try:  # the clip ufunc, one call: np.minimum(np.maximum(x, lo), hi), bit for bit while lo < 0 <
+    # hi (the limits are validated >= 1e-3; only a limit of -0.0 or 0.0 would differ, in a
+    # zero's sign) and NaN stays NaN (np.clip wraps the ufunc in Python: twice its cost)
+    from numpy._core.umath import clip as _clip
+except ImportError:  # pragma: no cover - numpy < 2
+    def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        return np.minimum(np.maximum(x, lo), hi)
+
+
 class _Group:
     """Runs of one structure, vectorised (see module docstring)."""
 
@@ -1529,7 +1538,7 @@ class _Group:
         # comparison with NaN is False, so this is finite, within the limit and later
         inside = np.abs(y) <= self.lim2
         acc = later = stamp > self.last_stamp  # (later: stamp > obs_t, see below)
-        if _count(has_m) < self.n:
+        if has_m is not self._ones and _count(has_m) < self.n:  # (_run's every run)
             acc = acc & has_m
         if _count(inside) < inside.size:
             acc = acc & (inside[:, 0] & inside[:, 1])
@@ -1580,7 +1589,7 @@ class _Group:
         else:  # no innovation outside the gate
             reinit = self._none
             good = upd
-        n_good = _count(good)
+        n_good = n_acc if good is acc else _count(good)
         full = n_good == self.n  # the usual tick: every run fuses its measurement
         if n_good:
             kk = P[:3] / s  # k0, k1, k2 (n, axis) each
@@ -1706,22 +1715,29 @@ class _Group:
             self.theta = _wrap(th) if full else np.where(normal, _wrap(th), th)
         elif self.heading_adaptive:  # Controller._ingest: hf.update over the sent commands
             jv = min(jv, self.j_cap) if isinstance(jv, int) else np.minimum(jv, self.j_cap)
-            self._heading_update(ok, stamp, pieces, jv, th_m, y)
+            self._heading_update(ok, stamp, pieces, jv, th_m, y, full)
 
     def _heading_update(self, ok: np.ndarray, stamp: np.ndarray, pieces: list, jv: np.ndarray,
-                        th_m: Optional[np.ndarray], y: np.ndarray) -> None:
-        """Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement."""
+                        th_m: Optional[np.ndarray], y: np.ndarray,
+                        every: Optional[bool] = None) -> None:
+        """
+        Run the adaptive heading's ``update`` for the runs ``ok`` that fused a measurement.
+
+        ``every``: whether ``ok`` is every run, if the caller knows (None: counted here).
+        """
         ar, hd = self.ar, self.hd
         if isinstance(jv, int):  # one position for all (_pieces_same): columns
             v_cmd, w_cmd = self.H_s[jv, :, 0], self.H_s[jv, :, 1]  # sent.value_at(stamp)
         else:
             v_cmd, w_cmd = self.H_s[jv, ar, 0], self.H_s[jv, ar, 1]
-        every = _count(ok) == self.n
+        if every is None:
+            every = _count(ok) == self.n
         moving = ~self.static_prev if _count(self.static_prev) else self._ones  # ref. moving
         # the lag from the speed, over the commands as sent (H_c: the same change times)
         lid = self.lid
         use = ok if every and self.all_lag_speed else ok & self.lag_speed
-        if _count(use):
+        n_use = self.n if use is ok and every else _count(use)
+        if n_use:
             straight = np.abs(w_cmd) < self.lag_turn
             lid.update(use, stamp, y, pieces, self.H_c,
                        straight if moving is self._ones else moving & straight,
@@ -1729,13 +1745,14 @@ class _Group:
             unknown = lid.unknown()
             if unknown is not None:
                 use = use & ~unknown
-            all_use = _count(use) == self.n
+                n_use = _count(use)
+            all_use = n_use == self.n
             if all_use:
                 hd.x[3] = lid.lag
             else:
                 np.copyto(hd.x[3], lid.lag, where=use)
         hd.update(ok, stamp, self.zd, v_cmd, w_cmd, pieces, self.H_s, th_m, moving, every)
-        if _count(use):
+        if n_use:
             if all_use:
                 hd.x[3] = lid.lag
             else:
@@ -1844,7 +1861,11 @@ class _Group:
         """
         ``alpha_matrix`` of the group's mode for every run: a, a_inv, index, cos, sin.
 
-        ``a`` and ``a_inv`` as their entries ``(m00, m01, m10, m11)``, each (n,). The signs
+        ``a`` as its entries ``(m00, -m01, m10, m11)`` and ``a_inv`` as ``(m00, m01, -m10,
+        m11)``, each (n,): one off-diagonal entry negated, so that the products with them
+        are ``m00 x - (-m01) y`` and ``m11 y - (-m10) x``, the sums ``m00 x + m01 y`` and
+        ``m10 x + m11 y`` bit for bit (``u - v`` is ``u + (-v)``, ``(-m) x`` is ``-(m x)``),
+        without the negations of the modes' ``-s`` (``-s / v``, ``-v s``). The signs
         of cos and sin are kept per tick (``_neg_c``, ``_neg_s``): ``_run`` records the
         index from them at the end; the index is None but with the switching alpha.
         """
@@ -1854,10 +1875,10 @@ class _Group:
         idx = None
         if self.alpha_mode == 'switching':
             idx = _QUADRANT.take(2 * neg_c + neg_s)  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
-            return (tuple(e.take(idx) for e in _ALPHA_E), tuple(e.take(idx) for e in _INV_E),
+            return (tuple(e.take(idx) for e in _ALPHA_EN), tuple(e.take(idx) for e in _INV_EN),
                     idx, c, s)
         if self.alpha_mode == 'rotation':
-            return (c, -s, s, c), (c, s, -s, c), idx, c, s
+            return (c, s, s, c), (c, s, s, c), idx, c, s
         vmin = self.a_vmin
         big = np.abs(v) >= vmin
         if _count(big) == self.n:
@@ -1865,7 +1886,7 @@ class _Group:
         else:
             vf = np.where(big, v, np.where(v >= 0.0, vmin, self.n_avmin))
         # alpha itself is not needed: the applied input goes through G(theta, v_new)
-        return None, (c, s, -s / vf, c / vf), idx, c, s
+        return None, (c, s, s / vf, c / vf), idx, c, s
 
     def _reference(self, t_apply: np.ndarray, direct: bool = False):
         """
@@ -1989,11 +2010,12 @@ class _Group:
         a, a_inv, _idx, ct, st = self._alpha(theta, v_old)
         if self.law == 'kanayama':
             v_cmd, omega = self._kanayama(p, theta, ct, st, rp, rdp, rddp)
-            v_new = np.minimum(np.maximum(v_cmd, self.n_vmax), self.v_max)
+            v_new = _clip(v_cmd, self.n_vmax, self.v_max)
             lim = self.xi_max * dt
+            # (not _clip: at the first tick dt is 0, both limits v_old, maybe a zero)
             v_lim = np.minimum(np.maximum(v_new, v_old - lim), v_old + lim)
             v_new = v_lim if all_dt else np.where(pos_dt, v_lim, v_new)
-            omega = np.minimum(np.maximum(omega, self.n_wmax), self.w_max)
+            omega = _clip(omega, self.n_wmax, self.w_max)
         else:
             if any_static:
                 k1 = np.where(static, self.sk1, self.k1)[:, None]
@@ -2006,11 +2028,12 @@ class _Group:
             else:  # runs with and without F in one group
                 w = e - np.where(self.use_f, f, 0.0)
             ex, ey = w[:, 0], w[:, 1]
-            xi = a_inv[0] * ex + a_inv[1] * ey  # as the streaming step writes it
-            omega = a_inv[2] * ex + a_inv[3] * ey
-            xi = np.minimum(np.maximum(xi, self.n_ximax), self.xi_max)
-            omega = np.minimum(np.maximum(omega, self.n_wmax), self.w_max)
-            v_new = np.minimum(np.maximum(v_old + xi * dt, self.n_vmax), self.v_max)
+            # (as the streaming step writes it: m00 ex + m01 ey, m10 ex + m11 ey; see _alpha)
+            xi = a_inv[0] * ex + a_inv[1] * ey
+            omega = a_inv[3] * ey - a_inv[2] * ex
+            xi = _clip(xi, self.n_ximax, self.xi_max)
+            omega = _clip(omega, self.n_wmax, self.w_max)
+            v_new = _clip(v_old + xi * dt, self.n_vmax, self.v_max)
         if any_hold:
             v_new = np.where(hold, 0.0, v_new)
             omega = np.where(hold, 0.0, omega)
@@ -2023,23 +2046,28 @@ class _Group:
         ok = fin if every else ctl & fin  # (neither written in place)
         full = _count(ok) == self.n
         if self.alpha_mode == 'linearizing' or self.law == 'kanayama':
-            a = (ct, -v_new * st, st, v_new * ct)
-        b = self._b
-        b[:, 0] = a[0] * xi + a[1] * omega
+            a = (ct, v_new * st, st, v_new * ct)  # (m01 = -v s negated: see _alpha)
+        one = full and self._same_hist  # one history: one position, columns (no gathers)
+        if one:  # (the push's position first: b is computed into its row of H_b)
+            c0 = self.h_count.item(0)
+            at = self._push_pos_same(c0, t0.item(0))
+            b = b_at = self.H_b[at]
+        else:
+            b = self._b
+        b[:, 0] = a[0] * xi - a[1] * omega
         b[:, 1] = a[2] * xi + a[3] * omega
         if tau is not None:  # (the sent commands' push, in _compensate, shares lag)
             # (tau the zeros of no lag: _lag_coef's none lagged)
             lag = ((full, False, None, None, None) if tau is self._zeros
                    else _lag_coef(self.lg_t, ok, t0, tau, self.ts))
             self.lg_t = t0.copy() if full else np.where(ok, t0, self.lg_t)
-            b = _lag_push(self.lg_in, ok, b, lag)
+            b = _lag_push(self.lg_in, ok, b, lag)  # (b itself where no run is lagged)
         # the commands (H_c): as sent, by _compensate with the adaptive heading
         self._push_at = None
-        if full and self._same_hist:  # one history: one position, columns (no gathers)
-            c0 = self.h_count.item(0)
-            at = self._push_pos_same(c0, t0.item(0))
+        if one:
             self.H_t[:, at] = t0
-            self.H_b[at] = b
+            if b is not b_at:
+                self.H_b[at] = b
             if not self.heading_adaptive:
                 self.H_c[at, :, 0] = v_new
                 self.H_c[at, :, 1] = omega
@@ -2097,8 +2125,8 @@ class _Group:
             comp = comp & self.h_comp & ~static
         every = comp is self._ones  # (no counts)
         if every or _count(comp):
-            vs = np.minimum(np.maximum(v / hd.s, self.n_vmax), self.v_max)
-            ws = np.minimum(np.maximum((w - hd.x[2]) / hd.x[1], self.n_wmax), self.w_max)
+            vs = _clip(v / hd.s, self.n_vmax, self.v_max)
+            ws = _clip((w - hd.x[2]) / hd.x[1], self.n_wmax, self.w_max)
             if every or _all(comp):
                 v, w = vs, ws
             else:
@@ -2416,6 +2444,9 @@ for _k, _a in ALPHA_MATRICES.items():
 # their entries m00, m01, m10, m11 as (5,) arrays, by index; the index by quadrant
 _ALPHA_E = tuple(np.ascontiguousarray(_ALPHA[:, i, j]) for i in (0, 1) for j in (0, 1))
 _INV_E = tuple(np.ascontiguousarray(_INV[:, i, j]) for i in (0, 1) for j in (0, 1))
+# as _Group._alpha returns them: a's m01 and a_inv's m10 negated
+_ALPHA_EN = (_ALPHA_E[0], -_ALPHA_E[1], _ALPHA_E[2], _ALPHA_E[3])
+_INV_EN = (_INV_E[0], _INV_E[1], -_INV_E[2], _INV_E[3])
 _QUADRANT = np.array([1, 4, 2, 3])  # by 2 (cos < 0) + (sin < 0)
 
 
