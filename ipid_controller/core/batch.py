@@ -907,6 +907,7 @@ class _Group:
         self.obs_t[m] = -np.inf
         self.rejects[m] = 0
         self.ne_n[m] = 0
+        self._ne_put = None
         self._ne_d2_n = 2
         self._ne_same = False
         self.H_t[m, 1:] = np.inf
@@ -1532,6 +1533,12 @@ class _Group:
         return out
 
     # ---------------------------------------------------------------- step
+    # the flat indices into ne_seq of every run's next noise sample, (n, 2) (x and y: 2 (base
+    # + ne_n) + axis), as (ne_n, indices): valid while its ne_n is self.ne_n (the array
+    # itself; _reset_state makes another) and every write to ne_n since kept them (a tick
+    # every run fused adds 2 to both; the other writes, in _ingest and _restart, drop them)
+    _ne_put: Optional[tuple] = None
+
     def _ingest(self, t_now: np.ndarray, has_m: np.ndarray, stamp: np.ndarray,
                 y: np.ndarray, th_m: Optional[np.ndarray]) -> None:
         # Controller._accept: schedule stamps are finite and never after the tick, and a
@@ -1633,14 +1640,22 @@ class _Group:
                 cnt = self.ne_n.item(0)
                 self.ne_seq[:, cnt] = y
                 self.ne_n += 1
+                self._ne_put = None
                 cnt += 1
-            elif full:
-                self._ne_rows[self._ne_base + self.ne_n] = y
+            elif full:  # (put at the flat indices: a fancy assignment of rows costs 3 times)
+                nk = self._ne_put
+                if nk is None or nk[0] is not self.ne_n:
+                    nk = self._ne_put = (self.ne_n,
+                                         2 * (self._ne_base + self.ne_n)[:, None] + _AXES)
+                idx = nk[1]
+                self.ne_seq.put(idx, y)
+                idx += 2
                 self.ne_n += 1
             else:
                 rows = self.ar[ok]
                 self.ne_seq[rows, self.ne_n[ok]] = y[ok]
                 self.ne_n += ok
+                self._ne_put = None
             if same:
                 need = (min(cnt, self.ne_window) >= self.ne_min and (cnt < 30 or cnt % 10 == 0))
                 need = ok if need else None
