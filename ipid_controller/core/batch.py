@@ -826,13 +826,12 @@ class _Group:
         # noise-variance estimator: every fused sample since its last reset
         self.ne_n = np.zeros(n, dtype=np.int64)
         self.ne_seq = np.zeros((n, self.k_max + 1, 2)) if self.noise_auto else None
-        if self.noise_auto:  # its rows flat (a view), and whether a count re-estimates
-            self._ne_rows = self.ne_seq.reshape(-1, 2)
+        if self.noise_auto:
             # the squared second differences of ne_seq (entry i from samples i - 2 .. i),
             # computed up to _ne_d2_n for every run (see _ingest)
             self.ne_d2 = np.zeros((n, 2, self.k_max + 1))  # (run, axis, sample)
             self._ne_base = self.ar * (self.k_max + 1)
-            cnt = np.arange(self.k_max + 2)
+            cnt = np.arange(self.k_max + 2)  # whether a count re-estimates
             self._ne_need = ((np.minimum(cnt, self.ne_window) >= self.ne_min)
                              & ((cnt < 30) | (cnt % 10 == 0)))
         # sliding-window views of the buffers above and below (written in place only)
