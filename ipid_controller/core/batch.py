@@ -1905,16 +1905,16 @@ class _Group:
         m11)``, each (n,): one off-diagonal entry negated, so that the products with them
         are ``m00 x - (-m01) y`` and ``m11 y - (-m10) x``, the sums ``m00 x + m01 y`` and
         ``m10 x + m11 y`` bit for bit (``u - v`` is ``u + (-v)``, ``(-m) x`` is ``-(m x)``),
-        without the negations of the modes' ``-s`` (``-s / v``, ``-v s``). The signs
-        of cos and sin are kept per tick (``_neg_c``, ``_neg_s``): ``_run`` records the
-        index from them at the end; the index is None but with the switching alpha.
+        without the negations of the modes' ``-s`` (``-s / v``, ``-v s``). Cos and sin
+        are computed into this tick's rows of ``_cos`` and ``_sin`` (never written after):
+        ``_run`` records the index from their signs at the end; the index is None but with
+        the switching alpha.
         """
-        c, s = np.cos(theta), np.sin(theta)
-        neg_c = np.less(c, _ZERO, self._neg_c[self._k])
-        neg_s = np.less(s, _ZERO, self._neg_s[self._k])
+        k = self._k
+        c, s = np.cos(theta, out=self._cos[k]), np.sin(theta, out=self._sin[k])
         idx = None
-        if self.alpha_mode == 'switching':
-            idx = _QUADRANT.take(2 * neg_c + neg_s)  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
+        if self.alpha_mode == 'switching':  # 1 .. 4 (c >= 0 or NaN: 1 or 4)
+            idx = _QUADRANT.take(2 * np.less(c, _ZERO) + np.less(s, _ZERO))
             return (tuple(e.take(idx) for e in _ALPHA_EN), tuple(e.take(idx) for e in _INV_EN),
                     idx, c, s)
         if self.alpha_mode == 'rotation':
@@ -2222,10 +2222,10 @@ class _Group:
         rec2 = {k: a.transpose(1, 0, 2) for k, a in runs2.items()}
         truth = np.zeros((K, 3, n))
         status = np.zeros((K, n), dtype=np.int8)  # STATUS's index
-        # the signs of cos and sin of the heading, by _alpha (the index, of the runs that
-        # issued a command, at the end)
-        self._neg_c = np.zeros((K, n), dtype=bool)
-        self._neg_s = np.zeros((K, n), dtype=bool)
+        # cos and sin of the heading, by _alpha at every tick (the alpha index of the runs
+        # that issued a command from their signs, at the end)
+        self._cos = np.empty((K, n))
+        self._sin = np.empty((K, n))
         ar = self.ar
         ref_t = np.zeros((K, n))
         self._ref_from = None
@@ -2310,8 +2310,8 @@ class _Group:
             # (into the rows: v_scale * clip(v), w_scale * clip(omega) + w_bias)
             cv, cw = self.cmd_v[k], self.cmd_w[k]
             if robot_clips:
-                np.minimum(np.maximum(v, self.n_svmax, out=cv), self.s_vmax, out=cv)
-                np.minimum(np.maximum(omega, self.n_swmax, out=cw), self.s_wmax, out=cw)
+                _clip(v, self.n_svmax, self.s_vmax, out=cv)  # (the limits validated >= 1e-3)
+                _clip(omega, self.n_swmax, self.s_wmax, out=cw)
                 if not unit_v:  # (x * 1.0 is x, bit for bit)
                     cv *= self.v_scale
                 if not unit_w:
@@ -2335,7 +2335,8 @@ class _Group:
         np.subtract(self.tick_t[k_ref:K], self.t_start, out=ref_t[k_ref:])
         # the alpha matrix index (n, K): the quadrant of the runs that issued a command (status
         # ok), else 0, gathered at once by 2 (cos < 0) + (sin < 0), or 4 (not ok)
-        code = 2 * self._neg_c.view(np.uint8) + self._neg_s.view(np.uint8)
+        code = (2 * np.less(self._cos, _ZERO).view(np.uint8)
+                + np.less(self._sin, _ZERO).view(np.uint8))
         if len(wrap) < K:  # (else every run commanded at every tick)
             code[status != _OK] = 4
         alpha_index = _QUADRANT_OK[np.ascontiguousarray(code.T)]  # (take: an intp copy of code)
