@@ -2235,6 +2235,8 @@ class _Group:
         # the robot's clip of a command is the identity where the controller's limits are
         # within the robot's: every command the law issues is clipped to them (or 0)
         robot_clips = not (_all(self.v_max <= self.s_vmax) and _all(self.w_max <= self.s_wmax))
+        # then with a unit v_scale the commands' rows are v as issued: recorded at the end
+        v_is_cmd = unit_v and not robot_clips
         no_pend = np.full(n, -1, dtype=np.int64)
         # the law's dt: the tick period, at most 0.2 s (0 at the first tick)
         dts = np.zeros((K, n))
@@ -2304,7 +2306,8 @@ class _Group:
                 rec2['est_p'][k] = np.where(z1, p, 0.0)
                 rec2['est_dp'][k] = np.where(z1, dp, 0.0)
                 rec2['f_hat'][k] = np.where(z1, f, 0.0)
-            rec['v'][k] = v
+            if not v_is_cmd:
+                rec['v'][k] = v
             rec['omega'][k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
             # (into the rows: v_scale * clip(v), w_scale * clip(omega) + w_bias)
@@ -2333,13 +2336,15 @@ class _Group:
                 k_ref = k
             rec['applied_v'][k] = self.uv
         np.subtract(self.tick_t[k_ref:K], self.t_start, out=ref_t[k_ref:])
+        if v_is_cmd:  # (the rows of cmd_v are written at their tick only)
+            rec['v'][...] = self.cmd_v
         # the alpha matrix index (n, K): the quadrant of the runs that issued a command (status
         # ok), else 0, gathered at once by 2 (cos < 0) + (sin < 0), or 4 (not ok)
         code = (2 * np.less(self._cos, _ZERO).view(np.uint8)
                 + np.less(self._sin, _ZERO).view(np.uint8))
         if len(wrap) < K:  # (else every run commanded at every tick)
             code[status != _OK] = 4
-        alpha_index = _QUADRANT_OK[np.ascontiguousarray(code.T)]  # (take: an intp copy of code)
+        alpha_index = _QUADRANT_OK.take(code.T)  # (n, K), C-contiguous
         if len(wrap) == K:  # the headings of the ticks every run commanded, wrapped at once
             _wrap_in_place(runs1['theta_hat'])
         elif wrap:
@@ -2352,7 +2357,7 @@ class _Group:
         noise_runs = np.empty((n, self.j_max, 2))
         np.subtract(self.Z, self.sample_pos, noise_runs.transpose(1, 0, 2))
         out = []
-        names = np.array(STATUS)[np.ascontiguousarray(status.T)]  # (n, K)
+        names = np.array(STATUS).take(status.T)  # (n, K), C-contiguous
         for i, s in enumerate(self.scheds):
             kk = len(s.tick_t)
             jj = len(s.sample_t)
