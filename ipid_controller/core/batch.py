@@ -2244,6 +2244,12 @@ class _Group:
                    out=dts[1:])
         dt_all = (dts > 0.0).all(axis=1).tolist()  # every run's dt > 0
         t0s = self.tick_t + self.delay  # the ticks plus delay.command_s
+        # one schedule: a tick's time and a measurement's stamp are one number for every run
+        # (the slots' stamps are one column repeated), bit for bit; the smallest timeout
+        tb = self.tick_t.view(np.int64)
+        one_t = self.same_sched and _all(tb == tb[:, :1])
+        t_min = float(_min_rows(self.timeout))
+        one_t = one_t and not math.isnan(t_min)
         k_ref = K  # from this tick on t_start is fixed (ref_t filled in at the end)
         wrap: list[int] = []  # the ticks whose theta_hat is recorded unwrapped
         for k in range(K + 1):
@@ -2270,13 +2276,19 @@ class _Group:
             th_m = self.Zth[np.maximum(self.pend_used, 0), ar] if self.use_measured else None
             self._ingest(t_now, has_m, stamp, y, th_m)
             dt = dts[k]
-            tout = t_now - self.last_stamp > self.timeout
             if self._need_start:
+                tout = t_now - self.last_stamp > self.timeout
                 waiting = np.isnan(self.t_start)
                 tout &= ~waiting
                 ctl = ~waiting & ~tout
                 n_tout = _count(tout)
+            elif (one_t and self.last_stamp is stamp
+                  and not t_now.item(0) - stamp.item(0) > t_min):
+                # every run fused this stamp: t_now - last_stamp is one number for all, and
+                # no run's timeout is below it
+                waiting, n_tout, ctl = no_wait, 0, every_run
             else:
+                tout = t_now - self.last_stamp > self.timeout
                 waiting = no_wait
                 n_tout = _count(tout)
                 ctl = ~tout if n_tout else every_run
