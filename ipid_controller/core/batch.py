@@ -950,13 +950,16 @@ class _Group:
             self.f_u[m] = 0.0
 
     # ---------------------------------------------------------------- unicycle
-    def _advance(self, t: np.ndarray, m: Optional[np.ndarray]) -> None:
+    def _advance(self, t: np.ndarray, m: Optional[np.ndarray],
+                 out: Optional[np.ndarray] = None) -> bool:
         """
         Advance the unicycles of the runs in ``m`` (None: all) to ``t`` where it is later.
 
         With one schedule for every run (``same_sched``) the callers call it where every
         run's unicycle moves (``slot_moves``, ``tick_moves``: from the event times, as its
-        clock is their running maximum), so ``dt > 0`` for all: no masks computed.
+        clock is their running maximum), so ``dt > 0`` for all: no masks computed. ``out``:
+        a (3, n) array the new x, y and theta may be computed into (the poses are then its
+        rows, never written after); returns whether they were.
         """
         dt = t - self.ut
         if m is None and self.same_sched:
@@ -965,7 +968,7 @@ class _Group:
             adv = dt > _ZERO if m is None else m & (dt > _ZERO)
             n_adv = _count(adv)
             if not n_adv:
-                return
+                return False
         if self.any_lag:
             lagged = adv & self.lagged
             if _count(lagged):
@@ -973,18 +976,22 @@ class _Group:
             adv = adv & ~self.lagged
             self.ut = np.where(lagged, t, self.ut)
             if not _count(adv):
-                return
+                return False
             n_adv = _count(adv)
         every = n_adv == self.n  # the usual case: every run moves (no masks)
-        self.ux, self.uy, self.uth = self._step(None if every else adv, self.uv, self.uw, dt)
+        self.ux, self.uy, self.uth, into = self._step(None if every else adv, self.uv, self.uw,
+                                                      dt, out)
         self.ut = t if every else np.where(adv, t, self.ut)
+        return into
 
-    def _step(self, adv: Optional[np.ndarray], v: np.ndarray, w: np.ndarray, dt: np.ndarray):
+    def _step(self, adv: Optional[np.ndarray], v: np.ndarray, w: np.ndarray, dt: np.ndarray,
+              out: Optional[np.ndarray] = None):
         """
         ``unicycle_step`` over ``dt`` with ``(v, w)`` for the runs in ``adv`` (None: all).
 
         The cos and sin of the new heading, when computed, are kept with it for the next step
-        from that heading (the same array object: ``uth`` is never written in place).
+        from that heading (the same array object: ``uth`` is never written in place). Returns
+        the poses and whether they were computed into ``out``'s rows (every run on its arc).
         """
         th = self.uth
         cs = self._ucs[1] if self._ucs is not None and self._ucs[0] is th else None
@@ -993,9 +1000,11 @@ class _Group:
         if rc is None or rc[0] is not v or rc[1] is not w:
             r = v / w if not _count(np.abs(w) < _TINY_W) else None
             rc = self._ur = (v, w, r)
-        x, y, th, cs = _unicycle_step(self.ux, self.uy, th, adv, v, w, dt, cs, rc[2])
+        into = out is not None and adv is None and rc[2] is not None
+        x, y, th, cs = _unicycle_step(self.ux, self.uy, th, adv, v, w, dt, cs, rc[2],
+                                      out if into else None)
         self._ucs = None if cs is None else (th, cs)
-        return x, y, th
+        return x, y, th, into
 
     def _advance_lagged(self, dt: np.ndarray, m: np.ndarray) -> None:
         """
@@ -2258,8 +2267,8 @@ class _Group:
             if k == K:
                 break
             t_now = self.tick_t[k]
-            if self.tick_moves[k]:
-                self._advance(t_now, None)
+            tk = truth[k]  # (the poses, computed into its rows where every run takes its arc)
+            into = self.tick_moves[k] and self._advance(t_now, None, tk)
             j0 = self.pend_j0  # every run's measurement is its sample j0 (a row of Z)
             if j0 >= 0:
                 has_m, y = every_run, self.Z[j0]
@@ -2339,8 +2348,8 @@ class _Group:
                     np.multiply(v, self.v_scale, out=cv)
                 np.add(omega if unit_w else np.multiply(omega, self.w_scale, out=cw),
                        self.w_bias, out=cw)
-            tk = truth[k]
-            tk[0], tk[1], tk[2] = self.ux, self.uy, self.uth
+            if not into:
+                tk[0], tk[1], tk[2] = self.ux, self.uy, self.uth
             rec2['meas'][k] = self.last_meas
             if self._need_start:
                 ref_t[k] = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
@@ -2438,22 +2447,26 @@ def _evaluate(ref: Reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
 
 def _unicycle_step(x: np.ndarray, y: np.ndarray, th: np.ndarray, adv: Optional[np.ndarray],
                    v: np.ndarray, w: np.ndarray, dt: np.ndarray, cs: Optional[tuple] = None,
-                   r: Optional[np.ndarray] = None):
+                   r: Optional[np.ndarray] = None, out: Optional[np.ndarray] = None):
     """
     ``unicycle_step`` of the poses ``(x, y, th)`` over ``dt``, for the runs in ``adv``.
 
     Returns the new poses and, when every run took the arc, ``(cos, sin)`` of the new
     heading (else None): ``cs`` of the next step from the same poses. ``r``: ``v / w``
-    when known that every run takes the arc (no ``|w|`` below the threshold).
+    when known that every run takes the arc (no ``|w|`` below the threshold); then with
+    ``adv`` None the new x, y and theta may be computed into the rows of ``out`` (3, n).
     """
     ct, st = (np.cos(th), np.sin(th)) if cs is None else cs
-    th1 = th + w * dt
+    th1 = th + w * dt if out is None else np.add(th, w * dt, out=out[2])
     if r is None:
         small = np.abs(w) < _TINY_W
         if not _count(small):
             r = v / w
     if r is not None:  # the usual case: the arc of every run (no masks)
         s1, c1 = np.sin(th1), np.cos(th1)
+        if out is not None:
+            return (np.add(x, r * (s1 - st), out=out[0]),
+                    np.subtract(y, r * (c1 - ct), out=out[1]), th1, (c1, s1))
         xn = x + r * (s1 - st)
         yn = y - r * (c1 - ct)
         thn = th1
