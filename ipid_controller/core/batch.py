@@ -2261,17 +2261,25 @@ class _Group:
         one_t = one_t and not math.isnan(t_min)
         k_ref = K  # from this tick on t_start is fixed (ref_t filled in at the end)
         wrap: list[int] = []  # the ticks whose theta_hat is recorded unwrapped
+        # (what the loop reads at every tick, bound once)
+        rec_xi, rec_th, rec_v, rec_w, rec_av = (rec[key] for key in (
+            'xi', 'theta_hat', 'v', 'omega', 'applied_v'))
+        rec_p, rec_dp, rec_f, rec_meas = (rec2[key] for key in (
+            'est_p', 'est_dp', 'f_hat', 'meas'))
+        events, advance, ingest, control = self._events, self._advance, self._ingest, self._control
+        tick_t, tick_moves, Z, cmd_v, cmd_w = (self.tick_t, self.tick_moves, self.Z, self.cmd_v,
+                                               self.cmd_w)
         for k in range(K + 1):
             self._k = k
-            self._events(k)
+            events(k)
             if k == K:
                 break
-            t_now = self.tick_t[k]
+            t_now = tick_t[k]
             tk = truth[k]  # (the poses, computed into its rows where every run takes its arc)
-            into = self.tick_moves[k] and self._advance(t_now, None, tk)
+            into = tick_moves[k] and advance(t_now, None, tk)
             j0 = self.pend_j0  # every run's measurement is its sample j0 (a row of Z)
             if j0 >= 0:
-                has_m, y = every_run, self.Z[j0]
+                has_m, y = every_run, Z[j0]
             else:
                 has_m, y = self.pend >= 0, self.Z[np.maximum(self.pend, 0), ar]
             self.pend_j0 = -1
@@ -2283,7 +2291,7 @@ class _Group:
             else:
                 self.last_meas = np.where(has_m[:, None], y, self.last_meas)
             th_m = self.Zth[np.maximum(self.pend_used, 0), ar] if self.use_measured else None
-            self._ingest(t_now, has_m, stamp, y, th_m)
+            ingest(t_now, has_m, stamp, y, th_m)
             dt = dts[k]
             if self._need_start:
                 tout = t_now - self.last_stamp > self.timeout
@@ -2304,15 +2312,15 @@ class _Group:
             if n_tout:
                 self.timed_out |= tout
                 self._any_timed_out = True
-            full, ok, reset, v, omega, xi, p, dp, f, theta = self._control(
+            full, ok, reset, v, omega, xi, p, dp, f, theta = control(
                 t_now, t0s[k], dt, dt_all[k], ctl)
             if full:  # every run issued a command: no masks
-                rec['xi'][k] = xi
-                rec['theta_hat'][k] = theta  # (wrapped at the end)
+                rec_xi[k] = xi
+                rec_th[k] = theta  # (wrapped at the end)
                 wrap.append(k)
-                rec2['est_p'][k] = p
-                rec2['est_dp'][k] = dp
-                rec2['f_hat'][k] = f
+                rec_p[k] = p
+                rec_dp[k] = dp
+                rec_f[k] = f
             else:
                 self._restart(reset)
                 zero = ~ok
@@ -2322,17 +2330,17 @@ class _Group:
                 v = np.where(ok, v, 0.0)
                 omega = np.where(ok, omega, 0.0)
                 z1 = ok[:, None]
-                rec['xi'][k] = np.where(ok, xi, 0.0)
-                rec['theta_hat'][k] = np.where(ok, _wrap(theta), self.theta)
-                rec2['est_p'][k] = np.where(z1, p, 0.0)
-                rec2['est_dp'][k] = np.where(z1, dp, 0.0)
-                rec2['f_hat'][k] = np.where(z1, f, 0.0)
+                rec_xi[k] = np.where(ok, xi, 0.0)
+                rec_th[k] = np.where(ok, _wrap(theta), self.theta)
+                rec_p[k] = np.where(z1, p, 0.0)
+                rec_dp[k] = np.where(z1, dp, 0.0)
+                rec_f[k] = np.where(z1, f, 0.0)
             if not v_is_cmd:
-                rec['v'][k] = v
-            rec['omega'][k] = omega
+                rec_v[k] = v
+            rec_w[k] = omega
             # the command acts from its application time (clipped and scaled by the robot)
             # (into the rows: v_scale * clip(v), w_scale * clip(omega) + w_bias)
-            cv, cw = self.cmd_v[k], self.cmd_w[k]
+            cv, cw = cmd_v[k], cmd_w[k]
             if robot_clips:
                 _clip(v, self.n_svmax, self.s_vmax, out=cv)  # (the limits validated >= 1e-3)
                 _clip(omega, self.n_swmax, self.s_wmax, out=cw)
@@ -2350,12 +2358,12 @@ class _Group:
                        self.w_bias, out=cw)
             if not into:
                 tk[0], tk[1], tk[2] = self.ux, self.uy, self.uth
-            rec2['meas'][k] = self.last_meas
+            rec_meas[k] = self.last_meas
             if self._need_start:
                 ref_t[k] = np.where(np.isnan(self.t_start), 0.0, t_now - self.t_start)
             elif k_ref == K:
                 k_ref = k
-            rec['applied_v'][k] = self.uv
+            rec_av[k] = self.uv
         np.subtract(self.tick_t[k_ref:K], self.t_start, out=ref_t[k_ref:])
         if v_is_cmd:  # (the rows of cmd_v are written at their tick only)
             rec['v'][...] = self.cmd_v
