@@ -547,8 +547,9 @@ try:  # the clip ufunc, one call: np.minimum(np.maximum(x, lo), hi), bit for bit
     # zero's sign) and NaN stays NaN (np.clip wraps the ufunc in Python: twice its cost)
     from numpy._core.umath import clip as _clip
 except ImportError:  # pragma: no cover - numpy < 2
-    def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        return np.minimum(np.maximum(x, lo), hi)
+    def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+              out: Optional[np.ndarray] = None) -> np.ndarray:
+        return np.minimum(np.maximum(x, lo, out=out), hi, out=out)
 
 
 class _Group:
