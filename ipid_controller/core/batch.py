@@ -2179,17 +2179,23 @@ class _Group:
         vw[:, 0] = v
         vw[:, 1] = w
         svw = _lag_push(self.lg_sent, ok, vw, lag, True)  # (vw: copied into H_c, H_s)
-        if self._push_at is not None:  # _control pushed at one position for all
-            self.H_c[self._push_at] = vw
-            self.H_s[self._push_at] = svw
-        elif _all(ok):
-            ar, pk = self.ar, self.h_count
-            self.H_c[pk, ar] = vw
-            self.H_s[pk, ar] = svw
+        if self._push_at is not None or _all(ok):
+            if hd.sent_finite and _count(np.isfinite(svw)) < 2 * n:  # (see its invariant)
+                hd.sent_finite = False
+            if self._push_at is not None:  # _control pushed at one position for all
+                self.H_c[self._push_at] = vw
+                self.H_s[self._push_at] = svw
+            else:
+                ar, pk = self.ar, self.h_count
+                self.H_c[pk, ar] = vw
+                self.H_s[pk, ar] = svw
         else:
             rows, pk = self.ar[ok], self.h_count[ok]
+            pushed = svw[ok]
+            if hd.sent_finite and _count(np.isfinite(pushed)) < pushed.size:
+                hd.sent_finite = False
             self.H_c[pk, rows] = vw[ok]
-            self.H_s[pk, rows] = svw[ok]
+            self.H_s[pk, rows] = pushed
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
@@ -2968,6 +2974,10 @@ class _AdaptiveHeadings:
         self.locked = np.zeros(n, dtype=np.int64)
         self._all_locked = False  # every run's locked at lock_updates
         self.w_last = np.full(n, np.nan)
+        # the sent history (the group's H_s, the sent argument) holds finite values only:
+        # it starts at 0 and _Group._compensate tests each push, clearing this for good at
+        # one that is not; while it holds, the tests of the sent inputs are skipped
+        self.sent_finite = True
         self.lag_slow = self.lag0.copy()
         self.reverse_hold_lags = col('reverse_hold_lags')
         self.v_pos = np.ones(n, dtype=bool)
@@ -3003,6 +3013,9 @@ class _AdaptiveHeadings:
         self.locked[m] = 0
         self._all_locked = False
         self.w_last[m] = np.nan
+        # w_last is finite (no run's NaN): set by a prediction that took every run over a
+        # piece (a finite omega since), cleared here
+        self._w_fin = False
         self.lag_slow[m] = self.lag0[m]
         self.v_pos[m] = True
         self.rev_t[m] = -np.inf
@@ -3050,7 +3063,7 @@ class _AdaptiveHeadings:
         all_lag = not any_rest
         n = self.n
         hs, ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
-        prev_every = False
+        prev_every = self._w_fin  # w_prev finite
         g, b = x[1], x[2]  # (only the heading changes here)
         neg_g = -g
         for i, cnt in enumerate(counts):
@@ -3067,14 +3080,14 @@ class _AdaptiveHeadings:
             else:
                 x[0] = np.where(live, x[0] + turned, x[0])
             # (w may be a view of sent: copied when kept); after a piece every run took, w_prev
-            # is finite
+            # is finite (and stays: a run takes only a finite omega)
             fin_prev = True if prev_every else np.isfinite(w_prev)
             if all_lag and (prev_every or _all(fin_prev)):
                 dw = w - w_prev
             else:
                 dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
-            prev_every = every
+            prev_every = prev_every or every
             u, hph = _lag_row_terms(P, self._hv, w, h, neg_g, dw, n)
             new = P if every else P.copy()
             new[_P00] += u[0] * _TWO
@@ -3084,6 +3097,7 @@ class _AdaptiveHeadings:
             if not every:
                 P[...] = np.where(live, new, P)
         self.w_last = w_prev.copy()
+        self._w_fin = prev_every
 
     def _predict_same(self, pieces: _Pieces, sent: np.ndarray, th_c: Optional[tuple] = None
                       ) -> bool:
@@ -3101,7 +3115,7 @@ class _AdaptiveHeadings:
         k = len(hf)
         j0, j1 = jf[0], jf[-1] + 1
         ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]  # (k, n)
-        if _count(np.isfinite(ws)) < ws.size:
+        if not self.sent_finite and _count(np.isfinite(ws)) < ws.size:
             return False
         x, P, n, q = self.x, self.P, self.n, self.q
         g, b, th = x[1], x[2], x[0]
@@ -3120,7 +3134,7 @@ class _AdaptiveHeadings:
                 turned += b
                 turned *= h
                 th += turned
-            if i or _count(np.isfinite(w_prev)) == n:
+            if i or self._w_fin or _count(np.isfinite(w_prev)) == n:
                 dw = w - w_prev
             else:
                 dw = np.where(np.isfinite(w_prev), w - w_prev, 0.0)
@@ -3131,6 +3145,7 @@ class _AdaptiveHeadings:
             P[_P00] += hph
             P[_P_D] += q * h  # (after the above)
         self.w_last = w_prev.copy()
+        self._w_fin = True  # (the omegas are finite)
         return True
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
@@ -3231,7 +3246,7 @@ class _AdaptiveHeadings:
             k = len(hf)
             j0, j1 = jf[0], jf[-1] + 1
             ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]
-            if _count(np.isfinite(ws)) == ws.size:
+            if self.sent_finite or _count(np.isfinite(ws)) == ws.size:
                 g, b = x[1], x[2]
                 th = x[0]
                 for i in range(k):
@@ -3255,14 +3270,11 @@ class _AdaptiveHeadings:
         """
         ``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``).
 
-        ``all_m``: the caller knows that ``m`` holds every run (else counted).
+        ``all_m``: the caller knows that ``m`` holds every run (else counted). ``stamp`` is
+        finite (the schedule's times): the streaming filter's test of it is left out.
         """
         n = self.n
         th_c, self._th_c = self._th_c, None  # (valid until the state changes)
-        fin_t = np.isfinite(stamp)
-        if _count(fin_t) < n:
-            m = m & fin_t
-            all_m = False
         unset = None if self._all_t else self.t == -np.inf
         if unset is not None and _count(unset):
             first = m & unset
@@ -3308,8 +3320,9 @@ class _AdaptiveHeadings:
         speed = np.fromiter(map(math.hypot, dpx, dpy), float, n)
         abs_v = np.abs(v_cmd)
         pos = v_cmd >= _ZERO
-        # (a sum is finite only where both are: one test; an overflow takes the masked path)
-        if every and _count(np.isfinite(abs_v + speed)) == n:  # the usual case: no masks
+        # the usual case: no masks (a sum is finite only where both are: one test, an
+        # overflow taking the masked path; v_cmd, a sent v, is finite while the sent history is)
+        if every and _count(np.isfinite(speed if self.sent_finite else abs_v + speed)) == n:
             moving = None  # every run (u)
             rev = pos != self.v_pos
         else:
@@ -3334,7 +3347,7 @@ class _AdaptiveHeadings:
             if _count(neg):  # (without: z's -0.0 as the streaming +0.0, the same innovation)
                 z += np.where(neg, _PI_0D, _ZERO)
             w = x[1] * omega_cmd + x[2]
-            if _count(np.isfinite(omega_cmd)) < n:
+            if not self.sent_finite and _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
             # (both squares in one pass: math.pow(a, 2.0) per element as the streaming filter,
             # the libm pow that a ** 2 calls too, as _sq, without the operator's dispatch)
