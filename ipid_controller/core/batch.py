@@ -445,18 +445,20 @@ def _median(x: np.ndarray, last: bool = False) -> np.ndarray:
     return (xt[..., half - 1] + xt[..., half]) / 2.0
 
 
-def _lag_row_terms(P: np.ndarray, hv: np.ndarray, w, h, neg_g, dw, n: int):
+def _lag_row_terms(P: np.ndarray, hvs: tuple, w, h, neg_g, dw, n: int):
     """
     ``u = P h`` and ``h^T P h`` of the heading EKF's prediction over one piece, every run.
 
-    ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hv`` (3, n) receives ``h`` without
-    its 0. Shared by ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
+    ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hvs``: ``(hv, hv[0], hv[2],
+    hv[:, None])``, ``hv`` (3, n) receiving ``h`` without its 0 (the views made once).
+    Shared by ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
     """
-    np.multiply(w, h, hv[0])
+    hv, hv0, hv2, hv3 = hvs
+    np.multiply(w, h, hv0)
     hv[1] = h
-    np.multiply(neg_g, dw, hv[2])
+    np.multiply(neg_g, dw, hv2)
     t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
-    t *= hv[:, None]
+    t *= hv3
     u = t[0] + t[1]
     u += t[2]
     t2 = u[1:] * hv
@@ -2966,11 +2968,13 @@ class _AdaptiveHeadings:
         self._xpk = np.zeros((18, n))
         self._xp, self._k = self._xpk[:14], self._xpk[14:]
         self.x, self.P = self._xp[:4], self._xp[4:]
-        self._hv = np.zeros((3, n))
+        hv = np.zeros((3, n))
+        self._hv = (hv, hv[0], hv[2], hv[:, None])  # _lag_row_terms' rows h' and views
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
+        self._any_out = False  # a run's outliers may be > 0 (False: every run's are 0)
         self.locked = np.zeros(n, dtype=np.int64)
         self._all_locked = False  # every run's locked at lock_updates
         self.w_last = np.full(n, np.nan)
@@ -3018,6 +3022,7 @@ class _AdaptiveHeadings:
         self._w_fin = False
         self.lag_slow[m] = self.lag0[m]
         self.v_pos[m] = True
+        self._fwd = _all(self.v_pos)  # every v_pos True
         self.rev_t[m] = -np.inf
         self._any_rev = bool(_count(self.rev_t != -np.inf))  # a run's v changed sign
 
@@ -3121,7 +3126,7 @@ class _AdaptiveHeadings:
         g, b, th = x[1], x[2], x[0]
         neg_g = -g
         w_prev = self.w_last
-        hv = self._hv  # h' without its 0: (h w, h, -g dw)
+        hv = self._hv  # h' without its 0: (h w, h, -g dw), and its views
         if th_c is not None and th_c[0] == hf[0] and th_c[1] == jf[0]:
             i0 = 1
             th[...] = th_c[2]
@@ -3158,8 +3163,9 @@ class _AdaptiveHeadings:
         self.locked[m] = 0
         self._all_locked = False
 
-    def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
+    def _correct(self, m: np.ndarray, n_m: int, z: np.ndarray, std: np.ndarray,
                  learn: np.ndarray, lag: np.ndarray, all_lag: bool) -> None:
+        """``correct`` for the runs in ``m`` (``n_m`` of them)."""
         x, P = self.x, self.P
         innov = _wrap(z - x[0])
         s = P[_P00] + std * std
@@ -3175,18 +3181,20 @@ class _AdaptiveHeadings:
         if _count(out) and _count(out & rest):  # a reversal, a cusp: skip, unless it persists
             out &= rest
             self.outliers += out
+            self._any_out = True
             self._reacquire(out & (self.outliers >= self.to_reacquire), z, std)
             inl = rest & ~out
         else:
             inl = rest
-        n_inl = _count(inl)
+        n_inl = n_m if inl is m else _count(inl)
         if not n_inl:
             return
         every = n_inl == self.n  # the usual case: no masks
         if not every:
             self.outliers[inl] = 0
-        elif _count(self.outliers):
+        elif self._any_out:
             self.outliers[:] = 0
+            self._any_out = False
         all_learn = _all(learn)
         if not (self._all_locked and all_learn):  # (else the counts stay at lock_updates)
             locked = np.minimum(self.locked + 1, self.lock_updates)
@@ -3197,12 +3205,16 @@ class _AdaptiveHeadings:
         k = np.divide(P[_P_C0], s, out=self._k)  # P[:, 0] / s
         settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
         # g, b keep their P
-        hold = ~settled if self._all_locked else (self.locked < self.lock_updates) | ~settled
-        n_hold = _count(hold)
+        if self._all_locked:
+            hold = None  # (~settled)
+            n_hold = self.n - _count(settled)
+        else:
+            hold = (self.locked < self.lock_updates) | ~settled
+            n_hold = _count(hold)
         if n_hold == self.n:
             k[1:3] = 0.0
         elif n_hold:
-            k[1:3] = np.where(hold, 0.0, k[1:3])
+            k[1:3] = np.where(~settled if hold is None else hold, 0.0, k[1:3])
         if not all_lag:
             k[3] = np.where(lag, k[3], 0.0)
         # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
@@ -3271,7 +3283,9 @@ class _AdaptiveHeadings:
         ``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``).
 
         ``all_m``: the caller knows that ``m`` holds every run (else counted). ``stamp`` is
-        finite (the schedule's times): the streaming filter's test of it is left out.
+        finite (the schedule's times) and, for the runs in ``m``, after their last update's
+        (``_ingest`` takes only a stamp after the last it took): the streaming filter's tests
+        of both are left out where the runs have a time.
         """
         n = self.n
         th_c, self._th_c = self._th_c, None  # (valid until the state changes)
@@ -3285,13 +3299,12 @@ class _AdaptiveHeadings:
                     self.x[0, fin] = _wrap(theta_measured[fin])
             h = stamp - self.t
             u = m & ~first & (h > 0.0)
-        else:  # every run has its time (no first update)
+            n_u = _count(u)
+        else:  # every run has its time (no first update): h > 0 in m (see above)
             self._all_t = True
             h = stamp - self.t
-            u = h > _ZERO
-            if not all_m and _count(m) < n:
-                u &= m
-        n_u = _count(u)
+            u = m
+            n_u = n if all_m else _count(m)
         if not n_u:
             return
         every = n_u == n
@@ -3316,21 +3329,24 @@ class _AdaptiveHeadings:
             lam_c = 1.0 - lam_l
         slow = self.lag_slow * lam_l + x[3] * lam_c
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
-        dpx, dpy = dp[:, 0].tolist(), dp[:, 1].tolist()  # (for math.hypot and math.atan2)
+        dpx, dpy = dp.T.tolist()  # (for math.hypot and math.atan2)
         speed = np.fromiter(map(math.hypot, dpx, dpy), float, n)
         abs_v = np.abs(v_cmd)
         pos = v_cmd >= _ZERO
+        fwd = _count(pos) == n  # every v >= 0 (none NaN)
         # the usual case: no masks (a sum is finite only where both are: one test, an
         # overflow taking the masked path; v_cmd, a sent v, is finite while the sent history is)
         if every and _count(np.isfinite(speed if self.sent_finite else abs_v + speed)) == n:
             moving = None  # every run (u)
-            rev = pos != self.v_pos
+            rev = None if fwd and self._fwd else pos != self.v_pos
         else:
             fin_v = np.isfinite(v_cmd)
             moving = u & np.isfinite(speed) & fin_v  # u and ok_v
-            rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
-        if _count(rev):
+            # a commanded reversal (none while every v and every v_pos are forward)
+            rev = None if fwd and self._fwd else u & (pos != self.v_pos) & fin_v
+        if rev is not None and _count(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
+            self._fwd = _all(self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
             self._any_rev = True
         # (no reversal yet: stamp - rev_t is +inf, and L is finite here: held everywhere)
@@ -3341,11 +3357,13 @@ class _AdaptiveHeadings:
             cv &= moving
         if held is not None:
             cv &= held if all_lag else ~lag | held
-        if _count(cv):
-            neg = v_cmd < _ZERO
+        n_cv = _count(cv)
+        if n_cv:
             z = np.fromiter(map(math.atan2, dpy, dpx), float, n)
-            if _count(neg):  # (without: z's -0.0 as the streaming +0.0, the same innovation)
-                z += np.where(neg, _PI_0D, _ZERO)
+            if not fwd:  # (every v >= 0: none negative)
+                neg = v_cmd < _ZERO
+                if _count(neg):  # (without: z's -0.0 as the streaming +0.0, the same innov.)
+                    z += np.where(neg, _PI_0D, _ZERO)
             w = x[1] * omega_cmd + x[2]
             if not self.sent_finite and _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
@@ -3354,16 +3372,18 @@ class _AdaptiveHeadings:
             sq = np.fromiter(map(math.pow, (self.vel_std / speed).tolist()
                                  + (self.turn_lag_s * w).tolist(), _TWOS_F), float, 2 * n)
             std = np.sqrt(self.dir_std2 + sq[:n] + sq[n:])
-            self._correct(cv, z, std, speed > self.v_learn, lag, all_lag)
+            self._correct(cv, n_cv, z, std, speed > self.v_learn, lag, all_lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
-            if _count(cm):
-                self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
-                              lag, all_lag)
+            n_cm = _count(cm)
+            if n_cm:
+                self._correct(cm, n_cm, theta_measured, self.measured_std,
+                              np.ones(self.n, bool), lag, all_lag)
         sv = abs_v > self.v_min
         if moving is not None:
             sv &= moving
-        if _count(sv):
+        n_sv = _count(sv)
+        if n_sv:
             # the streaming filter's lam_l where the windows are equal (the same value)
             lam = lam_l if self.same_window else np.where(
                 self.speed_window_s == self.lag_settle_s, lam_l,
@@ -3371,7 +3391,7 @@ class _AdaptiveHeadings:
             num = lam * self.num + h * speed
             den = lam * self.den + h * abs_v
             s = np.minimum(np.maximum(num / den, self.g_lo), self.g_hi)
-            if _all(sv):
+            if n_sv == n:
                 self.num, self.den, self.s = num, den, s
             else:
                 self.num = np.where(sv, num, self.num)
