@@ -2984,6 +2984,8 @@ class _AdaptiveHeadings:
         self.sent_finite = True
         self.lag_slow = self.lag0.copy()
         self.reverse_hold_lags = col('reverse_hold_lags')
+        # (finite: the hold is 0 where L is, see update)
+        self._hold_fin = bool(np.isfinite(self.reverse_hold_lags).all())
         self.v_pos = np.ones(n, dtype=bool)
         self.rev_t = np.full(n, -np.inf)
         self.reset(np.ones(n, dtype=bool), self.theta0)
@@ -3164,8 +3166,9 @@ class _AdaptiveHeadings:
         self._all_locked = False
 
     def _correct(self, m: np.ndarray, n_m: int, z: np.ndarray, std: np.ndarray,
-                 learn: np.ndarray, lag: np.ndarray, all_lag: bool) -> None:
-        """``correct`` for the runs in ``m`` (``n_m`` of them)."""
+                 learn: np.ndarray, lag: np.ndarray, all_lag: bool, no_lag: bool = False
+                 ) -> None:
+        """``correct`` for the runs in ``m`` (``n_m`` of them; ``no_lag``: every L is 0)."""
         x, P = self.x, self.P
         innov = _wrap(z - x[0])
         s = P[_P00] + std * std
@@ -3203,7 +3206,8 @@ class _AdaptiveHeadings:
             self.locked = locked if every else np.where(inl, locked, self.locked)
             self._all_locked = _count(self.locked == self.lock_updates) == self.n
         k = np.divide(P[_P_C0], s, out=self._k)  # P[:, 0] / s
-        settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
+        # (L 0: |0 - lag_slow| is |lag_slow|)
+        settled = np.abs(self.lag_slow if no_lag else x[3] - self.lag_slow) < self.lag_settle
         # g, b keep their P
         if self._all_locked:
             hold = None  # (~settled)
@@ -3327,13 +3331,18 @@ class _AdaptiveHeadings:
             lam_l = _exp(-h / self.lag_settle_s if every
                          else np.where(u, -h / self.lag_settle_s, 0.0))
             lam_c = 1.0 - lam_l
-        slow = self.lag_slow * lam_l + x[3] * lam_c
+        # every L 0 (the usual case, the lag identified as the first tau): the terms of L are 0
+        no_lag = not _count(x[3])
+        slow = self.lag_slow * lam_l
+        if not no_lag:  # (+ 0 L keeps the sum: |L - lag_slow|, its one use, the same)
+            slow += x[3] * lam_c
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         dpx, dpy = dp.T.tolist()  # (for math.hypot and math.atan2)
         speed = np.fromiter(map(math.hypot, dpx, dpy), float, n)
         abs_v = np.abs(v_cmd)
         pos = v_cmd >= _ZERO
-        fwd = _count(pos) == n  # every v >= 0 (none NaN)
+        n_pos = _count(pos)
+        fwd = n_pos == n  # every v >= 0 (none NaN)
         # the usual case: no masks (a sum is finite only where both are: one test, an
         # overflow taking the masked path; v_cmd, a sent v, is finite while the sent history is)
         if every and _count(np.isfinite(speed if self.sent_finite else abs_v + speed)) == n:
@@ -3349,9 +3358,10 @@ class _AdaptiveHeadings:
             self._fwd = _all(self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
             self._any_rev = True
-        # (no reversal yet: stamp - rev_t is +inf, and L is finite here: held everywhere)
-        held = (stamp - self.rev_t >= self.reverse_hold_lags * x[3] if self._any_rev
-                else None)
+        # (no reversal yet: stamp - rev_t is +inf, and L is finite here: held everywhere; L 0:
+        # a stamp of u is after its run's rev_t, a finite hold times 0 is 0: held there too)
+        held = (stamp - self.rev_t >= self.reverse_hold_lags * x[3]
+                if self._any_rev and not (no_lag and self._hold_fin) else None)
         cv = (speed > self.v_min) & (abs_v > self.half_v_min)
         if moving is not None:
             cv &= moving
@@ -3360,9 +3370,13 @@ class _AdaptiveHeadings:
         n_cv = _count(cv)
         if n_cv:
             z = np.fromiter(map(math.atan2, dpy, dpx), float, n)
-            if not fwd:  # (every v >= 0: none negative)
-                neg = v_cmd < _ZERO
-                if _count(neg):  # (without: z's -0.0 as the streaming +0.0, the same innov.)
+            if not fwd:  # (every v >= 0: none negative; v finite: negative where not >= 0)
+                if self.sent_finite:
+                    neg, n_neg = ~pos, n - n_pos
+                else:
+                    neg = v_cmd < _ZERO
+                    n_neg = _count(neg)
+                if n_neg:  # (without: z's -0.0 as the streaming +0.0, the same innovation)
                     z += np.where(neg, _PI_0D, _ZERO)
             w = x[1] * omega_cmd + x[2]
             if not self.sent_finite and _count(np.isfinite(omega_cmd)) < n:
@@ -3372,7 +3386,7 @@ class _AdaptiveHeadings:
             sq = np.fromiter(map(math.pow, (self.vel_std / speed).tolist()
                                  + (self.turn_lag_s * w).tolist(), _TWOS_F), float, 2 * n)
             std = np.sqrt(self.dir_std2 + sq[:n] + sq[n:])
-            self._correct(cv, n_cv, z, std, speed > self.v_learn, lag, all_lag)
+            self._correct(cv, n_cv, z, std, speed > self.v_learn, lag, all_lag, no_lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
             n_cm = _count(cm)
