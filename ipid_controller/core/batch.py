@@ -449,22 +449,35 @@ def _lag_row_terms(P: np.ndarray, hvs: tuple, w, h, neg_g, dw, n: int):
     """
     ``u = P h`` and ``h^T P h`` of the heading EKF's prediction over one piece, every run.
 
-    ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hvs``: ``(hv, hv[0], hv[2],
-    hv[:, None])``, ``hv`` (3, n) receiving ``h`` without its 0 (the views made once).
-    Shared by ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
+    ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hvs``: ``_lag_scratch``'s
+    buffers, ``hv`` (3, n) receiving ``h`` without its 0. Shared by
+    ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
     """
-    hv, hv0, hv2, hv3 = hvs
+    hv, hv0, hv2, hv3, tk, t3, t, t2 = hvs
     np.multiply(w, h, hv0)
     hv[1] = h
     np.multiply(neg_g, dw, hv2)
-    t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
-    t *= hv3
+    P.take(_U_ABC, axis=0, out=tk, mode='clip')  # (t3: its (3, 4, n) view; in range)
+    t3 *= hv3
     u = t[0] + t[1]
     u += t[2]
-    t2 = u[1:] * hv
+    np.multiply(u[1:], hv, out=t2[3])
     hph = t2[0] + t2[1]
     hph += t2[2]
     return u, hph
+
+
+def _lag_scratch(n: int) -> tuple:
+    """
+    Return ``_lag_row_terms``' buffers for ``n`` runs, with their views made once.
+
+    ``(hv, hv[0], hv[2], hv[:, None], tk, t3, t3's rows, (t2's rows, t2))``: ``hv`` (3, n)
+    the row h' without its 0, ``tk`` (12, n) the entries of P it takes (``t3`` their
+    (3, 4, n) view), ``t2`` (3, n) the products of ``u[1:]`` and ``hv``.
+    """
+    hv, tk, t2 = np.zeros((3, n)), np.zeros((12, n)), np.zeros((3, n))
+    t3 = tk.reshape(3, 4, n)
+    return hv, hv[0], hv[2], hv[:, None], tk, t3, tuple(t3), tuple(t2) + (t2,)
 
 
 def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
@@ -2968,8 +2981,11 @@ class _AdaptiveHeadings:
         self._xpk = np.zeros((18, n))
         self._xp, self._k = self._xpk[:14], self._xpk[14:]
         self.x, self.P = self._xp[:4], self._xp[4:]
-        hv = np.zeros((3, n))
-        self._hv = (hv, hv[0], hv[2], hv[:, None])  # _lag_row_terms' rows h' and views
+        # the rows of x and P the steps read, as views made once: theta, g, b, L; P00, the
+        # diagonal rows, the first column
+        self._xr = tuple(self.x)
+        self._p00, self._pd, self._pc0 = self.P[_P00], self.P[_P_D], self.P[_P_C0]
+        self._hv = _lag_scratch(n)  # _lag_row_terms' rows h' and buffers
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
@@ -3124,11 +3140,12 @@ class _AdaptiveHeadings:
         ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]  # (k, n)
         if not self.sent_finite and _count(np.isfinite(ws)) < ws.size:
             return False
-        x, P, n, q = self.x, self.P, self.n, self.q
-        g, b, th = x[1], x[2], x[0]
+        P, n, q = self.P, self.n, self.q
+        th, g, b, _lag = self._xr
         neg_g = -g
         w_prev = self.w_last
-        hv = self._hv  # h' without its 0: (h w, h, -g dw), and its views
+        hv = self._hv  # h' without its 0: (h w, h, -g dw), and the other buffers
+        p00, pd, pc0 = self._p00, self._pd, self._pc0
         if th_c is not None and th_c[0] == hf[0] and th_c[1] == jf[0]:
             i0 = 1
             th[...] = th_c[2]
@@ -3148,9 +3165,9 @@ class _AdaptiveHeadings:
             w_prev = w
             u, hph = _lag_row_terms(P, hv, w, h, neg_g, dw, n)
             u[0] *= _TWO
-            P[_P_C0] += u  # P00 += 2 u0, P0j += uj
-            P[_P00] += hph
-            P[_P_D] += q * h  # (after the above)
+            pc0 += u  # P00 += 2 u0, P0j += uj
+            p00 += hph
+            pd += q * h  # (after the above)
         self.w_last = w_prev.copy()
         self._w_fin = True  # (the omegas are finite)
         return True
@@ -3169,10 +3186,10 @@ class _AdaptiveHeadings:
                  learn: np.ndarray, lag: np.ndarray, all_lag: bool, no_lag: bool = False
                  ) -> None:
         """``correct`` for the runs in ``m`` (``n_m`` of them; ``no_lag``: every L is 0)."""
-        x, P = self.x, self.P
-        innov = _wrap(z - x[0])
-        s = P[_P00] + std * std
-        lost = P[_P00] > self.lost_var  # e.g. after turning at rest
+        x, P, p00 = self.x, self.P, self._p00
+        innov = _wrap(z - self._xr[0])
+        s = p00 + std * std
+        lost = p00 > self.lost_var  # e.g. after turning at rest
         if _count(lost) and _count(lost & m):
             lost &= m
             self._reacquire(lost, z, std)
@@ -3205,9 +3222,10 @@ class _AdaptiveHeadings:
                 locked = np.where(learn, locked, 0)
             self.locked = locked if every else np.where(inl, locked, self.locked)
             self._all_locked = _count(self.locked == self.lock_updates) == self.n
-        k = np.divide(P[_P_C0], s, out=self._k)  # P[:, 0] / s
+        k = np.divide(self._pc0, s, out=self._k)  # P[:, 0] / s
         # (L 0: |0 - lag_slow| is |lag_slow|)
-        settled = np.abs(self.lag_slow if no_lag else x[3] - self.lag_slow) < self.lag_settle
+        settled = (np.abs(self.lag_slow if no_lag else self._xr[3] - self.lag_slow)
+                   < self.lag_settle)
         # g, b keep their P
         if self._all_locked:
             hold = None  # (~settled)
@@ -3263,8 +3281,7 @@ class _AdaptiveHeadings:
             j0, j1 = jf[0], jf[-1] + 1
             ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]
             if self.sent_finite or _count(np.isfinite(ws)) == ws.size:
-                g, b = x[1], x[2]
-                th = x[0]
+                th, g, b, _lag = self._xr
                 for i in range(k):
                     th = th + (g * ws[i] + b) * np.array(hf[i])
                     if not i:  # for the next prediction, whose first piece it may be
@@ -3331,11 +3348,12 @@ class _AdaptiveHeadings:
             lam_l = _exp(-h / self.lag_settle_s if every
                          else np.where(u, -h / self.lag_settle_s, 0.0))
             lam_c = 1.0 - lam_l
+        _th, g, b, L = self._xr
         # every L 0 (the usual case, the lag identified as the first tau): the terms of L are 0
-        no_lag = not _count(x[3])
+        no_lag = not _count(L)
         slow = self.lag_slow * lam_l
         if not no_lag:  # (+ 0 L keeps the sum: |L - lag_slow|, its one use, the same)
-            slow += x[3] * lam_c
+            slow += L * lam_c
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
         dpx, dpy = dp.T.tolist()  # (for math.hypot and math.atan2)
         speed = np.fromiter(map(math.hypot, dpx, dpy), float, n)
@@ -3360,7 +3378,7 @@ class _AdaptiveHeadings:
             self._any_rev = True
         # (no reversal yet: stamp - rev_t is +inf, and L is finite here: held everywhere; L 0:
         # a stamp of u is after its run's rev_t, a finite hold times 0 is 0: held there too)
-        held = (stamp - self.rev_t >= self.reverse_hold_lags * x[3]
+        held = (stamp - self.rev_t >= self.reverse_hold_lags * L
                 if self._any_rev and not (no_lag and self._hold_fin) else None)
         cv = (speed > self.v_min) & (abs_v > self.half_v_min)
         if moving is not None:
@@ -3378,7 +3396,7 @@ class _AdaptiveHeadings:
                     n_neg = _count(neg)
                 if n_neg:  # (without: z's -0.0 as the streaming +0.0, the same innovation)
                     z += np.where(neg, _PI_0D, _ZERO)
-            w = x[1] * omega_cmd + x[2]
+            w = g * omega_cmd + b
             if not self.sent_finite and _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
             # (both squares in one pass: math.pow(a, 2.0) per element as the streaming filter,
