@@ -2666,6 +2666,13 @@ class _LagIdentifiers:
         # update
         self.lu, self.ly = np.zeros(n), np.zeros((n, nt - 1))
         self.ring = np.zeros((samples + 1, n, 3 + nt))
+        # (written in place only) per entry: itself, its x y, U and lagged v's columns
+        self._entries = [(e, e[:, :2], e[:, 2], e[:, 4:]) for e in self.ring]
+        # the chords (cur - start) and their columns x, y, U (as a column), the taus'
+        self._dif = dif = np.zeros((n, 3 + nt))
+        self._dif_v = (dif[:, 0], dif[:, 1], dif[:, 2:3], dif[:, 3:])
+        self._r3 = np.zeros((3, n))  # the least residual and its neighbours, by row
+        self._r3_v = tuple(self._r3)
         self.c = 0  # the updates (the ring's entry written next: c % (K + 1))
         self.t = np.full(n, -np.inf)
         self.started = False  # every run has a time (t > -inf)
@@ -2813,16 +2820,17 @@ class _LagIdentifiers:
             self._integrate(known, pieces, hist)
         k1 = self.k + 1
         ring, c = self.ring, self.c % k1
-        cur = ring[c]  # the newest entries, the oldest written over
+        # the newest entries (the oldest written over), their x y, U and lagged v's
+        cur, cur_p, cur_u, cur_y = self._entries[c]
         if every:
             dt = stamp - self.t
             if known is not None:
                 dt = np.where(known, dt, 0.0)
             self.t = stamp.copy()
             self.started = True
-            cur[:, :2] = pos
-            cur[:, 2] = self.lu
-            cur[:, 4:] = self.ly
+            cur_p[...] = pos
+            cur_u[...] = self.lu
+            cur_y[...] = self.ly
             if not self.full:
                 self.cnt += 1
         else:
@@ -2854,8 +2862,9 @@ class _LagIdentifiers:
             return
         # every run's chord at once (those not fitted: their sums and lag kept below)
         every = n_fit == self.n  # (a run not fitted: its lam not used)
-        dif = cur - start  # the chords: x, y, U and the lagged v's
-        d = _hypot(dif[:, 0], dif[:, 1])
+        np.subtract(cur, start, out=self._dif)  # the chords: x, y, U and the lagged v's
+        dif_x, dif_y, dif_u, dif_l = self._dif_v
+        d = _hypot(dif_x, dif_y)
         dt0 = dt.item(0)
         if self.forget0 is not None and _all(dt == dt0):  # one tick for all: one exp
             lam = self._lam.get(dt0)
@@ -2870,8 +2879,8 @@ class _LagIdentifiers:
         sxx = lam * self.sxx
         sxx += d * d
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
-        dc = self.taus_n * dif[:, 3:]
-        np.subtract(dif[:, 2:3], dc, dc)
+        dc = self.taus_n * dif_l
+        np.subtract(dif_u, dc, dc)
         np.abs(dc, dc)
         sxy = lam_c * self.sxy
         sxy += d[:, None] * dc
@@ -2894,10 +2903,8 @@ class _LagIdentifiers:
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
         # the least residual and its neighbours (at an end: not used)
-        r3 = res.take(self.row0 + bi, mode='clip')  # (flat)
-        r0 = r3[0]
-        best = r3[1]
-        r2 = r3[2]
+        res.take(self.row0 + bi, mode='clip', out=self._r3)  # (flat)
+        r0, best, r2 = self._r3_v
         has = np.isfinite(best)
         lag = self.taus.take(bi)
         # the parabola's vertex through them
@@ -2985,6 +2992,11 @@ class _AdaptiveHeadings:
         # diagonal rows, the first column
         self._xr = tuple(self.x)
         self._p00, self._pd, self._pc0 = self.P[_P00], self.P[_P_D], self.P[_P_C0]
+        self._gl = self.x[1::2]  # g and L (their limits at once)
+        # _correct's operands [k_i; p0_i], [p0_j; k_j] and their products, buffers with
+        # the halves' views: (a, a[:10], b, b[10:], ab, ab[:10], ab[10:])
+        a, b, ab = np.zeros((20, n)), np.zeros((20, n)), np.zeros((20, n))
+        self._kp = (a, a[:10], b, b[10:], ab, ab[:10], ab[10:])
         self._hv = _lag_scratch(n)  # _lag_row_terms' rows h' and buffers
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
@@ -3243,24 +3255,25 @@ class _AdaptiveHeadings:
         # entries at once (in place when every run corrects: p0's rows taken first); the
         # products k[i] p0[j] and p0[i] k[j] in one call, [k_i; p0_i] [p0_j; k_j]
         dx = k * innov
-        a = self._xpk.take(_KP_I, axis=0)
-        b = self._xpk.take(_KP_J, axis=0)
-        ab = a * b
+        a, a_k, b, b_k, ab, ab_kp, ab_pk = self._kp
+        self._xpk.take(_KP_I, axis=0, out=a, mode='clip')  # (in range)
+        self._xpk.take(_KP_J, axis=0, out=b, mode='clip')
+        np.multiply(a, b, out=ab)
         if every:
             x += dx
             xn = x
-            P -= ab[:10]
+            P -= ab_kp
             new = P
         else:
             xn = x + dx
-            new = P - ab[:10]
-        new -= ab[10:]
-        kk = a[:10] * b[10:]
+            new = P - ab_kp
+        new -= ab_pk
+        kk = a_k * b_k
         kk *= s
         new += kk
         # (in place: the same operations as min(max(.)) and _wrap)
         # g and L (rows 1 and 3) into their limits at once, th wrapped
-        gl, th_new = xn[1::2], xn[0]
+        gl, th_new = (self._gl, self._xr[0]) if every else (xn[1::2], xn[0])
         np.minimum(np.maximum(gl, self.gl_lo, out=gl), self.gl_hi, out=gl)
         np.subtract(np.mod(np.add(th_new, _PI_0D, out=th_new), _TWO_PI_0D, out=th_new),
                     _PI_0D, out=th_new)
