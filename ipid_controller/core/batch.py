@@ -3024,7 +3024,7 @@ class _AdaptiveHeadings:
 
     def forget_time(self, m: np.ndarray) -> None:
         """Forget the time of the runs in ``m`` (their next update starts it again)."""
-        self.t[m] = -np.inf
+        self.t = np.where(m, -np.inf, self.t)  # (not in place: t may be the caller's stamp)
         self._all_t = False
         self._th_c = None
 
@@ -3035,7 +3035,9 @@ class _AdaptiveHeadings:
         self.x[2, m] = 0.0
         self.x[3, m] = self.lag0[m]
         self.P[:, m] = self.p_prior[:, m]
-        self.t[m] = -np.inf
+        # (not in place: update keeps its stamp as t, an array the group also keeps as its
+        # last stamp)
+        self.t = np.where(m, -np.inf, self.t)
         self._all_t = False  # every run has its time
         # theta_at's heading after the first of its shared pieces (h, position, theta): see
         # _predict_same
