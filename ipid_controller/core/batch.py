@@ -445,24 +445,39 @@ def _median(x: np.ndarray, last: bool = False) -> np.ndarray:
     return (xt[..., half - 1] + xt[..., half]) / 2.0
 
 
-def _lag_row_terms(P: np.ndarray, hv: np.ndarray, w, h, neg_g, dw, n: int):
+def _lag_row_terms(P: np.ndarray, hvs: tuple, w, h, neg_g, dw, n: int):
     """
     ``u = P h`` and ``h^T P h`` of the heading EKF's prediction over one piece, every run.
 
-    ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hv`` (3, n) receives ``h`` without
-    its 0. Shared by ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
+    ``F = I + e0 h^T`` with ``h = (0, h w, h, -g dw)``; ``hvs``: ``_lag_scratch``'s
+    buffers, ``hv`` (3, n) receiving ``h`` without its 0. Shared by
+    ``_AdaptiveHeadings._predict`` and ``_predict_same`` (the same operations).
     """
-    np.multiply(w, h, hv[0])
+    hv, hv0, hv2, hv3, tk, t3, t, t2 = hvs
+    np.multiply(w, h, hv0)
     hv[1] = h
-    np.multiply(neg_g, dw, hv[2])
-    t = P.take(_U_ABC, axis=0).reshape(3, 4, n)
-    t *= hv[:, None]
+    np.multiply(neg_g, dw, hv2)
+    P.take(_U_ABC, axis=0, out=tk, mode='clip')  # (t3: its (3, 4, n) view; in range)
+    t3 *= hv3
     u = t[0] + t[1]
     u += t[2]
-    t2 = u[1:] * hv
+    np.multiply(u[1:], hv, out=t2[3])
     hph = t2[0] + t2[1]
     hph += t2[2]
     return u, hph
+
+
+def _lag_scratch(n: int) -> tuple:
+    """
+    Return ``_lag_row_terms``' buffers for ``n`` runs, with their views made once.
+
+    ``(hv, hv[0], hv[2], hv[:, None], tk, t3, t3's rows, (t2's rows, t2))``: ``hv`` (3, n)
+    the row h' without its 0, ``tk`` (12, n) the entries of P it takes (``t3`` their
+    (3, 4, n) view), ``t2`` (3, n) the products of ``u[1:]`` and ``hv``.
+    """
+    hv, tk, t2 = np.zeros((3, n)), np.zeros((12, n)), np.zeros((3, n))
+    t3 = tk.reshape(3, 4, n)
+    return hv, hv[0], hv[2], hv[:, None], tk, t3, tuple(t3), tuple(t2) + (t2,)
 
 
 def _windows(buf: np.ndarray, rows: np.ndarray, start: np.ndarray, n: int,
@@ -2189,17 +2204,23 @@ class _Group:
         vw[:, 0] = v
         vw[:, 1] = w
         svw = _lag_push(self.lg_sent, ok, vw, lag, True)  # (vw: copied into H_c, H_s)
-        if self._push_at is not None:  # _control pushed at one position for all
-            self.H_c[self._push_at] = vw
-            self.H_s[self._push_at] = svw
-        elif _all(ok):
-            ar, pk = self.ar, self.h_count
-            self.H_c[pk, ar] = vw
-            self.H_s[pk, ar] = svw
+        if self._push_at is not None or _all(ok):
+            if hd.sent_finite and _count(np.isfinite(svw)) < 2 * n:  # (see its invariant)
+                hd.sent_finite = False
+            if self._push_at is not None:  # _control pushed at one position for all
+                self.H_c[self._push_at] = vw
+                self.H_s[self._push_at] = svw
+            else:
+                ar, pk = self.ar, self.h_count
+                self.H_c[pk, ar] = vw
+                self.H_s[pk, ar] = svw
         else:
             rows, pk = self.ar[ok], self.h_count[ok]
+            pushed = svw[ok]
+            if hd.sent_finite and _count(np.isfinite(pushed)) < pushed.size:
+                hd.sent_finite = False
             self.H_c[pk, rows] = vw[ok]
-            self.H_s[pk, rows] = svw[ok]
+            self.H_s[pk, rows] = pushed
         return v, w
 
     def _kanayama(self, p, theta, ct, st, rp, rdp, rddp):
@@ -2685,6 +2706,13 @@ class _LagIdentifiers:
         # update
         self.lu, self.ly = np.zeros(n), np.zeros((n, nt - 1))
         self.ring = np.zeros((samples + 1, n, 3 + nt))
+        # (written in place only) per entry: itself, its x y, U and lagged v's columns
+        self._entries = [(e, e[:, :2], e[:, 2], e[:, 4:]) for e in self.ring]
+        # the chords (cur - start) and their columns x, y, U (as a column), the taus'
+        self._dif = dif = np.zeros((n, 3 + nt))
+        self._dif_v = (dif[:, 0], dif[:, 1], dif[:, 2:3], dif[:, 3:])
+        self._r3 = np.zeros((3, n))  # the least residual and its neighbours, by row
+        self._r3_v = tuple(self._r3)
         self.c = 0  # the updates (the ring's entry written next: c % (K + 1))
         self.t = np.full(n, -np.inf)
         self.started = False  # every run has a time (t > -inf)
@@ -2832,16 +2860,17 @@ class _LagIdentifiers:
             self._integrate(known, pieces, hist)
         k1 = self.k + 1
         ring, c = self.ring, self.c % k1
-        cur = ring[c]  # the newest entries, the oldest written over
+        # the newest entries (the oldest written over), their x y, U and lagged v's
+        cur, cur_p, cur_u, cur_y = self._entries[c]
         if every:
             dt = stamp - self.t
             if known is not None:
                 dt = np.where(known, dt, 0.0)
             self.t = stamp.copy()
             self.started = True
-            cur[:, :2] = pos
-            cur[:, 2] = self.lu
-            cur[:, 4:] = self.ly
+            cur_p[...] = pos
+            cur_u[...] = self.lu
+            cur_y[...] = self.ly
             if not self.full:
                 self.cnt += 1
         else:
@@ -2873,8 +2902,9 @@ class _LagIdentifiers:
             return
         # every run's chord at once (those not fitted: their sums and lag kept below)
         every = n_fit == self.n  # (a run not fitted: its lam not used)
-        dif = cur - start  # the chords: x, y, U and the lagged v's
-        d = _hypot(dif[:, 0], dif[:, 1])
+        np.subtract(cur, start, out=self._dif)  # the chords: x, y, U and the lagged v's
+        dif_x, dif_y, dif_u, dif_l = self._dif_v
+        d = _hypot(dif_x, dif_y)
         dt0 = dt.item(0)
         if self.forget0 is not None and _all(dt == dt0):  # one tick for all: one exp
             lam = self._lam.get(dt0)
@@ -2889,8 +2919,8 @@ class _LagIdentifiers:
         sxx = lam * self.sxx
         sxx += d * d
         # the chord of the tau's integral, du - tau dy (tau = 0: du; y's column 0 stays 0)
-        dc = self.taus_n * dif[:, 3:]
-        np.subtract(dif[:, 2:3], dc, dc)
+        dc = self.taus_n * dif_l
+        np.subtract(dif_u, dc, dc)
         np.abs(dc, dc)
         sxy = lam_c * self.sxy
         sxy += d[:, None] * dc
@@ -2913,10 +2943,8 @@ class _LagIdentifiers:
             res[~pos_y] = np.inf
         bi = res.argmin(axis=1)  # the first least (as the streaming strict <)
         # the least residual and its neighbours (at an end: not used)
-        r3 = res.take(self.row0 + bi, mode='clip')  # (flat)
-        r0 = r3[0]
-        best = r3[1]
-        r2 = r3[2]
+        res.take(self.row0 + bi, mode='clip', out=self._r3)  # (flat)
+        r0, best, r2 = self._r3_v
         has = np.isfinite(best)
         lag = self.taus.take(bi)
         # the parabola's vertex through them
@@ -3000,16 +3028,32 @@ class _AdaptiveHeadings:
         self._xpk = np.zeros((18, n))
         self._xp, self._k = self._xpk[:14], self._xpk[14:]
         self.x, self.P = self._xp[:4], self._xp[4:]
-        self._hv = np.zeros((3, n))
+        # the rows of x and P the steps read, as views made once: theta, g, b, L; P00, the
+        # diagonal rows, the first column
+        self._xr = tuple(self.x)
+        self._p00, self._pd, self._pc0 = self.P[_P00], self.P[_P_D], self.P[_P_C0]
+        self._gl = self.x[1::2]  # g and L (their limits at once)
+        # _correct's operands [k_i; p0_i], [p0_j; k_j] and their products, buffers with
+        # the halves' views: (a, a[:10], b, b[10:], ab, ab[:10], ab[10:])
+        a, b, ab = np.zeros((20, n)), np.zeros((20, n)), np.zeros((20, n))
+        self._kp = (a, a[:10], b, b[10:], ab, ab[:10], ab[10:])
+        self._hv = _lag_scratch(n)  # _lag_row_terms' rows h' and buffers
         self._fb = None  # the flat offsets of the runs in a position of sent, for _pieces_w
         self.t = np.full(n, -np.inf)
         self.num, self.den, self.s = np.zeros(n), np.zeros(n), np.ones(n)
         self.outliers = np.zeros(n, dtype=np.int64)
+        self._any_out = False  # a run's outliers may be > 0 (False: every run's are 0)
         self.locked = np.zeros(n, dtype=np.int64)
         self._all_locked = False  # every run's locked at lock_updates
         self.w_last = np.full(n, np.nan)
+        # the sent history (the group's H_s, the sent argument) holds finite values only:
+        # it starts at 0 and _Group._compensate tests each push, clearing this for good at
+        # one that is not; while it holds, the tests of the sent inputs are skipped
+        self.sent_finite = True
         self.lag_slow = self.lag0.copy()
         self.reverse_hold_lags = col('reverse_hold_lags')
+        # (finite: the hold is 0 where L is, see update)
+        self._hold_fin = bool(np.isfinite(self.reverse_hold_lags).all())
         self.v_pos = np.ones(n, dtype=bool)
         self.rev_t = np.full(n, -np.inf)
         self.reset(np.ones(n, dtype=bool), self.theta0)
@@ -3020,7 +3064,7 @@ class _AdaptiveHeadings:
 
     def forget_time(self, m: np.ndarray) -> None:
         """Forget the time of the runs in ``m`` (their next update starts it again)."""
-        self.t[m] = -np.inf
+        self.t = np.where(m, -np.inf, self.t)  # (not in place: t may be the caller's stamp)
         self._all_t = False
         self._th_c = None
 
@@ -3031,7 +3075,9 @@ class _AdaptiveHeadings:
         self.x[2, m] = 0.0
         self.x[3, m] = self.lag0[m]
         self.P[:, m] = self.p_prior[:, m]
-        self.t[m] = -np.inf
+        # (not in place: update keeps its stamp as t, an array the group also keeps as its
+        # last stamp)
+        self.t = np.where(m, -np.inf, self.t)
         self._all_t = False  # every run has its time
         # theta_at's heading after the first of its shared pieces (h, position, theta): see
         # _predict_same
@@ -3043,8 +3089,12 @@ class _AdaptiveHeadings:
         self.locked[m] = 0
         self._all_locked = False
         self.w_last[m] = np.nan
+        # w_last is finite (no run's NaN): set by a prediction that took every run over a
+        # piece (a finite omega since), cleared here
+        self._w_fin = False
         self.lag_slow[m] = self.lag0[m]
         self.v_pos[m] = True
+        self._fwd = _all(self.v_pos)  # every v_pos True
         self.rev_t[m] = -np.inf
         self._any_rev = bool(_count(self.rev_t != -np.inf))  # a run's v changed sign
 
@@ -3090,7 +3140,7 @@ class _AdaptiveHeadings:
         all_lag = not any_rest
         n = self.n
         hs, ws, vss, lives, counts = self._pieces_w(pieces, sent, m, any_rest)
-        prev_every = False
+        prev_every = self._w_fin  # w_prev finite
         g, b = x[1], x[2]  # (only the heading changes here)
         neg_g = -g
         for i, cnt in enumerate(counts):
@@ -3107,14 +3157,14 @@ class _AdaptiveHeadings:
             else:
                 x[0] = np.where(live, x[0] + turned, x[0])
             # (w may be a view of sent: copied when kept); after a piece every run took, w_prev
-            # is finite
+            # is finite (and stays: a run takes only a finite omega)
             fin_prev = True if prev_every else np.isfinite(w_prev)
             if all_lag and (prev_every or _all(fin_prev)):
                 dw = w - w_prev
             else:
                 dw = np.where(lag & fin_prev, w - w_prev, 0.0)
             w_prev = w if every else np.where(live, w, w_prev)
-            prev_every = every
+            prev_every = prev_every or every
             u, hph = _lag_row_terms(P, self._hv, w, h, neg_g, dw, n)
             new = P if every else P.copy()
             new[_P00] += u[0] * _TWO
@@ -3124,6 +3174,7 @@ class _AdaptiveHeadings:
             if not every:
                 P[...] = np.where(live, new, P)
         self.w_last = w_prev.copy()
+        self._w_fin = prev_every
 
     def _predict_same(self, pieces: _Pieces, sent: np.ndarray, th_c: Optional[tuple] = None
                       ) -> bool:
@@ -3141,13 +3192,14 @@ class _AdaptiveHeadings:
         k = len(hf)
         j0, j1 = jf[0], jf[-1] + 1
         ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]  # (k, n)
-        if _count(np.isfinite(ws)) < ws.size:
+        if not self.sent_finite and _count(np.isfinite(ws)) < ws.size:
             return False
-        x, P, n, q = self.x, self.P, self.n, self.q
-        g, b, th = x[1], x[2], x[0]
+        P, n, q = self.P, self.n, self.q
+        th, g, b, _lag = self._xr
         neg_g = -g
         w_prev = self.w_last
-        hv = self._hv  # h' without its 0: (h w, h, -g dw)
+        hv = self._hv  # h' without its 0: (h w, h, -g dw), and the other buffers
+        p00, pd, pc0 = self._p00, self._pd, self._pc0
         if th_c is not None and th_c[0] == hf[0] and th_c[1] == jf[0]:
             i0 = 1
             th[...] = th_c[2]
@@ -3160,17 +3212,18 @@ class _AdaptiveHeadings:
                 turned += b
                 turned *= h
                 th += turned
-            if i or _count(np.isfinite(w_prev)) == n:
+            if i or self._w_fin or _count(np.isfinite(w_prev)) == n:
                 dw = w - w_prev
             else:
                 dw = np.where(np.isfinite(w_prev), w - w_prev, 0.0)
             w_prev = w
             u, hph = _lag_row_terms(P, hv, w, h, neg_g, dw, n)
             u[0] *= _TWO
-            P[_P_C0] += u  # P00 += 2 u0, P0j += uj
-            P[_P00] += hph
-            P[_P_D] += q * h  # (after the above)
+            pc0 += u  # P00 += 2 u0, P0j += uj
+            p00 += hph
+            pd += q * h  # (after the above)
         self.w_last = w_prev.copy()
+        self._w_fin = True  # (the omegas are finite)
         return True
 
     def _reacquire(self, m: np.ndarray, z: np.ndarray, std: np.ndarray) -> None:
@@ -3183,12 +3236,14 @@ class _AdaptiveHeadings:
         self.locked[m] = 0
         self._all_locked = False
 
-    def _correct(self, m: np.ndarray, z: np.ndarray, std: np.ndarray,
-                 learn: np.ndarray, lag: np.ndarray, all_lag: bool) -> None:
-        x, P = self.x, self.P
-        innov = _wrap(z - x[0])
-        s = P[_P00] + std * std
-        lost = P[_P00] > self.lost_var  # e.g. after turning at rest
+    def _correct(self, m: np.ndarray, n_m: int, z: np.ndarray, std: np.ndarray,
+                 learn: np.ndarray, lag: np.ndarray, all_lag: bool, no_lag: bool = False
+                 ) -> None:
+        """``correct`` for the runs in ``m`` (``n_m`` of them; ``no_lag``: every L is 0)."""
+        x, P, p00 = self.x, self.P, self._p00
+        innov = _wrap(z - self._xr[0])
+        s = p00 + std * std
+        lost = p00 > self.lost_var  # e.g. after turning at rest
         if _count(lost) and _count(lost & m):
             lost &= m
             self._reacquire(lost, z, std)
@@ -3200,18 +3255,20 @@ class _AdaptiveHeadings:
         if _count(out) and _count(out & rest):  # a reversal, a cusp: skip, unless it persists
             out &= rest
             self.outliers += out
+            self._any_out = True
             self._reacquire(out & (self.outliers >= self.to_reacquire), z, std)
             inl = rest & ~out
         else:
             inl = rest
-        n_inl = _count(inl)
+        n_inl = n_m if inl is m else _count(inl)
         if not n_inl:
             return
         every = n_inl == self.n  # the usual case: no masks
         if not every:
             self.outliers[inl] = 0
-        elif _count(self.outliers):
+        elif self._any_out:
             self.outliers[:] = 0
+            self._any_out = False
         all_learn = _all(learn)
         if not (self._all_locked and all_learn):  # (else the counts stay at lock_updates)
             locked = np.minimum(self.locked + 1, self.lock_updates)
@@ -3219,39 +3276,46 @@ class _AdaptiveHeadings:
                 locked = np.where(learn, locked, 0)
             self.locked = locked if every else np.where(inl, locked, self.locked)
             self._all_locked = _count(self.locked == self.lock_updates) == self.n
-        k = np.divide(P[_P_C0], s, out=self._k)  # P[:, 0] / s
-        settled = np.abs(x[3] - self.lag_slow) < self.lag_settle
+        k = np.divide(self._pc0, s, out=self._k)  # P[:, 0] / s
+        # (L 0: |0 - lag_slow| is |lag_slow|)
+        settled = (np.abs(self.lag_slow if no_lag else self._xr[3] - self.lag_slow)
+                   < self.lag_settle)
         # g, b keep their P
-        hold = ~settled if self._all_locked else (self.locked < self.lock_updates) | ~settled
-        n_hold = _count(hold)
+        if self._all_locked:
+            hold = None  # (~settled)
+            n_hold = self.n - _count(settled)
+        else:
+            hold = (self.locked < self.lock_updates) | ~settled
+            n_hold = _count(hold)
         if n_hold == self.n:
             k[1:3] = 0.0
         elif n_hold:
-            k[1:3] = np.where(hold, 0.0, k[1:3])
+            k[1:3] = np.where(~settled if hold is None else hold, 0.0, k[1:3])
         if not all_lag:
             k[3] = np.where(lag, k[3], 0.0)
         # x + k innov; P[(i, j)] - k[i] * p0[j] - p0[i] * k[j] + k[i] * k[j] * s, the ten
         # entries at once (in place when every run corrects: p0's rows taken first); the
         # products k[i] p0[j] and p0[i] k[j] in one call, [k_i; p0_i] [p0_j; k_j]
         dx = k * innov
-        a = self._xpk.take(_KP_I, axis=0)
-        b = self._xpk.take(_KP_J, axis=0)
-        ab = a * b
+        a, a_k, b, b_k, ab, ab_kp, ab_pk = self._kp
+        self._xpk.take(_KP_I, axis=0, out=a, mode='clip')  # (in range)
+        self._xpk.take(_KP_J, axis=0, out=b, mode='clip')
+        np.multiply(a, b, out=ab)
         if every:
             x += dx
             xn = x
-            P -= ab[:10]
+            P -= ab_kp
             new = P
         else:
             xn = x + dx
-            new = P - ab[:10]
-        new -= ab[10:]
-        kk = a[:10] * b[10:]
+            new = P - ab_kp
+        new -= ab_pk
+        kk = a_k * b_k
         kk *= s
         new += kk
         # (in place: the same operations as min(max(.)) and _wrap)
         # g and L (rows 1 and 3) into their limits at once, th wrapped
-        gl, th_new = xn[1::2], xn[0]
+        gl, th_new = (self._gl, self._xr[0]) if every else (xn[1::2], xn[0])
         np.minimum(np.maximum(gl, self.gl_lo, out=gl), self.gl_hi, out=gl)
         np.subtract(np.mod(np.add(th_new, _PI_0D, out=th_new), _TWO_PI_0D, out=th_new),
                     _PI_0D, out=th_new)
@@ -3271,9 +3335,8 @@ class _AdaptiveHeadings:
             k = len(hf)
             j0, j1 = jf[0], jf[-1] + 1
             ws = sent[slice(j0, j1) if j1 - j0 == k else jf, :, 1]
-            if _count(np.isfinite(ws)) == ws.size:
-                g, b = x[1], x[2]
-                th = x[0]
+            if self.sent_finite or _count(np.isfinite(ws)) == ws.size:
+                th, g, b, _lag = self._xr
                 for i in range(k):
                     th = th + (g * ws[i] + b) * np.array(hf[i])
                     if not i:  # for the next prediction, whose first piece it may be
@@ -3295,14 +3358,13 @@ class _AdaptiveHeadings:
         """
         ``update`` for the runs in ``m`` (``pieces``: the sent inputs since ``t``).
 
-        ``all_m``: the caller knows that ``m`` holds every run (else counted).
+        ``all_m``: the caller knows that ``m`` holds every run (else counted). ``stamp`` is
+        finite (the schedule's times) and, for the runs in ``m``, after their last update's
+        (``_ingest`` takes only a stamp after the last it took): the streaming filter's tests
+        of both are left out where the runs have a time.
         """
         n = self.n
         th_c, self._th_c = self._th_c, None  # (valid until the state changes)
-        fin_t = np.isfinite(stamp)
-        if _count(fin_t) < n:
-            m = m & fin_t
-            all_m = False
         unset = None if self._all_t else self.t == -np.inf
         if unset is not None and _count(unset):
             first = m & unset
@@ -3313,13 +3375,12 @@ class _AdaptiveHeadings:
                     self.x[0, fin] = _wrap(theta_measured[fin])
             h = stamp - self.t
             u = m & ~first & (h > 0.0)
-        else:  # every run has its time (no first update)
+            n_u = _count(u)
+        else:  # every run has its time (no first update): h > 0 in m (see above)
             self._all_t = True
             h = stamp - self.t
-            u = h > _ZERO
-            if not all_m and _count(m) < n:
-                u &= m
-        n_u = _count(u)
+            u = m
+            n_u = n if all_m else _count(m)
         if not n_u:
             return
         every = n_u == n
@@ -3342,55 +3403,74 @@ class _AdaptiveHeadings:
             lam_l = _exp(-h / self.lag_settle_s if every
                          else np.where(u, -h / self.lag_settle_s, 0.0))
             lam_c = 1.0 - lam_l
-        slow = self.lag_slow * lam_l + x[3] * lam_c
+        _th, g, b, L = self._xr
+        # every L 0 (the usual case, the lag identified as the first tau): the terms of L are 0
+        no_lag = not _count(L)
+        slow = self.lag_slow * lam_l
+        if not no_lag:  # (+ 0 L keeps the sum: |L - lag_slow|, its one use, the same)
+            slow += L * lam_c
         self.lag_slow = slow if every else np.where(u, slow, self.lag_slow)
-        dpx, dpy = dp[:, 0].tolist(), dp[:, 1].tolist()  # (for math.hypot and math.atan2)
+        dpx, dpy = dp.T.tolist()  # (for math.hypot and math.atan2)
         speed = np.fromiter(map(math.hypot, dpx, dpy), float, n)
         abs_v = np.abs(v_cmd)
         pos = v_cmd >= _ZERO
-        # (a sum is finite only where both are: one test; an overflow takes the masked path)
-        if every and _count(np.isfinite(abs_v + speed)) == n:  # the usual case: no masks
+        n_pos = _count(pos)
+        fwd = n_pos == n  # every v >= 0 (none NaN)
+        # the usual case: no masks (a sum is finite only where both are: one test, an
+        # overflow taking the masked path; v_cmd, a sent v, is finite while the sent history is)
+        if every and _count(np.isfinite(speed if self.sent_finite else abs_v + speed)) == n:
             moving = None  # every run (u)
-            rev = pos != self.v_pos
+            rev = None if fwd and self._fwd else pos != self.v_pos
         else:
             fin_v = np.isfinite(v_cmd)
             moving = u & np.isfinite(speed) & fin_v  # u and ok_v
-            rev = u & (pos != self.v_pos) & fin_v  # a commanded reversal
-        if _count(rev):
+            # a commanded reversal (none while every v and every v_pos are forward)
+            rev = None if fwd and self._fwd else u & (pos != self.v_pos) & fin_v
+        if rev is not None and _count(rev):
             self.v_pos = np.where(rev, pos, self.v_pos)
+            self._fwd = _all(self.v_pos)
             self.rev_t = np.where(rev, stamp, self.rev_t)
             self._any_rev = True
-        # (no reversal yet: stamp - rev_t is +inf, and L is finite here: held everywhere)
-        held = (stamp - self.rev_t >= self.reverse_hold_lags * x[3] if self._any_rev
-                else None)
+        # (no reversal yet: stamp - rev_t is +inf, and L is finite here: held everywhere; L 0:
+        # a stamp of u is after its run's rev_t, a finite hold times 0 is 0: held there too)
+        held = (stamp - self.rev_t >= self.reverse_hold_lags * L
+                if self._any_rev and not (no_lag and self._hold_fin) else None)
         cv = (speed > self.v_min) & (abs_v > self.half_v_min)
         if moving is not None:
             cv &= moving
         if held is not None:
             cv &= held if all_lag else ~lag | held
-        if _count(cv):
-            neg = v_cmd < _ZERO
+        n_cv = _count(cv)
+        if n_cv:
             z = np.fromiter(map(math.atan2, dpy, dpx), float, n)
-            if _count(neg):  # (without: z's -0.0 as the streaming +0.0, the same innovation)
-                z += np.where(neg, _PI_0D, _ZERO)
-            w = x[1] * omega_cmd + x[2]
-            if _count(np.isfinite(omega_cmd)) < n:
+            if not fwd:  # (every v >= 0: none negative; v finite: negative where not >= 0)
+                if self.sent_finite:
+                    neg, n_neg = ~pos, n - n_pos
+                else:
+                    neg = v_cmd < _ZERO
+                    n_neg = _count(neg)
+                if n_neg:  # (without: z's -0.0 as the streaming +0.0, the same innovation)
+                    z += np.where(neg, _PI_0D, _ZERO)
+            w = g * omega_cmd + b
+            if not self.sent_finite and _count(np.isfinite(omega_cmd)) < n:
                 w = np.where(np.isfinite(omega_cmd), w, 0.0)
             # (both squares in one pass: math.pow(a, 2.0) per element as the streaming filter,
             # the libm pow that a ** 2 calls too, as _sq, without the operator's dispatch)
             sq = np.fromiter(map(math.pow, (self.vel_std / speed).tolist()
                                  + (self.turn_lag_s * w).tolist(), _TWOS_F), float, 2 * n)
             std = np.sqrt(self.dir_std2 + sq[:n] + sq[n:])
-            self._correct(cv, z, std, speed > self.v_learn, lag, all_lag)
+            self._correct(cv, n_cv, z, std, speed > self.v_learn, lag, all_lag, no_lag)
         if theta_measured is not None:
             cm = u & np.isfinite(theta_measured)
-            if _count(cm):
-                self._correct(cm, theta_measured, self.measured_std, np.ones(self.n, bool),
-                              lag, all_lag)
+            n_cm = _count(cm)
+            if n_cm:
+                self._correct(cm, n_cm, theta_measured, self.measured_std,
+                              np.ones(self.n, bool), lag, all_lag)
         sv = abs_v > self.v_min
         if moving is not None:
             sv &= moving
-        if _count(sv):
+        n_sv = _count(sv)
+        if n_sv:
             # the streaming filter's lam_l where the windows are equal (the same value)
             lam = lam_l if self.same_window else np.where(
                 self.speed_window_s == self.lag_settle_s, lam_l,
@@ -3398,7 +3478,7 @@ class _AdaptiveHeadings:
             num = lam * self.num + h * speed
             den = lam * self.den + h * abs_v
             s = np.minimum(np.maximum(num / den, self.g_lo), self.g_hi)
-            if _all(sv):
+            if n_sv == n:
                 self.num, self.den, self.s = num, den, s
             else:
                 self.num = np.where(sv, num, self.num)
