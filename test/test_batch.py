@@ -708,3 +708,21 @@ def test_engine_runs_without_huge_pages_and_restores_the_users_setting(monkeypat
         assert seen == [False, True] and switch(True) is True  # the user's choice kept
     finally:
         switch(before)
+
+
+def test_restart_forgets_the_observer_time_and_keeps_the_last_stamp():
+    # after a tick every run fused, the observer's time and the last accepted stamp are one
+    # array; a restart (the law's output not finite) must forget the first only, as the
+    # streaming Controller does, or the run times out at its next tick without a sample
+    runs = [BatchRun(dict(TRACK.controller), dict(TRACK.sim), s) for s in range(1, 6)]
+    cache: dict = {}
+    group = batch._Group(runs, [batch._prepare(r, cache) for r in runs], 0.5, {})
+    group.run()
+    last = group.last_stamp.copy()
+    m = np.zeros(5, dtype=bool)
+    m[1] = True
+    group._restart(m)
+    assert np.array_equal(group.last_stamp, last) and np.all(np.isfinite(last))
+    assert group.obs_t[1] == -np.inf and np.array_equal(group.obs_t[~m], last[~m])
+    if group.hd is not None:  # the heading filter forgets its time too, not the stamp's
+        assert group.hd.t[1] == -np.inf and np.array_equal(group.last_stamp, last)

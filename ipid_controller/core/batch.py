@@ -935,7 +935,9 @@ class _Group:
         self.zd[m] = 0.0
         self.zf[m] = 0.0
         self.P = np.where(m[:, None], 0.0, self.P)
-        self.obs_t[m] = -np.inf
+        # a new array: after a tick every run fused, obs_t is last_stamp (the same array),
+        # which a restart keeps (the streaming Controller's last_stamp)
+        self.obs_t = np.where(m, -np.inf, self.obs_t)
         self.rejects[m] = 0
         self.ne_n[m] = 0
         self._ne_put = None
