@@ -681,35 +681,6 @@ def test_noise_estimate_squares_a_bounded_range_while_a_run_falls_behind(monkeyp
     assert direct, 'no window was taken from its samples while the run was behind'
 
 
-@pytest.mark.skipif(batch._SET_HUGEPAGE is None, reason='this numpy has no huge-page switch')
-def test_engine_runs_without_huge_pages_and_restores_the_users_setting(monkeypatch):
-    # numpy's madvise of huge pages made bench_faults spend 7.9 of 53 s in the kernel (the
-    # _no_huge_pages docstring): off while the groups run, as it was afterwards, and left to
-    # NUMPY_MADVISE_HUGEPAGE where the user set it
-    switch = batch._SET_HUGEPAGE
-    seen = []
-    orig = batch._Group.run
-
-    def run(self):
-        was = switch(False)  # (reads the state: set, then put back)
-        switch(was)
-        seen.append(was)
-        return orig(self)
-
-    monkeypatch.setattr(batch._Group, 'run', run)
-    runs = [BatchRun(dict(TRACK.controller), dict(TRACK.sim), s) for s in range(1, 6)]
-    before = switch(True)
-    try:
-        monkeypatch.delenv('NUMPY_MADVISE_HUGEPAGE', raising=False)
-        batch.run_many(runs, 0.2)
-        assert seen == [False] and switch(True) is True  # off in the run, on again after
-        monkeypatch.setenv('NUMPY_MADVISE_HUGEPAGE', '1')
-        run_batch(runs, 0.2)
-        assert seen == [False, True] and switch(True) is True  # the user's choice kept
-    finally:
-        switch(before)
-
-
 def test_restart_forgets_the_observer_time_and_keeps_the_last_stamp():
     # after a tick every run fused, the observer's time and the last accepted stamp are one
     # array; a restart (the law's output not finite) must forget the first only, as the

@@ -53,12 +53,9 @@ where its pruning would show).
 """
 from __future__ import annotations
 
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
-import importlib
 from itertools import repeat
 import math
-import os
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
@@ -217,52 +214,8 @@ def run_batch(runs: Sequence[BatchRun], duration_s: float = 20.0
     return _run_prepared(runs, [_prepare(r, cache) for r in runs], duration_s)
 
 
-def _hugepage_switch() -> Optional[Callable[[bool], bool]]:
-    """Return numpy's switch of its madvise of huge pages (set, return the old), if it has one."""
-    for name in ('numpy._core.multiarray', 'numpy.core.multiarray'):  # numpy 2, numpy 1
-        try:
-            switch = getattr(importlib.import_module(name), '_set_madvise_hugepage', None)
-        except ImportError:
-            continue
-        if switch is not None:
-            return switch
-    return None
-
-
-_SET_HUGEPAGE = _hugepage_switch()
-
-
-@contextmanager
-def _no_huge_pages():
-    """
-    Turn numpy's request for transparent huge pages off while the engine runs, then restore it.
-
-    numpy advises the kernel to back every array of 4 MiB or more with huge pages. Where the
-    kernel's THP ``defrag`` setting is ``madvise`` (Ubuntu's default), the first touch of such an
-    array may compact memory then and there: the big groups' records and histories (20-50 MB
-    each with 1400 runs) made ``bench/bench_faults.py`` spend 7.9 of its 53 s in the kernel,
-    1.1 s without huge pages, its user CPU the same (the engine writes its arrays once, in
-    order). ``NUMPY_MADVISE_HUGEPAGE``, numpy's documented switch, decides instead where the
-    user set it.
-    """
-    if _SET_HUGEPAGE is None or 'NUMPY_MADVISE_HUGEPAGE' in os.environ:
-        yield
-        return
-    was = _SET_HUGEPAGE(False)
-    try:
-        yield
-    finally:
-        _SET_HUGEPAGE(was)
-
-
 def _run_prepared(runs: Sequence[BatchRun], prepared: list[_Prepared], duration_s: float
                   ) -> list[dict[str, np.ndarray]]:
-    with _no_huge_pages():
-        return _run_groups(runs, prepared, duration_s)
-
-
-def _run_groups(runs: Sequence[BatchRun], prepared: list[_Prepared], duration_s: float
-                ) -> list[dict[str, np.ndarray]]:
     groups: dict[tuple, list[int]] = {}
     for i, p in enumerate(prepared):
         groups.setdefault(p.key, []).append(i)
